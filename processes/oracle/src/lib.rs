@@ -1,0 +1,1 @@
+//! The oracle process of the prefhrl pipeline: library state machine plus a thin main

@@ -1,0 +1,1 @@
+//! The orm process of the prefhrl pipeline: library state machine plus a thin main

@@ -1,0 +1,1 @@
+//! The physics process of the prefhrl pipeline: library state machine plus a thin main

@@ -1,0 +1,1 @@
+//! Run configuration: TOML schema, defaults, validation with file, line and field

@@ -1,0 +1,1 @@
+//! GP regression with an ARD squared-exponential kernel, ML-II hyper-parameters, incremental Cholesky; contextual GP-UCB

@@ -1,0 +1,691 @@
+//! The messages of the prefhrl pipeline: one `#[repr(C)]`, `Copy`, fixed-capacity type per
+//! topic, shared by every process (iceoryx2 style: payload types live in one library crate).
+//!
+//! Algorithm 1 of Pinsler et al. (ICRA 2018) runs as processes that exchange these messages, in
+//! this order for episode `e` (one episode in flight):
+//!
+//! ```text
+//! physics    --Scene(e)-------->  perception            (global context s̃, point cloud)
+//! perception --Candidates(e)--->  gating                (local contexts s_i per option, d_ICP)
+//! gating     --Action(e)------->  physics               (k*, s*, ω ~ π_l^k*(ω|s*))
+//! physics    --Outcome(e)------>  orm, gating, perception  (o = φ(τ); never the true reward)
+//! physics    --GroundTruth(e)-->  oracle (synthetic), supervisor (recorder)
+//! orm        --Query(e)-------->  oracle                (only if E[KL] > λ)
+//! oracle     --Preference(e)--->  orm                   (v ≻ u, or skipped)
+//! orm        --RewardTable(e)-->  gating                (R̄(o_i) for every outcome so far)
+//! gating     --Dataset(e)------>  learner               (D_k rows for the REPS update)
+//! learner    --PolicySet(e)---->  gating                (π_l^k for every option)
+//! ```
+//!
+//! Gating acts on episode `e+1` only once it holds `PolicySet(e)` and `RewardTable(e)`, which is
+//! what makes the multi-process run equal to the in-process run for the same seed.
+//!
+//! Every message starts with a [`Header`]. Variable-length content is a fixed array plus a
+//! length; the capacities are the named constants below. [`Message::validate`] checks a
+//! received message (lengths in range, finite floats, known option index) before any state
+//! machine sees it.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+mod validate;
+pub use validate::{ProtocolError, Validator};
+
+/// Largest number of options (lower-level policies, grasp types) K.
+pub const MAX_OPTIONS: usize = 4;
+/// Largest dimension of a local context s (grasp location vector: R¹²).
+pub const MAX_CONTEXT_DIM: usize = 12;
+/// Largest dimension of the global context s̃ (object id, x, y, yaw, ...).
+pub const MAX_GLOBAL_CONTEXT_DIM: usize = 8;
+/// Largest dimension of the motion parameters ω (grasp: R¹⁰).
+pub const MAX_OMEGA_DIM: usize = 10;
+/// Largest dimension of an outcome o = φ(τ) (grasp: R³).
+pub const MAX_OUTCOME_DIM: usize = 3;
+/// Largest number of grasp-location candidates (s_i, k) in one [`Candidates`] message.
+pub const MAX_CANDIDATES: usize = 64;
+/// Largest number of points in a depth-camera point cloud.
+pub const MAX_CLOUD_POINTS: usize = 4096;
+/// Largest number of hand–object contact points reported with an outcome.
+pub const MAX_CONTACTS: usize = 64;
+/// Largest number of outcomes (episodes, demonstrations included) of one run.
+pub const MAX_OUTCOMES: usize = 2048;
+/// Largest number of rows in one [`Dataset`] message.
+pub const MAX_DATASET_ROWS: usize = 2048;
+/// Largest number of context features ψ(s) of a lower-level policy (bias included).
+pub const MAX_FEATURES: usize = 32;
+/// Largest length of a process name in a [`Heartbeat`].
+pub const MAX_NAME_LEN: usize = 32;
+
+/// Who sent a message.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum ProcessId {
+    Supervisor = 0,
+    Physics = 1,
+    Perception = 2,
+    Gating = 3,
+    Orm = 4,
+    Learner = 5,
+    Oracle = 6,
+}
+
+impl ProcessId {
+    /// Every process of the pipeline (the supervisor included), in start order.
+    pub const ALL: [ProcessId; 7] = [
+        ProcessId::Supervisor,
+        ProcessId::Physics,
+        ProcessId::Perception,
+        ProcessId::Gating,
+        ProcessId::Orm,
+        ProcessId::Learner,
+        ProcessId::Oracle,
+    ];
+
+    /// The process's binary and service name.
+    pub fn name(self) -> &'static str {
+        match self {
+            ProcessId::Supervisor => "supervisor",
+            ProcessId::Physics => "physics",
+            ProcessId::Perception => "perception",
+            ProcessId::Gating => "gating",
+            ProcessId::Orm => "orm",
+            ProcessId::Learner => "learner",
+            ProcessId::Oracle => "oracle",
+        }
+    }
+
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Self::ALL.get(v as usize).copied()
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.iter().copied().find(|p| p.name() == name)
+    }
+}
+
+/// The common header of every message.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Header {
+    /// Run id; also part of every service name.
+    pub run_id: u64,
+    /// Episode the message belongs to (0-based, demonstrations and initial rollouts included).
+    pub episode: u64,
+    /// Per-sender, per-topic sequence number, starting at 0.
+    pub sequence: u64,
+    /// Send time, ns since the Unix epoch (0 in the in-process runner, which has no clock).
+    pub send_time_ns: u64,
+    /// [`ProcessId`] of the sender, as u32.
+    pub sender: u32,
+    /// [`Topic`] of the message, as u32 (lets the journal and validation check the kind).
+    pub topic: u32,
+}
+
+impl Header {
+    pub const fn zeroed() -> Self {
+        Header { run_id: 0, episode: 0, sequence: 0, send_time_ns: 0, sender: 0, topic: 0 }
+    }
+}
+
+/// The task a run solves.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TaskKind {
+    BallThrow = 0,
+    Grasp = 1,
+}
+
+/// Physics → perception: the global context s̃ ~ µ(s̃) of a new episode, and what the depth
+/// camera sees of it.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+pub struct Scene {
+    pub header: Header,
+    /// [`TaskKind`] as u32.
+    pub task: u32,
+    /// Forced option during initial rollouts / demonstrations, `u32::MAX` when π_u chooses.
+    pub forced_option: u32,
+    /// Number of valid entries in `global_context`.
+    pub global_context_len: u32,
+    /// Number of valid points in `cloud`.
+    pub n_points: u32,
+    /// s̃. Ball: (s). Grasp: (object id, x, y, yaw) of the object on the table.
+    pub global_context: [f64; MAX_GLOBAL_CONTEXT_DIM],
+    /// Depth-camera point cloud in the world frame, m (grasp only).
+    pub cloud: [[f32; 3]; MAX_CLOUD_POINTS],
+}
+
+/// One grasp-location candidate (s_i, k) with its ICP matching error d_ICP.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Candidate {
+    pub option: u32,
+    pub context_len: u32,
+    /// Local context s_i.
+    pub context: [f64; MAX_CONTEXT_DIM],
+    /// ICP prior term of Eq. 18 for this candidate (0 for ball throwing).
+    pub d_icp: f64,
+}
+
+/// Perception → gating: the local contexts S(s̃) × K to choose from.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+pub struct Candidates {
+    pub header: Header,
+    pub forced_option: u32,
+    pub n: u32,
+    pub items: [Candidate; MAX_CANDIDATES],
+}
+
+/// Gating → physics: the chosen option k*, local context s* and motion parameters ω.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Action {
+    pub header: Header,
+    pub option: u32,
+    pub context_len: u32,
+    pub omega_len: u32,
+    /// Index of the chosen candidate in the episode's [`Candidates`].
+    pub candidate: u32,
+    pub context: [f64; MAX_CONTEXT_DIM],
+    /// Commanded ω.
+    pub omega: [f64; MAX_OMEGA_DIM],
+    /// E_ω[µ_R(s*, ω)] of the chosen pair (Eq. 12 with β = 0).
+    pub predicted_mean: f64,
+    /// E_ω[σ_R(s*, ω)] of the chosen pair.
+    pub predicted_std: f64,
+    /// The upper-level score that won (Eq. 12, plus γ·d_ICP for grasping).
+    pub score: f64,
+}
+
+/// Physics → orm, gating, perception: the outcome o = φ(τ) of the rollout. Carries no reward.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Outcome {
+    pub header: Header,
+    pub option: u32,
+    pub context_len: u32,
+    pub omega_len: u32,
+    pub outcome_len: u32,
+    pub context: [f64; MAX_CONTEXT_DIM],
+    /// Commanded ω (what the learner chose; the executed one is in [`GroundTruth`]).
+    pub omega: [f64; MAX_OMEGA_DIM],
+    /// o. Ball: (Δp, v0). Grasp: (Δp_xy, Δp_z, Δq).
+    pub outcome: [f64; MAX_OUTCOME_DIM],
+    /// 1 if the object was lifted (grasp: δ_lift), else 0. Ball: 0.
+    pub lifted: u32,
+    /// Number of valid contact points (grasp, successful grasps only).
+    pub n_contacts: u32,
+    /// Hand–object contact points of a successful grasp, object frame, m.
+    pub contacts: [[f32; 3]; MAX_CONTACTS],
+}
+
+/// Physics → oracle (synthetic) and recorder only: what the learners never see.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct GroundTruth {
+    pub header: Header,
+    pub option: u32,
+    pub omega_len: u32,
+    /// True reward R(τ).
+    pub true_reward: f64,
+    /// ω as executed, after the environment noise.
+    pub executed_omega: [f64; MAX_OMEGA_DIM],
+    /// Task-specific detail. Ball: (hit_x, hit_z, release_x, release_z). Grasp: (γ_grasp,
+    /// γ_lift, success, 0).
+    pub detail: [f64; 4],
+}
+
+/// Orm → oracle: a request for a preference between two outcomes of the run.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Query {
+    pub header: Header,
+    /// Unique per run; the answering [`Preference`] carries it back.
+    pub query_id: u64,
+    /// Outcome indices (= episodes) of the two outcomes r, s to compare.
+    pub first: u64,
+    pub second: u64,
+    pub outcome_len: u32,
+    pub _pad: u32,
+    pub first_outcome: [f64; MAX_OUTCOME_DIM],
+    pub second_outcome: [f64; MAX_OUTCOME_DIM],
+    /// The active-learning criterion p(r≻s)·KL⁺ + p(s≻r)·KL⁻ that exceeded λ.
+    pub expected_information_gain: f64,
+}
+
+/// Oracle → orm: the answer to a [`Query`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Preference {
+    pub header: Header,
+    pub query_id: u64,
+    /// Outcome index of the preferred outcome v in v ≻ u.
+    pub winner: u64,
+    /// Outcome index of u.
+    pub loser: u64,
+    /// 1 if the person skipped the query (winner/loser then meaningless).
+    pub skipped: u32,
+    pub _pad: u32,
+}
+
+/// Orm → gating: R̄(o_i) = E[R_o | D_≻, o_i] for every outcome so far (re-estimated after each
+/// model update).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+pub struct RewardTable {
+    pub header: Header,
+    /// Incremented each time the outcome reward model changes.
+    pub model_version: u64,
+    /// Number of preferences D_≻ the model was fitted on.
+    pub n_preferences: u64,
+    pub n: u32,
+    /// 1 if a query was asked for this episode.
+    pub queried: u32,
+    /// R̄(o_i), indexed by outcome index.
+    pub mean: [f64; MAX_OUTCOMES],
+}
+
+/// One row of D_k: (s_i, ω_i, R_i).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct DatasetRow {
+    pub option: u32,
+    /// 0: a real rollout with target R̄(o_i); 1: a virtual sample scored by the context-parameter
+    /// GP mean µ_R(s, ω).
+    pub kind: u32,
+    pub context: [f64; MAX_CONTEXT_DIM],
+    pub omega: [f64; MAX_OMEGA_DIM],
+    pub reward: f64,
+}
+
+/// Gating → learner: the samples each option's REPS update uses, sent once per episode.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+pub struct Dataset {
+    pub header: Header,
+    /// 1 if the learner must update the policies of this episode (every `update_every`).
+    pub update: u32,
+    pub context_len: u32,
+    pub omega_len: u32,
+    pub n: u32,
+    pub rows: [DatasetRow; MAX_DATASET_ROWS],
+}
+
+/// One lower-level policy π_l^k(ω|s) = N(ω | Wᵀψ(s), Σ_ω), ψ(s) = (1, k_SE(s, s_1), …, k_SE(s, s_M)).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct PolicyParams {
+    /// Number of features including the bias: 1 + M.
+    pub n_features: u32,
+    pub context_len: u32,
+    pub omega_len: u32,
+    pub _pad: u32,
+    /// Context feature centres s_m, row m−1 for feature m (row-major, MAX_CONTEXT_DIM stride).
+    pub centers: [[f64; MAX_CONTEXT_DIM]; MAX_FEATURES],
+    /// Bandwidth of ψ_m per context dimension.
+    pub bandwidth: [f64; MAX_CONTEXT_DIM],
+    /// W, row j for feature j, column for ω dimension.
+    pub weights: [[f64; MAX_OMEGA_DIM]; MAX_FEATURES],
+    /// Σ_ω, row-major.
+    pub covariance: [[f64; MAX_OMEGA_DIM]; MAX_OMEGA_DIM],
+}
+
+/// Learner → gating: the current lower-level policies of every option.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, ZeroCopySend)]
+pub struct PolicySet {
+    pub header: Header,
+    /// Number of REPS updates so far.
+    pub version: u64,
+    pub n_options: u32,
+    pub _pad: u32,
+    /// KL(p_new‖q) reached by the last update of each option.
+    pub last_kl: [f64; MAX_OPTIONS],
+    pub options: [PolicyParams; MAX_OPTIONS],
+}
+
+/// Every process → supervisor: alive, and its counters.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Heartbeat {
+    pub header: Header,
+    pub pid: u32,
+    pub _pad: u32,
+    pub handled: u64,
+    /// Messages rejected by validation and dropped.
+    pub dropped: u64,
+    /// Last episode the process completed.
+    pub last_episode: u64,
+}
+
+/// Run control commands.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Command {
+    /// Start the run (physics begins episode 0). `value` = total number of episodes.
+    Start = 0,
+    /// Stop: finish, flush and exit.
+    Stop = 1,
+}
+
+/// Supervisor → every process.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct RunControl {
+    pub header: Header,
+    /// [`Command`] as u32.
+    pub command: u32,
+    pub _pad: u32,
+    pub value: u64,
+}
+
+/// The topics (one iceoryx2 publish-subscribe service each).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Topic {
+    Scene = 0,
+    Candidates = 1,
+    Action = 2,
+    Outcome = 3,
+    GroundTruth = 4,
+    Query = 5,
+    Preference = 6,
+    RewardTable = 7,
+    Dataset = 8,
+    PolicySet = 9,
+    Heartbeat = 10,
+    RunControl = 11,
+}
+
+impl Topic {
+    pub const ALL: [Topic; 12] = [
+        Topic::Scene,
+        Topic::Candidates,
+        Topic::Action,
+        Topic::Outcome,
+        Topic::GroundTruth,
+        Topic::Query,
+        Topic::Preference,
+        Topic::RewardTable,
+        Topic::Dataset,
+        Topic::PolicySet,
+        Topic::Heartbeat,
+        Topic::RunControl,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Topic::Scene => "scene",
+            Topic::Candidates => "candidates",
+            Topic::Action => "action",
+            Topic::Outcome => "outcome",
+            Topic::GroundTruth => "ground_truth",
+            Topic::Query => "query",
+            Topic::Preference => "preference",
+            Topic::RewardTable => "reward_table",
+            Topic::Dataset => "dataset",
+            Topic::PolicySet => "policy_set",
+            Topic::Heartbeat => "heartbeat",
+            Topic::RunControl => "run_control",
+        }
+    }
+
+    pub fn from_u32(v: u32) -> Option<Self> {
+        Self::ALL.get(v as usize).copied()
+    }
+
+    /// Size in bytes of the topic's payload type.
+    pub fn payload_size(self) -> usize {
+        match self {
+            Topic::Scene => size_of::<Scene>(),
+            Topic::Candidates => size_of::<Candidates>(),
+            Topic::Action => size_of::<Action>(),
+            Topic::Outcome => size_of::<Outcome>(),
+            Topic::GroundTruth => size_of::<GroundTruth>(),
+            Topic::Query => size_of::<Query>(),
+            Topic::Preference => size_of::<Preference>(),
+            Topic::RewardTable => size_of::<RewardTable>(),
+            Topic::Dataset => size_of::<Dataset>(),
+            Topic::PolicySet => size_of::<PolicySet>(),
+            Topic::Heartbeat => size_of::<Heartbeat>(),
+            Topic::RunControl => size_of::<RunControl>(),
+        }
+    }
+
+    /// The iceoryx2 service name of this topic in run `run_id`: runs never cross.
+    pub fn service_name(self, run_id: u64) -> String {
+        format!("prefhrl/{run_id:016x}/{}", self.name())
+    }
+}
+
+/// A payload type of one topic.
+///
+/// # Safety
+/// Implementors must be `#[repr(C)]` plain data for which the all-zero bit pattern is a valid
+/// value (only integers, floats and arrays/structs of them).
+pub unsafe trait Message: Copy + ZeroCopySend + core::fmt::Debug + Send + 'static {
+    const TOPIC: Topic;
+    fn header(&self) -> &Header;
+    fn header_mut(&mut self) -> &mut Header;
+    /// Checks what a receiver relies on; see [`Validator`].
+    fn validate(&self, v: &Validator) -> Result<(), ProtocolError>;
+
+    /// Writes the all-zero value into `slot` in place (no stack copy of a large payload).
+    fn zero_in_place(slot: &mut core::mem::MaybeUninit<Self>) -> &mut Self {
+        // SAFETY: the trait's contract: all-zero is a valid value of Self.
+        unsafe {
+            core::ptr::write_bytes(slot.as_mut_ptr(), 0, 1);
+            slot.assume_init_mut()
+        }
+    }
+
+    /// A boxed all-zero value, built on the heap.
+    fn boxed_zeroed() -> Box<Self> {
+        let mut b = Box::<Self>::new_uninit();
+        Self::zero_in_place(&mut b);
+        // SAFETY: zero_in_place initialised it.
+        unsafe { b.assume_init() }
+    }
+}
+
+macro_rules! impl_message {
+    ($($ty:ident),* $(,)?) => {$(
+        // SAFETY: every field of these types is an integer, a float, or an array/struct of them.
+        unsafe impl Message for $ty {
+            const TOPIC: Topic = Topic::$ty;
+            fn header(&self) -> &Header { &self.header }
+            fn header_mut(&mut self) -> &mut Header { &mut self.header }
+            fn validate(&self, v: &Validator) -> Result<(), ProtocolError> { v.$ty(self) }
+        }
+    )*};
+}
+impl_message!(
+    Scene,
+    Candidates,
+    Action,
+    Outcome,
+    GroundTruth,
+    Query,
+    Preference,
+    RewardTable,
+    Dataset,
+    PolicySet,
+    Heartbeat,
+    RunControl,
+);
+
+/// A received message, borrowed (from shared memory in the pipeline, from a queue in the
+/// in-process runner). State machines take this as their input.
+#[derive(Debug, Clone, Copy)]
+pub enum Input<'a> {
+    Scene(&'a Scene),
+    Candidates(&'a Candidates),
+    Action(&'a Action),
+    Outcome(&'a Outcome),
+    GroundTruth(&'a GroundTruth),
+    Query(&'a Query),
+    Preference(&'a Preference),
+    RewardTable(&'a RewardTable),
+    Dataset(&'a Dataset),
+    PolicySet(&'a PolicySet),
+    Heartbeat(&'a Heartbeat),
+    RunControl(&'a RunControl),
+}
+
+impl<'a> Input<'a> {
+    pub fn topic(&self) -> Topic {
+        match self {
+            Input::Scene(_) => Topic::Scene,
+            Input::Candidates(_) => Topic::Candidates,
+            Input::Action(_) => Topic::Action,
+            Input::Outcome(_) => Topic::Outcome,
+            Input::GroundTruth(_) => Topic::GroundTruth,
+            Input::Query(_) => Topic::Query,
+            Input::Preference(_) => Topic::Preference,
+            Input::RewardTable(_) => Topic::RewardTable,
+            Input::Dataset(_) => Topic::Dataset,
+            Input::PolicySet(_) => Topic::PolicySet,
+            Input::Heartbeat(_) => Topic::Heartbeat,
+            Input::RunControl(_) => Topic::RunControl,
+        }
+    }
+
+    pub fn header(&self) -> &'a Header {
+        match *self {
+            Input::Scene(m) => &m.header,
+            Input::Candidates(m) => &m.header,
+            Input::Action(m) => &m.header,
+            Input::Outcome(m) => &m.header,
+            Input::GroundTruth(m) => &m.header,
+            Input::Query(m) => &m.header,
+            Input::Preference(m) => &m.header,
+            Input::RewardTable(m) => &m.header,
+            Input::Dataset(m) => &m.header,
+            Input::PolicySet(m) => &m.header,
+            Input::Heartbeat(m) => &m.header,
+            Input::RunControl(m) => &m.header,
+        }
+    }
+
+    pub fn validate(&self, v: &Validator) -> Result<(), ProtocolError> {
+        match *self {
+            Input::Scene(m) => m.validate(v),
+            Input::Candidates(m) => m.validate(v),
+            Input::Action(m) => m.validate(v),
+            Input::Outcome(m) => m.validate(v),
+            Input::GroundTruth(m) => m.validate(v),
+            Input::Query(m) => m.validate(v),
+            Input::Preference(m) => m.validate(v),
+            Input::RewardTable(m) => m.validate(v),
+            Input::Dataset(m) => m.validate(v),
+            Input::PolicySet(m) => m.validate(v),
+            Input::Heartbeat(m) => m.validate(v),
+            Input::RunControl(m) => m.validate(v),
+        }
+    }
+
+    /// Reinterprets raw payload bytes of `topic` (e.g. a journal record) as a message.
+    /// Returns `None` if the length does not match or the buffer is misaligned.
+    pub fn from_bytes(topic: Topic, bytes: &'a [u8]) -> Option<Input<'a>> {
+        fn cast<T: Message>(bytes: &[u8]) -> Option<&T> {
+            if bytes.len() != size_of::<T>() || (bytes.as_ptr() as usize) % align_of::<T>() != 0 {
+                return None;
+            }
+            // SAFETY: length and alignment checked; every bit pattern of these plain-data types
+            // is a valid value (integers and floats only).
+            Some(unsafe { &*(bytes.as_ptr() as *const T) })
+        }
+        Some(match topic {
+            Topic::Scene => Input::Scene(cast(bytes)?),
+            Topic::Candidates => Input::Candidates(cast(bytes)?),
+            Topic::Action => Input::Action(cast(bytes)?),
+            Topic::Outcome => Input::Outcome(cast(bytes)?),
+            Topic::GroundTruth => Input::GroundTruth(cast(bytes)?),
+            Topic::Query => Input::Query(cast(bytes)?),
+            Topic::Preference => Input::Preference(cast(bytes)?),
+            Topic::RewardTable => Input::RewardTable(cast(bytes)?),
+            Topic::Dataset => Input::Dataset(cast(bytes)?),
+            Topic::PolicySet => Input::PolicySet(cast(bytes)?),
+            Topic::Heartbeat => Input::Heartbeat(cast(bytes)?),
+            Topic::RunControl => Input::RunControl(cast(bytes)?),
+        })
+    }
+}
+
+/// Views a message as its raw bytes (for the journal).
+pub fn as_bytes<T: Message>(msg: &T) -> &[u8] {
+    // SAFETY: T is plain data (Message contract); padding bytes are part of the representation
+    // and are zero for messages built through `Message::zero_in_place`.
+    unsafe { core::slice::from_raw_parts(msg as *const T as *const u8, size_of::<T>()) }
+}
+
+/// Where a state machine's outputs go. The pipeline's implementation loans a sample from the
+/// topic's iceoryx2 publisher and lets `fill` write into shared memory in place; the in-process
+/// runner's writes into a queue. The header (run id, episode, sequence, sender, time) is filled
+/// by the outbox; `fill` writes the body and the episode.
+pub trait Outbox {
+    fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T));
+}
+
+/// A process's pure logic: inputs in, outputs through an [`Outbox`]. No IPC, no clock; every
+/// random draw comes from an RNG seeded from the run's seed.
+pub trait StateMachine {
+    /// The process this machine is.
+    fn process(&self) -> ProcessId;
+    /// The topics it reads.
+    fn subscriptions(&self) -> &'static [Topic];
+    /// Handles one validated input.
+    fn handle<O: Outbox>(&mut self, input: Input<'_>, out: &mut O);
+    /// Last episode whose work this machine has finished (for heartbeats and progress).
+    fn last_episode(&self) -> u64 {
+        0
+    }
+    /// True once the machine has nothing left to do in this run.
+    fn finished(&self) -> bool {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn service_names_carry_the_run_id() {
+        let a = Topic::Outcome.service_name(1);
+        let b = Topic::Outcome.service_name(2);
+        assert_ne!(a, b);
+        assert!(a.contains("0000000000000001"));
+    }
+
+    #[test]
+    fn bytes_round_trip() {
+        let mut m = Action::boxed_zeroed();
+        m.option = 1;
+        m.omega[2] = 0.5;
+        m.header.episode = 7;
+        let bytes = as_bytes(&*m).to_vec();
+        // Vec<u8> is only byte-aligned; copy into an aligned buffer as the journal reader does.
+        let mut aligned = vec![0u64; bytes.len().div_ceil(8)];
+        let buf = unsafe {
+            core::slice::from_raw_parts_mut(aligned.as_mut_ptr() as *mut u8, bytes.len())
+        };
+        buf.copy_from_slice(&bytes);
+        match Input::from_bytes(Topic::Action, buf) {
+            Some(Input::Action(a)) => assert_eq!(a, &*m),
+            other => panic!("wrong decode: {other:?}"),
+        }
+        assert!(Input::from_bytes(Topic::Outcome, buf).is_none());
+    }
+
+    #[test]
+    fn topic_and_process_ids_round_trip() {
+        for t in Topic::ALL {
+            assert_eq!(Topic::from_u32(t as u32), Some(t));
+        }
+        for p in ProcessId::ALL {
+            assert_eq!(ProcessId::from_u32(p as u32), Some(p));
+            assert_eq!(ProcessId::from_name(p.name()), Some(p));
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Contextual REPS for linear-Gaussian lower-level policies

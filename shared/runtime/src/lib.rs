@@ -1,0 +1,1 @@
+//! The one place that opens iceoryx2 nodes and services, waits, sends heartbeats, installs tracing
