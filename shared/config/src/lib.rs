@@ -1,1 +1,480 @@
-//! Run configuration: TOML schema, defaults, validation with file, line and field
+//! The run configuration: one TOML file per experiment (configs/*.toml), read with serde.
+//!
+//! Every table rejects unknown fields; every value is range-checked by [`Config::validate`].
+//! A bad file is reported with the file name, the line, and the dotted field path
+//! (`orm.lambda`), so a user can fix it without reading code. Defaults are the constants of
+//! ../shared/TASKS.md (the paper's protocol).
+
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+
+/// What is wrong with a configuration file.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    #[error("{file}: cannot read: {source}")]
+    Io { file: String, source: std::io::Error },
+    #[error("{file}:{line}: {message}")]
+    Parse { file: String, line: usize, message: String },
+    #[error("{file}:{line}: field `{field}`: {message}")]
+    Invalid { file: String, line: usize, field: String, message: String },
+}
+
+/// The task a run solves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Task {
+    BallThrow,
+    Grasp,
+}
+
+/// Where the preferences come from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OracleMode {
+    /// The supervisor starts `oracle synthetic` itself.
+    Synthetic,
+    /// The supervisor starts no oracle; one attaches with `oracle synthetic|human --run DIR`.
+    Attach,
+}
+
+/// What the preference GP is defined on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RewardModelSpace {
+    /// The paper's method: the outcome reward model p(R_o | D_≻, o) on o = φ(τ).
+    Outcome,
+    /// The "no ORM" baseline: preferences learned directly on (option, s, ω).
+    ContextParameter,
+}
+
+/// Which two outcomes a query compares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QueryPair {
+    /// The new outcome against the previous one ("two subsequent outcomes", the paper).
+    Previous,
+    /// The new outcome against the outcome with the highest R̄ so far.
+    Best,
+}
+
+/// The exploration weight β of CGP-UCB (Eq. 10).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum BetaConfig {
+    Constant { value: f64 },
+    /// β_t = 2 log(|D| t² π² / (6 δ)) with |D| = `domain_size` (Srinivas et al.).
+    Srinivas { delta: f64, domain_size: f64 },
+}
+
+/// `[run]`: what the run is.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RunConfig {
+    pub task: Task,
+    /// Seed of every RNG of the run (each process derives its own stream from it).
+    pub seed: u64,
+    /// Learning rollouts after the initial rollouts / demonstrations.
+    pub rollouts: u64,
+    /// Episodes in flight: 1 is Algorithm 1 exactly.
+    pub episodes_in_flight: u32,
+    /// Directory under which `runs/<run-id>/` is created.
+    pub runs_dir: PathBuf,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig { task: Task::BallThrow, seed: 1, rollouts: 500, episodes_in_flight: 1, runs_dir: PathBuf::from("runs") }
+    }
+}
+
+/// `[supervisor]`: process management.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorConfig {
+    pub heartbeat_interval_ms: u64,
+    /// A process silent for this long is considered hung and restarted.
+    pub heartbeat_timeout_ms: u64,
+    pub max_restarts: u32,
+    /// First restart delay; doubled on each further restart of the same process.
+    pub restart_backoff_ms: u64,
+    /// Time between the stop message and SIGTERM, and between SIGTERM and SIGKILL.
+    pub stop_grace_ms: u64,
+    pub progress_bar: bool,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        SupervisorConfig {
+            heartbeat_interval_ms: 200,
+            heartbeat_timeout_ms: 10_000,
+            max_restarts: 5,
+            restart_backoff_ms: 100,
+            stop_grace_ms: 2_000,
+            progress_bar: true,
+        }
+    }
+}
+
+/// `[ball]`: the ball-throwing task (TASKS.md).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BallConfig {
+    /// K: 2 (left and right base) or 1 (the left base only, the K = 1 baseline).
+    pub options: u32,
+    /// Initial random rollouts per option before learning starts.
+    pub initial_rollouts_per_option: u32,
+    /// Environment noise on each executed joint velocity, rad/s.
+    pub joint_velocity_noise_std: f64,
+    /// Context range of the learning rollouts, s ~ U(lo, hi).
+    pub context_range: [f64; 2],
+}
+
+impl Default for BallConfig {
+    fn default() -> Self {
+        BallConfig { options: 2, initial_rollouts_per_option: 25, joint_velocity_noise_std: 0.05, context_range: [2.0, 10.0] }
+    }
+}
+
+/// `[orm]`: the outcome reward model and the active-learning criterion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OrmConfig {
+    pub space: RewardModelSpace,
+    /// λ: ask only if p(r≻s)KL⁺ + p(s≻r)KL⁻ > λ. 0 asks about every pair with any gain.
+    pub lambda: f64,
+    pub pair: QueryPair,
+    /// Refit the preference GP's hyper-parameters every this many rollouts.
+    pub hyper_every: u64,
+    /// Bounded queue of queries waiting for an oracle; rollouts go on meanwhile.
+    pub max_pending_queries: u32,
+}
+
+impl Default for OrmConfig {
+    fn default() -> Self {
+        OrmConfig { space: RewardModelSpace::Outcome, lambda: 0.0, pair: QueryPair::Previous, hyper_every: 50, max_pending_queries: 256 }
+    }
+}
+
+/// `[gating]`: context-parameter GP reward models and the upper-level policy π_u.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GatingConfig {
+    pub beta: BetaConfig,
+    /// M in Eq. 12: samples ω_j ~ π_l^k(·|s) per candidate.
+    pub ucb_samples: u32,
+    /// Refit the GP hyper-parameters every this many rollouts.
+    pub hyper_every: u64,
+    pub hyper_restarts: u32,
+    /// γ of Eq. 18 (grasping).
+    pub icp_gamma: f64,
+    /// Use the sample mean of the targets as the GP's constant mean (paper: zero mean).
+    pub constant_mean: bool,
+    /// Virtual samples per option scored by the GP mean and sent to REPS with the real ones
+    /// (0: REPS on the real rollouts only, the paper).
+    pub virtual_samples: u32,
+}
+
+impl Default for GatingConfig {
+    fn default() -> Self {
+        GatingConfig {
+            beta: BetaConfig::Constant { value: 1.0 },
+            ucb_samples: 20,
+            hyper_every: 50,
+            hyper_restarts: 2,
+            icp_gamma: 0.0,
+            constant_mean: false,
+            virtual_samples: 0,
+        }
+    }
+}
+
+/// `[learner]`: contextual REPS for the lower-level policies.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LearnerConfig {
+    /// Update every option's policy every this many rollouts.
+    pub update_every: u64,
+    /// KL bound ε of Eq. 14.
+    pub epsilon: f64,
+    /// M context features ψ_m(s) = k_SE(s, s_m).
+    pub features: u32,
+    /// Bandwidth of ψ_m, in context units.
+    pub feature_bandwidth: f64,
+    /// Use the latest this many real samples of an option (0: all).
+    pub window: u32,
+    /// Ridge regularisation of the weighted ML update.
+    pub regularization: f64,
+    /// Minimum standard deviation of each ω dimension.
+    pub min_std: f64,
+    /// Σ_new ⪰ this fraction of Σ_old per dimension (guards against premature collapse).
+    pub min_shrink: f64,
+}
+
+impl Default for LearnerConfig {
+    fn default() -> Self {
+        LearnerConfig {
+            update_every: 5,
+            epsilon: 0.5,
+            features: 10,
+            feature_bandwidth: 1.0,
+            window: 0,
+            regularization: 1e-6,
+            min_std: 0.01,
+            min_shrink: 0.0,
+        }
+    }
+}
+
+/// `[oracle]`: the synthetic oracle (TASKS.md: true reward + N(0, 1) noise per query).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct OracleConfig {
+    pub mode: OracleMode,
+    pub noise_std: f64,
+}
+
+impl Default for OracleConfig {
+    fn default() -> Self {
+        OracleConfig { mode: OracleMode::Synthetic, noise_std: 1.0 }
+    }
+}
+
+/// A whole run configuration.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    pub run: RunConfig,
+    pub supervisor: SupervisorConfig,
+    pub ball: BallConfig,
+    pub orm: OrmConfig,
+    pub gating: GatingConfig,
+    pub learner: LearnerConfig,
+    pub oracle: OracleConfig,
+}
+
+/// Dimensions of the run's spaces, from the task.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Dims {
+    /// K.
+    pub options: u32,
+    /// dim s.
+    pub context: u32,
+    /// dim ω.
+    pub omega: u32,
+    /// dim o.
+    pub outcome: u32,
+}
+
+impl Config {
+    /// Reads and validates a configuration file.
+    pub fn load(path: &Path) -> Result<Config, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { file: file.clone(), source })?;
+        Config::from_toml(&text, &file)
+    }
+
+    /// Parses and validates TOML text; `file` names it in errors.
+    pub fn from_toml(text: &str, file: &str) -> Result<Config, ConfigError> {
+        let config: Config = toml::from_str(text).map_err(|e| {
+            let line = e.span().map(|s| line_of_offset(text, s.start)).unwrap_or(0);
+            ConfigError::Parse { file: file.to_string(), line, message: e.message().to_string() }
+        })?;
+        config.validate().map_err(|(field, message)| ConfigError::Invalid {
+            file: file.to_string(),
+            line: line_of_field(text, &field),
+            field,
+            message,
+        })?;
+        Ok(config)
+    }
+
+    /// The resolved configuration as TOML (written into the run directory).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_else(|e| format!("# cannot serialise config: {e}\n"))
+    }
+
+    pub fn dims(&self) -> Dims {
+        match self.run.task {
+            Task::BallThrow => Dims { options: self.ball.options, context: 1, omega: 6, outcome: 2 },
+            Task::Grasp => Dims { options: 3, context: 12, omega: 10, outcome: 3 },
+        }
+    }
+
+    /// Initial rollouts (ball) or demonstrations (grasp) before learning.
+    pub fn initial_episodes(&self) -> u64 {
+        match self.run.task {
+            Task::BallThrow => self.ball.initial_rollouts_per_option as u64 * self.ball.options as u64,
+            Task::Grasp => 36,
+        }
+    }
+
+    /// Every episode of the run: initial ones plus learning rollouts.
+    pub fn total_episodes(&self) -> u64 {
+        self.initial_episodes() + self.run.rollouts
+    }
+
+    /// Checks every value; returns (dotted field path, what is wrong).
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        fn bad(field: &str, msg: impl Into<String>) -> Result<(), (String, String)> {
+            Err((field.to_string(), msg.into()))
+        }
+        fn pos(field: &str, v: f64) -> Result<(), (String, String)> {
+            if v.is_finite() && v > 0.0 { Ok(()) } else { bad(field, format!("must be a finite number > 0, got {v}")) }
+        }
+        fn nonneg(field: &str, v: f64) -> Result<(), (String, String)> {
+            if v.is_finite() && v >= 0.0 { Ok(()) } else { bad(field, format!("must be a finite number ≥ 0, got {v}")) }
+        }
+        let c = self;
+        if c.run.rollouts == 0 {
+            bad("run.rollouts", "must be ≥ 1")?;
+        }
+        if c.total_episodes() > protocol_max_outcomes() {
+            bad("run.rollouts", format!("initial episodes + rollouts = {} exceeds the pipeline's capacity of {} outcomes", c.total_episodes(), protocol_max_outcomes()))?;
+        }
+        if !(1..=8).contains(&c.run.episodes_in_flight) {
+            bad("run.episodes_in_flight", format!("must be in 1..=8, got {}", c.run.episodes_in_flight))?;
+        }
+        if c.supervisor.heartbeat_interval_ms == 0 {
+            bad("supervisor.heartbeat_interval_ms", "must be ≥ 1")?;
+        }
+        if c.supervisor.heartbeat_timeout_ms <= c.supervisor.heartbeat_interval_ms {
+            bad("supervisor.heartbeat_timeout_ms", format!("must exceed supervisor.heartbeat_interval_ms ({})", c.supervisor.heartbeat_interval_ms))?;
+        }
+        if !(1..=2).contains(&c.ball.options) {
+            bad("ball.options", format!("must be 1 or 2, got {}", c.ball.options))?;
+        }
+        if c.ball.initial_rollouts_per_option == 0 {
+            bad("ball.initial_rollouts_per_option", "must be ≥ 1")?;
+        }
+        nonneg("ball.joint_velocity_noise_std", c.ball.joint_velocity_noise_std)?;
+        let [lo, hi] = c.ball.context_range;
+        if !(lo.is_finite() && hi.is_finite() && lo < hi && lo >= -8.0 && hi <= 20.0) {
+            bad("ball.context_range", format!("must be [lo, hi] with −8 ≤ lo < hi ≤ 20, got [{lo}, {hi}]"))?;
+        }
+        nonneg("orm.lambda", c.orm.lambda)?;
+        if c.orm.hyper_every == 0 {
+            bad("orm.hyper_every", "must be ≥ 1")?;
+        }
+        if c.orm.max_pending_queries == 0 {
+            bad("orm.max_pending_queries", "must be ≥ 1")?;
+        }
+        match c.gating.beta {
+            BetaConfig::Constant { value } => nonneg("gating.beta.value", value)?,
+            BetaConfig::Srinivas { delta, domain_size } => {
+                if !(delta > 0.0 && delta < 1.0) {
+                    bad("gating.beta.delta", format!("must be in (0, 1), got {delta}"))?;
+                }
+                pos("gating.beta.domain_size", domain_size)?;
+            }
+        }
+        if c.gating.ucb_samples == 0 {
+            bad("gating.ucb_samples", "must be ≥ 1")?;
+        }
+        if c.gating.hyper_every == 0 {
+            bad("gating.hyper_every", "must be ≥ 1")?;
+        }
+        nonneg("gating.icp_gamma", c.gating.icp_gamma)?;
+        if c.gating.virtual_samples > 1024 {
+            bad("gating.virtual_samples", format!("must be ≤ 1024, got {}", c.gating.virtual_samples))?;
+        }
+        if c.learner.update_every == 0 {
+            bad("learner.update_every", "must be ≥ 1")?;
+        }
+        pos("learner.epsilon", c.learner.epsilon)?;
+        if c.learner.features == 0 || c.learner.features > 31 {
+            bad("learner.features", format!("must be in 1..=31, got {}", c.learner.features))?;
+        }
+        pos("learner.feature_bandwidth", c.learner.feature_bandwidth)?;
+        nonneg("learner.regularization", c.learner.regularization)?;
+        pos("learner.min_std", c.learner.min_std)?;
+        if !(c.learner.min_shrink >= 0.0 && c.learner.min_shrink <= 1.0) {
+            bad("learner.min_shrink", format!("must be in [0, 1], got {}", c.learner.min_shrink))?;
+        }
+        nonneg("oracle.noise_std", c.oracle.noise_std)?;
+        if c.run.task == Task::Grasp {
+            bad("run.task", "the grasping task is not built yet (issue: simulated grasping)")?;
+        }
+        Ok(())
+    }
+}
+
+/// Mirror of `prefhrl_protocol::MAX_OUTCOMES` (this crate does not depend on the protocol; a
+/// test in the supervisor checks the two agree).
+pub const fn protocol_max_outcomes() -> u64 {
+    2048
+}
+
+fn line_of_offset(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
+}
+
+/// Finds the line that sets `field` (dotted path `table.key[.sub]`), or the table header, or 0.
+pub fn line_of_field(text: &str, field: &str) -> usize {
+    let parts: Vec<&str> = field.split('.').collect();
+    let (table, key) = match parts.as_slice() {
+        [t, k, ..] => (*t, *k),
+        _ => return 0,
+    };
+    let mut in_table = false;
+    let mut table_line = 0;
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.trim();
+        if line.starts_with('[') {
+            let name = line.trim_matches(|c| c == '[' || c == ']').trim();
+            in_table = name == table || name.starts_with(&format!("{table}."));
+            if name == table {
+                table_line = i + 1;
+            }
+            continue;
+        }
+        if in_table {
+            if let Some((k, _)) = line.split_once('=') {
+                if k.trim() == key {
+                    return i + 1;
+                }
+            }
+        } else if let Some((k, _)) = line.split_once('=') {
+            // Dotted keys at top level: `orm.lambda = 0.3`.
+            if k.trim() == format!("{table}.{key}") {
+                return i + 1;
+            }
+        }
+    }
+    table_line
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_are_valid_and_round_trip() {
+        let c = Config::default();
+        c.validate().expect("defaults valid");
+        let back = Config::from_toml(&c.to_toml(), "resolved.toml").expect("round trip");
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn unknown_field_names_file_and_line() {
+        let text = "[run]\nseed = 3\n\n[orm]\nlambdaa = 0.3\n";
+        let e = Config::from_toml(text, "x.toml").unwrap_err().to_string();
+        assert!(e.starts_with("x.toml:5:"), "{e}");
+        assert!(e.contains("lambdaa"), "{e}");
+    }
+
+    #[test]
+    fn bad_value_names_field_and_line() {
+        let text = "[run]\nseed = 3\n[orm]\nlambda = -1.0\n";
+        let e = Config::from_toml(text, "y.toml").unwrap_err().to_string();
+        assert!(e.contains("y.toml:4"), "{e}");
+        assert!(e.contains("orm.lambda"), "{e}");
+    }
+
+    #[test]
+    fn wrong_type_is_a_parse_error_with_line() {
+        let text = "[run]\nseed = \"three\"\n";
+        let e = Config::from_toml(text, "z.toml").unwrap_err().to_string();
+        assert!(e.starts_with("z.toml:2:"), "{e}");
+    }
+}
