@@ -186,10 +186,10 @@ impl Search<'_> {
                             _ => blocked_u = mid,
                         }
                     }
-                    if let Some((v2, vel)) = arc(g, p, self.goal, free_u) {
-                        if best.is_none_or(|b| v2 < b.v2) {
-                            best = Some(PointBest { v2, vel, blocked: true });
-                        }
+                    if let Some((v2, vel)) = arc(g, p, self.goal, free_u)
+                        && best.is_none_or(|b| v2 < b.v2)
+                    {
+                        best = Some(PointBest { v2, vel, blocked: true });
                     }
                     break;
                 }
@@ -217,12 +217,12 @@ impl Search<'_> {
                     continue;
                 }
                 evals += 1;
-                if let Some(c) = self.eval(tr, tp) {
-                    if c.v2 < best.v2 {
-                        (r, phi, best) = (tr, tp, c);
-                        improved = true;
-                        break;
-                    }
+                if let Some(c) = self.eval(tr, tp)
+                    && c.v2 < best.v2
+                {
+                    (r, phi, best) = (tr, tp, c);
+                    improved = true;
+                    break;
                 }
             }
             if !improved {
@@ -400,7 +400,7 @@ impl CeilingTable {
         let (left, right) = std::thread::scope(|scope| {
             let h = scope.spawn(|| solve_all(BallOption::Right));
             let left = solve_all(BallOption::Left);
-            let right = h.join().unwrap_or_else(|_| Err(BallError::NoFeasibleThrow { context: f64::NAN, option: 1 }));
+            let right = h.join().unwrap_or(Err(BallError::NoFeasibleThrow { context: f64::NAN, option: 1 }));
             (left, right)
         });
         Ok(Self { solutions: [left?, right?], contexts })

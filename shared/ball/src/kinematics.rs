@@ -42,11 +42,13 @@ pub fn jacobian(params: &BallParams, q: &[f64; 3]) -> [[f64; 3]; 2] {
     let th = link_angles(q);
     let l = params.link_lengths;
     let mut j = [[0.0; 3]; 2];
-    for col in 0..3 {
-        for i in col..3 {
-            j[0][col] -= l[i] * th[i].sin();
-            j[1][col] += l[i] * th[i].cos();
-        }
+    // Column 3, then accumulate towards column 1 (J_{·j} = l_j e⊥(θ_j) + J_{·j+1}).
+    let (mut sx, mut sz) = (0.0, 0.0);
+    for i in (0..3).rev() {
+        sx -= l[i] * th[i].sin();
+        sz += l[i] * th[i].cos();
+        j[0][i] = sx;
+        j[1][i] = sz;
     }
     j
 }

@@ -13,6 +13,9 @@
 //!
 //! Units: metres, seconds, radians.
 
+// `!(x > 0.0)` is used on purpose: it is also true for NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod ceiling;
 pub mod error;
 pub mod flight;
