@@ -1,0 +1,160 @@
+//! The ARD squared-exponential covariance function (paper Eq. 2).
+//!
+//! ```text
+//! k(x, x') = σ_f² exp(−½ (x − x')ᵀ M (x − x')),   M = diag(ℓ)⁻²
+//! ```
+//!
+//! (The PDF of the paper loses the minus sign and writes `M = diag(ℓ)`; we use the standard
+//! length-scale parameterisation, so a large `ℓ_d` means dimension `d` matters little.)
+//!
+//! This module is responsible for evaluating the kernel, filling Gram and cross-covariance
+//! matrices into caller-provided storage, and the kernel's gradients with respect to the
+//! log-parameters `log σ_f` and `log ℓ_d`:
+//!
+//! ```text
+//! ∂k/∂log σ_f = 2 k(x, x')
+//! ∂k/∂log ℓ_d = k(x, x') · (x_d − x'_d)² / ℓ_d²
+//! ```
+//!
+//! All inputs are row-major contiguous: point `i` of an `n × D` set is `xs[i*D..(i+1)*D]`.
+
+use faer::MatMut;
+
+use crate::GpError;
+
+/// ARD squared-exponential kernel with signal deviation `σ_f` and one length-scale `ℓ_d` per
+/// input dimension.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SeArd {
+    sigma_f: f64,
+    lengthscales: Vec<f64>,
+    /// `1/ℓ_d²`, cached.
+    inv_ls2: Vec<f64>,
+}
+
+fn check_positive(name: impl FnOnce() -> String, value: f64) -> Result<(), GpError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(GpError::InvalidHyper { name: name(), value })
+    }
+}
+
+impl SeArd {
+    /// Creates the kernel; `σ_f` and every `ℓ_d` must be positive and finite, and there must be
+    /// at least one length-scale.
+    pub fn new(sigma_f: f64, lengthscales: Vec<f64>) -> Result<Self, GpError> {
+        check_positive(|| "sigma_f".into(), sigma_f)?;
+        if lengthscales.is_empty() {
+            return Err(GpError::EmptyInput { what: "lengthscales" });
+        }
+        for (d, &l) in lengthscales.iter().enumerate() {
+            check_positive(|| format!("lengthscale[{d}]"), l)?;
+        }
+        let inv_ls2 = lengthscales.iter().map(|l| 1.0 / (l * l)).collect();
+        Ok(Self { sigma_f, lengthscales, inv_ls2 })
+    }
+
+    /// Input dimension `D`.
+    pub fn dim(&self) -> usize {
+        self.lengthscales.len()
+    }
+
+    /// Signal deviation `σ_f`.
+    pub fn sigma_f(&self) -> f64 {
+        self.sigma_f
+    }
+
+    /// Signal variance `σ_f² = k(x, x)`.
+    pub fn variance(&self) -> f64 {
+        self.sigma_f * self.sigma_f
+    }
+
+    /// Length-scales `ℓ_1..ℓ_D`.
+    pub fn lengthscales(&self) -> &[f64] {
+        &self.lengthscales
+    }
+
+    /// Scaled squared distance `(a − b)ᵀ M (a − b)`. Panics only on a length mismatch between
+    /// `a`, `b` and the kernel (a programming error; the GP checks lengths beforehand).
+    #[inline]
+    pub fn sq_dist(&self, a: &[f64], b: &[f64]) -> f64 {
+        assert!(a.len() == self.dim() && b.len() == self.dim(), "SeArd: input length mismatch");
+        a.iter()
+            .zip(b)
+            .zip(&self.inv_ls2)
+            .map(|((&ai, &bi), &w)| {
+                let r = ai - bi;
+                r * r * w
+            })
+            .sum()
+    }
+
+    /// `k(a, b)` (Eq. 2).
+    #[inline]
+    pub fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
+        self.variance() * (-0.5 * self.sq_dist(a, b)).exp()
+    }
+
+    /// Fills the `n × n` Gram matrix `K_ij = k(x_i, x_j)` of the row-major points `xs`
+    /// (`n = xs.len() / D`) into `out`, which must be `n × n`. Both triangles are written.
+    pub fn gram_into(&self, xs: &[f64], mut out: MatMut<'_, f64>) {
+        let d = self.dim();
+        let n = xs.len() / d;
+        assert!(out.nrows() == n && out.ncols() == n, "gram_into: output must be n × n");
+        let s2 = self.variance();
+        for j in 0..n {
+            let xj = &xs[j * d..(j + 1) * d];
+            out[(j, j)] = s2;
+            for i in (j + 1)..n {
+                let v = self.eval(&xs[i * d..(i + 1) * d], xj);
+                out[(i, j)] = v;
+                out[(j, i)] = v;
+            }
+        }
+    }
+
+    /// Cross-covariance vector `k_* = [k(x_1, x_*), …, k(x_n, x_*)]` (Eq. 3) into `out`
+    /// (`out.len() == xs.len() / D`).
+    pub fn cross_into(&self, xs: &[f64], x_star: &[f64], out: &mut [f64]) {
+        let d = self.dim();
+        assert!(out.len() * d == xs.len(), "cross_into: output length must be n");
+        for (o, xi) in out.iter_mut().zip(xs.chunks_exact(d)) {
+            *o = self.eval(xi, x_star);
+        }
+    }
+
+    /// Cross-covariance matrix `K_ij = k(a_i, b_j)` between row-major point sets `a` (`n_a`
+    /// points) and `b` (`n_b` points), into `out` of shape `n_a × n_b`.
+    pub fn cross_matrix_into(&self, a: &[f64], b: &[f64], mut out: MatMut<'_, f64>) {
+        let d = self.dim();
+        let (na, nb) = (a.len() / d, b.len() / d);
+        assert!(out.nrows() == na && out.ncols() == nb, "cross_matrix_into: shape");
+        for j in 0..nb {
+            let bj = &b[j * d..(j + 1) * d];
+            for i in 0..na {
+                out[(i, j)] = self.eval(&a[i * d..(i + 1) * d], bj);
+            }
+        }
+    }
+
+    /// `k(a, b)` and its gradient with respect to `(log σ_f, log ℓ_1, …, log ℓ_D)` written into
+    /// `grad` (length `D + 1`):
+    /// `∂k/∂log σ_f = 2k`, `∂k/∂log ℓ_d = k (a_d − b_d)² / ℓ_d²`.
+    pub fn eval_with_grad(&self, a: &[f64], b: &[f64], grad: &mut [f64]) -> f64 {
+        let d = self.dim();
+        assert!(grad.len() == d + 1, "eval_with_grad: grad must have length D + 1");
+        let k = self.eval(a, b);
+        grad[0] = 2.0 * k;
+        for dd in 0..d {
+            let r = a[dd] - b[dd];
+            grad[dd + 1] = k * r * r * self.inv_ls2[dd];
+        }
+        k
+    }
+
+    /// `1/ℓ_d²` for every dimension.
+    pub fn inv_lengthscales_sq(&self) -> &[f64] {
+        &self.inv_ls2
+    }
+}
