@@ -1,1 +1,23 @@
-//! The one place that opens iceoryx2 nodes and services, waits, sends heartbeats, installs tracing
+//! The one place that opens iceoryx2 nodes and services, waits, sends heartbeats, installs
+//! tracing, and reads and writes the run's journal.
+//!
+//! * [`ipc`]: nodes, services with settings that never drop, in-place publishing, the
+//!   [`ipc::Inbox`] (WaitSet with timeouts, validation, de-duplication).
+//! * [`journal`]: the append-only journal and its reader.
+//! * [`machine`]: [`run_machine`] (a `StateMachine` as a process, with replay) and
+//!   [`main_for`], the whole `main` of a process binary.
+//! * [`signals`]: SIGINT/SIGTERM as a flag, parent-death signal.
+//! * [`trace`]: tracing to stderr and to `runs/<id>/trace/<process>.jsonl`.
+
+pub mod ipc;
+pub mod journal;
+pub mod machine;
+pub mod signals;
+pub mod trace;
+
+pub use ipc::{Event, Flow, Inbox, Ipc, Pub, Stamp, now_ns, publishes, qos, validator};
+pub use journal::{Journal, JournalWriter, Record};
+pub use machine::{
+    HeartbeatThread, PipelineOutbox, ProcessContext, ProcessInfo, RunArgs, RunInfo, SUPERVISOR_PID_ENV, main_for,
+    replay, run_machine, run_process,
+};

@@ -1,0 +1,438 @@
+//! `run_machine`: a library state machine wired to iceoryx2, and the shared `main` of the
+//! process binaries.
+
+use crate::ipc::*;
+use crate::journal::Journal;
+use crate::signals;
+use anyhow::{Context, bail};
+use prefhrl_config::Config;
+use prefhrl_protocol::*;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, HashMap, HashSet};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// Environment variable through which the supervisor tells a child its pid (the child then sets
+/// PR_SET_PDEATHSIG and checks that its parent is still that process).
+pub const SUPERVISOR_PID_ENV: &str = "PREFHRL_SUPERVISOR_PID";
+
+/// `run.json`: what the supervisor writes into the run directory.
+#[derive(Debug, Clone, Serialize, Deserialize, Default)]
+pub struct RunInfo {
+    pub run_id: u64,
+    pub run_id_hex: String,
+    pub seed: u64,
+    pub supervisor_pid: u32,
+    pub start_time_ns: u64,
+    pub total_episodes: u64,
+    /// "starting", "running", "completed", "failed", "stopped".
+    pub state: String,
+    pub processes: BTreeMap<String, ProcessInfo>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, Default, PartialEq)]
+pub struct ProcessInfo {
+    pub pid: u32,
+    pub restarts: u32,
+}
+
+impl RunInfo {
+    pub fn path(run_dir: &Path) -> PathBuf {
+        run_dir.join("run.json")
+    }
+
+    pub fn load(run_dir: &Path) -> anyhow::Result<RunInfo> {
+        let p = Self::path(run_dir);
+        let text = std::fs::read_to_string(&p).with_context(|| format!("reading {}", p.display()))?;
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
+    }
+
+    /// Writes run.json atomically (temporary file + rename).
+    pub fn save(&self, run_dir: &Path) -> anyhow::Result<()> {
+        let p = Self::path(run_dir);
+        let tmp = run_dir.join(".run.json.tmp");
+        std::fs::write(&tmp, serde_json::to_string_pretty(self)?)?;
+        std::fs::rename(&tmp, &p).with_context(|| format!("writing {}", p.display()))?;
+        Ok(())
+    }
+}
+
+/// The command line every pipeline process takes.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RunArgs {
+    /// The run directory (holds config.toml, run.json and the journal).
+    #[arg(long = "run", value_name = "DIR")]
+    pub run_dir: PathBuf,
+}
+
+#[derive(Debug, clap::Parser)]
+struct ProcessCli {
+    #[command(flatten)]
+    run: RunArgs,
+}
+
+/// Everything a process knows about its run.
+#[derive(Debug, Clone)]
+pub struct ProcessContext {
+    pub process: ProcessId,
+    pub run_dir: PathBuf,
+    pub config: Config,
+    pub run_id: u64,
+    pub info: RunInfo,
+}
+
+impl ProcessContext {
+    pub fn load(process: ProcessId, args: &RunArgs) -> anyhow::Result<ProcessContext> {
+        let info = RunInfo::load(&args.run_dir)?;
+        let config = Config::load(&args.run_dir.join("config.toml"))?;
+        Ok(ProcessContext { process, run_dir: args.run_dir.clone(), config, run_id: info.run_id, info })
+    }
+
+    pub fn journal_path(&self) -> PathBuf {
+        self.run_dir.join("journal.bin")
+    }
+}
+
+/// `main` of a process binary: parses `--run DIR`, builds the machine, runs it.
+/// Exit codes: 0 after a stop, 2 for usage or configuration errors, 1 for a failure.
+pub fn main_for<M, F>(process: ProcessId, ctor: F) -> ExitCode
+where
+    M: StateMachine,
+    F: FnOnce(&Config, u64) -> anyhow::Result<M>,
+{
+    use clap::Parser;
+    let cli = match ProcessCli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+        }
+    };
+    run_process(process, &cli.run, ctor)
+}
+
+/// The body of [`main_for`], for binaries with their own command line (the oracle).
+pub fn run_process<M, F>(process: ProcessId, args: &RunArgs, ctor: F) -> ExitCode
+where
+    M: StateMachine,
+    F: FnOnce(&Config, u64) -> anyhow::Result<M>,
+{
+    let parent = std::env::var(SUPERVISOR_PID_ENV).ok().and_then(|s| s.parse::<u32>().ok());
+    if parent.is_some() {
+        signals::die_with_parent(parent);
+    }
+    let ctx = match ProcessContext::load(process, args) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("{}: {e:#}", process.name());
+            return ExitCode::from(2);
+        }
+    };
+    crate::trace::init(process.name(), Some(&ctx.run_dir));
+    let machine = match ctor(&ctx.config, ctx.run_id) {
+        Ok(m) => m,
+        Err(e) => {
+            tracing::error!("{}: cannot build the state machine: {e:#}", process.name());
+            return ExitCode::from(1);
+        }
+    };
+    match run_machine(machine, &ctx) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!("{}: {e:#}", process.name());
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// The pipeline's [`Outbox`]: loans from the topic's publisher and fills in place; stamps run
+/// id, sequence (per topic, from 0, in publish order), sender, topic and send time. Outputs
+/// whose (topic, sequence) the journal already holds from this sender are suppressed (a
+/// restarted process re-computes them during replay; their receivers already have them).
+pub struct PipelineOutbox<'a> {
+    ipc: &'a Ipc,
+    pubs: Publishers,
+    sender: ProcessId,
+    next_seq: HashMap<Topic, u64>,
+    suppressed: HashSet<(u32, u64)>,
+    pub published: u64,
+    pub suppressed_count: u64,
+    error: Option<anyhow::Error>,
+}
+
+impl<'a> PipelineOutbox<'a> {
+    pub fn new(ipc: &'a Ipc, sender: ProcessId) -> anyhow::Result<PipelineOutbox<'a>> {
+        Ok(PipelineOutbox {
+            ipc,
+            pubs: Publishers::new(ipc, publishes(sender))?,
+            sender,
+            next_seq: HashMap::new(),
+            suppressed: HashSet::new(),
+            published: 0,
+            suppressed_count: 0,
+            error: None,
+        })
+    }
+
+    /// Marks (topic, sequence) as already delivered.
+    pub fn suppress(&mut self, topic: Topic, sequence: u64) {
+        self.suppressed.insert((topic as u32, sequence));
+    }
+
+    pub fn take_error(&mut self) -> Option<anyhow::Error> {
+        self.error.take()
+    }
+
+    pub fn update_connections(&self) {
+        self.pubs.update_connections();
+    }
+}
+
+impl Outbox for PipelineOutbox<'_> {
+    fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
+        let seq = self.next_seq.entry(T::TOPIC).or_insert(0);
+        let sequence = *seq;
+        *seq += 1;
+        if self.suppressed.contains(&(T::TOPIC as u32, sequence)) {
+            // Run the fill on a scratch value, as live, but send nothing.
+            let mut scratch = T::boxed_zeroed();
+            fill(&mut scratch);
+            self.suppressed_count += 1;
+            tracing::debug!(topic = T::TOPIC.name(), sequence, episode, "output already journaled; suppressed");
+            return;
+        }
+        let stamp = Stamp { sender: self.sender, episode, sequence };
+        let r = self.pubs.get::<T>(self.ipc).and_then(|p| p.publish(stamp, fill));
+        match r {
+            Ok(_) => self.published += 1,
+            Err(e) => {
+                tracing::error!(topic = T::TOPIC.name(), "publish failed: {e:#}");
+                if self.error.is_none() {
+                    self.error = Some(e);
+                }
+            }
+        }
+    }
+}
+
+/// Sends heartbeats from its own thread (and its own iceoryx2 node), so a long computation in
+/// the state machine does not starve them.
+pub struct HeartbeatThread {
+    stop: Arc<AtomicBool>,
+    handle: Option<std::thread::JoinHandle<()>>,
+}
+
+impl HeartbeatThread {
+    pub fn start(
+        run_id: u64,
+        process: ProcessId,
+        interval: Duration,
+        counters: Arc<Counters>,
+    ) -> anyhow::Result<HeartbeatThread> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let stop2 = stop.clone();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel::<anyhow::Result<()>>();
+        let handle = std::thread::Builder::new().name("heartbeat".into()).spawn(move || {
+            let setup = (|| -> anyhow::Result<(Ipc, Pub<Heartbeat>)> {
+                let ipc = Ipc::open(run_id, &format!("{}-hb", process.name()))?;
+                let p = ipc.publisher::<Heartbeat>()?;
+                Ok((ipc, p))
+            })();
+            let (_ipc, mut publisher) = match setup {
+                Ok(x) => {
+                    let _ = ready_tx.send(Ok(()));
+                    x
+                }
+                Err(e) => {
+                    let _ = ready_tx.send(Err(e));
+                    return;
+                }
+            };
+            let pid = std::process::id();
+            let mut seq = 0u64;
+            while !stop2.load(Ordering::Relaxed) {
+                let last = counters.last_episode.load(Ordering::Relaxed);
+                let r = publisher.publish(Stamp { sender: process, episode: last, sequence: seq }, |h: &mut Heartbeat| {
+                    h.pid = pid;
+                    h.handled = counters.handled();
+                    h.dropped = counters.dropped();
+                    h.last_episode = last;
+                });
+                if let Err(e) = r {
+                    tracing::warn!("heartbeat: {e:#}");
+                }
+                seq += 1;
+                let mut slept = Duration::ZERO;
+                while slept < interval && !stop2.load(Ordering::Relaxed) {
+                    let step = (interval - slept).min(Duration::from_millis(20));
+                    std::thread::sleep(step);
+                    slept += step;
+                }
+            }
+        })?;
+        ready_rx.recv().context("heartbeat thread died")??;
+        Ok(HeartbeatThread { stop, handle: Some(handle) })
+    }
+
+    pub fn stop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(h) = self.handle.take() {
+            let _ = h.join();
+        }
+    }
+}
+
+impl Drop for HeartbeatThread {
+    fn drop(&mut self) {
+        self.stop();
+    }
+}
+
+/// What a replay did.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct ReplayStats {
+    pub inputs: u64,
+    pub suppressible: u64,
+}
+
+/// Feeds every journaled input of `machine`'s subscribed topics to it (RunControl Stop
+/// excluded), suppressing outputs that the journal already holds from this sender.
+pub fn replay<M: StateMachine>(
+    journal: &Journal,
+    machine: &mut M,
+    inbox: &mut Inbox,
+    outbox: &mut PipelineOutbox<'_>,
+) -> anyhow::Result<ReplayStats> {
+    let me = machine.process() as u32;
+    let subs = machine.subscriptions();
+    let mut stats = ReplayStats::default();
+    for r in journal.records() {
+        if r.sender == me && r.topic != Topic::Heartbeat {
+            outbox.suppress(r.topic, r.sequence);
+            stats.suppressible += 1;
+        }
+    }
+    for r in journal.records() {
+        if r.sender == me || !subs.contains(&r.topic) {
+            continue;
+        }
+        let Some(input) = r.input() else {
+            tracing::warn!(topic = r.topic.name(), offset = r.offset, "journal record cannot be decoded; skipped");
+            continue;
+        };
+        if let Input::RunControl(rc) = input
+            && rc.command == Command::Stop as u32
+        {
+            continue;
+        }
+        if !inbox.admit(&input) {
+            continue;
+        }
+        let _span = tracing::info_span!("replay", topic = r.topic.name(), episode = r.episode).entered();
+        machine.handle(input, outbox);
+        stats.inputs += 1;
+        if let Some(e) = outbox.take_error() {
+            return Err(e.context("publishing during replay"));
+        }
+    }
+    Ok(stats)
+}
+
+/// Runs a state machine as a pipeline process until RunControl Stop, SIGINT/SIGTERM, or the
+/// supervisor's death.
+///
+/// Order: subscribers first (so nothing published from now on is missed), then publishers,
+/// heartbeats, then the replay of the journal (a restarted process rebuilds its state; on a
+/// first start the journal holds nothing for it), then live samples, de-duplicated against
+/// what was replayed.
+pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> anyhow::Result<()> {
+    let process = machine.process();
+    let name = process.name();
+    let ipc = Ipc::open(ctx.run_id, name)?;
+    let mut topics = machine.subscriptions().to_vec();
+    if !topics.contains(&Topic::RunControl) {
+        topics.push(Topic::RunControl);
+    }
+    let machine_reads_control = machine.subscriptions().contains(&Topic::RunControl);
+    let mut inbox = Inbox::new(&ipc, &topics, validator(&ctx.config, ctx.run_id))?;
+    let mut outbox = PipelineOutbox::new(&ipc, process)?;
+    signals::install();
+    let counters = inbox.counters.clone();
+    let interval = Duration::from_millis(ctx.config.supervisor.heartbeat_interval_ms);
+    let mut heartbeat = HeartbeatThread::start(ctx.run_id, process, interval, counters.clone())?;
+
+    let jpath = ctx.journal_path();
+    if jpath.exists() {
+        let journal = Journal::open(&jpath)?;
+        if journal.run_id() != ctx.run_id {
+            bail!("journal {} belongs to run {:#x}, not {:#x}", jpath.display(), journal.run_id(), ctx.run_id);
+        }
+        let t0 = std::time::Instant::now();
+        let stats = replay(&journal, &mut machine, &mut inbox, &mut outbox)?;
+        if stats.inputs > 0 {
+            tracing::info!(
+                inputs = stats.inputs,
+                suppressed = outbox.suppressed_count,
+                republished = outbox.published,
+                ms = t0.elapsed().as_millis() as u64,
+                "rebuilt from the journal"
+            );
+        }
+        counters.last_episode.store(machine.last_episode(), Ordering::Relaxed);
+    }
+    tracing::info!(process = name, pid = std::process::id(), run = format!("{:016x}", ctx.run_id), "up");
+
+    let supervisor_pid = ctx.info.supervisor_pid;
+    let tick = interval.min(Duration::from_millis(100));
+    let mut failure: Option<anyhow::Error> = None;
+    let mut stopped_by = "stop message";
+    let signalled = inbox.serve(tick, |ev| match ev {
+        Event::Input(input) => {
+            if let Input::RunControl(rc) = input {
+                if rc.command == Command::Stop as u32 {
+                    return Flow::Stop;
+                }
+                if !machine_reads_control {
+                    return Flow::Continue;
+                }
+            }
+            {
+                let h = input.header();
+                let _span = tracing::info_span!("handle", topic = input.topic().name(), episode = h.episode).entered();
+                machine.handle(input, &mut outbox);
+            }
+            counters.handled.fetch_add(1, Ordering::Relaxed);
+            counters.last_episode.store(machine.last_episode(), Ordering::Relaxed);
+            if let Some(e) = outbox.take_error() {
+                failure = Some(e);
+                return Flow::Stop;
+            }
+            Flow::Continue
+        }
+        Event::Tick => {
+            outbox.update_connections();
+            if supervisor_pid != 0 && !signals::pid_alive(supervisor_pid) {
+                stopped_by = "supervisor gone";
+                return Flow::Stop;
+            }
+            Flow::Continue
+        }
+    })?;
+    heartbeat.stop();
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    let why = if signalled { "signal" } else { stopped_by };
+    tracing::info!(
+        process = name,
+        handled = counters.handled(),
+        dropped = counters.dropped(),
+        published = outbox.published,
+        why,
+        "stopped"
+    );
+    Ok(())
+}
