@@ -1,1 +1,339 @@
-//! The gating process of the prefhrl pipeline: library state machine plus a thin main
+//! The gating process's state machine: the context-parameter reward models
+//! p(R | D_k, s, ω) (paper Sec. III-A.1, one GP per option k on x = (s, ω)) and the upper-level
+//! policy π_u (Sec. III-B.1): (s*, k*) = argmax_{s,k} E_{ω~π_l^k(·|s)}[CGP-UCB(s, ω)] + γ d_ICP
+//! (Eqs. 10–12, 18), then ω ~ π_l^{k*}(·|s*).
+//!
+//! Per episode e it
+//! - acts on e (an [`Action`]) once it holds Candidates(e), has integrated every episode before
+//!   e (its Outcome and RewardTable), and holds the PolicySet that incorporates them (with
+//!   `run.episodes_in_flight` = F > 1 it may act up to F − 1 episodes ahead of both);
+//! - integrates e once it holds Outcome(e) and RewardTable(e): the new point (s_e, ω_e) joins
+//!   D_k with target R̄(o_e), every stored target is replaced by the re-estimated R̄(o_i), the
+//!   GP hyper-parameters are refitted on schedule, and a [`Dataset`] goes to the learner (with
+//!   `update = 1` when the policies are due for their REPS update).
+//!
+//! During the initial rollouts the option is forced (round-robin) and ω comes from the initial
+//! policy.
+
+use std::collections::BTreeMap;
+
+use prefhrl_config::{BetaConfig, Config};
+use prefhrl_gp::{expected_ucb, BetaSchedule, GpConfig, GpRegression, Hyper, HyperFitOptions, MeanFunction, UcbScratch};
+use prefhrl_protocol::*;
+use prefhrl_reps::LinearGaussianPolicy;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+pub struct GatingMachine {
+    n_options: usize,
+    context_len: usize,
+    omega_len: usize,
+    initial_episodes: u64,
+    total: u64,
+    lag: u64,
+    beta: BetaSchedule,
+    ucb_samples: usize,
+    gp_hyper_every: u64,
+    hyper_restarts: usize,
+    icp_gamma: f64,
+    update_every: u64,
+    virtual_samples: usize,
+    rng: ChaCha8Rng,
+    /// One context-parameter GP per option.
+    gps: Vec<GpRegression>,
+    /// Episodes of each option's data, in GP order.
+    members: Vec<Vec<u64>>,
+    /// (option, x = (s, ω)) of every integrated episode.
+    points: Vec<(u32, Vec<f64>)>,
+    candidates: BTreeMap<u64, Box<Candidates>>,
+    outcomes: BTreeMap<u64, Box<Outcome>>,
+    tables: BTreeMap<u64, Box<RewardTable>>,
+    /// Policies and how many episodes they incorporate.
+    policies: Option<(u64, Vec<LinearGaussianPolicy>)>,
+    /// Next episode to act on.
+    next_action: u64,
+    /// Episodes integrated (next to integrate).
+    integrated: u64,
+    scratch: UcbScratch,
+}
+
+impl GatingMachine {
+    pub fn new(config: &Config, _run_id: u64) -> anyhow::Result<Self> {
+        let dims = config.dims();
+        let (c, w) = (dims.context as usize, dims.omega as usize);
+        let gp_config = GpConfig {
+            mean: if config.gating.constant_mean { MeanFunction::SampleMean } else { MeanFunction::Zero },
+            ..GpConfig::default()
+        };
+        let hyper = Hyper::new(1.0, 0.3, vec![1.0; c + w])?;
+        let gps = (0..dims.options).map(|_| GpRegression::with_config(c + w, hyper.clone(), gp_config)).collect::<Result<Vec<_>, _>>()?;
+        let beta = match config.gating.beta {
+            BetaConfig::Constant { value } => BetaSchedule::Constant(value),
+            BetaConfig::Srinivas { delta, domain_size } => BetaSchedule::Srinivas { domain_size, delta, scale: 1.0 },
+        };
+        Ok(GatingMachine {
+            n_options: dims.options as usize,
+            context_len: c,
+            omega_len: w,
+            initial_episodes: config.initial_episodes(),
+            total: config.total_episodes(),
+            lag: config.run.episodes_in_flight as u64 - 1,
+            beta,
+            ucb_samples: config.gating.ucb_samples as usize,
+            gp_hyper_every: config.gating.hyper_every,
+            hyper_restarts: config.gating.hyper_restarts as usize,
+            icp_gamma: config.gating.icp_gamma,
+            update_every: config.learner.update_every,
+            virtual_samples: config.gating.virtual_samples as usize,
+            rng: ChaCha8Rng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Gating)),
+            gps,
+            members: vec![Vec::new(); dims.options as usize],
+            points: Vec::new(),
+            candidates: BTreeMap::new(),
+            outcomes: BTreeMap::new(),
+            tables: BTreeMap::new(),
+            policies: None,
+            next_action: 0,
+            integrated: 0,
+            scratch: UcbScratch::new(),
+        })
+    }
+
+    /// The context-parameter reward model of option k.
+    pub fn reward_model(&self, k: usize) -> &GpRegression {
+        &self.gps[k]
+    }
+
+    /// True when episode `e` is due for a policy update after its integration.
+    fn update_due(&self, e: u64, every: u64) -> bool {
+        let n = e + 1;
+        n == self.initial_episodes || (n > self.initial_episodes && (n - self.initial_episodes) % every == 0)
+    }
+
+    fn try_act<O: Outbox>(&mut self, out: &mut O) {
+        loop {
+            let a = self.next_action;
+            if a >= self.total || !self.candidates.contains_key(&a) {
+                return;
+            }
+            let need = a.saturating_sub(self.lag);
+            let policy_ok = matches!(&self.policies, Some((inc, _)) if *inc >= need);
+            if self.integrated < need || !policy_ok {
+                return;
+            }
+            let Some(cands) = self.candidates.remove(&a) else { return };
+            self.act(&cands, out);
+            self.next_action += 1;
+        }
+    }
+
+    fn act<O: Outbox>(&mut self, cands: &Candidates, out: &mut O) {
+        let e = cands.header.episode;
+        let _span = tracing::info_span!("select_action", episode = e).entered();
+        let Some((_, policies)) = &self.policies else { return };
+        let (c, w, m) = (self.context_len, self.omega_len, self.ucb_samples);
+        let t = e.saturating_sub(self.initial_episodes) + 1;
+        let beta = self.beta.beta(t);
+        let mut best: Option<(usize, f64, f64, f64)> = None; // (candidate, score, mean, std)
+        let mut omegas = vec![0.0; m * w];
+        let mut omega = vec![0.0; w];
+        let (mut psi, mut z) = (vec![0.0; MAX_FEATURES], vec![0.0; w]);
+        for (i, cand) in cands.items[..cands.n as usize].iter().enumerate() {
+            let k = cand.option as usize;
+            if k >= self.n_options || (cands.forced_option != u32::MAX && cand.option != cands.forced_option) {
+                continue;
+            }
+            let s = &cand.context[..c];
+            for j in 0..m {
+                if let Err(err) = policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega) {
+                    tracing::warn!(%err, "policy sample failed");
+                }
+                omegas[j * w..(j + 1) * w].copy_from_slice(&omega);
+            }
+            let (score, mean, std) = match expected_ucb(&self.gps[k], s, &omegas, beta, &mut self.scratch) {
+                Ok(u) => (u.score + self.icp_gamma * cand.d_icp, u.mean, u.std),
+                Err(err) => {
+                    tracing::warn!(%err, option = k, "expected UCB failed; candidate skipped");
+                    continue;
+                }
+            };
+            if best.is_none_or(|(_, b, _, _)| score > b) {
+                best = Some((i, score, mean, std));
+            }
+        }
+        let Some((i, score, mean, std)) = best else {
+            tracing::warn!(episode = e, "no candidate could be scored; episode stalls");
+            return;
+        };
+        let cand = cands.items[i];
+        let k = cand.option as usize;
+        let s = &cand.context[..c];
+        if let Err(err) = policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega) {
+            tracing::warn!(%err, "policy sample failed");
+        }
+        out.publish::<Action>(e, |a| {
+            a.option = cand.option;
+            a.candidate = i as u32;
+            a.context_len = c as u32;
+            a.context[..c].copy_from_slice(s);
+            a.omega_len = w as u32;
+            a.omega[..w].copy_from_slice(&omega);
+            a.predicted_mean = if mean.is_finite() { mean } else { 0.0 };
+            a.predicted_std = if std.is_finite() { std } else { 0.0 };
+            a.score = score;
+        });
+    }
+
+    fn try_integrate<O: Outbox>(&mut self, out: &mut O) {
+        loop {
+            let e = self.integrated;
+            if !(self.outcomes.contains_key(&e) && self.tables.contains_key(&e)) {
+                return;
+            }
+            let (Some(o), Some(table)) = (self.outcomes.remove(&e), self.tables.remove(&e)) else { return };
+            self.integrate(&o, &table, out);
+            self.integrated += 1;
+        }
+    }
+
+    fn integrate<O: Outbox>(&mut self, o: &Outcome, table: &RewardTable, out: &mut O) {
+        let e = o.header.episode;
+        let _span = tracing::info_span!("reward_models_update", episode = e).entered();
+        let (c, w) = (self.context_len, self.omega_len);
+        let k = o.option as usize;
+        let mut x = o.context[..c].to_vec();
+        x.extend_from_slice(&o.omega[..w]);
+        let target = table.mean[e as usize];
+        self.points.push((o.option, x.clone()));
+        if let Err(err) = self.gps[k].push(&x, target) {
+            tracing::warn!(%err, option = k, "GP extension failed");
+        }
+        self.members[k].push(e);
+        // R̄(o_i) is re-estimated after every model update: replace every target.
+        for (kk, gp) in self.gps.iter_mut().enumerate() {
+            let y: Vec<f64> = self.members[kk].iter().map(|&i| table.mean[i as usize]).collect();
+            if !y.is_empty() && y.len() == gp.len() {
+                if let Err(err) = gp.set_targets(&y) {
+                    tracing::warn!(%err, option = kk, "GP target update failed");
+                }
+            }
+        }
+        if self.update_due(e, self.gp_hyper_every) {
+            let _span = tracing::info_span!("gp_hyper_fit", episode = e).entered();
+            let opts = HyperFitOptions { restarts: self.hyper_restarts.max(1), ..HyperFitOptions::default() };
+            for (kk, gp) in self.gps.iter_mut().enumerate() {
+                if gp.len() >= 2 {
+                    if let Err(err) = gp.fit_hyperparameters(&opts, &mut self.rng) {
+                        tracing::warn!(%err, option = kk, "GP hyper-parameter fit failed; kept the old ones");
+                    }
+                }
+            }
+        }
+        let update = self.update_due(e, self.update_every);
+        let rows = if update { self.dataset_rows(table) } else { Vec::new() };
+        out.publish::<Dataset>(e, |d| {
+            d.update = update as u32;
+            d.context_len = c as u32;
+            d.omega_len = w as u32;
+            d.n = rows.len() as u32;
+            d.rows[..rows.len()].copy_from_slice(&rows);
+        });
+    }
+
+    /// The rows of D_k for every option: the real rollouts with targets R̄(o_i), then (if
+    /// configured) virtual samples ω ~ π_l^k(·|s_i) at real contexts, scored by µ_R(s_i, ω).
+    fn dataset_rows(&mut self, table: &RewardTable) -> Vec<DatasetRow> {
+        let (c, w) = (self.context_len, self.omega_len);
+        let mut rows = Vec::new();
+        for (i, (k, x)) in self.points.iter().enumerate() {
+            let mut r = DatasetRow { option: *k, kind: 0, context: [0.0; MAX_CONTEXT_DIM], omega: [0.0; MAX_OMEGA_DIM], reward: table.mean[i] };
+            r.context[..c].copy_from_slice(&x[..c]);
+            r.omega[..w].copy_from_slice(&x[c..]);
+            rows.push(r);
+        }
+        if let (Some((_, policies)), true) = (&self.policies, self.virtual_samples > 0) {
+            let mut omega = vec![0.0; w];
+            let (mut psi, mut z) = (vec![0.0; MAX_FEATURES], vec![0.0; w]);
+            for k in 0..self.n_options {
+                let contexts: Vec<&Vec<f64>> = self.points.iter().filter(|(kk, _)| *kk as usize == k).map(|(_, x)| x).collect();
+                if contexts.is_empty() {
+                    continue;
+                }
+                for _ in 0..self.virtual_samples {
+                    if rows.len() >= MAX_DATASET_ROWS {
+                        break;
+                    }
+                    let x = contexts[self.rng.random_range(0..contexts.len())];
+                    let s = &x[..c];
+                    if policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega).is_err() {
+                        continue;
+                    }
+                    let mut input = s.to_vec();
+                    input.extend_from_slice(&omega);
+                    let mean = self.gps[k].predict(&input).mean;
+                    if !mean.is_finite() {
+                        continue;
+                    }
+                    let mut r = DatasetRow { option: k as u32, kind: 1, context: [0.0; MAX_CONTEXT_DIM], omega: [0.0; MAX_OMEGA_DIM], reward: mean };
+                    r.context[..c].copy_from_slice(s);
+                    r.omega[..w].copy_from_slice(&omega);
+                    rows.push(r);
+                }
+            }
+        }
+        rows.truncate(MAX_DATASET_ROWS);
+        rows
+    }
+}
+
+impl StateMachine for GatingMachine {
+    fn process(&self) -> ProcessId {
+        ProcessId::Gating
+    }
+
+    fn subscriptions(&self) -> &'static [Topic] {
+        &[Topic::Candidates, Topic::Outcome, Topic::RewardTable, Topic::PolicySet]
+    }
+
+    fn handle<O: Outbox>(&mut self, input: Input<'_>, out: &mut O) {
+        match input {
+            Input::Candidates(c) => {
+                if c.header.episode >= self.next_action {
+                    self.candidates.insert(c.header.episode, Box::new(*c));
+                }
+            }
+            Input::Outcome(o) => {
+                if o.header.episode >= self.integrated {
+                    self.outcomes.insert(o.header.episode, Box::new(*o));
+                }
+            }
+            Input::RewardTable(t) => {
+                if t.header.episode >= self.integrated {
+                    self.tables.insert(t.header.episode, Box::new(*t));
+                }
+            }
+            Input::PolicySet(p) => {
+                let newer = self.policies.as_ref().is_none_or(|(inc, _)| p.episodes_incorporated > *inc);
+                if newer {
+                    let decoded: Result<Vec<_>, _> = p.options[..p.n_options as usize].iter().map(prefhrl_learner::codec::decode).collect();
+                    match decoded {
+                        Ok(ps) if ps.len() == self.n_options => self.policies = Some((p.episodes_incorporated, ps)),
+                        Ok(_) => tracing::warn!("policy set with the wrong number of options; ignored"),
+                        Err(err) => tracing::warn!(%err, "policy set could not be decoded; ignored"),
+                    }
+                }
+            }
+            _ => return,
+        }
+        self.try_integrate(out);
+        self.try_act(out);
+    }
+
+    fn last_episode(&self) -> u64 {
+        self.integrated
+    }
+
+    fn finished(&self) -> bool {
+        self.integrated >= self.total
+    }
+}

@@ -145,13 +145,15 @@ pub struct OrmConfig {
     pub pair: QueryPair,
     /// Refit the preference GP's hyper-parameters every this many rollouts.
     pub hyper_every: u64,
-    /// Bounded queue of queries waiting for an oracle; rollouts go on meanwhile.
+    /// Unanswered queries allowed while rollouts go on (a bounded queue: when it is full, the
+    /// outcome model waits for answers). 0 is Algorithm 1 exactly: each episode's reward table
+    /// waits for the answer to its query (deterministic for a given seed).
     pub max_pending_queries: u32,
 }
 
 impl Default for OrmConfig {
     fn default() -> Self {
-        OrmConfig { space: RewardModelSpace::Outcome, lambda: 0.0, pair: QueryPair::Previous, hyper_every: 50, max_pending_queries: 256 }
+        OrmConfig { space: RewardModelSpace::Outcome, lambda: 0.0, pair: QueryPair::Previous, hyper_every: 50, max_pending_queries: 0 }
     }
 }
 
@@ -355,8 +357,8 @@ impl Config {
         if c.orm.hyper_every == 0 {
             bad("orm.hyper_every", "must be ≥ 1")?;
         }
-        if c.orm.max_pending_queries == 0 {
-            bad("orm.max_pending_queries", "must be ≥ 1")?;
+        if c.orm.max_pending_queries > 1024 {
+            bad("orm.max_pending_queries", format!("must be ≤ 1024, got {}", c.orm.max_pending_queries))?;
         }
         match c.gating.beta {
             BetaConfig::Constant { value } => nonneg("gating.beta.value", value)?,

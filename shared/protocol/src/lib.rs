@@ -102,6 +102,15 @@ impl ProcessId {
     }
 }
 
+/// Derives the seed of one process's RNG stream from the run's seed (SplitMix64 of the pair),
+/// so processes draw independent, reproducible streams.
+pub fn stream_seed(run_seed: u64, process: ProcessId) -> u64 {
+    let mut z = run_seed ^ (0x9E37_79B9_7F4A_7C15u64.wrapping_mul(process as u64 + 1));
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
 /// The common header of every message.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
@@ -337,6 +346,10 @@ pub struct PolicySet {
     pub header: Header,
     /// Number of REPS updates so far.
     pub version: u64,
+    /// Episodes whose data these policies have seen: 0 for the initial policies (published on
+    /// Start), e+1 for the policies after episode e's [`Dataset`]. Gating acts on episode e
+    /// only with a PolicySet of `episodes_incorporated == e` (one episode in flight).
+    pub episodes_incorporated: u64,
     pub n_options: u32,
     pub _pad: u32,
     /// KL(p_new‖q) reached by the last update of each option.

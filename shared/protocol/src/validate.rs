@@ -10,7 +10,7 @@ pub enum ProtocolError {
     WrongTopic { topic: &'static str, found: u32, expected: u32 },
     #[error("{topic}: message of run {found:#x}, this run is {expected:#x}")]
     WrongRun { topic: &'static str, found: u64, expected: u64 },
-    #[error("{topic}: unknown sender id {0}", topic = .topic)]
+    #[error("{topic}: unknown sender id {sender}")]
     UnknownSender { topic: &'static str, sender: u32 },
     #[error("{topic}.{field}: length {len} out of range 0..={max}")]
     LengthOutOfRange { topic: &'static str, field: &'static str, len: u64, max: u64 },

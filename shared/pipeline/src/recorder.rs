@@ -1,0 +1,269 @@
+//! The run recorder: what a user reads in `runs/<run-id>/` afterwards.
+//!
+//! It sees every message of a run (the supervisor feeds it from the journal, the in-process
+//! runner from its queue) and writes
+//! - `episodes.csv`: one row per episode: `episode, phase, option, context, omega_0..,
+//!   executed_0.., outcome_0.., estimated_reward, predicted_mean, predicted_std, true_reward,
+//!   ceiling, ceiling_fraction, correct_option, queried`;
+//! - `queries.csv`: one row per query: `query_id, episode, first, second,
+//!   expected_information_gain, winner, loser, skipped`;
+//! - `summary.json`: the figures of the paper's plots (mean true reward and fraction of ceiling
+//!   over windows of learning rollouts, correct-option rate, query counts).
+//!
+//! Ball throwing: the ceiling (the best noise-free reward at the episode's context, TASKS.md) and
+//! the correct option come from [`prefhrl_ball::CeilingTable`].
+
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context as _;
+use prefhrl_ball::{BallOption, CeilingTable};
+use prefhrl_config::{Config, Task};
+use prefhrl_protocol::*;
+use serde::Serialize;
+
+/// Contexts in the ceiling table (interpolated linearly in between).
+const CEILING_CONTEXTS: usize = 161;
+
+#[derive(Debug, Clone, Default)]
+struct EpisodeRow {
+    option: Option<u32>,
+    context: Vec<f64>,
+    omega: Vec<f64>,
+    predicted_mean: f64,
+    predicted_std: f64,
+    executed: Vec<f64>,
+    outcome: Vec<f64>,
+    true_reward: Option<f64>,
+    estimated_reward: Option<f64>,
+    queried: bool,
+}
+
+#[derive(Debug, Clone, Default)]
+struct QueryRow {
+    episode: u64,
+    first: u64,
+    second: u64,
+    gain: f64,
+    answer: Option<(u64, u64, bool)>,
+}
+
+/// Mean of a window of learning rollouts ending at `rollout`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Checkpoint {
+    /// Learning rollouts done (initial episodes excluded).
+    pub rollout: u64,
+    /// Mean true reward of the learning rollouts in (rollout − window, rollout].
+    pub mean_reward: f64,
+    pub mean_ceiling_fraction: f64,
+    pub correct_option_rate: f64,
+    /// Queries asked up to this rollout (initial episodes included).
+    pub queries: u64,
+}
+
+/// summary.json.
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub task: String,
+    pub seed: u64,
+    pub episodes: u64,
+    pub initial_episodes: u64,
+    pub rollouts: u64,
+    pub window: u64,
+    /// Mean true reward of the last `window` learning rollouts.
+    pub final_mean_reward: f64,
+    pub final_ceiling_fraction: f64,
+    pub final_correct_option_rate: f64,
+    pub queries: u64,
+    pub preferences: u64,
+    pub checkpoints: Vec<Checkpoint>,
+}
+
+pub struct Recorder {
+    dir: PathBuf,
+    config: Config,
+    ceiling: Option<CeilingTable>,
+    episodes: BTreeMap<u64, EpisodeRow>,
+    queries: BTreeMap<u64, QueryRow>,
+    preferences: u64,
+}
+
+impl Recorder {
+    pub fn new(dir: &Path, config: &Config) -> anyhow::Result<Recorder> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create run directory {}", dir.display()))?;
+        let ceiling = match config.run.task {
+            Task::BallThrow => Some(CeilingTable::compute(&prefhrl_physics::ball_params(config), CEILING_CONTEXTS)?),
+            Task::Grasp => None,
+        };
+        Ok(Recorder { dir: dir.to_path_buf(), config: config.clone(), ceiling, episodes: BTreeMap::new(), queries: BTreeMap::new(), preferences: 0 })
+    }
+
+    /// Episodes with a complete row (outcome, true reward and estimated reward recorded).
+    pub fn complete_episodes(&self) -> u64 {
+        self.episodes.values().filter(|r| r.true_reward.is_some() && r.estimated_reward.is_some()).count() as u64
+    }
+
+    pub fn record(&mut self, input: Input<'_>) {
+        let e = input.header().episode;
+        match input {
+            Input::Action(a) => {
+                let row = self.episodes.entry(e).or_default();
+                row.option = Some(a.option);
+                row.context = a.context[..a.context_len as usize].to_vec();
+                row.omega = a.omega[..a.omega_len as usize].to_vec();
+                row.predicted_mean = a.predicted_mean;
+                row.predicted_std = a.predicted_std;
+            }
+            Input::Outcome(o) => {
+                let row = self.episodes.entry(e).or_default();
+                row.outcome = o.outcome[..o.outcome_len as usize].to_vec();
+            }
+            Input::GroundTruth(g) => {
+                let row = self.episodes.entry(e).or_default();
+                row.true_reward = Some(g.true_reward);
+                row.executed = g.executed_omega[..g.omega_len as usize].to_vec();
+            }
+            Input::RewardTable(t) => {
+                let row = self.episodes.entry(e).or_default();
+                if (e as usize) < t.n as usize {
+                    row.estimated_reward = Some(t.mean[e as usize]);
+                }
+                row.queried = t.queried == 1;
+            }
+            Input::Query(q) => {
+                self.queries.insert(q.query_id, QueryRow { episode: e, first: q.first, second: q.second, gain: q.expected_information_gain, answer: None });
+            }
+            Input::Preference(p) => {
+                if let Some(q) = self.queries.get_mut(&p.query_id) {
+                    if q.answer.is_none() {
+                        q.answer = Some((p.winner, p.loser, p.skipped == 1));
+                        if p.skipped == 0 {
+                            self.preferences += 1;
+                        }
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+
+    fn ceiling_of(&self, row: &EpisodeRow) -> Option<(f64, bool)> {
+        let table = self.ceiling.as_ref()?;
+        let s = *row.context.first()?;
+        let option = row.option?;
+        let correct = if self.config.ball.options == 1 { true } else { table.correct_option(s).index() as u32 == option };
+        let best = if self.config.ball.options == 1 { table.ceiling(s, BallOption::Left) } else { table.best_ceiling(s) };
+        Some((best, correct))
+    }
+
+    /// Writes episodes.csv, queries.csv and summary.json; returns the summary.
+    pub fn finish(&self) -> anyhow::Result<Summary> {
+        let n_init = self.config.initial_episodes();
+        let mut csv = String::from("episode,phase,option,context");
+        let (w, o) = {
+            let d = self.config.dims();
+            (d.omega as usize, d.outcome as usize)
+        };
+        for i in 0..w {
+            let _ = write!(csv, ",omega_{i}");
+        }
+        for i in 0..w {
+            let _ = write!(csv, ",executed_{i}");
+        }
+        for i in 0..o {
+            let _ = write!(csv, ",outcome_{i}");
+        }
+        csv.push_str(",estimated_reward,predicted_mean,predicted_std,true_reward,ceiling,ceiling_fraction,correct_option,queried\n");
+        let mut learning: Vec<(f64, f64, bool, bool)> = Vec::new(); // (reward, fraction, correct, queried)
+        let mut queries_before: Vec<u64> = Vec::new();
+        let mut queries_so_far = 0;
+        for (&e, row) in &self.episodes {
+            let (ceiling, correct) = self.ceiling_of(row).unwrap_or((f64::NAN, false));
+            let reward = row.true_reward.unwrap_or(f64::NAN);
+            let fraction = reward / ceiling;
+            let phase = if e < n_init { "initial" } else { "learning" };
+            let _ = write!(csv, "{e},{phase},{},{}", row.option.map(|k| k.to_string()).unwrap_or_default(), join(&row.context, ";"));
+            for v in pad(&row.omega, w).iter().chain(pad(&row.executed, w).iter()).chain(pad(&row.outcome, o).iter()) {
+                let _ = write!(csv, ",{v}");
+            }
+            let _ = writeln!(
+                csv,
+                ",{},{},{},{},{},{},{},{}",
+                row.estimated_reward.unwrap_or(f64::NAN),
+                row.predicted_mean,
+                row.predicted_std,
+                reward,
+                ceiling,
+                fraction,
+                correct as u8,
+                row.queried as u8
+            );
+            queries_so_far += row.queried as u64;
+            if e >= n_init {
+                learning.push((reward, fraction, correct, row.queried));
+                queries_before.push(queries_so_far);
+            }
+        }
+        write_file(&self.dir.join("episodes.csv"), &csv)?;
+
+        let mut q = String::from("query_id,episode,first,second,expected_information_gain,winner,loser,skipped\n");
+        for (id, row) in &self.queries {
+            let (winner, loser, skipped) = match row.answer {
+                Some((w, l, s)) => (w.to_string(), l.to_string(), (s as u8).to_string()),
+                None => (String::new(), String::new(), String::new()),
+            };
+            let _ = writeln!(q, "{id},{},{},{},{},{winner},{loser},{skipped}", row.episode, row.first, row.second, row.gain);
+        }
+        write_file(&self.dir.join("queries.csv"), &q)?;
+
+        let window = 50u64.min(learning.len().max(1) as u64);
+        let stats = |rows: &[(f64, f64, bool, bool)]| {
+            let n = rows.len().max(1) as f64;
+            (
+                rows.iter().map(|r| r.0).sum::<f64>() / n,
+                rows.iter().map(|r| r.1).sum::<f64>() / n,
+                rows.iter().filter(|r| r.2).count() as f64 / n,
+            )
+        };
+        let mut checkpoints = Vec::new();
+        let mut r = window;
+        while r <= learning.len() as u64 {
+            let (m, f, c) = stats(&learning[(r - window) as usize..r as usize]);
+            checkpoints.push(Checkpoint { rollout: r, mean_reward: m, mean_ceiling_fraction: f, correct_option_rate: c, queries: queries_before[r as usize - 1] });
+            r += window;
+        }
+        let tail = &learning[learning.len().saturating_sub(100)..];
+        let (m, f, c) = stats(tail);
+        let summary = Summary {
+            task: format!("{:?}", self.config.run.task),
+            seed: self.config.run.seed,
+            episodes: self.episodes.len() as u64,
+            initial_episodes: n_init,
+            rollouts: learning.len() as u64,
+            window,
+            final_mean_reward: m,
+            final_ceiling_fraction: f,
+            final_correct_option_rate: c,
+            queries: self.queries.len() as u64,
+            preferences: self.preferences,
+            checkpoints,
+        };
+        write_file(&self.dir.join("summary.json"), &serde_json::to_string_pretty(&summary)?)?;
+        Ok(summary)
+    }
+}
+
+fn join(xs: &[f64], sep: &str) -> String {
+    xs.iter().map(|x| x.to_string()).collect::<Vec<_>>().join(sep)
+}
+
+fn pad(xs: &[f64], n: usize) -> Vec<f64> {
+    let mut v = xs.to_vec();
+    v.resize(n, f64::NAN);
+    v
+}
+
+fn write_file(path: &Path, text: &str) -> anyhow::Result<()> {
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
