@@ -43,9 +43,9 @@ use std::io::{self, Write};
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{finite, BallError};
+use crate::error::{BallError, finite};
 use crate::flight::fly;
-use crate::kinematics::{inverse_kinematics, Redundancy};
+use crate::kinematics::{Redundancy, inverse_kinematics};
 use crate::params::{BallOption, BallParams};
 use crate::throw::throw;
 
@@ -164,7 +164,11 @@ impl Search<'_> {
         }
         let (v2, vel) = arc(g, p, self.goal, 0.5)?;
         if self.hits(p, vel) {
-            return Some(PointBest { v2, vel, blocked: false });
+            return Some(PointBest {
+                v2,
+                vel,
+                blocked: false,
+            });
         }
         let n = self.settings.arc_samples.max(1);
         let mut best: Option<PointBest> = None;
@@ -172,7 +176,9 @@ impl Search<'_> {
             let mut prev_u = 0.5;
             for k in 1..=n {
                 let u = 0.5 + side * 0.5 * k as f64 / (n + 1) as f64;
-                let Some((v2, vel)) = arc(g, p, self.goal, u) else { break };
+                let Some((v2, vel)) = arc(g, p, self.goal, u) else {
+                    break;
+                };
                 if best.is_some_and(|b| v2 >= b.v2) {
                     break;
                 }
@@ -189,7 +195,11 @@ impl Search<'_> {
                     if let Some((v2, vel)) = arc(g, p, self.goal, free_u)
                         && best.is_none_or(|b| v2 < b.v2)
                     {
-                        best = Some(PointBest { v2, vel, blocked: true });
+                        best = Some(PointBest {
+                            v2,
+                            vel,
+                            blocked: true,
+                        });
                     }
                     break;
                 }
@@ -211,7 +221,12 @@ impl Search<'_> {
         let mut evals = 0usize;
         while (dr > 1e-12 || dphi > 1e-12) && evals < 4000 {
             let mut improved = false;
-            for (tr, tp) in [(r + dr, phi), (r - dr, phi), (r, phi + dphi), (r, phi - dphi)] {
+            for (tr, tp) in [
+                (r + dr, phi),
+                (r - dr, phi),
+                (r, phi + dphi),
+                (r, phi - dphi),
+            ] {
                 let tr = tr.clamp(r_min, self.r_max);
                 if tr == r && tp == phi {
                     continue;
@@ -278,14 +293,24 @@ pub fn solve_ceiling(
             reason: "must be >= 0 and below the reach".into(),
         });
     }
-    let search = Search { params, settings: *settings, base: params.base(option), goal: params.goal(s), r_max };
+    let search = Search {
+        params,
+        settings: *settings,
+        base: params.base(option),
+        goal: params.goal(s),
+        r_max,
+    };
     let g = params.gravity;
     // Candidates (lower bound, r, φ).
     let nr = settings.radial_levels.max(1);
     let nphi = settings.angular_levels.max(1);
     let mut cands: Vec<(f64, f64, f64)> = Vec::with_capacity(nr * nphi + 1);
     let phi_b = search.boundary_candidate();
-    cands.push((min_speed_sq(g, search.point(r_max, phi_b), search.goal), r_max, phi_b));
+    cands.push((
+        min_speed_sq(g, search.point(r_max, phi_b), search.goal),
+        r_max,
+        phi_b,
+    ));
     for i in 1..=nr {
         let r = r_max * i as f64 / nr as f64;
         for j in 0..nphi {
@@ -299,7 +324,10 @@ pub fn solve_ceiling(
     let starts = settings.starts.max(1);
     for &(lb, r, phi) in &cands {
         let worst_kept = if evaluated.len() >= starts {
-            evaluated.iter().map(|e| e.2.v2).fold(f64::NEG_INFINITY, f64::max)
+            evaluated
+                .iter()
+                .map(|e| e.2.v2)
+                .fold(f64::NEG_INFINITY, f64::max)
         } else {
             f64::INFINITY
         };
@@ -320,7 +348,10 @@ pub fn solve_ceiling(
         }
     }
     let Some((r, phi, pb)) = best else {
-        return Err(BallError::NoFeasibleThrow { context: s, option: option.index() });
+        return Err(BallError::NoFeasibleThrow {
+            context: s,
+            option: option.index(),
+        });
     };
     let release = search.point(r, phi);
     let omega = inverse_kinematics(params, option, release, pb.vel, Redundancy::Symmetric)?;
@@ -347,8 +378,10 @@ pub fn ceiling_switch_point(
     hi: f64,
 ) -> Result<Option<f64>, BallError> {
     let diff = |s: f64| -> Result<f64, BallError> {
-        Ok(solve_ceiling(params, BallOption::Left, s, settings)?.ceiling
-            - solve_ceiling(params, BallOption::Right, s, settings)?.ceiling)
+        Ok(
+            solve_ceiling(params, BallOption::Left, s, settings)?.ceiling
+                - solve_ceiling(params, BallOption::Right, s, settings)?.ceiling,
+        )
     };
     let (mut a, mut b) = (lo, hi);
     let (fa, fb) = (diff(a)?, diff(b)?);
@@ -392,18 +425,28 @@ impl CeilingTable {
         }
         params.validate()?;
         let [lo, hi] = params.context_range;
-        let contexts: Vec<f64> =
-            (0..n_contexts).map(|i| lo + (hi - lo) * i as f64 / (n_contexts - 1) as f64).collect();
+        let contexts: Vec<f64> = (0..n_contexts)
+            .map(|i| lo + (hi - lo) * i as f64 / (n_contexts - 1) as f64)
+            .collect();
         let solve_all = |option: BallOption| -> Result<Vec<CeilingSolution>, BallError> {
-            contexts.iter().map(|&s| solve_ceiling(params, option, s, settings)).collect()
+            contexts
+                .iter()
+                .map(|&s| solve_ceiling(params, option, s, settings))
+                .collect()
         };
         let (left, right) = std::thread::scope(|scope| {
             let h = scope.spawn(|| solve_all(BallOption::Right));
             let left = solve_all(BallOption::Left);
-            let right = h.join().unwrap_or(Err(BallError::NoFeasibleThrow { context: f64::NAN, option: 1 }));
+            let right = h.join().unwrap_or(Err(BallError::NoFeasibleThrow {
+                context: f64::NAN,
+                option: 1,
+            }));
             (left, right)
         });
-        Ok(Self { solutions: [left?, right?], contexts })
+        Ok(Self {
+            solutions: [left?, right?],
+            contexts,
+        })
     }
 
     /// The grid of contexts (m).
@@ -444,7 +487,8 @@ impl CeilingTable {
 
     /// The higher of the two ceilings at s.
     pub fn best_ceiling(&self, s: f64) -> f64 {
-        self.ceiling(s, BallOption::Left).max(self.ceiling(s, BallOption::Right))
+        self.ceiling(s, BallOption::Left)
+            .max(self.ceiling(s, BallOption::Right))
     }
 
     /// `reward / ceiling(s, option)`: the fraction of the chosen option's ceiling reached
@@ -461,7 +505,10 @@ impl CeilingTable {
 
     /// Mean of `fraction_of_best` over `(reward, context)` pairs (NaN for an empty slice).
     pub fn mean_fraction_of_best(&self, rewards_and_contexts: &[(f64, f64)]) -> f64 {
-        let sum: f64 = rewards_and_contexts.iter().map(|&(r, s)| self.fraction_of_best(r, s)).sum();
+        let sum: f64 = rewards_and_contexts
+            .iter()
+            .map(|&(r, s)| self.fraction_of_best(r, s))
+            .sum();
         sum / rewards_and_contexts.len() as f64
     }
 

@@ -27,7 +27,9 @@ pub enum BallError {
         reason: String,
     },
     /// The requested release point is out of the arm's reach.
-    #[error("point at distance {distance} m from the base is outside the arm's reach [{min}, {max}] m")]
+    #[error(
+        "point at distance {distance} m from the base is outside the arm's reach [{min}, {max}] m"
+    )]
     Unreachable {
         /// Distance of the point from the arm base (m).
         distance: f64,

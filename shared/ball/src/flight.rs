@@ -83,14 +83,26 @@ impl Trajectory<'_> {
 ///
 /// Inputs are assumed finite (the public [`crate::throw`] functions check that).
 pub fn fly(params: &BallParams, release: [f64; 2], velocity: [f64; 2]) -> Flight {
-    let traj = Trajectory { params, p0: release, v0: velocity };
+    let traj = Trajectory {
+        params,
+        p0: release,
+        v0: velocity,
+    };
     let land = &params.landscape;
     if !land.contains(release[0]) {
-        return Flight { hit: release, time: 0.0, landing: Landing::LeftRange };
+        return Flight {
+            hit: release,
+            time: 0.0,
+            landing: Landing::LeftRange,
+        };
     }
     let mut f = traj.clearance(0.0);
     if f <= 0.0 {
-        return Flight { hit: release, time: 0.0, landing: Landing::ReleasedBelowGround };
+        return Flight {
+            hit: release,
+            time: 0.0,
+            landing: Landing::ReleasedBelowGround,
+        };
     }
     // End of the flight window: range exit or time limit.
     let vx = velocity[0];
@@ -112,7 +124,11 @@ pub fn fly(params: &BallParams, release: [f64; 2], velocity: [f64; 2]) -> Flight
             // Exactly on the boundary, free of the rounding in x0 + vx t.
             p[0] = if vx > 0.0 { land.x_max } else { land.x_min };
         }
-        Flight { hit: p, time: t, landing: end_kind }
+        Flight {
+            hit: p,
+            time: t,
+            landing: end_kind,
+        }
     };
     let m = params.gravity + land.second_derivative_bound() * vx * vx;
     let mut t = 0.0_f64;
@@ -126,10 +142,18 @@ pub fn fly(params: &BallParams, release: [f64; 2], velocity: [f64; 2]) -> Flight
                     return last_point(t_end);
                 }
                 let r = decreasing_root(&traj, t, t_end);
-                return Flight { hit: traj.point(r), time: r, landing: Landing::Ground };
+                return Flight {
+                    hit: traj.point(r),
+                    time: r,
+                    landing: Landing::Ground,
+                };
             }
             let r = decreasing_root(&traj, t, b);
-            return Flight { hit: traj.point(r), time: r, landing: Landing::Ground };
+            return Flight {
+                hit: traj.point(r),
+                time: r,
+                landing: Landing::Ground,
+            };
         }
         let tau = (fp + (fp * fp + 2.0 * m * f).sqrt()) / m;
         if t + tau >= t_end {
@@ -137,18 +161,30 @@ pub fn fly(params: &BallParams, release: [f64; 2], velocity: [f64; 2]) -> Flight
             if traj.clearance(t_end) > 0.0 {
                 return last_point(t_end);
             }
-            return Flight { hit: traj.point(t_end), time: t_end, landing: Landing::Ground };
+            return Flight {
+                hit: traj.point(t_end),
+                time: t_end,
+                landing: Landing::Ground,
+            };
         }
         t += tau;
         f = traj.clearance(t);
         if f <= 0.0 || tau < 1e-13 {
             // Rounding at a tangential touch, or converged onto one.
-            return Flight { hit: traj.point(t), time: t, landing: Landing::Ground };
+            return Flight {
+                hit: traj.point(t),
+                time: t,
+                landing: Landing::Ground,
+            };
         }
     }
     // Unreachable in practice (each step is ≥ 1e-13 s and every tangency converges
     // geometrically); accept the current point rather than loop forever.
-    Flight { hit: traj.point(t), time: t, landing: Landing::Ground }
+    Flight {
+        hit: traj.point(t),
+        time: t,
+        landing: Landing::Ground,
+    }
 }
 
 /// Root of the clearance on `[a, b]` with `f(a) > 0 ≥ f(b)` and `f` decreasing:
@@ -168,7 +204,11 @@ fn decreasing_root(traj: &Trajectory<'_>, a: f64, b: f64) -> f64 {
         }
         let fp = traj.clearance_rate(t);
         let newton = t - f / fp;
-        let next = if fp < 0.0 && newton > lo && newton < hi { newton } else { 0.5 * (lo + hi) };
+        let next = if fp < 0.0 && newton > lo && newton < hi {
+            newton
+        } else {
+            0.5 * (lo + hi)
+        };
         let converged = (next - t).abs() < 1e-14 || hi - lo < 1e-14;
         t = next;
         if converged {

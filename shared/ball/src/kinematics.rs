@@ -16,7 +16,7 @@
 //! rank 2 and every velocity direction is reachable (q̇ = J⁺ ṗ, possibly large near the
 //! singular set).
 
-use crate::error::{finite, BallError};
+use crate::error::{BallError, finite};
 use crate::params::{BallOption, BallParams};
 
 /// Absolute link angles `(θ1, θ2, θ3) = (q1, q1 + q2, q1 + q2 + q3)` (rad).
@@ -63,10 +63,17 @@ pub fn end_effector_velocity(params: &BallParams, q: &[f64; 3], qd: &[f64; 3]) -
 }
 
 /// Release point and velocity `(p, ṗ)` (m, m/s) of ω = (q1, q2, q3, q̇1, q̇2, q̇3).
-pub fn release_state(params: &BallParams, option: BallOption, omega: &[f64; 6]) -> ([f64; 2], [f64; 2]) {
+pub fn release_state(
+    params: &BallParams,
+    option: BallOption,
+    omega: &[f64; 6],
+) -> ([f64; 2], [f64; 2]) {
     let q = [omega[0], omega[1], omega[2]];
     let qd = [omega[3], omega[4], omega[5]];
-    (forward_kinematics(params, option, &q), end_effector_velocity(params, &q, &qd))
+    (
+        forward_kinematics(params, option, &q),
+        end_effector_velocity(params, &q, &qd),
+    )
 }
 
 /// How inverse kinematics resolves the arm's one degree of redundancy.
@@ -116,7 +123,11 @@ pub fn inverse_kinematics(
             let rw = w[0].hypot(w[1]);
             let (lo, hi) = ((l1 - l2).abs(), l1 + l2);
             if rw > hi || rw < lo {
-                return Err(BallError::Unreachable { distance: rw, min: lo, max: hi });
+                return Err(BallError::Unreachable {
+                    distance: rw,
+                    min: lo,
+                    max: hi,
+                });
             }
             let c2 = ((rw * rw - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)).clamp(-1.0, 1.0);
             let q2 = if elbow_up { c2.acos() } else { -c2.acos() };
@@ -140,7 +151,10 @@ pub fn inverse_kinematics(
         return Err(BallError::SingularJacobian { q, det });
     }
     // y = A⁻¹ v, q̇ = Jᵀ y.
-    let y = [(a11 * v[0] - a01 * v[1]) / det, (a00 * v[1] - a01 * v[0]) / det];
+    let y = [
+        (a11 * v[0] - a01 * v[1]) / det,
+        (a00 * v[1] - a01 * v[0]) / det,
+    ];
     let qd = [
         j[0][0] * y[0] + j[1][0] * y[1],
         j[0][1] * y[0] + j[1][1] * y[1],
@@ -152,9 +166,7 @@ pub fn inverse_kinematics(
 /// The symmetric posture: links at relative angles (β, 0, −β) around a common frame.
 fn symmetric_ik(l1: f64, l2: f64, l3: f64, d: [f64; 2], r: f64) -> Result<[f64; 3], BallError> {
     // w(β) = l1 e(β) + l2 e(0) + l3 e(−β); |w| decreases from l1+l2+l3 at β = 0.
-    let w = |beta: f64| {
-        [l2 + (l1 + l3) * beta.cos(), (l1 - l3) * beta.sin()]
-    };
+    let w = |beta: f64| [l2 + (l1 + l3) * beta.cos(), (l1 - l3) * beta.sin()];
     let norm = |v: [f64; 2]| v[0].hypot(v[1]);
     let rmax = l1 + l2 + l3;
     // Find the first minimum of |w| on [0, π] by a coarse scan (|w| is unimodal there for
@@ -173,7 +185,11 @@ fn symmetric_ik(l1: f64, l2: f64, l3: f64, d: [f64; 2], r: f64) -> Result<[f64; 
     }
     let rmin = norm(w(beta_lim));
     if r > rmax || r < rmin {
-        return Err(BallError::Unreachable { distance: r, min: rmin, max: rmax });
+        return Err(BallError::Unreachable {
+            distance: r,
+            min: rmin,
+            max: rmax,
+        });
     }
     let (mut lo, mut hi) = (0.0_f64, beta_lim);
     for _ in 0..200 {

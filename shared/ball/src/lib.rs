@@ -23,12 +23,14 @@ pub mod kinematics;
 pub mod params;
 pub mod throw;
 
-pub use ceiling::{ceiling_switch_point, solve_ceiling, CeilingSettings, CeilingSolution, CeilingTable};
+pub use ceiling::{
+    CeilingSettings, CeilingSolution, CeilingTable, ceiling_switch_point, solve_ceiling,
+};
 pub use error::BallError;
-pub use flight::{fly, Flight, Landing};
+pub use flight::{Flight, Landing, fly};
 pub use kinematics::{
-    end_effector_velocity, forward_kinematics, inverse_kinematics, jacobian, link_angles, release_state,
-    Redundancy,
+    Redundancy, end_effector_velocity, forward_kinematics, inverse_kinematics, jacobian,
+    link_angles, release_state,
 };
 pub use params::{BallOption, BallParams, Landscape, SineTerm};
-pub use throw::{outcome, throw, throw_from_release, throw_noisy, true_reward, NoisyThrow, Throw};
+pub use throw::{NoisyThrow, Throw, outcome, throw, throw_from_release, throw_noisy, true_reward};

@@ -36,8 +36,16 @@ impl Default for Landscape {
     fn default() -> Self {
         Self {
             terms: vec![
-                SineTerm { amplitude: 0.6, frequency: 0.9, phase: 0.0 },
-                SineTerm { amplitude: 0.3, frequency: 2.1, phase: 1.0 },
+                SineTerm {
+                    amplitude: 0.6,
+                    frequency: 0.9,
+                    phase: 0.0,
+                },
+                SineTerm {
+                    amplitude: 0.3,
+                    frequency: 2.1,
+                    phase: 1.0,
+                },
             ],
             x_min: -8.0,
             x_max: 20.0,
@@ -48,12 +56,19 @@ impl Default for Landscape {
 impl Landscape {
     /// Flat ground `h ≡ 0` on `[x_min, x_max]` (m): the textbook case used by hand-checked tests.
     pub fn flat(x_min: f64, x_max: f64) -> Self {
-        Self { terms: Vec::new(), x_min, x_max }
+        Self {
+            terms: Vec::new(),
+            x_min,
+            x_max,
+        }
     }
 
     /// Height `h(x)` (m) at `x` (m). Evaluated by the formula also outside `[x_min, x_max]`.
     pub fn height(&self, x: f64) -> f64 {
-        self.terms.iter().map(|t| t.amplitude * (t.frequency * x + t.phase).sin()).sum()
+        self.terms
+            .iter()
+            .map(|t| t.amplitude * (t.frequency * x + t.phase).sin())
+            .sum()
     }
 
     /// Slope `h'(x) = Σ a f cos(f x + φ)` (dimensionless).
@@ -74,12 +89,18 @@ impl Landscape {
 
     /// Upper bound `Σ |a f|` on `|h'|` (default 1.17).
     pub fn slope_bound(&self) -> f64 {
-        self.terms.iter().map(|t| (t.amplitude * t.frequency).abs()).sum()
+        self.terms
+            .iter()
+            .map(|t| (t.amplitude * t.frequency).abs())
+            .sum()
     }
 
     /// Upper bound `Σ |a| f²` on `|h''|` (1/m; default 1.809).
     pub fn second_derivative_bound(&self) -> f64 {
-        self.terms.iter().map(|t| t.amplitude.abs() * t.frequency * t.frequency).sum()
+        self.terms
+            .iter()
+            .map(|t| t.amplitude.abs() * t.frequency * t.frequency)
+            .sum()
     }
 
     /// Upper bound `Σ |a|` on `|h|` (m; default 0.9).
@@ -207,7 +228,10 @@ impl BallParams {
     /// Checks every field for finiteness and physical sense.
     pub fn validate(&self) -> Result<(), BallError> {
         let bad = |name: &'static str, reason: &str| {
-            Err(BallError::InvalidParameter { name, reason: reason.to_string() })
+            Err(BallError::InvalidParameter {
+                name,
+                reason: reason.to_string(),
+            })
         };
         if !(self.gravity.is_finite() && self.gravity > 0.0) {
             return bad("gravity", "must be finite and > 0");
@@ -228,7 +252,11 @@ impl BallParams {
         if self.bases.iter().flatten().any(|v| !v.is_finite()) {
             return bad("bases", "must be finite");
         }
-        if self.link_lengths.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+        if self
+            .link_lengths
+            .iter()
+            .any(|v| !(v.is_finite() && *v > 0.0))
+        {
             return bad("link_lengths", "must be finite and > 0");
         }
         if !(self.qdot_noise_std.is_finite() && self.qdot_noise_std >= 0.0) {
@@ -241,8 +269,16 @@ impl BallParams {
         if !range_ok(&self.context_range) || !self.initial_context_ranges.iter().all(range_ok) {
             return bad("context ranges", "need finite lo <= hi");
         }
-        if self.initial_policy_means.iter().flatten().any(|v| !v.is_finite())
-            || self.initial_policy_stds.iter().flatten().any(|v| !(v.is_finite() && *v >= 0.0))
+        if self
+            .initial_policy_means
+            .iter()
+            .flatten()
+            .any(|v| !v.is_finite())
+            || self
+                .initial_policy_stds
+                .iter()
+                .flatten()
+                .any(|v| !(v.is_finite() && *v >= 0.0))
         {
             return bad("initial_policy", "means finite, stds finite and >= 0");
         }

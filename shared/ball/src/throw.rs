@@ -7,8 +7,8 @@ use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::{Deserialize, Serialize};
 
-use crate::error::{finite, BallError};
-use crate::flight::{fly, Landing};
+use crate::error::{BallError, finite};
+use crate::flight::{Landing, fly};
 use crate::kinematics::release_state;
 use crate::params::{BallOption, BallParams};
 
@@ -43,7 +43,10 @@ pub struct NoisyThrow {
 /// Outcome `(Δp, v0)` of a ball landing at `hit` after release with `velocity`, context s.
 pub fn outcome(params: &BallParams, hit: [f64; 2], velocity: [f64; 2], s: f64) -> [f64; 2] {
     let g = params.goal(s);
-    [(g[0] - hit[0]).hypot(g[1] - hit[1]), velocity[0].hypot(velocity[1])]
+    [
+        (g[0] - hit[0]).hypot(g[1] - hit[1]),
+        velocity[0].hypot(velocity[1]),
+    ]
 }
 
 /// True reward `R = −Δp − c1 v0² + c2` of an outcome `[Δp, v0]`.
@@ -83,7 +86,12 @@ pub fn throw_from_release(
 
 /// Noise-free throw of ω = (q1, q2, q3, q̇1, q̇2, q̇3) (rad, rad/s) from `option`'s base at
 /// context s (m).
-pub fn throw(params: &BallParams, option: BallOption, omega: &[f64; 6], s: f64) -> Result<Throw, BallError> {
+pub fn throw(
+    params: &BallParams,
+    option: BallOption,
+    omega: &[f64; 6],
+    s: f64,
+) -> Result<Throw, BallError> {
     for &w in omega {
         finite("omega", w)?;
     }
@@ -112,5 +120,8 @@ pub fn throw_noisy<R: Rng + ?Sized>(
         let e: f64 = StandardNormal.sample(rng);
         *w += sigma * e;
     }
-    Ok(NoisyThrow { executed_omega: executed, throw: throw(params, option, &executed, s)? })
+    Ok(NoisyThrow {
+        executed_omega: executed,
+        throw: throw(params, option, &executed, s)?,
+    })
 }

@@ -2,7 +2,8 @@
 //! the correct option, no throw beating the ceiling, and the blocked-arc search.
 
 use prefhrl_ball::{
-    solve_ceiling, throw, throw_from_release, BallOption, BallParams, CeilingSettings, CeilingTable, SineTerm,
+    BallOption, BallParams, CeilingSettings, CeilingTable, SineTerm, solve_ceiling, throw,
+    throw_from_release,
 };
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -17,13 +18,33 @@ use std::f64::consts::PI;
 #[test]
 fn flat_ground_ceiling_by_hand() {
     let params = BallParams::default().with_flat_landscape();
-    let sol = solve_ceiling(&params, BallOption::Left, 6.0, &CeilingSettings::default()).expect("feasible");
-    assert!((sol.ceiling - 2.410_501_228_951_646_5).abs() < 1e-5, "{}", sol.ceiling);
-    assert!((sol.release[0] + 1.641_781_221).abs() < 1e-4 && (sol.release[1] - 1.854_401_302).abs() < 1e-4, "{:?}", sol.release);
+    let sol = solve_ceiling(&params, BallOption::Left, 6.0, &CeilingSettings::default())
+        .expect("feasible");
+    assert!(
+        (sol.ceiling - 2.410_501_228_951_646_5).abs() < 1e-5,
+        "{}",
+        sol.ceiling
+    );
+    assert!(
+        (sol.release[0] + 1.641_781_221).abs() < 1e-4
+            && (sol.release[1] - 1.854_401_302).abs() < 1e-4,
+        "{:?}",
+        sol.release
+    );
     assert!(!sol.min_speed_arc_blocked);
-    assert!((sol.omega_reward - sol.ceiling).abs() < 1e-4, "{} vs {}", sol.omega_reward, sol.ceiling);
+    assert!(
+        (sol.omega_reward - sol.ceiling).abs() < 1e-4,
+        "{} vs {}",
+        sol.omega_reward,
+        sol.ceiling
+    );
     // The same by an independent dense scan here, for other contexts and the right base.
-    for &(option, s) in &[(BallOption::Left, 2.0), (BallOption::Left, 10.0), (BallOption::Right, 3.0), (BallOption::Right, 9.5)] {
+    for &(option, s) in &[
+        (BallOption::Left, 2.0),
+        (BallOption::Left, 10.0),
+        (BallOption::Right, 3.0),
+        (BallOption::Right, 9.5),
+    ] {
         let b = params.base(option);
         let mut best = f64::INFINITY;
         for k in 0..200_000 {
@@ -33,7 +54,12 @@ fn flat_ground_ceiling_by_hand() {
             best = best.min(params.gravity * (dz + dx.hypot(dz)));
         }
         let sol = solve_ceiling(&params, option, s, &CeilingSettings::default()).expect("feasible");
-        assert!((sol.ceiling - (3.0 - 0.01 * best)).abs() < 1e-5, "{option:?} s {s}: {} vs {}", sol.ceiling, 3.0 - 0.01 * best);
+        assert!(
+            (sol.ceiling - (3.0 - 0.01 * best)).abs() < 1e-5,
+            "{option:?} s {s}: {} vs {}",
+            sol.ceiling,
+            3.0 - 0.01 * best
+        );
     }
 }
 
@@ -42,13 +68,23 @@ fn table_on_the_task_landscape() {
     let params = BallParams::default();
     let t0 = std::time::Instant::now();
     let table = CeilingTable::compute(&params, 200).expect("table");
-    println!("200-context table in {:.3} s (test profile)", t0.elapsed().as_secs_f64());
+    println!(
+        "200-context table in {:.3} s (test profile)",
+        t0.elapsed().as_secs_f64()
+    );
     for option in BallOption::ALL {
         for sol in table.solutions(option) {
             assert!(sol.ceiling <= params.c2);
             // The optimal ω really achieves the ceiling through `throw`.
-            let r = throw(&params, option, &sol.omega, sol.context).expect("valid").true_reward;
-            assert!((r - sol.ceiling).abs() < 1e-3, "{option:?} s {}: R(ω*) {r} vs ceiling {}", sol.context, sol.ceiling);
+            let r = throw(&params, option, &sol.omega, sol.context)
+                .expect("valid")
+                .true_reward;
+            assert!(
+                (r - sol.ceiling).abs() < 1e-3,
+                "{option:?} s {}: R(ω*) {r} vs ceiling {}",
+                sol.context,
+                sol.ceiling
+            );
             let b = params.base(option);
             assert!((sol.release[0] - b[0]).hypot(sol.release[1] - b[1]) <= params.reach());
         }
@@ -65,7 +101,8 @@ fn table_on_the_task_landscape() {
     assert!((sw[0] - 6.0).abs() < 1e-3, "{sw:?}");
     // Interpolation and fractions.
     let s = 4.123;
-    let direct = solve_ceiling(&params, BallOption::Left, s, &CeilingSettings::default()).expect("feasible");
+    let direct =
+        solve_ceiling(&params, BallOption::Left, s, &CeilingSettings::default()).expect("feasible");
     assert!((table.ceiling(s, BallOption::Left) - direct.ceiling).abs() < 1e-3);
     assert!((table.fraction_of_ceiling(direct.ceiling, s, BallOption::Left) - 1.0).abs() < 1e-3);
     assert!((table.fraction_of_best(table.best_ceiling(s) / 2.0, s) - 0.5).abs() < 1e-12);
@@ -77,33 +114,63 @@ fn table_on_the_task_landscape() {
 fn nothing_beats_the_ceiling() {
     let params = BallParams::default();
     let mut rng = StdRng::seed_from_u64(5);
-    for &(option, s) in &[(BallOption::Left, 2.5), (BallOption::Left, 5.0), (BallOption::Right, 7.0), (BallOption::Right, 9.7)] {
+    for &(option, s) in &[
+        (BallOption::Left, 2.5),
+        (BallOption::Left, 5.0),
+        (BallOption::Right, 7.0),
+        (BallOption::Right, 9.7),
+    ] {
         let sol = solve_ceiling(&params, option, s, &CeilingSettings::default()).expect("feasible");
         let b = params.base(option);
         let mut best = f64::NEG_INFINITY;
         for k in 0..20_000 {
             let scale = [1e-1, 1e-2, 1e-3, 1e-4][k % 4];
-            let mut p = [sol.release[0] + scale * rng.random_range(-1.0..1.0), sol.release[1] + scale * rng.random_range(-1.0..1.0)];
+            let mut p = [
+                sol.release[0] + scale * rng.random_range(-1.0..1.0),
+                sol.release[1] + scale * rng.random_range(-1.0..1.0),
+            ];
             let d = (p[0] - b[0]).hypot(p[1] - b[1]);
             if d > params.reach() {
-                p = [b[0] + (p[0] - b[0]) * params.reach() / d, b[1] + (p[1] - b[1]) * params.reach() / d];
+                p = [
+                    b[0] + (p[0] - b[0]) * params.reach() / d,
+                    b[1] + (p[1] - b[1]) * params.reach() / d,
+                ];
             }
             let v = [
                 sol.release_velocity[0] + 10.0 * scale * rng.random_range(-1.0..1.0),
                 sol.release_velocity[1] + 10.0 * scale * rng.random_range(-1.0..1.0),
             ];
-            best = best.max(throw_from_release(&params, p, v, s).expect("valid").true_reward);
+            best = best.max(
+                throw_from_release(&params, p, v, s)
+                    .expect("valid")
+                    .true_reward,
+            );
         }
         for _ in 0..20_000 {
             let mut omega = [0.0; 6];
             for (j, w) in omega.iter_mut().enumerate() {
-                *w = if j < 3 { rng.random_range(-PI..PI) } else { rng.random_range(-8.0..8.0) };
+                *w = if j < 3 {
+                    rng.random_range(-PI..PI)
+                } else {
+                    rng.random_range(-8.0..8.0)
+                };
             }
-            best = best.max(throw(&params, option, &omega, s).expect("valid").true_reward);
+            best = best.max(
+                throw(&params, option, &omega, s)
+                    .expect("valid")
+                    .true_reward,
+            );
         }
         // The closed disk's supremum exceeds the table's value by ≤ 2 c1 g · margin ≈ 2e-7.
-        assert!(best <= sol.ceiling + 1e-6, "{option:?} s {s}: found {best} > ceiling {}", sol.ceiling);
-        println!("{option:?} s {s}: ceiling {:.6}, best random {best:.6}", sol.ceiling);
+        assert!(
+            best <= sol.ceiling + 1e-6,
+            "{option:?} s {s}: found {best} > ceiling {}",
+            sol.ceiling
+        );
+        println!(
+            "{option:?} s {s}: ceiling {:.6}, best random {best:.6}",
+            sol.ceiling
+        );
     }
 }
 
@@ -113,13 +180,24 @@ fn nothing_beats_the_ceiling() {
 #[test]
 fn blocked_arc_search_matches_brute_force() {
     let mut params = BallParams::default();
-    params.landscape.terms = vec![SineTerm { amplitude: 2.0, frequency: 0.8, phase: PI / 2.0 - 0.8 * 1.5 }];
+    params.landscape.terms = vec![SineTerm {
+        amplitude: 2.0,
+        frequency: 0.8,
+        phase: PI / 2.0 - 0.8 * 1.5,
+    }];
     let (option, s) = (BallOption::Left, 3.7);
     let sol = solve_ceiling(&params, option, s, &CeilingSettings::default()).expect("feasible");
     println!("blocked case: {sol:?}");
-    assert!(sol.min_speed_arc_blocked, "the test landscape should block the minimum-speed arc");
+    assert!(
+        sol.min_speed_arc_blocked,
+        "the test landscape should block the minimum-speed arc"
+    );
     let t = throw(&params, option, &sol.omega, s).expect("valid");
-    assert!(t.outcome[0] < 1e-6, "optimal ω misses the goal by {}", t.outcome[0]);
+    assert!(
+        t.outcome[0] < 1e-6,
+        "optimal ω misses the goal by {}",
+        t.outcome[0]
+    );
     assert!((t.true_reward - sol.ceiling).abs() < 1e-3);
     // Brute force: release points on a polar grid, launch angles on a fine grid; v² for the
     // arc through the goal at angle α: g Δx² / (2 cos²α (Δx tan α − Δz)).
@@ -153,7 +231,18 @@ fn blocked_arc_search_matches_brute_force() {
         }
     }
     let brute = params.c2 - params.c1 * best_v2;
-    println!("blocked case: search {} vs brute force {brute}", sol.ceiling);
-    assert!(sol.ceiling >= brute - 1e-9, "search {} worse than brute force {brute}", sol.ceiling);
-    assert!(sol.ceiling - brute < 0.05, "search {} suspiciously far above brute force {brute}", sol.ceiling);
+    println!(
+        "blocked case: search {} vs brute force {brute}",
+        sol.ceiling
+    );
+    assert!(
+        sol.ceiling >= brute - 1e-9,
+        "search {} worse than brute force {brute}",
+        sol.ceiling
+    );
+    assert!(
+        sol.ceiling - brute < 0.05,
+        "search {} suspiciously far above brute force {brute}",
+        sol.ceiling
+    );
 }

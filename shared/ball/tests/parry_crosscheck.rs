@@ -19,7 +19,7 @@ use parry3d::math::Vector;
 use parry3d::query::{Ray, RayCast};
 use parry3d::shape::{HeightField, TriMesh};
 use parry3d::utils::Array2;
-use prefhrl_ball::{throw, BallOption, BallParams, Landing};
+use prefhrl_ball::{BallOption, BallParams, Landing, throw};
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
 use rand_distr::{Distribution, StandardNormal};
@@ -44,12 +44,18 @@ fn heightfield(params: &BallParams) -> HeightField {
     // Column-major: index i + j·nrows, row i along parry z, column j along parry x.
     let data: Vec<f32> = s.iter().flat_map(|&(_, h)| [h, h]).collect();
     let width = (params.landscape.x_max - params.landscape.x_min) as f32;
-    HeightField::new(Array2::new(nrows, CELLS + 1, data), Vector::new(width, 1.0, 2.0))
+    HeightField::new(
+        Array2::new(nrows, CELLS + 1, data),
+        Vector::new(width, 1.0, 2.0),
+    )
 }
 
 fn trimesh(params: &BallParams) -> TriMesh {
     let s = samples(params);
-    let vertices: Vec<Vector> = s.iter().flat_map(|&(x, h)| [Vector::new(x, h, -1.0), Vector::new(x, h, 1.0)]).collect();
+    let vertices: Vec<Vector> = s
+        .iter()
+        .flat_map(|&(x, h)| [Vector::new(x, h, -1.0), Vector::new(x, h, 1.0)])
+        .collect();
     let mut indices = Vec::with_capacity(2 * CELLS);
     for j in 0..CELLS as u32 {
         let (a, b, c, d) = (2 * j, 2 * j + 1, 2 * j + 2, 2 * j + 3);
@@ -67,7 +73,13 @@ fn chord_ray(a: [f64; 2], b: [f64; 2]) -> Ray {
 }
 
 /// First hit of the trajectory's chords against `shape`, up to `t_max`.
-fn parry_hit(shape: &dyn RayCast, g: f64, p0: [f64; 2], v: [f64; 2], t_max: f64) -> Option<[f64; 2]> {
+fn parry_hit(
+    shape: &dyn RayCast,
+    g: f64,
+    p0: [f64; 2],
+    v: [f64; 2],
+    t_max: f64,
+) -> Option<[f64; 2]> {
     let dt = 2e-3;
     let at = |t: f64| [p0[0] + v[0] * t, p0[1] + v[1] * t - 0.5 * g * t * t];
     let mut k = 0u32;
@@ -90,7 +102,8 @@ fn closed_form_landing_matches_parry_ray_casts() {
     let params = BallParams::default();
     let (hf, tm) = (heightfield(&params), trimesh(&params));
     let mut rng = StdRng::seed_from_u64(99);
-    let (mut n_ground, mut n_other, mut max_err_tm, mut max_err_hf, mut hf_misses) = (0, 0, 0.0f64, 0.0f64, 0);
+    let (mut n_ground, mut n_other, mut max_err_tm, mut max_err_hf, mut hf_misses) =
+        (0, 0, 0.0f64, 0.0f64, 0);
     for k in 0..400 {
         let option = BallOption::ALL[k % 2];
         let i = option.index();
@@ -109,11 +122,16 @@ fn closed_form_landing_matches_parry_ray_casts() {
         match t.landing {
             Landing::Ground => {
                 n_ground += 1;
-                let ph = parry_hit(&tm, g, p, v, t.flight_time + 0.05)
-                    .unwrap_or_else(|| panic!("throw {k}: trimesh finds no hit, closed form {:?}", t.hit));
+                let ph = parry_hit(&tm, g, p, v, t.flight_time + 0.05).unwrap_or_else(|| {
+                    panic!("throw {k}: trimesh finds no hit, closed form {:?}", t.hit)
+                });
                 let err = (ph[0] - t.hit[0]).hypot(ph[1] - t.hit[1]);
                 max_err_tm = max_err_tm.max(err);
-                assert!(err < 1e-3, "throw {k}: trimesh {ph:?} vs closed form {:?} ({err:.2e} m)", t.hit);
+                assert!(
+                    err < 1e-3,
+                    "throw {k}: trimesh {ph:?} vs closed form {:?} ({err:.2e} m)",
+                    t.hit
+                );
                 match parry_hit(&hf, g, p, v, t.flight_time + 0.05) {
                     Some(ph) => {
                         let err = (ph[0] - t.hit[0]).hypot(ph[1] - t.hit[1]);
@@ -131,7 +149,11 @@ fn closed_form_landing_matches_parry_ray_casts() {
                 n_other += 1;
                 // Left the range / timed out: parry must find no crossing before that.
                 let early = parry_hit(&tm, g, p, v, t.flight_time - 1e-3);
-                assert!(early.is_none(), "throw {k}: trimesh hits at {early:?}, closed form {:?}", t.landing);
+                assert!(
+                    early.is_none(),
+                    "throw {k}: trimesh hits at {early:?}, closed form {:?}",
+                    t.landing
+                );
             }
         }
     }
@@ -151,13 +173,20 @@ fn closed_form_landing_matches_parry_ray_casts() {
 fn parry_heightfield_traversal_miss() {
     let params = BallParams::default();
     let (hf, tm) = (heightfield(&params), trimesh(&params));
-    let (p0, v, g) = ([17.85897765961953, 2.1750198714594893], [-6.771007852091539, 6.18547095259468], params.gravity);
+    let (p0, v, g) = (
+        [17.85897765961953, 2.1750198714594893],
+        [-6.771007852091539, 6.18547095259468],
+        params.gravity,
+    );
     let at = |t: f64| [p0[0] + v[0] * t, p0[1] + v[1] * t - 0.5 * g * t * t];
     let (a, b) = (at(1.546), at(1.548));
     let h = |p: [f64; 2]| p[1] - params.landscape.height(p[0]);
     assert!(h(a) > 0.0 && h(b) < 0.0, "the chord crosses the ground");
     let ray = chord_ray(a, b);
-    assert!(tm.cast_local_ray(&ray, 1.0, false).is_some(), "trimesh sees the crossing");
+    assert!(
+        tm.cast_local_ray(&ray, 1.0, false).is_some(),
+        "trimesh sees the crossing"
+    );
     let hf_hit = hf.cast_local_ray(&ray, 1.0, false);
     println!("heightfield on the boundary chord: {hf_hit:?} (None = parry traversal miss)");
 }

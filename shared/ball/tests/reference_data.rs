@@ -7,7 +7,7 @@
 
 use std::path::PathBuf;
 
-use prefhrl_ball::{throw, BallOption, BallParams, Landing};
+use prefhrl_ball::{BallOption, BallParams, Landing, throw};
 
 fn csv_path() -> PathBuf {
     if let Some(dir) = std::env::var_os("PREFHRL_SHARED_DIR") {
@@ -39,20 +39,52 @@ struct Row {
 
 fn load() -> Vec<Row> {
     let path = csv_path();
-    let text = std::fs::read_to_string(&path)
-        .unwrap_or_else(|e| panic!("cannot read reference data {}: {e} (set PREFHRL_SHARED_DIR)", path.display()));
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
+        panic!(
+            "cannot read reference data {}: {e} (set PREFHRL_SHARED_DIR)",
+            path.display()
+        )
+    });
     let mut lines = text.lines();
-    let header: Vec<&str> = lines.next().expect("empty CSV").split(',').map(str::trim).collect();
-    let col = |name: &str| header.iter().position(|h| *h == name).unwrap_or_else(|| panic!("no column {name}"));
+    let header: Vec<&str> = lines
+        .next()
+        .expect("empty CSV")
+        .split(',')
+        .map(str::trim)
+        .collect();
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| *h == name)
+            .unwrap_or_else(|| panic!("no column {name}"))
+    };
     let names = [
-        "option", "context", "q1", "q2", "q3", "qd1", "qd2", "qd3", "release_x", "release_z", "release_vx",
-        "release_vz", "hit_x", "hit_z", "outcome_dp", "outcome_v0", "true_reward",
+        "option",
+        "context",
+        "q1",
+        "q2",
+        "q3",
+        "qd1",
+        "qd2",
+        "qd3",
+        "release_x",
+        "release_z",
+        "release_vx",
+        "release_vz",
+        "hit_x",
+        "hit_z",
+        "outcome_dp",
+        "outcome_v0",
+        "true_reward",
     ];
     let idx: Vec<usize> = names.iter().map(|n| col(n)).collect();
     lines
         .filter(|l| !l.trim().is_empty())
         .map(|l| {
-            let f: Vec<f64> = l.split(',').map(|x| x.trim().parse::<f64>().expect("bad number")).collect();
+            let f: Vec<f64> = l
+                .split(',')
+                .map(|x| x.trim().parse::<f64>().expect("bad number"))
+                .collect();
             let v = |k: usize| f[idx[k]];
             Row {
                 option: v(0) as usize,
@@ -84,7 +116,9 @@ fn reproduces_every_reference_throw() {
             .max((t.release_velocity[0] - r.release_v[0]).abs())
             .max((t.release_velocity[1] - r.release_v[1]).abs());
         let e_hit = (t.hit[0] - r.hit[0]).hypot(t.hit[1] - r.hit[1]);
-        let e_out = (t.outcome[0] - r.outcome[0]).abs().max((t.outcome[1] - r.outcome[1]).abs());
+        let e_out = (t.outcome[0] - r.outcome[0])
+            .abs()
+            .max((t.outcome[1] - r.outcome[1]).abs());
         let e_rew = (t.true_reward - r.reward).abs();
         max_rel = max_rel.max(e_rel);
         max_hit = max_hit.max(e_hit);
@@ -96,12 +130,21 @@ fn reproduces_every_reference_throw() {
                 r.option, r.context, t.hit, t.landing, r.hit
             ));
         }
-        assert_eq!(t.landing, Landing::Ground, "row {i}: reference rows all land on the ground");
+        assert_eq!(
+            t.landing,
+            Landing::Ground,
+            "row {i}: reference rows all land on the ground"
+        );
     }
     println!(
         "reference data: {} rows; max |Δ release state| {max_rel:.3e}, max |Δ hit| {max_hit:.3e} m, \
          max |Δ outcome| {max_out:.3e}, max |Δ reward| {max_rew:.3e}",
         rows.len()
     );
-    assert!(failures.is_empty(), "{} rows disagree:\n{}", failures.len(), failures.join("\n"));
+    assert!(
+        failures.is_empty(),
+        "{} rows disagree:\n{}",
+        failures.len(),
+        failures.join("\n")
+    );
 }

@@ -2,8 +2,8 @@
 //! initial policies' figures.
 
 use prefhrl_ball::{
-    end_effector_velocity, fly, forward_kinematics, inverse_kinematics, throw, throw_from_release, throw_noisy,
-    BallError, BallOption, BallParams, Landing, Redundancy,
+    BallError, BallOption, BallParams, Landing, Redundancy, end_effector_velocity, fly,
+    forward_kinematics, inverse_kinematics, throw, throw_from_release, throw_noisy,
 };
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -28,10 +28,18 @@ fn hand_computed_throw_on_flat_ground() {
     let params = BallParams::default().with_flat_landscape();
     let omega = [FRAC_PI_2, -FRAC_PI_2, 0.0, -5.0, 4.0, 4.0];
     let t = throw(&params, BallOption::Left, &omega, 3.0).expect("valid");
-    assert!(close(t.release[0], -2.0, 1e-12) && close(t.release[1], 1.0, 1e-12), "{:?}", t.release);
+    assert!(
+        close(t.release[0], -2.0, 1e-12) && close(t.release[1], 1.0, 1e-12),
+        "{:?}",
+        t.release
+    );
     assert!(close(t.release_velocity[0], 5.0, 1e-12) && close(t.release_velocity[1], 2.0, 1e-12));
     assert_eq!(t.landing, Landing::Ground);
-    assert!(close(t.flight_time, 0.699_290_637_317_955_8, 1e-10), "{}", t.flight_time);
+    assert!(
+        close(t.flight_time, 0.699_290_637_317_955_8, 1e-10),
+        "{}",
+        t.flight_time
+    );
     assert!(close(t.hit[0], 1.496_453_186_589_779, 1e-10), "{:?}", t.hit);
     assert!(close(t.hit[1], 0.0, 1e-10));
     assert!(close(t.outcome[0], 1.503_546_813_410_221, 1e-10));
@@ -46,12 +54,21 @@ fn hand_computed_throw_on_flat_ground() {
 fn range_formula_on_flat_ground() {
     let params = BallParams::default().with_flat_landscape();
     let g = params.gravity;
-    for &(v, alpha, z0) in &[(8.0, PI / 4.0, 1e-9), (12.0, 0.3, 2.0), (6.0, 1.2, 0.5), (10.0, -0.2, 2.5)] {
+    for &(v, alpha, z0) in &[
+        (8.0, PI / 4.0, 1e-9),
+        (12.0, 0.3, 2.0),
+        (6.0, 1.2, 0.5),
+        (10.0, -0.2, 2.5),
+    ] {
         let (vx, vz) = (v * f64::cos(alpha), v * f64::sin(alpha));
         let f = fly(&params, [0.0, z0], [vx, vz]);
         let x = vx * (vz + (vz * vz + 2.0 * g * z0).sqrt()) / g;
         assert_eq!(f.landing, Landing::Ground);
-        assert!(close(f.hit[0], x, 1e-9), "v {v} α {alpha}: {} vs {x}", f.hit[0]);
+        assert!(
+            close(f.hit[0], x, 1e-9),
+            "v {v} α {alpha}: {} vs {x}",
+            f.hit[0]
+        );
     }
 }
 
@@ -60,7 +77,13 @@ fn range_formula_on_flat_ground() {
 #[test]
 fn release_below_ground_is_its_own_hit() {
     let params = BallParams::default();
-    let t = throw(&params, BallOption::Left, &[-FRAC_PI_2, 0.0, 0.0, 1.0, 1.0, 1.0], 5.0).expect("valid");
+    let t = throw(
+        &params,
+        BallOption::Left,
+        &[-FRAC_PI_2, 0.0, 0.0, 1.0, 1.0, 1.0],
+        5.0,
+    )
+    .expect("valid");
     assert_eq!(t.landing, Landing::ReleasedBelowGround);
     assert!(close(t.hit[0], -4.0, 1e-12) && close(t.hit[1], -3.0, 1e-12));
     assert_eq!(t.flight_time, 0.0);
@@ -74,12 +97,22 @@ fn release_below_ground_is_its_own_hit() {
 #[test]
 fn leaving_the_range_lands_at_the_boundary() {
     let params = BallParams::default();
-    let t = throw(&params, BallOption::Left, &[FRAC_PI_2, FRAC_PI_2, 0.0, 20.0, -20.0, 0.0], 4.0).expect("valid");
+    let t = throw(
+        &params,
+        BallOption::Left,
+        &[FRAC_PI_2, FRAC_PI_2, 0.0, 20.0, -20.0, 0.0],
+        4.0,
+    )
+    .expect("valid");
     assert!(close(t.release[0], -6.0, 1e-12) && close(t.release[1], 1.0, 1e-12));
     assert!(close(t.release_velocity[0], -20.0, 1e-12) && close(t.release_velocity[1], 0.0, 1e-12));
     assert_eq!(t.landing, Landing::LeftRange);
     assert!(close(t.flight_time, 0.1, 1e-12));
-    assert!(close(t.hit[0], -8.0, 0.0) && close(t.hit[1], 0.95095, 1e-12), "{:?}", t.hit);
+    assert!(
+        close(t.hit[0], -8.0, 0.0) && close(t.hit[1], 0.95095, 1e-12),
+        "{:?}",
+        t.hit
+    );
 }
 
 /// Time limit: straight up at 50 m/s from (0, 3) would fly ≈ 10.25 s; at t = 10 s the ball
@@ -89,7 +122,11 @@ fn timeout_lands_at_the_last_point() {
     let params = BallParams::default();
     let t = throw_from_release(&params, [0.0, 3.0], [0.0, 50.0], 5.0).expect("valid");
     assert_eq!(t.landing, Landing::Timeout);
-    assert!(close(t.hit[0], 0.0, 0.0) && close(t.hit[1], 12.5, 1e-9), "{:?}", t.hit);
+    assert!(
+        close(t.hit[0], 0.0, 0.0) && close(t.hit[1], 12.5, 1e-9),
+        "{:?}",
+        t.hit
+    );
     assert!(close(t.flight_time, 10.0, 0.0));
 }
 
@@ -131,7 +168,11 @@ fn first_crossing_matches_brute_force() {
         match found {
             Some(tb) => {
                 assert_eq!(f.landing, Landing::Ground, "p {p:?} v {v:?}");
-                assert!(close(f.time, tb, 1e-9), "p {p:?} v {v:?}: {} vs {tb}", f.time);
+                assert!(
+                    close(f.time, tb, 1e-9),
+                    "p {p:?} v {v:?}: {} vs {tb}",
+                    f.time
+                );
             }
             None => assert_ne!(f.landing, Landing::Ground, "p {p:?} v {v:?}: {f:?}"),
         }
@@ -141,9 +182,17 @@ fn first_crossing_matches_brute_force() {
 #[test]
 fn non_finite_input_is_an_error() {
     let params = BallParams::default();
-    let r = throw(&params, BallOption::Left, &[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0], 3.0);
+    let r = throw(
+        &params,
+        BallOption::Left,
+        &[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0],
+        3.0,
+    );
     assert!(matches!(r, Err(BallError::NonFinite { .. })));
-    assert!(matches!(BallOption::from_index(2), Err(BallError::InvalidOption(2))));
+    assert!(matches!(
+        BallOption::from_index(2),
+        Err(BallError::InvalidOption(2))
+    ));
 }
 
 #[test]
@@ -158,26 +207,54 @@ fn ik_round_trip() {
         let p = [b[0] + r * phi.cos(), b[1] + r * phi.sin()];
         let v = [rng.random_range(-12.0..12.0), rng.random_range(-12.0..12.0)];
         let red = if k % 3 == 0 {
-            Redundancy::EndLinkAngle { theta3: phi + rng.random_range(-0.5..0.5), elbow_up: k % 2 == 0 }
+            Redundancy::EndLinkAngle {
+                theta3: phi + rng.random_range(-0.5..0.5),
+                elbow_up: k % 2 == 0,
+            }
         } else {
             Redundancy::Symmetric
         };
         let omega = match inverse_kinematics(&params, option, p, v, red) {
             Ok(o) => o,
-            Err(BallError::Unreachable { .. }) if matches!(red, Redundancy::EndLinkAngle { .. }) => continue,
+            Err(BallError::Unreachable { .. })
+                if matches!(red, Redundancy::EndLinkAngle { .. }) =>
+            {
+                continue;
+            }
             Err(e) => panic!("r {r} φ {phi}: {e}"),
         };
         let q = [omega[0], omega[1], omega[2]];
         let fk = forward_kinematics(&params, option, &q);
         let vel = end_effector_velocity(&params, &q, &[omega[3], omega[4], omega[5]]);
-        assert!((fk[0] - p[0]).hypot(fk[1] - p[1]) < 1e-9, "FK {fk:?} vs {p:?}");
-        assert!((vel[0] - v[0]).hypot(vel[1] - v[1]) < 1e-8 * (1.0 + v[0].hypot(v[1])), "J q̇ {vel:?} vs {v:?}");
+        assert!(
+            (fk[0] - p[0]).hypot(fk[1] - p[1]) < 1e-9,
+            "FK {fk:?} vs {p:?}"
+        );
+        assert!(
+            (vel[0] - v[0]).hypot(vel[1] - v[1]) < 1e-8 * (1.0 + v[0].hypot(v[1])),
+            "J q̇ {vel:?} vs {v:?}"
+        );
     }
     // Full extension is singular: only velocities perpendicular to the arm exist.
     let b = params.base(BallOption::Left);
-    let r = inverse_kinematics(&params, BallOption::Left, [b[0] + 3.0, b[1]], [1.0, 0.0], Redundancy::Symmetric);
-    assert!(matches!(r, Err(BallError::SingularJacobian { .. })), "{r:?}");
-    let r = inverse_kinematics(&params, BallOption::Left, [b[0] + 3.1, b[1]], [1.0, 0.0], Redundancy::Symmetric);
+    let r = inverse_kinematics(
+        &params,
+        BallOption::Left,
+        [b[0] + 3.0, b[1]],
+        [1.0, 0.0],
+        Redundancy::Symmetric,
+    );
+    assert!(
+        matches!(r, Err(BallError::SingularJacobian { .. })),
+        "{r:?}"
+    );
+    let r = inverse_kinematics(
+        &params,
+        BallOption::Left,
+        [b[0] + 3.1, b[1]],
+        [1.0, 0.0],
+        Redundancy::Symmetric,
+    );
     assert!(matches!(r, Err(BallError::Unreachable { .. })), "{r:?}");
 }
 
@@ -205,7 +282,10 @@ fn execution_noise_has_the_right_std() {
         let std = (s2[j] / n as f64 - mean * mean).sqrt();
         // Standard error of the std ≈ 0.05/√(2n) = 2.5e-4; allow 4 of them.
         assert!((std - 0.05).abs() < 1e-3, "joint {j}: std {std}");
-        assert!(mean.abs() < 4.0 * 0.05 / (n as f64).sqrt(), "joint {j}: mean {mean}");
+        assert!(
+            mean.abs() < 4.0 * 0.05 / (n as f64).sqrt(),
+            "joint {j}: mean {mean}"
+        );
     }
 }
 
@@ -225,8 +305,14 @@ fn initial_policies_land_in_range_and_their_mean_reward() {
     let (mut own_total, mut full_total) = (0.0, 0.0);
     for option in BallOption::ALL {
         let k = option.index();
-        let (mean, std) = (params.initial_policy_means[k], params.initial_policy_stds[k]);
-        for (label, [lo, hi]) in [("initial", params.initial_context_ranges[k]), ("U(2,10)", params.context_range)] {
+        let (mean, std) = (
+            params.initial_policy_means[k],
+            params.initial_policy_stds[k],
+        );
+        for (label, [lo, hi]) in [
+            ("initial", params.initial_context_ranges[k]),
+            ("U(2,10)", params.context_range),
+        ] {
             let mut sum = 0.0;
             let mut off_ground = 0;
             for _ in 0..n {
@@ -236,20 +322,40 @@ fn initial_policies_land_in_range_and_their_mean_reward() {
                     omega[j] += std[j] * z;
                 }
                 let s = rng.random_range(lo..hi);
-                let t = throw_noisy(&params, option, &omega, s, &mut rng).expect("valid").throw;
+                let t = throw_noisy(&params, option, &omega, s, &mut rng)
+                    .expect("valid")
+                    .throw;
                 if t.landing != Landing::Ground {
                     off_ground += 1;
                 }
                 sum += t.true_reward;
             }
             let m = sum / n as f64;
-            if label == "initial" { own_total += m } else { full_total += m }
-            report.push(format!("{option:?}/{label}: mean R {m:.3}, not landing on the ground {off_ground}/{n}"));
-            assert!(off_ground <= n / 200, "{option:?}: {off_ground} of {n} throws leave the landscape");
+            if label == "initial" {
+                own_total += m
+            } else {
+                full_total += m
+            }
+            report.push(format!(
+                "{option:?}/{label}: mean R {m:.3}, not landing on the ground {off_ground}/{n}"
+            ));
+            assert!(
+                off_ground <= n / 200,
+                "{option:?}: {off_ground} of {n} throws leave the landscape"
+            );
         }
     }
     let (own, full) = (own_total / 2.0, full_total / 2.0);
-    println!("initial policies: {} | mean over options: initial ranges {own:.3}, U(2,10) {full:.3}", report.join(" | "));
-    assert!((full + 2.3).abs() < 0.25, "mean reward over s ~ U(2,10): {full}, TASKS.md says ≈ −2.3");
-    assert!((own + 1.2).abs() < 0.15, "mean reward over the initial ranges: {own}");
+    println!(
+        "initial policies: {} | mean over options: initial ranges {own:.3}, U(2,10) {full:.3}",
+        report.join(" | ")
+    );
+    assert!(
+        (full + 2.3).abs() < 0.25,
+        "mean reward over s ~ U(2,10): {full}, TASKS.md says ≈ −2.3"
+    );
+    assert!(
+        (own + 1.2).abs() < 0.15,
+        "mean reward over the initial ranges: {own}"
+    );
 }

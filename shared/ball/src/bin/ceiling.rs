@@ -71,9 +71,15 @@ fn main() -> ExitCode {
         eprintln!("ceiling: writing CSV: {e}");
         return ExitCode::FAILURE;
     }
-    let all = || BallOption::ALL.into_iter().flat_map(|o| table.solutions(o).iter());
+    let all = || {
+        BallOption::ALL
+            .into_iter()
+            .flat_map(|o| table.solutions(o).iter())
+    };
     let blocked = all().filter(|s| s.min_speed_arc_blocked).count();
-    let worst = all().map(|s| (s.omega_reward - s.ceiling).abs()).fold(0.0, f64::max);
+    let worst = all()
+        .map(|s| (s.omega_reward - s.ceiling).abs())
+        .fold(0.0, f64::max);
     eprintln!(
         "ceiling: {n} contexts in {:.3} s; correct option switches at {:?}; \
          {blocked} of {} minimum-speed arcs blocked by hills; max |R(ω*) − ceiling| = {worst:.2e}",
