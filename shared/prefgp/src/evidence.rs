@@ -10,7 +10,8 @@
 //! hyper-parameter `θ_j` (`Ċ = A (∂K/∂θ_j) Aᵀ`):
 //!
 //! * explicit part `s₁ = ½ αᵀ Ċ α − ½ tr(R Ċ)`,
-//! * implicit part through `ĝ(θ)`: `s₂ = −½ Σ_g ∘ ∂³ ln p/∂g³`, `b = Ċ ∇ln p`,
+//! * implicit part through `ĝ(θ)`: `s₂ = ∂ ln q/∂ĝ = −½ ∂ ln|B|/∂ĝ = ½ Σ_g ∘ ∂³ ln p/∂g³`
+//!   (since `∂λ_k/∂g_k = −∂³ ln p/∂g_k³`), `b = Ċ ∇ln p`,
 //!   `s₃ = b − C R b`,
 //! * `∂ ln q/∂θ_j = s₁ + s₂ᵀ s₃`.
 //!
@@ -167,7 +168,7 @@ impl<'a> EvidenceEvaluator<'a> {
             }
         }
         let r = &self.binv;
-        // s₂ = −½ Σ_g ∘ ∂³ ln p.
+        // s₂ = ∂ ln q/∂ĝ = −½ ∂ ln|B|/∂ĝ = +½ Σ_g ∘ ∂³ ln p  (∂λ_k/∂g_k = −∂³ ln p).
         let mut s2 = vec![0.0; m];
         let mut tmp = vec![0.0; m];
         for k in 0..m {
@@ -182,7 +183,7 @@ impl<'a> EvidenceEvaluator<'a> {
                 solve_l(&lap.chol, m, &mut tmp);
                 ckk - tmp.iter().map(|v| v * v).sum::<f64>()
             };
-            s2[k] = -0.5 * var.clamp(0.0, ckk.max(0.0)) * lap.d3[k];
+            s2[k] = 0.5 * var.clamp(0.0, ckk.max(0.0)) * lap.d3[k];
         }
         // G = Aᵀ R A (N × N), a = Aᵀα, aβ = Aᵀβ.
         self.gmat.clear();

@@ -1,0 +1,363 @@
+//! Behavioural tests of the preference GP: MAP optimality, evidence gradient, ranking quality,
+//! calibration, the KL criterion and robustness.
+
+use prefhrl_prefgp::normal::probit_terms;
+use prefhrl_prefgp::{HyperOptions, PrefGpError, PreferenceGp, PreferenceHyper, ScaleMode};
+use proptest::prelude::*;
+use rand::rngs::StdRng;
+use rand::{RngExt, SeedableRng};
+use rand_distr::{Distribution, StandardNormal};
+
+fn kendall_tau(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len();
+    let mut s = 0.0;
+    for i in 0..n {
+        for j in (i + 1)..n {
+            s += ((a[i] - a[j]) * (b[i] - b[j])).signum();
+        }
+    }
+    s / (n * (n - 1) / 2) as f64
+}
+
+/// `n` uniform outcomes in `[0,1]^dim`, `m` random pairs answered by the paper's oracle
+/// (`u ≻ v` iff `R(u) + ε_u > R(v) + ε_v`, `ε ~ N(0, 1)`).
+fn synthetic(
+    dim: usize,
+    n: usize,
+    m: usize,
+    utility: &dyn Fn(&[f64]) -> f64,
+    seed: u64,
+) -> (PreferenceGp, Vec<f64>, StdRng) {
+    let mut rng = StdRng::seed_from_u64(seed);
+    let mut gp = PreferenceGp::new(dim, PreferenceHyper::isotropic(dim, 1.0, 1.0, 0.3)).unwrap();
+    let mut truth = Vec::new();
+    for _ in 0..n {
+        let o: Vec<f64> = (0..dim).map(|_| rng.random::<f64>()).collect();
+        truth.push(utility(&o));
+        gp.add_outcome(&o).unwrap();
+    }
+    for _ in 0..m {
+        let (a, b) = random_pair(&mut rng, n);
+        let (w, l) = oracle(&mut rng, &truth, a, b);
+        gp.add_preference(w, l).unwrap();
+    }
+    (gp, truth, rng)
+}
+
+fn random_pair(rng: &mut StdRng, n: usize) -> (usize, usize) {
+    let a = rng.random_range(0..n);
+    let mut b = rng.random_range(0..n - 1);
+    if b >= a {
+        b += 1;
+    }
+    (a, b)
+}
+
+fn oracle(rng: &mut StdRng, truth: &[f64], a: usize, b: usize) -> (usize, usize) {
+    let ea: f64 = StandardNormal.sample(rng);
+    let eb: f64 = StandardNormal.sample(rng);
+    if truth[a] + ea > truth[b] + eb { (a, b) } else { (b, a) }
+}
+
+fn utility_1d(x: &[f64]) -> f64 {
+    4.0 * (2.0 * std::f64::consts::PI * x[0]).sin() + 3.0 * x[0]
+}
+
+fn utility_3d(x: &[f64]) -> f64 {
+    3.0 * (2.0 * x[0]).sin() + 4.0 * x[1] * x[1] - 5.0 * (x[2] - 0.4).powi(2) + 2.0 * x[0] * x[1]
+}
+
+#[test]
+fn map_has_zero_gradient() {
+    // Independent check in r-space with an explicit K⁻¹ on a well-conditioned problem:
+    // ∇ ln p(r|D) = Aᵀ ∇_g ln Φ(A r /(√2σ_h)) − K⁻¹ r.
+    let (mut gp, _, _) = synthetic(2, 15, 40, &utility_3d_2, 1);
+    gp.set_hyper(PreferenceHyper::isotropic(2, 2.0, 1.0, 0.15)).unwrap();
+    let rep = gp.fit().unwrap();
+    assert!(rep.converged);
+    let r = gp.mean_at_outcomes().to_vec();
+    let n = r.len();
+    let h = gp.hyper().clone();
+    let k = faer::Mat::<f64>::from_fn(n, n, |i, j| {
+        let (a, b) = (gp.outcome(i).unwrap(), gp.outcome(j).unwrap());
+        let q: f64 = a.iter().zip(b).zip(&h.lengthscales).map(|((x, y), l)| ((x - y) / l).powi(2)).sum();
+        h.sigma_f * h.sigma_f * (-0.5 * q).exp()
+    });
+    let rhs = faer::Mat::<f64>::from_fn(n, 1, |i, _| r[i]);
+    let llt = k.llt(faer::Side::Lower).unwrap();
+    let kinv_r = faer::linalg::solvers::Solve::solve(&llt, &rhs);
+    let s = std::f64::consts::SQRT_2 * h.sigma_h;
+    let mut grad: Vec<f64> = (0..n).map(|i| -kinv_r[(i, 0)]).collect();
+    for &(v, u) in gp.preferences() {
+        let d1 = probit_terms((r[v] - r[u]) / s).d1 / s;
+        grad[v] += d1;
+        grad[u] -= d1;
+    }
+    let norm = grad.iter().map(|g| g * g).sum::<f64>().sqrt();
+    assert!(norm < 1e-6, "independent ‖∇ log posterior‖ = {norm:e}");
+
+    // The model's own r-space gradient on a larger 3-D problem.
+    let (mut gp, _, _) = synthetic(3, 120, 200, &utility_3d, 2);
+    let rep = gp.fit().unwrap();
+    let g = gp.map_gradient();
+    let norm = g.iter().map(|g| g * g).sum::<f64>().sqrt();
+    assert!(rep.converged && norm < 1e-6, "{rep:?}, ‖∇‖ = {norm:e}");
+}
+
+fn utility_3d_2(x: &[f64]) -> f64 {
+    3.0 * (3.0 * x[0]).sin() - 2.0 * x[1]
+}
+
+#[test]
+fn warm_start_needs_few_newton_steps() {
+    let (mut gp, truth, mut rng) = synthetic(2, 80, 120, &utility_3d_2, 3);
+    let first = gp.fit().unwrap();
+    let (a, b) = random_pair(&mut rng, 80);
+    let (w, l) = oracle(&mut rng, &truth, a, b);
+    gp.add_preference(w, l).unwrap();
+    let second = gp.fit().unwrap();
+    assert!(second.newton_iterations < first.newton_iterations, "{first:?} {second:?}");
+    assert!(second.gradient_norm < 1e-6);
+}
+
+#[test]
+fn evidence_gradient_matches_finite_differences() {
+    // M > N (singular C) in 2-D; M < N in 3-D with a large σ_f/σ_h (very confident comparisons).
+    check_evidence_gradient(2, 30, 45, PreferenceHyper { sigma_f: 1.7, sigma_h: 0.8, lengthscales: vec![0.35, 0.6] });
+    check_evidence_gradient(3, 60, 40, PreferenceHyper { sigma_f: 9.0, sigma_h: 0.5, lengthscales: vec![0.2, 0.5, 1.3] });
+}
+
+fn check_evidence_gradient(dim: usize, n: usize, m: usize, h: PreferenceHyper) {
+    let (gp, _, _) = synthetic(dim, n, m, &utility_3d_2, 4);
+    let (v, g) = gp.log_evidence_with_gradient(&h).unwrap();
+    assert!(v.is_finite());
+    let eps = 1e-5;
+    let perturb = |j: usize, e: f64| {
+        let mut p = h.clone();
+        match j {
+            0 => p.sigma_f *= e.exp(),
+            1 => p.sigma_h *= e.exp(),
+            d => p.lengthscales[d - 2] *= e.exp(),
+        }
+        gp.log_evidence_with_gradient(&p).unwrap().0
+    };
+    for j in 0..2 + dim {
+        let fd = (perturb(j, eps) - perturb(j, -eps)) / (2.0 * eps);
+        assert!((fd - g[j]).abs() < 1e-5 * (1.0 + fd.abs()), "θ_{j}: analytic {} vs FD {}", g[j], fd);
+    }
+    // Only σ_f/σ_h is identifiable.
+    assert!((g[0] + g[1]).abs() < 1e-9 * (1.0 + g[0].abs()));
+}
+
+#[test]
+fn ranking_1d_and_3d_kendall_tau() {
+    for (dim, utility, seed) in [(1usize, &utility_1d as &dyn Fn(&[f64]) -> f64, 10u64), (3, &utility_3d, 11)] {
+        let (mut gp, truth, _) = synthetic(dim, 100, 200, utility, seed);
+        let rep = gp.fit_hyperparameters(&HyperOptions::default()).unwrap();
+        let tau = kendall_tau(gp.mean_at_outcomes(), &truth);
+        eprintln!("D = {dim}: Kendall τ = {tau:.3}, θ = {:?}, ln q = {:.2}", rep.hyper, rep.log_evidence);
+        assert!(tau >= 0.8, "D = {dim}: τ = {tau}");
+    }
+}
+
+#[test]
+fn predictive_preferences_are_calibrated() {
+    let (mut gp, truth, mut rng) = synthetic(2, 100, 200, &utility_3d_2, 20);
+    gp.fit_hyperparameters(&HyperOptions::default()).unwrap();
+    let bins = 5;
+    let mut sum_p = vec![0.0; bins];
+    let mut wins = vec![0.0; bins];
+    let mut count = vec![0usize; bins];
+    for _ in 0..6000 {
+        let (a, b) = random_pair(&mut rng, 100);
+        let p = gp.preference_probability_indices(a, b).unwrap();
+        let (w, _) = oracle(&mut rng, &truth, a, b);
+        let bin = ((p * bins as f64) as usize).min(bins - 1);
+        sum_p[bin] += p;
+        wins[bin] += f64::from(u8::from(w == a));
+        count[bin] += 1;
+    }
+    for bin in 0..bins {
+        if count[bin] < 100 {
+            continue;
+        }
+        let (mean_p, freq) = (sum_p[bin] / count[bin] as f64, wins[bin] / count[bin] as f64);
+        eprintln!("bin {bin}: n = {}, predicted {mean_p:.3}, observed {freq:.3}", count[bin]);
+        assert!((mean_p - freq).abs() < 0.05, "bin {bin}: predicted {mean_p}, observed {freq}");
+    }
+}
+
+#[test]
+fn kl_criterion_is_nonnegative_and_falls_when_pair_is_asked_again() {
+    let (mut gp, truth, mut rng) = synthetic(2, 40, 30, &utility_3d_2, 30);
+    gp.fit().unwrap();
+    let (r, s) = (3, 17);
+    let mut last = gp.expected_information_gain(r, s).unwrap();
+    assert!(last > 0.0);
+    for round in 0..5 {
+        let (w, l) = oracle(&mut rng, &truth, r, s);
+        gp.add_preference(w, l).unwrap();
+        assert!(matches!(gp.expected_information_gain(r, s), Err(PrefGpError::Stale { pending: 1 })));
+        gp.fit().unwrap();
+        let now = gp.expected_information_gain(r, s).unwrap();
+        assert!(now >= 0.0 && now < last, "round {round}: {now} !< {last}");
+        last = now;
+    }
+    // Non-negative over many random pairs.
+    for _ in 0..30 {
+        let (a, b) = random_pair(&mut rng, 40);
+        let e = gp.expected_information_gain(a, b).unwrap();
+        assert!(e >= 0.0 && e.is_finite());
+    }
+}
+
+#[test]
+fn single_outcome_and_no_preferences() {
+    let mut gp = PreferenceGp::new(3, PreferenceHyper::isotropic(3, 1.0, 1.0, 1.0)).unwrap();
+    let i = gp.add_outcome(&[0.1, 0.2, 0.3]).unwrap();
+    let rep = gp.fit().unwrap();
+    assert_eq!(rep.preferences, 0);
+    assert_eq!(gp.mean_at_outcomes(), &[0.0]);
+    let (m, v) = gp.predict(&[0.0, 0.0, 0.0]).unwrap();
+    assert_eq!((m, v), (0.0, 1.0));
+    assert_eq!(gp.add_preference(i, i), Err(PrefGpError::SelfPair { index: 0 }));
+    assert_eq!(gp.add_preference(0, 1), Err(PrefGpError::UnknownOutcome { index: 1, count: 1 }));
+    assert_eq!(gp.expected_information_gain(0, 0), Err(PrefGpError::SelfPair { index: 0 }));
+    // Hyper-parameter fit with no data keeps a valid model.
+    let h = gp.fit_hyperparameters(&HyperOptions::default()).unwrap();
+    assert!(h.log_evidence.is_finite());
+    // A second outcome: the prior criterion is positive.
+    gp.add_outcome(&[0.9, 0.2, 0.3]).unwrap();
+    let e = gp.expected_information_gain(0, 1).unwrap();
+    assert!(e > 0.0 && e.is_finite());
+    assert!((gp.preference_probability_indices(0, 1).unwrap() - 0.5).abs() < 1e-12);
+}
+
+#[test]
+fn invalid_inputs_are_typed_errors() {
+    assert_eq!(PreferenceGp::new(0, PreferenceHyper::isotropic(0, 1.0, 1.0, 1.0)).err(), Some(PrefGpError::ZeroDimension));
+    let bad = PreferenceHyper { sigma_f: -1.0, sigma_h: 1.0, lengthscales: vec![1.0] };
+    assert!(matches!(PreferenceGp::new(1, bad), Err(PrefGpError::InvalidHyper { name: "sigma_f", .. })));
+    let mut gp = PreferenceGp::new(2, PreferenceHyper::isotropic(2, 1.0, 1.0, 1.0)).unwrap();
+    assert_eq!(gp.add_outcome(&[1.0]), Err(PrefGpError::DimensionMismatch { expected: 2, got: 1 }));
+    assert!(matches!(gp.add_outcome(&[1.0, f64::NAN]), Err(PrefGpError::NonFiniteOutcome { component: 1, .. })));
+    assert!(gp.predict(&[0.0, f64::INFINITY]).is_err());
+    assert!(matches!(
+        gp.set_hyper(PreferenceHyper::isotropic(3, 1.0, 1.0, 1.0)),
+        Err(PrefGpError::LengthscaleCount { expected: 2, got: 3 })
+    ));
+}
+
+fn assert_all_finite(gp: &PreferenceGp) {
+    assert!(gp.mean_at_outcomes().iter().all(|v| v.is_finite()));
+    for i in 0..gp.num_outcomes() {
+        let (m, v) = gp.predict(gp.outcome(i).unwrap()).unwrap();
+        assert!(m.is_finite() && v.is_finite() && v >= 0.0);
+    }
+}
+
+#[test]
+fn duplicate_outcomes_and_conflicting_preferences() {
+    let mut gp = PreferenceGp::new(2, PreferenceHyper::isotropic(2, 1.0, 1.0, 0.5)).unwrap();
+    for _ in 0..5 {
+        gp.add_outcome(&[0.5, 0.5]).unwrap();
+    }
+    gp.add_outcome(&[0.0, 0.0]).unwrap();
+    // Preferences among identical outcomes (K and C singular), repeated and contradicting.
+    for _ in 0..10 {
+        gp.add_preference(0, 1).unwrap();
+        gp.add_preference(1, 0).unwrap();
+        gp.add_preference(2, 5).unwrap();
+        gp.add_preference(5, 3).unwrap();
+    }
+    gp.add_preference(4, 5).unwrap();
+    let rep = gp.fit().unwrap();
+    assert!(rep.converged && rep.log_evidence.is_finite(), "{rep:?}");
+    assert_all_finite(&gp);
+    let m = gp.mean_at_outcomes();
+    for i in 1..5 {
+        assert!((m[i] - m[0]).abs() < 1e-9, "duplicates get the same reward: {m:?}");
+    }
+    let e = gp.expected_information_gain(0, 1).unwrap();
+    assert!(e.is_finite() && e >= 0.0);
+    let e = gp.expected_information_gain(0, 5).unwrap();
+    assert!(e.is_finite() && e >= 0.0);
+    let h = gp.fit_hyperparameters(&HyperOptions::default()).unwrap();
+    assert!(h.log_evidence.is_finite());
+    assert_all_finite(&gp);
+
+    // Perfectly one-sided, many times: z grows but ln Φ and the ratio stay finite.
+    let mut gp = PreferenceGp::new(1, PreferenceHyper::isotropic(1, 50.0, 0.01, 1.0)).unwrap();
+    gp.add_outcome(&[0.0]).unwrap();
+    gp.add_outcome(&[1.0]).unwrap();
+    for _ in 0..50 {
+        gp.add_preference(1, 0).unwrap();
+    }
+    gp.add_preference(0, 1).unwrap();
+    gp.fit().unwrap();
+    assert_all_finite(&gp);
+    assert!(gp.expected_information_gain(0, 1).unwrap().is_finite());
+}
+
+#[test]
+fn outcomes_of_scale_1e6() {
+    let (gp_unit, truth, _) = synthetic(2, 60, 100, &utility_3d_2, 40);
+    let mut gp = PreferenceGp::new(2, PreferenceHyper::isotropic(2, 1.0, 1.0, 1.0)).unwrap();
+    for i in 0..gp_unit.num_outcomes() {
+        let o: Vec<f64> = gp_unit.outcome(i).unwrap().iter().map(|x| x * 1e6 + 3e6).collect();
+        gp.add_outcome(&o).unwrap();
+    }
+    for &(w, l) in gp_unit.preferences() {
+        gp.add_preference(w, l).unwrap();
+    }
+    // With ℓ = 1 every outcome is independent: still finite.
+    gp.fit().unwrap();
+    assert_all_finite(&gp);
+    assert!(gp.expected_information_gain(0, 1).unwrap().is_finite());
+    // The length-scale bounds follow the data span, so the fit recovers the structure.
+    gp.fit_hyperparameters(&HyperOptions::default()).unwrap();
+    assert_all_finite(&gp);
+    let tau = kendall_tau(gp.mean_at_outcomes(), &truth);
+    assert!(tau > 0.6, "τ = {tau}, θ = {:?}", gp.hyper());
+    // Huge σ_f / σ_h as well.
+    gp.set_hyper(PreferenceHyper { sigma_f: 1e6, sigma_h: 1e-3, lengthscales: vec![1e5, 1e5] }).unwrap();
+    assert_all_finite(&gp);
+}
+
+#[test]
+fn scale_modes_agree_on_the_ratio() {
+    let (gp0, _, _) = synthetic(1, 40, 60, &utility_1d, 50);
+    let mut a = gp0.clone();
+    let mut b = gp0.clone();
+    let ra = a.fit_hyperparameters(&HyperOptions::default()).unwrap();
+    let rb = b.fit_hyperparameters(&HyperOptions { scale: ScaleMode::FitSigmaH, ..Default::default() }).unwrap();
+    let (qa, qb) = (ra.hyper.sigma_f / ra.hyper.sigma_h, rb.hyper.sigma_f / rb.hyper.sigma_h);
+    assert!((ra.log_evidence - rb.log_evidence).abs() < 1e-3, "{ra:?} {rb:?}");
+    assert!((qa / qb - 1.0).abs() < 0.05, "{qa} vs {qb}");
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(24))]
+    #[test]
+    fn criterion_nonnegative_and_probabilities_valid(seed in 0u64..10_000, n in 2usize..12, m in 0usize..20) {
+        let mut rng = StdRng::seed_from_u64(seed);
+        let mut gp = PreferenceGp::new(2, PreferenceHyper::isotropic(2, 1.5, 0.7, 0.4)).unwrap();
+        for _ in 0..n {
+            // Coarse grid → frequent duplicates.
+            let o = [f64::from(rng.random_range(0..4u8)) / 3.0, f64::from(rng.random_range(0..4u8)) / 3.0];
+            gp.add_outcome(&o).unwrap();
+        }
+        for _ in 0..m {
+            let (a, b) = random_pair(&mut rng, n);
+            gp.add_preference(a, b).unwrap();
+        }
+        gp.fit().unwrap();
+        let (a, b) = random_pair(&mut rng, n);
+        let e = gp.expected_information_gain(a, b).unwrap();
+        prop_assert!(e.is_finite() && e >= 0.0);
+        let p = gp.preference_probability_indices(a, b).unwrap();
+        let q = gp.preference_probability_indices(b, a).unwrap();
+        prop_assert!((p + q - 1.0).abs() < 1e-12 && (0.0..=1.0).contains(&p));
+        prop_assert!(gp.map_gradient().iter().map(|g| g * g).sum::<f64>().sqrt() < 1e-6);
+    }
+}
