@@ -1,1 +1,25 @@
-//! Contextual REPS for linear-Gaussian lower-level policies
+//! Contextual relative entropy policy search (REPS) for the linear-Gaussian lower-level policies
+//! of Pinsler et al. (ICRA 2018), Sec. III-B.2, Eqs. 13–16.
+//!
+//! * [`features`]: context features ψ(s) = (1, k_SE(s, s_1), …, k_SE(s, s_M)) ([`ContextFeatures`])
+//!   and ψ(s) = (1, s) ([`LinearFeatures`]).
+//! * [`policy`]: π_l(ω|s) = N(ω | Wᵀψ(s), Σ_ω) ([`LinearGaussianPolicy`]).
+//! * [`update`]: the REPS dual, its minimisation, and the weighted maximum-likelihood policy
+//!   update ([`reps_update`]); see its docs for the math and every numerical choice.
+//!
+//! Sizes follow the pipeline's fixed messages: D_s ≤ 12, M ≤ 31 (32 features with the bias),
+//! D_ω ≤ 10.
+
+pub mod error;
+pub mod features;
+mod linalg;
+pub mod policy;
+pub mod update;
+
+pub use error::{RepsError, Result};
+pub use features::{ContextFeatures, FeatureMap, LinearFeatures, MAX_CENTRES, MAX_CONTEXT_DIM, MAX_FEATURES};
+pub use policy::{LinearGaussianPolicy, MAX_OMEGA_DIM};
+pub use update::{
+    CovarianceCorrection, RepsConfig, RepsReport, RepsWorkspace, Sample, ValueFeatures, fit_weighted_ml,
+    kl_to_uniform, reps_dual, reps_update, reps_update_with,
+};

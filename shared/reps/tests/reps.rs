@@ -1,0 +1,425 @@
+//! Tests of the REPS update: dual gradient, KL bound, convergence on a contextual quadratic
+//! bandit, robustness of the weights, and the policy's sampling moments.
+
+use prefhrl_reps::{
+    ContextFeatures, CovarianceCorrection, FeatureMap, LinearFeatures, LinearGaussianPolicy, RepsConfig,
+    RepsError, Sample, ValueFeatures, fit_weighted_ml, kl_to_uniform, reps_dual, reps_update,
+};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+fn rng(seed: u64) -> ChaCha8Rng {
+    ChaCha8Rng::seed_from_u64(seed)
+}
+
+/// Random SE features on contexts in [0, 1]^ds and samples with a smooth reward.
+fn problem(seed: u64, n: usize, ds: usize, m: usize, dw: usize, scale: f64) -> (LinearGaussianPolicy, Vec<Sample>) {
+    let mut r = rng(seed);
+    let lower = vec![0.0; ds];
+    let upper = vec![1.0; ds];
+    let feats = ContextFeatures::from_box(&lower, &upper, m, vec![0.3; ds], &mut r).unwrap();
+    let policy = LinearGaussianPolicy::context_independent(feats, &vec![0.1; dw], &vec![0.5; dw]).unwrap();
+    let samples = (0..n)
+        .map(|_| {
+            let s: Vec<f64> = (0..ds).map(|_| r.random::<f64>()).collect();
+            let omega = policy.sample(&s, &mut r).unwrap();
+            let reward = -scale
+                * omega.iter().enumerate().map(|(d, w)| (w - s[d % ds] + 0.2 * d as f64).powi(2)).sum::<f64>();
+            Sample { context: s, omega, reward }
+        })
+        .collect();
+    (policy, samples)
+}
+
+#[test]
+fn dual_gradient_matches_central_differences() {
+    let mut r = rng(1);
+    for &(n, k, scale) in &[(40usize, 0usize, 1.0f64), (50, 4, 1.0), (80, 7, 30.0), (30, 3, 1e-2)] {
+        let rewards: Vec<f64> = (0..n).map(|_| { let z: f64 = StandardNormal.sample(&mut r); scale * z }).collect();
+        let phi: Vec<f64> = (0..n * k).map(|_| r.random::<f64>()).collect();
+        for trial in 0..5 {
+            let eta = scale * (0.2 + trial as f64 * 0.7);
+            let nu: Vec<f64> = (0..k).map(|_| scale * (r.random::<f64>() - 0.5)).collect();
+            let eps = 0.3;
+            let mut grad = vec![0.0; 1 + k];
+            reps_dual(eta, &nu, &rewards, &phi, eps, Some(&mut grad)).unwrap();
+            // η
+            let h = 1e-5 * eta;
+            let gp = reps_dual(eta + h, &nu, &rewards, &phi, eps, None).unwrap();
+            let gm = reps_dual(eta - h, &nu, &rewards, &phi, eps, None).unwrap();
+            let fd = (gp - gm) / (2.0 * h);
+            assert!((fd - grad[0]).abs() <= 1e-6 * (1.0 + grad[0].abs()), "∂η: fd {fd} vs {}", grad[0]);
+            for j in 0..k {
+                let h = 1e-5 * scale.max(1e-3);
+                let mut np = nu.clone();
+                np[j] += h;
+                let mut nm = nu.clone();
+                nm[j] -= h;
+                let fd = (reps_dual(eta, &np, &rewards, &phi, eps, None).unwrap()
+                    - reps_dual(eta, &nm, &rewards, &phi, eps, None).unwrap())
+                    / (2.0 * h);
+                assert!((fd - grad[1 + j]).abs() <= 1e-6 * (1.0 + grad[1 + j].abs()), "∂ν{j}: fd {fd} vs {}", grad[1 + j]);
+            }
+        }
+    }
+}
+
+#[test]
+fn dual_is_stable_for_tiny_eta() {
+    // exp((R − νᵀφ)/η) overflows without log-sum-exp.
+    let rewards = [1e3, 2e3, -5e2];
+    let g = reps_dual(1e-3, &[], &rewards, &[], 0.1, None).unwrap();
+    assert!(g.is_finite());
+    // As η → 0 the dual tends to max R.
+    assert!((g - 2e3).abs() < 1.0);
+}
+
+#[test]
+fn kl_bound_holds_and_is_nearly_active_across_scales() {
+    let scales = [1e-3, 1.0, 1e3, 1e6];
+    for &eps in &[0.05, 0.2, 0.5, 1.0, 2.0] {
+        let mut reference: Option<Vec<f64>> = None;
+        for &scale in &scales {
+            let (policy, samples) = problem(7, 300, 2, 10, 3, scale);
+            let cfg = RepsConfig { epsilon: eps, ..RepsConfig::default() };
+            let rep = reps_update(&policy, &samples, &cfg).unwrap();
+            assert!(rep.kl <= eps * (1.0 + 1e-12), "ε {eps} scale {scale}: KL {} > ε", rep.kl);
+            assert!(rep.kl >= eps * (1.0 - cfg.kl_tolerance), "ε {eps} scale {scale}: KL {} not active", rep.kl);
+            assert!(rep.kl_bound_active);
+            assert!((kl_to_uniform(&rep.weights) - rep.kl).abs() < 1e-12);
+            let sum: f64 = rep.weights.iter().sum();
+            assert!((sum - 1.0).abs() < 1e-12);
+            // The dual's gradient in ν vanishes (context features matched).
+            assert!(rep.feature_residual < 1e-7, "feature residual {}", rep.feature_residual);
+            // η scales with the rewards; the weights do not depend on the scale.
+            assert!((rep.eta / rep.eta_normalized - rep.reward_scale).abs() <= 1e-12 * rep.reward_scale);
+            match &reference {
+                None => reference = Some(rep.weights.clone()),
+                Some(w) => {
+                    let diff = w.iter().zip(&rep.weights).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+                    assert!(diff < 1e-6 * w.iter().copied().fold(0.0, f64::max), "weights depend on scale: {diff}");
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn solution_is_a_stationary_point_of_the_dual() {
+    let (policy, samples) = problem(3, 200, 1, 10, 6, 5.0);
+    let cfg = RepsConfig { epsilon: 0.5, ..RepsConfig::default() };
+    let rep = reps_update(&policy, &samples, &cfg).unwrap();
+    let f = policy.features();
+    let k = f.n_features() - 1;
+    let mut phi = Vec::new();
+    for s in &samples {
+        phi.extend_from_slice(&f.eval(&s.context).unwrap()[1..]);
+    }
+    let rewards: Vec<f64> = samples.iter().map(|s| s.reward).collect();
+    let mut grad = vec![0.0; 1 + k];
+    let g = reps_dual(rep.eta, &rep.nu, &rewards, &phi, cfg.epsilon, Some(&mut grad)).unwrap();
+    assert!((g - rep.dual).abs() < 1e-8 * rep.dual.abs().max(1.0), "dual {g} vs report {}", rep.dual);
+    // ∂g/∂η = ε − KL (≈ 0 within the KL tolerance), ∂g/∂ν ≈ 0.
+    assert!((grad[0] - (cfg.epsilon - rep.kl)).abs() < 1e-8);
+    assert!(grad[0] >= 0.0 && grad[0] <= cfg.epsilon * cfg.kl_tolerance);
+    for j in 0..k {
+        assert!(grad[1 + j].abs() < 1e-7, "∂g/∂ν{j} = {}", grad[1 + j]);
+    }
+    // Perturbing (η, ν) does not decrease the dual (it is a minimum, up to the KL tolerance).
+    let mut r = rng(5);
+    for _ in 0..20 {
+        let eta = rep.eta * (1.0 + 0.05 * (r.random::<f64>() - 0.5));
+        let nu: Vec<f64> = rep.nu.iter().map(|v| v + 0.01 * rep.reward_scale * (r.random::<f64>() - 0.5)).collect();
+        let gp = reps_dual(eta, &nu, &rewards, &phi, cfg.epsilon, None).unwrap();
+        assert!(gp >= g - 1e-6 * g.abs().max(1.0));
+    }
+}
+
+#[test]
+fn unreachable_bound_is_reported_inactive() {
+    // KL ≤ log N for any weights: ε = 3 > log 5 cannot be active.
+    let (policy, samples) = problem(4, 5, 1, 3, 2, 1.0);
+    let cfg = RepsConfig { epsilon: 3.0, ..RepsConfig::default() };
+    let rep = reps_update(&policy, &samples, &cfg).unwrap();
+    assert!(!rep.kl_bound_active);
+    assert!(rep.kl <= 3.0 && rep.kl <= (5.0f64).ln() + 1e-12);
+}
+
+fn all_finite<F: FeatureMap>(p: &LinearGaussianPolicy<F>) -> bool {
+    p.weights().iter().chain(p.covariance()).all(|v| v.is_finite())
+}
+
+#[test]
+fn weights_are_finite_for_degenerate_data() {
+    let (policy, samples) = problem(9, 60, 2, 10, 3, 1.0);
+    let cfg = RepsConfig::default();
+
+    // Duplicate samples: every sample three times.
+    let dup: Vec<Sample> = samples.iter().flat_map(|s| [s.clone(), s.clone(), s.clone()]).collect();
+    let rep = reps_update(&policy, &dup, &cfg).unwrap();
+    assert!(rep.weights.iter().all(|w| w.is_finite() && *w >= 0.0) && all_finite(&rep.policy));
+    assert!(rep.kl <= cfg.epsilon * (1.0 + 1e-12));
+    // Identical copies get identical weights.
+    for c in rep.weights.chunks(3) {
+        assert!((c[0] - c[1]).abs() <= 1e-12 * c[0].max(1e-300) && (c[0] - c[2]).abs() <= 1e-12 * c[0].max(1e-300));
+    }
+
+    // One sample repeated N times (all contexts equal, all rewards equal).
+    let same: Vec<Sample> = (0..20).map(|_| samples[0].clone()).collect();
+    let rep = reps_update(&policy, &same, &cfg).unwrap();
+    assert!(rep.weights.iter().all(|w| (w - 0.05).abs() < 1e-12) && all_finite(&rep.policy));
+    assert_eq!(rep.kl, 0.0);
+
+    // Equal rewards, varied samples: uniform weights.
+    let equal: Vec<Sample> = samples.iter().map(|s| Sample { reward: 4.2, ..s.clone() }).collect();
+    let rep = reps_update(&policy, &equal, &cfg).unwrap();
+    assert!(rep.weights.iter().all(|w| (w - 1.0 / 60.0).abs() < 1e-12));
+    assert!(!rep.kl_bound_active && rep.kl < 1e-12 && all_finite(&rep.policy));
+
+    // Rewards of scale 1e6, and a 1e6 offset with O(1) variation.
+    for (a, b) in [(1e6, 0.0), (1.0, 1e6), (1e6, -3e9)] {
+        let big: Vec<Sample> = samples.iter().map(|s| Sample { reward: a * s.reward + b, ..s.clone() }).collect();
+        let rep = reps_update(&policy, &big, &cfg).unwrap();
+        assert!(rep.weights.iter().all(|w| w.is_finite()) && all_finite(&rep.policy));
+        assert!(rep.kl <= cfg.epsilon * (1.0 + 1e-12) && rep.kl >= cfg.epsilon * (1.0 - cfg.kl_tolerance));
+        assert!(rep.eta.is_finite() && rep.eta > 0.0);
+    }
+
+    // A single sample.
+    let rep = reps_update(&policy, &samples[..1], &cfg).unwrap();
+    assert_eq!(rep.weights, vec![1.0]);
+    assert!(all_finite(&rep.policy));
+
+    // Non-finite rewards are rejected.
+    let mut bad = samples.clone();
+    bad[3].reward = f64::NAN;
+    assert!(matches!(reps_update(&policy, &bad, &cfg), Err(RepsError::NonFinite { index: 3, .. })));
+    let mut bad = samples.clone();
+    bad[1].omega.pop();
+    assert!(matches!(reps_update(&policy, &bad, &cfg), Err(RepsError::DimensionMismatch { .. })));
+    assert!(matches!(reps_update(&policy, &[], &cfg), Err(RepsError::NoSamples)));
+}
+
+/// Contextual quadratic bandit: s ~ U(−1,1)², R = −‖ω − A s − b‖². The optimal policy is
+/// μ*(s) = A s + b with Σ → 0, i.e. W* = [bᵀ; Aᵀ] on ψ(s) = (1, s).
+#[test]
+fn converges_to_optimal_linear_policy_on_quadratic_bandit() {
+    let a = [[1.0, -0.5], [0.3, 0.8]];
+    let b = [0.5, -1.0];
+    let mut w_star = vec![0.0; 6];
+    for d in 0..2 {
+        w_star[d] = b[d];
+        for j in 0..2 {
+            w_star[(1 + j) * 2 + d] = a[d][j];
+        }
+    }
+    let reward = |s: &[f64], w: &[f64]| -> f64 {
+        (0..2).map(|d| (w[d] - a[d][0] * s[0] - a[d][1] * s[1] - b[d]).powi(2)).sum::<f64>() * -1.0
+    };
+    let mut r = rng(11);
+    let feats = LinearFeatures::new(2).unwrap();
+    let mut policy = LinearGaussianPolicy::context_independent(feats, &[0.0, 0.0], &[1.0, 1.0]).unwrap();
+    let cfg = RepsConfig { epsilon: 0.5, ..RepsConfig::default() };
+    let mut history = Vec::new();
+    for it in 0..60 {
+        let samples: Vec<Sample> = (0..100)
+            .map(|_| {
+                let s = vec![r.random_range(-1.0..1.0), r.random_range(-1.0..1.0)];
+                let omega = policy.sample(&s, &mut r).unwrap();
+                let reward = reward(&s, &omega);
+                Sample { context: s, omega, reward }
+            })
+            .collect();
+        let rep = reps_update(&policy, &samples, &cfg).unwrap();
+        assert!(rep.kl <= cfg.epsilon * (1.0 + 1e-12));
+        let mean_r = samples.iter().map(|s| s.reward).sum::<f64>() / 100.0;
+        history.push((it, mean_r, rep.entropy));
+        policy = rep.policy;
+    }
+    let err = policy.weights().iter().zip(&w_star).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+    // Expected reward of the final policy: −E_s‖μ(s) − As − b‖² − tr Σ.
+    let mut exp_r = 0.0;
+    for _ in 0..2000 {
+        let s = [r.random_range(-1.0..1.0), r.random_range(-1.0..1.0)];
+        exp_r += reward(&s, &policy.mean(&s).unwrap()) / 2000.0;
+    }
+    let cov = policy.covariance();
+    exp_r -= cov[0] + cov[3];
+    eprintln!("‖W − W*‖ = {err:.2e}, expected reward {exp_r:.2e}, history tail {:?}", &history[55..]);
+    assert!(err < 0.02, "‖W − W*‖ = {err}");
+    assert!(exp_r > -1e-3, "expected reward {exp_r}");
+    // The spread shrinks gradually, not in one step.
+    assert!(history[1].2 > history[0].2 - 1.5);
+}
+
+#[test]
+fn sample_has_the_policy_mean_and_covariance() {
+    let mut r = rng(21);
+    let feats = ContextFeatures::from_box(&[0.0], &[1.0], 5, vec![0.25], &mut r).unwrap();
+    let w: Vec<f64> = (0..6 * 3).map(|_| r.random::<f64>() - 0.5).collect();
+    let cov = vec![0.5, 0.2, -0.1, 0.2, 0.3, 0.05, -0.1, 0.05, 0.2];
+    let policy = LinearGaussianPolicy::from_parts(feats, w, cov.clone()).unwrap();
+    let s = [0.37];
+    let mu = policy.mean(&s).unwrap();
+    let n = 200_000;
+    let mut m = [0.0; 3];
+    let mut c = [0.0; 9];
+    let draws: Vec<Vec<f64>> = (0..n).map(|_| policy.sample(&s, &mut r).unwrap()).collect();
+    for x in &draws {
+        for i in 0..3 {
+            m[i] += x[i] / n as f64;
+        }
+    }
+    for x in &draws {
+        for i in 0..3 {
+            for j in 0..3 {
+                c[i * 3 + j] += (x[i] - m[i]) * (x[j] - m[j]) / (n - 1) as f64;
+            }
+        }
+    }
+    for i in 0..3 {
+        let se = (cov[i * 4] / n as f64).sqrt();
+        assert!((m[i] - mu[i]).abs() < 5.0 * se, "mean {i}: {} vs {}", m[i], mu[i]);
+        for j in 0..3 {
+            let se = ((cov[i * 4] * cov[j * 4] + cov[i * 3 + j].powi(2)) / n as f64).sqrt();
+            assert!((c[i * 3 + j] - cov[i * 3 + j]).abs() < 5.0 * se, "cov {i}{j}: {} vs {}", c[i * 3 + j], cov[i * 3 + j]);
+        }
+    }
+    // log-density equals the closed form of a Gaussian: check against a diagonal special case.
+    let feats = LinearFeatures::new(1).unwrap();
+    let p = LinearGaussianPolicy::from_parts(feats, vec![1.0, -2.0, 0.5, 0.0], vec![4.0, 0.0, 0.0, 0.25]).unwrap();
+    let lp = p.log_density(&[2.0], &[3.0, -1.0]).unwrap();
+    // μ = (1 + 1, −2 + 0) = (2, −2); z = (0.5, 2)
+    let expected = -0.5 * (0.25 + 4.0) - 0.5 * (4.0f64 * 0.25).ln() - (2.0 * std::f64::consts::PI).ln();
+    assert!((lp - expected).abs() < 1e-12);
+    assert!((p.entropy() - (1.0 + (2.0 * std::f64::consts::PI).ln())).abs() < 1e-12); // ½·2(1+ln2π) + ½ln 1
+}
+
+#[test]
+fn features_and_policy_construction() {
+    let f = ContextFeatures::new(2, vec![0.0, 0.0, 1.0, 2.0], vec![1.0, 2.0]).unwrap();
+    let psi = f.eval(&[1.0, 0.0]).unwrap();
+    assert_eq!(psi.len(), 3);
+    assert_eq!(psi[0], 1.0);
+    assert!((psi[1] - (-0.5f64).exp()).abs() < 1e-15);
+    assert!((psi[2] - (-0.5f64 * 1.0).exp()).abs() < 1e-15); // (0/1)² + (−2/2)²
+    assert!(ContextFeatures::new(2, vec![0.0; 3], vec![1.0, 1.0]).is_err());
+    assert!(ContextFeatures::new(1, vec![0.0; 32], vec![1.0]).is_err()); // M > 31
+    assert!(ContextFeatures::new(13, vec![], vec![1.0; 13]).is_err());
+    assert!(ContextFeatures::new(1, vec![0.0], vec![0.0]).is_err());
+    let ctx: Vec<Vec<f64>> = (0..10).map(|i| vec![i as f64]).collect();
+    let f = ContextFeatures::from_context_samples(&ctx, 10, vec![1.0], &mut rng(1)).unwrap();
+    let mut c: Vec<f64> = f.centres().to_vec();
+    c.sort_by(f64::total_cmp);
+    assert_eq!(c, (0..10).map(|i| i as f64).collect::<Vec<_>>()); // distinct
+    assert!(ContextFeatures::from_context_samples(&ctx, 11, vec![1.0], &mut rng(1)).is_err());
+
+    let p = LinearGaussianPolicy::context_independent(f.clone(), &[1.0, 2.0], &[0.1, 0.2]).unwrap();
+    assert_eq!(p.weights().len(), 11 * 2);
+    assert_eq!(p.mean(&[3.3]).unwrap(), vec![1.0, 2.0]);
+    assert!(LinearGaussianPolicy::from_parts(f.clone(), vec![0.0; 22], vec![1.0, 2.0, 2.0, 1.0]).is_err());
+    assert!(LinearGaussianPolicy::from_parts(f.clone(), vec![0.0; 22], vec![1.0, 0.5, 0.4, 1.0]).is_err());
+    assert!(LinearGaussianPolicy::from_parts(f.clone(), vec![0.0; 21], vec![1.0]).is_err());
+    assert!(LinearGaussianPolicy::from_parts(f.clone(), vec![0.0; 11 * 11], vec![0.0; 121]).is_err()); // D_ω > 10 or not PD
+    let (f2, w, c) = p.clone().into_parts();
+    assert_eq!(LinearGaussianPolicy::from_parts(f2, w, c).unwrap(), p);
+    assert!(p.mean(&[1.0, 2.0]).is_err());
+}
+
+#[test]
+fn covariance_floors_hold() {
+    let (policy, samples) = problem(13, 100, 1, 5, 3, 1.0);
+    // A large ε collapses the weights onto few samples; the floors keep Σ from collapsing.
+    let alpha = 0.6;
+    let cfg = RepsConfig { epsilon: 2.5, min_covariance_fraction: Some(alpha), min_variance: vec![1e-3, 2e-3, 3e-3], ..RepsConfig::default() };
+    let rep = reps_update(&policy, &samples, &cfg).unwrap();
+    let new = rep.policy.covariance();
+    let old = policy.covariance();
+    // New − α Old and New − diag(v) are positive semi-definite: check via random directions.
+    let mut r = rng(2);
+    for _ in 0..500 {
+        let x: Vec<f64> = (0..3).map(|_| StandardNormal.sample(&mut r)).collect();
+        let q = |m: &[f64]| -> f64 { (0..3).map(|i| (0..3).map(|j| x[i] * m[i * 3 + j] * x[j]).sum::<f64>()).sum() };
+        assert!(q(new) >= alpha * q(old) * (1.0 - 1e-9));
+        let dv: f64 = (0..3).map(|i| cfg.min_variance[i] * x[i] * x[i]).sum();
+        assert!(q(new) >= dv * (1.0 - 1e-9));
+    }
+    assert!(rep.covariance_floor_active);
+    assert!(rep.entropy >= policy.entropy() + 1.5 * alpha.ln() - 1e-9); // ½ D_ω ln α
+}
+
+#[test]
+fn plain_ml_fit_recovers_a_linear_gaussian() {
+    // ω = A s + b + noise with known Σ; uniform-weight ML with the leverage correction is unbiased.
+    let mut r = rng(17);
+    let feats = LinearFeatures::new(1).unwrap();
+    let truth = LinearGaussianPolicy::from_parts(feats, vec![0.5, -1.0, 2.0, 0.3], vec![0.09, 0.03, 0.03, 0.04]).unwrap();
+    let samples: Vec<Sample> = (0..20_000)
+        .map(|_| {
+            let s = vec![r.random_range(-1.0..1.0)];
+            let omega = truth.sample(&s, &mut r).unwrap();
+            Sample { context: s, omega, reward: 0.0 }
+        })
+        .collect();
+    let cfg = RepsConfig::default();
+    let fit = fit_weighted_ml(&feats, &samples, &vec![1.0; samples.len()], &cfg, None).unwrap();
+    for (x, y) in fit.weights().iter().zip(truth.weights()) {
+        assert!((x - y).abs() < 0.02, "{x} vs {y}");
+    }
+    for (x, y) in fit.covariance().iter().zip(truth.covariance()) {
+        assert!((x - y).abs() < 0.01, "{x} vs {y}");
+    }
+    // Small N: the leverage correction inflates by N/(N − F) exactly for uniform weights.
+    let few = &samples[..6];
+    let cfg_none = RepsConfig { covariance_correction: CovarianceCorrection::None, ..RepsConfig::default() };
+    let a = fit_weighted_ml(&feats, few, &[1.0; 6], &cfg, None).unwrap();
+    let b = fit_weighted_ml(&feats, few, &[1.0; 6], &cfg_none, None).unwrap();
+    let ratio = a.covariance()[0] / b.covariance()[0];
+    assert!((ratio - 6.0 / 4.0).abs() < 1e-4, "ratio {ratio}");
+}
+
+#[test]
+fn bias_only_value_features_is_episodic_reps() {
+    let (policy, samples) = problem(5, 100, 2, 8, 2, 1.0);
+    let cfg = RepsConfig { value_features: ValueFeatures::BiasOnly, ..RepsConfig::default() };
+    let rep = reps_update(&policy, &samples, &cfg).unwrap();
+    assert!(rep.nu.is_empty());
+    assert!(rep.kl <= 0.5 && rep.kl >= 0.5 * (1.0 - 1e-3));
+    // Weights are monotone in the reward.
+    let mut idx: Vec<usize> = (0..100).collect();
+    idx.sort_by(|&i, &j| samples[i].reward.total_cmp(&samples[j].reward));
+    for w in idx.windows(2) {
+        assert!(rep.weights[w[0]] <= rep.weights[w[1]] * (1.0 + 1e-12));
+    }
+}
+
+mod prop {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn kl_never_exceeds_epsilon(seed in 0u64..10_000, n in 2usize..120, m in 0usize..12,
+                                    eps in 0.01f64..3.0, log_scale in -3.0f64..6.0) {
+            let (policy, mut samples) = problem(seed, n, 2, m, 2, 10f64.powf(log_scale));
+            // Make some rewards heavy-tailed.
+            let mut r = rng(seed + 1);
+            for s in samples.iter_mut().step_by(7) {
+                s.reward *= 1.0 + 50.0 * r.random::<f64>();
+            }
+            let cfg = RepsConfig { epsilon: eps, ..RepsConfig::default() };
+            let rep = reps_update(&policy, &samples, &cfg).unwrap();
+            prop_assert!(rep.kl <= eps * (1.0 + 1e-12));
+            prop_assert_eq!(rep.kl_bound_active, rep.kl >= eps * (1.0 - cfg.kl_tolerance));
+            // Without context features the only limit is log N (minus ties): small ε is reachable.
+            if m == 0 && eps < 0.5 * (n as f64).ln() {
+                prop_assert!(rep.kl_bound_active, "KL {} for ε {}", rep.kl, eps);
+            }
+            prop_assert!(rep.weights.iter().all(|w| w.is_finite() && *w >= 0.0));
+            prop_assert!(all_finite(&rep.policy));
+            prop_assert!(rep.effective_sample_size >= 1.0 - 1e-9 && rep.effective_sample_size <= n as f64 + 1e-9);
+        }
+    }
+}
