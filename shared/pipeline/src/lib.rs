@@ -7,6 +7,7 @@
 //! gives the same episodes as the multi-process pipeline with the same seed (tests/ checks this).
 
 pub mod recorder;
+pub mod report;
 
 use std::any::Any;
 use std::collections::{HashMap, VecDeque};
