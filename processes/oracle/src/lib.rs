@@ -8,6 +8,8 @@
 //! Queries are answered strictly in the order they were asked, each once both true rewards are
 //! known, so the answers are a function of the seed alone.
 
+pub mod human;
+
 use std::collections::{BTreeMap, VecDeque};
 
 use prefhrl_config::Config;
