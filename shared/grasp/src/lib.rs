@@ -1,0 +1,1 @@
+//! The simulated grasping task (not built yet).

@@ -1,0 +1,1 @@
+//! ICP grasp-part matching (not built yet).
