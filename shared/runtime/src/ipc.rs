@@ -431,6 +431,9 @@ pub struct Inbox {
     pub counters: Arc<Counters>,
     /// Topics not de-duplicated (heartbeats carry no unique sequence across restarts).
     no_dedupe: HashSet<Topic>,
+    /// `serve` returns when SIGINT/SIGTERM arrived (default true; the supervisor turns it off
+    /// while it shuts the run down).
+    pub stop_on_signal: bool,
 }
 
 impl Inbox {
@@ -449,6 +452,7 @@ impl Inbox {
             seen: HashSet::new(),
             counters: Arc::new(Counters::default()),
             no_dedupe: [Topic::Heartbeat].into_iter().collect(),
+            stop_on_signal: true,
         })
     }
 
@@ -469,7 +473,8 @@ impl Inbox {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Svc>()
             .map_err(|e| anyhow!("creating WaitSet: {e:?}"))?;
-        let Inbox { subs, validator, seen, counters, no_dedupe } = self;
+        let Inbox { subs, validator, seen, counters, no_dedupe, stop_on_signal } = self;
+        let stop_on_signal = *stop_on_signal;
         let subs: &Vec<Box<dyn AnySub>> = subs;
         let mut guards = Vec::new();
         for s in subs {
@@ -478,7 +483,7 @@ impl Inbox {
         let _tick_guard = waitset.attach_interval(tick).map_err(|e| anyhow!("attaching interval: {e:?}"))?;
         let mut next_tick = Instant::now() + tick;
         loop {
-            if crate::signals::termination_requested() {
+            if stop_on_signal && crate::signals::termination_requested() {
                 return Ok(true);
             }
             let mut fired = vec![false; guards.len()];

@@ -15,6 +15,11 @@
 //!
 //! Payloads start at 8-byte aligned offsets of an 8-byte aligned buffer, so
 //! [`prefhrl_protocol::Input::from_bytes`] decodes them in place.
+//!
+//! Trailing zero bytes of a payload are not stored (`payload_len` is the stored length, a
+//! multiple of 8): messages are built from all-zero samples, so a Dataset with 30 of its 2048
+//! rows in use takes 4 KB instead of 400 KB. The reader pads such a payload back to the size of
+//! its topic's type (`Record::payload` is then an owned, aligned copy).
 
 use anyhow::{Context, bail};
 use prefhrl_protocol::{Input, Message, ProcessId, Topic, as_bytes};
@@ -87,6 +92,9 @@ impl JournalWriter {
         receive_time_ns: u64,
         payload: &[u8],
     ) -> anyhow::Result<()> {
+        let used = payload.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+        let keep = (used.div_ceil(8) * 8).min(payload.len());
+        let payload = &payload[..keep];
         let padded = payload.len().div_ceil(8) * 8;
         self.buf.clear();
         self.buf.reserve(RECORD_HEADER_LEN + padded);
@@ -150,8 +158,8 @@ pub struct Journal {
     version: u32,
 }
 
-/// One journal record; `payload` is 8-byte aligned.
-#[derive(Debug, Clone, Copy)]
+/// One journal record.
+#[derive(Debug, Clone)]
 pub struct Record<'a> {
     /// Byte offset of the record in the file.
     pub offset: usize,
@@ -160,13 +168,25 @@ pub struct Record<'a> {
     pub sequence: u64,
     pub episode: u64,
     pub receive_time_ns: u64,
-    pub payload: &'a [u8],
+    /// The bytes as stored (trailing zeros trimmed).
+    pub stored: &'a [u8],
+    /// The payload padded back to its type's size, if it was trimmed.
+    expanded: Option<Vec<u64>>,
 }
 
 impl<'a> Record<'a> {
+    /// The payload at its full size, 8-byte aligned.
+    pub fn payload(&self) -> &[u8] {
+        match &self.expanded {
+            // SAFETY: the Vec<u64> holds at least payload_size bytes.
+            Some(v) => unsafe { std::slice::from_raw_parts(v.as_ptr() as *const u8, self.topic.payload_size()) },
+            None => self.stored,
+        }
+    }
+
     /// The message, decoded in place (None if the length does not match the topic's type).
-    pub fn input(&self) -> Option<Input<'a>> {
-        Input::from_bytes(self.topic, self.payload)
+    pub fn input(&self) -> Option<Input<'_>> {
+        Input::from_bytes(self.topic, self.payload())
     }
 
     pub fn sender_id(&self) -> Option<ProcessId> {
@@ -266,14 +286,23 @@ impl<'a> Iterator for Records<'a> {
             return None;
         }
         self.pos = start + padded;
+        let topic = topic.unwrap();
+        let full = topic.payload_size();
+        let expanded = (len < full).then(|| {
+            let mut v = vec![0u64; full.div_ceil(8)];
+            // SAFETY: v has at least `full` > len bytes.
+            unsafe { std::ptr::copy_nonoverlapping(payload.as_ptr(), v.as_mut_ptr() as *mut u8, len) };
+            v
+        });
         Some(Record {
             offset: p,
-            topic: topic.unwrap(),
+            topic,
             sender,
             sequence: u64_at(p + 16),
             episode: u64_at(p + 24),
             receive_time_ns: u64_at(p + 32),
-            payload,
+            stored: payload,
+            expanded,
         })
     }
 }
@@ -319,12 +348,13 @@ mod tests {
 
         // Tear the last record: cut it in the middle, then zero-fill its tail.
         let bytes = std::fs::read(&path).unwrap();
-        let cut = recs[1].offset + RECORD_HEADER_LEN + 100;
+        assert!(recs[1].stored.len() < size_of::<Outcome>(), "trailing zeros trimmed");
+        let cut = recs[1].offset + RECORD_HEADER_LEN + recs[1].stored.len() / 2;
         let j2 = Journal::from_bytes(&bytes[..cut]).unwrap();
         assert_eq!(j2.records().count(), 1);
         assert!(j2.torn_tail());
         let mut zeroed = bytes.clone();
-        for b in &mut zeroed[recs[1].offset + RECORD_HEADER_LEN + 8..] {
+        for b in &mut zeroed[recs[1].offset + RECORD_HEADER_LEN..] {
             *b = 0;
         }
         let j3 = Journal::from_bytes(&zeroed).unwrap();

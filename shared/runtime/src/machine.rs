@@ -253,7 +253,12 @@ impl HeartbeatThread {
             };
             let pid = std::process::id();
             let mut seq = 0u64;
-            while !stop2.load(Ordering::Relaxed) {
+            let mut last_round = false;
+            loop {
+                if stop2.load(Ordering::Relaxed) {
+                    // One final heartbeat with the final counters.
+                    last_round = true;
+                }
                 let last = counters.last_episode.load(Ordering::Relaxed);
                 let r = publisher.publish(Stamp { sender: process, episode: last, sequence: seq }, |h: &mut Heartbeat| {
                     h.pid = pid;
@@ -265,6 +270,9 @@ impl HeartbeatThread {
                     tracing::warn!("heartbeat: {e:#}");
                 }
                 seq += 1;
+                if last_round {
+                    break;
+                }
                 let mut slept = Duration::ZERO;
                 while slept < interval && !stop2.load(Ordering::Relaxed) {
                     let step = (interval - slept).min(Duration::from_millis(20));

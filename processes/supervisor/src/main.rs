@@ -1,0 +1,78 @@
+//! `supervisor`: starts, watches, restarts and stops the prefhrl pipeline.
+//!
+//! ```text
+//! supervisor start CONFIG [--seed N] [--rollouts N] [--run-dir DIR]
+//! supervisor status RUN_DIR
+//! supervisor stop RUN_DIR
+//! supervisor validate CONFIG
+//! ```
+//! Exit codes: 0 success (a run that spent its budget), 1 a failed or interrupted run,
+//! 2 usage and configuration errors.
+
+use clap::{Parser, Subcommand};
+use prefhrl_supervisor::{Failure, StartOptions};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Debug, Parser)]
+#[command(name = "supervisor", about = "Runs the prefhrl pipeline: starts, watches, restarts and stops its processes")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Start a run in the foreground; prints the run directory when done.
+    Start {
+        /// The run configuration (TOML).
+        config: PathBuf,
+        /// Override `run.seed`.
+        #[arg(long)]
+        seed: Option<u64>,
+        /// Override `run.rollouts`.
+        #[arg(long)]
+        rollouts: Option<u64>,
+        /// Run directory (default: `<run.runs_dir>/<run-id>`).
+        #[arg(long = "run-dir", value_name = "DIR")]
+        run_dir: Option<PathBuf>,
+    },
+    /// Show a run's progress and processes.
+    Status { run_dir: PathBuf },
+    /// Ask the supervisor of a run to stop it (orderly: stop message, SIGTERM, SIGKILL).
+    Stop { run_dir: PathBuf },
+    /// Check a configuration file.
+    Validate { config: PathBuf },
+}
+
+fn main() -> ExitCode {
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+        }
+    };
+    match run(cli) {
+        Ok(code) => code,
+        Err(Failure::Usage(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(2)
+        }
+        Err(Failure::Run(e)) => {
+            eprintln!("error: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<ExitCode, Failure> {
+    match cli.command {
+        Cmd::Start { config, seed, rollouts, run_dir } => {
+            prefhrl_supervisor::start(StartOptions { config, seed, rollouts, run_dir })
+        }
+        Cmd::Status { run_dir } => prefhrl_supervisor::status(&run_dir),
+        Cmd::Stop { run_dir } => prefhrl_supervisor::stop(&run_dir),
+        Cmd::Validate { config } => prefhrl_supervisor::validate(&config),
+    }
+}
