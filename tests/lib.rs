@@ -1,1 +1,242 @@
-//! Helpers shared by the end-to-end tests (locating binaries, temporary run directories).
+//! Helpers shared by the end-to-end tests (locating binaries, temporary run directories,
+//! starting the supervisor, reading journals, checking for leftovers).
+//!
+//! The tests start the real binaries: build them first with
+//! `cargo build --workspace --bins && cargo test --workspace`.
+
+use prefhrl_protocol::{Input, ProcessId, Topic};
+use prefhrl_runtime::{Journal, RunInfo};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Output, Stdio};
+use std::time::{Duration, Instant};
+
+/// Generous liveness timeout: no test passes or fails on a wall-clock threshold tighter than
+/// this.
+pub const LIVENESS: Duration = Duration::from_secs(120);
+
+/// The directory holding the workspace's binaries (`target/debug` for `cargo test`): the
+/// test executable lives in `target/debug/deps/`.
+pub fn bin_dir() -> PathBuf {
+    let exe = std::env::current_exe().expect("current_exe");
+    let deps = exe.parent().expect("test executable directory");
+    let dir = if deps.ends_with("deps") { deps.parent().unwrap().to_path_buf() } else { deps.to_path_buf() };
+    for name in ["supervisor", "physics", "perception", "gating", "orm", "learner", "oracle"] {
+        let b = dir.join(name);
+        assert!(
+            b.is_file(),
+            "binary {} is missing: build the binaries first with `cargo build --workspace --bins` (then `cargo test --workspace`)",
+            b.display()
+        );
+    }
+    dir
+}
+
+pub fn supervisor_bin() -> PathBuf {
+    bin_dir().join("supervisor")
+}
+
+/// A fresh temporary directory for one test.
+pub fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join("prefhrl-tests").join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A small run: 2 options × 3 initial rollouts + `rollouts` learning rollouts.
+pub fn small_config(dir: &Path, rollouts: u64, extra: &str) -> PathBuf {
+    let text = format!(
+        "[run]\nrollouts = {rollouts}\nruns_dir = \"{}\"\n\n[ball]\ninitial_rollouts_per_option = 3\n\n[supervisor]\nprogress_bar = false\nheartbeat_interval_ms = 50\nheartbeat_timeout_ms = 20000\nstop_grace_ms = 2000\nrestart_backoff_ms = 50\n{extra}",
+        dir.join("runs").display()
+    );
+    let p = dir.join("config.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// Starts `supervisor start CONFIG --run-dir RUN_DIR`; output captured into files in the
+/// run directory's parent.
+pub fn start_supervisor(config: &Path, run_dir: &Path, args: &[&str]) -> Child {
+    let log_dir = run_dir.parent().unwrap();
+    std::fs::create_dir_all(log_dir).unwrap();
+    let name = run_dir.file_name().unwrap().to_string_lossy().to_string();
+    let out = std::fs::File::create(log_dir.join(format!("{name}.stdout"))).unwrap();
+    let err = std::fs::File::create(log_dir.join(format!("{name}.stderr"))).unwrap();
+    Command::new(supervisor_bin())
+        .arg("start")
+        .arg(config)
+        .arg("--run-dir")
+        .arg(run_dir)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(out)
+        .stderr(err)
+        .spawn()
+        .expect("spawning the supervisor")
+}
+
+pub fn supervisor_stderr(run_dir: &Path) -> String {
+    let name = run_dir.file_name().unwrap().to_string_lossy().to_string();
+    std::fs::read_to_string(run_dir.parent().unwrap().join(format!("{name}.stderr"))).unwrap_or_default()
+}
+
+/// Runs the supervisor with `args` to completion and returns its output.
+pub fn supervisor(args: &[&str]) -> Output {
+    Command::new(supervisor_bin()).args(args).output().expect("running the supervisor")
+}
+
+/// Waits for a child with a liveness timeout (kills it and panics on timeout).
+pub fn wait_exit(child: &mut Child, what: &str) -> ExitStatus {
+    let end = Instant::now() + LIVENESS;
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            return s;
+        }
+        if Instant::now() > end {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("{what}: still running after {LIVENESS:?}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Polls until `cond` holds (panics after the liveness timeout).
+pub fn wait_until(what: &str, mut cond: impl FnMut() -> bool) {
+    let end = Instant::now() + LIVENESS;
+    while !cond() {
+        assert!(Instant::now() < end, "timed out waiting for: {what}");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// True if `pid` exists and is not a zombie.
+pub fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        Ok(s) => {
+            // The state follows the parenthesised command name.
+            let state = s.rsplit_once(')').map(|(_, r)| r.trim_start().chars().next().unwrap_or('?')).unwrap_or('?');
+            state != 'Z' && state != 'X'
+        }
+        Err(_) => false,
+    }
+}
+
+pub fn run_info(run_dir: &Path) -> Option<RunInfo> {
+    RunInfo::load(run_dir).ok()
+}
+
+/// Waits for run.json to exist and list every process with a pid.
+pub fn wait_run_info(run_dir: &Path) -> RunInfo {
+    let mut info = None;
+    wait_until("run.json with the process pids", || {
+        info = run_info(run_dir).filter(|i| i.processes.len() >= 5 && i.processes.values().all(|p| p.pid != 0));
+        info.is_some()
+    });
+    info.unwrap()
+}
+
+/// Number of Outcome records in the journal so far.
+pub fn outcomes_so_far(run_dir: &Path) -> usize {
+    match Journal::open(&run_dir.join("journal.bin")) {
+        Ok(j) => j.records().filter(|r| r.topic == Topic::Outcome).count(),
+        Err(_) => 0,
+    }
+}
+
+/// Summary of a finished run's journal.
+#[derive(Debug, Default)]
+pub struct JournalSummary {
+    pub run_ids: BTreeMap<u64, usize>,
+    /// Outcome records per episode.
+    pub outcomes: BTreeMap<u64, usize>,
+    /// PolicySet records per episode.
+    pub policies: BTreeMap<u64, usize>,
+    /// Highest `dropped` reported by each process's heartbeats.
+    pub dropped: BTreeMap<&'static str, u64>,
+    pub records: usize,
+    pub undecodable: usize,
+    pub torn: bool,
+    pub file_run_id: u64,
+}
+
+pub fn read_journal(run_dir: &Path) -> JournalSummary {
+    let j = Journal::open(&run_dir.join("journal.bin")).expect("journal");
+    let mut s = JournalSummary { torn: j.torn_tail(), file_run_id: j.run_id(), ..Default::default() };
+    for r in j.records() {
+        s.records += 1;
+        let Some(input) = r.input() else {
+            s.undecodable += 1;
+            continue;
+        };
+        *s.run_ids.entry(input.header().run_id).or_default() += 1;
+        match input {
+            Input::Outcome(o) => *s.outcomes.entry(o.header.episode).or_default() += 1,
+            Input::PolicySet(p) => *s.policies.entry(p.header.episode).or_default() += 1,
+            Input::Heartbeat(h) => {
+                if let Some(p) = ProcessId::from_u32(h.header.sender) {
+                    let e = s.dropped.entry(p.name()).or_default();
+                    *e = (*e).max(h.dropped);
+                }
+            }
+            _ => {}
+        }
+    }
+    s
+}
+
+/// Asserts that the journal holds exactly one Outcome and one PolicySet per episode 0..total,
+/// all of this run.
+pub fn assert_complete_journal(run_dir: &Path, total: u64) -> JournalSummary {
+    let info = run_info(run_dir).expect("run.json");
+    let s = read_journal(run_dir);
+    assert_eq!(s.file_run_id, info.run_id);
+    assert_eq!(s.undecodable, 0, "undecodable journal records");
+    assert_eq!(s.run_ids.keys().copied().collect::<Vec<_>>(), vec![info.run_id], "journal holds another run's messages");
+    let want: Vec<u64> = (0..total).collect();
+    assert_eq!(s.outcomes.keys().copied().collect::<Vec<_>>(), want, "episodes with an outcome");
+    assert!(s.outcomes.values().all(|&n| n == 1), "an episode recorded more than once: {:?}", s.outcomes);
+    assert_eq!(s.policies.keys().copied().collect::<Vec<_>>(), want, "episodes with a policy set");
+    assert!(s.policies.values().all(|&n| n == 1), "a policy set recorded more than once");
+    s
+}
+
+/// iceoryx2 nodes and services of a run that still exist.
+pub fn leftovers(run_id: u64) -> (Vec<(String, bool)>, Vec<String>) {
+    (prefhrl_runtime::ipc::run_nodes(run_id), prefhrl_runtime::ipc::run_services(run_id))
+}
+
+/// iceoryx2 files in /dev/shm and under the temp dir's iceoryx2/ folder.
+pub fn iceoryx2_files() -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with("iox2_") {
+                out.push(e.path());
+            }
+        }
+    }
+    fn walk(p: &Path, out: &mut Vec<PathBuf>) {
+        if let Ok(rd) = std::fs::read_dir(p) {
+            for e in rd.flatten() {
+                let path = e.path();
+                if path.is_dir() {
+                    walk(&path, out);
+                } else {
+                    out.push(path);
+                }
+            }
+        }
+    }
+    walk(&std::env::temp_dir().join("iceoryx2"), &mut out);
+    out.sort();
+    out
+}
+
+pub fn signal(pid: u32, sig: i32) {
+    // SAFETY: plain kill(2).
+    unsafe {
+        libc::kill(pid as libc::pid_t, sig);
+    }
+}

@@ -1,0 +1,66 @@
+//! Malformed configurations exit 2 with a message naming the field, for both `validate` and
+//! `start` (which must not start anything).
+
+use prefhrl_tests::*;
+
+const CASES: &[(&str, &str, &str)] = &[
+    ("unknown field", "[orm]\nlambdaa = 0.3\n", "lambdaa"),
+    ("unknown table", "[gatting]\nucb_samples = 3\n", "gatting"),
+    ("wrong type", "[run]\nseed = \"three\"\n", "run.seed"),
+    ("wrong type, float for integer", "[run]\nrollouts = 2.5\n", "run.rollouts"),
+    ("negative lambda", "[orm]\nlambda = -0.5\n", "orm.lambda"),
+    ("zero rollouts", "[run]\nrollouts = 0\n", "run.rollouts"),
+    ("reversed context_range", "[ball]\ncontext_range = [5.0, 2.0]\n", "ball.context_range"),
+    ("short context_range", "[ball]\ncontext_range = [1.0]\n", "ball.context_range"),
+    ("three options", "[ball]\noptions = 3\n", "ball.options"),
+    ("zero epsilon", "[learner]\nepsilon = 0.0\n", "learner.epsilon"),
+    ("too many features", "[learner]\nfeatures = 40\n", "learner.features"),
+    ("unknown task", "[run]\ntask = \"juggle\"\n", "run.task"),
+    ("timeout below interval", "[supervisor]\nheartbeat_interval_ms = 500\nheartbeat_timeout_ms = 100\n", "supervisor.heartbeat_timeout_ms"),
+    ("srinivas delta", "[gating.beta]\nkind = \"srinivas\"\ndelta = 2.0\ndomain_size = 10.0\n", "gating.beta.delta"),
+    ("unknown oracle mode", "[oracle]\nmode = \"telepathy\"\n", "oracle.mode"),
+];
+
+#[test]
+fn malformed_configs_exit_2_naming_the_field() {
+    let dir = temp_dir("configs");
+    let mut failures = Vec::new();
+    for (i, (what, text, field)) in CASES.iter().enumerate() {
+        let path = dir.join(format!("bad{i}.toml"));
+        std::fs::write(&path, text).unwrap();
+        for cmd in ["validate", "start"] {
+            let out = supervisor(&[cmd, path.to_str().unwrap()]);
+            let stderr = String::from_utf8_lossy(&out.stderr);
+            if out.status.code() != Some(2) || !stderr.contains(field) {
+                failures.push(format!("{cmd} / {what}: exit {:?}, stderr: {stderr}", out.status.code()));
+            }
+        }
+    }
+    assert!(CASES.len() >= 10);
+    assert!(failures.is_empty(), "{}", failures.join("\n"));
+    // No run directory was created for any of them.
+    assert!(!dir.join("runs").exists());
+}
+
+#[test]
+fn usage_errors_exit_2() {
+    let dir = temp_dir("usage");
+    let good = small_config(&dir, 5, "");
+    let cases: Vec<Vec<String>> = vec![
+        vec!["start".into()],
+        vec!["frobnicate".into()],
+        vec!["start".into(), good.display().to_string(), "--rollouts".into(), "0".into()],
+        vec!["start".into(), good.display().to_string(), "--seed".into(), "minus-one".into()],
+        vec!["validate".into(), dir.join("missing.toml").display().to_string()],
+        vec!["status".into(), dir.join("no-such-run").display().to_string()],
+    ];
+    for args in cases {
+        let a: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = supervisor(&a);
+        assert_eq!(out.status.code(), Some(2), "{a:?}: {}", String::from_utf8_lossy(&out.stderr));
+    }
+    let out = supervisor(&["start", good.to_str().unwrap(), "--rollouts", "0"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("run.rollouts"));
+    let out = supervisor(&["validate", good.to_str().unwrap()]);
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+}
