@@ -25,7 +25,7 @@ use faer::{Mat, MatMut, MatRef};
 use rand::RngExt;
 
 use crate::cholesky::{CholeskyFactor, JitterPolicy, matmul_abt};
-use crate::kernel::SeArd;
+use crate::kernel::{SeArd, exp_nonpositive};
 use crate::optimize::{LbfgsOptions, Termination, minimize};
 use crate::GpError;
 
@@ -644,12 +644,11 @@ impl GpRegression {
             for j in 0..mc {
                 let col = &mut scratch.kt[j * n..(j + 1) * n];
                 let qn = scratch.qn[j];
-                let mut mu = 0.0;
-                for ((v, &zn), &a) in col.iter_mut().zip(&self.znorm).zip(&self.alpha) {
+                for (v, &zn) in col.iter_mut().zip(&self.znorm) {
                     let r2 = (zn + qn - 2.0 * *v).max(0.0);
-                    *v = s2 * (-0.5 * r2).exp();
-                    mu += *v * a;
+                    *v = s2 * exp_nonpositive(-0.5 * r2);
                 }
+                let mu: f64 = col.iter().zip(&self.alpha).map(|(v, a)| v * a).sum();
                 means[start + j] = self.mean + mu;
             }
             {
@@ -705,7 +704,7 @@ impl GpRegression {
         }
         let kernel = SeArd::new(hyper.sigma_f, hyper.lengthscales.clone())?;
         let mut k = Mat::<f64>::zeros(n, n);
-        kernel.gram_into(&self.x, k.as_mut());
+        kernel.gram_into_fast(&self.x, k.as_mut());
         let s2n = hyper.sigma_n * hyper.sigma_n;
         let mut ky = k.clone();
         for i in 0..n {

@@ -37,6 +37,6 @@ pub use gp::{
     GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, MeanFunction, Prediction,
     PredictScratch, RestartReport,
 };
-pub use kernel::SeArd;
+pub use kernel::{SeArd, exp_nonpositive};
 pub use optimize::{LbfgsOptions, LbfgsReport, OptimizeError, Termination, minimize};
 pub use ucb::{BetaSchedule, ExpectedUcb, UcbScratch, cgp_ucb, expected_ucb};

@@ -1,0 +1,148 @@
+//! Fits a GP (ARD SE kernel, ML-II hyper-parameters) to a training CSV and predicts at query
+//! points.
+//!
+//! ```text
+//! cargo run -p prefhrl-gp --example gp_fit -- TRAIN.csv QUERY.csv
+//! ```
+//!
+//! `TRAIN.csv`: header row, then rows `x_0,…,x_{D−1},y`. `QUERY.csv`: header row, then rows
+//! `x_0,…,x_{D−1}` (an extra last column is ignored). Blank lines and `#` lines are skipped.
+//! Output: the fitted hyper-parameters as `# ` lines, then CSV `x_0,…,x_{D−1},mean,std`.
+
+use std::fmt;
+use std::process::ExitCode;
+
+use prefhrl_gp::{GpConfig, GpRegression, Hyper, HyperFitOptions, PredictScratch};
+use rand::SeedableRng;
+
+#[derive(Debug)]
+struct CsvError {
+    file: String,
+    line: usize,
+    column: usize,
+    message: String,
+}
+
+impl fmt::Display for CsvError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.line == 0 {
+            write!(f, "{}: {}", self.file, self.message)
+        } else {
+            write!(f, "{}:{}:{}: {}", self.file, self.line, self.column, self.message)
+        }
+    }
+}
+
+struct Table {
+    header: Vec<String>,
+    /// Row-major values and the line number of each row.
+    values: Vec<f64>,
+    lines: Vec<usize>,
+    ncols: usize,
+}
+
+/// Reads a numeric CSV with a header. `accept` lists the column counts allowed for data rows;
+/// if `None`, rows must match the header.
+fn read_csv(path: &str, accept: Option<&[usize]>) -> Result<Table, CsvError> {
+    let err = |line: usize, column: usize, message: String| CsvError { file: path.to_string(), line, column, message };
+    let text = std::fs::read_to_string(path).map_err(|e| err(0, 0, format!("cannot read file: {e}")))?;
+    let mut header: Option<Vec<String>> = None;
+    let mut values = Vec::new();
+    let mut lines = Vec::new();
+    let mut ncols = 0;
+    for (idx, raw) in text.lines().enumerate() {
+        let line_no = idx + 1;
+        let line = raw.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        let Some(h) = &header else {
+            header = Some(fields.iter().map(|s| s.to_string()).collect());
+            continue;
+        };
+        let allowed: Vec<usize> = accept.map(|a| a.to_vec()).unwrap_or_else(|| vec![h.len()]);
+        if !allowed.contains(&fields.len()) {
+            return Err(err(
+                line_no,
+                fields.len().min(allowed[0]) + 1,
+                format!("expected {} columns, found {}", allowed.iter().map(|c| c.to_string()).collect::<Vec<_>>().join(" or "), fields.len()),
+            ));
+        }
+        let used = allowed[0].min(fields.len());
+        if ncols == 0 {
+            ncols = used;
+        }
+        for (c, f) in fields.iter().take(used).enumerate() {
+            let v: f64 = f.parse().map_err(|_| err(line_no, c + 1, format!("not a number: {f:?}")))?;
+            if !v.is_finite() {
+                return Err(err(line_no, c + 1, format!("not a finite number: {f:?}")));
+            }
+            values.push(v);
+        }
+        lines.push(line_no);
+    }
+    let Some(header) = header else {
+        return Err(err(1, 1, "empty file: expected a header row".into()));
+    };
+    Ok(Table { header, values, lines, ncols })
+}
+
+fn run(args: &[String]) -> Result<(), String> {
+    let [train_path, query_path] = args else {
+        return Err("usage: gp_fit TRAIN.csv QUERY.csv".into());
+    };
+    let train = read_csv(train_path, None).map_err(|e| e.to_string())?;
+    if train.header.len() < 2 {
+        return Err(format!("{train_path}:1:1: header needs at least 2 columns (x_0, …, y), found {}", train.header.len()));
+    }
+    let d = train.header.len() - 1;
+    let n = train.lines.len();
+    if n == 0 {
+        return Err(format!("{train_path}: no data rows"));
+    }
+    let mut x = Vec::with_capacity(n * d);
+    let mut y = Vec::with_capacity(n);
+    for row in train.values.chunks_exact(train.ncols) {
+        x.extend_from_slice(&row[..d]);
+        y.push(row[d]);
+    }
+    let query = read_csv(query_path, Some(&[d, d + 1])).map_err(|e| e.to_string())?;
+    let hyper = Hyper::isotropic(d, 1.0, 0.1, 1.0).map_err(|e| e.to_string())?;
+    let mut gp = GpRegression::from_data(d, hyper, GpConfig::default(), &x, &y).map_err(|e| format!("{train_path}: {e}"))?;
+    let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    let rep = gp.fit_hyperparameters(&HyperFitOptions::default(), &mut rng).map_err(|e| format!("{train_path}: fit failed: {e}"))?;
+    println!("# N = {n}, D = {d}");
+    println!("# sigma_f = {:.6e}", rep.hyper.sigma_f);
+    println!("# sigma_n = {:.6e}", rep.hyper.sigma_n);
+    for (i, l) in rep.hyper.lengthscales.iter().enumerate() {
+        println!("# lengthscale[{i}] ({}) = {l:.6e}", train.header[i]);
+    }
+    println!("# log marginal likelihood = {:.6}", rep.log_marginal_likelihood);
+    println!("# jitter = {:e}", gp.factor().jitter());
+    let m = query.lines.len();
+    let mut qx = Vec::with_capacity(m * d);
+    for row in query.values.chunks_exact(query.ncols.max(1)) {
+        qx.extend_from_slice(&row[..d]);
+    }
+    let (mut mean, mut var) = (vec![0.0; m], vec![0.0; m]);
+    gp.predict_batch(&qx, &mut mean, &mut var, &mut PredictScratch::new()).map_err(|e| format!("{query_path}: {e}"))?;
+    let names: Vec<String> = (0..d).map(|i| train.header[i].clone()).collect();
+    println!("{},mean,std", names.join(","));
+    for j in 0..m {
+        let xs: Vec<String> = qx[j * d..(j + 1) * d].iter().map(|v| v.to_string()).collect();
+        println!("{},{:.9e},{:.9e}", xs.join(","), mean[j], var[j].sqrt());
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    match run(&args) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
