@@ -31,7 +31,7 @@ use rand::RngExt;
 
 use crate::kernel::{SeArd, comparison_gram, gram};
 use crate::laplace::{Laplace, NewtonOptions, newton};
-use crate::linalg::{Scratch, inverse_b, solve_l, symv};
+use crate::linalg::{Scratch, inverse_b, symv};
 use crate::model::{FitReport, PreferenceGp, PreferenceHyper};
 use crate::optimize::{LbfgsOptions, minimize};
 use crate::PrefGpError;
@@ -169,21 +169,14 @@ impl<'a> EvidenceEvaluator<'a> {
         }
         let r = &self.binv;
         // s₂ = ∂ ln q/∂ĝ = −½ ∂ ln|B|/∂ĝ = +½ Σ_g ∘ ∂³ ln p  (∂λ_k/∂g_k = −∂³ ln p).
+        // Σ_g,kk = (1 − (B⁻¹)_kk)/λ_k.  Where λ_k is tiny the division amplifies rounding in
+        // (B⁻¹)_kk, but there ∂³ln p/∂g³ ≈ z·s·λ_k as well, so the error of s₂ stays at the
+        // rounding level; the clamp to the prior variance C_kk keeps it bounded.
         let mut s2 = vec![0.0; m];
-        let mut tmp = vec![0.0; m];
         for k in 0..m {
-            let ckk = self.c[k * m + k];
-            let var = if lap.lambda[k] * ckk > 1e-8 {
-                (1.0 - binv_diag[k]) / lap.lambda[k]
-            } else {
-                // C_kk − ‖L⁻¹ Λ^½ c_k‖² (no cancellation-prone division by a tiny λ_k).
-                for i in 0..m {
-                    tmp[i] = sl[i] * self.c[k * m + i];
-                }
-                solve_l(&lap.chol, m, &mut tmp);
-                ckk - tmp.iter().map(|v| v * v).sum::<f64>()
-            };
-            s2[k] = 0.5 * var.clamp(0.0, ckk.max(0.0)) * lap.d3[k];
+            let ckk = self.c[k * m + k].max(0.0);
+            let var = if lap.lambda[k] > 0.0 { ((1.0 - binv_diag[k]) / lap.lambda[k]).clamp(0.0, ckk) } else { ckk };
+            s2[k] = 0.5 * var * lap.d3[k];
         }
         // G = Aᵀ R A (N × N), a = Aᵀα, aβ = Aᵀβ.
         self.gmat.clear();

@@ -23,7 +23,7 @@
 //! formula above.  The result is clamped at 0 against rounding (it is ≥ 0 mathematically).
 
 use crate::laplace::newton;
-use crate::linalg::{Scratch, inverse_b_diag, solve_l};
+use crate::linalg::{Scratch, inverse_b_diag};
 use crate::model::PreferenceGp;
 use crate::PrefGpError;
 
@@ -86,22 +86,14 @@ impl PreferenceGp {
         let mut linv = Vec::new();
         let mut bd = Vec::new();
         inverse_b_diag(&lp.chol, m1, &mut linv, &mut bd);
-        let mut tmp = vec![0.0; m1];
         let mut trace = -(1.0 - bd[m]);
         for k in 0..m {
-            let ckk = c1[k * m1 + k];
+            let ckk = c1[k * m1 + k].max(0.0);
             let one_minus = 1.0 - bd[k];
-            let t = if lp.lambda[k] * ckk > 1e-8 {
-                (lap.lambda[k] / lp.lambda[k] - 1.0) * one_minus
-            } else {
-                for i in 0..m1 {
-                    tmp[i] = lp.sqrt_lambda[i] * c1[k * m1 + i];
-                }
-                solve_l(&lp.chol, m1, &mut tmp);
-                let s_kk = (ckk - tmp.iter().map(|v| v * v).sum::<f64>()).max(0.0);
-                lap.lambda[k] * s_kk - one_minus
-            };
-            trace += t;
+            // S⁺_kk = (1 − (B⁺⁻¹)_kk)/λ⁺_k, clamped to the prior variance; where λ⁺_k is tiny so
+            // is λ_k (the MAPs are close), which bounds the effect of rounding in (B⁺⁻¹)_kk.
+            let s_kk = if lp.lambda[k] > 0.0 { (one_minus / lp.lambda[k]).clamp(0.0, ckk) } else { ckk };
+            trace += lap.lambda[k] * s_kk - one_minus;
         }
         // Mahalanobis term.
         let mut d = vec![0.0; m1];
