@@ -1,0 +1,225 @@
+//! Contact parts and the contact-part database (paper Sec. IV-B, Fig. 5a).
+//!
+//! A **contact part** C_j is the neighbourhood, on an object's point cloud, of the contact
+//! points of a successful grasp: every cloud point within `radius` of the thumb or index contact
+//! centre. It is stored in its own **part frame**: origin at the centroid of the selected points,
+//! axes parallel to the frame of the cloud it was cut from (so a part cut from a cloud in the
+//! world frame keeps the world's "up"). With it are stored the thumb and index contacts (centre
+//! and outward unit surface normal) in the same frame, and `frame`, the pose of the part frame
+//! in the source cloud's frame.
+//!
+//! The **grasp location vector** of a part placed in a scene by a rigid transform H (part frame →
+//! scene) is s = (H·c_thumb, R_H·n_thumb, H·c_index, R_H·n_index) ∈ R¹² (m, unit vectors).
+//!
+//! [`ContactPartDb`] keeps parts per grasp type k ∈ {0, …, K−1}; it is seeded from the
+//! demonstrations and grows only through [`ContactPartDb::add`] (the caller decides success).
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+
+use crate::cloud::{PointCloud, centroid};
+use crate::error::{IcpError, Result, check_positive};
+use crate::kdtree::KdIndex;
+
+/// Number of grasp types of the task (pinch, power, medium wrap).
+pub const NUM_GRASP_TYPES: usize = 3;
+
+/// One finger contact: centre (m) and outward unit surface normal.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Contact {
+    /// Contact centre (m).
+    pub centre: Point3<f64>,
+    /// Unit normal (normalised on construction).
+    pub normal: Vector3<f64>,
+}
+
+impl Contact {
+    /// A contact; the normal is normalised, a zero or non-finite input is an error.
+    pub fn new(centre: Point3<f64>, normal: Vector3<f64>) -> Result<Self> {
+        let len = normal.norm();
+        let finite = centre.iter().all(|v| v.is_finite());
+        if !(finite && len.is_finite() && len > 0.0) {
+            return Err(IcpError::NonFinite(0));
+        }
+        Ok(Self { centre, normal: normal / len })
+    }
+
+    /// This contact moved by `h`.
+    pub fn transformed(&self, h: &Isometry3<f64>) -> Self {
+        Self { centre: h * self.centre, normal: h.rotation * self.normal }
+    }
+}
+
+/// Grasp location vector s ∈ R¹²: `[thumb centre (3), thumb normal (3), index centre (3),
+/// index normal (3)]`.
+pub fn location_vector(thumb: &Contact, index: &Contact) -> [f64; 12] {
+    let mut s = [0.0; 12];
+    s[0..3].copy_from_slice(thumb.centre.coords.as_slice());
+    s[3..6].copy_from_slice(thumb.normal.as_slice());
+    s[6..9].copy_from_slice(index.centre.coords.as_slice());
+    s[9..12].copy_from_slice(index.normal.as_slice());
+    s
+}
+
+/// Inverse of [`location_vector`] (normals re-normalised).
+pub fn contacts_from_location(s: &[f64; 12]) -> Result<(Contact, Contact)> {
+    Ok((
+        Contact::new(Point3::new(s[0], s[1], s[2]), Vector3::new(s[3], s[4], s[5]))?,
+        Contact::new(Point3::new(s[6], s[7], s[8]), Vector3::new(s[9], s[10], s[11]))?,
+    ))
+}
+
+/// A contact part C_j in its part frame (module docs).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ContactPart {
+    points: Vec<Point3<f64>>,
+    thumb: Contact,
+    index: Contact,
+    frame: Isometry3<f64>,
+    radius: f64,
+}
+
+impl ContactPart {
+    /// Cuts a part out of `cloud` (in any frame F, e.g. the world at grasp time): the points
+    /// within `radius` (m) of either contact centre, optionally voxel-downsampled with edge
+    /// `voxel` (m). `thumb` / `index` are given in F. `tree` must index `cloud.points()`.
+    /// Fails if fewer than `min_points` (at least 3) points are selected.
+    pub fn from_cloud(
+        cloud: &PointCloud,
+        tree: &KdIndex,
+        thumb: Contact,
+        index: Contact,
+        radius: f64,
+        voxel: Option<f64>,
+        min_points: usize,
+    ) -> Result<Self> {
+        check_positive("radius", radius, false)?;
+        if tree.len() != cloud.len() {
+            return Err(IcpError::LengthMismatch {
+                what: "KD-tree size vs cloud",
+                expected: cloud.len(),
+                got: tree.len(),
+            });
+        }
+        let mut idx = Vec::new();
+        tree.within_into(&thumb.centre, radius, &mut idx);
+        tree.within_into(&index.centre, radius, &mut idx);
+        idx.sort_unstable();
+        idx.dedup();
+        let mut sel = cloud.select(&idx)?;
+        if let Some(v) = voxel {
+            sel = sel.voxel_downsample(v)?;
+        }
+        Self::from_points(sel.points().to_vec(), thumb, index, min_points)
+    }
+
+    /// A part from points and contacts given in the same frame F; they are re-expressed in the
+    /// part frame (origin at the points' centroid, axes of F).
+    pub fn from_points(
+        points: Vec<Point3<f64>>,
+        thumb: Contact,
+        index: Contact,
+        min_points: usize,
+    ) -> Result<Self> {
+        let need = min_points.max(3);
+        if points.len() < need {
+            return Err(IcpError::TooFewPoints { found: points.len(), required: need });
+        }
+        if let Some(i) = points.iter().position(|p| !p.iter().all(|v| v.is_finite())) {
+            return Err(IcpError::NonFinite(i));
+        }
+        let c = centroid(&points).ok_or(IcpError::EmptyCloud)?;
+        let frame = Isometry3::from_parts(Translation3::from(c.coords), UnitQuaternion::identity());
+        let inv = frame.inverse();
+        let points: Vec<_> = points.iter().map(|p| inv * p).collect();
+        let radius = points.iter().map(|p| p.coords.norm()).fold(0.0, f64::max);
+        Ok(Self { points, thumb: thumb.transformed(&inv), index: index.transformed(&inv), frame, radius })
+    }
+
+    /// Points in the part frame (m).
+    pub fn points(&self) -> &[Point3<f64>] {
+        &self.points
+    }
+
+    /// Thumb contact in the part frame.
+    pub fn thumb(&self) -> &Contact {
+        &self.thumb
+    }
+
+    /// Index-finger contact in the part frame.
+    pub fn index(&self) -> &Contact {
+        &self.index
+    }
+
+    /// Pose of the part frame in the frame of the cloud it was cut from.
+    pub fn frame(&self) -> &Isometry3<f64> {
+        &self.frame
+    }
+
+    /// Largest distance of a part point from the part origin (m).
+    pub fn radius(&self) -> f64 {
+        self.radius
+    }
+
+    /// s = location vector of the contacts moved by `h` (part frame → scene).
+    pub fn location_vector(&self, h: &Isometry3<f64>) -> [f64; 12] {
+        location_vector(&self.thumb.transformed(h), &self.index.transformed(h))
+    }
+}
+
+/// Contact parts per grasp type. Grows only through [`ContactPartDb::add`].
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ContactPartDb {
+    types: Vec<Vec<ContactPart>>,
+}
+
+impl ContactPartDb {
+    /// An empty database for `num_types` grasp types.
+    pub fn new(num_types: usize) -> Self {
+        Self { types: vec![Vec::new(); num_types] }
+    }
+
+    /// An empty database for the task's K = [`NUM_GRASP_TYPES`] grasp types.
+    pub fn for_task() -> Self {
+        Self::new(NUM_GRASP_TYPES)
+    }
+
+    /// Number of grasp types K.
+    pub fn num_types(&self) -> usize {
+        self.types.len()
+    }
+
+    /// Adds a part (from a demonstration or a successful grasp) to `grasp_type`; returns its
+    /// index j within that type.
+    pub fn add(&mut self, grasp_type: usize, part: ContactPart) -> Result<usize> {
+        let num_types = self.types.len();
+        let list = self
+            .types
+            .get_mut(grasp_type)
+            .ok_or(IcpError::BadGraspType { grasp_type, num_types })?;
+        list.push(part);
+        Ok(list.len() - 1)
+    }
+
+    /// The parts of `grasp_type`.
+    pub fn parts(&self, grasp_type: usize) -> Result<&[ContactPart]> {
+        self.types
+            .get(grasp_type)
+            .map(Vec::as_slice)
+            .ok_or(IcpError::BadGraspType { grasp_type, num_types: self.types.len() })
+    }
+
+    /// Number of parts of `grasp_type` (0 for an unknown type).
+    pub fn len_of(&self, grasp_type: usize) -> usize {
+        self.types.get(grasp_type).map_or(0, Vec::len)
+    }
+
+    /// Total number of parts over all types.
+    pub fn len(&self) -> usize {
+        self.types.iter().map(Vec::len).sum()
+    }
+
+    /// True if no type holds a part.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
