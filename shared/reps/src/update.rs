@@ -28,7 +28,11 @@
 //!   features ψ(s) *without the bias* — the paper uses the same ψ for Eq. 15 and the policy. A
 //!   constant feature would be redundant with the normalisation constraint (the dual is
 //!   invariant to adding a constant to it, so its Hessian would be singular). Internally φ is
-//!   centred, φ̃_i = φ(s_i) − φ̂, which removes the νᵀφ̂ term without changing g.
+//!   centred, φ̃_i = φ(s_i) − φ̂, which removes the νᵀφ̂ term without changing g, and whitened:
+//!   with (1/N) Σ φ̃_i φ̃_iᵀ = V Λ Vᵀ, the dual is minimised over u with ν = V Λ^{−1/2} u, keeping
+//!   only eigen-directions with λ > 1e-10 λ_max (the numerical rank: SE features with wide
+//!   bandwidths are nearly collinear, and without this the Newton iterations crawl along
+//!   near-null directions). Dropped directions are features (numerically) constant on the data.
 //!   [`ValueFeatures::BiasOnly`] gives non-contextual (episodic) REPS.
 //! * **Minimisation**: g is jointly convex in (η, ν), so the profile g*(η) = min_ν g(η, ν) is
 //!   convex in η and (envelope theorem) dg*/dη = ε − KL(p_η‖q): KL(η) is non-increasing. For
@@ -129,7 +133,8 @@ pub struct RepsConfig {
     pub max_outer_iterations: usize,
     /// Maximum number of Newton iterations per inner (ν) solve. Default 50.
     pub max_inner_iterations: usize,
-    /// Inner convergence: max_k |φ̂_k − Σ p_i φ_k(s_i)| ≤ tol · max(1, max |φ̃|). Default 1e-10.
+    /// Inner convergence: max_k |Σ p_i z_k(s_i)| ≤ tol in the whitened value features z (unit
+    /// variance under q), or the Newton decrement reaches round-off. Default 1e-10.
     pub inner_tolerance: f64,
 }
 
@@ -249,7 +254,14 @@ pub struct RepsWorkspace {
     psi: Vec<f64>,
     omega: Vec<f64>,
     r: Vec<f64>,
+    /// Centred value features φ̃, N × K.
+    phi_c: Vec<f64>,
+    /// Whitened value features z, N × kw.
     phi: Vec<f64>,
+    /// Whitening map T, K × kw.
+    transform: Vec<f64>,
+    /// √p_i z_i, N × kw.
+    scaled: Vec<f64>,
     a: Vec<f64>,
     p: Vec<f64>,
     p_trial: Vec<f64>,
@@ -396,8 +408,9 @@ fn feature_mean(p: &[f64], phi: &[f64], k: usize, m: &mut [f64]) {
     }
 }
 
-/// Minimises the dual over ν at fixed η (damped Newton, analytic Hessian, Armijo line search),
-/// starting from `ws.nu`. Leaves ν, a, p of the minimiser in the workspace.
+/// Minimises the dual over the whitened ν (u, with ν = T u) at fixed η (damped Newton, analytic
+/// Hessian, Armijo line search), starting from `ws.nu`. Leaves u, a, p of the minimiser in the
+/// workspace.
 fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
     let n = ws.r.len();
     let mut ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
@@ -405,6 +418,7 @@ fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorks
         return (ev, 0);
     }
     let mut iters = 0;
+    let mut tiny_steps = 0;
     for _ in 0..max_iter {
         feature_mean(&ws.p, &ws.phi, k, &mut ws.grad);
         let gmax = ws.grad.iter().fold(0.0f64, |m, x| m.max(x.abs()));
@@ -412,23 +426,19 @@ fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorks
             break;
         }
         iters += 1;
-        // H = (1/η)(Σ p_i φ̃_i φ̃_iᵀ − m mᵀ), lower triangle.
-        let h = &mut ws.hess;
-        h.fill(0.0);
-        for i in 0..n {
-            let pi = ws.p[i];
-            if pi < 1e-300 {
-                continue;
-            }
-            let row = &ws.phi[i * k..(i + 1) * k];
-            for j in 0..k {
-                let pj = pi * row[j];
-                let hrow = &mut h[j * k..j * k + j + 1];
-                for (hv, &x) in hrow.iter_mut().zip(&row[..=j]) {
-                    *hv += pj * x;
-                }
+        // H = (1/η)(Σ p_i z_i z_iᵀ − m mᵀ) = (1/η)(YᵀY − m mᵀ), Y_i = √p_i z_i (faer GEMM).
+        for (yrow, (zrow, &pi)) in ws.scaled.chunks_exact_mut(k).zip(ws.phi.chunks_exact(k).zip(&ws.p)) {
+            let sp = pi.sqrt();
+            for (y, &z) in yrow.iter_mut().zip(zrow) {
+                *y = sp * z;
             }
         }
+        {
+            let y = faer::MatRef::from_row_major_slice(&ws.scaled[..n * k], n, k);
+            let hm = faer::MatMut::from_row_major_slice_mut(&mut ws.hess[..k * k], k, k);
+            faer::linalg::matmul::matmul(hm, faer::Accum::Replace, y.transpose(), y, 1.0, faer::Par::Seq);
+        }
+        let h = &mut ws.hess;
         let inv_eta = 1.0 / eta;
         let mut tr = 0.0;
         for j in 0..k {
@@ -461,6 +471,20 @@ fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorks
         if !(dir_deriv < 0.0) {
             break;
         }
+        if -dir_deriv <= 1e-12 * (1.0 + ev.f.abs()) {
+            // Quadratic regime: the predicted decrease is below the round-off of f, so Armijo
+            // cannot judge the step; take the full Newton step (a few times at most) and let the
+            // gradient test decide.
+            tiny_steps += 1;
+            if tiny_steps > 3 {
+                break;
+            }
+            for j in 0..k {
+                ws.nu[j] += ws.dir[j];
+            }
+            ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
+            continue;
+        }
         let mut alpha = 1.0;
         let mut accepted = false;
         for _ in 0..40 {
@@ -484,6 +508,61 @@ fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorks
         }
     }
     (ev, iters)
+}
+
+/// Relative eigenvalue threshold of the value-feature whitening (numerical rank).
+const WHITEN_REL: f64 = 1e-10;
+
+/// Whitens the centred value features: with C = (1/N) Σ φ̃_i φ̃_iᵀ = V Λ Vᵀ, keeps the
+/// eigen-directions with λ > 1e-10 λ_max, T = V_kept Λ_kept^{−1/2}, z_i = Tᵀ φ̃_i.
+/// Returns the number kw of kept directions.
+fn whiten_value_features(n: usize, k: usize, ws: &mut RepsWorkspace) -> Result<usize> {
+    ws.phi.clear();
+    ws.transform.clear();
+    if k == 0 {
+        return Ok(0);
+    }
+    let mut c = vec![0.0; k * k];
+    for row in ws.phi_c.chunks_exact(k) {
+        for a in 0..k {
+            let ra = row[a];
+            for (cv, &rb) in c[a * k..a * k + a + 1].iter_mut().zip(&row[..=a]) {
+                *cv += ra * rb;
+            }
+        }
+    }
+    let inv_n = 1.0 / n as f64;
+    let mat = faer::Mat::<f64>::from_fn(k, k, |a, b| {
+        let (i, j) = if a >= b { (a, b) } else { (b, a) };
+        c[i * k + j] * inv_n
+    });
+    let evd = mat
+        .self_adjoint_eigen(faer::Side::Lower)
+        .map_err(|_| RepsError::Eigen { what: "value-feature whitening" })?;
+    let lam = evd.S().column_vector();
+    let u = evd.U();
+    let lmax = (0..k).fold(0.0f64, |m, j| m.max(lam[j]));
+    if !(lmax > 1e-300) || !lmax.is_finite() {
+        return Ok(0);
+    }
+    let kept: Vec<usize> = (0..k).filter(|&j| lam[j] > WHITEN_REL * lmax).collect();
+    let kw = kept.len();
+    ws.transform.resize(k * kw, 0.0);
+    for a in 0..k {
+        for (jj, &j) in kept.iter().enumerate() {
+            ws.transform[a * kw + jj] = u[(a, j)] / lam[j].sqrt();
+        }
+    }
+    ws.phi.resize(n * kw, 0.0);
+    for (zrow, prow) in ws.phi.chunks_exact_mut(kw).zip(ws.phi_c.chunks_exact(k)) {
+        zrow.fill(0.0);
+        for (a, &pa) in prow.iter().enumerate() {
+            for (z, &t) in zrow.iter_mut().zip(&ws.transform[a * kw..(a + 1) * kw]) {
+                *z += pa * t;
+            }
+        }
+    }
+    Ok(kw)
 }
 
 /// Reward normalisation: (mean, scale, all_equal).
@@ -579,8 +658,7 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
         ValueFeatures::PolicyFeatures => f - 1,
         ValueFeatures::BiasOnly => 0,
     };
-    ws.phi.resize(n * k, 0.0);
-    let mut phi_scale = 1.0f64;
+    ws.phi_c.resize(n * k, 0.0);
     if k > 0 {
         let mut mean = vec![0.0; k];
         for i in 0..n {
@@ -593,24 +671,25 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
         }
         for i in 0..n {
             for j in 0..k {
-                let v = ws.psi[i * f + 1 + j] - mean[j];
-                ws.phi[i * k + j] = v;
-                phi_scale = phi_scale.max(v.abs());
+                ws.phi_c[i * k + j] = ws.psi[i * f + 1 + j] - mean[j];
             }
         }
     }
+    // Whitened value features z_i = Tᵀ φ̃_i (N × kw); the dual is solved in u with ν = T u.
+    let kw = whiten_value_features(n, k, ws)?;
     for v in [&mut ws.a, &mut ws.p, &mut ws.p_trial, &mut ws.best_p] {
         v.resize(n, 0.0);
     }
     for v in [&mut ws.nu, &mut ws.nu_trial, &mut ws.dir, &mut ws.grad, &mut ws.best_nu] {
         v.clear();
-        v.resize(k, 0.0);
+        v.resize(kw, 0.0);
     }
-    ws.hess.resize(k * k, 0.0);
-    ws.step.resize(k * k, 0.0);
+    ws.hess.resize(kw * kw, 0.0);
+    ws.scaled.resize(n * kw, 0.0);
+    ws.step.resize(kw * kw, 0.0);
 
     let eps = cfg.epsilon;
-    let tol_inner = cfg.inner_tolerance * phi_scale;
+    let tol_inner = cfg.inner_tolerance;
     let (t_min, t_max) = (cfg.eta_bounds.0.ln(), cfg.eta_bounds.1.ln());
     let mut outer = 0usize;
     let mut inner_total = 0usize;
@@ -625,7 +704,7 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
         let h_of = |kl: f64| kl.max(1e-300).ln() - ln_eps;
         let eval_at = |t: f64, ws: &mut RepsWorkspace, outer: &mut usize, inner: &mut usize| {
             *outer += 1;
-            let (ev, it) = solve_inner(t.exp(), k, tol_inner, cfg.max_inner_iterations, ws);
+            let (ev, it) = solve_inner(t.exp(), kw, tol_inner, cfg.max_inner_iterations, ws);
             *inner += it;
             ev
         };
@@ -736,9 +815,14 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
         (th.exp(), best_ev)
     };
 
-    // Diagnostics of the dual at the solution.
-    feature_mean(&ws.best_p, &ws.phi, k, &mut ws.grad);
-    let feature_residual = ws.grad.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    // Diagnostics of the dual at the solution, in the original value features.
+    let mut resid = vec![0.0; k];
+    feature_mean(&ws.best_p, &ws.phi_c, k, &mut resid);
+    let feature_residual = resid.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    // ν = T u.
+    let nu_n: Vec<f64> = (0..k)
+        .map(|a| (0..kw).map(|j| ws.transform[a * kw + j] * ws.best_nu[j]).sum::<f64>())
+        .collect();
     let kl = kl_of(&ws.best_p);
     let sum_p2: f64 = ws.best_p.iter().map(|p| p * p).sum();
     let ess = 1.0 / sum_p2;
@@ -752,8 +836,8 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
         policy: new_policy,
         eta: eta_n * reward_scale,
         eta_normalized: eta_n,
-        nu: ws.best_nu.iter().map(|v| v * reward_scale).collect(),
-        nu_normalized: ws.best_nu.clone(),
+        nu: nu_n.iter().map(|v| v * reward_scale).collect(),
+        nu_normalized: nu_n,
         kl,
         kl_bound_active: !all_equal && kl >= eps * (1.0 - cfg.kl_tolerance),
         dual: reward_mean + reward_scale * dual_n,
