@@ -198,7 +198,8 @@ pub fn assert_complete_journal(run_dir: &Path, total: u64) -> JournalSummary {
     assert_eq!(s.outcomes.keys().copied().collect::<Vec<_>>(), want, "episodes with an outcome");
     assert!(s.outcomes.values().all(|&n| n == 1), "an episode recorded more than once: {:?}", s.outcomes);
     assert_eq!(s.policies.keys().copied().collect::<Vec<_>>(), want, "episodes with a policy set");
-    assert!(s.policies.values().all(|&n| n == 1), "a policy set recorded more than once");
+    // Episode 0 has two: the learner's initial policies (sent on Start) and the first update.
+    assert!(s.policies.iter().all(|(&e, &n)| n == 1 || (e == 0 && n == 2)), "a policy set recorded more than once: {:?}", s.policies);
     s
 }
 

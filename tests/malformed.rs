@@ -43,6 +43,13 @@ fn malformed_messages_are_counted_and_dropped() {
             o.outcome[1] = f64::NAN;
         })
         .unwrap();
+        // Keep the injecting publisher alive until every receiver has seen both messages (a
+        // subscriber connects to a new publisher on its next receive; a publisher that vanished
+        // before that never delivered).
+        wait_until("orm and gating to count both drops", || {
+            let s = read_journal(&run_dir);
+            ["orm", "gating"].iter().all(|r| s.dropped.get(r).copied().unwrap_or(0) >= 2) || sup.try_wait().unwrap().is_some()
+        });
     }
     let status = wait_exit(&mut sup, "supervisor");
     assert!(status.success(), "run failed: {status}\n{}", supervisor_stderr(&run_dir));
