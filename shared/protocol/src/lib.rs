@@ -649,6 +649,10 @@ pub trait StateMachine {
     fn subscriptions(&self) -> &'static [Topic];
     /// Handles one validated input.
     fn handle<O: Outbox>(&mut self, input: Input<'_>, out: &mut O);
+    /// Called when no message arrived for a while (the runtime's wait tick, ≤ the heartbeat
+    /// interval). Machines driven only by messages leave it empty; the human oracle uses it to
+    /// publish answers typed at the terminal.
+    fn on_tick<O: Outbox>(&mut self, _out: &mut O) {}
     /// Last episode whose work this machine has finished (for heartbeats and progress).
     fn last_episode(&self) -> u64 {
         0
