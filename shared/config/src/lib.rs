@@ -279,7 +279,12 @@ impl Config {
     pub fn from_toml(text: &str, file: &str) -> Result<Config, ConfigError> {
         let config: Config = toml::from_str(text).map_err(|e| {
             let line = e.span().map(|s| line_of_offset(text, s.start)).unwrap_or(0);
-            ConfigError::Parse { file: file.to_string(), line, message: e.message().to_string() }
+            // Name the field the error is on (toml's message alone does not for a wrong type).
+            let message = match e.span().and_then(|s| field_at_offset(text, s.start)) {
+                Some(field) if !e.message().contains(&format!("`{field}`")) => format!("field `{field}`: {}", e.message()),
+                _ => e.message().to_string(),
+            };
+            ConfigError::Parse { file: file.to_string(), line, message }
         })?;
         config.validate().map_err(|(field, message)| ConfigError::Invalid {
             file: file.to_string(),
@@ -406,6 +411,28 @@ pub const fn protocol_max_outcomes() -> u64 {
     2048
 }
 
+/// The dotted path (`table.key`) of the `key = value` line that contains byte `offset`, if any.
+fn field_at_offset(text: &str, offset: usize) -> Option<String> {
+    let offset = offset.min(text.len());
+    let line_start = text[..offset].rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next().unwrap_or("").trim();
+    let (key, _) = line.split_once('=')?;
+    let key = key.trim().trim_matches('"');
+    if key.is_empty() || key.starts_with('[') {
+        return None;
+    }
+    let table = text[..line_start]
+        .lines()
+        .rev()
+        .map(str::trim)
+        .find(|l| l.starts_with('[') && !l.starts_with("[["))
+        .map(|l| l.trim_matches(|c| c == '[' || c == ']').trim().to_string());
+    Some(match table {
+        Some(t) if !t.is_empty() => format!("{t}.{key}"),
+        _ => key.to_string(),
+    })
+}
+
 fn line_of_offset(text: &str, offset: usize) -> usize {
     text[..offset.min(text.len())].bytes().filter(|&b| b == b'\n').count() + 1
 }
@@ -478,5 +505,6 @@ mod tests {
         let text = "[run]\nseed = \"three\"\n";
         let e = Config::from_toml(text, "z.toml").unwrap_err().to_string();
         assert!(e.starts_with("z.toml:2:"), "{e}");
+        assert!(e.contains("run.seed"), "{e}");
     }
 }
