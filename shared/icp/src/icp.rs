@@ -9,7 +9,8 @@
 //! 3. **update** over the inliers I:
 //!    * [`IcpMethod::PointToPoint`]: the closed-form minimiser of Σ_I ‖R s_i + t − q_i‖²
 //!      (Kabsch/Umeyama via the SVD of the 3×3 cross-covariance, with the reflection fix);
-//!    * [`IcpMethod::PointToPlane`]: one Gauss-Newton step on Σ_I ((T s_i − q_i)·n_i)² with the
+//!    * [`IcpMethod::PointToPlane`]: one Gauss-Newton step on Σ_I ((T s_i − q_i)·n_i)²
+//!      + w‖T s_i − q_i‖² (w = `point_weight`, default 0.01) with the
 //!      target normals n_i, linearised in a 6-vector (ω, v) about the inlier centroid c:
 //!      p ↦ R(ω)(p − c) + c + v ≈ p + ω×(p − c) + v, residual r_i + ω·((p_i − c)×n_i) + v·n_i,
 //!      solved from the 6×6 normal equations; the update uses the exact rotation exp(ω).
@@ -27,7 +28,7 @@
 //! allocate once the scratch has grown to the source size.
 
 use nalgebra::{
-    Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
+    Isometry3, Matrix3, Matrix3x6, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
 };
 
 use crate::cloud::PointCloud;
@@ -59,13 +60,20 @@ pub struct IcpOptions {
     pub translation_tolerance: f64,
     /// Convergence threshold on the rotation angle of one update (rad).
     pub rotation_tolerance: f64,
+    /// Weight w ≥ 0 of an added point-to-point term in the point-to-plane objective,
+    /// Σ ((T s − q)·n)² + w ‖T s − q‖²: a small w (≈ 0.01–0.1) keeps the tangential directions
+    /// of the Gauss-Newton system determined, which stops sliding on flat or curved patches and
+    /// escapes the false minima plain point-to-plane has at large initial errors; 0 is pure
+    /// point-to-plane. Ignored by point-to-point.
+    pub point_weight: f64,
     /// Fewer inliers than this is an error (at least 3 for point-to-point, 6 for
     /// point-to-plane are used regardless).
     pub min_inliers: usize,
 }
 
 impl Default for IcpOptions {
-    /// Point-to-plane, 30 iterations, 2 cm max distance, no trimming, 1e-6 m / 1e-6 rad.
+    /// Point-to-plane (point weight 0.01), 30 iterations, 2 cm max distance, no trimming,
+    /// 1e-6 m / 1e-6 rad.
     fn default() -> Self {
         Self {
             method: IcpMethod::PointToPlane,
@@ -74,6 +82,7 @@ impl Default for IcpOptions {
             trim_fraction: 1.0,
             translation_tolerance: 1e-6,
             rotation_tolerance: 1e-6,
+            point_weight: 0.01,
             min_inliers: 6,
         }
     }
@@ -106,6 +115,7 @@ impl IcpOptions {
             });
         }
         for (name, v) in [
+            ("point_weight", self.point_weight),
             ("translation_tolerance", self.translation_tolerance),
             ("rotation_tolerance", self.rotation_tolerance),
         ] {
@@ -245,7 +255,7 @@ pub fn icp(
         let cs = Point3::from(cs / inl as f64);
         let next = match normals {
             None => kabsch_step(source, target, scratch, thr, &cs),
-            Some(ns) => plane_step(source, target, ns, scratch, thr, &t, &(t * cs)),
+            Some(ns) => plane_step(source, target, ns, scratch, thr, &t, &(t * cs), opts.point_weight),
         };
         iterations += 1;
         let Some(next) = next else { break };
@@ -362,6 +372,7 @@ fn plane_step(
     thr: f64,
     t: &Isometry3<f64>,
     c: &Point3<f64>,
+    w: f64,
 ) -> Option<Isometry3<f64>> {
     let tp = &target.points;
     let mut a = Matrix6::<f64>::zeros();
@@ -378,6 +389,16 @@ fn plane_step(
         let jac = Vector6::new(cr.x, cr.y, cr.z, n.x, n.y, n.z);
         a += jac * jac.transpose();
         b += jac * r;
+        if w > 0.0 {
+            // Point-to-point rows: e = p − q, ∂e/∂(ω, v) = [−[p − c]ₓ | I].
+            let e = p - tp[j];
+            let q = p - c;
+            let mut jp = Matrix3x6::<f64>::zeros();
+            jp.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-q.cross_matrix()));
+            jp.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
+            a += w * jp.transpose() * jp;
+            b += w * jp.transpose() * e;
+        }
     }
     // Tiny Tikhonov term keeps degenerate geometry (a plane, a sphere) solvable; it only
     // affects directions the data does not constrain.
