@@ -260,8 +260,6 @@ pub struct RepsWorkspace {
     phi: Vec<f64>,
     /// Whitening map T, K × kw.
     transform: Vec<f64>,
-    /// √p_i z_i, N × kw.
-    scaled: Vec<f64>,
     a: Vec<f64>,
     p: Vec<f64>,
     p_trial: Vec<f64>,
@@ -412,7 +410,6 @@ fn feature_mean(p: &[f64], phi: &[f64], k: usize, m: &mut [f64]) {
 /// Hessian, Armijo line search), starting from `ws.nu`. Leaves u, a, p of the minimiser in the
 /// workspace.
 fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
-    let n = ws.r.len();
     let mut ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
     if k == 0 {
         return (ev, 0);
@@ -426,17 +423,20 @@ fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorks
             break;
         }
         iters += 1;
-        // H = (1/η)(Σ p_i z_i z_iᵀ − m mᵀ) = (1/η)(YᵀY − m mᵀ), Y_i = √p_i z_i (faer GEMM).
-        for (yrow, (zrow, &pi)) in ws.scaled.chunks_exact_mut(k).zip(ws.phi.chunks_exact(k).zip(&ws.p)) {
-            let sp = pi.sqrt();
-            for (y, &z) in yrow.iter_mut().zip(zrow) {
-                *y = sp * z;
+        // H = (1/η)(Σ p_i z_i z_iᵀ − m mᵀ), lower triangle. (Plain loops: a faer GEMM here
+        // leaves AVX-512 state dirty and makes the following libm `exp` calls several times
+        // slower on this machine.)
+        ws.hess.fill(0.0);
+        for (row, &pi) in ws.phi.chunks_exact(k).zip(&ws.p) {
+            if pi < 1e-300 {
+                continue;
             }
-        }
-        {
-            let y = faer::MatRef::from_row_major_slice(&ws.scaled[..n * k], n, k);
-            let hm = faer::MatMut::from_row_major_slice_mut(&mut ws.hess[..k * k], k, k);
-            faer::linalg::matmul::matmul(hm, faer::Accum::Replace, y.transpose(), y, 1.0, faer::Par::Seq);
+            for j in 0..k {
+                let pj = pi * row[j];
+                for (hv, &x) in ws.hess[j * k..j * k + j + 1].iter_mut().zip(&row[..=j]) {
+                    *hv += pj * x;
+                }
+            }
         }
         let h = &mut ws.hess;
         let inv_eta = 1.0 / eta;
@@ -685,7 +685,6 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
         v.resize(kw, 0.0);
     }
     ws.hess.resize(kw * kw, 0.0);
-    ws.scaled.resize(n * kw, 0.0);
     ws.step.resize(kw * kw, 0.0);
 
     let eps = cfg.epsilon;
