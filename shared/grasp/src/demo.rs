@@ -20,7 +20,7 @@ use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 
 use crate::error::GraspError;
 use crate::hand::{
-    GraspType, DISTAL_LENGTH, FINGER_BASE_X, FINGER_BASE_Y, LINK_THICKNESS, PALM_HALF_EXTENTS,
+    GraspType, DISTAL_LENGTH, PINCH_TILT, FINGER_BASE_X, FINGER_BASE_Y, LINK_THICKNESS, PALM_HALF_EXTENTS,
     PROXIMAL_LENGTH,
 };
 use crate::objects::{object, objects_of_type, ObjectPose, ObjectShape, ObjectSpec};
@@ -80,8 +80,15 @@ pub fn plan_grasp(object_id: u32, grasp_type: GraspType, variant: &PlanVariant) 
             let u = Vector3::new(base.x * ca - base.y * sa, base.x * sa + base.y * ca, 0.0);
             let w = half_width_along(spec, u);
             let s = ((FINGER_BASE_X - LINK_THICKNESS / 2.0 - w) / PROXIMAL_LENGTH).clamp(-1.0, 1.0);
-            let depth = PROXIMAL_LENGTH * s.asin().cos() + DISTAL_LENGTH;
-            let tip = (bottom + 0.006).max(top - DISTAL_LENGTH + 0.005) + variant.height;
+            let theta_c = s.asin();
+            let reach = DISTAL_LENGTH * PINCH_TILT.cos();
+            let depth = PROXIMAL_LENGTH * theta_c.cos() + reach;
+            // Deepest tip during the sweep (θ₁ passes 0 when θ_c > 0): keep it 3 mm off the table.
+            let deepest = if theta_c > 0.0 { PROXIMAL_LENGTH + reach } else { depth };
+            let tip = (bottom + 0.006)
+                .max(top - DISTAL_LENGTH + 0.005)
+                .max(bottom + 0.003 + deepest - depth)
+                + variant.height;
             let zp = -z;
             let xp = u;
             let yp = zp.cross(&xp);

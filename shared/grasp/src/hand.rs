@@ -43,6 +43,9 @@ pub const LINK_DENSITY: f64 = 3000.0;
 /// Joint limits of θ₁ and θ₂, rad.
 pub const JOINT_LIMITS: [[f64; 2]; 2] = [[-0.8, 1.7], [-1.0, 1.7]];
 
+/// Inward tilt of the pinch's distal pads relative to the palm normal, rad.
+pub const PINCH_TILT: f64 = 0.1;
+
 /// Finger indices.
 pub const THUMB: usize = 0;
 /// Index finger.
@@ -96,25 +99,25 @@ impl GraspType {
             GraspType::Pinch => ClosingMotion {
                 thumb_y: FINGER_BASE_Y,
                 fingers: [
-                    FingerMotion { open: [-0.3, 0.3], closed: [1.1, 0.3], torque_scale: 1.0 },
-                    FingerMotion { open: [-0.3, 0.3], closed: [1.1, 0.3], torque_scale: 1.0 },
-                    FingerMotion { open: [-0.5, 0.0], closed: [-0.5, 0.0], torque_scale: 1.0 },
+                    FingerMotion { open: [-0.3, 0.3], closed: [0.9, 0.3], torque_scale: 1.0, stiffness_scale: 1.0, distal_scale: 2.5, distal_tilt: Some(PINCH_TILT) },
+                    FingerMotion { open: [-0.3, 0.3], closed: [0.9, 0.3], torque_scale: 1.0, stiffness_scale: 1.0, distal_scale: 2.5, distal_tilt: Some(PINCH_TILT) },
+                    FingerMotion { open: [-0.5, 0.0], closed: [-0.5, 0.0], torque_scale: 1.0, stiffness_scale: 1.0, distal_scale: 1.0, distal_tilt: None },
                 ],
             },
             GraspType::Power => ClosingMotion {
                 thumb_y: 0.0,
                 fingers: [
-                    FingerMotion { open: [-0.45, 0.0], closed: [1.3, 1.3], torque_scale: 2.0 },
-                    FingerMotion { open: [-0.45, 0.0], closed: [1.3, 1.3], torque_scale: 1.0 },
-                    FingerMotion { open: [-0.45, 0.0], closed: [1.3, 1.3], torque_scale: 1.0 },
+                    FingerMotion { open: [-0.45, 0.0], closed: [0.8, 0.8], torque_scale: 2.0, stiffness_scale: 4.0, distal_scale: 1.0, distal_tilt: None },
+                    FingerMotion { open: [-0.45, 0.0], closed: [0.8, 0.8], torque_scale: 1.0, stiffness_scale: 4.0, distal_scale: 1.0, distal_tilt: None },
+                    FingerMotion { open: [-0.45, 0.0], closed: [0.8, 0.8], torque_scale: 1.0, stiffness_scale: 4.0, distal_scale: 1.0, distal_tilt: None },
                 ],
             },
             GraspType::MediumWrap => ClosingMotion {
                 thumb_y: 0.0,
                 fingers: [
-                    FingerMotion { open: [-0.35, 0.0], closed: [1.1, 1.4], torque_scale: 2.0 },
-                    FingerMotion { open: [-0.35, 0.0], closed: [1.1, 1.4], torque_scale: 1.0 },
-                    FingerMotion { open: [-0.35, 0.0], closed: [1.1, 1.4], torque_scale: 1.0 },
+                    FingerMotion { open: [-0.35, 0.0], closed: [1.1, 1.4], torque_scale: 2.0, stiffness_scale: 1.0, distal_scale: 1.0, distal_tilt: None },
+                    FingerMotion { open: [-0.35, 0.0], closed: [1.1, 1.4], torque_scale: 1.0, stiffness_scale: 1.0, distal_scale: 1.0, distal_tilt: None },
+                    FingerMotion { open: [-0.35, 0.0], closed: [1.1, 1.4], torque_scale: 1.0, stiffness_scale: 1.0, distal_scale: 1.0, distal_tilt: None },
                 ],
             },
         }
@@ -130,6 +133,19 @@ pub struct FingerMotion {
     pub closed: [f64; 2],
     /// Multiplier of the motor torque limits for this finger.
     pub torque_scale: f64,
+    /// Multiplier of the proximal motor's stiffness and damping. A low stiffness keeps the
+    /// motors below their torque limit at contact, so two opposing fingers centre the object
+    /// (a displacement raises one finger's error and lowers the other's) instead of a neutral
+    /// tug of war between two saturated motors.
+    pub stiffness_scale: f64,
+    /// Extra multiplier of the distal joint's stiffness, damping and torque limit (on top of
+    /// `torque_scale`): a pinch needs a distal joint strong enough not to buckle under the
+    /// fingertip force, τ₂/τ₁ ≥ ℓ/(L₁·cos θ₁ + ℓ) for a contact ℓ down the distal pad.
+    pub distal_scale: f64,
+    /// `Some(α)`: the distal joint is coupled to the measured proximal angle, θ₂* = α − θ₁, so
+    /// the distal pad keeps the tilt α (rad, > 0 inwards) relative to the palm normal (a
+    /// parallel fingertip pinch); `open[1]`/`closed[1]` are then unused. `None`: θ₂* ramps.
+    pub distal_tilt: Option<f64>,
 }
 
 impl FingerMotion {

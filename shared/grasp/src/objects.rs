@@ -4,7 +4,7 @@
 //!
 //! | id | name           | type        | shape (full size)                 | mass   |
 //! |----|----------------|-------------|-----------------------------------|--------|
-//! | 0  | small box      | pinch       | box 6 × 2 × 2 cm (lying)          | 50 g   |
+//! | 0  | small box      | pinch       | box 2 × 2 × 6 cm (upright)        | 50 g   |
 //! | 1  | small cylinder | pinch       | cylinder Ø 2.4 cm, 5 cm tall      | 40 g   |
 //! | 2  | thin plate     | pinch       | box 6 × 4 × 1.2 cm (flat)         | 40 g   |
 //! | 3  | large box      | power       | box 7 × 7 × 10 cm (upright)       | 300 g  |
@@ -76,7 +76,7 @@ const OBJECTS: [ObjectSpec; 9] = [
         id: 0,
         name: "small box",
         grasp_type: GraspType::Pinch,
-        shape: ObjectShape::Cuboid { half_extents: [0.03, 0.01, 0.01] },
+        shape: ObjectShape::Cuboid { half_extents: [0.01, 0.01, 0.03] },
         mass: 0.05,
         friction: 0.8,
     },

@@ -27,7 +27,7 @@ pub struct MotorGains {
 impl Default for MotorGains {
     fn default() -> Self {
         Self {
-            proximal_stiffness: 4.0,
+            proximal_stiffness: 1.0,
             proximal_damping: 0.08,
             proximal_max_torque: 0.5,
             distal_stiffness: 1.0,

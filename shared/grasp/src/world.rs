@@ -221,14 +221,18 @@ impl GraspSim {
                 } else {
                     (gains.distal_stiffness, gains.distal_damping, gains.distal_max_torque)
                 };
-                let s = fm.torque_scale;
+                let s = if l == 0 { fm.torque_scale } else { fm.torque_scale * fm.distal_scale };
                 let joint = RevoluteJointBuilder::new(axis)
                     .local_anchor1(anchor1)
                     .local_anchor2(Vector::ZERO)
                     .contacts_enabled(false)
                     .limits([JOINT_LIMITS[l][0] as f32, JOINT_LIMITS[l][1] as f32])
                     .motor_model(MotorModel::ForceBased)
-                    .motor_position(fm.open[l] as f32, (k * s) as f32, (d * s) as f32)
+                    .motor_position(
+                        fm.open[l] as f32,
+                        (k * s * if l == 0 { fm.stiffness_scale } else { 1.0 }) as f32,
+                        (d * s * if l == 0 { fm.stiffness_scale } else { 1.0 }) as f32,
+                    )
                     .motor_max_force((tmax * s) as f32);
                 handles[l] = world.insert_impulse_joint(parent, body, joint);
                 parent = body;
@@ -276,6 +280,7 @@ impl GraspSim {
     /// One physics step with the palm commanded to `palm` at the end of it.
     fn step_to(&mut self, palm: Isometry3<f64>) -> Result<(), GraspError> {
         self.palm_pose = palm;
+        self.update_coupled_distals();
         if let Some(rb) = self.world.bodies.get_mut(self.palm) {
             rb.set_next_kinematic_position(to_pose(&palm));
         }
@@ -325,23 +330,57 @@ impl GraspSim {
         self.move_palm(&PalmPose::from_isometry(&target), duration)
     }
 
+    /// θ₂* = α − θ₁ for fingers with a coupled distal joint.
+    fn update_coupled_distals(&mut self) {
+        for i in 0..3 {
+            let fm = self.motion.fingers[i];
+            let Some(tilt) = fm.distal_tilt else { continue };
+            let theta1 = self.joint_angle(self.joints[i][0]);
+            let target = tilt - theta1;
+            if let Some(j) = self.world.impulse_joints.get_mut(self.joints[i][1], true) {
+                j.data.set_motor_position(
+                    JointAxis::AngX,
+                    target as f32,
+                    (self.gains.distal_stiffness * fm.torque_scale * fm.distal_scale) as f32,
+                    (self.gains.distal_damping * fm.torque_scale * fm.distal_scale) as f32,
+                );
+            }
+        }
+    }
+
+    fn joint_angle(&self, handle: ImpulseJointHandle) -> f64 {
+        match self.world.impulse_joints.get(handle) {
+            Some(j) => {
+                let r1 = self.world.bodies[j.body1()].rotation();
+                let r2 = self.world.bodies[j.body2()].rotation();
+                RevoluteJoint { data: j.data }.angle(r1, r2) as f64
+            }
+            None => 0.0,
+        }
+    }
+
     fn set_closure(&mut self, s: f64) {
         self.closure = s.clamp(0.0, 1.0);
         for i in 0..3 {
             let fm = self.motion.fingers[i];
             let targets = fm.targets(self.closure);
-            for l in 0..2 {
-                let (k, d) = if l == 0 {
-                    (self.gains.proximal_stiffness, self.gains.proximal_damping)
+            let joints = if fm.distal_tilt.is_some() { 1 } else { 2 };
+            for l in 0..joints {
+                let (k, d, sc) = if l == 0 {
+                    (
+                        self.gains.proximal_stiffness,
+                        self.gains.proximal_damping,
+                        fm.torque_scale * fm.stiffness_scale,
+                    )
                 } else {
-                    (self.gains.distal_stiffness, self.gains.distal_damping)
+                    (self.gains.distal_stiffness, self.gains.distal_damping, fm.torque_scale * fm.distal_scale)
                 };
                 if let Some(j) = self.world.impulse_joints.get_mut(self.joints[i][l], true) {
                     j.data.set_motor_position(
                         JointAxis::AngX,
                         targets[l] as f32,
-                        (k * fm.torque_scale) as f32,
-                        (d * fm.torque_scale) as f32,
+                        (k * sc) as f32,
+                        (d * sc) as f32,
                     );
                 }
             }
@@ -390,12 +429,7 @@ impl GraspSim {
         let mut out = [[0.0; 2]; 3];
         for i in 0..3 {
             for l in 0..2 {
-                if let Some(j) = self.world.impulse_joints.get(self.joints[i][l]) {
-                    let r1 = self.world.bodies[j.body1()].rotation();
-                    let r2 = self.world.bodies[j.body2()].rotation();
-                    let rev = RevoluteJoint { data: j.data };
-                    out[i][l] = rev.angle(r1, r2) as f64;
-                }
+                out[i][l] = self.joint_angle(self.joints[i][l]);
             }
         }
         out
