@@ -49,7 +49,7 @@ impl PointCloud {
 
     /// From a flat f32 buffer `x0 y0 z0 x1 y1 z1 …` (metres).
     pub fn from_flat_f32(xyz: &[f32]) -> Result<Self> {
-        if xyz.len() % 3 != 0 {
+        if !xyz.len().is_multiple_of(3) {
             return Err(IcpError::BadFlatLength(xyz.len()));
         }
         Self::new(

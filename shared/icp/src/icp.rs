@@ -10,10 +10,10 @@
 //!    * [`IcpMethod::PointToPoint`]: the closed-form minimiser of Σ_I ‖R s_i + t − q_i‖²
 //!      (Kabsch/Umeyama via the SVD of the 3×3 cross-covariance, with the reflection fix);
 //!    * [`IcpMethod::PointToPlane`]: one Gauss-Newton step on Σ_I ((T s_i − q_i)·n_i)²
-//!      + w‖T s_i − q_i‖² (w = `point_weight`, default 0.01) with the
-//!      target normals n_i, linearised in a 6-vector (ω, v) about the inlier centroid c:
-//!      p ↦ R(ω)(p − c) + c + v ≈ p + ω×(p − c) + v, residual r_i + ω·((p_i − c)×n_i) + v·n_i,
-//!      solved from the 6×6 normal equations; the update uses the exact rotation exp(ω).
+//!        + w‖T s_i − q_i‖² (w = `point_weight`, default 0.01) with the
+//!        target normals n_i, linearised in a 6-vector (ω, v) about the inlier centroid c:
+//!        p ↦ R(ω)(p − c) + c + v ≈ p + ω×(p − c) + v, residual r_i + ω·((p_i − c)×n_i) + v·n_i,
+//!        solved from the 6×6 normal equations; the update uses the exact rotation exp(ω).
 //! 4. **convergence**: stop when the update moves the inlier source centroid by less than
 //!    `translation_tolerance` (m) **and** rotates by less than `rotation_tolerance` (rad), or
 //!    after `max_iterations` updates.
@@ -364,6 +364,7 @@ fn kabsch_step(
 }
 
 /// One Gauss-Newton point-to-plane step, linearised about the moved inlier centroid `c`.
+#[allow(clippy::too_many_arguments)]
 fn plane_step(
     source: &[Point3<f64>],
     target: &IcpTarget,

@@ -16,7 +16,7 @@
 //! * `d_icp` = d_ij* (m); the grasp part p̂_i on P is [`SceneMatcher::grasp_part`].
 //!
 //! With `coarse_iterations = Some(c)`, every (part, hypothesis) pair first runs at most c ICP
-//! iterations; only the best pair per grasp type is then run to convergence, and its final
+//! iterations on at most `coarse_max_points` points of the part; only the best pair per grasp type is then run to convergence, and its final
 //! error is the candidate's d. This prunes most of the cost; `None` runs every pair fully.
 //!
 //! [`icp_prior`] turns d into the prior term of Eq. 18 so that a better (smaller) error gives a
@@ -57,12 +57,15 @@ pub struct MatchOptions {
     pub normal_k: usize,
     /// Iteration budget of the coarse pass (module docs); `None` disables pruning.
     pub coarse_iterations: Option<usize>,
+    /// In the coarse pass each part is represented by at most this many of its points (every
+    /// ⌈n / this⌉-th point); the final pass always uses all points.
+    pub coarse_max_points: usize,
 }
 
 impl Default for MatchOptions {
     /// 4 cm partials, point-to-plane ICP (1 cm max distance, 90 % trimming, 30 iterations),
     /// 4 yaw hypotheses about +z, ≥ 50 % inliers, 20-point partials, 4 mm refinement, k = 12,
-    /// 6 coarse iterations.
+    /// 6 coarse iterations on at most 64 points per part.
     fn default() -> Self {
         Self {
             partial_radius: 0.04,
@@ -78,6 +81,7 @@ impl Default for MatchOptions {
             refine_radius: Some(0.004),
             normal_k: 12,
             coarse_iterations: Some(6),
+            coarse_max_points: 64,
         }
     }
 }
@@ -101,6 +105,9 @@ impl MatchOptions {
         }
         if let Some(r) = self.refine_radius {
             check_positive("refine_radius", r, false)?;
+        }
+        if self.coarse_max_points < 6 {
+            return Err(IcpError::InvalidParameter { name: "coarse_max_points", reason: "must be ≥ 6".into() });
         }
         if self.coarse_iterations == Some(0) {
             return Err(IcpError::InvalidParameter { name: "coarse_iterations", reason: "must be ≥ 1".into() });
@@ -136,6 +143,7 @@ pub struct SceneMatcher {
     tree: KdIndex,
     scratch: IcpScratch,
     idx: Vec<usize>,
+    sub: Vec<Point3<f64>>,
 }
 
 impl SceneMatcher {
@@ -151,7 +159,7 @@ impl SceneMatcher {
             let n = estimate_normals(cloud.points(), &tree, opts.normal_k, NormalOrientation::AwayFromCentroid)?;
             cloud.set_normals(n)?;
         }
-        Ok(Self { cloud, tree, scratch: IcpScratch::default(), idx: Vec::new() })
+        Ok(Self { cloud, tree, scratch: IcpScratch::default(), idx: Vec::new(), sub: Vec::new() })
     }
 
     /// The prepared cloud (with normals).
@@ -222,9 +230,17 @@ impl SceneMatcher {
             let parts = db.parts(k)?;
             let mut best: Option<(usize, IcpResult)> = None;
             for (j, part) in parts.iter().enumerate() {
+                self.sub.clear();
+                let src: &[Point3<f64>] = if coarse.is_some() && part.points().len() > opts.coarse_max_points {
+                    let stride = part.points().len().div_ceil(opts.coarse_max_points);
+                    self.sub.extend(part.points().iter().step_by(stride));
+                    &self.sub
+                } else {
+                    part.points()
+                };
                 for init in &inits {
                     let o = coarse.as_ref().unwrap_or(&opts.icp);
-                    let Ok(r) = icp(part.points(), &target, init, o, &mut self.scratch) else { continue };
+                    let Ok(r) = icp(src, &target, init, o, &mut self.scratch) else { continue };
                     // In the coarse pass the fraction is checked after refinement only.
                     if coarse.is_none() && r.inlier_fraction < opts.min_inlier_fraction {
                         continue;
