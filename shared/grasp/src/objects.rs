@@ -6,18 +6,19 @@
 //! |----|----------------|-------------|-----------------------------------|--------|
 //! | 0  | small box      | pinch       | box 2 × 2 × 6 cm (upright)        | 50 g   |
 //! | 1  | small cylinder | pinch       | cylinder Ø 2.4 cm, 5 cm tall      | 40 g   |
-//! | 2  | thin plate     | pinch       | box 6 × 4 × 1.2 cm (flat)         | 40 g   |
+//! | 2  | flat block     | pinch       | box 5 × 3 × 2 cm (lying flat)     | 40 g   |
 //! | 3  | large box      | power       | box 7 × 7 × 10 cm (upright)       | 300 g  |
 //! | 4  | large cylinder | power       | cylinder Ø 8 cm, 12 cm tall       | 350 g  |
-//! | 5  | ball           | power       | sphere Ø 9 cm (320-face hull)     | 250 g  |
+//! | 5  | ball           | power       | sphere Ø 9 cm (convex hull)       | 250 g  |
 //! | 6  | bottle         | medium wrap | cylinder Ø 6 cm, 18 cm tall       | 300 g  |
 //! | 7  | slim bottle    | medium wrap | cylinder Ø 4.4 cm, 15 cm tall     | 200 g  |
 //! | 8  | can            | medium wrap | cylinder Ø 6.6 cm, 10 cm tall     | 250 g  |
 //!
 //! The object frame has its origin at the shape's centre and z up; the object rests on the
 //! table (z = 0) with its centre at height [`ObjectSpec::rest_height`]. The ball is the convex
-//! hull of a UV sphere (10 rings × 16 vertices, all on the sphere of the nominal radius) whose
-//! flat polar caps let it rest on the table instead of rolling away.
+//! hull of a UV sphere (10 rings, 8 × 16 + 2 × 4 vertices, all on the sphere of the nominal
+//! radius) whose flat square polar caps let it rest on the table instead of rolling away
+//! ([`sphere_hull_points`]).
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
 use parry3d::math::{Pose, Vector};
@@ -90,9 +91,9 @@ const OBJECTS: [ObjectSpec; 9] = [
     },
     ObjectSpec {
         id: 2,
-        name: "thin plate",
+        name: "flat block",
         grasp_type: GraspType::Pinch,
-        shape: ObjectShape::Cuboid { half_extents: [0.03, 0.02, 0.006] },
+        shape: ObjectShape::Cuboid { half_extents: [0.025, 0.015, 0.01] },
         mass: 0.04,
         friction: 0.8,
     },
@@ -268,8 +269,19 @@ impl ObjectSpec {
     }
 
     /// Signed distance of a point (object frame, m) to the object's surface: negative inside.
+    /// For the ball's hull it is the radial distance |p| − t(p̂), t the distance from the centre
+    /// to the hull along p̂ (exact on the surface, within cos of the face tilt elsewhere):
+    /// parry's point projection onto convex polyhedra is iterative and off by up to ~2 mm here.
     pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
         let shape = self.shared_shape();
+        if let ObjectShape::Sphere { .. } = self.shape {
+            let v = Vector::new(p[0] as f32, p[1] as f32, p[2] as f32);
+            let n = v.length() as f64;
+            if n < 1e-9 {
+                return -self.rest_height();
+            }
+            return n - hull_radius_along(&shape, v / n as f32);
+        }
         let local = self.collider_local_pose();
         let q = local.inverse_transform_point(Vector::new(p[0] as f32, p[1] as f32, p[2] as f32));
         let proj = shape.project_local_point(q, false);
@@ -278,20 +290,30 @@ impl ObjectSpec {
     }
 }
 
-/// cos of the half ring spacing of the ball's hull: its flat caps sit at ±r·cos(π/(2·rings)).
+/// Polar angle of the ball hull's first and last rings, rad: the flat square caps sit at
+/// ±r·cos(SPHERE_CAP_ANGLE).
+pub const SPHERE_CAP_ANGLE: f64 = std::f64::consts::PI / 12.0;
+
 fn sphere_cap_cos() -> f64 {
-    (std::f64::consts::PI / (2.0 * SPHERE_RINGS as f64)).cos()
+    SPHERE_CAP_ANGLE.cos()
 }
 
-/// The vertices of the ball's hull: rings at polar angles θ_j = π(j + ½)/rings, every other ring
-/// turned by half a segment.
+/// The vertices of the ball's hull: `SPHERE_RINGS` rings evenly spaced in polar angle from
+/// θ = π/12 to 11π/12, all on the sphere of the given radius. The two polar rings are squares
+/// (4 vertices), so the ball rests on a flat square face (rapier's polygonal contact features
+/// hold at most four vertices: a 16-gon face on the table gives no support polygon and the ball
+/// rolls off); the other rings have `SPHERE_SEGMENTS` vertices, every other one turned by half
+/// a segment.
 pub fn sphere_hull_points(radius: f64) -> Vec<Vector> {
     let mut pts = Vec::with_capacity(SPHERE_RINGS * SPHERE_SEGMENTS);
     for j in 0..SPHERE_RINGS {
-        let theta = std::f64::consts::PI * (j as f64 + 0.5) / SPHERE_RINGS as f64;
-        let offset = if j % 2 == 0 { 0.0 } else { 0.5 };
-        for i in 0..SPHERE_SEGMENTS {
-            let phi = std::f64::consts::TAU * (i as f64 + offset) / SPHERE_SEGMENTS as f64;
+        let theta = SPHERE_CAP_ANGLE
+            + (std::f64::consts::PI - 2.0 * SPHERE_CAP_ANGLE) * j as f64 / (SPHERE_RINGS - 1) as f64;
+        let polar = j == 0 || j == SPHERE_RINGS - 1;
+        let segments = if polar { 4 } else { SPHERE_SEGMENTS };
+        let offset = if polar || j % 2 == 0 { 0.0 } else { 0.5 };
+        for i in 0..segments {
+            let phi = std::f64::consts::TAU * (i as f64 + offset) / segments as f64;
             pts.push(Vector::new(
                 (radius * theta.sin() * phi.cos()) as f32,
                 (radius * theta.sin() * phi.sin()) as f32,
@@ -393,12 +415,20 @@ pub fn object_surface_points(id: u32, n: usize) -> Result<Vec<[f32; 3]>, GraspEr
                     (radius * rho * phi.sin()) as f32,
                     (radius * z) as f32,
                 );
-                let proj = shape.project_local_point(p, false);
-                out.push([proj.point.x, proj.point.y, proj.point.z]);
+                let dir = p.normalize();
+                let q = dir * hull_radius_along(&shape, dir) as f32;
+                out.push([q.x, q.y, q.z]);
             }
         }
     }
     Ok(out)
+}
+
+/// Distance from the centre of a convex shape containing it to its surface along unit `dir`.
+fn hull_radius_along(shape: &SharedShape, dir: Vector) -> f64 {
+    let ray = parry3d::query::Ray::new(Vector::ZERO, dir);
+    // From inside, a non-solid cast returns the exit point.
+    shape.cast_local_ray(&ray, 1.0, false).map(|t| t as f64).unwrap_or(0.0)
 }
 
 /// Maps a point from the object frame to the world for the object resting at `pose`.
