@@ -57,6 +57,8 @@ fn bench_icp(c: &mut Criterion) {
     let variants = [
         ("point_to_point", IcpOptions { method: IcpMethod::PointToPoint, ..base.clone() }),
         ("point_to_plane", IcpOptions { method: IcpMethod::PointToPlane, ..base.clone() }),
+        ("point_to_point_stride4", IcpOptions { method: IcpMethod::PointToPoint, coarse_stride: 4, ..base.clone() }),
+        ("point_to_plane_stride4", IcpOptions { method: IcpMethod::PointToPlane, coarse_stride: 4, ..base.clone() }),
     ];
     let mut g = c.benchmark_group("icp_2000pts_15deg_17.5mm");
     for (tname, tgt) in [("same_samples", &same), ("resampled", &resampled)] {

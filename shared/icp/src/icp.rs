@@ -9,12 +9,13 @@
 //! 3. **update** over the inliers I:
 //!    * [`IcpMethod::PointToPoint`]: the closed-form minimiser of Σ_I ‖R s_i + t − q_i‖²
 //!      (Kabsch/Umeyama via the SVD of the 3×3 cross-covariance, with the reflection fix);
-//!    * [`IcpMethod::PointToPlane`]: one Gauss-Newton step on Σ_I ((T s_i − q_i)·n_i)²
-//!        + w‖T s_i − q_i‖² (w = `point_weight`, default 0.01) with the
-//!        target normals n_i, linearised in a 6-vector (ω, v) about the inlier centroid c:
-//!        p ↦ R(ω)(p − c) + c + v ≈ p + ω×(p − c) + v, residual r_i + ω·((p_i − c)×n_i) + v·n_i,
-//!        solved from the 6×6 normal equations; the update uses the exact rotation exp(ω).
-//! 4. **convergence**: stop when the update moves the inlier source centroid by less than
+//!    * [`IcpMethod::PointToPlane`]: one Gauss-Newton step on Σ_I ((T s_i − q_i)·n_i)² +
+//!      w‖T s_i − q_i‖² (w = `point_weight`, default 0.01) with the target normals n_i,
+//!      linearised in a 6-vector (ω, v) about the inlier centroid c:
+//!      p ↦ R(ω)(p − c) + c + v ≈ p + ω×(p − c) + v, residual r_i + ω·((p_i − c)×n_i) + v·n_i,
+//!      solved from the 6×6 normal equations; the update uses the exact rotation exp(ω).
+//! 4. **convergence** (optionally preceded by a coarse stage on a strided subset of the
+//!    source, `coarse_stride`): stop when the update moves the inlier source centroid by less than
 //!    `translation_tolerance` (m) **and** rotates by less than `rotation_tolerance` (rad), or
 //!    after `max_iterations` updates.
 //!
@@ -66,6 +67,10 @@ pub struct IcpOptions {
     /// escapes the false minima plain point-to-plane has at large initial errors; 0 is pure
     /// point-to-plane. Ignored by point-to-point.
     pub point_weight: f64,
+    /// Coarse-to-fine: if > 1, first iterate on every `coarse_stride`-th source point down to
+    /// 100× the tolerances, then on all points (shares the `max_iterations` budget; skipped
+    /// when the subset would hold fewer than 32 points). 1 disables it.
+    pub coarse_stride: usize,
     /// Fewer inliers than this is an error (at least 3 for point-to-point, 6 for
     /// point-to-plane are used regardless).
     pub min_inliers: usize,
@@ -83,6 +88,7 @@ impl Default for IcpOptions {
             translation_tolerance: 1e-6,
             rotation_tolerance: 1e-6,
             point_weight: 0.01,
+            coarse_stride: 1,
             min_inliers: 6,
         }
     }
@@ -179,12 +185,18 @@ pub struct IcpScratch {
     corr: Vec<u32>,
     d2: Vec<f64>,
     sel: Vec<f64>,
+    sub: Vec<Point3<f64>>,
 }
 
 impl IcpScratch {
     /// Scratch pre-sized for sources of up to `n` points.
     pub fn with_capacity(n: usize) -> Self {
-        Self { corr: Vec::with_capacity(n), d2: Vec::with_capacity(n), sel: Vec::with_capacity(n) }
+        Self {
+            corr: Vec::with_capacity(n),
+            d2: Vec::with_capacity(n),
+            sel: Vec::with_capacity(n),
+            sub: Vec::with_capacity(n),
+        }
     }
 
     fn prepare(&mut self, n: usize) {
@@ -235,38 +247,24 @@ pub fn icp(
         IcpMethod::PointToPoint => 3,
         IcpMethod::PointToPlane => 6,
     });
-    scratch.prepare(source.len());
     let mut t = *init;
     let mut iterations = 0;
-    let mut converged = false;
-    while iterations < opts.max_iterations {
-        let thr = correspond(source, target, &t, opts, scratch);
-        let inl = scratch.d2.iter().filter(|&&d| d <= thr).count();
-        if inl < min_inl {
-            return Err(IcpError::TooFewCorrespondences { found: inl, required: min_inl });
-        }
-        // Inlier source centroid, for the convergence test and the linearisation point.
-        let mut cs = Vector3::zeros();
-        for (s, &d) in source.iter().zip(&scratch.d2) {
-            if d <= thr {
-                cs += s.coords;
-            }
-        }
-        let cs = Point3::from(cs / inl as f64);
-        let next = match normals {
-            None => kabsch_step(source, target, scratch, thr, &cs),
-            Some(ns) => plane_step(source, target, ns, scratch, thr, &t, &(t * cs), opts.point_weight),
-        };
-        iterations += 1;
-        let Some(next) = next else { break };
-        let dtrans = (next * cs - t * cs).norm();
-        let drot = (next.rotation * t.rotation.inverse()).angle();
-        t = next;
-        if dtrans < opts.translation_tolerance && drot < opts.rotation_tolerance {
-            converged = true;
-            break;
-        }
+    if opts.coarse_stride > 1 && source.len() / opts.coarse_stride >= min_inl.max(32) {
+        // Coarse stage: every `coarse_stride`-th source point, to 100× looser tolerances.
+        let mut sub = std::mem::take(&mut scratch.sub);
+        sub.clear();
+        sub.extend(source.iter().step_by(opts.coarse_stride));
+        scratch.prepare(sub.len());
+        let loose = (opts.translation_tolerance * 100.0, opts.rotation_tolerance * 100.0);
+        let r = iterate(&sub, target, normals, opts, scratch, &mut t, opts.max_iterations, loose, min_inl);
+        scratch.sub = sub;
+        iterations += r?.0;
     }
+    scratch.prepare(source.len());
+    let tol = (opts.translation_tolerance, opts.rotation_tolerance);
+    let left = opts.max_iterations.saturating_sub(iterations).max(1);
+    let (it, converged) = iterate(source, target, normals, opts, scratch, &mut t, left, tol, min_inl)?;
+    iterations += it;
     let thr = correspond(source, target, &t, opts, scratch);
     let (mut sum, mut inl) = (0.0, 0usize);
     for &d in &scratch.d2 {
@@ -286,6 +284,50 @@ pub fn icp(
         iterations,
         converged,
     })
+}
+
+/// The update loop: at most `max_it` updates of `t`; returns (updates, converged).
+#[allow(clippy::too_many_arguments)]
+fn iterate(
+    source: &[Point3<f64>],
+    target: &IcpTarget,
+    normals: Option<&[Vector3<f64>]>,
+    opts: &IcpOptions,
+    scratch: &mut IcpScratch,
+    t: &mut Isometry3<f64>,
+    max_it: usize,
+    (trans_tol, rot_tol): (f64, f64),
+    min_inl: usize,
+) -> Result<(usize, bool)> {
+    let mut iterations = 0;
+    while iterations < max_it {
+        let thr = correspond(source, target, t, opts, scratch);
+        let inl = scratch.d2.iter().filter(|&&d| d <= thr).count();
+        if inl < min_inl {
+            return Err(IcpError::TooFewCorrespondences { found: inl, required: min_inl });
+        }
+        // Inlier source centroid, for the convergence test and the linearisation point.
+        let mut cs = Vector3::zeros();
+        for (s, &d) in source.iter().zip(&scratch.d2) {
+            if d <= thr {
+                cs += s.coords;
+            }
+        }
+        let cs = Point3::from(cs / inl as f64);
+        let next = match normals {
+            None => kabsch_step(source, target, scratch, thr, &cs),
+            Some(ns) => plane_step(source, target, ns, scratch, thr, t, &(*t * cs), opts.point_weight),
+        };
+        iterations += 1;
+        let Some(next) = next else { return Ok((iterations, false)) };
+        let dtrans = (next * cs - *t * cs).norm();
+        let drot = (next.rotation * t.rotation.inverse()).angle();
+        *t = next;
+        if dtrans < trans_tol && drot < rot_tol {
+            return Ok((iterations, true));
+        }
+    }
+    Ok((iterations, false))
 }
 
 /// Convenience wrapper: builds the target and a scratch, then runs [`icp`].

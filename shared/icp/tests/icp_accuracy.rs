@@ -16,6 +16,7 @@ fn opts(method: IcpMethod, max_corr: f64, trim: f64) -> IcpOptions {
         translation_tolerance: 1e-8,
         rotation_tolerance: 1e-8,
         point_weight: 0.01,
+        coarse_stride: 1,
         min_inliers: 6,
     }
 }
@@ -112,11 +113,16 @@ fn whole_object_recovery_is_exact() {
     let mut rng = rng(3);
     let obj = object(2000, &mut rng);
     let c = obj.centroid().unwrap();
-    for method in [IcpMethod::PointToPoint, IcpMethod::PointToPlane] {
+    for (method, stride) in [
+        (IcpMethod::PointToPoint, 1),
+        (IcpMethod::PointToPlane, 1),
+        (IcpMethod::PointToPoint, 4),
+        (IcpMethod::PointToPlane, 4),
+    ] {
         for _ in 0..10 {
             let truth = random_motion(&mut rng, c, 20f64.to_radians(), 0.02);
-            let r = icp_clouds(&obj, &obj.transformed(&truth), &Isometry3::identity(), &opts(method, 0.05, 1.0))
-                .unwrap();
+            let o = IcpOptions { coarse_stride: stride, ..opts(method, 0.05, 1.0) };
+            let r = icp_clouds(&obj, &obj.transformed(&truth), &Isometry3::identity(), &o).unwrap();
             let (er, et) = errors(&r.transform, &truth, c);
             assert!(er < 1e-3 && et < 1e-3, "{method:?}: {er}° {et} mm");
             assert!(r.rmse < 1e-6 && r.inlier_fraction == 1.0, "{r:?}");
