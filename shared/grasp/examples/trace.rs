@@ -45,7 +45,6 @@ fn main() {
     sim.move_palm(&pre, params.pre_time).unwrap();
     show(&sim, "pre");
     for k in 0..6 {
-        let _ = k;
         let cur = sim.palm_pose();
         let f = 1.0 / (6 - k) as f64;
         let target = PalmPose {

@@ -27,6 +27,21 @@
 //! * [`demo`]: the scripted demonstration planner and object ↔ world maps of ω.
 //! * [`camera`]: the virtual depth camera ([`depth_cloud`]).
 //!
+//! # Measured (release build, this machine)
+//! * Demonstrations: 36/36 lift (12 per grasp type). The planner's grasp of every object at
+//!   16 poses × azimuths: 15/16 small box, 16/16 small cylinder, 16/16 flat block, 16/16 large
+//!   box, 16/16 large cylinder, 15/16 ball, 16/16 bottle, slim bottle and can.
+//! * A grasp 15 cm beside any object: γ = 0, Δp = 0. A 10 cm push with a 3 cm gap: Δx = 0.06999 m
+//!   (hand calculation 0.07), Δp_z ≈ −1e-6 m, Δq ≈ 6e-4 rad.
+//! * A rollout (3.8 s simulated, 912 steps): 64–78 ms; a 64 × 64 depth image: 3.3 ms.
+//!
+//! # Known fragilities
+//! * The large box from above often slips a few centimetres down the fingers while still held
+//!   (Δp_z ≈ 0.14 m instead of 0.2 in some demonstrations); the large cylinder often spins
+//!   about its own axis in a side power grasp (Δq up to ≈ 1.9 rad, still held).
+//! * Pinch grasps hold with few contact points (γ_lift ≈ 6–12, threshold > 5).
+//! * Rapier is deterministic for the same build on the same machine, not across builds.
+//!
 //! # Example
 //! ```
 //! use prefhrl_grasp::*;
@@ -36,6 +51,9 @@
 //! let r = rollout(&params, d.object_id, &d.pose, GraspType::Pinch, &d.omega).unwrap();
 //! assert!(r.outcome[0].is_finite());
 //! ```
+
+// NaN-rejecting `!(x > 0)` checks are intended; index loops over [finger][link] read better.
+#![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
 
 pub mod camera;
 pub mod demo;

@@ -100,6 +100,7 @@ fn a_push_moves_the_box_by_the_push_distance_minus_the_gap() {
     let after = sim.object_pose();
     let o = rollout::outcome_between(&before, &after);
     let dx = after.0[0] - before.0[0];
+    eprintln!("push: Δx = {dx:.5} (hand calc {:.5}), o = {o:?}", d - g);
     assert!((dx - (d - g)).abs() < 0.005, "Δx = {dx}, expected {}", d - g);
     assert!((o[0] - (d - g)).abs() < 0.005, "Δp_xy = {}", o[0]);
     assert!(o[1].abs() < 0.002, "Δp_z = {}", o[1]);
