@@ -337,3 +337,167 @@ impl StateMachine for GatingMachine {
         self.integrated >= self.total
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::any::Any;
+
+    /// Records every published message.
+    #[derive(Default)]
+    struct Recorder {
+        sent: Vec<(Topic, u64, Box<dyn Any>)>,
+    }
+
+    impl Outbox for Recorder {
+        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
+            let mut m = T::boxed_zeroed();
+            fill(&mut m);
+            m.header_mut().episode = episode;
+            self.sent.push((T::TOPIC, episode, m as Box<dyn Any>));
+        }
+    }
+
+    impl Recorder {
+        fn take(&mut self) -> Vec<(Topic, u64, Box<dyn Any>)> {
+            std::mem::take(&mut self.sent)
+        }
+    }
+
+    fn policy_set(config: &Config, incorporated: u64) -> Box<PolicySet> {
+        let ps = prefhrl_learner::initial_policies(config).unwrap();
+        let mut m = PolicySet::boxed_zeroed();
+        m.episodes_incorporated = incorporated;
+        m.n_options = ps.len() as u32;
+        for (slot, p) in m.options.iter_mut().zip(&ps) {
+            prefhrl_learner::codec::encode(p, slot);
+        }
+        m
+    }
+
+    fn candidates(e: u64, initial: u64) -> Box<Candidates> {
+        let mut c = Candidates::boxed_zeroed();
+        c.header.episode = e;
+        c.forced_option = if e < initial { (e % 2) as u32 } else { u32::MAX };
+        c.n = 2;
+        for k in 0..2 {
+            c.items[k].option = k as u32;
+            c.items[k].context_len = 1;
+            c.items[k].context[0] = 2.0 + (e % 8) as f64;
+        }
+        c
+    }
+
+    fn outcome(a: &Action, e: u64) -> Box<Outcome> {
+        let mut o = Outcome::boxed_zeroed();
+        o.header.episode = e;
+        o.option = a.option;
+        o.context_len = 1;
+        o.omega_len = 6;
+        o.outcome_len = 2;
+        o.context[0] = a.context[0];
+        o.omega[..6].copy_from_slice(&a.omega[..6]);
+        o.outcome[0] = 1.0 + 0.01 * e as f64;
+        o.outcome[1] = 8.0;
+        o
+    }
+
+    fn table(e: u64) -> Box<RewardTable> {
+        let mut t = RewardTable::boxed_zeroed();
+        t.header.episode = e;
+        t.n = e as u32 + 1;
+        for i in 0..=e as usize {
+            t.mean[i] = (i as f64 * 0.37).sin();
+        }
+        t
+    }
+
+    fn small_config() -> Config {
+        let mut c = Config::default();
+        c.ball.initial_rollouts_per_option = 3;
+        c.run.rollouts = 12;
+        c.gating.ucb_samples = 4;
+        c.gating.hyper_every = 5;
+        c
+    }
+
+    /// Gating acts on e + 1 only after the PolicySet incorporating e, and the dataset's update
+    /// flag follows `learner.update_every` after the initial episodes.
+    #[test]
+    fn waits_for_the_policy_and_flags_updates_on_schedule() {
+        let config = small_config();
+        let initial = config.initial_episodes();
+        let mut g = GatingMachine::new(&config, 1).unwrap();
+        let mut out = Recorder::default();
+        g.handle(Input::Candidates(&candidates(0, initial)), &mut out);
+        assert!(out.take().is_empty(), "acted before any policy arrived");
+        g.handle(Input::PolicySet(&policy_set(&config, 0)), &mut out);
+        let mut updates = Vec::new();
+        for e in 0..config.total_episodes() {
+            let sent = out.take();
+            assert_eq!(sent.len(), 1, "episode {e}: exactly one action expected");
+            let (topic, ep, msg) = &sent[0];
+            assert_eq!((*topic, *ep), (Topic::Action, e));
+            let a = msg.downcast_ref::<Action>().unwrap();
+            if e < initial {
+                assert_eq!(a.option, (e % 2) as u32, "initial episodes are forced round-robin");
+            }
+            // The next candidates alone, or with the outcome and table, do not trigger an action.
+            g.handle(Input::Candidates(&candidates(e + 1, initial)), &mut out);
+            g.handle(Input::Outcome(&outcome(a, e)), &mut out);
+            assert!(out.take().is_empty());
+            g.handle(Input::RewardTable(&table(e)), &mut out);
+            let sent = out.take();
+            assert_eq!(sent.len(), 1, "episode {e}: one dataset, no action before the policy");
+            assert_eq!(sent[0].0, Topic::Dataset);
+            let d = sent[0].2.downcast_ref::<Dataset>().unwrap();
+            if d.update == 1 {
+                updates.push(e + 1);
+                assert_eq!(d.n as u64, e + 1, "an update dataset holds every real rollout");
+            } else {
+                assert_eq!(d.n, 0);
+            }
+            // A stale policy set changes nothing.
+            g.handle(Input::PolicySet(&policy_set(&config, e)), &mut out);
+            if e > 0 {
+                assert!(out.take().is_empty(), "acted on a stale policy set");
+            }
+            g.handle(Input::PolicySet(&policy_set(&config, e + 1)), &mut out);
+        }
+        assert!(out.take().is_empty(), "acted past the last episode");
+        let every = config.learner.update_every;
+        let expected: Vec<u64> = (initial..=config.total_episodes()).filter(|n| (n - initial) % every == 0).collect();
+        assert_eq!(updates, expected);
+    }
+
+    /// The order in which Outcome and RewardTable arrive does not change what gating sends.
+    #[test]
+    fn arrival_order_does_not_matter() {
+        let config = small_config();
+        let initial = config.initial_episodes();
+        let run = |table_first: bool| {
+            let mut g = GatingMachine::new(&config, 1).unwrap();
+            let mut out = Recorder::default();
+            g.handle(Input::PolicySet(&policy_set(&config, 0)), &mut out);
+            g.handle(Input::Candidates(&candidates(0, initial)), &mut out);
+            let mut actions = Vec::new();
+            for e in 0..config.total_episodes() {
+                let sent = out.take();
+                let a = *sent.iter().find(|m| m.0 == Topic::Action).unwrap().2.downcast_ref::<Action>().unwrap();
+                actions.push((a.option, a.omega));
+                if table_first {
+                    g.handle(Input::RewardTable(&table(e)), &mut out);
+                    g.handle(Input::PolicySet(&policy_set(&config, e + 1)), &mut out);
+                    g.handle(Input::Outcome(&outcome(&a, e)), &mut out);
+                } else {
+                    g.handle(Input::Outcome(&outcome(&a, e)), &mut out);
+                    g.handle(Input::RewardTable(&table(e)), &mut out);
+                    g.handle(Input::PolicySet(&policy_set(&config, e + 1)), &mut out);
+                }
+                g.handle(Input::Candidates(&candidates(e + 1, initial)), &mut out);
+            }
+            actions
+        };
+        assert_eq!(run(false), run(true));
+    }
+}

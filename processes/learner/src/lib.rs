@@ -8,9 +8,9 @@
 pub mod codec;
 
 use prefhrl_ball::BallParams;
-use prefhrl_config::{Config, Task};
+use prefhrl_config::{Config, CovarianceCorrectionConfig, Task};
 use prefhrl_protocol::*;
-use prefhrl_reps::{ContextFeatures, LinearGaussianPolicy, RepsConfig, Sample};
+use prefhrl_reps::{ContextFeatures, CovarianceCorrection, LinearGaussianPolicy, RepsConfig, Sample};
 
 /// The initial lower-level policies of a run, one per option, and their feature map.
 ///
@@ -36,8 +36,25 @@ pub fn reps_config(config: &Config) -> RepsConfig {
         ridge: config.learner.regularization,
         min_variance: vec![config.learner.min_std * config.learner.min_std],
         min_covariance_fraction: (config.learner.min_shrink > 0.0).then_some(config.learner.min_shrink),
+        covariance_correction: match config.learner.covariance_correction {
+            CovarianceCorrectionConfig::None => CovarianceCorrection::None,
+            CovarianceCorrectionConfig::Weights => CovarianceCorrection::Weights,
+            CovarianceCorrectionConfig::Leverage => CovarianceCorrection::Leverage,
+        },
         ..RepsConfig::default()
     }
+}
+
+/// The REPS samples of option `k` in a dataset: its real rollouts (`kind` 0), the latest
+/// `window` of them if `window` > 0, followed by all its virtual samples (`kind` 1), which the
+/// window does not count.
+pub fn option_samples(rows: &[DatasetRow], k: usize, c: usize, w: usize, window: usize) -> Vec<Sample> {
+    let to_sample = |r: &DatasetRow| Sample { context: r.context[..c].to_vec(), omega: r.omega[..w].to_vec(), reward: r.reward };
+    let real: Vec<&DatasetRow> = rows.iter().filter(|r| r.option as usize == k && r.kind == 0).collect();
+    let skip = if window > 0 { real.len().saturating_sub(window) } else { 0 };
+    let mut samples: Vec<Sample> = real[skip..].iter().map(|r| to_sample(r)).collect();
+    samples.extend(rows.iter().filter(|r| r.option as usize == k && r.kind != 0).map(to_sample));
+    samples
 }
 
 pub struct LearnerMachine {
@@ -89,14 +106,7 @@ impl LearnerMachine {
         let rows = &d.rows[..d.n as usize];
         let (c, w) = (d.context_len as usize, d.omega_len as usize);
         for (k, policy) in self.policies.iter_mut().enumerate() {
-            let mut samples: Vec<Sample> = rows
-                .iter()
-                .filter(|r| r.option as usize == k)
-                .map(|r| Sample { context: r.context[..c].to_vec(), omega: r.omega[..w].to_vec(), reward: r.reward })
-                .collect();
-            if self.window > 0 && samples.len() > self.window {
-                samples.drain(..samples.len() - self.window);
-            }
+            let samples = option_samples(rows, k, c, w, self.window);
             if samples.len() < 2 {
                 continue;
             }
@@ -104,6 +114,10 @@ impl LearnerMachine {
             match prefhrl_reps::reps_update(policy, &samples, &self.reps) {
                 Ok(report) => {
                     tracing::debug!(option = k, kl = report.kl, eta = report.eta, "policy updated");
+                    if std::env::var_os("PREFHRL_DEBUG_LEARNER").is_some() {
+                        let sd: Vec<String> = report.policy.std_devs().iter().map(|v| format!("{v:.3}")).collect();
+                        eprintln!("LEARN e={} k={k} n={} ess={:.1} kl={:.2} sd=[{}]", d.header.episode, samples.len(), report.effective_sample_size, report.kl, sd.join(","));
+                    }
                     self.last_kl[k] = report.kl;
                     *policy = report.policy;
                 }
@@ -153,5 +167,92 @@ impl StateMachine for LearnerMachine {
 
     fn finished(&self) -> bool {
         self.incorporated >= self.total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn row(option: u32, kind: u32, reward: f64) -> DatasetRow {
+        DatasetRow { option, kind, context: [0.0; MAX_CONTEXT_DIM], omega: [0.0; MAX_OMEGA_DIM], reward }
+    }
+
+    #[test]
+    fn window_counts_real_rollouts_only() {
+        // Option 0: real rewards 0..6, option 1: real 100, 101; then virtual rows of both.
+        let mut rows: Vec<DatasetRow> = (0..6).map(|i| row(0, 0, i as f64)).collect();
+        rows.push(row(1, 0, 100.0));
+        rows.push(row(1, 0, 101.0));
+        rows.extend((0..3).map(|i| row(0, 1, 50.0 + i as f64)));
+        rows.push(row(1, 1, 200.0));
+        let r = |s: Vec<Sample>| s.iter().map(|x| x.reward).collect::<Vec<_>>();
+        assert_eq!(r(option_samples(&rows, 0, 1, 6, 2)), vec![4.0, 5.0, 50.0, 51.0, 52.0]);
+        assert_eq!(r(option_samples(&rows, 0, 1, 6, 0)), vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 50.0, 51.0, 52.0]);
+        assert_eq!(r(option_samples(&rows, 1, 1, 6, 5)), vec![100.0, 101.0, 200.0]);
+    }
+
+    #[test]
+    fn reps_config_follows_the_learner_config() {
+        let mut c = Config::default();
+        c.learner.regularization = 0.02;
+        c.learner.min_shrink = 0.5;
+        c.learner.covariance_correction = CovarianceCorrectionConfig::None;
+        let r = reps_config(&c);
+        assert_eq!(r.ridge, 0.02);
+        assert_eq!(r.min_covariance_fraction, Some(0.5));
+        assert_eq!(r.covariance_correction, CovarianceCorrection::None);
+        c.learner.min_shrink = 0.0;
+        assert_eq!(reps_config(&c).min_covariance_fraction, None);
+    }
+
+    #[test]
+    fn policies_change_only_on_update_datasets() {
+        struct Keep(Vec<Box<PolicySet>>);
+        impl Outbox for Keep {
+            fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
+                let mut m = T::boxed_zeroed();
+                fill(&mut m);
+                m.header_mut().episode = episode;
+                if let Ok(p) = (m as Box<dyn std::any::Any>).downcast::<PolicySet>() {
+                    self.0.push(p);
+                }
+            }
+        }
+        let c = Config::default();
+        let mut l = LearnerMachine::new(&c, 1).unwrap();
+        let mut out = Keep(Vec::new());
+        let mut start = RunControl::boxed_zeroed();
+        start.command = Command::Start as u32;
+        l.handle(Input::RunControl(&start), &mut out);
+        l.handle(Input::RunControl(&start), &mut out);
+        assert_eq!(out.0.len(), 1, "one initial policy set, however many starts");
+        assert_eq!(out.0[0].episodes_incorporated, 0);
+        let mut d = Dataset::boxed_zeroed();
+        d.context_len = 1;
+        d.omega_len = 6;
+        for (i, r) in d.rows.iter_mut().take(20).enumerate() {
+            r.option = (i % 2) as u32;
+            r.context[0] = 2.0 + 0.4 * i as f64;
+            r.omega[..6].copy_from_slice(&[2.0 + 0.01 * i as f64, 0.0, 0.0, -2.0, -1.0, -0.5]);
+            r.reward = -((i as f64) - 10.0).powi(2);
+        }
+        d.n = 20;
+        d.header.episode = 0;
+        d.update = 0;
+        l.handle(Input::Dataset(&d), &mut out);
+        assert_eq!(out.0[1].episodes_incorporated, 1);
+        assert_eq!(out.0[1].version, 0);
+        assert_eq!(out.0[1].options, out.0[0].options, "no update flag, no change");
+        // Out of order: ignored.
+        d.header.episode = 5;
+        l.handle(Input::Dataset(&d), &mut out);
+        assert_eq!(out.0.len(), 2);
+        d.header.episode = 1;
+        d.update = 1;
+        l.handle(Input::Dataset(&d), &mut out);
+        assert_eq!(out.0[2].episodes_incorporated, 2);
+        assert_eq!(out.0[2].version, 1);
+        assert_ne!(out.0[2].options, out.0[0].options);
     }
 }

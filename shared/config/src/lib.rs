@@ -190,6 +190,19 @@ impl Default for GatingConfig {
     }
 }
 
+/// Bias correction of the weighted residual covariance in the REPS policy update
+/// (`prefhrl_reps::CovarianceCorrection`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CovarianceCorrectionConfig {
+    /// The plain weighted residual covariance.
+    None,
+    /// Divide by 1 − Σ d_i² (reliability weights).
+    Weights,
+    /// Also account for the fitted mean parameters (the reps crate's default).
+    Leverage,
+}
+
 /// `[learner]`: contextual REPS for the lower-level policies.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -210,6 +223,8 @@ pub struct LearnerConfig {
     pub min_std: f64,
     /// Σ_new ⪰ this fraction of Σ_old per dimension (guards against premature collapse).
     pub min_shrink: f64,
+    /// Bias correction of the weighted residual covariance.
+    pub covariance_correction: CovarianceCorrectionConfig,
 }
 
 impl Default for LearnerConfig {
@@ -223,6 +238,7 @@ impl Default for LearnerConfig {
             regularization: 1e-6,
             min_std: 0.01,
             min_shrink: 0.0,
+            covariance_correction: CovarianceCorrectionConfig::Leverage,
         }
     }
 }
