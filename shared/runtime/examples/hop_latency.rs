@@ -16,6 +16,8 @@ use prefhrl_runtime::ipc::{Event, Flow, Inbox, Ipc, Stamp, validator};
 use std::time::{Duration, Instant};
 
 const WARMUP: usize = 1000;
+/// `Action::score` of the message that tells the runtime echo to stop.
+const STOP_MARK: f64 = -12345.0;
 
 fn fill(a: &mut Action, i: u64) {
     a.option = 0;
@@ -25,7 +27,7 @@ fn fill(a: &mut Action, i: u64) {
     a.omega[0] = i as f64;
 }
 
-fn runtime_ping(n: usize, run_ping: u64, run_pong: u64) -> Vec<f64> {
+fn runtime_ping(n: usize, run_ping: u64, run_pong: u64, child: &mut std::process::Child) -> Vec<f64> {
     let config = Config::default();
     let ipc_ping = Ipc::open(run_ping, "bench-ping").unwrap();
     let ipc_pong = Ipc::open(run_pong, "bench-ping-rx").unwrap();
@@ -43,7 +45,11 @@ fn runtime_ping(n: usize, run_ping: u64, run_pong: u64) -> Vec<f64> {
     send(&mut ping, &mut seq, &mut t0);
     inbox
         .serve(Duration::from_millis(20), |ev| match ev {
-            Event::Input(Input::Action(_)) => {
+            Event::Input(Input::Action(a)) => {
+                // Only the answer to the ping in flight counts (warm-up re-sends may answer late).
+                if a.header.sequence + 1 != seq {
+                    return Flow::Continue;
+                }
                 let dt = t0.elapsed().as_secs_f64() * 1e6;
                 if got_first {
                     samples.push(dt);
@@ -66,9 +72,11 @@ fn runtime_ping(n: usize, run_ping: u64, run_pong: u64) -> Vec<f64> {
     // Tell the echo to stop.
     ping.publish(Stamp { sender: ProcessId::Gating, episode: 0, sequence: seq }, |a| {
         fill(a, 0);
-        a.candidate = u32::MAX;
+        a.score = STOP_MARK;
     })
     .unwrap();
+    // Keep the ports until the echo has read the stop message and exited.
+    child.wait().unwrap();
     samples.split_off(WARMUP)
 }
 
@@ -82,7 +90,7 @@ fn runtime_echo(run_ping: u64, run_pong: u64) {
     inbox
         .serve(Duration::from_millis(100), |ev| match ev {
             Event::Input(Input::Action(a)) => {
-                if a.candidate == u32::MAX {
+                if a.score == STOP_MARK {
                     return Flow::Stop;
                 }
                 let s = a.header.sequence;
@@ -106,7 +114,7 @@ struct Raw {
 }
 
 fn raw_ports(tx: &str, rx: &str) -> Raw {
-    let node = NodeBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>().unwrap();
+    let node = NodeBuilder::new().config(&prefhrl_runtime::ipc::iox_config()).signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>().unwrap();
     let open = |name: &str| {
         node.service_builder(&ServiceName::new(name).unwrap())
             .publish_subscribe::<Action>()
@@ -155,7 +163,7 @@ fn raw_recv(r: &Raw, ws: &WaitSet<Svc>, timeout: Duration) -> Option<f64> {
     }
 }
 
-fn raw_ping(n: usize, tag: &str) -> Vec<f64> {
+fn raw_ping(n: usize, tag: &str, child: &mut std::process::Child) -> Vec<f64> {
     let r = raw_ports(&format!("{tag}/ping"), &format!("{tag}/pong"));
     let ws = WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>().unwrap();
     let _g = ws.attach_notification(&r.listener).unwrap();
@@ -178,6 +186,7 @@ fn raw_ping(n: usize, tag: &str) -> Vec<f64> {
     }
     raw_send(&r, u64::MAX);
     let _ = r.publisher.update_connections();
+    child.wait().unwrap();
     samples
 }
 
@@ -218,13 +227,11 @@ fn main() {
     let base = 0xbe4c_0000_0000_0000u64 | ((std::process::id() as u64) << 8);
 
     let mut child = std::process::Command::new(&me).arg("--echo-runtime").arg(base.to_string()).spawn().unwrap();
-    let rt = runtime_ping(n, base, base + 1);
-    child.wait().unwrap();
+    let rt = runtime_ping(n, base, base + 1, &mut child);
 
     let tag = format!("prefhrl-bench-raw-{}", std::process::id());
     let mut child = std::process::Command::new(&me).arg("--echo-raw").arg(&tag).spawn().unwrap();
-    let raw = raw_ping(n, &tag);
-    child.wait().unwrap();
+    let raw = raw_ping(n, &tag, &mut child);
 
     let (rt50, rt99) = stats(rt.iter().map(|x| x / 2.0).collect());
     let (raw50, raw99) = stats(raw.iter().map(|x| x / 2.0).collect());

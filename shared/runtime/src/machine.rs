@@ -421,6 +421,11 @@ pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> any
             Flow::Continue
         }
         Event::Tick => {
+            machine.on_tick(&mut outbox);
+            if let Some(e) = outbox.take_error() {
+                failure = Some(e);
+                return Flow::Stop;
+            }
             outbox.update_connections();
             if supervisor_pid != 0 && !signals::pid_alive(supervisor_pid) {
                 stopped_by = "supervisor gone";
