@@ -69,7 +69,7 @@ pub struct IcpOptions {
     pub point_weight: f64,
     /// Coarse-to-fine: if > 1, first iterate on every `coarse_stride`-th source point down to
     /// 100× the tolerances, then on all points (shares the `max_iterations` budget; skipped
-    /// when the subset would hold fewer than 32 points). 1 disables it.
+    /// when the subset would hold fewer than 32 points). 1 disables it; default 4.
     pub coarse_stride: usize,
     /// Fewer inliers than this is an error (at least 3 for point-to-point, 6 for
     /// point-to-plane are used regardless).
@@ -78,7 +78,7 @@ pub struct IcpOptions {
 
 impl Default for IcpOptions {
     /// Point-to-plane (point weight 0.01), 30 iterations, 2 cm max distance, no trimming,
-    /// 1e-6 m / 1e-6 rad.
+    /// 1e-6 m / 1e-6 rad, coarse stride 4.
     fn default() -> Self {
         Self {
             method: IcpMethod::PointToPlane,
@@ -88,7 +88,7 @@ impl Default for IcpOptions {
             translation_tolerance: 1e-6,
             rotation_tolerance: 1e-6,
             point_weight: 0.01,
-            coarse_stride: 1,
+            coarse_stride: 4,
             min_inliers: 6,
         }
     }
