@@ -52,6 +52,7 @@ fn bench_icp(c: &mut Criterion) {
     let base = IcpOptions {
         max_correspondence_distance: 0.05,
         max_iterations: 100,
+        coarse_stride: 1,
         ..IcpOptions::default()
     };
     let variants = [
@@ -72,8 +73,8 @@ fn bench_icp(c: &mut Criterion) {
             });
         }
         // Including the target's KD-tree build (what a one-shot call costs).
-        let o = &variants[1].1;
-        g.bench_function(format!("point_to_plane_with_tree_build/{tname}"), |b| {
+        let o = &variants[3].1;
+        g.bench_function(format!("point_to_plane_stride4_with_tree_build/{tname}"), |b| {
             b.iter(|| black_box(icp_clouds(&src, tgt, &init, o).unwrap()))
         });
     }
