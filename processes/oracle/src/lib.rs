@@ -9,6 +9,7 @@
 //! known, so the answers are a function of the seed alone.
 
 pub mod human;
+pub mod terminal;
 
 use std::collections::{BTreeMap, VecDeque};
 

@@ -653,6 +653,11 @@ pub trait StateMachine {
     /// interval). Machines driven only by messages leave it empty; the human oracle uses it to
     /// publish answers typed at the terminal.
     fn on_tick<O: Outbox>(&mut self, _out: &mut O) {}
+    /// True when the machine asks its process to exit (the human oracle after "quit"). Pipeline
+    /// machines never do: the supervisor stops them.
+    fn wants_to_stop(&self) -> bool {
+        false
+    }
     /// Last episode whose work this machine has finished (for heartbeats and progress).
     fn last_episode(&self) -> u64 {
         0
