@@ -114,10 +114,6 @@ impl LearnerMachine {
             match prefhrl_reps::reps_update(policy, &samples, &self.reps) {
                 Ok(report) => {
                     tracing::debug!(option = k, kl = report.kl, eta = report.eta, "policy updated");
-                    if std::env::var_os("PREFHRL_DEBUG_LEARNER").is_some() {
-                        let sd: Vec<String> = report.policy.std_devs().iter().map(|v| format!("{v:.3}")).collect();
-                        eprintln!("LEARN e={} k={k} n={} ess={:.1} kl={:.2} sd=[{}]", d.header.episode, samples.len(), report.effective_sample_size, report.kl, sd.join(","));
-                    }
                     self.last_kl[k] = report.kl;
                     *policy = report.policy;
                 }

@@ -27,6 +27,7 @@ pub struct OrmMachine {
     space: RewardModelSpace,
     lambda: f64,
     pair: QueryPair,
+    query_initial: bool,
     hyper_every: u64,
     max_pending: usize,
     initial_episodes: u64,
@@ -60,8 +61,9 @@ impl OrmMachine {
         let hyper = PreferenceHyper { sigma_f: 1.0, sigma_h: 1.0 / std::f64::consts::SQRT_2, lengthscales: vec![1.0; dim] };
         Ok(OrmMachine {
             space: config.orm.space,
-            lambda: config.orm.lambda,
+            lambda: config.orm.lambda * config.orm.lambda_unit,
             pair: config.orm.pair,
+            query_initial: config.orm.query_initial_rollouts,
             hyper_every: config.orm.hyper_every,
             max_pending: config.orm.max_pending_queries as usize,
             initial_episodes: config.initial_episodes(),
@@ -121,8 +123,10 @@ impl OrmMachine {
         v[..self.outcome_len].copy_from_slice(&o.outcome[..self.outcome_len]);
         self.outcomes.push(v);
         if let Some(p) = self.partner(e) {
-            let (ask, gain) = if self.lambda <= 0.0 {
-                // λ = 0 asks about every pair; the criterion is not computed (it is ≥ 0).
+            let bootstrap = self.query_initial && e < self.initial_episodes;
+            let (ask, gain) = if self.lambda <= 0.0 || bootstrap {
+                // λ = 0 asks about every pair; the criterion is not computed (it is ≥ 0). So do
+                // the initial rollouts with `orm.query_initial_rollouts`.
                 (true, 0.0)
             } else {
                 if let Err(err) = self.model.fit() {
@@ -247,5 +251,86 @@ impl StateMachine for OrmMachine {
 
     fn finished(&self) -> bool {
         self.published >= self.total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::any::Any;
+
+    #[derive(Default)]
+    struct Recorder(Vec<(Topic, u64, Box<dyn Any>)>);
+
+    impl Outbox for Recorder {
+        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
+            let mut m = T::boxed_zeroed();
+            fill(&mut m);
+            self.0.push((T::TOPIC, episode, m as Box<dyn Any>));
+        }
+    }
+
+    /// Runs `episodes` outcomes through the machine, answering every query at once (the better
+    /// outcome is the one with the smaller Δp); returns the episodes that were queried.
+    fn queried_episodes(config: &Config, episodes: u64) -> Vec<u64> {
+        let mut m = OrmMachine::new(config, 1).unwrap();
+        let mut out = Recorder::default();
+        let mut asked = Vec::new();
+        for e in 0..episodes {
+            let mut o = Outcome::boxed_zeroed();
+            o.header.episode = e;
+            o.option = (e % 2) as u32;
+            o.context_len = 1;
+            o.omega_len = 6;
+            o.outcome_len = 2;
+            o.context[0] = 2.0 + (e % 8) as f64;
+            o.outcome[0] = ((e as f64) * 0.77).sin().abs() * 3.0;
+            o.outcome[1] = 6.0 + ((e as f64) * 0.31).cos() * 2.0;
+            m.handle(Input::Outcome(&o), &mut out);
+            let queries: Vec<Query> = out.0.iter().filter_map(|(t, _, b)| (*t == Topic::Query).then(|| *b.downcast_ref::<Query>().unwrap())).collect();
+            for q in queries {
+                asked.push(q.query_id);
+                let mut p = Preference::boxed_zeroed();
+                p.query_id = q.query_id;
+                let first_better = q.first_outcome[0] < q.second_outcome[0];
+                (p.winner, p.loser) = if first_better { (q.first, q.second) } else { (q.second, q.first) };
+                out.0.clear();
+                m.handle(Input::Preference(&p), &mut out);
+            }
+            let tables = out.0.iter().filter(|(t, ep, _)| *t == Topic::RewardTable && *ep == e).count();
+            assert_eq!(tables, 1, "episode {e}: its reward table once its query is answered");
+            out.0.clear();
+        }
+        asked
+    }
+
+    fn small_config(lambda: f64, bootstrap: bool) -> Config {
+        let mut c = Config::default();
+        c.ball.initial_rollouts_per_option = 4;
+        c.run.rollouts = 6;
+        c.orm.lambda = lambda;
+        c.orm.query_initial_rollouts = bootstrap;
+        c
+    }
+
+    #[test]
+    fn lambda_zero_asks_every_pair() {
+        assert_eq!(queried_episodes(&small_config(0.0, false), 14), (1..14).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn bootstrap_asks_the_initial_pairs_only_when_lambda_is_out_of_reach() {
+        // A threshold no expected KL reaches: only the initial rollouts (episodes 1..8) are asked.
+        assert_eq!(queried_episodes(&small_config(1e6, true), 14), (1..8).collect::<Vec<_>>());
+        assert!(queried_episodes(&small_config(1e6, false), 14).is_empty());
+    }
+
+    #[test]
+    fn lambda_unit_scales_the_threshold() {
+        let mut c = small_config(1e6, true);
+        c.orm.lambda_unit = 1e-12;
+        // λ · unit = 1e-6 nats: (almost) every learning-phase pair is informative enough.
+        let asked = queried_episodes(&c, 14);
+        assert!(asked.iter().filter(|&&e| e >= 8).count() >= 4, "{asked:?}");
     }
 }

@@ -149,11 +149,29 @@ pub struct OrmConfig {
     /// outcome model waits for answers). 0 is Algorithm 1 exactly: each episode's reward table
     /// waits for the answer to its query (deterministic for a given seed).
     pub max_pending_queries: u32,
+    /// Ask about every pair of the initial rollouts regardless of λ (bootstraps the preference
+    /// model and its hyper-parameters; with λ > 0 and an empty model the expected KL of the
+    /// prior is below any useful λ and no query would ever be asked). false: the criterion
+    /// decides from the first pair on.
+    pub query_initial_rollouts: bool,
+    /// Unit of λ in nats: a query is asked if the expected KL > λ · `lambda_unit`. 1.0 is the
+    /// paper's criterion as written; our Laplace-posterior KL of one noisy preference is
+    /// ~0.001–0.03 nats once the model is trained, so the paper's λ ∈ {0.3, 0.5, 0.9} need a
+    /// unit of about 0.02 to ask a comparable number of queries.
+    pub lambda_unit: f64,
 }
 
 impl Default for OrmConfig {
     fn default() -> Self {
-        OrmConfig { space: RewardModelSpace::Outcome, lambda: 0.0, pair: QueryPair::Previous, hyper_every: 50, max_pending_queries: 0 }
+        OrmConfig {
+            space: RewardModelSpace::Outcome,
+            lambda: 0.0,
+            pair: QueryPair::Previous,
+            hyper_every: 50,
+            max_pending_queries: 0,
+            query_initial_rollouts: false,
+            lambda_unit: 1.0,
+        }
     }
 }
 
@@ -375,6 +393,7 @@ impl Config {
             bad("ball.context_range", format!("must be [lo, hi] with −8 ≤ lo < hi ≤ 20, got [{lo}, {hi}]"))?;
         }
         nonneg("orm.lambda", c.orm.lambda)?;
+        pos("orm.lambda_unit", c.orm.lambda_unit)?;
         if c.orm.hyper_every == 0 {
             bad("orm.hyper_every", "must be ≥ 1")?;
         }
