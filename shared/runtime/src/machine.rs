@@ -418,12 +418,20 @@ pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> any
                 failure = Some(e);
                 return Flow::Stop;
             }
+            if machine.wants_to_stop() {
+                stopped_by = "machine asked to stop";
+                return Flow::Stop;
+            }
             Flow::Continue
         }
         Event::Tick => {
             machine.on_tick(&mut outbox);
             if let Some(e) = outbox.take_error() {
                 failure = Some(e);
+                return Flow::Stop;
+            }
+            if machine.wants_to_stop() {
+                stopped_by = "machine asked to stop";
                 return Flow::Stop;
             }
             outbox.update_connections();
