@@ -1,21 +1,30 @@
 //! The perception process's state machine: S(s̃), the local contexts of an episode.
 //!
-//! For ball throwing the global and local contexts coincide (paper Sec. IV-A): each option gets
-//! the one candidate s = s̃ with d_ICP = 0. (Grasping's ICP matching against the contact-part
-//! database belongs to the grasping issue and is not built yet.)
+//! One machine per task: [`ball::BallPerception`] (ball throwing: s = s̃, d_ICP = 0) and
+//! [`grasp::GraspPerception`] (grasping: ICP matching of random partial clouds against the
+//! contact-part database); [`PerceptionMachine`] is the one the run's `run.task` names.
+
+pub mod ball;
+pub mod grasp;
+
+pub use ball::BallPerception;
+pub use grasp::{GraspPerception, PerceptionSettings};
 
 use prefhrl_config::{Config, Task};
 use prefhrl_protocol::*;
 
-pub struct PerceptionMachine {
-    n_options: u32,
-    done: u64,
+/// The perception state machine of a run: the task's machine.
+pub enum PerceptionMachine {
+    Ball(BallPerception),
+    Grasp(Box<GraspPerception>),
 }
 
 impl PerceptionMachine {
-    pub fn new(config: &Config, _run_id: u64) -> anyhow::Result<Self> {
-        anyhow::ensure!(config.run.task == Task::BallThrow, "perception: only the ball-throwing task is built");
-        Ok(PerceptionMachine { n_options: config.dims().options, done: 0 })
+    pub fn new(config: &Config, run_id: u64) -> anyhow::Result<Self> {
+        Ok(match config.run.task {
+            Task::BallThrow => PerceptionMachine::Ball(BallPerception::new(config, run_id)?),
+            Task::Grasp => PerceptionMachine::Grasp(Box::new(GraspPerception::new(config, run_id)?)),
+        })
     }
 }
 
@@ -25,28 +34,23 @@ impl StateMachine for PerceptionMachine {
     }
 
     fn subscriptions(&self) -> &'static [Topic] {
-        &[Topic::Scene]
+        match self {
+            PerceptionMachine::Ball(m) => m.subscriptions(),
+            PerceptionMachine::Grasp(m) => m.subscriptions(),
+        }
     }
 
     fn handle<O: Outbox>(&mut self, input: Input<'_>, out: &mut O) {
-        let Input::Scene(scene) = input else { return };
-        let e = scene.header.episode;
-        let s = scene.global_context[0];
-        let n_options = self.n_options;
-        out.publish::<Candidates>(e, |m| {
-            m.forced_option = scene.forced_option;
-            m.n = n_options;
-            for k in 0..n_options as usize {
-                m.items[k].option = k as u32;
-                m.items[k].context_len = 1;
-                m.items[k].context[0] = s;
-                m.items[k].d_icp = 0.0;
-            }
-        });
-        self.done = e + 1;
+        match self {
+            PerceptionMachine::Ball(m) => m.handle(input, out),
+            PerceptionMachine::Grasp(m) => m.handle(input, out),
+        }
     }
 
     fn last_episode(&self) -> u64 {
-        self.done
+        match self {
+            PerceptionMachine::Ball(m) => m.last_episode(),
+            PerceptionMachine::Grasp(m) => m.last_episode(),
+        }
     }
 }

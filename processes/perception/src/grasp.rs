@@ -1,0 +1,597 @@
+//! Grasping (paper Sec. IV-B): grasp-location candidates by ICP against the contact-part
+//! database, which grows with every successful grasp.
+//!
+//! # Frames
+//! Everything here is in the **object frame** ([`prefhrl_grasp`]'s crate docs: origin at the
+//! object's centre as it rests on the table, z up, turned by its yaw). The global context s̃ =
+//! (object id, x, y, yaw) tells the object's pose on the table; the scene's cloud (world frame)
+//! is moved into the object frame with it (the object id gives only the rest height of the
+//! centre, which the pose needs). Contacts arrive in the object frame, and ω is in it too.
+//!
+//! # Candidates of `Scene(e)`
+//! The cloud (object frame, voxel-downsampled with edge `cloud_voxel`, PCA normals pointing
+//! away from its centroid) is matched by [`prefhrl_icp::SceneMatcher::candidates`]: N =
+//! `partial_clouds` random partial clouds, each against every part of every grasp type (yaw
+//! hypotheses, coarse-to-fine point-to-plane ICP with trimming). Each accepted match gives a
+//! candidate (k, s, d_icp): s ∈ R¹² = (thumb centre, thumb normal, index centre, index normal)
+//! of the best part moved onto the partial and refined on the cloud, and
+//!
+//! **d_icp = [`prefhrl_icp::icp_prior`](d, d_scale) = −d / d_scale**, d the match's inlier RMSE
+//! in metres, `d_scale` (1 mm by default) its unit: a perfect match adds 0 to gating's score
+//! E[CGP-UCB] + γ·d_icp, each d_scale of error lowers it by γ (so a good match RAISES the score
+//! relative to a poor one).
+//!
+//! **Fallback** (a grasp type without parts, i.e. during the demonstrations before the type's
+//! first one lifted; a forced type without an accepted match; or no match at all): one
+//! geometric candidate for the type, from the cloud's centroid c and its narrowest horizontal
+//! principal axis u: thumb at c − a·u with normal −u, index at c + a·u with normal +u (a: the
+//! cloud's largest extent along u from c), and d_icp = −`fallback_error`/d_scale (the prior of
+//! a match as bad as the ICP's correspondence limit). With an empty cloud c = 0, u = x, a = 2 cm.
+//! At most [`MAX_CANDIDATES`] candidates (the configuration keeps 3·N + 3 ≤ 64).
+//!
+//! # Database growth
+//! `Outcome(e)` with `lifted = 1` adds one part to the grasp type of the outcome's option: the
+//! thumb and index contact centres ([`prefhrl_physics::grasp::finger_contact_centres`], from
+//! the contacts and the executed ω's palm frame), with the cloud's normal nearest each centre
+//! (within 1.5 cm; otherwise the direction away from the other finger), cut out of `Scene(e)`'s
+//! cloud with radius `part_radius` and voxel edge `part_voxel`. Nothing grows on a failed
+//! grasp. A part needs at least 10 points (a grasp on the side the camera does not see adds
+//! none).
+//!
+//! # Order
+//! Candidates of `Scene(e)` are computed only after `Outcome(e − 1)` has been applied to the
+//! database, and outcomes are applied in episode order, so the machine's outputs do not depend
+//! on how Scene and Outcome messages interleave (the journal replays them in any order). Every
+//! random draw (the partial clouds' seeds) comes from one RNG seeded from the run's seed, drawn
+//! in episode order.
+
+use std::collections::BTreeMap;
+
+use nalgebra::{Matrix2, Point3, Vector3};
+use prefhrl_config::Config;
+use prefhrl_grasp::ObjectPose;
+use prefhrl_icp::{Contact, ContactPart, ContactPartDb, IcpOptions, MatchOptions, PointCloud, SceneMatcher, icp_prior};
+use prefhrl_protocol::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+
+/// Number of grasp types K.
+pub const GRASP_TYPES: usize = prefhrl_icp::NUM_GRASP_TYPES;
+
+/// Smallest number of cloud points a contact part needs.
+const MIN_PART_POINTS: usize = 10;
+
+/// A cloud normal within this distance of a contact centre is the contact's normal (m).
+const NORMAL_SEARCH_RADIUS: f64 = 0.015;
+
+/// The grasp-task settings perception uses (the `[grasp]` section of the run configuration).
+#[derive(Debug, Clone, PartialEq)]
+pub struct PerceptionSettings {
+    /// N: random partial clouds matched per scene.
+    pub partial_clouds: usize,
+    /// Radius of a random partial cloud, m.
+    pub partial_radius: f64,
+    /// Initial yaw hypotheses of each ICP match.
+    pub yaw_hypotheses: usize,
+    /// ICP iteration limit.
+    pub icp_iterations: usize,
+    /// ICP correspondence distance limit, m.
+    pub icp_max_distance: f64,
+    /// ICP trimming: fraction of the closest correspondences kept.
+    pub icp_trim_fraction: f64,
+    /// Matches with a smaller inlier fraction are discarded.
+    pub min_inlier_fraction: f64,
+    /// Radius of the refinement of s on the cloud, m (0: none).
+    pub refine_radius: f64,
+    /// Voxel edge of the scene cloud, m (0: none).
+    pub cloud_voxel: f64,
+    /// Radius of a contact part around each contact centre, m.
+    pub part_radius: f64,
+    /// Voxel edge of a contact part, m (0: none).
+    pub part_voxel: f64,
+    /// Unit of the ICP prior, m: d_icp = −d / d_scale.
+    pub d_scale: f64,
+    /// Matching error assigned to a fallback candidate, m.
+    pub fallback_error: f64,
+}
+
+impl Default for PerceptionSettings {
+    fn default() -> Self {
+        PerceptionSettings {
+            partial_clouds: 8,
+            partial_radius: 0.05,
+            yaw_hypotheses: 4,
+            icp_iterations: 30,
+            icp_max_distance: 0.01,
+            icp_trim_fraction: 0.9,
+            min_inlier_fraction: 0.5,
+            refine_radius: 0.004,
+            cloud_voxel: 0.003,
+            part_radius: 0.02,
+            part_voxel: 0.003,
+            d_scale: 0.001,
+            fallback_error: 0.01,
+        }
+    }
+}
+
+impl PerceptionSettings {
+    /// The settings of a run configuration.
+    pub fn from_config(config: &Config) -> Self {
+        // WIRE-GRASP-CONFIG: read config.grasp once the [grasp] section exists.
+        let _ = config;
+        PerceptionSettings::default()
+    }
+
+    /// The ICP matching options of these settings.
+    pub fn match_options(&self) -> MatchOptions {
+        MatchOptions {
+            partial_radius: self.partial_radius,
+            icp: IcpOptions {
+                max_iterations: self.icp_iterations,
+                max_correspondence_distance: self.icp_max_distance,
+                trim_fraction: self.icp_trim_fraction,
+                ..IcpOptions::point_to_plane()
+            },
+            yaw_hypotheses: self.yaw_hypotheses,
+            min_inlier_fraction: self.min_inlier_fraction,
+            refine_radius: (self.refine_radius > 0.0).then_some(self.refine_radius),
+            ..MatchOptions::default()
+        }
+    }
+}
+
+/// One candidate (s_i, k) as perception publishes it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraspCandidate {
+    pub option: u32,
+    pub s: [f64; 12],
+    /// The Eq. 18 prior term (module docs).
+    pub d_icp: f64,
+    /// True for a geometric fallback.
+    pub fallback: bool,
+}
+
+/// A matched scene, kept until its outcome is applied.
+struct Prepared {
+    /// The object-frame cloud with normals and its KD-tree (`None`: empty or invalid cloud).
+    matcher: Option<SceneMatcher>,
+}
+
+/// The perception state machine of the grasping task.
+pub struct GraspPerception {
+    settings: PerceptionSettings,
+    opts: MatchOptions,
+    db: ContactPartDb,
+    rng: ChaCha8Rng,
+    scenes: BTreeMap<u64, Box<Scene>>,
+    prepared: BTreeMap<u64, Prepared>,
+    outcomes: BTreeMap<u64, Box<Outcome>>,
+    /// Next episode to match (scenes before it are matched).
+    next_match: u64,
+    /// Outcomes applied (episodes before it).
+    applied: u64,
+    /// (episode, grasp type) of every part added.
+    added: Vec<(u64, usize)>,
+}
+
+impl GraspPerception {
+    pub fn new(config: &Config, _run_id: u64) -> anyhow::Result<Self> {
+        Self::with_settings(config, PerceptionSettings::from_config(config))
+    }
+
+    pub fn with_settings(config: &Config, settings: PerceptionSettings) -> anyhow::Result<Self> {
+        let opts = settings.match_options();
+        opts.validate()?;
+        anyhow::ensure!(
+            GRASP_TYPES * settings.partial_clouds + GRASP_TYPES <= MAX_CANDIDATES,
+            "perception: {} partial clouds give more than {MAX_CANDIDATES} candidates",
+            settings.partial_clouds
+        );
+        anyhow::ensure!(settings.d_scale > 0.0 && settings.d_scale.is_finite(), "perception: d_scale must be > 0");
+        Ok(GraspPerception {
+            settings,
+            opts,
+            db: ContactPartDb::for_task(),
+            rng: ChaCha8Rng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Perception)),
+            scenes: BTreeMap::new(),
+            prepared: BTreeMap::new(),
+            outcomes: BTreeMap::new(),
+            next_match: 0,
+            applied: 0,
+            added: Vec::new(),
+        })
+    }
+
+    /// The contact-part database.
+    pub fn db(&self) -> &ContactPartDb {
+        &self.db
+    }
+
+    /// (episode, grasp type) of every part added so far.
+    pub fn parts_added(&self) -> &[(u64, usize)] {
+        &self.added
+    }
+
+    /// The candidates of `scene` against the current database, outside the episode bookkeeping
+    /// (for benchmarks and inspection; draws from the machine's RNG).
+    pub fn candidates_for(&mut self, scene: &Scene) -> Vec<GraspCandidate> {
+        self.match_scene(scene).0
+    }
+
+    /// The object-frame cloud of a scene (`None` if s̃ names no object or the cloud is empty).
+    pub fn object_frame_cloud(scene: &Scene) -> Option<PointCloud> {
+        let gc = &scene.global_context;
+        if scene.global_context_len < 4 || !(gc[0] >= 0.0 && gc[0].fract() == 0.0) {
+            return None;
+        }
+        let spec = prefhrl_grasp::object(gc[0] as u32).ok()?;
+        let inv = spec.isometry(&ObjectPose::new(gc[1], gc[2], gc[3])).inverse();
+        let n = (scene.n_points as usize).min(MAX_CLOUD_POINTS);
+        let pts: Vec<Point3<f64>> =
+            scene.cloud[..n].iter().map(|p| inv * Point3::new(p[0] as f64, p[1] as f64, p[2] as f64)).collect();
+        if pts.is_empty() {
+            return None;
+        }
+        PointCloud::new(pts).ok()
+    }
+
+    /// Candidates of one scene against the current database (draws from `rng`), and the
+    /// prepared cloud.
+    fn match_scene(&mut self, scene: &Scene) -> (Vec<GraspCandidate>, Prepared) {
+        let mut cloud = Self::object_frame_cloud(scene);
+        if let (Some(c), true) = (&cloud, self.settings.cloud_voxel > 0.0) {
+            cloud = c.voxel_downsample(self.settings.cloud_voxel).ok();
+        }
+        let mut matcher = cloud.as_ref().and_then(|c| SceneMatcher::new(c, &self.opts).ok());
+        let mut out = Vec::new();
+        if let Some(m) = matcher.as_mut() {
+            if !self.db.is_empty() {
+                match m.candidates(&self.db, self.settings.partial_clouds, &mut self.rng, &self.opts) {
+                    Ok(cands) => {
+                        for c in cands {
+                            let prior = icp_prior(c.d_icp, self.settings.d_scale);
+                            if prior.is_finite() && c.s.iter().all(|v| v.is_finite()) {
+                                out.push(GraspCandidate { option: c.grasp_type as u32, s: c.s, d_icp: prior, fallback: false });
+                            }
+                        }
+                    }
+                    Err(err) => tracing::warn!(episode = scene.header.episode, %err, "ICP matching failed"),
+                }
+            }
+        }
+        let fallback_prior = -self.settings.fallback_error / self.settings.d_scale;
+        let s_fallback = fallback_location(matcher.as_ref().map(|m| m.cloud()));
+        let forced = scene.forced_option;
+        for k in 0..GRASP_TYPES as u32 {
+            let has = out.iter().any(|c| c.option == k);
+            let need = self.db.len_of(k as usize) == 0 || (forced == k && !has) || out.is_empty();
+            if need && !has {
+                out.push(GraspCandidate { option: k, s: s_fallback, d_icp: fallback_prior, fallback: true });
+            }
+        }
+        if out.len() > MAX_CANDIDATES {
+            out.truncate(MAX_CANDIDATES);
+        }
+        (out, Prepared { matcher })
+    }
+
+    /// Adds the part of a successful grasp (module docs); returns whether one was added.
+    fn apply_outcome(&mut self, o: &Outcome, prepared: &Prepared) -> bool {
+        if o.lifted != 1 || o.n_contacts == 0 {
+            return false;
+        }
+        let e = o.header.episode;
+        let k = o.option as usize;
+        let Some(m) = prepared.matcher.as_ref() else {
+            tracing::debug!(episode = e, "successful grasp without a cloud: no part");
+            return false;
+        };
+        let mut omega = [0.0; 10];
+        omega.copy_from_slice(&o.omega[..10]);
+        let n = (o.n_contacts as usize).min(MAX_CONTACTS);
+        let Some((t, i)) = prefhrl_physics::grasp::finger_contact_centres(&o.contacts[..n], &omega) else {
+            tracing::debug!(episode = e, "contacts do not split into thumb and index: no part");
+            return false;
+        };
+        let (t, i) = (Point3::new(t[0], t[1], t[2]), Point3::new(i[0], i[1], i[2]));
+        let normal_at = |p: &Point3<f64>, away: Vector3<f64>| -> Vector3<f64> {
+            let (j, d2) = m.tree().nearest(p);
+            match m.cloud().normals() {
+                Some(ns) if d2 <= NORMAL_SEARCH_RADIUS * NORMAL_SEARCH_RADIUS && j < ns.len() => ns[j],
+                _ => away,
+            }
+        };
+        let (tn, inn) = (normal_at(&t, t - i), normal_at(&i, i - t));
+        let (Ok(thumb), Ok(index)) = (Contact::new(t, tn), Contact::new(i, inn)) else {
+            return false;
+        };
+        let voxel = (self.settings.part_voxel > 0.0).then_some(self.settings.part_voxel);
+        match ContactPart::from_cloud(m.cloud(), m.tree(), thumb, index, self.settings.part_radius, voxel, MIN_PART_POINTS) {
+            Ok(part) => match self.db.add(k, part) {
+                Ok(_) => {
+                    self.added.push((e, k));
+                    true
+                }
+                Err(err) => {
+                    tracing::warn!(episode = e, %err, "part rejected by the database");
+                    false
+                }
+            },
+            Err(err) => {
+                tracing::debug!(episode = e, %err, "no contact part (contacts out of the camera's view?)");
+                false
+            }
+        }
+    }
+
+    fn progress<O: Outbox>(&mut self, out: &mut O) {
+        loop {
+            if self.applied == self.next_match {
+                let e = self.next_match;
+                let Some(scene) = self.scenes.remove(&e) else { return };
+                let _span = tracing::info_span!("candidates", episode = e).entered();
+                let (cands, prepared) = self.match_scene(&scene);
+                let forced = scene.forced_option;
+                out.publish::<Candidates>(e, |m| {
+                    m.forced_option = forced;
+                    m.n = cands.len() as u32;
+                    for (slot, c) in m.items.iter_mut().zip(&cands) {
+                        slot.option = c.option;
+                        slot.context_len = 12;
+                        slot.context[..12].copy_from_slice(&c.s);
+                        slot.d_icp = c.d_icp;
+                    }
+                });
+                self.prepared.insert(e, prepared);
+                self.next_match += 1;
+            } else {
+                let e = self.applied;
+                if !self.outcomes.contains_key(&e) {
+                    return;
+                }
+                let (Some(o), Some(p)) = (self.outcomes.remove(&e), self.prepared.remove(&e)) else { return };
+                let _span = tracing::info_span!("contact_part_db", episode = e).entered();
+                self.apply_outcome(&o, &p);
+                self.applied += 1;
+            }
+        }
+    }
+}
+
+/// The geometric fallback location of a cloud (module docs).
+pub fn fallback_location(cloud: Option<&PointCloud>) -> [f64; 12] {
+    let (c, u, a) = match cloud.and_then(|c| c.centroid().map(|m| (c, m))) {
+        Some((cloud, c)) => {
+            let mut cov = Matrix2::zeros();
+            for p in cloud.points() {
+                let d = nalgebra::Vector2::new(p.x - c.x, p.y - c.y);
+                cov += d * d.transpose();
+            }
+            let eig = cov.symmetric_eigen();
+            let j = if eig.eigenvalues[0] <= eig.eigenvalues[1] { 0 } else { 1 };
+            let v = eig.eigenvectors.column(j);
+            let mut u = Vector3::new(v[0], v[1], 0.0);
+            if !(u.norm() > 1e-9) {
+                u = Vector3::x();
+            }
+            let u = u.normalize();
+            // A sign convention, so the fallback does not depend on the eigen solver's.
+            let u = if u.x < 0.0 || (u.x == 0.0 && u.y < 0.0) { -u } else { u };
+            let a = cloud.points().iter().map(|p| (p - c).dot(&u).abs()).fold(0.0, f64::max);
+            (c, u, if a > 1e-4 { a } else { 0.02 })
+        }
+        None => (Point3::origin(), Vector3::x(), 0.02),
+    };
+    let t = c - u * a;
+    let i = c + u * a;
+    [t.x, t.y, t.z, -u.x, -u.y, -u.z, i.x, i.y, i.z, u.x, u.y, u.z]
+}
+
+impl StateMachine for GraspPerception {
+    fn process(&self) -> ProcessId {
+        ProcessId::Perception
+    }
+
+    fn subscriptions(&self) -> &'static [Topic] {
+        &[Topic::Scene, Topic::Outcome]
+    }
+
+    fn handle<O: Outbox>(&mut self, input: Input<'_>, out: &mut O) {
+        match input {
+            Input::Scene(s) => {
+                if s.header.episode >= self.next_match {
+                    self.scenes.insert(s.header.episode, Box::new(*s));
+                }
+            }
+            Input::Outcome(o) => {
+                if o.header.episode >= self.applied {
+                    self.outcomes.insert(o.header.episode, Box::new(*o));
+                }
+            }
+            _ => return,
+        }
+        self.progress(out);
+    }
+
+    fn last_episode(&self) -> u64 {
+        self.next_match
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prefhrl_config::Task;
+    use prefhrl_grasp::{Demonstration, GraspParams};
+
+    #[derive(Default)]
+    struct Keep(Vec<Box<Candidates>>);
+
+    impl Outbox for Keep {
+        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
+            let mut m = T::boxed_zeroed();
+            fill(&mut m);
+            m.header_mut().episode = episode;
+            if let Ok(c) = (m as Box<dyn std::any::Any>).downcast::<Candidates>() {
+                self.0.push(c);
+            }
+        }
+    }
+
+    fn config() -> Config {
+        let mut c = Config::default();
+        c.run.task = Task::Grasp;
+        c.run.seed = 3;
+        c
+    }
+
+    fn scene(e: u64, object_id: u32, pose: ObjectPose, forced: u32) -> Box<Scene> {
+        let mut rng = ChaCha8Rng::seed_from_u64(100 + e);
+        let cloud = prefhrl_grasp::depth_cloud(&GraspParams::default(), object_id, &pose, &mut rng).unwrap();
+        let mut s = Scene::boxed_zeroed();
+        s.header.episode = e;
+        s.task = TaskKind::Grasp as u32;
+        s.forced_option = forced;
+        s.global_context_len = 4;
+        s.global_context[..4].copy_from_slice(&[object_id as f64, pose.x, pose.y, pose.yaw]);
+        s.n_points = cloud.len() as u32;
+        s.cloud[..cloud.len()].copy_from_slice(&cloud);
+        s
+    }
+
+    /// The outcome of executing a demonstration in rapier (or the same outcome marked failed).
+    fn outcome(e: u64, d: &Demonstration, force_fail: bool) -> Box<Outcome> {
+        let r = prefhrl_grasp::rollout(&GraspParams::default(), d.object_id, &d.pose, d.grasp_type, &d.omega).unwrap();
+        let mut o = Outcome::boxed_zeroed();
+        o.header.episode = e;
+        o.option = d.grasp_type.index() as u32;
+        o.context_len = 12;
+        o.omega_len = 10;
+        o.outcome_len = 3;
+        o.omega[..10].copy_from_slice(&d.omega);
+        o.outcome[..3].copy_from_slice(&r.outcome);
+        if !force_fail {
+            o.lifted = r.lifted as u32;
+            o.n_contacts = r.contacts_object_frame.len() as u32;
+            o.contacts[..r.contacts_object_frame.len()].copy_from_slice(&r.contacts_object_frame);
+        }
+        o
+    }
+
+    fn demos(n: usize) -> Vec<Demonstration> {
+        prefhrl_physics::grasp::demonstration_schedule(12).into_iter().take(n).collect()
+    }
+
+    #[test]
+    fn object_frame_cloud_sits_on_the_object() {
+        let pose = ObjectPose::new(0.05, -0.03, 1.1);
+        let s = scene(0, 3, pose, u32::MAX);
+        let cloud = GraspPerception::object_frame_cloud(&s).unwrap();
+        let spec = prefhrl_grasp::object(3).unwrap();
+        let worst = cloud.points().iter().map(|p| spec.signed_distance([p.x, p.y, p.z]).abs()).fold(0.0, f64::max);
+        assert!(worst < 0.01, "object-frame cloud off the surface by {worst} m");
+        let mut bad = s.clone();
+        bad.global_context[0] = 42.0;
+        assert!(GraspPerception::object_frame_cloud(&bad).is_none());
+    }
+
+    #[test]
+    fn empty_database_gives_one_fallback_per_type() {
+        let mut p = GraspPerception::new(&config(), 1).unwrap();
+        let mut out = Keep::default();
+        p.handle(Input::Scene(&scene(0, 0, ObjectPose::new(0.0, 0.0, 0.3), 0)), &mut out);
+        assert_eq!(out.0.len(), 1);
+        let c = &out.0[0];
+        assert_eq!(c.n, 3);
+        assert_eq!(c.forced_option, 0);
+        for (k, item) in c.items[..3].iter().enumerate() {
+            assert_eq!(item.option, k as u32);
+            assert_eq!(item.context_len, 12);
+            assert!(item.context[..12].iter().all(|v| v.is_finite()));
+            assert_eq!(item.d_icp, -10.0);
+        }
+    }
+
+    /// The database grows on a lifted outcome only; candidates then come from ICP, within the
+    /// message's capacity, with 12-D finite contexts and priors ≤ 0.
+    #[test]
+    fn database_grows_on_success_only_and_candidates_fit_the_message() {
+        let ds = demos(6);
+        let mut p = GraspPerception::new(&config(), 1).unwrap();
+        let mut out = Keep::default();
+        for (e, d) in ds.iter().enumerate() {
+            let e = e as u64;
+            p.handle(Input::Scene(&scene(e, d.object_id, d.pose, d.grasp_type.index() as u32)), &mut out);
+            let before = p.db().len();
+            // Episodes 1 and 4 (power) are reported as failures: no growth.
+            let fail = e == 1 || e == 4;
+            p.handle(Input::Outcome(&outcome(e, d, fail)), &mut out);
+            if fail {
+                assert_eq!(p.db().len(), before, "grew on a failed grasp");
+            } else {
+                assert_eq!(p.db().len(), before + 1, "episode {e}: no part from a lifted demonstration");
+            }
+        }
+        assert_eq!((p.db().len_of(0), p.db().len_of(1), p.db().len_of(2)), (2, 0, 2));
+        assert_eq!(p.parts_added().iter().map(|a| a.0).collect::<Vec<_>>(), vec![0, 2, 3, 5]);
+        p.handle(Input::Scene(&scene(6, 7, ObjectPose::new(-0.04, 0.06, -2.0), u32::MAX)), &mut out);
+        let c = out.0.last().unwrap();
+        assert_eq!(c.header.episode, 6);
+        assert!(c.n >= 1 && c.n as usize <= MAX_CANDIDATES);
+        let items = &c.items[..c.n as usize];
+        assert!(items.iter().any(|i| i.option == 1 && i.d_icp == -10.0), "power has no part: fallback");
+        assert!(items.iter().any(|i| i.option != 1 && i.d_icp > -10.0), "ICP candidates for the types with parts");
+        for i in items {
+            assert_eq!(i.context_len, 12);
+            assert!(i.context[..12].iter().all(|v| v.is_finite()));
+            assert!(i.d_icp <= 0.0 && i.d_icp.is_finite());
+            for n in [&i.context[3..6], &i.context[9..12]] {
+                assert!((n.iter().map(|v| v * v).sum::<f64>().sqrt() - 1.0).abs() < 1e-6);
+            }
+        }
+    }
+
+    /// Scene(e) before or after Outcome(e − 1), and outcomes before their scenes: the same
+    /// candidates.
+    #[test]
+    fn arrival_order_does_not_change_the_candidates() {
+        let ds = demos(4);
+        let scenes: Vec<_> = ds.iter().enumerate().map(|(e, d)| scene(e as u64, d.object_id, d.pose, d.grasp_type.index() as u32)).collect();
+        let outcomes: Vec<_> = ds.iter().enumerate().map(|(e, d)| outcome(e as u64, d, false)).collect();
+        let last = scene(4, 6, ObjectPose::new(0.02, 0.01, 0.4), u32::MAX);
+        let run = |order: &[(bool, usize)]| {
+            let mut p = GraspPerception::new(&config(), 1).unwrap();
+            let mut out = Keep::default();
+            for &(is_scene, e) in order {
+                if is_scene {
+                    let s = if e == 4 { &last } else { &scenes[e] };
+                    p.handle(Input::Scene(s), &mut out);
+                } else {
+                    p.handle(Input::Outcome(&outcomes[e]), &mut out);
+                }
+            }
+            let mut cs: Vec<_> = out.0.iter().map(|c| (c.header.episode, c.n, c.items[..c.n as usize].to_vec())).collect();
+            cs.sort_by_key(|c| c.0);
+            cs
+        };
+        let in_order: Vec<(bool, usize)> = (0..4).flat_map(|e| [(true, e), (false, e)]).chain([(true, 4)]).collect();
+        let scenes_first: Vec<(bool, usize)> = (0..5).map(|e| (true, e)).chain((0..4).map(|e| (false, e))).collect();
+        let outcomes_first: Vec<(bool, usize)> = (0..4).rev().map(|e| (false, e)).chain((0..5).rev().map(|e| (true, e))).collect();
+        let a = run(&in_order);
+        assert_eq!(a.len(), 5);
+        assert_eq!(a, run(&scenes_first));
+        assert_eq!(a, run(&outcomes_first));
+    }
+
+    #[test]
+    fn fallback_straddles_the_narrow_axis() {
+        let s = scene(0, 2, ObjectPose::new(0.0, 0.0, 0.0), u32::MAX); // flat block 5 × 3 cm
+        let cloud = GraspPerception::object_frame_cloud(&s).unwrap();
+        let f = fallback_location(Some(&cloud));
+        // The narrow axis of the flat block is y.
+        assert!(f[10].abs() > 0.9, "index normal {:?}", &f[9..12]);
+        assert!(f[3..6].iter().zip(&f[9..12]).all(|(a, b)| (a + b).abs() < 1e-12));
+        assert!(fallback_location(None).iter().all(|v| v.is_finite()));
+    }
+}
