@@ -159,6 +159,8 @@ pub struct JournalSummary {
     pub undecodable: usize,
     pub torn: bool,
     pub file_run_id: u64,
+    /// Records per topic.
+    pub per_topic: BTreeMap<Topic, usize>,
 }
 
 pub fn read_journal(run_dir: &Path) -> JournalSummary {
@@ -171,6 +173,7 @@ pub fn read_journal(run_dir: &Path) -> JournalSummary {
             continue;
         };
         *s.run_ids.entry(input.header().run_id).or_default() += 1;
+        *s.per_topic.entry(input.topic()).or_default() += 1;
         match input {
             Input::Outcome(o) => *s.outcomes.entry(o.header.episode).or_default() += 1,
             Input::PolicySet(p) => *s.policies.entry(p.header.episode).or_default() += 1,

@@ -263,7 +263,12 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
     let mut last_info_write = Instant::now();
     let mut attached_oracle = false;
     if attach {
-        eprintln!("waiting for an oracle: oracle synthetic --run {}", run_dir.display());
+        // Rollouts start at once; queries wait in the outcome model's bounded queue
+        // (orm.max_pending_queries) until an oracle attaches.
+        eprintln!(
+            "no oracle attached yet: queries wait until one attaches with `oracle human --run {0}` or `oracle synthetic --run {0}`",
+            run_dir.display()
+        );
     }
 
     let signalled = inbox.serve(tick, |ev| {
@@ -271,8 +276,9 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
             Event::Input(input) => {
                 if let Input::Heartbeat(h) = input {
                     let from_child = kids.heartbeat(h);
-                    if !from_child && h.header.sender == ProcessId::Oracle as u32 {
+                    if !from_child && h.header.sender == ProcessId::Oracle as u32 && !attached_oracle {
                         attached_oracle = true;
+                        tracing::info!("an oracle attached");
                     }
                 }
                 if let Err(e) = rec.record(input) {
@@ -294,7 +300,7 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
                         return Flow::Stop;
                     }
                 }
-                if !started && kids.all_up() && (!attach || attached_oracle) {
+                if !started && kids.all_up() {
                     if let Err(e) = control.send(Command::Start, total, &mut rec) {
                         error = Some(e);
                         return Flow::Stop;

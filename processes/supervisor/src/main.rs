@@ -5,6 +5,7 @@
 //! supervisor status RUN_DIR
 //! supervisor stop RUN_DIR
 //! supervisor validate CONFIG
+//! supervisor report RUN_DIR [RUN_DIR…] [--out DIR] [--window N]
 //! ```
 //! Exit codes: 0 success (a run that spent its budget), 1 a failed or interrupted run,
 //! 2 usage and configuration errors.
@@ -43,6 +44,19 @@ enum Cmd {
     Stop { run_dir: PathBuf },
     /// Check a configuration file.
     Validate { config: PathBuf },
+    /// Plot the learning curves of one or more finished runs (mean ± std over runs) to SVG and
+    /// print the table of reward, fraction of ceiling, correct option and queries.
+    Report {
+        /// Run directories (each with an episodes.csv).
+        #[arg(required = true)]
+        run_dirs: Vec<PathBuf>,
+        /// Where the SVG files go (default: the first run directory's `plots/`).
+        #[arg(long, value_name = "DIR")]
+        out: Option<PathBuf>,
+        /// Moving-average window, in rollouts.
+        #[arg(long, default_value_t = 25)]
+        window: usize,
+    },
 }
 
 fn main() -> ExitCode {
@@ -74,5 +88,12 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Cmd::Status { run_dir } => prefhrl_supervisor::status(&run_dir),
         Cmd::Stop { run_dir } => prefhrl_supervisor::stop(&run_dir),
         Cmd::Validate { config } => prefhrl_supervisor::validate(&config),
+        Cmd::Report { run_dirs, out, window } => {
+            let out = out.unwrap_or_else(|| run_dirs[0].join("plots"));
+            let table = prefhrl_pipeline::report::render(&run_dirs, &out, window).map_err(Failure::Usage)?;
+            print!("{table}");
+            println!("plots: {}", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }
