@@ -6,6 +6,7 @@
 //! every `learner.update_every` rollouts), which is what lets gating act on the next episode.
 
 pub mod codec;
+pub mod grasp;
 
 use prefhrl_ball::BallParams;
 use prefhrl_config::{Config, CovarianceCorrectionConfig, Task};
@@ -13,12 +14,15 @@ use prefhrl_protocol::*;
 use prefhrl_reps::{ContextFeatures, CovarianceCorrection, LinearGaussianPolicy, RepsConfig, Sample};
 
 /// The initial lower-level policies of a run, one per option, and their feature map.
+/// Grasping: [`grasp::initial_policies`] (the demonstrations' ω statistics).
 ///
 /// The M feature centres are spread evenly over the context range (a deterministic stand-in for
 /// "M random context samples" that covers the 1-D ball context uniformly), with bandwidth
 /// `learner.feature_bandwidth`.
 pub fn initial_policies(config: &Config) -> anyhow::Result<Vec<LinearGaussianPolicy>> {
-    anyhow::ensure!(config.run.task == Task::BallThrow, "learner: only the ball-throwing task is built");
+    if config.run.task == Task::Grasp {
+        return grasp::initial_policies(config);
+    }
     let ball = BallParams::default();
     let m = config.learner.features as usize;
     let [lo, hi] = config.ball.context_range;
@@ -67,6 +71,11 @@ pub struct LearnerMachine {
     /// Episodes incorporated (the last dataset's episode + 1).
     incorporated: u64,
     total: u64,
+    /// Grasping: features are re-centred on the first update's contexts ([`grasp`]).
+    refeature: bool,
+    features: usize,
+    bandwidth_scale: f64,
+    rng: rand_chacha::ChaCha8Rng,
 }
 
 impl LearnerMachine {
@@ -80,6 +89,10 @@ impl LearnerMachine {
             started: false,
             incorporated: 0,
             total: config.total_episodes(),
+            refeature: config.run.task == Task::Grasp,
+            features: config.learner.features as usize,
+            bandwidth_scale: config.learner.feature_bandwidth,
+            rng: rand::SeedableRng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Learner)),
         })
     }
 
@@ -105,6 +118,16 @@ impl LearnerMachine {
     fn update(&mut self, d: &Dataset) {
         let rows = &d.rows[..d.n as usize];
         let (c, w) = (d.context_len as usize, d.omega_len as usize);
+        if self.refeature {
+            self.refeature = false;
+            for (k, policy) in self.policies.iter_mut().enumerate() {
+                match grasp::refeature(policy, rows, k, self.features, self.bandwidth_scale, &mut self.rng) {
+                    Some(Ok(p)) => *policy = p,
+                    Some(Err(err)) => tracing::warn!(option = k, %err, "features not re-centred"),
+                    None => {}
+                }
+            }
+        }
         for (k, policy) in self.policies.iter_mut().enumerate() {
             let samples = option_samples(rows, k, c, w, self.window);
             if samples.len() < 2 {

@@ -16,8 +16,9 @@
 //! candidate (k, s, d_icp): s ∈ R¹² = (thumb centre, thumb normal, index centre, index normal)
 //! of the best part moved onto the partial and refined on the cloud, and
 //!
-//! **d_icp = [`prefhrl_icp::icp_prior`](d, d_scale) = −d / d_scale**, d the match's inlier RMSE
-//! in metres, `d_scale` (1 mm by default) its unit: a perfect match adds 0 to gating's score
+//! **d_icp = [`prefhrl_icp::icp_prior`](d, d_scale) = −d / d_scale**, d the match's
+//! [`truncated_error`] in metres (the inlier RMSE with the outliers counted at the ICP's
+//! correspondence limit), `d_scale` (1 mm by default) its unit: a perfect match adds 0 to gating's score
 //! E[CGP-UCB] + γ·d_icp, each d_scale of error lowers it by γ (so a good match RAISES the score
 //! relative to a poor one).
 //!
@@ -35,8 +36,9 @@
 //! the contacts and the executed ω's palm frame), with the cloud's normal nearest each centre
 //! (within 1.5 cm; otherwise the direction away from the other finger), cut out of `Scene(e)`'s
 //! cloud with radius `part_radius` and voxel edge `part_voxel`. Nothing grows on a failed
-//! grasp. A part needs at least 10 points (a grasp on the side the camera does not see adds
-//! none).
+//! grasp. A part needs at least `min_part_points` (100) points: a grasp on the side the camera
+//! does not see adds none, and a part of a handful of points would fit any surface (it made
+//! every grasp type match every object equally well).
 //!
 //! # Order
 //! Candidates of `Scene(e)` are computed only after `Outcome(e − 1)` has been applied to the
@@ -57,9 +59,6 @@ use rand_chacha::ChaCha8Rng;
 
 /// Number of grasp types K.
 pub const GRASP_TYPES: usize = prefhrl_icp::NUM_GRASP_TYPES;
-
-/// Smallest number of cloud points a contact part needs.
-const MIN_PART_POINTS: usize = 10;
 
 /// A cloud normal within this distance of a contact centre is the contact's normal (m).
 const NORMAL_SEARCH_RADIUS: f64 = 0.015;
@@ -89,6 +88,8 @@ pub struct PerceptionSettings {
     pub part_radius: f64,
     /// Voxel edge of a contact part, m (0: none).
     pub part_voxel: f64,
+    /// Smallest number of cloud points of a contact part.
+    pub min_part_points: usize,
     /// Unit of the ICP prior, m: d_icp = −d / d_scale.
     pub d_scale: f64,
     /// Matching error assigned to a fallback candidate, m.
@@ -99,16 +100,17 @@ impl Default for PerceptionSettings {
     fn default() -> Self {
         PerceptionSettings {
             partial_clouds: 8,
-            partial_radius: 0.05,
+            partial_radius: 0.08,
             yaw_hypotheses: 4,
             icp_iterations: 30,
             icp_max_distance: 0.01,
-            icp_trim_fraction: 0.9,
-            min_inlier_fraction: 0.5,
+            icp_trim_fraction: 1.0,
+            min_inlier_fraction: 0.3,
             refine_radius: 0.004,
             cloud_voxel: 0.003,
-            part_radius: 0.02,
+            part_radius: 0.03,
             part_voxel: 0.003,
+            min_part_points: 100,
             d_scale: 0.001,
             fallback_error: 0.01,
         }
@@ -118,9 +120,23 @@ impl Default for PerceptionSettings {
 impl PerceptionSettings {
     /// The settings of a run configuration.
     pub fn from_config(config: &Config) -> Self {
-        // WIRE-GRASP-CONFIG: read config.grasp once the [grasp] section exists.
-        let _ = config;
-        PerceptionSettings::default()
+        let g = &config.grasp;
+        PerceptionSettings {
+            partial_clouds: g.partial_clouds as usize,
+            partial_radius: g.partial_radius,
+            yaw_hypotheses: g.yaw_hypotheses as usize,
+            icp_iterations: g.icp_iterations as usize,
+            icp_max_distance: g.icp_max_distance,
+            icp_trim_fraction: g.icp_trim_fraction,
+            min_inlier_fraction: g.min_inlier_fraction,
+            refine_radius: g.refine_radius,
+            cloud_voxel: g.cloud_voxel,
+            part_radius: g.part_radius,
+            part_voxel: g.part_voxel,
+            min_part_points: g.min_part_points as usize,
+            d_scale: g.d_scale,
+            fallback_error: g.fallback_error,
+        }
     }
 
     /// The ICP matching options of these settings.
@@ -250,7 +266,8 @@ impl GraspPerception {
                 match m.candidates(&self.db, self.settings.partial_clouds, &mut self.rng, &self.opts) {
                     Ok(cands) => {
                         for c in cands {
-                            let prior = icp_prior(c.d_icp, self.settings.d_scale);
+                            let d = truncated_error(c.d_icp, c.inlier_fraction, self.settings.icp_max_distance);
+                            let prior = icp_prior(d, self.settings.d_scale);
                             if prior.is_finite() && c.s.iter().all(|v| v.is_finite()) {
                                 out.push(GraspCandidate { option: c.grasp_type as u32, s: c.s, d_icp: prior, fallback: false });
                             }
@@ -307,7 +324,7 @@ impl GraspPerception {
             return false;
         };
         let voxel = (self.settings.part_voxel > 0.0).then_some(self.settings.part_voxel);
-        match ContactPart::from_cloud(m.cloud(), m.tree(), thumb, index, self.settings.part_radius, voxel, MIN_PART_POINTS) {
+        match ContactPart::from_cloud(m.cloud(), m.tree(), thumb, index, self.settings.part_radius, voxel, self.settings.min_part_points) {
             Ok(part) => match self.db.add(k, part) {
                 Ok(_) => {
                     self.added.push((e, k));
@@ -357,6 +374,16 @@ impl GraspPerception {
             }
         }
     }
+}
+
+/// The matching error of a candidate: the RMSE of the part's points against the partial cloud
+/// with every non-inlier counted at the correspondence limit d_max,
+/// √(f·rmse² + (1 − f)·d_max²), f the inlier fraction (m). Unlike the inlier RMSE alone it
+/// penalises a part that does not lie on the object everywhere (a part of a larger object
+/// hanging over a small one's edges), which is what tells the grasp types apart.
+pub fn truncated_error(rmse: f64, inlier_fraction: f64, d_max: f64) -> f64 {
+    let f = inlier_fraction.clamp(0.0, 1.0);
+    (f * rmse * rmse + (1.0 - f) * d_max * d_max).sqrt()
 }
 
 /// The geometric fallback location of a cloud (module docs).
@@ -518,7 +545,10 @@ mod tests {
     #[test]
     fn database_grows_on_success_only_and_candidates_fit_the_message() {
         let ds = demos(6);
-        let mut p = GraspPerception::new(&config(), 1).unwrap();
+        // Every demonstration's part counts here (the wrap parts seen from the side can have
+        // fewer than the default 100 points).
+        let settings = PerceptionSettings { min_part_points: 10, ..PerceptionSettings::default() };
+        let mut p = GraspPerception::with_settings(&config(), settings).unwrap();
         let mut out = Keep::default();
         for (e, d) in ds.iter().enumerate() {
             let e = e as u64;
@@ -582,6 +612,11 @@ mod tests {
         assert_eq!(a.len(), 5);
         assert_eq!(a, run(&scenes_first));
         assert_eq!(a, run(&outcomes_first));
+    }
+
+    #[test]
+    fn settings_defaults_follow_the_config_defaults() {
+        assert_eq!(PerceptionSettings::from_config(&config()), PerceptionSettings::default());
     }
 
     #[test]

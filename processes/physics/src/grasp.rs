@@ -16,7 +16,7 @@
 //! are the demonstrations of the paper's protocol, **round-robin** over the grasp types: episode
 //! e demonstrates type e mod 3 with that type's demonstration ⌊e/3⌋ of
 //! [`prefhrl_grasp::demonstrations`] (six variants on each of the type's first two objects, at
-//! fixed poses). The scene shows the demonstration's object at its pose, with the type as the
+//! fixed poses; quaternion signs aligned within a type, [`demonstrations_of`]). The scene shows the demonstration's object at its pose, with the type as the
 //! forced option. The physics plays the scripted planner: it executes the demonstration's ω
 //! whatever the action says, and reports that ω as the commanded ω of the Outcome, with the
 //! demonstration's own grasp location as the context: s = [`demonstration_location`] of the
@@ -72,9 +72,15 @@ impl Default for GraspSettings {
 impl GraspSettings {
     /// The settings of a run configuration.
     pub fn from_config(config: &Config) -> Self {
-        // WIRE-GRASP-CONFIG: read config.grasp once the [grasp] section exists.
-        let _ = config;
-        GraspSettings::default()
+        let g = &config.grasp;
+        GraspSettings {
+            objects: g.objects.clone(),
+            position_range: g.position_range,
+            yaw_range: g.yaw_range,
+            camera_noise_std: g.camera_noise_std,
+            camera_resolution: g.camera_resolution as usize,
+            demonstrations_per_type: g.demonstrations_per_type as usize,
+        }
     }
 
     /// The simulator's parameters for these settings.
@@ -86,9 +92,28 @@ impl GraspSettings {
     }
 }
 
-/// The demonstrations of a run in episode order (round-robin over the grasp types, module docs).
+/// The first `per_type` demonstrations of a grasp type, each quaternion's sign chosen to agree
+/// with the first demonstration's (q and −q are one orientation; averaging or regressing ω
+/// over mixed signs would give nonsense).
+pub fn demonstrations_of(grasp_type: GraspType, per_type: usize) -> Vec<Demonstration> {
+    let mut ds: Vec<Demonstration> = prefhrl_grasp::demonstrations(grasp_type).into_iter().take(per_type).collect();
+    if let Some(first) = ds.first().map(|d| d.omega) {
+        for d in &mut ds {
+            let dot: f64 = (6..10).map(|i| d.omega[i] * first[i]).sum();
+            if dot < 0.0 {
+                for v in &mut d.omega[6..10] {
+                    *v = -*v;
+                }
+            }
+        }
+    }
+    ds
+}
+
+/// The demonstrations of a run in episode order (round-robin over the grasp types, module
+/// docs), with [`demonstrations_of`]'s quaternion signs.
 pub fn demonstration_schedule(per_type: usize) -> Vec<Demonstration> {
-    let per: Vec<Vec<Demonstration>> = GraspType::ALL.iter().map(|&t| prefhrl_grasp::demonstrations(t)).collect();
+    let per: Vec<Vec<Demonstration>> = GraspType::ALL.iter().map(|&t| demonstrations_of(t, per_type)).collect();
     let n = per.iter().map(Vec::len).min().unwrap_or(0).min(per_type);
     let mut out = Vec::with_capacity(3 * n);
     for i in 0..n {
@@ -378,6 +403,13 @@ impl StateMachine for GraspPhysics {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn settings_defaults_follow_the_config_defaults() {
+        let mut c = Config::default();
+        c.run.task = prefhrl_config::Task::Grasp;
+        assert_eq!(GraspSettings::from_config(&c), GraspSettings::default());
+    }
 
     #[test]
     fn the_schedule_is_round_robin_over_types() {

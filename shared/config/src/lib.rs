@@ -135,6 +135,81 @@ impl Default for BallConfig {
     }
 }
 
+/// `[grasp]`: the grasping task (TASKS.md "Grasping"; paper Sec. IV-B): scenes, demonstrations,
+/// the depth camera and the ICP matching of perception.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GraspConfig {
+    /// Object ids (0..9, three per grasp type) drawn uniformly for the learning rollouts.
+    pub objects: Vec<u32>,
+    /// x and y of the object's centre ~ U(lo, hi), m.
+    pub position_range: [f64; 2],
+    /// Yaw of the object ~ U(lo, hi), rad.
+    pub yaw_range: [f64; 2],
+    /// Range noise σ of the depth camera, m.
+    pub camera_noise_std: f64,
+    /// Rays per image side of the depth camera (resolution² ≤ 4096 points).
+    pub camera_resolution: u32,
+    /// Demonstrations per grasp type (the paper: 12, on two objects of the type).
+    pub demonstrations_per_type: u32,
+    /// N: random partial clouds matched by ICP per scene (3·N + 3 ≤ 64 candidates).
+    pub partial_clouds: u32,
+    /// Radius of a random partial cloud, m.
+    pub partial_radius: f64,
+    /// Initial yaw hypotheses of each ICP match.
+    pub yaw_hypotheses: u32,
+    /// ICP iteration limit.
+    pub icp_iterations: u32,
+    /// ICP correspondence distance limit, m.
+    pub icp_max_distance: f64,
+    /// ICP trimming: fraction of the closest correspondences kept.
+    pub icp_trim_fraction: f64,
+    /// ICP matches with a smaller inlier fraction are discarded.
+    pub min_inlier_fraction: f64,
+    /// Radius of the refinement of a candidate's contacts on the cloud, m (0: none).
+    pub refine_radius: f64,
+    /// Voxel edge of the scene cloud before matching, m (0: none).
+    pub cloud_voxel: f64,
+    /// Radius of a contact part around each finger's contact centre, m.
+    pub part_radius: f64,
+    /// Voxel edge of a contact part, m (0: none).
+    pub part_voxel: f64,
+    /// A successful grasp adds a contact part only if it has at least this many cloud points
+    /// (a handful of points fits any surface and would match every scene).
+    pub min_part_points: u32,
+    /// Unit of the ICP prior of Eq. 18, m: d_icp = −d / d_scale (higher = better match).
+    pub d_scale: f64,
+    /// Matching error given to a geometric fallback candidate, m.
+    pub fallback_error: f64,
+}
+
+impl Default for GraspConfig {
+    fn default() -> Self {
+        GraspConfig {
+            objects: (0..9).collect(),
+            position_range: [-0.1, 0.1],
+            yaw_range: [-std::f64::consts::PI, std::f64::consts::PI],
+            camera_noise_std: 0.0015,
+            camera_resolution: 64,
+            demonstrations_per_type: 12,
+            partial_clouds: 8,
+            partial_radius: 0.08,
+            yaw_hypotheses: 4,
+            icp_iterations: 30,
+            icp_max_distance: 0.01,
+            icp_trim_fraction: 1.0,
+            min_inlier_fraction: 0.3,
+            refine_radius: 0.004,
+            cloud_voxel: 0.003,
+            part_radius: 0.03,
+            part_voxel: 0.003,
+            min_part_points: 100,
+            d_scale: 0.001,
+            fallback_error: 0.01,
+        }
+    }
+}
+
 /// `[orm]`: the outcome reward model and the active-learning criterion.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -159,6 +234,22 @@ pub struct OrmConfig {
     /// ~0.001–0.03 nats once the model is trained, so the paper's λ ∈ {0.3, 0.5, 0.9} need a
     /// unit of about 0.02 to ask a comparable number of queries.
     pub lambda_unit: f64,
+    /// σ_f of the preference GP before its first hyper-parameter fit (σ_h is 1/√2, so the
+    /// prior ratio σ_f/σ_h is √2 · this). 1.0: the initial value used so far.
+    pub initial_sigma_f: f64,
+    /// Before the first hyper-parameter fit, set every length-scale to the span of the
+    /// outcomes seen so far in its dimension (false: 1.0 in every dimension).
+    pub initial_lengthscales_from_span: bool,
+    /// Also fit the hyper-parameters when the number of answered preferences first reaches
+    /// each of these counts (on top of the `hyper_every` schedule; empty: that schedule only).
+    pub hyper_at_preferences: Vec<u64>,
+    /// Bounds of the fitted length-scales as multiples of the outcomes' span in each
+    /// dimension ([0.01, 100]: the preference GP's own default). An upper bound near 1 keeps
+    /// the model from extrapolating a trend with confidence far outside the data.
+    pub lengthscale_span_bounds: [f64; 2],
+    /// Ask the first this many pairs regardless of λ (bootstraps an empty model: a threshold
+    /// above the expected KL of the prior would otherwise never ask anything). 0: none.
+    pub bootstrap_queries: u32,
 }
 
 impl Default for OrmConfig {
@@ -171,6 +262,11 @@ impl Default for OrmConfig {
             max_pending_queries: 0,
             query_initial_rollouts: false,
             lambda_unit: 1.0,
+            initial_sigma_f: 1.0,
+            initial_lengthscales_from_span: false,
+            hyper_at_preferences: Vec::new(),
+            lengthscale_span_bounds: [0.01, 100.0],
+            bootstrap_queries: 0,
         }
     }
 }
@@ -282,6 +378,7 @@ pub struct Config {
     pub run: RunConfig,
     pub supervisor: SupervisorConfig,
     pub ball: BallConfig,
+    pub grasp: GraspConfig,
     pub orm: OrmConfig,
     pub gating: GatingConfig,
     pub learner: LearnerConfig,
@@ -345,7 +442,7 @@ impl Config {
     pub fn initial_episodes(&self) -> u64 {
         match self.run.task {
             Task::BallThrow => self.ball.initial_rollouts_per_option as u64 * self.ball.options as u64,
-            Task::Grasp => 36,
+            Task::Grasp => 3 * self.grasp.demonstrations_per_type as u64,
         }
     }
 
@@ -394,6 +491,11 @@ impl Config {
         }
         nonneg("orm.lambda", c.orm.lambda)?;
         pos("orm.lambda_unit", c.orm.lambda_unit)?;
+        pos("orm.initial_sigma_f", c.orm.initial_sigma_f)?;
+        let [llo, lhi] = c.orm.lengthscale_span_bounds;
+        if !(llo.is_finite() && lhi.is_finite() && llo > 0.0 && llo <= lhi) {
+            bad("orm.lengthscale_span_bounds", format!("must be [lo, hi] with 0 < lo ≤ hi, got [{llo}, {lhi}]"))?;
+        }
         if c.orm.hyper_every == 0 {
             bad("orm.hyper_every", "must be ≥ 1")?;
         }
@@ -433,9 +535,54 @@ impl Config {
             bad("learner.min_shrink", format!("must be in [0, 1], got {}", c.learner.min_shrink))?;
         }
         nonneg("oracle.noise_std", c.oracle.noise_std)?;
-        if c.run.task == Task::Grasp {
-            bad("run.task", "the grasping task is not built yet (issue: simulated grasping)")?;
+        let g = &c.grasp;
+        if g.objects.is_empty() {
+            bad("grasp.objects", "must name at least one object")?;
         }
+        if let Some(id) = g.objects.iter().find(|&&id| id >= 9) {
+            bad("grasp.objects", format!("object ids are 0..=8, got {id}"))?;
+        }
+        let [lo, hi] = g.position_range;
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi && lo >= -0.2 && hi <= 0.2) {
+            bad("grasp.position_range", format!("must be [lo, hi] with −0.2 ≤ lo ≤ hi ≤ 0.2 m, got [{lo}, {hi}]"))?;
+        }
+        let [lo, hi] = g.yaw_range;
+        if !(lo.is_finite() && hi.is_finite() && lo <= hi) {
+            bad("grasp.yaw_range", format!("must be [lo, hi] with lo ≤ hi, got [{lo}, {hi}]"))?;
+        }
+        nonneg("grasp.camera_noise_std", g.camera_noise_std)?;
+        if !(1..=64).contains(&g.camera_resolution) {
+            bad("grasp.camera_resolution", format!("must be in 1..=64 (resolution² ≤ 4096 points), got {}", g.camera_resolution))?;
+        }
+        if !(1..=12).contains(&g.demonstrations_per_type) {
+            bad("grasp.demonstrations_per_type", format!("must be in 1..=12, got {}", g.demonstrations_per_type))?;
+        }
+        if !(1..=20).contains(&g.partial_clouds) {
+            bad("grasp.partial_clouds", format!("must be in 1..=20 (3·N + 3 ≤ 64 candidates), got {}", g.partial_clouds))?;
+        }
+        pos("grasp.partial_radius", g.partial_radius)?;
+        if g.yaw_hypotheses == 0 {
+            bad("grasp.yaw_hypotheses", "must be ≥ 1")?;
+        }
+        if g.icp_iterations == 0 {
+            bad("grasp.icp_iterations", "must be ≥ 1")?;
+        }
+        pos("grasp.icp_max_distance", g.icp_max_distance)?;
+        if !(g.icp_trim_fraction > 0.0 && g.icp_trim_fraction <= 1.0) {
+            bad("grasp.icp_trim_fraction", format!("must be in (0, 1], got {}", g.icp_trim_fraction))?;
+        }
+        if !(0.0..=1.0).contains(&g.min_inlier_fraction) {
+            bad("grasp.min_inlier_fraction", format!("must be in [0, 1], got {}", g.min_inlier_fraction))?;
+        }
+        nonneg("grasp.refine_radius", g.refine_radius)?;
+        nonneg("grasp.cloud_voxel", g.cloud_voxel)?;
+        pos("grasp.part_radius", g.part_radius)?;
+        nonneg("grasp.part_voxel", g.part_voxel)?;
+        if g.min_part_points < 3 {
+            bad("grasp.min_part_points", format!("must be ≥ 3, got {}", g.min_part_points))?;
+        }
+        pos("grasp.d_scale", g.d_scale)?;
+        nonneg("grasp.fallback_error", g.fallback_error)?;
         Ok(())
     }
 }
@@ -541,5 +688,14 @@ mod tests {
         let e = Config::from_toml(text, "z.toml").unwrap_err().to_string();
         assert!(e.starts_with("z.toml:2:"), "{e}");
         assert!(e.contains("run.seed"), "{e}");
+    }
+
+    #[test]
+    fn grasp_runs_validate_and_bad_grasp_fields_are_named() {
+        let c = Config::from_toml("[run]\ntask = \"grasp\"\n[grasp]\ndemonstrations_per_type = 4\n", "g.toml").expect("grasp config");
+        assert_eq!(c.initial_episodes(), 12);
+        assert_eq!(c.dims(), Dims { options: 3, context: 12, omega: 10, outcome: 3 });
+        let e = Config::from_toml("[run]\ntask = \"grasp\"\n[grasp]\nobjects = [1, 9]\n", "h.toml").unwrap_err().to_string();
+        assert!(e.contains("h.toml:4") && e.contains("grasp.objects"), "{e}");
     }
 }

@@ -12,6 +12,12 @@
 //!
 //! Ball throwing: the ceiling (the best noise-free reward at the episode's context, TASKS.md) and
 //! the correct option come from [`prefhrl_ball::CeilingTable`].
+//!
+//! Grasping: there is no ceiling (NaN); `correct_option` is 1 when the chosen grasp type is the
+//! object's own type (GroundTruth `detail[3]`), and episodes.csv ends with `success` (δ_lift,
+//! `detail[2]`), `gamma_grasp` and `gamma_lift`; summary.json adds the success rate per window
+//! (`success_rate` in each checkpoint, `final_success_rate`, and `initial_success_rate` of the
+//! demonstrations).
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -38,6 +44,8 @@ struct EpisodeRow {
     true_reward: Option<f64>,
     estimated_reward: Option<f64>,
     queried: bool,
+    /// GroundTruth detail (grasp: γ_grasp, γ_lift, success, object type).
+    detail: Option<[f64; 4]>,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -58,6 +66,9 @@ pub struct Checkpoint {
     pub mean_reward: f64,
     pub mean_ceiling_fraction: f64,
     pub correct_option_rate: f64,
+    /// Grasping: fraction of successful grasps (δ_lift) in the window.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub success_rate: Option<f64>,
     /// Queries asked up to this rollout (initial episodes included).
     pub queries: u64,
 }
@@ -75,6 +86,12 @@ pub struct Summary {
     pub final_mean_reward: f64,
     pub final_ceiling_fraction: f64,
     pub final_correct_option_rate: f64,
+    /// Grasping: success rate of the last `window` learning rollouts.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub final_success_rate: Option<f64>,
+    /// Grasping: success rate of the demonstrations (initial episodes).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub initial_success_rate: Option<f64>,
     pub queries: u64,
     pub preferences: u64,
     pub checkpoints: Vec<Checkpoint>,
@@ -123,6 +140,7 @@ impl Recorder {
                 let row = self.episodes.entry(e).or_default();
                 row.true_reward = Some(g.true_reward);
                 row.executed = g.executed_omega[..g.omega_len as usize].to_vec();
+                row.detail = Some(g.detail);
             }
             Input::RewardTable(t) => {
                 let row = self.episodes.entry(e).or_default();
@@ -149,6 +167,10 @@ impl Recorder {
     }
 
     fn ceiling_of(&self, row: &EpisodeRow) -> Option<(f64, bool)> {
+        if self.config.run.task == Task::Grasp {
+            let detail = row.detail?;
+            return Some((f64::NAN, row.option? as f64 == detail[3]));
+        }
         let table = self.ceiling.as_ref()?;
         let s = *row.context.first()?;
         let option = row.option?;
@@ -174,8 +196,11 @@ impl Recorder {
         for i in 0..o {
             let _ = write!(csv, ",outcome_{i}");
         }
-        csv.push_str(",estimated_reward,predicted_mean,predicted_std,true_reward,ceiling,ceiling_fraction,correct_option,queried\n");
-        let mut learning: Vec<(f64, f64, bool, bool)> = Vec::new(); // (reward, fraction, correct, queried)
+        let grasp = self.config.run.task == Task::Grasp;
+        csv.push_str(",estimated_reward,predicted_mean,predicted_std,true_reward,ceiling,ceiling_fraction,correct_option,queried");
+        csv.push_str(if grasp { ",success,gamma_grasp,gamma_lift\n" } else { "\n" });
+        let mut learning: Vec<(f64, f64, bool, f64)> = Vec::new(); // (reward, fraction, correct, success)
+        let mut initial_success: Vec<f64> = Vec::new();
         let mut queries_before: Vec<u64> = Vec::new();
         let mut queries_so_far = 0;
         for (&e, row) in &self.episodes {
@@ -187,7 +212,8 @@ impl Recorder {
             for v in pad(&row.omega, w).iter().chain(pad(&row.executed, w).iter()).chain(pad(&row.outcome, o).iter()) {
                 let _ = write!(csv, ",{v}");
             }
-            let _ = writeln!(
+            let success = row.detail.map_or(f64::NAN, |d| d[2]);
+            let _ = write!(
                 csv,
                 ",{},{},{},{},{},{},{},{}",
                 row.estimated_reward.unwrap_or(f64::NAN),
@@ -199,10 +225,17 @@ impl Recorder {
                 correct as u8,
                 row.queried as u8
             );
+            if grasp {
+                let (gg, gl) = row.detail.map_or((f64::NAN, f64::NAN), |d| (d[0], d[1]));
+                let _ = write!(csv, ",{success},{gg},{gl}");
+            }
+            csv.push('\n');
             queries_so_far += row.queried as u64;
             if e >= n_init {
-                learning.push((reward, fraction, correct, row.queried));
+                learning.push((reward, fraction, correct, success));
                 queries_before.push(queries_so_far);
+            } else {
+                initial_success.push(success);
             }
         }
         write_file(&self.dir.join("episodes.csv"), &csv)?;
@@ -218,7 +251,7 @@ impl Recorder {
         write_file(&self.dir.join("queries.csv"), &q)?;
 
         let window = 50u64.min(learning.len().max(1) as u64);
-        let stats = |rows: &[(f64, f64, bool, bool)]| {
+        let stats = |rows: &[(f64, f64, bool, f64)]| {
             let n = rows.len().max(1) as f64;
             (
                 rows.iter().map(|r| r.0).sum::<f64>() / n,
@@ -226,11 +259,20 @@ impl Recorder {
                 rows.iter().filter(|r| r.2).count() as f64 / n,
             )
         };
+        let success_rate = |xs: &mut dyn Iterator<Item = f64>| -> Option<f64> {
+            if !grasp {
+                return None;
+            }
+            let (n, s) = xs.fold((0usize, 0.0), |(n, s), x| (n + 1, s + x));
+            Some(s / n.max(1) as f64)
+        };
         let mut checkpoints = Vec::new();
         let mut r = window;
         while r <= learning.len() as u64 {
             let (m, f, c) = stats(&learning[(r - window) as usize..r as usize]);
-            checkpoints.push(Checkpoint { rollout: r, mean_reward: m, mean_ceiling_fraction: f, correct_option_rate: c, queries: queries_before[r as usize - 1] });
+            let rows = &learning[(r - window) as usize..r as usize];
+            let success_rate = success_rate(&mut rows.iter().map(|x| x.3));
+            checkpoints.push(Checkpoint { rollout: r, mean_reward: m, mean_ceiling_fraction: f, correct_option_rate: c, success_rate, queries: queries_before[r as usize - 1] });
             r += window;
         }
         let tail = &learning[learning.len().saturating_sub(100)..];
@@ -245,6 +287,8 @@ impl Recorder {
             final_mean_reward: m,
             final_ceiling_fraction: f,
             final_correct_option_rate: c,
+            final_success_rate: success_rate(&mut tail.iter().map(|x| x.3)),
+            initial_success_rate: success_rate(&mut initial_success.iter().copied()),
             queries: self.queries.len() as u64,
             preferences: self.preferences,
             checkpoints,

@@ -1,0 +1,146 @@
+//! Grasping's lower-level policies: one per grasp type, on the 12-D grasp location s.
+//!
+//! **Initial policies** (published on Start): context-independent, the mean of the type's
+//! demonstrations' ω (the run's demonstrations,
+//! [`prefhrl_physics::grasp::demonstrations_of`], quaternion signs aligned) and per ω dimension the standard deviation of the
+//! demonstrations plus a floor, √(σ_demo² + `learner.min_std`²). Their features are
+//! placeholders (M centres at s = 0, unit bandwidth; the weights on them are zero).
+//!
+//! **Features** from the first contexts: at the first REPS update (after the demonstrations),
+//! before REPS runs, each option's M centres are drawn without replacement from the contexts of
+//! its real rollouts in the dataset (the demonstrations' grasp locations; M is capped by their
+//! number), with the learner's seeded RNG, and bandwidth b_d = `learner.feature_bandwidth` × the
+//! standard deviation of those contexts along dimension d (at least 1 mm), so one bandwidth
+//! setting fits the position (m) and normal (unit) entries of s alike. The policy is still
+//! context-independent then, so this changes no density; REPS then fits the weights.
+
+use prefhrl_config::Config;
+use prefhrl_grasp::GraspType;
+use prefhrl_protocol::DatasetRow;
+use prefhrl_reps::{ContextFeatures, LinearGaussianPolicy, RepsError};
+use rand::Rng;
+
+/// Dimension of the grasp location s.
+pub const CONTEXT_DIM: usize = 12;
+/// Dimension of ω.
+pub const OMEGA_DIM: usize = 10;
+
+/// Per-dimension mean and standard deviation (with the floor) of ω over demonstrations.
+pub fn demo_statistics(omegas: &[[f64; OMEGA_DIM]], floor: f64) -> ([f64; OMEGA_DIM], [f64; OMEGA_DIM]) {
+    let n = omegas.len().max(1) as f64;
+    let mut mean = [0.0; OMEGA_DIM];
+    let mut std = [0.0; OMEGA_DIM];
+    for d in 0..OMEGA_DIM {
+        mean[d] = omegas.iter().map(|w| w[d]).sum::<f64>() / n;
+        let var = omegas.iter().map(|w| (w[d] - mean[d]).powi(2)).sum::<f64>() / n;
+        std[d] = (var + floor * floor).sqrt();
+    }
+    (mean, std)
+}
+
+/// The initial policies of a grasping run (module docs).
+pub fn initial_policies(config: &Config) -> anyhow::Result<Vec<LinearGaussianPolicy>> {
+    let m = config.learner.features as usize;
+    let features = ContextFeatures::new(CONTEXT_DIM, vec![0.0; m * CONTEXT_DIM], vec![1.0; CONTEXT_DIM])?;
+    let per_type = config.grasp.demonstrations_per_type as usize;
+    GraspType::ALL
+        .iter()
+        .map(|&t| {
+            let omegas: Vec<[f64; OMEGA_DIM]> = prefhrl_physics::grasp::demonstrations_of(t, per_type).iter().map(|d| d.omega).collect();
+            anyhow::ensure!(!omegas.is_empty(), "learner: no demonstrations of {t:?}");
+            let (mean, std) = demo_statistics(&omegas, config.learner.min_std);
+            Ok(LinearGaussianPolicy::context_independent(features.clone(), &mean, &std)?)
+        })
+        .collect()
+}
+
+/// `policy` with its features re-centred on option `k`'s real contexts in `rows` (module docs),
+/// keeping its mean and covariance; `None` if it is not context-independent or `k` has no
+/// context yet.
+pub fn refeature<R: Rng + ?Sized>(
+    policy: &LinearGaussianPolicy,
+    rows: &[DatasetRow],
+    k: usize,
+    m: usize,
+    bandwidth_scale: f64,
+    rng: &mut R,
+) -> Option<Result<LinearGaussianPolicy, RepsError>> {
+    let d = policy.omega_dim();
+    if policy.context_dim() != CONTEXT_DIM || policy.weights()[d..].iter().any(|&w| w != 0.0) {
+        return None;
+    }
+    let contexts: Vec<&[f64]> = rows.iter().filter(|r| r.option as usize == k && r.kind == 0).map(|r| &r.context[..CONTEXT_DIM]).collect();
+    if contexts.is_empty() {
+        return None;
+    }
+    let n = contexts.len() as f64;
+    let bandwidth: Vec<f64> = (0..CONTEXT_DIM)
+        .map(|j| {
+            let mean = contexts.iter().map(|c| c[j]).sum::<f64>() / n;
+            let sd = (contexts.iter().map(|c| (c[j] - mean).powi(2)).sum::<f64>() / n).sqrt();
+            bandwidth_scale * sd.max(1e-3)
+        })
+        .collect();
+    let result = ContextFeatures::from_context_samples(&contexts, m.min(contexts.len()), bandwidth, rng).and_then(|features| {
+        let mut w = vec![0.0; features_len(&features) * d];
+        w[..d].copy_from_slice(&policy.weights()[..d]);
+        LinearGaussianPolicy::from_parts(features, w, policy.covariance().to_vec())
+    });
+    Some(result)
+}
+
+fn features_len(f: &ContextFeatures) -> usize {
+    1 + f.n_centres()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prefhrl_protocol::{MAX_CONTEXT_DIM, MAX_OMEGA_DIM};
+    use rand::SeedableRng;
+
+    #[test]
+    fn initial_policies_are_the_demonstrations_statistics() {
+        let mut c = Config::default();
+        c.run.task = prefhrl_config::Task::Grasp;
+        let ps = initial_policies(&c).unwrap();
+        assert_eq!(ps.len(), 3);
+        for (p, t) in ps.iter().zip(GraspType::ALL) {
+            let omegas: Vec<_> = prefhrl_physics::grasp::demonstrations_of(t, 12).iter().map(|d| d.omega).collect();
+            let (mean, std) = demo_statistics(&omegas, c.learner.min_std);
+            let m = p.mean(&[0.3; 12]).unwrap();
+            for d in 0..10 {
+                assert!((m[d] - mean[d]).abs() < 1e-12);
+                assert!((p.std_devs()[d] - std[d]).abs() < 1e-12);
+                assert!(std[d] >= c.learner.min_std);
+            }
+        }
+    }
+
+    #[test]
+    fn refeaturing_keeps_the_density_and_centres_on_the_contexts() {
+        let mut c = Config::default();
+        c.run.task = prefhrl_config::Task::Grasp;
+        c.learner.features = 4;
+        let p = initial_policies(&c).unwrap().remove(1);
+        let rows: Vec<DatasetRow> = (0..6)
+            .map(|i| {
+                let mut r = DatasetRow { option: 1, kind: 0, context: [0.0; MAX_CONTEXT_DIM], omega: [0.0; MAX_OMEGA_DIM], reward: 0.0 };
+                r.context[0] = 0.01 * i as f64;
+                r.context[5] = 1.0;
+                r
+            })
+            .collect();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let q = refeature(&p, &rows, 1, 4, 3.0, &mut rng).unwrap().unwrap();
+        assert_eq!(q.n_features(), 5);
+        let s = [0.02, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(q.mean(&s).unwrap(), p.mean(&s).unwrap());
+        assert_eq!(q.covariance(), p.covariance());
+        for m in 1..=4 {
+            assert!(rows.iter().any(|r| &r.context[..12] == q.features().centre(m).unwrap()));
+        }
+        assert!(refeature(&p, &rows, 0, 4, 3.0, &mut rng).is_none(), "no contexts of option 0");
+        assert!(refeature(&q, &rows, 1, 4, 3.0, &mut rng).is_some(), "still context-independent");
+    }
+}
