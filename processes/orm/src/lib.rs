@@ -10,13 +10,23 @@
 //!    up to this episode number at most `orm.max_pending_queries` (0: Algorithm 1 exactly, the
 //!    table waits for this episode's answer).
 //!
+//! Options beyond the paper (all off by default): `orm.bootstrap_queries` asks the first N pairs
+//! regardless of λ; `orm.initial_sigma_f` and `orm.initial_lengthscales_from_span` set the prior
+//! before the first hyper-parameter fit (σ_f, and ℓ_d = span of the outcomes so far);
+//! `orm.hyper_at_preferences` adds fits when the preference count reaches given values;
+//! `orm.lengthscale_span_bounds` bounds the fitted ℓ_d by multiples of the outcome span.
+//! Scale of the criterion: the Laplace expected KL of one probit preference is 0.3 nats only
+//! when the prior std of the utility difference is ≳ 2.2 × the preference noise, 0.9 nats only
+//! at ≈ 100 × (exactly: ≤ ln 2), so λ ∈ {0.3, 0.5, 0.9} in nats asks few queries once the
+//! model is calibrated.
+//!
 //! In the "no ORM" baseline (`orm.space = "context_parameter"`) the same preference GP is put
 //! on the context-parameter space x = (option, s, ω) instead of the outcome space.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
 use prefhrl_config::{Config, QueryPair, RewardModelSpace};
-use prefhrl_prefgp::{PreferenceGp, PreferenceHyper};
+use prefhrl_prefgp::{HyperOptions, PreferenceGp, PreferenceHyper};
 use prefhrl_protocol::*;
 
 /// Scale of the option coordinate in the no-ORM baseline's input (options are far apart unless
@@ -28,7 +38,18 @@ pub struct OrmMachine {
     lambda: f64,
     pair: QueryPair,
     query_initial: bool,
+    bootstrap_queries: usize,
     hyper_every: u64,
+    /// Preference counts at which the hyper-parameters are also fitted (ascending).
+    hyper_at: Vec<u64>,
+    /// Entries of `hyper_at` already used.
+    hyper_at_done: usize,
+    /// Span-based length-scales until the first hyper-parameter fit.
+    span_lengthscales: bool,
+    /// Whether the hyper-parameters have been fitted at least once.
+    hyper_fitted: bool,
+    /// Length-scale bounds as multiples of the span of the model inputs.
+    lengthscale_span_bounds: [f64; 2],
     max_pending: usize,
     initial_episodes: u64,
     total: u64,
@@ -58,13 +79,24 @@ impl OrmMachine {
             RewardModelSpace::Outcome => dims.outcome as usize,
             RewardModelSpace::ContextParameter => 1 + (dims.context + dims.omega) as usize,
         };
-        let hyper = PreferenceHyper { sigma_f: 1.0, sigma_h: 1.0 / std::f64::consts::SQRT_2, lengthscales: vec![1.0; dim] };
+        let hyper = PreferenceHyper { sigma_f: config.orm.initial_sigma_f, sigma_h: 1.0 / std::f64::consts::SQRT_2, lengthscales: vec![1.0; dim] };
         Ok(OrmMachine {
             space: config.orm.space,
             lambda: config.orm.lambda * config.orm.lambda_unit,
             pair: config.orm.pair,
             query_initial: config.orm.query_initial_rollouts,
+            bootstrap_queries: config.orm.bootstrap_queries as usize,
             hyper_every: config.orm.hyper_every,
+            hyper_at: {
+                let mut v = config.orm.hyper_at_preferences.clone();
+                v.sort_unstable();
+                v.dedup();
+                v
+            },
+            hyper_at_done: 0,
+            span_lengthscales: config.orm.initial_lengthscales_from_span,
+            hyper_fitted: false,
+            lengthscale_span_bounds: config.orm.lengthscale_span_bounds,
             max_pending: config.orm.max_pending_queries as usize,
             initial_episodes: config.initial_episodes(),
             total: config.total_episodes(),
@@ -99,6 +131,49 @@ impl OrmMachine {
         }
     }
 
+    /// With `orm.initial_lengthscales_from_span`, before the first hyper-parameter fit: every
+    /// length-scale is the span of the stored model inputs in its dimension (at least 1e-3), so
+    /// the prior is on the scale of the data before any fit has seen it.
+    fn apply_span_lengthscales(&mut self) {
+        if !self.span_lengthscales || self.hyper_fitted || self.model.num_outcomes() < 2 {
+            return;
+        }
+        let mut hyper = self.model.hyper().clone();
+        hyper.lengthscales = self.input_spans();
+        if hyper != *self.model.hyper() {
+            if let Err(err) = self.model.set_hyper(hyper) {
+                tracing::warn!(%err, "span length-scales rejected; kept the old ones");
+            }
+        }
+    }
+
+    /// The span (max − min, at least 1e-3; 1.0 without data) of the stored model inputs in
+    /// each dimension.
+    fn input_spans(&self) -> Vec<f64> {
+        let dim = self.model.dim();
+        let (mut lo, mut hi) = (vec![f64::INFINITY; dim], vec![f64::NEG_INFINITY; dim]);
+        for i in 0..self.model.num_outcomes() {
+            if let Some(x) = self.model.outcome(i) {
+                for d in 0..dim {
+                    lo[d] = lo[d].min(x[d]);
+                    hi[d] = hi[d].max(x[d]);
+                }
+            }
+        }
+        (0..dim).map(|d| { let span = hi[d] - lo[d]; if span.is_finite() { span.max(1e-3) } else { 1.0 } }).collect()
+    }
+
+    /// True when the hyper-parameters are due because the preference count reached the next
+    /// entry of `orm.hyper_at_preferences` (consumes every entry reached).
+    fn preference_count_due(&mut self) -> bool {
+        let mut due = false;
+        while self.hyper_at_done < self.hyper_at.len() && self.n_preferences >= self.hyper_at[self.hyper_at_done] {
+            self.hyper_at_done += 1;
+            due = true;
+        }
+        due
+    }
+
     fn partner(&self, e: u64) -> Option<u64> {
         if e == 0 {
             return None;
@@ -123,12 +198,14 @@ impl OrmMachine {
         v[..self.outcome_len].copy_from_slice(&o.outcome[..self.outcome_len]);
         self.outcomes.push(v);
         if let Some(p) = self.partner(e) {
-            let bootstrap = self.query_initial && e < self.initial_episodes;
+            let bootstrap = (self.query_initial && e < self.initial_episodes) || self.queried.len() < self.bootstrap_queries;
             let (ask, gain) = if self.lambda <= 0.0 || bootstrap {
                 // λ = 0 asks about every pair; the criterion is not computed (it is ≥ 0). So do
-                // the initial rollouts with `orm.query_initial_rollouts`.
+                // the initial rollouts with `orm.query_initial_rollouts`, and the first
+                // `orm.bootstrap_queries` pairs.
                 (true, 0.0)
             } else {
+                self.apply_span_lengthscales();
                 if let Err(err) = self.model.fit() {
                     tracing::warn!(%err, "preference model fit failed before the query decision");
                 }
@@ -189,12 +266,22 @@ impl OrmMachine {
             let learning = e + 1 >= self.initial_episodes;
             let hyper_due = e + 1 == self.initial_episodes
                 || (learning && e + 1 > self.initial_episodes && (e + 1 - self.initial_episodes) % self.hyper_every == 0);
-            if hyper_due && self.n_preferences > 0 {
-                match self.model.fit_hyperparameters(&Default::default()) {
-                    Ok(_) => {}
+            let count_due = self.preference_count_due();
+            if (hyper_due || count_due) && self.n_preferences > 0 {
+                self.apply_span_lengthscales();
+                let [blo, bhi] = self.lengthscale_span_bounds;
+                let opts = HyperOptions {
+                    // The default bounds are the preference GP's own (spans of the compared outcomes).
+                    lengthscale_bounds: ([blo, bhi] != [0.01, 100.0]).then(|| self.input_spans().iter().map(|&sp| (blo * sp, bhi * sp)).collect()),
+                    ..HyperOptions::default()
+                };
+                match self.model.fit_hyperparameters(&opts) {
+                    Ok(r) => tracing::debug!(episode = e, sigma_f = r.hyper.sigma_f, lengthscales = ?r.hyper.lengthscales, "preference hyper-parameters fitted"),
                     Err(err) => tracing::warn!(%err, "preference hyper-parameter fit failed; kept the old ones"),
                 }
+                self.hyper_fitted = true;
             }
+            self.apply_span_lengthscales();
             if let Err(err) = self.model.fit() {
                 tracing::warn!(%err, "preference model fit failed; publishing the previous estimate");
             }
@@ -323,6 +410,63 @@ mod tests {
         // A threshold no expected KL reaches: only the initial rollouts (episodes 1..8) are asked.
         assert_eq!(queried_episodes(&small_config(1e6, true), 14), (1..8).collect::<Vec<_>>());
         assert!(queried_episodes(&small_config(1e6, false), 14).is_empty());
+    }
+
+    #[test]
+    fn bootstrap_queries_asks_the_first_pairs_only() {
+        let mut c = small_config(1e6, false);
+        c.orm.bootstrap_queries = 3;
+        assert_eq!(queried_episodes(&c, 14), vec![1, 2, 3]);
+    }
+
+    /// Feeds `n` outcomes (Δp = e, v0 = 2e) and answers every query (smaller Δp wins).
+    fn feed(m: &mut OrmMachine, n: u64) {
+        let mut out = Recorder::default();
+        for e in 0..n {
+            let mut o = Outcome::boxed_zeroed();
+            o.header.episode = e;
+            o.context_len = 1;
+            o.omega_len = 6;
+            o.outcome_len = 2;
+            o.outcome[0] = e as f64 * 0.5;
+            o.outcome[1] = 2.0 * e as f64;
+            m.handle(Input::Outcome(&o), &mut out);
+            let qs: Vec<Query> = out.0.iter().filter_map(|(t, _, b)| (*t == Topic::Query).then(|| *b.downcast_ref::<Query>().unwrap())).collect();
+            out.0.clear();
+            for q in qs {
+                let mut p = Preference::boxed_zeroed();
+                p.query_id = q.query_id;
+                (p.winner, p.loser) = if q.first_outcome[0] < q.second_outcome[0] { (q.first, q.second) } else { (q.second, q.first) };
+                m.handle(Input::Preference(&p), &mut out);
+            }
+            out.0.clear();
+        }
+    }
+
+    #[test]
+    fn span_lengthscales_until_the_first_fit_then_fitted_at_the_preference_count() {
+        let mut c = small_config(0.0, false);
+        c.ball.initial_rollouts_per_option = 20; // the hyper_every schedule does not fire
+        c.orm.initial_sigma_f = 7.0;
+        c.orm.initial_lengthscales_from_span = true;
+        c.orm.hyper_at_preferences = vec![6];
+        c.orm.lengthscale_span_bounds = [0.05, 1.0];
+        let mut m = OrmMachine::new(&c, 1).unwrap();
+        feed(&mut m, 5); // 4 preferences: not yet fitted
+        let h = m.model().hyper().clone();
+        assert_eq!(h.sigma_f, 7.0);
+        assert!((h.lengthscales[0] - 2.0).abs() < 1e-12 && (h.lengthscales[1] - 8.0).abs() < 1e-12, "{h:?}");
+        let mut m = OrmMachine::new(&c, 1).unwrap();
+        feed(&mut m, 8); // 7 preferences: fitted once at 6, within the span bounds
+        let h = m.model().hyper().clone();
+        assert_ne!(h.sigma_f, 7.0, "{h:?}");
+        for (l, span) in h.lengthscales.iter().zip([3.5, 14.0]) {
+            assert!(*l <= span * (1.0 + 1e-9) && *l >= 0.05 * span * (1.0 - 1e-9), "{h:?}");
+        }
+        // Without the options the prior stays at σ_f = 1, ℓ = 1 until the scheduled fit.
+        let mut m = OrmMachine::new(&small_config(0.0, false), 1).unwrap();
+        feed(&mut m, 3);
+        assert_eq!(m.model().hyper().lengthscales, vec![1.0, 1.0]);
     }
 
     #[test]
