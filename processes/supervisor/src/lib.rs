@@ -379,6 +379,12 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
     }
     info.state = end.state().into();
     kids.write_info(&mut info, run_dir);
+    // Every child has exited (its Chrome trace is closed): merge them with ours.
+    prefhrl_runtime::trace::finish();
+    match prefhrl_runtime::trace::merge(run_dir) {
+        Ok((path, n)) => tracing::debug!(events = n, path = %path.display(), "merged trace written"),
+        Err(e) => tracing::warn!("merging the traces: {e:#}"),
+    }
     for (name, (pid, handled, dropped)) in &rec.heartbeats {
         tracing::info!(process = name, pid, handled, dropped, "final counters");
     }

@@ -256,6 +256,7 @@ impl<T: Message> Pub<T> {
         sample.send().map_err(|e| anyhow!("send on {}: {e:?}", T::TOPIC.name()))?;
         self.notifier.notify().map_err(|e| anyhow!("notify on {}: {e:?}", T::TOPIC.name()))?;
         self.sent += 1;
+        crate::trace::message_sent(T::TOPIC, &header);
         Ok(header)
     }
 
@@ -480,13 +481,15 @@ impl Inbox {
         for s in subs {
             guards.push(waitset.attach_notification(s.listener()).map_err(|e| anyhow!("attaching listener: {e:?}"))?);
         }
-        let _tick_guard = waitset.attach_interval(tick).map_err(|e| anyhow!("attaching interval: {e:?}"))?;
+        // No interval attachment: the wait's timeout is the time to the next tick. The fired
+        // flags are allocated once, not per wake-up.
         let mut next_tick = Instant::now() + tick;
+        let mut fired = vec![false; guards.len()];
         loop {
             if stop_on_signal && crate::signals::termination_requested() {
                 return Ok(true);
             }
-            let mut fired = vec![false; guards.len()];
+            fired.fill(false);
             let timeout = next_tick.saturating_duration_since(Instant::now());
             let r = waitset.wait_and_process_once_with_timeout(
                 |id| {
@@ -515,16 +518,20 @@ impl Inbox {
                     if stop {
                         return;
                     }
-                    if admit(validator, seen, no_dedupe, counters, &input) && on(Event::Input(input)) == Flow::Stop {
-                        stop = true;
+                    if admit(validator, seen, no_dedupe, counters, &input) {
+                        crate::trace::message_received(input.topic(), input.header());
+                        if on(Event::Input(input)) == Flow::Stop {
+                            stop = true;
+                        }
                     }
                 })?;
                 if stop {
                     return Ok(false);
                 }
             }
-            if Instant::now() >= next_tick {
-                next_tick = Instant::now() + tick;
+            let now = Instant::now();
+            if now >= next_tick {
+                next_tick = now + tick;
                 if on(Event::Tick) == Flow::Stop {
                     return Ok(false);
                 }

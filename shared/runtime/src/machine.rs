@@ -139,13 +139,16 @@ where
             return ExitCode::from(1);
         }
     };
-    match run_machine(machine, &ctx) {
+    let r = run_machine(machine, &ctx);
+    let code = match r {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             tracing::error!("{}: {e:#}", process.name());
             ExitCode::from(1)
         }
-    }
+    };
+    crate::trace::finish();
+    code
 }
 
 /// The pipeline's [`Outbox`]: loans from the topic's publisher and fills in place; stamps run
