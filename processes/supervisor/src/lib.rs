@@ -11,6 +11,7 @@
 //! iceoryx2 nodes.
 
 mod children;
+pub mod inspect;
 
 use anyhow::{Context, anyhow};
 use children::{Children, Health};

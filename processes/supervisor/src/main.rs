@@ -6,6 +6,7 @@
 //! supervisor stop RUN_DIR
 //! supervisor validate CONFIG
 //! supervisor report RUN_DIR [RUN_DIR…] [--out DIR] [--window N]
+//! supervisor inspect RUN_DIR
 //! ```
 //! Exit codes: 0 success (a run that spent its budget), 1 a failed or interrupted run,
 //! 2 usage and configuration errors.
@@ -57,6 +58,10 @@ enum Cmd {
         #[arg(long, default_value_t = 25)]
         window: usize,
     },
+    /// Performance of a run from its traces: per-stage latency (count, p50, p95, max), IPC hop
+    /// latency per message type, the critical path of the median episode, and the share of
+    /// wall time the physics sat idle waiting for an Action.
+    Inspect { run_dir: PathBuf },
 }
 
 fn main() -> ExitCode {
@@ -93,6 +98,11 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
             let table = prefhrl_pipeline::report::render(&run_dirs, &out, window).map_err(Failure::Usage)?;
             print!("{table}");
             println!("plots: {}", out.display());
+            Ok(ExitCode::SUCCESS)
+        }
+        Cmd::Inspect { run_dir } => {
+            let text = prefhrl_supervisor::inspect::inspect(&run_dir).map_err(Failure::Usage)?;
+            print!("{text}");
             Ok(ExitCode::SUCCESS)
         }
     }

@@ -1,0 +1,504 @@
+//! `supervisor inspect RUN_DIR`: performance of a run from its Chrome traces
+//! (`trace/<process>.json`, see `prefhrl_runtime::trace`) and its journal.
+//!
+//! * **stages**: per process and span name (`rollout`, `select_action`, `handle <topic>`, …):
+//!   count, p50, p95, max in ms. Spans of a replay (a restarted process rebuilding its state)
+//!   are left out.
+//! * **hops**: send → receive per message type and (sender → receiver), in µs: from the
+//!   processes' `recv` events (`hop_ns`), and, for the recorder (the supervisor), from the
+//!   journal's receive times against the headers' send times.
+//! * **critical path** of the median episode: Scene → Candidates → Action → Outcome →
+//!   (Query → Preference) → RewardTable → Dataset → PolicySet, the time in each process (from
+//!   receiving one message to sending the next) and on each hop.
+//! * **physics idle**: for every Action(e) physics receives, the time since physics was ready
+//!   for it (the later of its Outcome(e−1) and Scene(e) sends), summed over the active wall time
+//!   of the run (first Scene sent → last PolicySet sent).
+
+use prefhrl_protocol::{ProcessId, Topic};
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// A closed span.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Span {
+    pub process: String,
+    pub name: String,
+    pub episode: Option<u64>,
+    pub start_ns: u64,
+    pub dur_ns: u64,
+}
+
+/// A message sent (`recv_ns` None) or received, as a process recorded it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Msg {
+    /// The process that recorded the event (the sender for a send, the receiver for a receive).
+    pub process: String,
+    pub topic: String,
+    pub sender: String,
+    pub episode: u64,
+    pub sequence: u64,
+    pub send_ns: u64,
+    pub recv_ns: Option<u64>,
+}
+
+/// Everything inspect reads from a run.
+#[derive(Debug, Clone, Default)]
+pub struct RunTrace {
+    pub spans: Vec<Span>,
+    pub msgs: Vec<Msg>,
+    /// (topic, sender, hop ns) of every journal record (the recorder's hops).
+    pub journal_hops: Vec<(String, String, i64)>,
+}
+
+/// count, p50, p95, max of a sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Stats {
+    pub count: usize,
+    pub p50: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Stats {
+    pub fn of(mut v: Vec<f64>) -> Stats {
+        if v.is_empty() {
+            return Stats { count: 0, p50: f64::NAN, p95: f64::NAN, max: f64::NAN };
+        }
+        v.sort_by(|a, b| a.total_cmp(b));
+        let q = |p: f64| v[((p * v.len() as f64).ceil() as usize).clamp(1, v.len()) - 1];
+        Stats { count: v.len(), p50: q(0.5), p95: q(0.95), max: v[v.len() - 1] }
+    }
+}
+
+fn pname(sender: u64) -> String {
+    ProcessId::from_u32(sender as u32).map(|p| p.name().to_string()).unwrap_or_else(|| format!("#{sender}"))
+}
+
+fn ts_ns(v: &serde_json::Value) -> u64 {
+    // ts/dur are µs with ns decimals; as f64 they keep ~0.25 µs at today's epoch, enough for
+    // spans (messages carry exact ns in their arguments).
+    v.as_f64().map(|x| (x * 1000.0).round().max(0.0) as u64).unwrap_or(0)
+}
+
+impl RunTrace {
+    /// Adds the events of one process's Chrome trace.
+    pub fn add_chrome_events(&mut self, fallback_process: &str, events: &[serde_json::Value]) {
+        let mut process = fallback_process.to_string();
+        for e in events {
+            if e["ph"] == "M" && e["name"] == "process_name" {
+                if let Some(n) = e["args"]["name"].as_str() {
+                    process = n.to_string();
+                }
+            }
+        }
+        for e in events {
+            let ph = e["ph"].as_str().unwrap_or("");
+            let name = e["name"].as_str().unwrap_or("");
+            let a = &e["args"];
+            match ph {
+                "X" if e["cat"] == "span" => self.spans.push(Span {
+                    process: process.clone(),
+                    name: name.to_string(),
+                    episode: a["episode"].as_u64(),
+                    start_ns: ts_ns(&e["ts"]),
+                    dur_ns: ts_ns(&e["dur"]),
+                }),
+                "i" if e["cat"] == "msg" => {
+                    let (Some(topic), Some(send)) = (a["topic"].as_str(), a["send_time_ns"].as_u64()) else { continue };
+                    self.msgs.push(Msg {
+                        process: process.clone(),
+                        topic: topic.to_string(),
+                        sender: pname(a["sender"].as_u64().unwrap_or(u64::MAX)),
+                        episode: a["episode"].as_u64().unwrap_or(0),
+                        sequence: a["sequence"].as_u64().unwrap_or(0),
+                        send_ns: send,
+                        recv_ns: if name.starts_with("recv ") { a["recv_time_ns"].as_u64() } else { None },
+                    });
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// Reads a run directory: `trace/*.json` and `journal.bin`.
+    pub fn load(run_dir: &Path) -> anyhow::Result<RunTrace> {
+        let mut t = RunTrace::default();
+        let files = prefhrl_runtime::trace::trace_files(run_dir);
+        if files.is_empty() {
+            anyhow::bail!("{} holds no Chrome traces (trace/*.json)", run_dir.display());
+        }
+        for f in files {
+            let stem = f.file_stem().map(|s| s.to_string_lossy().to_string()).unwrap_or_default();
+            let events = prefhrl_runtime::trace::read_events(&f)?;
+            t.add_chrome_events(stem.split('-').next().unwrap_or(&stem), &events);
+        }
+        if let Ok(j) = prefhrl_runtime::Journal::open(&run_dir.join("journal.bin")) {
+            for r in j.records() {
+                if r.topic == Topic::Heartbeat || r.sender == ProcessId::Supervisor as u32 {
+                    continue;
+                }
+                if let Some(input) = r.input() {
+                    let send = input.header().send_time_ns;
+                    if send > 0 {
+                        t.journal_hops.push((r.topic.name().to_string(), pname(r.sender as u64), r.receive_time_ns as i64 - send as i64));
+                    }
+                }
+            }
+        }
+        Ok(t)
+    }
+
+    /// Per (process, span name): durations in ms.
+    pub fn stage_stats(&self) -> BTreeMap<(String, String), Stats> {
+        let mut m: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
+        for s in &self.spans {
+            m.entry((s.process.clone(), s.name.clone())).or_default().push(s.dur_ns as f64 / 1e6);
+        }
+        m.into_iter().map(|(k, v)| (k, Stats::of(v))).collect()
+    }
+
+    /// Per (topic, "sender → receiver"): hop latencies in µs. The recorder's hops come from the
+    /// journal (receiver "recorder"), the others from the processes' receive events.
+    pub fn hop_stats(&self) -> BTreeMap<(String, String), Stats> {
+        let mut m: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
+        for x in &self.msgs {
+            if let Some(r) = x.recv_ns
+                && x.process != "supervisor"
+            {
+                m.entry((x.topic.clone(), format!("{} → {}", x.sender, x.process))).or_default().push((r as i64 - x.send_ns as i64) as f64 / 1e3);
+            }
+        }
+        for (topic, sender, hop) in &self.journal_hops {
+            m.entry((topic.clone(), format!("{sender} → recorder"))).or_default().push(*hop as f64 / 1e3);
+        }
+        m.into_iter().map(|(k, v)| (k, Stats::of(v))).collect()
+    }
+
+    fn first_recv(&self, topic: &str, episode: u64, at: &str) -> Option<(u64, u64)> {
+        self.msgs
+            .iter()
+            .filter(|m| m.topic == topic && m.episode == episode && m.process == at)
+            .filter_map(|m| m.recv_ns.map(|r| (m.send_ns, r)))
+            .min_by_key(|&(_, r)| r)
+    }
+
+    /// The critical path of every episode that has the whole chain.
+    pub fn critical_paths(&self) -> Vec<CriticalPath> {
+        let mut episodes: Vec<u64> = self.msgs.iter().filter(|m| m.topic == "scene" && m.recv_ns.is_none()).map(|m| m.episode).collect();
+        episodes.sort_unstable();
+        episodes.dedup();
+        episodes.into_iter().filter_map(|e| self.critical_path(e)).collect()
+    }
+
+    /// The chain of episode `e` (None if a mandatory link is missing). The optional links
+    /// (Query → Preference) are on the path only if both are there and the Preference arrived
+    /// before the next message (the RewardTable) was sent.
+    pub fn critical_path(&self, e: u64) -> Option<CriticalPath> {
+        // (topic, receiver, send, receive)
+        let mut links: Vec<(&str, &str, u64, u64)> = Vec::new();
+        let mut group: Vec<(&str, &str, u64, u64)> = Vec::new();
+        let mut group_complete = true;
+        for &(topic, receiver, optional) in CHAIN {
+            let got = self.first_recv(topic, e, receiver).map(|(s, r)| (topic, receiver, s, r));
+            if optional {
+                match got {
+                    Some(l) => group.push(l),
+                    None => group_complete = false,
+                }
+                continue;
+            }
+            let l = got?;
+            if !group.is_empty() || !group_complete {
+                let on_path = group_complete && group.last().is_some_and(|g| g.3 <= l.2) && group.first().is_some_and(|g| links.last().is_none_or(|p| g.2 >= p.3));
+                if on_path {
+                    links.append(&mut group);
+                }
+                group.clear();
+                group_complete = true;
+            }
+            links.push(l);
+        }
+        let mut steps = Vec::new();
+        let mut prev: Option<(u64, &str)> = None;
+        for &(topic, receiver, send, recv) in &links {
+            if let Some((prev_recv, prev_proc)) = prev {
+                steps.push(PathStep::Process { process: prev_proc.to_string(), ns: send.saturating_sub(prev_recv) });
+            }
+            steps.push(PathStep::Hop { topic: topic.to_string(), ns: recv.saturating_sub(send) });
+            prev = Some((recv, receiver));
+        }
+        let start = links.first()?.2;
+        let end = prev?.0;
+        Some(CriticalPath { episode: e, total_ns: end.saturating_sub(start), steps })
+    }
+
+    /// The median episode's path (by total).
+    pub fn median_path(&self) -> Option<CriticalPath> {
+        let mut v = self.critical_paths();
+        if v.is_empty() {
+            return None;
+        }
+        v.sort_by_key(|p| p.total_ns);
+        Some(v.swap_remove((v.len() - 1) / 2))
+    }
+
+    /// Physics idle time waiting for an Action: (idle ns, active wall ns, Actions counted).
+    pub fn physics_idle(&self) -> Option<(u64, u64, usize)> {
+        let sends = |topic: &str| -> BTreeMap<u64, u64> {
+            let mut m = BTreeMap::new();
+            for x in self.msgs.iter().filter(|x| x.recv_ns.is_none() && x.process == "physics" && x.topic == topic) {
+                let t = m.entry(x.episode).or_insert(x.send_ns);
+                *t = (*t).min(x.send_ns);
+            }
+            m
+        };
+        let scenes = sends("scene");
+        let outcomes = sends("outcome");
+        let mut idle = 0u64;
+        let mut n = 0;
+        for x in self.msgs.iter().filter(|x| x.process == "physics" && x.topic == "action") {
+            let Some(r) = x.recv_ns else { continue };
+            let e = x.episode;
+            let ready = match (scenes.get(&e), e.checked_sub(1).and_then(|p| outcomes.get(&p))) {
+                (Some(&s), Some(&o)) => s.max(o),
+                (Some(&s), None) => s,
+                (None, Some(&o)) => o,
+                (None, None) => continue,
+            };
+            idle += r.saturating_sub(ready);
+            n += 1;
+        }
+        let start = *scenes.values().min()?;
+        let end = self
+            .msgs
+            .iter()
+            .filter(|x| x.recv_ns.is_none() && x.topic == "policy_set")
+            .map(|x| x.send_ns)
+            .max()
+            .unwrap_or_else(|| self.msgs.iter().map(|x| x.send_ns).max().unwrap_or(start));
+        Some((idle, end.saturating_sub(start), n))
+    }
+
+    /// The whole report.
+    pub fn render(&self) -> String {
+        let mut o = String::new();
+        let _ = writeln!(o, "stages (span durations, ms)");
+        let _ = writeln!(o, "  {:<11} {:<24} {:>7} {:>10} {:>10} {:>10}", "process", "stage", "count", "p50", "p95", "max");
+        for ((p, n), s) in self.stage_stats() {
+            let _ = writeln!(o, "  {p:<11} {n:<24} {:>7} {:>10.3} {:>10.3} {:>10.3}", s.count, s.p50, s.p95, s.max);
+        }
+        let _ = writeln!(o, "\nIPC hops (send → receive, µs)");
+        let _ = writeln!(o, "  {:<13} {:<26} {:>7} {:>10} {:>10} {:>10}", "message", "sender → receiver", "count", "p50", "p95", "max");
+        for ((t, route), s) in self.hop_stats() {
+            let _ = writeln!(o, "  {t:<13} {route:<26} {:>7} {:>10.1} {:>10.1} {:>10.1}", s.count, s.p50, s.p95, s.max);
+        }
+        match self.median_path() {
+            Some(p) => {
+                let n = self.critical_paths().len();
+                let _ = writeln!(o, "\ncritical path of the median episode (episode {}; median of the {n} with the whole chain): {:.3} ms, Scene sent → PolicySet received", p.episode, p.total_ns as f64 / 1e6);
+                for s in &p.steps {
+                    match s {
+                        PathStep::Hop { topic, ns } => {
+                            let _ = writeln!(o, "  {:<30} {:>10.1} µs  (hop)", format!("  → {topic}"), *ns as f64 / 1e3);
+                        }
+                        PathStep::Process { process, ns } => {
+                            let _ = writeln!(o, "  {process:<30} {:>10.3} ms", *ns as f64 / 1e6);
+                        }
+                    }
+                }
+                let hops: u64 = p.steps.iter().map(|s| if let PathStep::Hop { ns, .. } = s { *ns } else { 0 }).sum();
+                let _ = writeln!(o, "  in processes {:.3} ms, on hops {:.3} ms ({:.2} %)", (p.total_ns - hops) as f64 / 1e6, hops as f64 / 1e6, 100.0 * hops as f64 / p.total_ns.max(1) as f64);
+            }
+            None => {
+                let _ = writeln!(o, "\ncritical path: no episode has the whole chain in the traces");
+            }
+        }
+        match self.physics_idle() {
+            Some((idle, wall, n)) => {
+                let _ = writeln!(
+                    o,
+                    "\nphysics idle waiting for an Action: {:.3} s of {:.3} s wall (first Scene → last PolicySet) = {:.1} % ({n} actions)",
+                    idle as f64 / 1e9,
+                    wall as f64 / 1e9,
+                    100.0 * idle as f64 / wall.max(1) as f64
+                );
+            }
+            None => {
+                let _ = writeln!(o, "\nphysics idle: no physics events in the traces");
+            }
+        }
+        o
+    }
+}
+
+/// The chain of one episode: (topic, the process that receives it on the path, optional).
+pub const CHAIN: &[(&str, &str, bool)] = &[
+    ("scene", "perception", false),
+    ("candidates", "gating", false),
+    ("action", "physics", false),
+    ("outcome", "orm", false),
+    ("query", "oracle", true),
+    ("preference", "orm", true),
+    ("reward_table", "gating", false),
+    ("dataset", "learner", false),
+    ("policy_set", "gating", false),
+];
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum PathStep {
+    /// Time in `process` from receiving the previous message to sending the next.
+    Process { process: String, ns: u64 },
+    /// One message's hop.
+    Hop { topic: String, ns: u64 },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct CriticalPath {
+    pub episode: u64,
+    /// Scene sent → PolicySet received.
+    pub total_ns: u64,
+    pub steps: Vec<PathStep>,
+}
+
+/// `supervisor inspect RUN_DIR`: the report as text.
+pub fn inspect(run_dir: &Path) -> anyhow::Result<String> {
+    let t = RunTrace::load(run_dir)?;
+    let mut o = format!("run {}\n\n", run_dir.display());
+    o.push_str(&t.render());
+    Ok(o)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    const T0: u64 = 1_700_000_000_000_000_000;
+
+    /// A synthetic two-episode run: each process's events as its Chrome trace would hold them.
+    fn synthetic() -> RunTrace {
+        let mut by_proc: BTreeMap<&'static str, Vec<serde_json::Value>> = BTreeMap::new();
+        let mut send = |p: &'static str, topic: &str, sender: u32, e: u64, t: u64| {
+            by_proc.entry(p).or_default().push(json!({"ph":"i","cat":"msg","name":format!("send {topic}"),"ts":0.0,
+                "args":{"topic":topic,"episode":e,"sequence":e,"sender":sender,"send_time_ns":t}}));
+        };
+        let mut recvs: Vec<(&'static str, &'static str, u32, u64, u64, u64)> = Vec::new();
+        // Episode e starts at T0 + e·100 ms; every hop takes 10 µs; times in µs after start.
+        let chain: &[(&'static str, &'static str, u32, &'static str, u64)] = &[
+            ("physics", "scene", 1, "perception", 0),
+            ("perception", "candidates", 2, "gating", 1_000),
+            ("gating", "action", 3, "physics", 3_000),
+            ("physics", "outcome", 1, "orm", 8_000),
+            ("orm", "query", 4, "oracle", 8_100),
+            ("oracle", "preference", 6, "orm", 8_200),
+            ("orm", "reward_table", 4, "gating", 9_000),
+            ("gating", "dataset", 3, "learner", 12_000),
+            ("learner", "policy_set", 5, "gating", 20_000),
+        ];
+        for e in 0..3u64 {
+            let base = T0 + e * 100_000_000;
+            // Episode 2 is slower in the learner (so episode 1 is the median).
+            for &(p, topic, sender, to, at) in chain {
+                let at = if e == 2 && topic == "policy_set" { at + 50_000 } else if e == 0 && topic == "policy_set" { at - 5_000 } else { at };
+                let t = base + at * 1000;
+                send(p, topic, sender, e, t);
+                recvs.push((to, topic, sender, e, t, t + 10_000));
+            }
+        }
+        for (to, topic, sender, e, t, r) in recvs {
+            by_proc.entry(to).or_default().push(json!({"ph":"i","cat":"msg","name":format!("recv {topic}"),"ts":0.0,
+                "args":{"topic":topic,"episode":e,"sequence":e,"sender":sender,"send_time_ns":t,"recv_time_ns":r,"hop_ns":r - t}}));
+        }
+        for e in 0..3u64 {
+            let base = T0 + e * 100_000_000;
+            by_proc.entry("physics").or_default().push(json!({"ph":"X","cat":"span","name":"rollout","ts":(base + 3_010_000) as f64 / 1e3,"dur":4000.0 + e as f64 * 1000.0,"args":{"episode":e}}));
+            by_proc.entry("physics").or_default().push(json!({"ph":"X","cat":"replay","name":"rollout","ts":0.0,"dur":1.0,"args":{"episode":e}}));
+        }
+        let mut t = RunTrace::default();
+        for (p, mut ev) in by_proc {
+            ev.insert(0, json!({"ph":"M","name":"process_name","args":{"name":p}}));
+            t.add_chrome_events("unknown", &ev);
+        }
+        t.journal_hops.push(("action".into(), "gating".into(), 20_000));
+        t
+    }
+
+    #[test]
+    fn stats_are_nearest_rank() {
+        let s = Stats::of((1..=100).map(|x| x as f64).collect());
+        assert_eq!((s.count, s.p50, s.p95, s.max), (100, 50.0, 95.0, 100.0));
+        assert_eq!(Stats::of(vec![]).count, 0);
+    }
+
+    #[test]
+    fn stages_count_spans_per_process_without_replays() {
+        let t = synthetic();
+        let st = t.stage_stats();
+        let r = st[&("physics".to_string(), "rollout".to_string())];
+        assert_eq!(r.count, 3);
+        assert!((r.p50 - 5.0).abs() < 1e-6 && (r.max - 6.0).abs() < 1e-6, "{r:?}");
+        assert_eq!(st.len(), 1);
+    }
+
+    #[test]
+    fn hops_per_message_and_route() {
+        let t = synthetic();
+        let h = t.hop_stats();
+        let a = h[&("action".to_string(), "gating → physics".to_string())];
+        assert_eq!(a.count, 3);
+        assert!((a.p50 - 10.0).abs() < 1e-9 && (a.max - 10.0).abs() < 1e-9);
+        let rec = h[&("action".to_string(), "gating → recorder".to_string())];
+        assert_eq!(rec.count, 1);
+        assert!((rec.p50 - 20.0).abs() < 1e-9);
+        assert_eq!(h.len(), 10);
+    }
+
+    #[test]
+    fn critical_path_of_the_median_episode() {
+        let t = synthetic();
+        assert_eq!(t.critical_paths().len(), 3);
+        let p = t.median_path().unwrap();
+        assert_eq!(p.episode, 1);
+        assert_eq!(p.total_ns, 20_010_000);
+        let hops: Vec<_> = p.steps.iter().filter_map(|s| if let PathStep::Hop { topic, ns } = s { Some((topic.as_str(), *ns)) } else { None }).collect();
+        assert_eq!(hops.len(), 9);
+        assert!(hops.iter().all(|&(_, ns)| ns == 10_000));
+        let procs: Vec<_> = p.steps.iter().filter_map(|s| if let PathStep::Process { process, ns } = s { Some((process.as_str(), *ns)) } else { None }).collect();
+        assert_eq!(procs[0], ("perception", 990_000));
+        assert_eq!(procs[2], ("physics", 4_990_000));
+        assert_eq!(procs.last().unwrap(), &("learner", 7_990_000));
+        let sum: u64 = p.steps.iter().map(|s| match s { PathStep::Hop { ns, .. } | PathStep::Process { ns, .. } => *ns }).sum();
+        assert_eq!(sum, p.total_ns);
+    }
+
+    #[test]
+    fn optional_links_off_the_path_are_dropped() {
+        let mut t = synthetic();
+        // The preference of episode 1 arrives after the reward table was sent: off the path.
+        for m in t.msgs.iter_mut().filter(|m| m.topic == "preference" && m.episode == 1) {
+            m.send_ns += 5_000_000;
+            if let Some(r) = m.recv_ns.as_mut() {
+                *r += 5_000_000;
+            }
+        }
+        let p = t.critical_path(1).unwrap();
+        assert!(!p.steps.iter().any(|s| matches!(s, PathStep::Hop { topic, .. } if topic == "preference")));
+        assert_eq!(p.total_ns, 20_010_000);
+    }
+
+    #[test]
+    fn physics_idle_share() {
+        let t = synthetic();
+        let (idle, wall, n) = t.physics_idle().unwrap();
+        assert_eq!(n, 3);
+        // Episode 0: Scene at 0, Action received at 3.01 ms. Episodes 1 and 2: ready at their
+        // Scene (sent after the previous Outcome), Action at +3.01 ms.
+        assert_eq!(idle, 3 * 3_010_000);
+        // First Scene → the last PolicySet sent (episode 2, at 200 ms + 70 ms).
+        assert_eq!(wall, 270_000_000);
+        let text = t.render();
+        assert!(text.contains("physics idle"), "{text}");
+        assert!(text.contains("critical path of the median episode (episode 1; median of the 3 with the whole chain)"), "{text}");
+    }
+}
