@@ -14,6 +14,10 @@
 //!
 //! During the initial rollouts the option is forced (round-robin) and ω comes from the initial
 //! policy.
+//!
+//! Options beyond the paper: `gating.constant_mean` (prior mean = sample mean of the targets),
+//! `gating.pessimistic_mean` (prior mean = minimum of the targets, held as an offset: the GP
+//! stores targets − min with a zero mean and predictions add it back), `gating.virtual_samples`.
 
 use std::collections::BTreeMap;
 
@@ -41,6 +45,10 @@ pub struct GatingMachine {
     rng: ChaCha8Rng,
     /// One context-parameter GP per option.
     gps: Vec<GpRegression>,
+    /// `gating.pessimistic_mean`: each GP holds its targets minus `offsets[k]` (the minimum of
+    /// its targets) with a zero prior mean; predictions add the offset back.
+    pessimistic: bool,
+    offsets: Vec<f64>,
     /// Episodes of each option's data, in GP order.
     members: Vec<Vec<u64>>,
     /// (option, x = (s, ω)) of every integrated episode.
@@ -62,7 +70,7 @@ impl GatingMachine {
         let dims = config.dims();
         let (c, w) = (dims.context as usize, dims.omega as usize);
         let gp_config = GpConfig {
-            mean: if config.gating.constant_mean { MeanFunction::SampleMean } else { MeanFunction::Zero },
+            mean: if config.gating.constant_mean && !config.gating.pessimistic_mean { MeanFunction::SampleMean } else { MeanFunction::Zero },
             ..GpConfig::default()
         };
         let hyper = Hyper::new(1.0, 0.3, vec![1.0; c + w])?;
@@ -87,6 +95,8 @@ impl GatingMachine {
             virtual_samples: config.gating.virtual_samples as usize,
             rng: ChaCha8Rng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Gating)),
             gps,
+            pessimistic: config.gating.pessimistic_mean,
+            offsets: vec![0.0; dims.options as usize],
             members: vec![Vec::new(); dims.options as usize],
             points: Vec::new(),
             candidates: BTreeMap::new(),
@@ -150,8 +160,9 @@ impl GatingMachine {
                 }
                 omegas[j * w..(j + 1) * w].copy_from_slice(&omega);
             }
+            let off = self.offsets[k];
             let (score, mean, std) = match expected_ucb(&self.gps[k], s, &omegas, beta, &mut self.scratch) {
-                Ok(u) => (u.score + self.icp_gamma * cand.d_icp, u.mean, u.std),
+                Ok(u) => (u.score + off + self.icp_gamma * cand.d_icp, u.mean + off, u.std),
                 Err(err) => {
                     tracing::warn!(%err, option = k, "expected UCB failed; candidate skipped");
                     continue;
@@ -205,13 +216,18 @@ impl GatingMachine {
         x.extend_from_slice(&o.omega[..w]);
         let target = table.mean[e as usize];
         self.points.push((o.option, x.clone()));
-        if let Err(err) = self.gps[k].push(&x, target) {
+        if let Err(err) = self.gps[k].push(&x, target - self.offsets[k]) {
             tracing::warn!(%err, option = k, "GP extension failed");
         }
         self.members[k].push(e);
         // R̄(o_i) is re-estimated after every model update: replace every target.
         for (kk, gp) in self.gps.iter_mut().enumerate() {
-            let y: Vec<f64> = self.members[kk].iter().map(|&i| table.mean[i as usize]).collect();
+            let mut y: Vec<f64> = self.members[kk].iter().map(|&i| table.mean[i as usize]).collect();
+            if self.pessimistic && !y.is_empty() {
+                let off = pessimistic_offset(&y);
+                y.iter_mut().for_each(|v| *v -= off);
+                self.offsets[kk] = off;
+            }
             if !y.is_empty() && y.len() == gp.len() {
                 if let Err(err) = gp.set_targets(&y) {
                     tracing::warn!(%err, option = kk, "GP target update failed");
@@ -270,7 +286,7 @@ impl GatingMachine {
                     }
                     let mut input = s.to_vec();
                     input.extend_from_slice(&omega);
-                    let mean = self.gps[k].predict(&input).mean;
+                    let mean = self.gps[k].predict(&input).mean + self.offsets[k];
                     if !mean.is_finite() {
                         continue;
                     }
@@ -284,6 +300,12 @@ impl GatingMachine {
         rows.truncate(MAX_DATASET_ROWS);
         rows
     }
+}
+
+/// The constant prior mean of `gating.pessimistic_mean`: the minimum of the targets (0 if none).
+pub fn pessimistic_offset(y: &[f64]) -> f64 {
+    let m = y.iter().copied().filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
+    if m.is_finite() { m } else { 0.0 }
 }
 
 impl StateMachine for GatingMachine {
@@ -468,6 +490,42 @@ mod tests {
         let every = config.learner.update_every;
         let expected: Vec<u64> = (initial..=config.total_episodes()).filter(|n| (n - initial) % every == 0).collect();
         assert_eq!(updates, expected);
+    }
+
+    #[test]
+    fn pessimistic_offset_is_the_minimum_target() {
+        assert_eq!(pessimistic_offset(&[3.0, -1.5, 2.0]), -1.5);
+        assert_eq!(pessimistic_offset(&[]), 0.0);
+        assert_eq!(pessimistic_offset(&[f64::NAN, 4.0]), 4.0);
+    }
+
+    /// With `gating.pessimistic_mean` the choices do not depend on the (arbitrary) offset of the
+    /// preference model's reward estimates: shifting every R̄ by a constant changes no action.
+    #[test]
+    fn pessimistic_mean_is_invariant_to_a_reward_offset() {
+        let mut config = small_config();
+        config.gating.pessimistic_mean = true;
+        let initial = config.initial_episodes();
+        let run = |shift: f64| {
+            let mut g = GatingMachine::new(&config, 1).unwrap();
+            let mut out = Recorder::default();
+            g.handle(Input::PolicySet(&policy_set(&config, 0)), &mut out);
+            g.handle(Input::Candidates(&candidates(0, initial)), &mut out);
+            let mut actions = Vec::new();
+            for e in 0..config.total_episodes() {
+                let sent = out.take();
+                let a = *sent.iter().find(|m| m.0 == Topic::Action).unwrap().2.downcast_ref::<Action>().unwrap();
+                actions.push((a.option, a.omega.map(|w| (w * 1e6).round())));
+                let mut t = table(e);
+                t.mean[..=e as usize].iter_mut().for_each(|m| *m += shift);
+                g.handle(Input::Outcome(&outcome(&a, e)), &mut out);
+                g.handle(Input::RewardTable(&t), &mut out);
+                g.handle(Input::PolicySet(&policy_set(&config, e + 1)), &mut out);
+                g.handle(Input::Candidates(&candidates(e + 1, initial)), &mut out);
+            }
+            actions
+        };
+        assert_eq!(run(0.0), run(5.0));
     }
 
     /// The order in which Outcome and RewardTable arrive does not change what gating sends.

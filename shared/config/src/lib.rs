@@ -285,6 +285,11 @@ pub struct GatingConfig {
     pub icp_gamma: f64,
     /// Use the sample mean of the targets as the GP's constant mean (paper: zero mean).
     pub constant_mean: bool,
+    /// Use the minimum of an option's targets as its GP's constant prior mean (overrides
+    /// `constant_mean`): away from its data an option's reward model is pessimistic, so π_u
+    /// does not send an option into contexts it has never been tried in on the strength of its
+    /// average reward elsewhere. false: as `constant_mean` says.
+    pub pessimistic_mean: bool,
     /// Virtual samples per option scored by the GP mean and sent to REPS with the real ones
     /// (0: REPS on the real rollouts only, the paper).
     pub virtual_samples: u32,
@@ -299,6 +304,7 @@ impl Default for GatingConfig {
             hyper_restarts: 2,
             icp_gamma: 0.0,
             constant_mean: false,
+            pessimistic_mean: false,
             virtual_samples: 0,
         }
     }
