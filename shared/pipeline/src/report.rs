@@ -5,7 +5,9 @@
 //! learning rollouts, with the mean over runs and a ±1 std band:
 //! - `reward.svg`: true reward (moving average over `window` rollouts),
 //! - `ceiling_fraction.svg`: fraction of the reward ceiling (ball throwing),
-//! - `correct_option.svg`: correct-option rate (moving average),
+//! - `correct_option.svg`: correct-option rate (moving average; grasping: correct grasp type),
+//! - `success.svg`: success rate δ_lift (moving average; grasping, whose episodes.csv has a
+//!   `success` column; the ceiling plot is left out there, grasping has no ceiling),
 //! - `queries.svg`: cumulative number of queries.
 //!
 //! It also returns (and the supervisor prints) a table of the same figures at fixed rollouts.
@@ -23,6 +25,8 @@ pub struct RunSeries {
     pub reward: Vec<f64>,
     pub ceiling_fraction: Vec<f64>,
     pub correct: Vec<f64>,
+    /// Success δ_lift per rollout (grasping; empty for ball throwing).
+    pub success: Vec<f64>,
     /// Queries asked up to and including this rollout (initial episodes included).
     pub queries: Vec<f64>,
 }
@@ -35,6 +39,7 @@ pub fn read_run(dir: &Path) -> anyhow::Result<RunSeries> {
     let header: Vec<&str> = lines.next().with_context(|| format!("{}: empty file", path.display()))?.split(',').collect();
     let col = |name: &str| header.iter().position(|h| *h == name).with_context(|| format!("{}: no column `{name}`", path.display()));
     let (phase, reward, fraction, correct, queried) = (col("phase")?, col("true_reward")?, col("ceiling_fraction")?, col("correct_option")?, col("queried")?);
+    let success = header.iter().position(|h| *h == "success");
     let mut s = RunSeries { dir: dir.to_path_buf(), ..Default::default() };
     let mut queries = 0.0;
     for (i, line) in lines.enumerate() {
@@ -50,6 +55,9 @@ pub fn read_run(dir: &Path) -> anyhow::Result<RunSeries> {
         s.reward.push(get(reward)?);
         s.ceiling_fraction.push(get(fraction)?);
         s.correct.push(get(correct)?);
+        if let Some(c) = success {
+            s.success.push(get(c)?);
+        }
         s.queries.push(queries);
     }
     if s.reward.is_empty() {
@@ -134,11 +142,21 @@ pub fn render(runs: &[PathBuf], out_dir: &Path, window: usize) -> anyhow::Result
     std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
     let ma = |f: fn(&RunSeries) -> &Vec<f64>| series.iter().map(|s| moving_average(f(s), window)).collect::<Vec<_>>();
     plot(&out_dir.join("reward.svg"), "True reward", &format!("reward ({window}-rollout moving average)"), &ma(|s| &s.reward))?;
-    plot(&out_dir.join("ceiling_fraction.svg"), "Fraction of the reward ceiling", "reward / ceiling", &ma(|s| &s.ceiling_fraction))?;
-    plot(&out_dir.join("correct_option.svg"), "Correct option", &format!("rate ({window}-rollout moving average)"), &ma(|s| &s.correct))?;
+    let grasp = series.iter().all(|s| !s.success.is_empty());
+    if grasp {
+        plot(&out_dir.join("success.svg"), "Success rate", &format!("rate ({window}-rollout moving average)"), &ma(|s| &s.success))?;
+        plot(&out_dir.join("correct_option.svg"), "Correct grasp type", &format!("rate ({window}-rollout moving average)"), &ma(|s| &s.correct))?;
+    } else {
+        plot(&out_dir.join("ceiling_fraction.svg"), "Fraction of the reward ceiling", "reward / ceiling", &ma(|s| &s.ceiling_fraction))?;
+        plot(&out_dir.join("correct_option.svg"), "Correct option", &format!("rate ({window}-rollout moving average)"), &ma(|s| &s.correct))?;
+    }
     plot(&out_dir.join("queries.svg"), "Queries", "cumulative queries", &series.iter().map(|s| s.queries.clone()).collect::<Vec<_>>())?;
 
-    let mut table = String::from("| rollouts | true reward | fraction of ceiling | correct option | queries |\n|---|---|---|---|---|\n");
+    let mut table = if grasp {
+        String::from("| rollouts | true reward | success | correct grasp type | queries |\n|---|---|---|---|---|\n")
+    } else {
+        String::from("| rollouts | true reward | fraction of ceiling | correct option | queries |\n|---|---|---|---|---|\n")
+    };
     let n = series.iter().map(|s| s.reward.len()).min().unwrap_or(0);
     let mut marks: Vec<usize> = [50, 100, 200, 300, 400, 500].into_iter().filter(|&m| m <= n).collect();
     if marks.last() != Some(&n) {
@@ -159,7 +177,12 @@ pub fn render(runs: &[PathBuf], out_dir: &Path, window: usize) -> anyhow::Result
         let (c, cs) = at(|s| &s.correct);
         let q: Vec<f64> = series.iter().map(|s| s.queries[m - 1]).collect();
         let (qm, qs) = mean_std(&q.iter().map(|&x| vec![x]).collect::<Vec<_>>());
-        let _ = writeln!(table, "| {m} | {r:.3} ± {rs:.3} | {f:.3} ± {fs:.3} | {:.1} % ± {:.1} | {:.1} ± {:.1} |", 100.0 * c, 100.0 * cs, qm[0], qs[0]);
+        if grasp {
+            let (g, gs) = at(|s| &s.success);
+            let _ = writeln!(table, "| {m} | {r:.3} ± {rs:.3} | {:.1} % ± {:.1} | {:.1} % ± {:.1} | {:.1} ± {:.1} |", 100.0 * g, 100.0 * gs, 100.0 * c, 100.0 * cs, qm[0], qs[0]);
+        } else {
+            let _ = writeln!(table, "| {m} | {r:.3} ± {rs:.3} | {f:.3} ± {fs:.3} | {:.1} % ± {:.1} | {:.1} ± {:.1} |", 100.0 * c, 100.0 * cs, qm[0], qs[0]);
+        }
     }
     Ok(table)
 }

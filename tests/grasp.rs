@@ -1,0 +1,117 @@
+//! Grasping end to end: a short run of configs/grasp.toml completes in-process (one row per
+//! episode, the contact-part database grows on successful grasps only) and through the real
+//! supervisor and processes (the same episodes as in-process).
+
+use prefhrl_config::Config;
+use prefhrl_protocol::*;
+use prefhrl_tests::*;
+use std::path::PathBuf;
+
+fn grasp_toml() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/grasp.toml")
+}
+
+struct Sink;
+impl Outbox for Sink {
+    fn publish<T: Message>(&mut self, _episode: u64, _fill: impl FnOnce(&mut T)) {}
+}
+
+fn rows(dir: &std::path::Path) -> (Vec<String>, Vec<Vec<String>>) {
+    let csv = std::fs::read_to_string(dir.join("episodes.csv")).expect("episodes.csv");
+    let mut lines = csv.lines();
+    let header = lines.next().expect("header").split(',').map(String::from).collect();
+    (header, lines.map(|l| l.split(',').map(String::from).collect()).collect())
+}
+
+/// 36 demonstrations + 12 learning rollouts in one process. A second perception machine fed
+/// the run's Scene and Outcome messages checks the database: it grows by at most one part per
+/// lifted outcome and never on a failed one.
+#[test]
+fn grasp_in_process_run_completes_and_the_db_grows_on_success_only() {
+    let mut config = Config::load(&grasp_toml()).expect("configs/grasp.toml");
+    config.run.rollouts = 12;
+    let dir = temp_dir("grasp-inproc");
+    let mut recorder = prefhrl_pipeline::Recorder::new(&dir, &config).unwrap();
+    let mut pipeline = prefhrl_pipeline::InProcess::new(&config, 1).unwrap();
+    let mut shadow = prefhrl_perception::GraspPerception::new(&config, 1).unwrap();
+    let (mut lifted, mut failed, mut grew_on_failure, mut grew) = (0, 0, 0, 0);
+    pipeline
+        .run(|m| {
+            recorder.record(m);
+            match m {
+                Input::Scene(s) => shadow.handle(Input::Scene(s), &mut Sink),
+                Input::Outcome(o) => {
+                    let before = shadow.db().len();
+                    shadow.handle(Input::Outcome(o), &mut Sink);
+                    let delta = shadow.db().len() - before;
+                    assert!(delta <= 1, "one outcome added {delta} parts");
+                    grew += delta;
+                    if o.lifted == 1 {
+                        lifted += 1;
+                    } else {
+                        failed += 1;
+                        grew_on_failure += delta;
+                    }
+                }
+                _ => {}
+            }
+        })
+        .expect("in-process grasp run");
+    let summary = recorder.finish().unwrap();
+    assert_eq!(summary.episodes, 48);
+    assert_eq!(summary.rollouts, 12);
+    assert_eq!(grew_on_failure, 0, "the database grew on a failed grasp");
+    assert!(grew > 0 && grew <= lifted, "{grew} parts from {lifted} successful grasps");
+    assert_eq!(lifted + failed, 48);
+    assert_eq!(summary.initial_success_rate, Some(1.0), "every demonstration lifts");
+    let (header, rows) = rows(&dir);
+    assert_eq!(rows.len(), 48);
+    let col = |n: &str| header.iter().position(|h| h == n).unwrap_or_else(|| panic!("no column {n}"));
+    for (i, r) in rows.iter().enumerate() {
+        assert_eq!(r[col("episode")], i.to_string());
+        assert!(["0", "1"].contains(&r[col("success")].as_str()), "row {i}: success {}", r[col("success")]);
+        assert!(["0", "1"].contains(&r[col("correct_option")].as_str()));
+        assert!(r[col("true_reward")].parse::<f64>().unwrap().is_finite());
+        if i < 36 {
+            // Demonstrations: round-robin over the grasp types, always the object's own type.
+            assert_eq!(r[col("option")], (i % 3).to_string());
+            assert_eq!(r[col("correct_option")], "1");
+        }
+    }
+    assert_eq!(lifted as usize, rows.iter().filter(|r| r[col("success")] == "1").count());
+}
+
+/// A short grasp run through `supervisor start`: it completes, every episode is journalled once,
+/// and the run directory holds the same episodes as the in-process runner.
+#[test]
+fn grasp_run_through_the_supervisor_completes() {
+    let dir = temp_dir("grasp-e2e");
+    let text = std::fs::read_to_string(grasp_toml()).unwrap()
+        .replace("rollouts = 250", "rollouts = 6")
+        .replace("demonstrations_per_type = 12", "demonstrations_per_type = 2")
+        .replace("runs_dir = \"runs\"", &format!("runs_dir = \"{}\"", dir.join("runs").display()))
+        + "\n[supervisor]\nprogress_bar = false\nheartbeat_interval_ms = 50\nheartbeat_timeout_ms = 60000\nstop_grace_ms = 2000\nrestart_backoff_ms = 50\n";
+    let cfg = dir.join("grasp.toml");
+    std::fs::write(&cfg, text).unwrap();
+    let run_dir = dir.join("run");
+    let mut sup = start_supervisor(&cfg, &run_dir, &[]);
+    let status = wait_exit(&mut sup, "supervisor");
+    assert!(status.success(), "supervisor failed: {status}\n{}", supervisor_stderr(&run_dir));
+    let info = run_info(&run_dir).unwrap();
+    assert_eq!(info.state, "completed");
+    assert_eq!(info.total_episodes, 12);
+    assert_complete_journal(&run_dir, 12);
+    let config = Config::load(&cfg).unwrap();
+    let inproc = dir.join("inproc");
+    prefhrl_pipeline::run_in_process(&config, 1, &inproc).expect("in-process run");
+    let (h, multi) = rows(&run_dir);
+    let (_, single) = rows(&inproc);
+    assert_eq!(multi.len(), 12);
+    assert!(h.iter().any(|c| c == "success"));
+    assert_eq!(multi, single, "multi-process and in-process grasp runs differ");
+    let out = supervisor(&["report", run_dir.to_str().unwrap(), "--out", dir.join("plots").to_str().unwrap()]);
+    assert!(out.status.success(), "report failed: {}", String::from_utf8_lossy(&out.stderr));
+    for f in ["success.svg", "correct_option.svg", "reward.svg", "queries.svg"] {
+        assert!(dir.join("plots").join(f).exists(), "{f} not rendered");
+    }
+}
