@@ -1,8 +1,12 @@
 //! One message hop between two processes through the runtime, against a raw iceoryx2
-//! ping-pong of the same payload (Action, the message gating sends physics) with the same
-//! waiting mode (event notification + WaitSet, no spinning).
+//! ping-pong of the same payload with the same waiting mode (event notification + WaitSet, no
+//! spinning), for three of the pipeline's messages: Action (gating → physics), RewardTable
+//! (orm → gating) and Dataset (gating → learner).
 //!
-//! `cargo run --release -p prefhrl-runtime --example hop_latency [-- ROUND_TRIPS]`
+//! `cargo run --release -p prefhrl-runtime --example hop_latency [-- ROUND_TRIPS [action|reward_table|dataset]…]`
+//!
+//! Set `HOP_TRACE_DIR=DIR` to have the runtime side write its Chrome trace (as a pipeline
+//! process does) into `DIR/trace/`: the ratio then includes the cost of tracing every message.
 //!
 //! The parent sends a ping, the child (this binary, re-executed) answers with a pong; one hop is
 //! half a round trip. The runtime path is what every pipeline process does per message: loan
@@ -11,43 +15,86 @@
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use prefhrl_config::Config;
-use prefhrl_protocol::{Action, Input, Message, ProcessId, Topic};
+use prefhrl_protocol::{Action, Dataset, Message, ProcessId, RewardTable};
 use prefhrl_runtime::ipc::{Event, Flow, Inbox, Ipc, Stamp, validator};
 use std::time::{Duration, Instant};
 
 const WARMUP: usize = 1000;
-/// `Action::score` of the message that tells the runtime echo to stop.
-const STOP_MARK: f64 = -12345.0;
+/// The episode of the message that tells an echo to stop.
+const STOP_EPISODE: u64 = 999;
 
-fn fill(a: &mut Action, i: u64) {
-    a.option = 0;
-    a.context_len = 1;
-    a.omega_len = 6;
-    a.context[0] = 3.0;
-    a.omega[0] = i as f64;
+/// A payload of the benchmark: a valid message whose body carries a counter.
+trait Payload: Message {
+    fn fill(&mut self, i: u64);
+    fn mark(&self) -> u64;
 }
 
-fn runtime_ping(n: usize, run_ping: u64, run_pong: u64, child: &mut std::process::Child) -> Vec<f64> {
+impl Payload for Action {
+    fn fill(&mut self, i: u64) {
+        self.option = 0;
+        self.context_len = 1;
+        self.omega_len = 6;
+        self.context[0] = 3.0;
+        self.omega[0] = i as f64;
+    }
+    fn mark(&self) -> u64 {
+        self.omega[0] as u64
+    }
+}
+
+impl Payload for RewardTable {
+    fn fill(&mut self, i: u64) {
+        // A full table touches every entry, as the orm's does late in a run.
+        self.n = 2000;
+        for (k, m) in self.mean[..2000].iter_mut().enumerate() {
+            *m = k as f64 * 1e-3;
+        }
+        self.mean[0] = i as f64;
+    }
+    fn mark(&self) -> u64 {
+        self.mean[0] as u64
+    }
+}
+
+impl Payload for Dataset {
+    fn fill(&mut self, i: u64) {
+        // Sent zeroed and filled in place: only the rows in use are written (here 100).
+        self.context_len = 1;
+        self.omega_len = 6;
+        self.n = 100;
+        for (k, r) in self.rows[..100].iter_mut().enumerate() {
+            r.context[0] = k as f64;
+            r.reward = 0.5;
+        }
+        self.rows[0].reward = i as f64;
+    }
+    fn mark(&self) -> u64 {
+        self.rows[0].reward as u64
+    }
+}
+
+fn runtime_ping<T: Payload>(n: usize, run_ping: u64, run_pong: u64, child: &mut std::process::Child) -> Vec<f64> {
     let config = Config::default();
     let ipc_ping = Ipc::open(run_ping, "bench-ping").unwrap();
     let ipc_pong = Ipc::open(run_pong, "bench-ping-rx").unwrap();
-    let mut ping = ipc_ping.publisher::<Action>().unwrap();
-    let mut inbox = Inbox::new(&ipc_pong, &[Topic::Action], validator(&config, run_pong)).unwrap();
+    let mut ping = ipc_ping.publisher::<T>().unwrap();
+    let mut inbox = Inbox::new(&ipc_pong, &[T::TOPIC], validator(&config, run_pong)).unwrap();
     let mut seq = 0u64;
     let mut t0 = Instant::now();
     let mut samples = Vec::with_capacity(n);
     let mut got_first = false;
-    let send = |ping: &mut prefhrl_runtime::Pub<Action>, seq: &mut u64, t0: &mut Instant| {
+    let send = |ping: &mut prefhrl_runtime::Pub<T>, seq: &mut u64, t0: &mut Instant| {
         *t0 = Instant::now();
-        ping.publish(Stamp { sender: ProcessId::Gating, episode: 0, sequence: *seq }, |a| fill(a, *seq)).unwrap();
+        let i = *seq;
+        ping.publish(Stamp { sender: ProcessId::Gating, episode: 0, sequence: i }, |a: &mut T| a.fill(i)).unwrap();
         *seq += 1;
     };
     send(&mut ping, &mut seq, &mut t0);
     inbox
         .serve(Duration::from_millis(20), |ev| match ev {
-            Event::Input(Input::Action(a)) => {
+            Event::Input(input) if input.topic() == T::TOPIC => {
                 // Only the answer to the ping in flight counts (warm-up re-sends may answer late).
-                if a.header.sequence + 1 != seq {
+                if input.header().sequence + 1 != seq {
                     return Flow::Continue;
                 }
                 let dt = t0.elapsed().as_secs_f64() * 1e6;
@@ -70,31 +117,27 @@ fn runtime_ping(n: usize, run_ping: u64, run_pong: u64, child: &mut std::process
         })
         .unwrap();
     // Tell the echo to stop.
-    ping.publish(Stamp { sender: ProcessId::Gating, episode: 0, sequence: seq }, |a| {
-        fill(a, 0);
-        a.score = STOP_MARK;
-    })
-    .unwrap();
+    ping.publish(Stamp { sender: ProcessId::Gating, episode: STOP_EPISODE, sequence: seq }, |a: &mut T| a.fill(0)).unwrap();
     // Keep the ports until the echo has read the stop message and exited.
     child.wait().unwrap();
     samples.split_off(WARMUP)
 }
 
-fn runtime_echo(run_ping: u64, run_pong: u64) {
+fn runtime_echo<T: Payload>(run_ping: u64, run_pong: u64) {
     let config = Config::default();
     let ipc_ping = Ipc::open(run_ping, "bench-echo-rx").unwrap();
     let ipc_pong = Ipc::open(run_pong, "bench-echo").unwrap();
-    let mut inbox = Inbox::new(&ipc_ping, &[Topic::Action], validator(&config, run_ping)).unwrap();
-    let mut pong = ipc_pong.publisher::<Action>().unwrap();
+    let mut inbox = Inbox::new(&ipc_ping, &[T::TOPIC], validator(&config, run_ping)).unwrap();
+    let mut pong = ipc_pong.publisher::<T>().unwrap();
     let parent = std::os::unix::process::parent_id();
     inbox
         .serve(Duration::from_millis(100), |ev| match ev {
-            Event::Input(Input::Action(a)) => {
-                if a.score == STOP_MARK {
+            Event::Input(input) if input.topic() == T::TOPIC => {
+                if input.header().episode == STOP_EPISODE {
                     return Flow::Stop;
                 }
-                let s = a.header.sequence;
-                pong.publish(Stamp { sender: ProcessId::Physics, episode: 0, sequence: s }, |b| fill(b, s)).unwrap();
+                let s = input.header().sequence;
+                pong.publish(Stamp { sender: ProcessId::Physics, episode: 0, sequence: s }, |b: &mut T| b.fill(s)).unwrap();
                 Flow::Continue
             }
             Event::Tick if !prefhrl_runtime::signals::pid_alive(parent) => Flow::Stop,
@@ -105,19 +148,19 @@ fn runtime_echo(run_ping: u64, run_pong: u64) {
 
 type Svc = ipc::Service;
 
-struct Raw {
+struct Raw<T: Payload> {
     _node: Node<Svc>,
-    publisher: iceoryx2::port::publisher::Publisher<Svc, Action, ()>,
+    publisher: iceoryx2::port::publisher::Publisher<Svc, T, ()>,
     notifier: iceoryx2::port::notifier::Notifier<Svc>,
-    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, Action, ()>,
+    subscriber: iceoryx2::port::subscriber::Subscriber<Svc, T, ()>,
     listener: iceoryx2::port::listener::Listener<Svc>,
 }
 
-fn raw_ports(tx: &str, rx: &str) -> Raw {
+fn raw_ports<T: Payload>(tx: &str, rx: &str) -> Raw<T> {
     let node = NodeBuilder::new().config(&prefhrl_runtime::ipc::iox_config()).signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>().unwrap();
     let open = |name: &str| {
         node.service_builder(&ServiceName::new(name).unwrap())
-            .publish_subscribe::<Action>()
+            .publish_subscribe::<T>()
             .enable_safe_overflow(false)
             .subscriber_max_buffer_size(8)
             .open_or_create()
@@ -131,18 +174,18 @@ fn raw_ports(tx: &str, rx: &str) -> Raw {
     Raw { _node: node, publisher, notifier, subscriber, listener }
 }
 
-fn raw_send(r: &Raw, i: u64) {
+fn raw_send<T: Payload>(r: &Raw<T>, i: u64) {
     let mut s = r.publisher.loan_uninit().unwrap();
-    fill(Action::zero_in_place(s.payload_mut()), i);
+    T::zero_in_place(s.payload_mut()).fill(i);
     unsafe { s.assume_init() }.send().unwrap();
     r.notifier.notify().unwrap();
 }
 
-/// Waits (WaitSet, no spinning) until one sample arrives; returns its omega[0].
-fn raw_recv(r: &Raw, ws: &WaitSet<Svc>, timeout: Duration) -> Option<f64> {
+/// Waits (WaitSet, no spinning) until one sample arrives; returns its mark.
+fn raw_recv<T: Payload>(r: &Raw<T>, ws: &WaitSet<Svc>, timeout: Duration) -> Option<u64> {
     loop {
         if let Some(s) = r.subscriber.receive().unwrap() {
-            return Some(s.payload().omega[0]);
+            return Some(s.payload().mark());
         }
         let mut fired = false;
         ws.wait_and_process_once_with_timeout(
@@ -156,15 +199,15 @@ fn raw_recv(r: &Raw, ws: &WaitSet<Svc>, timeout: Duration) -> Option<f64> {
         let _ = r.listener.try_wait(|_| {});
         if !fired {
             if let Some(s) = r.subscriber.receive().unwrap() {
-                return Some(s.payload().omega[0]);
+                return Some(s.payload().mark());
             }
             return None;
         }
     }
 }
 
-fn raw_ping(n: usize, tag: &str, child: &mut std::process::Child) -> Vec<f64> {
-    let r = raw_ports(&format!("{tag}/ping"), &format!("{tag}/pong"));
+fn raw_ping<T: Payload>(n: usize, tag: &str, child: &mut std::process::Child) -> Vec<f64> {
+    let r = raw_ports::<T>(&format!("{tag}/ping"), &format!("{tag}/pong"));
     let ws = WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>().unwrap();
     let _g = ws.attach_notification(&r.listener).unwrap();
     // Handshake: ping until the first pong.
@@ -184,26 +227,29 @@ fn raw_ping(n: usize, tag: &str, child: &mut std::process::Child) -> Vec<f64> {
             samples.push(t0.elapsed().as_secs_f64() * 1e6);
         }
     }
-    raw_send(&r, u64::MAX);
+    raw_send(&r, STOP_MARK_RAW);
     let _ = r.publisher.update_connections();
     child.wait().unwrap();
     samples
 }
 
-fn raw_echo(tag: &str) {
-    let r = raw_ports(&format!("{tag}/pong"), &format!("{tag}/ping"));
+fn raw_echo<T: Payload>(tag: &str) {
+    let r = raw_ports::<T>(&format!("{tag}/pong"), &format!("{tag}/ping"));
     let ws = WaitSetBuilder::new().signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>().unwrap();
     let _g = ws.attach_notification(&r.listener).unwrap();
     let parent = std::os::unix::process::parent_id();
     loop {
         match raw_recv(&r, &ws, Duration::from_millis(100)) {
-            Some(x) if x == u64::MAX as f64 => return,
-            Some(x) => raw_send(&r, x as u64),
+            Some(x) if x == STOP_MARK_RAW => return,
+            Some(x) => raw_send(&r, x),
             None if !prefhrl_runtime::signals::pid_alive(parent) => return,
             None => {}
         }
     }
 }
+
+/// The mark (a counter stored as f64) that stops the raw echo.
+const STOP_MARK_RAW: u64 = 1 << 40;
 
 fn stats(mut v: Vec<f64>) -> (f64, f64) {
     v.sort_by(|a, b| a.partial_cmp(b).unwrap());
@@ -211,32 +257,67 @@ fn stats(mut v: Vec<f64>) -> (f64, f64) {
     (q(0.5), q(0.99))
 }
 
-fn main() {
-    let args: Vec<String> = std::env::args().collect();
-    if args.len() >= 3 && args[1] == "--echo-runtime" {
-        let a: u64 = args[2].parse().unwrap();
-        runtime_echo(a, a + 1);
-        return;
+fn echo_main<T: Payload>(mode: &str, arg: &str) {
+    if mode == "--echo-runtime" {
+        let a: u64 = arg.parse().unwrap();
+        runtime_echo::<T>(a, a + 1);
+    } else {
+        raw_echo::<T>(arg);
     }
-    if args.len() >= 3 && args[1] == "--echo-raw" {
-        raw_echo(&args[2]);
-        return;
-    }
-    let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(20_000);
+}
+
+/// Runtime and raw ping-pong of `T`; prints one line and returns (median ratio, p99 ratio).
+fn measure<T: Payload>(n: usize, k: u64) -> (f64, f64) {
     let me = std::env::current_exe().unwrap();
-    let base = 0xbe4c_0000_0000_0000u64 | ((std::process::id() as u64) << 8);
+    let name = T::TOPIC.name();
+    let base = 0xbe4c_0000_0000_0000u64 | ((std::process::id() as u64) << 8) | (k << 4);
+    let mut child = std::process::Command::new(&me).arg("--echo-runtime").arg(base.to_string()).arg(name).spawn().unwrap();
+    let rt = runtime_ping::<T>(n, base, base + 1, &mut child);
 
-    let mut child = std::process::Command::new(&me).arg("--echo-runtime").arg(base.to_string()).spawn().unwrap();
-    let rt = runtime_ping(n, base, base + 1, &mut child);
-
-    let tag = format!("prefhrl-bench-raw-{}", std::process::id());
-    let mut child = std::process::Command::new(&me).arg("--echo-raw").arg(&tag).spawn().unwrap();
-    let raw = raw_ping(n, &tag, &mut child);
+    let tag = format!("prefhrl-bench-raw-{}-{name}", std::process::id());
+    let mut child = std::process::Command::new(&me).arg("--echo-raw").arg(&tag).arg(name).spawn().unwrap();
+    let raw = raw_ping::<T>(n, &tag, &mut child);
 
     let (rt50, rt99) = stats(rt.iter().map(|x| x / 2.0).collect());
     let (raw50, raw99) = stats(raw.iter().map(|x| x / 2.0).collect());
-    println!("payload: Action, {} bytes; {n} round trips each, one hop = half a round trip; WaitSet wake-ups (no spinning)", size_of::<Action>());
-    println!("runtime  one hop: median {rt50:6.2} µs   p99 {rt99:6.2} µs");
-    println!("raw iox2 one hop: median {raw50:6.2} µs   p99 {raw99:6.2} µs");
-    println!("ratio runtime/raw: median {:.2}×   p99 {:.2}×", rt50 / raw50, rt99 / raw99);
+    println!(
+        "{name:<13} {:>7} B  runtime median {rt50:6.2} µs p99 {rt99:6.2} µs | raw iox2 median {raw50:6.2} µs p99 {raw99:6.2} µs | ratio median {:.2}×  p99 {:.2}×",
+        size_of::<T>(),
+        rt50 / raw50,
+        rt99 / raw99
+    );
+    (rt50 / raw50, rt99 / raw99)
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    if args.len() >= 3 && (args[1] == "--echo-runtime" || args[1] == "--echo-raw") {
+        match args.get(3).map(String::as_str).unwrap_or("action") {
+            "reward_table" => echo_main::<RewardTable>(&args[1], &args[2]),
+            "dataset" => echo_main::<Dataset>(&args[1], &args[2]),
+            _ => echo_main::<Action>(&args[1], &args[2]),
+        }
+        return;
+    }
+    let n: usize = args.get(1).and_then(|s| s.parse().ok()).unwrap_or(20_000);
+    let mut which: Vec<&str> = args.iter().skip(2).map(String::as_str).collect();
+    if which.is_empty() {
+        which = vec!["action", "reward_table", "dataset"];
+    }
+    if let Ok(dir) = std::env::var("HOP_TRACE_DIR") {
+        prefhrl_runtime::trace::init("hop_latency", Some(std::path::Path::new(&dir)));
+    }
+    println!("one hop = half a round trip between two processes; {n} round trips each; WaitSet wake-ups (no spinning)");
+    for (k, w) in which.iter().enumerate() {
+        let _ = match *w {
+            "action" => measure::<Action>(n, k as u64),
+            "reward_table" => measure::<RewardTable>(n, k as u64),
+            "dataset" => measure::<Dataset>(n, k as u64),
+            other => {
+                eprintln!("unknown payload {other} (action, reward_table, dataset)");
+                std::process::exit(2);
+            }
+        };
+    }
+    prefhrl_runtime::trace::finish();
 }
