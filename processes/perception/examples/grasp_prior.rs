@@ -62,7 +62,7 @@ fn main() -> anyhow::Result<()> {
     for id in 0..9u32 {
         let own = prefhrl_grasp::object(id)?.grasp_type.index();
         for _ in 0..n {
-            let pose = ObjectPose::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-3.14..3.14));
+            let pose = ObjectPose::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
             let t = std::time::Instant::now();
             let cands = p.candidates_for(&scene(0, id, pose, u32::MAX, &mut rng));
             let ms = t.elapsed().as_secs_f64() * 1e3;

@@ -47,6 +47,10 @@
 //! random draw (the partial clouds' seeds) comes from one RNG seeded from the run's seed, drawn
 //! in episode order.
 
+
+// NaN-rejecting `!(x > 0)` checks are intended.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use std::collections::BTreeMap;
 
 use nalgebra::{Matrix2, Point3, Vector3};
@@ -261,8 +265,10 @@ impl GraspPerception {
         }
         let mut matcher = cloud.as_ref().and_then(|c| SceneMatcher::new(c, &self.opts).ok());
         let mut out = Vec::new();
-        if let Some(m) = matcher.as_mut() {
-            if !self.db.is_empty() {
+        if let Some(m) = matcher.as_mut()
+            && !self.db.is_empty()
+        {
+            {
                 match m.candidates(&self.db, self.settings.partial_clouds, &mut self.rng, &self.opts) {
                     Ok(cands) => {
                         for c in cands {

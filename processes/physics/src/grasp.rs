@@ -32,6 +32,10 @@
 //! rejects (a degenerate quaternion ‖q‖ < 1e-9) counts as a grasp that never touched the
 //! object: o = 0, γ = 0, not lifted, reward 0 (Eq. 19 with Δq = 0 and log 0 := 0).
 
+
+// NaN-rejecting `!(x > 0)` checks are intended.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use prefhrl_config::Config;
 use prefhrl_grasp::{Demonstration, GraspParams, GraspType, ObjectPose};
@@ -380,11 +384,9 @@ impl StateMachine for GraspPhysics {
 
     fn handle<O: Outbox>(&mut self, input: Input<'_>, out: &mut O) {
         match input {
-            Input::RunControl(c) if c.command == Command::Start as u32 => {
-                if self.total == 0 && c.value > 0 {
-                    self.total = c.value;
-                    self.publish_scene(0, out);
-                }
+            Input::RunControl(c) if c.command == Command::Start as u32 && self.total == 0 && c.value > 0 => {
+                self.total = c.value;
+                self.publish_scene(0, out);
             }
             Input::Action(a) => self.execute(a, out),
             _ => {}

@@ -19,14 +19,14 @@ use prefhrl_protocol::*;
 
 /// The physics state machine of a run: the task's machine.
 pub enum PhysicsMachine {
-    Ball(BallPhysics),
+    Ball(Box<BallPhysics>),
     Grasp(Box<GraspPhysics>),
 }
 
 impl PhysicsMachine {
     pub fn new(config: &Config, run_id: u64) -> anyhow::Result<Self> {
         Ok(match config.run.task {
-            Task::BallThrow => PhysicsMachine::Ball(BallPhysics::new(config, run_id)?),
+            Task::BallThrow => PhysicsMachine::Ball(Box::new(BallPhysics::new(config, run_id)?)),
             Task::Grasp => PhysicsMachine::Grasp(Box::new(GraspPhysics::new(config, run_id)?)),
         })
     }
