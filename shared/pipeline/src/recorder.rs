@@ -15,7 +15,7 @@
 //!
 //! Grasping: there is no ceiling (NaN); `correct_option` is 1 when the chosen grasp type is the
 //! object's own type (GroundTruth `detail[3]`), and episodes.csv ends with `success` (δ_lift,
-//! `detail[2]`), `gamma_grasp` and `gamma_lift`; summary.json adds the success rate per window
+//! `detail[2]`), `gamma_grasp`, `gamma_lift` and `object` (the scene's object id); summary.json adds the success rate per window
 //! (`success_rate` in each checkpoint, `final_success_rate`, and `initial_success_rate` of the
 //! demonstrations).
 
@@ -46,6 +46,8 @@ struct EpisodeRow {
     queried: bool,
     /// GroundTruth detail (grasp: γ_grasp, γ_lift, success, object type).
     detail: Option<[f64; 4]>,
+    /// Grasp: the object id of the scene's global context.
+    object: Option<f64>,
 }
 
 #[derive(Debug, Clone, Default)]
@@ -124,6 +126,9 @@ impl Recorder {
     pub fn record(&mut self, input: Input<'_>) {
         let e = input.header().episode;
         match input {
+            Input::Scene(s) if s.global_context_len >= 1 && self.config.run.task == Task::Grasp => {
+                self.episodes.entry(e).or_default().object = Some(s.global_context[0]);
+            }
             Input::Action(a) => {
                 let row = self.episodes.entry(e).or_default();
                 row.option = Some(a.option);
@@ -198,7 +203,7 @@ impl Recorder {
         }
         let grasp = self.config.run.task == Task::Grasp;
         csv.push_str(",estimated_reward,predicted_mean,predicted_std,true_reward,ceiling,ceiling_fraction,correct_option,queried");
-        csv.push_str(if grasp { ",success,gamma_grasp,gamma_lift\n" } else { "\n" });
+        csv.push_str(if grasp { ",success,gamma_grasp,gamma_lift,object\n" } else { "\n" });
         let mut learning: Vec<(f64, f64, bool, f64)> = Vec::new(); // (reward, fraction, correct, success)
         let mut initial_success: Vec<f64> = Vec::new();
         let mut queries_before: Vec<u64> = Vec::new();
@@ -227,7 +232,7 @@ impl Recorder {
             );
             if grasp {
                 let (gg, gl) = row.detail.map_or((f64::NAN, f64::NAN), |d| (d[0], d[1]));
-                let _ = write!(csv, ",{success},{gg},{gl}");
+                let _ = write!(csv, ",{success},{gg},{gl},{}", row.object.unwrap_or(f64::NAN));
             }
             csv.push('\n');
             queries_so_far += row.queried as u64;
