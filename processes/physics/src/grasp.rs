@@ -16,7 +16,8 @@
 //! are the demonstrations of the paper's protocol, **round-robin** over the grasp types: episode
 //! e demonstrates type e mod 3 with that type's demonstration ⌊e/3⌋ of
 //! [`prefhrl_grasp::demonstrations`] (six variants on each of the type's first two objects, at
-//! fixed poses; quaternion signs aligned within a type, [`demonstrations_of`]). The scene shows the demonstration's object at its pose, with the type as the
+//! fixed poses), each in the canonical form of [`demonstrations_of`] (the equivalent grasp,
+//! under the object's symmetry about z, closest to the type's first demonstration). The scene shows the demonstration's object at its pose, with the type as the
 //! forced option. The physics plays the scripted planner: it executes the demonstration's ω
 //! whatever the action says, and reports that ω as the commanded ω of the Outcome, with the
 //! demonstration's own grasp location as the context: s = [`demonstration_location`] of the
@@ -96,20 +97,62 @@ impl GraspSettings {
     }
 }
 
-/// The first `per_type` demonstrations of a grasp type, each quaternion's sign chosen to agree
-/// with the first demonstration's (q and −q are one orientation; averaging or regressing ω
-/// over mixed signs would give nonsense).
+/// Rotations θ about the object's z axis that map the object onto itself (all nine objects are
+/// symmetric): a square cuboid's quarter turns, any cuboid's half turn, and for cylinders and
+/// the ball every rotation (sampled every 5°).
+fn z_symmetries(object_id: u32) -> Vec<f64> {
+    use prefhrl_grasp::ObjectShape;
+    let Ok(spec) = prefhrl_grasp::object(object_id) else { return vec![0.0] };
+    let n = match spec.shape {
+        ObjectShape::Cuboid { half_extents: h } if (h[0] - h[1]).abs() < 1e-9 => 4,
+        ObjectShape::Cuboid { .. } => 2,
+        ObjectShape::Cylinder { .. } | ObjectShape::Sphere { .. } => 72,
+    };
+    (0..n).map(|j| std::f64::consts::TAU * j as f64 / n as f64).collect()
+}
+
+/// ω (object frame) rotated by θ about the object's z axis: positions turned, q ← q_z(θ)·q.
+pub fn rotate_omega_about_z(omega: &[f64; 10], theta: f64) -> [f64; 10] {
+    let r = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), theta);
+    let pre = r * Vector3::new(omega[0], omega[1], omega[2]);
+    let grasp = r * Vector3::new(omega[3], omega[4], omega[5]);
+    let q = r.quaternion() * Quaternion::new(omega[6], omega[7], omega[8], omega[9]);
+    [pre.x, pre.y, pre.z, grasp.x, grasp.y, grasp.z, q.w, q.i, q.j, q.k]
+}
+
+/// Distance between two ω: positions in cm plus the quaternion distance min(‖q−p‖, ‖q+p‖).
+fn omega_distance(a: &[f64; 10], b: &[f64; 10]) -> f64 {
+    let pos: f64 = (0..6).map(|i| (100.0 * (a[i] - b[i])).powi(2)).sum();
+    let qm: f64 = (6..10).map(|i| (a[i] - b[i]).powi(2)).sum();
+    let qp: f64 = (6..10).map(|i| (a[i] + b[i]).powi(2)).sum();
+    pos + qm.min(qp)
+}
+
+/// The first `per_type` demonstrations of a grasp type in a **canonical form**: each ω is
+/// replaced by the equivalent grasp, under a rotation about the object's z axis that maps the
+/// object onto itself ([`z_symmetries`]), closest to the type's first demonstration, and its
+/// quaternion's sign is chosen to agree with the first's. The planner's demonstrations approach
+/// each object from several azimuths; averaging or regressing ω over them would give a grasp
+/// that fits none (a mean palm position inside a cylinder, a half-way yaw). Equivalent grasps of
+/// a symmetric object lift alike, and the physics executes the canonical ω.
 pub fn demonstrations_of(grasp_type: GraspType, per_type: usize) -> Vec<Demonstration> {
     let mut ds: Vec<Demonstration> = prefhrl_grasp::demonstrations(grasp_type).into_iter().take(per_type).collect();
-    if let Some(first) = ds.first().map(|d| d.omega) {
-        for d in &mut ds {
-            let dot: f64 = (6..10).map(|i| d.omega[i] * first[i]).sum();
-            if dot < 0.0 {
-                for v in &mut d.omega[6..10] {
-                    *v = -*v;
-                }
+    let Some(first) = ds.first().map(|d| d.omega) else { return ds };
+    for d in &mut ds {
+        let mut best = d.omega;
+        for theta in z_symmetries(d.object_id) {
+            let w = rotate_omega_about_z(&d.omega, theta);
+            if omega_distance(&w, &first) < omega_distance(&best, &first) {
+                best = w;
             }
         }
+        let dot: f64 = (6..10).map(|i| best[i] * first[i]).sum();
+        if dot < 0.0 {
+            for v in &mut best[6..10] {
+                *v = -*v;
+            }
+        }
+        d.omega = best;
     }
     ds
 }
@@ -421,6 +464,17 @@ mod tests {
             assert_eq!(demo.grasp_type.index(), e % 3);
         }
         assert_eq!(demonstration_schedule(2).len(), 6);
+    }
+
+    #[test]
+    fn canonical_demonstrations_all_lift() {
+        let params = GraspSettings::default().grasp_params();
+        for t in GraspType::ALL {
+            for d in demonstrations_of(t, 12) {
+                let r = prefhrl_grasp::rollout(&params, d.object_id, &d.pose, t, &d.omega).unwrap();
+                assert!(r.lifted, "{t:?} on object {}: canonical demonstration does not lift", d.object_id);
+            }
+        }
     }
 
     #[test]
