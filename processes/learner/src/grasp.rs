@@ -4,7 +4,7 @@
 //! demonstrations' ω (the run's demonstrations,
 //! [`prefhrl_physics::grasp::demonstrations_of`], quaternion signs aligned) and per ω dimension the standard deviation of the
 //! demonstrations plus a floor, √(σ_demo² + `learner.min_std`²). Their features are
-//! placeholders (M centres at s = 0, unit bandwidth; the weights on them are zero).
+//! provisional (M centres at s = 0, unit bandwidth; the weights on them are zero).
 //!
 //! **Features** from the first contexts: at the first REPS update (after the demonstrations),
 //! before REPS runs, each option's M centres are drawn without replacement from the contexts of

@@ -16,7 +16,7 @@ use prefhrl_reps::{ContextFeatures, CovarianceCorrection, LinearGaussianPolicy, 
 /// The initial lower-level policies of a run, one per option, and their feature map.
 /// Grasping: [`grasp::initial_policies`] (the demonstrations' ω statistics).
 ///
-/// The M feature centres are spread evenly over the context range (a deterministic stand-in for
+/// The M feature centres are spread evenly over the context range (a deterministic replacement for
 /// "M random context samples" that covers the 1-D ball context uniformly), with bandwidth
 /// `learner.feature_bandwidth`.
 pub fn initial_policies(config: &Config) -> anyhow::Result<Vec<LinearGaussianPolicy>> {

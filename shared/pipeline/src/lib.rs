@@ -23,7 +23,7 @@ use prefhrl_protocol::*;
 
 pub use recorder::{Recorder, Summary};
 
-/// A message owned on the heap (the in-process stand-in for a loaned shared-memory sample).
+/// A message owned on the heap (the in-process counterpart of a loaned shared-memory sample).
 pub struct OwnedMessage {
     topic: Topic,
     payload: Box<dyn Any + Send>,

@@ -50,8 +50,8 @@ fn every_episode_is_recorded_once_with_a_query_per_pair() {
     assert_eq!(rows.len() as u64, config.total_episodes());
     for (i, r) in rows.iter().enumerate() {
         assert_eq!(r[0], i.to_string(), "episodes in order, each once");
-        let true_reward: f64 = r[header.iter().position(|h| *h == "true_reward").unwrap()].parse().unwrap();
-        assert!(true_reward.is_finite());
+        let reward: f64 = r[header.iter().position(|h| *h == "true_reward").unwrap()].parse().unwrap();
+        assert!(reward.is_finite());
         // Executed ω differs from the commanded one only in the joint velocities (noise).
         let col = |n: &str| header.iter().position(|h| *h == n).unwrap();
         let cmd: f64 = r[col("omega_0")].parse().unwrap();

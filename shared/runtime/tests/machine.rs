@@ -7,7 +7,7 @@ use prefhrl_runtime::{JournalWriter, ProcessContext, RunInfo, run_machine};
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-/// Test stand-in for gating: one Action per Candidates, option 0, ω = episode.
+/// A test machine in the role of gating: one Action per Candidates, option 0, ω = episode.
 struct EchoMachine;
 
 impl StateMachine for EchoMachine {
