@@ -358,6 +358,19 @@ proptest! {
         let p = gp.preference_probability_indices(a, b).unwrap();
         let q = gp.preference_probability_indices(b, a).unwrap();
         prop_assert!((p + q - 1.0).abs() < 1e-12 && (0.0..=1.0).contains(&p));
-        prop_assert!(gp.map_gradient().iter().map(|g| g * g).sum::<f64>().sqrt() < 1e-6);
+        // Stationarity on the prior's support: exact duplicate outcomes share one latent value
+        // (their difference has zero prior variance), so only the gradient summed over each
+        // group of identical outcomes must vanish (a preference between two duplicates carries
+        // no information and leaves equal and opposite, unidentified components).
+        let g = gp.map_gradient();
+        let mut groups: Vec<(Vec<f64>, f64)> = Vec::new();
+        for (i, gi) in g.iter().enumerate() {
+            let o = gp.outcome(i).unwrap().to_vec();
+            match groups.iter_mut().find(|(x, _)| *x == o) {
+                Some((_, s)) => *s += gi,
+                None => groups.push((o, *gi)),
+            }
+        }
+        prop_assert!(groups.iter().map(|(_, s)| s * s).sum::<f64>().sqrt() < 1e-6);
     }
 }
