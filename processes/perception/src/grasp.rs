@@ -101,23 +101,9 @@ pub struct PerceptionSettings {
 }
 
 impl Default for PerceptionSettings {
+    /// The `[grasp]` defaults of the run configuration (one source of truth for them).
     fn default() -> Self {
-        PerceptionSettings {
-            partial_clouds: 8,
-            partial_radius: 0.08,
-            yaw_hypotheses: 4,
-            icp_iterations: 30,
-            icp_max_distance: 0.01,
-            icp_trim_fraction: 1.0,
-            min_inlier_fraction: 0.3,
-            refine_radius: 0.004,
-            cloud_voxel: 0.003,
-            part_radius: 0.03,
-            part_voxel: 0.003,
-            min_part_points: 100,
-            d_scale: 0.001,
-            fallback_error: 0.01,
-        }
+        PerceptionSettings::from_config(&Config::default())
     }
 }
 
@@ -618,11 +604,6 @@ mod tests {
         assert_eq!(a.len(), 5);
         assert_eq!(a, run(&scenes_first));
         assert_eq!(a, run(&outcomes_first));
-    }
-
-    #[test]
-    fn settings_defaults_follow_the_config_defaults() {
-        assert_eq!(PerceptionSettings::from_config(&config()), PerceptionSettings::default());
     }
 
     #[test]
