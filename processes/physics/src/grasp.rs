@@ -62,15 +62,9 @@ pub struct GraspSettings {
 }
 
 impl Default for GraspSettings {
+    /// The `[grasp]` defaults of the run configuration (one source of truth for them).
     fn default() -> Self {
-        GraspSettings {
-            objects: (0..9).collect(),
-            position_range: [-0.1, 0.1],
-            yaw_range: [-std::f64::consts::PI, std::f64::consts::PI],
-            camera_noise_std: 0.0015,
-            camera_resolution: 64,
-            demonstrations_per_type: 12,
-        }
+        GraspSettings::from_config(&Config::default())
     }
 }
 
@@ -448,13 +442,6 @@ impl StateMachine for GraspPhysics {
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn settings_defaults_follow_the_config_defaults() {
-        let mut c = Config::default();
-        c.run.task = prefhrl_config::Task::Grasp;
-        assert_eq!(GraspSettings::from_config(&c), GraspSettings::default());
-    }
 
     #[test]
     fn the_schedule_is_round_robin_over_types() {
