@@ -47,11 +47,17 @@ pub fn outcome_names(task: Task) -> &'static [&'static str] {
 pub fn render_query(task: Task, q: &Query, waiting: usize) -> String {
     let names = outcome_names(task);
     let width = names.iter().map(|n| n.chars().count()).max().unwrap_or(0);
+    // The outcome model leaves the criterion at 0 when λ = 0 (every pair is asked, nothing computed).
+    let gain = if q.expected_information_gain > 0.0 {
+        format!("expected information gain {:.3} nats", q.expected_information_gain)
+    } else {
+        "every pair is asked (λ = 0)".to_string()
+    };
     let mut s = format!(
-        "\nQuery {} ({} more waiting) — expected information gain {:.3}\n{:width$}   {:>14}   {:>14}\n",
+        "\nQuery {} ({} more waiting) — {}\n{:width$}   {:>14}   {:>14}\n",
         q.query_id,
         waiting,
-        q.expected_information_gain,
+        gain,
         "",
         format!("A: episode {}", q.first),
         format!("B: episode {}", q.second),
