@@ -118,11 +118,6 @@ impl Recorder {
         Ok(Recorder { dir: dir.to_path_buf(), config: config.clone(), ceiling, episodes: BTreeMap::new(), queries: BTreeMap::new(), preferences: 0 })
     }
 
-    /// Episodes with a complete row (outcome, true reward and estimated reward recorded).
-    pub fn complete_episodes(&self) -> u64 {
-        self.episodes.values().filter(|r| r.true_reward.is_some() && r.estimated_reward.is_some()).count() as u64
-    }
-
     pub fn record(&mut self, input: Input<'_>) {
         let e = input.header().episode;
         match input {
