@@ -11,12 +11,19 @@ fn killed_supervisor_takes_children_and_next_start_cleans_up() {
     let mut sup = start_supervisor(&cfg, &first, &[]);
     let info = wait_run_info(&first);
     wait_until("a few outcomes", || outcomes_so_far(&first) >= 5);
+    // run.json is rewritten when a child is restarted: take the pids current at the kill.
+    let info = run_info(&first).unwrap_or(info);
     signal(sup.id(), libc::SIGKILL);
     let _ = sup.wait();
     for (name, p) in &info.processes {
         wait_until(&format!("{name} ({}) to die with its supervisor", p.pid), || !alive(p.pid));
     }
-    // The killed run's nodes are dead, not cleaned.
+    // The killed run's nodes are dead, not cleaned. (A node turns dead when the kernel releases
+    // its owner's liveness lock, which can trail the pid's exit by a moment on a loaded machine.)
+    wait_until("every node of the killed run to be dead", || {
+        let (nodes, _) = leftovers(info.run_id);
+        !nodes.is_empty() && nodes.iter().all(|(_, alive)| !alive)
+    });
     let (nodes, _) = leftovers(info.run_id);
     assert!(!nodes.is_empty() && nodes.iter().all(|(_, alive)| !alive), "expected dead nodes: {nodes:?}");
 

@@ -111,16 +111,21 @@ pub fn wait_until(what: &str, mut cond: impl FnMut() -> bool) {
     }
 }
 
-/// True if `pid` exists and is not a zombie.
+/// True if any thread of process `pid` exists and is not a zombie.
+///
+/// The thread-group leader's `/proc/PID/stat` turns `Z` as soon as the main thread has exited,
+/// while other threads may still be tearing down (and holding the process's files and locks,
+/// e.g. iceoryx2's node-liveness lock) — so every task is checked, not only the leader.
 pub fn alive(pid: u32) -> bool {
-    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
-        Ok(s) => {
-            // The state follows the parenthesised command name.
-            let state = s.rsplit_once(')').map(|(_, r)| r.trim_start().chars().next().unwrap_or('?')).unwrap_or('?');
-            state != 'Z' && state != 'X'
-        }
-        Err(_) => false,
+    fn task_alive(stat: &str) -> bool {
+        // The state follows the parenthesised command name.
+        let state = stat.rsplit_once(')').map(|(_, r)| r.trim_start().chars().next().unwrap_or('?')).unwrap_or('?');
+        state != 'Z' && state != 'X'
     }
+    let Ok(tasks) = std::fs::read_dir(format!("/proc/{pid}/task")) else {
+        return false;
+    };
+    tasks.flatten().any(|t| std::fs::read_to_string(t.path().join("stat")).is_ok_and(|s| task_alive(&s)))
 }
 
 pub fn run_info(run_dir: &Path) -> Option<RunInfo> {
