@@ -10,6 +10,13 @@
 //!    up to this episode number at most `orm.max_pending_queries` (0: Algorithm 1 exactly, the
 //!    table waits for this episode's answer).
 //!
+//! With `run.episodes_in_flight` = F > 1 the gating acts on e with the tables up to e − F, so
+//! up to F outcomes are owed a table at a time; the orm then coalesces: it still adds each
+//! outcome and decides its query on its own (step 2), but does the expensive part of step 3
+//! (re-estimating every R̄(o_i), and the hyper-parameter fit when one of the batch's episodes
+//! is due) once per batch of F, and publishes the batch's tables from that one update. With
+//! F = 1 every batch is one table: Algorithm 1 exactly, as before.
+//!
 //! Options beyond the paper (all off by default): `orm.bootstrap_queries` asks the first N pairs
 //! regardless of λ; `orm.initial_sigma_f` and `orm.initial_lengthscales_from_span` set the prior
 //! before the first hyper-parameter fit (σ_f, and ℓ_d = span of the outcomes so far);
@@ -51,6 +58,8 @@ pub struct OrmMachine {
     /// Length-scale bounds as multiples of the span of the model inputs.
     lengthscale_span_bounds: [f64; 2],
     max_pending: usize,
+    /// F = `run.episodes_in_flight`: with F > 1 the reward tables go out in batches of up to F.
+    window: u64,
     initial_episodes: u64,
     total: u64,
     model: PreferenceGp,
@@ -98,6 +107,7 @@ impl OrmMachine {
             hyper_fitted: false,
             lengthscale_span_bounds: config.orm.lengthscale_span_bounds,
             max_pending: config.orm.max_pending_queries as usize,
+            window: u64::from(config.run.episodes_in_flight.max(1)),
             initial_episodes: config.initial_episodes(),
             total: config.total_episodes(),
             model: PreferenceGp::new(dim, hyper)?,
@@ -254,18 +264,52 @@ impl OrmMachine {
         }
     }
 
-    /// Publishes every owed table whose queries are answered enough.
+    /// True when the reward table of episode `e` may go out: at most `orm.max_pending_queries`
+    /// of the queries up to e are unanswered.
+    fn table_ready(&self, e: u64) -> bool {
+        self.unanswered.range(..=e).count() <= self.max_pending
+    }
+
+    /// Publishes the owed tables that are ready.
+    ///
+    /// With F = 1 (Algorithm 1) each table as soon as its queries are answered enough, after its
+    /// own model update. With F > 1 the owed tables go out together, after one model update
+    /// (the re-estimate of every R̄(o_i), and the hyper-parameter fit if one of them is due),
+    /// once the batch is complete: F tables are owed (the gating acts on e only with the
+    /// tables up to e − F, so no further outcome can arrive before one is published) or the
+    /// run's last outcome is in, and the last owed table is ready. The batches are therefore the
+    /// same whatever the arrival order, and a table is never more than F − 1 outcomes behind
+    /// the outcomes the physics produced.
     fn publish_ready<O: Outbox>(&mut self, out: &mut O) {
-        while let Some(&e) = self.owed.front() {
-            let pending = self.unanswered.range(..=e).count();
-            if pending > self.max_pending {
-                break;
+        if self.window <= 1 {
+            while let Some(&e) = self.owed.front() {
+                if !self.table_ready(e) {
+                    break;
+                }
+                self.owed.pop_front();
+                self.publish_batch(&[e], out);
             }
-            self.owed.pop_front();
-            let _span = tracing::info_span!("orm_update", episode = e).entered();
-            let learning = e + 1 >= self.initial_episodes;
-            let hyper_due = e + 1 == self.initial_episodes
-                || (learning && e + 1 > self.initial_episodes && (e + 1 - self.initial_episodes) % self.hyper_every == 0);
+            return;
+        }
+        let Some(&last) = self.owed.back() else { return };
+        let complete = self.owed.len() as u64 >= self.window || last + 1 >= self.total;
+        if complete && self.table_ready(last) {
+            let batch: Vec<u64> = self.owed.drain(..).collect();
+            self.publish_batch(&batch, out);
+        }
+    }
+
+    /// One model update for the `batch` of owed episodes (ascending), then the reward table
+    /// R̄(o_0..o_e) of every e in it, all from that update.
+    fn publish_batch<O: Outbox>(&mut self, batch: &[u64], out: &mut O) {
+        let (Some(&first), Some(&last)) = (batch.first(), batch.last()) else { return };
+        {
+            let _span = tracing::info_span!("orm_update", episode = last, first, tables = batch.len()).entered();
+            let hyper_due = batch.iter().any(|&e| {
+                let learning = e + 1 >= self.initial_episodes;
+                e + 1 == self.initial_episodes
+                    || (learning && e + 1 > self.initial_episodes && (e + 1 - self.initial_episodes) % self.hyper_every == 0)
+            });
             let count_due = self.preference_count_due();
             if (hyper_due || count_due) && self.n_preferences > 0 {
                 self.apply_span_lengthscales();
@@ -276,7 +320,7 @@ impl OrmMachine {
                     ..HyperOptions::default()
                 };
                 match self.model.fit_hyperparameters(&opts) {
-                    Ok(r) => tracing::debug!(episode = e, sigma_f = r.hyper.sigma_f, lengthscales = ?r.hyper.lengthscales, "preference hyper-parameters fitted"),
+                    Ok(r) => tracing::debug!(episode = last, sigma_f = r.hyper.sigma_f, lengthscales = ?r.hyper.lengthscales, "preference hyper-parameters fitted"),
                     Err(err) => tracing::warn!(%err, "preference hyper-parameter fit failed; kept the old ones"),
                 }
                 self.hyper_fitted = true;
@@ -286,9 +330,12 @@ impl OrmMachine {
                 tracing::warn!(%err, "preference model fit failed; publishing the previous estimate");
             }
             self.model_version += 1;
-            let means = self.model.mean_at_outcomes();
+        }
+        let means = self.model.mean_at_outcomes();
+        let (version, n_prefs) = (self.model_version, self.n_preferences);
+        for &e in batch {
             let n = (e + 1) as usize;
-            let (version, n_prefs, queried) = (self.model_version, self.n_preferences, self.queried.contains(&e));
+            let queried = self.queried.contains(&e);
             out.publish::<RewardTable>(e, |t| {
                 t.model_version = version;
                 t.n_preferences = n_prefs;
@@ -298,8 +345,9 @@ impl OrmMachine {
                     *slot = if m.is_finite() { m } else { 0.0 };
                 }
             });
-            self.published = e + 1;
         }
+        debug_assert!(first <= last, "a batch is ascending");
+        self.published = last + 1;
     }
 }
 
@@ -476,5 +524,134 @@ mod tests {
         // λ · unit = 1e-6 nats: (almost) every learning-phase pair is informative enough.
         let asked = queried_episodes(&c, 14);
         assert!(asked.iter().filter(|&&e| e >= 8).count() >= 4, "{asked:?}");
+    }
+
+    fn test_outcome(e: u64) -> Box<Outcome> {
+        let mut o = Outcome::boxed_zeroed();
+        o.header.episode = e;
+        o.option = (e % 2) as u32;
+        o.context_len = 1;
+        o.omega_len = 6;
+        o.outcome_len = 2;
+        o.context[0] = 2.0 + (e % 8) as f64;
+        o.outcome[0] = ((e as f64) * 0.77).sin().abs() * 3.0;
+        o.outcome[1] = 6.0 + ((e as f64) * 0.31).cos() * 2.0;
+        o
+    }
+
+    fn answer(q: &Query) -> Box<Preference> {
+        let mut p = Preference::boxed_zeroed();
+        p.query_id = q.query_id;
+        (p.winner, p.loser) = if q.first_outcome[0] < q.second_outcome[0] { (q.first, q.second) } else { (q.second, q.first) };
+        p
+    }
+
+    /// Drives the machine as the pipeline does with F episodes in flight: outcome e arrives only
+    /// once the table of e − F is out. `answers_last` delivers a window's answers only after
+    /// all its outcomes, in reverse order (another arrival order). Returns the tables in publish
+    /// order (episode, n, model version, means).
+    fn run_window(config: &Config, episodes: u64, answers_last: bool) -> Vec<(u64, u32, u64, Vec<f64>)> {
+        let f = config.run.episodes_in_flight as u64;
+        let mut m = OrmMachine::new(config, 1).unwrap();
+        let mut out = Recorder::default();
+        let (mut tables, mut next, mut held) = (Vec::new(), 0u64, Vec::new());
+        while tables.len() < episodes as usize {
+            let published = tables.len() as u64;
+            let mut progressed = false;
+            while next < episodes && next < published + f {
+                m.handle(Input::Outcome(&test_outcome(next)), &mut out);
+                next += 1;
+                progressed = true;
+                for (t, _, b) in std::mem::take(&mut out.0) {
+                    match t {
+                        Topic::Query => held.push(answer(b.downcast_ref::<Query>().unwrap())),
+                        Topic::RewardTable => {
+                            let r = b.downcast_ref::<RewardTable>().unwrap();
+                            tables.push((r.header.episode, r.n, r.model_version, r.mean[..r.n as usize].to_vec()));
+                        }
+                        _ => {}
+                    }
+                }
+                if !answers_last {
+                    for p in held.drain(..) {
+                        m.handle(Input::Preference(&p), &mut out);
+                    }
+                }
+            }
+            if answers_last {
+                while let Some(p) = held.pop() {
+                    m.handle(Input::Preference(&p), &mut out);
+                    progressed = true;
+                }
+            }
+            for (t, e, b) in std::mem::take(&mut out.0) {
+                if t == Topic::RewardTable {
+                    let r = b.downcast_ref::<RewardTable>().unwrap();
+                    assert_eq!(r.header.episode, 0, "the test outbox leaves the header zeroed");
+                    tables.push((e, r.n, r.model_version, r.mean[..r.n as usize].to_vec()));
+                }
+            }
+            assert!(progressed || tables.len() as u64 > published, "stalled at {published} tables");
+        }
+        tables
+    }
+
+    #[test]
+    fn several_in_flight_coalesce_one_update_per_window_with_per_outcome_queries() {
+        let mut c = small_config(0.0, false);
+        c.run.episodes_in_flight = 3;
+        let total = c.total_episodes();
+        let tables = run_window(&c, total, false);
+        // Every episode gets its table, in order, with R̄ of the outcomes up to it.
+        assert_eq!(tables.iter().map(|t| t.0).collect::<Vec<_>>(), (0..total).collect::<Vec<_>>());
+        for (e, n, _, means) in &tables {
+            assert_eq!(*n as u64, e + 1);
+            assert!(means.iter().all(|m| m.is_finite()));
+        }
+        // One model update per window of F = 3 (the last window is the rest of the run).
+        let versions: Vec<u64> = tables.iter().map(|t| t.2).collect();
+        let expected: Vec<u64> = (0..total).map(|e| e / 3 + 1).collect();
+        assert_eq!(versions, expected);
+        // Tables of one batch come from the same estimate.
+        for w in tables.chunks(3) {
+            let last = &w[w.len() - 1].3;
+            for t in w {
+                assert_eq!(t.3[..], last[..t.3.len()]);
+            }
+        }
+        // The query decisions are still per outcome: λ = 0 asks about every pair.
+        let mut c1 = small_config(0.0, false);
+        c1.run.episodes_in_flight = 1;
+        let single = run_window(&c1, total, false);
+        assert_eq!(single.iter().map(|t| t.2).collect::<Vec<_>>(), (1..=total).collect::<Vec<_>>(), "F = 1: one update per table");
+        // Before the first hyper-parameter fit (due at the last initial episode, 7, which F = 3
+        // does in the batch 6..=8 with one more outcome), the last table of every batch sees the
+        // same outcomes and preferences as with F = 1, so the same MAP estimate.
+        for w in tables.chunks(3).take_while(|w| w[w.len() - 1].0 < 7) {
+            let (e, _, _, means) = &w[w.len() - 1];
+            let (_, _, _, m1) = &single[*e as usize];
+            for (a, b) in means.iter().zip(m1) {
+                assert!((a - b).abs() < 1e-6, "episode {e}: {a} vs {b}");
+            }
+        }
+    }
+
+    #[test]
+    fn batches_do_not_depend_on_the_arrival_order() {
+        let mut c = small_config(0.0, false);
+        c.run.episodes_in_flight = 4;
+        let total = c.total_episodes();
+        let a = run_window(&c, total, false);
+        let b = run_window(&c, total, true);
+        assert_eq!(a.len() as u64, total);
+        // The same batches (episodes, sizes, model versions) ...
+        let shape = |t: &[(u64, u32, u64, Vec<f64>)]| t.iter().map(|(e, n, v, _)| (*e, *n, *v)).collect::<Vec<_>>();
+        assert_eq!(shape(&a), shape(&b));
+        // ... and the same estimates up to the order in which the preferences entered the model.
+        for (x, y) in a.iter().zip(&b) {
+            for (p, q) in x.3.iter().zip(&y.3) {
+                assert!((p - q).abs() < 1e-9, "episode {}: {p} vs {q}", x.0);
+            }
+        }
     }
 }

@@ -3,6 +3,14 @@
 //! Episodes `0..initial_episodes` are the initial random rollouts of the paper's protocol: their
 //! option is forced (round-robin over the options) and their context is drawn from that option's
 //! initial range (TASKS.md: left U(2, 6), right U(6, 10); U(2, 10) for the K = 1 baseline).
+//!
+//! The contexts s̃ ~ µ(s̃) do not depend on learning, so with `run.episodes_in_flight` = F the
+//! scenes of the next F episodes are out at any time: Scene(e + F) goes out after the rollout of
+//! e (with F = 1: Scene(e + 1), Algorithm 1). Perception and the gating then hold the candidates
+//! of an episode before the gating may act on it. The random stream draws the contexts in scene
+//! order and the execution noise in action order, so a run is the same whatever the timing.
+
+use std::collections::VecDeque;
 
 use prefhrl_ball::{BallOption, BallParams};
 use prefhrl_config::Config;
@@ -27,11 +35,13 @@ pub struct BallPhysics {
     initial_episodes: u64,
     /// Total episodes of the run (from RunControl Start).
     total: u64,
-    /// The episode whose scene was published and whose action is awaited.
-    current: Option<u64>,
-    /// Context s of the current episode.
-    context: f64,
-    forced: u32,
+    /// F = `run.episodes_in_flight`: how many scenes are out ahead of the actions.
+    window: u64,
+    /// The episodes whose scene was published and whose action is awaited, oldest first, with
+    /// their context s (at most F).
+    pending: VecDeque<(u64, f64)>,
+    /// The next episode whose scene is to be published.
+    next_scene: u64,
     rng: ChaCha8Rng,
     done: u64,
 }
@@ -45,12 +55,21 @@ impl BallPhysics {
             n_options: config.ball.options,
             initial_episodes: config.initial_episodes(),
             total: 0,
-            current: None,
-            context: 0.0,
-            forced: u32::MAX,
+            window: u64::from(config.run.episodes_in_flight.max(1)),
+            pending: VecDeque::new(),
+            next_scene: 0,
             rng: ChaCha8Rng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Physics)),
             done: 0,
         })
+    }
+
+    /// Publishes scenes until F are awaiting their action (or the run's scenes are all out).
+    fn publish_scenes<O: Outbox>(&mut self, out: &mut O) {
+        while self.next_scene < self.total && (self.pending.len() as u64) < self.window {
+            let e = self.next_scene;
+            self.publish_scene(e, out);
+            self.next_scene += 1;
+        }
     }
 
     fn publish_scene<O: Outbox>(&mut self, e: u64, out: &mut O) {
@@ -61,9 +80,7 @@ impl BallPhysics {
             (u32::MAX, self.params.context_range)
         };
         let s = self.rng.random_range(range[0]..range[1]);
-        self.context = s;
-        self.forced = forced;
-        self.current = Some(e);
+        self.pending.push_back((e, s));
         out.publish::<Scene>(e, |m| {
             m.task = TaskKind::BallThrow as u32;
             m.forced_option = forced;
@@ -75,8 +92,12 @@ impl BallPhysics {
 
     fn execute<O: Outbox>(&mut self, a: &Action, out: &mut O) {
         let e = a.header.episode;
-        if self.current != Some(e) {
-            tracing::warn!(episode = e, current = ?self.current, "action for an episode not in flight; ignored");
+        let Some(&(current, s)) = self.pending.front() else {
+            tracing::warn!(episode = e, "action while no scene is out; ignored");
+            return;
+        };
+        if current != e {
+            tracing::warn!(episode = e, current, "action for an episode other than the oldest in flight; ignored");
             return;
         }
         let _span = tracing::info_span!("rollout", episode = e).entered();
@@ -89,7 +110,7 @@ impl BallPhysics {
         };
         let mut omega = [0.0; 6];
         omega.copy_from_slice(&a.omega[..6]);
-        let thrown = match prefhrl_ball::throw_noisy(&self.params, option, &omega, self.context, &mut self.rng) {
+        let thrown = match prefhrl_ball::throw_noisy(&self.params, option, &omega, s, &mut self.rng) {
             Ok(t) => t,
             Err(err) => {
                 tracing::warn!(episode = e, %err, "throw rejected; ignored");
@@ -97,7 +118,6 @@ impl BallPhysics {
             }
         };
         let t = thrown.throw;
-        let s = self.context;
         out.publish::<Outcome>(e, |m| {
             m.option = a.option;
             m.context_len = 1;
@@ -115,10 +135,8 @@ impl BallPhysics {
             m.detail = [t.hit[0], t.hit[1], t.release[0], t.release[1]];
         });
         self.done = e + 1;
-        self.current = None;
-        if e + 1 < self.total {
-            self.publish_scene(e + 1, out);
-        }
+        self.pending.pop_front();
+        self.publish_scenes(out);
     }
 }
 
@@ -136,7 +154,7 @@ impl StateMachine for BallPhysics {
             Input::RunControl(c) if c.command == Command::Start as u32 => {
                 if self.total == 0 && c.value > 0 {
                     self.total = c.value;
-                    self.publish_scene(0, out);
+                    self.publish_scenes(out);
                 }
             }
             Input::Action(a) => self.execute(a, out),
@@ -150,5 +168,88 @@ impl StateMachine for BallPhysics {
 
     fn finished(&self) -> bool {
         self.total > 0 && self.done >= self.total
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::any::Any;
+
+    #[derive(Default)]
+    struct Sent(Vec<(Topic, u64, Box<dyn Any>)>);
+
+    impl Outbox for Sent {
+        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
+            let mut m = T::boxed_zeroed();
+            fill(&mut m);
+            self.0.push((T::TOPIC, episode, m as Box<dyn Any>));
+        }
+    }
+
+    impl Sent {
+        fn episodes(&mut self, topic: Topic) -> Vec<u64> {
+            let v = self.0.iter().filter(|(t, _, _)| *t == topic).map(|(_, e, _)| *e).collect();
+            self.0.clear();
+            v
+        }
+    }
+
+    fn start(total: u64) -> Box<RunControl> {
+        let mut c = RunControl::boxed_zeroed();
+        c.command = Command::Start as u32;
+        c.value = total;
+        c
+    }
+
+    fn action(e: u64) -> Box<Action> {
+        let mut a = Action::boxed_zeroed();
+        a.header.episode = e;
+        a.option = (e % 2) as u32;
+        a.omega_len = 6;
+        a.omega[..6].copy_from_slice(&[0.0, 0.5, 0.5, 0.0, 4.0, 4.0]);
+        a
+    }
+
+    #[test]
+    fn scenes_of_the_next_f_episodes_are_out_ahead_of_the_actions() {
+        let mut c = Config::default();
+        c.run.episodes_in_flight = 3;
+        let mut m = BallPhysics::new(&c, 1).unwrap();
+        let mut out = Sent::default();
+        m.handle(Input::RunControl(&start(5)), &mut out);
+        assert_eq!(out.episodes(Topic::Scene), vec![0, 1, 2]);
+        // Only the oldest episode in flight is executed.
+        m.handle(Input::Action(&action(1)), &mut out);
+        assert!(out.0.is_empty());
+        m.handle(Input::Action(&action(0)), &mut out);
+        assert_eq!(out.0.iter().map(|(t, e, _)| (*t, *e)).collect::<Vec<_>>(), vec![(Topic::Outcome, 0), (Topic::GroundTruth, 0), (Topic::Scene, 3)]);
+        out.0.clear();
+        for e in 1..5 {
+            m.handle(Input::Action(&action(e)), &mut out);
+            let scenes: Vec<u64> = out.0.iter().filter(|(t, _, _)| *t == Topic::Scene).map(|(_, e, _)| *e).collect();
+            assert_eq!(out.episodes(Topic::Outcome), vec![e]);
+            assert_eq!(scenes, if e + 3 < 5 { vec![e + 3] } else { vec![] }, "episode {e}");
+        }
+        assert!(m.finished());
+    }
+
+    #[test]
+    fn one_in_flight_publishes_the_next_scene_after_the_rollout() {
+        let mut m = BallPhysics::new(&Config::default(), 1).unwrap();
+        let mut out = Sent::default();
+        m.handle(Input::RunControl(&start(3)), &mut out);
+        assert_eq!(out.episodes(Topic::Scene), vec![0]);
+        for e in 0..3 {
+            m.handle(Input::Action(&action(e)), &mut out);
+            let sent: Vec<(Topic, u64)> = out.0.iter().map(|(t, e, _)| (*t, *e)).collect();
+            out.0.clear();
+            let mut expected = vec![(Topic::Outcome, e), (Topic::GroundTruth, e)];
+            if e + 1 < 3 {
+                expected.push((Topic::Scene, e + 1));
+            }
+            assert_eq!(sent, expected);
+        }
+        assert!(m.finished());
     }
 }
