@@ -114,6 +114,12 @@ pub fn rotate_omega_about_z(omega: &[f64; 10], theta: f64) -> [f64; 10] {
     [pre.x, pre.y, pre.z, grasp.x, grasp.y, grasp.z, q.w, q.i, q.j, q.k]
 }
 
+/// `a` wrapped into (−π, π].
+fn wrap_angle(a: f64) -> f64 {
+    let w = a.rem_euclid(std::f64::consts::TAU);
+    if w > std::f64::consts::PI { w - std::f64::consts::TAU } else { w }
+}
+
 /// Distance between two ω: positions in cm plus the quaternion distance min(‖q−p‖, ‖q+p‖).
 fn omega_distance(a: &[f64; 10], b: &[f64; 10]) -> f64 {
     let pos: f64 = (0..6).map(|i| (100.0 * (a[i] - b[i])).powi(2)).sum();
@@ -128,18 +134,27 @@ fn omega_distance(a: &[f64; 10], b: &[f64; 10]) -> f64 {
 /// quaternion's sign is chosen to agree with the first's. The planner's demonstrations approach
 /// each object from several azimuths; averaging or regressing ω over them would give a grasp
 /// that fits none (a mean palm position inside a cylinder, a half-way yaw). Equivalent grasps of
-/// a symmetric object lift alike, and the physics executes the canonical ω.
+/// a symmetric object lift alike, and the physics executes the canonical ω. The demonstration's
+/// pose is turned by −θ so that the grasp keeps its place in the world frame (and its contacts
+/// stay on the side of the object the camera sees).
 pub fn demonstrations_of(grasp_type: GraspType, per_type: usize) -> Vec<Demonstration> {
     let mut ds: Vec<Demonstration> = prefhrl_grasp::demonstrations(grasp_type).into_iter().take(per_type).collect();
     let Some(first) = ds.first().map(|d| d.omega) else { return ds };
     for d in &mut ds {
         let mut best = d.omega;
+        let mut best_theta = 0.0;
         for theta in z_symmetries(d.object_id) {
             let w = rotate_omega_about_z(&d.omega, theta);
             if omega_distance(&w, &first) < omega_distance(&best, &first) {
                 best = w;
+                best_theta = theta;
             }
         }
+        // The object is turned back by θ on the table, so the grasp stays where it was in the
+        // world (facing the camera as the planner chose it) and the object, symmetric under θ,
+        // looks the same: the contact part cut from the demonstration's cloud is then a part
+        // the camera saw.
+        d.pose.yaw = wrap_angle(d.pose.yaw - best_theta);
         let dot: f64 = (6..10).map(|i| best[i] * first[i]).sum();
         if dot < 0.0 {
             for v in &mut best[6..10] {
@@ -460,6 +475,27 @@ mod tests {
             for d in demonstrations_of(t, 12) {
                 let r = prefhrl_grasp::rollout(&params, d.object_id, &d.pose, t, &d.omega).unwrap();
                 assert!(r.lifted, "{t:?} on object {}: canonical demonstration does not lift", d.object_id);
+            }
+        }
+    }
+
+    #[test]
+    fn canonical_demonstrations_keep_the_grasp_in_the_world_frame() {
+        // World position of an object-frame point: R_z(yaw)·p + (x, y).
+        let world = |pose: &ObjectPose, p: [f64; 3]| {
+            let (s, c) = pose.yaw.sin_cos();
+            [c * p[0] - s * p[1] + pose.x, s * p[0] + c * p[1] + pose.y, p[2]]
+        };
+        for t in GraspType::ALL {
+            let originals = prefhrl_grasp::demonstrations(t);
+            for (d, o) in demonstrations_of(t, 12).iter().zip(&originals) {
+                assert!(d.pose.yaw > -std::f64::consts::PI - 1e-12 && d.pose.yaw <= std::f64::consts::PI + 1e-12);
+                for i in [0, 3] {
+                    let a = world(&d.pose, [d.omega[i], d.omega[i + 1], d.omega[i + 2]]);
+                    let b = world(&o.pose, [o.omega[i], o.omega[i + 1], o.omega[i + 2]]);
+                    let err = (0..3).map(|j| (a[j] - b[j]).powi(2)).sum::<f64>().sqrt();
+                    assert!(err < 1e-9, "{t:?} on object {}: palm moved {err} m in the world", d.object_id);
+                }
             }
         }
     }
