@@ -299,31 +299,24 @@ impl OrmMachine {
         }
     }
 
-    /// One model update for the `batch` of owed episodes (ascending), then the reward table
-    /// R̄(o_0..o_e) of every e in it, all from that update.
+    /// The reward tables of the `batch` of owed episodes (ascending), all from one model update.
+    ///
+    /// With F = 1 the hyper-parameters are fitted first when due (Algorithm 1: the table of a
+    /// due episode uses the new ones). With F > 1 the tables go out first and the due fit comes
+    /// after them, for the next batch: its hyper-parameters are at most one batch (F episodes)
+    /// stale, and the fit runs while the gating integrates the tables (and fits its own) on
+    /// the other core instead of before it. A batch that ends the run skips the fit (no table
+    /// would use it).
     fn publish_batch<O: Outbox>(&mut self, batch: &[u64], out: &mut O) {
         let (Some(&first), Some(&last)) = (batch.first(), batch.last()) else { return };
+        let hyper_due = batch.iter().any(|&e| self.hyper_due(e));
+        let count_due = self.preference_count_due();
+        let due = (hyper_due || count_due) && self.n_preferences > 0;
+        let deferred = self.window > 1;
         {
             let _span = tracing::info_span!("orm_update", episode = last, first, tables = batch.len()).entered();
-            let hyper_due = batch.iter().any(|&e| {
-                let learning = e + 1 >= self.initial_episodes;
-                e + 1 == self.initial_episodes
-                    || (learning && e + 1 > self.initial_episodes && (e + 1 - self.initial_episodes) % self.hyper_every == 0)
-            });
-            let count_due = self.preference_count_due();
-            if (hyper_due || count_due) && self.n_preferences > 0 {
-                self.apply_span_lengthscales();
-                let [blo, bhi] = self.lengthscale_span_bounds;
-                let opts = HyperOptions {
-                    // The default bounds are the preference GP's own (spans of the compared outcomes).
-                    lengthscale_bounds: ([blo, bhi] != [0.01, 100.0]).then(|| self.input_spans().iter().map(|&sp| (blo * sp, bhi * sp)).collect()),
-                    ..HyperOptions::default()
-                };
-                match self.model.fit_hyperparameters(&opts) {
-                    Ok(r) => tracing::debug!(episode = last, sigma_f = r.hyper.sigma_f, lengthscales = ?r.hyper.lengthscales, "preference hyper-parameters fitted"),
-                    Err(err) => tracing::warn!(%err, "preference hyper-parameter fit failed; kept the old ones"),
-                }
-                self.hyper_fitted = true;
+            if due && !deferred {
+                self.fit_hyperparameters(last);
             }
             self.apply_span_lengthscales();
             if let Err(err) = self.model.fit() {
@@ -348,6 +341,34 @@ impl OrmMachine {
         }
         debug_assert!(first <= last, "a batch is ascending");
         self.published = last + 1;
+        if due && deferred && self.published < self.total {
+            let _span = tracing::info_span!("orm_hyper_fit", episode = last).entered();
+            self.fit_hyperparameters(last);
+        }
+    }
+
+    /// True when the schedule fits the hyper-parameters with the table of episode `e`: at the
+    /// last initial rollout, then every `orm.hyper_every` learning rollouts.
+    fn hyper_due(&self, e: u64) -> bool {
+        let learning = e + 1 >= self.initial_episodes;
+        e + 1 == self.initial_episodes || (learning && e + 1 > self.initial_episodes && (e + 1 - self.initial_episodes) % self.hyper_every == 0)
+    }
+
+    /// Fits the preference GP's hyper-parameters (θ = σ_f, ℓ_d) by maximising the Laplace
+    /// evidence; on failure the old ones are kept.
+    fn fit_hyperparameters(&mut self, episode: u64) {
+        self.apply_span_lengthscales();
+        let [blo, bhi] = self.lengthscale_span_bounds;
+        let opts = HyperOptions {
+            // The default bounds are the preference GP's own (spans of the compared outcomes).
+            lengthscale_bounds: ([blo, bhi] != [0.01, 100.0]).then(|| self.input_spans().iter().map(|&sp| (blo * sp, bhi * sp)).collect()),
+            ..HyperOptions::default()
+        };
+        match self.model.fit_hyperparameters(&opts) {
+            Ok(r) => tracing::debug!(episode, sigma_f = r.hyper.sigma_f, lengthscales = ?r.hyper.lengthscales, "preference hyper-parameters fitted"),
+            Err(err) => tracing::warn!(%err, "preference hyper-parameter fit failed; kept the old ones"),
+        }
+        self.hyper_fitted = true;
     }
 }
 
@@ -551,7 +572,15 @@ mod tests {
     /// all its outcomes, in reverse order (another arrival order). Returns the tables in publish
     /// order (episode, n, model version, means).
     fn run_window(config: &Config, episodes: u64, answers_last: bool) -> Vec<(u64, u32, u64, Vec<f64>)> {
+        run_window_machine(config, episodes, answers_last).0
+    }
+
+    type Tables = Vec<(u64, u32, u64, Vec<f64>)>;
+
+    /// [`run_window`], also returning the machine and its hyper-parameters after each table.
+    fn run_window_machine(config: &Config, episodes: u64, answers_last: bool) -> (Tables, OrmMachine, Vec<PreferenceHyper>) {
         let f = config.run.episodes_in_flight as u64;
+        let mut hypers = Vec::new();
         let mut m = OrmMachine::new(config, 1).unwrap();
         let mut out = Recorder::default();
         let (mut tables, mut next, mut held) = (Vec::new(), 0u64, Vec::new());
@@ -592,8 +621,43 @@ mod tests {
                 }
             }
             assert!(progressed || tables.len() as u64 > published, "stalled at {published} tables");
+            hypers.resize(tables.len(), m.model().hyper().clone());
         }
-        tables
+        (tables, m, hypers)
+    }
+
+    #[test]
+    fn several_in_flight_fit_the_hyper_parameters_after_the_due_batch_and_not_at_the_end() {
+        let mut c = small_config(0.0, false);
+        c.run.episodes_in_flight = 2;
+        c.orm.hyper_every = 6; // due at episodes 7 (last initial rollout) and 13 (the last)
+        let total = c.total_episodes();
+        assert_eq!(total, 14);
+        let initial = OrmMachine::new(&c, 1).unwrap().model().hyper().clone();
+        let (tables, m, hypers) = run_window_machine(&c, total, false);
+        // The batch 6..=7 holds the due episode 7: its tables come from the old θ, the fit
+        // follows them (hypers[i] is θ once table i is out, measured per batch).
+        assert_eq!(hypers[5], initial);
+        assert_ne!(hypers[7], initial, "fitted after the batch 6..=7");
+        let fitted = hypers[7].clone();
+        let mut fresh = PreferenceGp::new(2, initial.clone()).unwrap();
+        for i in 0..8 {
+            fresh.add_outcome(m.model().outcome(i).unwrap()).unwrap();
+        }
+        for &(w, l) in m.model().preferences().iter().filter(|(w, l)| *w < 8 && *l < 8) {
+            fresh.add_preference(w, l).unwrap();
+        }
+        fresh.fit().unwrap();
+        for (a, b) in tables[7].3.iter().zip(fresh.mean_at_outcomes()) {
+            assert!((a - b).abs() < 1e-8, "table 7 from the pre-fit θ: {a} vs {b}");
+        }
+        // The batch 12..=13 ends the run: no fit after it.
+        assert_eq!(*m.model().hyper(), fitted);
+        // With F = 1 the due fits come first, also at the end.
+        c.run.episodes_in_flight = 1;
+        let (_, m1, hypers1) = run_window_machine(&c, total, false);
+        assert_ne!(hypers1[7], initial);
+        assert_ne!(*m1.model().hyper(), hypers1[12], "F = 1 fits at episode 13");
     }
 
     #[test]
