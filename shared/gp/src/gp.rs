@@ -21,6 +21,8 @@
 //! marginal likelihood with its analytic gradient, and ML-II hyper-parameter fitting
 //! ([`GpRegression::fit_hyperparameters`]) with the bounded L-BFGS of [`crate::optimize`].
 
+use std::sync::OnceLock;
+
 use faer::{Mat, MatMut, MatRef};
 use rand::RngExt;
 
@@ -294,13 +296,22 @@ pub struct GpRegression {
     z: Vec<f64>,
     /// `‖z_i‖²`.
     znorm: Vec<f64>,
-    mean: f64,
     chol: CholeskyFactor,
-    /// `L⁻¹ (y − m)`.
-    white: Vec<f64>,
-    /// `α = K_y⁻¹ (y − m)`.
-    alpha: Vec<f64>,
+    /// The prior mean and the weights for the current data and factor. [`GpRegression::push`]
+    /// leaves them to be computed on first use (a `set_targets` usually follows at once, so the
+    /// push's two O(N²) solves would be thrown away); every other update computes them at once.
+    weights: OnceLock<Weights>,
+    /// Buffers of invalidated weights, reused by the next computation.
+    spare: Weights,
     kbuf: Vec<f64>,
+}
+
+/// `m`, `L⁻¹ (y − m)` and `α = K_y⁻¹ (y − m)`.
+#[derive(Debug, Clone, Default)]
+struct Weights {
+    mean: f64,
+    white: Vec<f64>,
+    alpha: Vec<f64>,
 }
 
 fn check_finite(what: &'static str, v: &[f64]) -> Result<(), GpError> {
@@ -333,10 +344,9 @@ impl GpRegression {
             offset: vec![0.0; dim],
             z: Vec::new(),
             znorm: Vec::new(),
-            mean: 0.0,
             chol: CholeskyFactor::empty(config.jitter),
-            white: Vec::new(),
-            alpha: Vec::new(),
+            weights: OnceLock::from(Weights::default()),
+            spare: Weights::default(),
             kbuf: Vec::new(),
         })
     }
@@ -403,7 +413,7 @@ impl GpRegression {
 
     /// Value of the prior mean `m` currently used.
     pub fn prior_mean(&self) -> f64 {
-        self.mean
+        self.weights().mean
     }
 
     /// The Cholesky factor of `K + σ_n² I (+ jitter)`.
@@ -413,7 +423,31 @@ impl GpRegression {
 
     /// `α = K_y⁻¹ (y − m)`.
     pub fn alpha(&self) -> &[f64] {
-        &self.alpha
+        &self.weights().alpha
+    }
+
+    /// The current weights, computed now if an update left them for later.
+    fn weights(&self) -> &Weights {
+        self.weights.get_or_init(|| self.compute_weights(Weights::default()))
+    }
+
+    /// Fills `w` with the prior mean and the weights of the current targets and factor.
+    fn compute_weights(&self, mut w: Weights) -> Weights {
+        w.mean = self.compute_mean();
+        w.white.clear();
+        w.white.extend(self.y.iter().map(|y| y - w.mean));
+        self.chol.solve_lower_in_place(&mut w.white);
+        w.alpha.clear();
+        w.alpha.extend_from_slice(&w.white);
+        self.chol.solve_upper_in_place(&mut w.alpha);
+        w
+    }
+
+    /// Marks the weights stale; they are computed on first use.
+    fn invalidate_weights(&mut self) {
+        if let Some(w) = self.weights.take() {
+            self.spare = w;
+        }
     }
 
     fn compute_mean(&self) -> f64 {
@@ -426,13 +460,11 @@ impl GpRegression {
 
     /// Recomputes `m`, `L⁻¹(y − m)` and `α` from the current factor: O(N²).
     fn refresh_weights(&mut self) {
-        self.mean = self.compute_mean();
-        self.white.clear();
-        self.white.extend(self.y.iter().map(|y| y - self.mean));
-        self.chol.solve_lower_in_place(&mut self.white);
-        self.alpha.clear();
-        self.alpha.extend_from_slice(&self.white);
-        self.chol.solve_upper_in_place(&mut self.alpha);
+        let buffers = match self.weights.take() {
+            Some(w) => w,
+            None => std::mem::take(&mut self.spare),
+        };
+        self.weights = OnceLock::from(self.compute_weights(buffers));
     }
 
     fn scaled_row(&self, x: &[f64], out: &mut [f64]) -> f64 {
@@ -501,11 +533,14 @@ impl GpRegression {
             Ok(()) => {
                 self.x.extend_from_slice(x);
                 self.y.push(y);
-                let mut row = vec![0.0; self.dim];
-                let s = self.scaled_row(x, &mut row);
-                self.z.extend_from_slice(&row);
+                let mut s = 0.0;
+                for d in 0..self.dim {
+                    let v = (x[d] - self.offset[d]) / self.hyper.lengthscales[d];
+                    self.z.push(v);
+                    s += v * v;
+                }
                 self.znorm.push(s);
-                self.refresh_weights();
+                self.invalidate_weights();
                 Ok(())
             }
             Err(GpError::NotPositiveDefinite { .. }) => {
@@ -561,7 +596,8 @@ impl GpRegression {
         assert_eq!(x.len(), self.dim, "GpRegression::predict: input length must equal dim()");
         let mut k = vec![0.0; self.len()];
         self.kernel.cross_into(&self.x, x, &mut k);
-        let mean = self.mean + k.iter().zip(&self.alpha).map(|(a, b)| a * b).sum::<f64>();
+        let w = self.weights();
+        let mean = w.mean + k.iter().zip(&w.alpha).map(|(a, b)| a * b).sum::<f64>();
         self.chol.solve_lower_in_place(&mut k);
         let v: f64 = k.iter().map(|a| a * a).sum();
         Prediction { mean, variance: (self.kernel.variance() - v).max(0.0) }
@@ -606,7 +642,7 @@ impl GpRegression {
         let n = self.len();
         let s2 = self.kernel.variance();
         if n == 0 {
-            means.fill(self.mean);
+            means.fill(self.weights().mean);
             variances.fill(s2);
             return Ok(());
         }
@@ -648,8 +684,9 @@ impl GpRegression {
                     let r2 = (zn + qn - 2.0 * *v).max(0.0);
                     *v = s2 * exp_nonpositive(-0.5 * r2);
                 }
-                let mu: f64 = col.iter().zip(&self.alpha).map(|(v, a)| v * a).sum();
-                means[start + j] = self.mean + mu;
+                let w = self.weights();
+                let mu: f64 = col.iter().zip(&w.alpha).map(|(v, a)| v * a).sum();
+                means[start + j] = w.mean + mu;
             }
             {
                 let kt = MatMut::from_column_major_slice_mut(&mut scratch.kt[..n * mc], n, mc);
@@ -669,7 +706,7 @@ impl GpRegression {
     /// `−½‖L⁻¹(y−m)‖² − Σ log L_ii − (N/2) log 2π`. Zero for an empty model.
     pub fn log_marginal_likelihood(&self) -> f64 {
         let n = self.len() as f64;
-        let fit: f64 = self.white.iter().map(|v| v * v).sum();
+        let fit: f64 = self.weights().white.iter().map(|v| v * v).sum();
         -0.5 * fit - 0.5 * self.chol.log_det() - 0.5 * n * LN_2PI
     }
 
@@ -712,7 +749,8 @@ impl GpRegression {
         }
         let chol = CholeskyFactor::factor(ky.as_ref(), self.config.jitter)?;
         drop(ky);
-        let mut alpha: Vec<f64> = self.y.iter().map(|y| y - self.mean).collect();
+        let mean = self.compute_mean();
+        let mut alpha: Vec<f64> = self.y.iter().map(|y| y - mean).collect();
         chol.solve_lower_in_place(&mut alpha);
         let fit: f64 = alpha.iter().map(|v| v * v).sum();
         let lml = -0.5 * fit - 0.5 * chol.log_det() - 0.5 * n as f64 * LN_2PI;
@@ -864,5 +902,46 @@ impl GpRegression {
             restarts,
             bounds,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model(n: usize, mean: MeanFunction) -> GpRegression {
+        let d = 3;
+        let x: Vec<f64> = (0..n * d).map(|i| ((i as f64) * 0.37).sin()).collect();
+        let y: Vec<f64> = (0..n).map(|i| ((i as f64) * 0.91).cos() + 0.5).collect();
+        let hyper = Hyper::isotropic(d, 1.0, 0.1, 0.8).unwrap();
+        GpRegression::from_data(d, hyper, GpConfig { mean, ..GpConfig::default() }, &x, &y).unwrap()
+    }
+
+    #[test]
+    fn push_leaves_the_weights_for_later_and_they_equal_an_eager_refresh_bit_for_bit() {
+        for mean in [MeanFunction::Zero, MeanFunction::SampleMean] {
+            let mut gp = model(40, mean);
+            gp.push(&[0.2, -0.4, 0.9], 1.7).unwrap();
+            assert!(gp.weights.get().is_none(), "push does not solve for the weights");
+            let lazy = gp.clone();
+            let mut eager = gp.clone();
+            let y = eager.targets().to_vec();
+            eager.set_targets(&y).unwrap();
+            assert!(eager.weights.get().is_some());
+            assert_eq!(lazy.alpha(), eager.alpha());
+            assert_eq!(lazy.prior_mean().to_bits(), eager.prior_mean().to_bits());
+            assert_eq!(lazy.log_marginal_likelihood().to_bits(), eager.log_marginal_likelihood().to_bits());
+            let q = [0.1, 0.3, -0.2];
+            let (a, b) = (lazy.predict(&q), eager.predict(&q));
+            assert_eq!((a.mean.to_bits(), a.variance.to_bits()), (b.mean.to_bits(), b.variance.to_bits()));
+            // push + set_targets (the gating's update) ends with the weights of the new targets.
+            let y2: Vec<f64> = y.iter().map(|v| v * 0.9 + 0.1).collect();
+            gp.set_targets(&y2).unwrap();
+            let mut again = model(40, mean);
+            again.push(&[0.2, -0.4, 0.9], y2[40]).unwrap();
+            let _ = again.alpha(); // computed lazily, then replaced
+            again.set_targets(&y2).unwrap();
+            assert_eq!(gp.alpha(), again.alpha());
+        }
     }
 }
