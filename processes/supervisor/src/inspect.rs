@@ -12,7 +12,9 @@
 //!   receiving one message to sending the next) and on each hop.
 //! * **physics idle**: for every Action(e) physics receives, the time since physics was ready
 //!   for it (the later of its Outcome(e−1) and Scene(e) sends), summed over the active wall time
-//!   of the run (first Scene sent → last PolicySet sent).
+//!   of the run (first Scene sent → last PolicySet sent), and over the robot's own span (first
+//!   Scene → last Outcome sent: the wait for the last models after the last rollout is not the
+//!   robot waiting), with the idle time per action and the rollouts per second of that span.
 
 use prefhrl_protocol::{ProcessId, Topic};
 use std::collections::BTreeMap;
@@ -245,6 +247,11 @@ impl RunTrace {
 
     /// Physics idle time waiting for an Action: (idle ns, active wall ns, Actions counted).
     pub fn physics_idle(&self) -> Option<(u64, u64, usize)> {
+        self.physics_time().map(|t| (t.idle_ns, t.wall_ns, t.actions))
+    }
+
+    /// The physics' time: idle waiting for Actions, the run's wall, and the robot's own span.
+    pub fn physics_time(&self) -> Option<PhysicsTime> {
         let sends = |topic: &str| -> BTreeMap<u64, u64> {
             let mut m = BTreeMap::new();
             for x in self.msgs.iter().filter(|x| x.recv_ns.is_none() && x.process == "physics" && x.topic == topic) {
@@ -270,6 +277,7 @@ impl RunTrace {
             n += 1;
         }
         let start = *scenes.values().min()?;
+        let last_outcome = outcomes.values().max().copied().unwrap_or(start);
         let end = self
             .msgs
             .iter()
@@ -277,7 +285,7 @@ impl RunTrace {
             .map(|x| x.send_ns)
             .max()
             .unwrap_or_else(|| self.msgs.iter().map(|x| x.send_ns).max().unwrap_or(start));
-        Some((idle, end.saturating_sub(start), n))
+        Some(PhysicsTime { idle_ns: idle, wall_ns: end.saturating_sub(start), active_ns: last_outcome.saturating_sub(start), actions: n })
     }
 
     /// The whole report.
@@ -314,14 +322,22 @@ impl RunTrace {
                 let _ = writeln!(o, "\ncritical path: no episode has the whole chain in the traces");
             }
         }
-        match self.physics_idle() {
-            Some((idle, wall, n)) => {
+        match self.physics_time() {
+            Some(PhysicsTime { idle_ns: idle, wall_ns: wall, active_ns: active, actions: n }) => {
                 let _ = writeln!(
                     o,
                     "\nphysics idle waiting for an Action: {:.3} s of {:.3} s wall (first Scene → last PolicySet) = {:.1} % ({n} actions)",
                     idle as f64 / 1e9,
                     wall as f64 / 1e9,
                     100.0 * idle as f64 / wall.max(1) as f64
+                );
+                let _ = writeln!(
+                    o,
+                    "  of the robot's span (first Scene → last Outcome, {:.3} s): {:.1} % idle; {:.3} ms idle per action; {:.1} rollouts/s",
+                    active as f64 / 1e9,
+                    100.0 * idle as f64 / active.max(1) as f64,
+                    idle as f64 / 1e6 / n.max(1) as f64,
+                    n as f64 / (active.max(1) as f64 / 1e9)
                 );
             }
             None => {
@@ -330,6 +346,20 @@ impl RunTrace {
         }
         o
     }
+}
+
+/// What the physics did with its time ([`RunTrace::physics_time`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PhysicsTime {
+    /// Σ over Actions(e) of receipt − ready (the later of Outcome(e−1) and Scene(e) sent).
+    pub idle_ns: u64,
+    /// First Scene sent → last PolicySet sent (the run's active wall time).
+    pub wall_ns: u64,
+    /// First Scene sent → last Outcome sent (the robot's span: after it the robot has nothing
+    /// left to do, so the share of it spent waiting is the robot's idle share proper).
+    pub active_ns: u64,
+    /// Actions counted.
+    pub actions: usize,
 }
 
 /// The chain of one episode: (topic, the process that receives it on the path, optional).
@@ -497,6 +527,13 @@ mod tests {
         assert_eq!(idle, 3 * 3_010_000);
         // First Scene → the last PolicySet sent (episode 2, at 200 ms + 70 ms).
         assert_eq!(wall, 270_000_000);
+        let pt = t.physics_time().unwrap();
+        assert_eq!((pt.idle_ns, pt.wall_ns, pt.actions), (idle, wall, n));
+        // First Scene → the last Outcome sent (episode 2).
+        let last_outcome = t.msgs.iter().filter(|m| m.recv_ns.is_none() && m.process == "physics" && m.topic == "outcome").map(|m| m.send_ns).max().unwrap();
+        assert_eq!(pt.active_ns, last_outcome - T0);
+        assert_eq!(pt.active_ns, 208_000_000, "episode 2: 200 ms + 8 ms");
+        assert!(pt.active_ns > idle && pt.active_ns < wall);
         let text = t.render();
         assert!(text.contains("physics idle"), "{text}");
         assert!(text.contains("critical path of the median episode (episode 1; median of the 3 with the whole chain)"), "{text}");
