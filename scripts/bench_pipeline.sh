@@ -5,32 +5,52 @@
 #  (b) a full ball-throwing run (configs/ball_throw.toml, 550 episodes) through the processes
 #      (`supervisor start`) vs the same state machines in one process (`inproc`), same seed,
 #      wall time ratio, and whether episodes.csv is identical;
-#  (c) GP update per rollout (push + set_targets) at N = 1000 vs N = 100.
+#  (c) GP update per rollout (push + set_targets) at N = 1000 vs N = 100;
+#  (d) episodes in flight: CONFIG through the processes with run.episodes_in_flight = F for
+#      each F in $IN_FLIGHT and seed in $SEEDS: physics idle (supervisor inspect), wall time,
+#      and the learning (mean true reward and correct option over learning rollouts 400–500).
 #
 # scripts/bench_pipeline.sh [ROUND_TRIPS] [CONFIG]    (defaults: 20000, configs/ball_throw.toml)
-# Environment: BENCH_OUT=DIR keeps the runs there (default: a temporary directory).
+# Environment: BENCH_OUT=DIR keeps the runs there (default: a temporary directory);
+# SECTIONS="a b c d" (default: all); IN_FLIGHT="1 2 4" and SEEDS="1" for (d).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 N=${1:-20000}
 CONFIG=${2:-configs/ball_throw.toml}
 OUT=${BENCH_OUT:-$(mktemp -d /tmp/prefhrl-bench.XXXXXX)}
+SECTIONS=${SECTIONS:-a b c d}
+IN_FLIGHT=${IN_FLIGHT:-1 2 4}
+SEEDS=${SEEDS:-1}
 mkdir -p "$OUT"
+want() { case " $SECTIONS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
+
+# CONFIG with the progress bar off (and `run.episodes_in_flight` = $2 if given) → $1.
+bench_config() {
+    { cat "$CONFIG"; printf '\n[supervisor]\nprogress_bar = false\n'; } > "$1"
+    # A config that already has a [supervisor] table: set the key there instead.
+    if [ "$(grep -c '^\[supervisor\]' "$1")" -gt 1 ]; then
+        { sed '/^\[supervisor\]/a progress_bar = false' "$CONFIG"; } > "$1"
+    fi
+    if [ -n "${2:-}" ]; then
+        sed -i "s/^episodes_in_flight *=.*/episodes_in_flight = $2/" "$1"
+        grep -q "^episodes_in_flight = $2\$" "$1" || sed -i "/^\[run\]/a episodes_in_flight = $2" "$1"
+    fi
+}
 
 cargo build --release --workspace --bins -q
 cargo build --release -q -p prefhrl-runtime --example hop_latency
 cargo build --release -q -p prefhrl-supervisor --example gp_update
 
+if want a; then
 echo "== (a) hop latency: runtime vs raw iceoryx2, same payload, two processes"
 ./target/release/examples/hop_latency "$N" action reward_table dataset
-
 echo
+fi
+
+if want b; then
 echo "== (b) full run through the processes vs in one process ($CONFIG)"
 CFG="$OUT/bench.toml"
-{ cat "$CONFIG"; printf '\n[supervisor]\nprogress_bar = false\n'; } > "$CFG"
-# A config that already has a [supervisor] table: set the key there instead.
-if [ "$(grep -c '^\[supervisor\]' "$CFG")" -gt 1 ]; then
-    { sed '/^\[supervisor\]/a progress_bar = false' "$CONFIG"; } > "$CFG"
-fi
+bench_config "$CFG"
 rm -rf "$OUT/procs" "$OUT/inproc"
 t0=$(date +%s.%N)
 ./target/release/supervisor start "$CFG" --run-dir "$OUT/procs" > "$OUT/procs.stdout" 2> "$OUT/procs.stderr"
@@ -49,7 +69,50 @@ else
 fi
 echo "inspect of the multi-process run: ./target/release/supervisor inspect $OUT/procs"
 ./target/release/supervisor inspect "$OUT/procs" | sed -n '/^critical path/,$p'
-
 echo
+fi
+
+if want c; then
 echo "== (c) GP update per rollout as the data grows"
 ./target/release/examples/gp_update
+echo
+fi
+
+if want d; then
+echo "== (d) episodes in flight through the processes ($CONFIG; F in $IN_FLIGHT, seeds $SEEDS)"
+for f in $IN_FLIGHT; do
+    bench_config "$OUT/inflight_f$f.toml" "$f"
+    for seed in $SEEDS; do
+        dir="$OUT/inflight_f${f}_s$seed"
+        rm -rf "$dir"
+        t0=$(date +%s.%N)
+        ./target/release/supervisor start "$OUT/inflight_f$f.toml" --seed "$seed" --run-dir "$dir" > "$dir.stdout" 2> "$dir.stderr"
+        t1=$(date +%s.%N)
+        echo "$t1 - $t0" | bc -l > "$dir.wall"
+        ./target/release/supervisor inspect "$dir" > "$dir.inspect"
+    done
+done
+python3 - "$OUT" "$IN_FLIGHT" "$SEEDS" <<'PY'
+import csv, re, statistics as st, sys
+out, fs, seeds = sys.argv[1], sys.argv[2].split(), sys.argv[3].split()
+def ms(xs, fmt):
+    sd = st.stdev(xs) if len(xs) > 1 else 0.0
+    return (fmt + " ± " + fmt).format(st.mean(xs), sd) if len(xs) > 1 else fmt.format(xs[0])
+print("| F | wall (supervisor start) | physics idle / wall to last PolicySet | idle / robot's span | idle per action | rollouts/s | reward 400–500 | correct option 400–500 |")
+print("|---|---|---|---|---|---|---|---|")
+for f in fs:
+    wall, share, span_share, per, rate, rew, corr = [], [], [], [], [], [], []
+    for s in seeds:
+        d = f"{out}/inflight_f{f}_s{s}"
+        wall.append(float(open(d + ".wall").read()))
+        text = open(d + ".inspect").read()
+        m = re.search(r"physics idle waiting for an Action: ([\d.]+) s of ([\d.]+) s wall .* = ([\d.]+) %", text)
+        share.append(float(m.group(3)))
+        m = re.search(r"robot's span \(first Scene → last Outcome, ([\d.]+) s\): ([\d.]+) % idle; ([\d.]+) ms idle per action; ([\d.]+) rollouts/s", text)
+        span_share.append(float(m.group(2))); per.append(float(m.group(3))); rate.append(float(m.group(4)))
+        rows = [r for r in csv.DictReader(open(d + "/episodes.csv")) if r["phase"] != "initial"][400:500]
+        rew.append(st.mean(float(r["true_reward"]) for r in rows))
+        corr.append(100 * st.mean(float(r["correct_option"]) for r in rows))
+    print(f"| {f} | {ms(wall, '{:.1f}')} s | {ms(share, '{:.1f}')} % | {ms(span_share, '{:.1f}')} % | {ms(per, '{:.2f}')} ms | {ms(rate, '{:.0f}')} | {ms(rew, '{:.3f}')} | {ms(corr, '{:.1f}')} % |")
+PY
+fi

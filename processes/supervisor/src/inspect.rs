@@ -11,7 +11,8 @@
 //!   (Query → Preference) → RewardTable → Dataset → PolicySet, the time in each process (from
 //!   receiving one message to sending the next) and on each hop.
 //! * **physics idle**: for every Action(e) physics receives, the time since physics was ready
-//!   for it (the later of its Outcome(e−1) and Scene(e) sends), summed over the active wall time
+//!   for it (the latest of its Outcome(e−1) and Scene(e) sends and the end of its handling of
+//!   Action(e−1)), summed over the active wall time
 //!   of the run (first Scene sent → last PolicySet sent), and over the robot's own span (first
 //!   Scene → last Outcome sent: the wait for the last models after the last rollout is not the
 //!   robot waiting), with the idle time per action and the rollouts per second of that span.
@@ -262,17 +263,27 @@ impl RunTrace {
         };
         let scenes = sends("scene");
         let outcomes = sends("outcome");
+        // The end of handling Action(e): after the Outcome the physics still publishes the
+        // GroundTruth and the next Scene (with F > 1 the Scene of e + F).
+        let handled: BTreeMap<u64, u64> = self
+            .spans
+            .iter()
+            .filter(|s| s.process == "physics" && s.name == "handle action")
+            .filter_map(|s| Some((s.episode?, s.start_ns + s.dur_ns)))
+            .collect();
         let mut idle = 0u64;
         let mut n = 0;
         for x in self.msgs.iter().filter(|x| x.process == "physics" && x.topic == "action") {
             let Some(r) = x.recv_ns else { continue };
             let e = x.episode;
-            let ready = match (scenes.get(&e), e.checked_sub(1).and_then(|p| outcomes.get(&p))) {
+            let prev = e.checked_sub(1);
+            let ready = match (scenes.get(&e), prev.and_then(|p| outcomes.get(&p))) {
                 (Some(&s), Some(&o)) => s.max(o),
                 (Some(&s), None) => s,
                 (None, Some(&o)) => o,
                 (None, None) => continue,
             };
+            let ready = ready.max(prev.and_then(|p| handled.get(&p)).copied().unwrap_or(0));
             idle += r.saturating_sub(ready);
             n += 1;
         }
@@ -351,7 +362,8 @@ impl RunTrace {
 /// What the physics did with its time ([`RunTrace::physics_time`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct PhysicsTime {
-    /// Σ over Actions(e) of receipt − ready (the later of Outcome(e−1) and Scene(e) sent).
+    /// Σ over Actions(e) of receipt − ready (the latest of Outcome(e−1) sent, Scene(e) sent and
+    /// the end of handling Action(e−1)).
     pub idle_ns: u64,
     /// First Scene sent → last PolicySet sent (the run's active wall time).
     pub wall_ns: u64,
@@ -534,8 +546,15 @@ mod tests {
         assert_eq!(pt.active_ns, last_outcome - T0);
         assert_eq!(pt.active_ns, 208_000_000, "episode 2: 200 ms + 8 ms");
         assert!(pt.active_ns > idle && pt.active_ns < wall);
+        // A physics still busy with Action(0) 1 ms after its Scene(1) went out is ready for
+        // Action(1) only then.
+        let mut busy = synthetic();
+        let scene1 = busy.msgs.iter().find(|m| m.recv_ns.is_none() && m.process == "physics" && m.topic == "scene" && m.episode == 1).unwrap().send_ns;
+        busy.spans.push(Span { process: "physics".into(), name: "handle action".into(), episode: Some(0), start_ns: scene1 - 5_000_000, dur_ns: 6_000_000 });
+        assert_eq!(busy.physics_time().unwrap().idle_ns, idle - 1_000_000);
         let text = t.render();
         assert!(text.contains("physics idle"), "{text}");
+        assert!(text.contains("of the robot's span (first Scene → last Outcome, 0.208 s)"), "{text}");
         assert!(text.contains("critical path of the median episode (episode 1; median of the 3 with the whole chain)"), "{text}");
     }
 }
