@@ -5,6 +5,7 @@
 //!
 //! `cargo run --release -p prefhrl-runtime --example hop_latency [-- ROUND_TRIPS [action|reward_table|dataset]…]`
 //!
+//! `HOP_ROUNDS=R` (default 4): runtime and raw are measured in R alternating blocks and pooled.
 //! Set `HOP_TRACE_DIR=DIR` to have the runtime side write its Chrome trace (as a pipeline
 //! process does) into `DIR/trace/`: the ratio then includes the cost of tracing every message.
 //!
@@ -267,16 +268,35 @@ fn echo_main<T: Payload>(mode: &str, arg: &str) {
 }
 
 /// Runtime and raw ping-pong of `T`; prints one line and returns (median ratio, p99 ratio).
-fn measure<T: Payload>(n: usize, k: u64) -> (f64, f64) {
+///
+/// The two are measured in `rounds` alternating blocks of `n / rounds` round trips each
+/// (runtime first in even rounds, raw first in odd ones) and pooled, so a change of the
+/// machine's load during the benchmark hits both alike (on the shared 2-core machine one block
+/// each gave p99 ratios from 1.1× to 11× for the same code).
+fn measure<T: Payload>(n: usize, k: u64, rounds: usize) -> (f64, f64) {
     let me = std::env::current_exe().unwrap();
     let name = T::TOPIC.name();
-    let base = 0xbe4c_0000_0000_0000u64 | ((std::process::id() as u64) << 8) | (k << 4);
-    let mut child = std::process::Command::new(&me).arg("--echo-runtime").arg(base.to_string()).arg(name).spawn().unwrap();
-    let rt = runtime_ping::<T>(n, base, base + 1, &mut child);
-
-    let tag = format!("prefhrl-bench-raw-{}-{name}", std::process::id());
-    let mut child = std::process::Command::new(&me).arg("--echo-raw").arg(&tag).arg(name).spawn().unwrap();
-    let raw = raw_ping::<T>(n, &tag, &mut child);
+    let per = n.div_ceil(rounds.max(1));
+    let (mut rt, mut raw) = (Vec::with_capacity(n), Vec::with_capacity(n));
+    for round in 0..rounds.max(1) as u64 {
+        let run_runtime = |rt: &mut Vec<f64>| {
+            let base = 0xbe4c_0000_0000_0000u64 | ((std::process::id() as u64) << 16) | (k << 12) | (round << 4);
+            let mut child = std::process::Command::new(&me).arg("--echo-runtime").arg(base.to_string()).arg(name).spawn().unwrap();
+            rt.extend(runtime_ping::<T>(per, base, base + 1, &mut child));
+        };
+        let run_raw = |raw: &mut Vec<f64>| {
+            let tag = format!("prefhrl-bench-raw-{}-{name}-{round}", std::process::id());
+            let mut child = std::process::Command::new(&me).arg("--echo-raw").arg(&tag).arg(name).spawn().unwrap();
+            raw.extend(raw_ping::<T>(per, &tag, &mut child));
+        };
+        if round % 2 == 0 {
+            run_runtime(&mut rt);
+            run_raw(&mut raw);
+        } else {
+            run_raw(&mut raw);
+            run_runtime(&mut rt);
+        }
+    }
 
     let (rt50, rt99) = stats(rt.iter().map(|x| x / 2.0).collect());
     let (raw50, raw99) = stats(raw.iter().map(|x| x / 2.0).collect());
@@ -307,12 +327,13 @@ fn main() {
     if let Ok(dir) = std::env::var("HOP_TRACE_DIR") {
         prefhrl_runtime::trace::init("hop_latency", Some(std::path::Path::new(&dir)));
     }
-    println!("one hop = half a round trip between two processes; {n} round trips each; WaitSet wake-ups (no spinning)");
+    let rounds: usize = std::env::var("HOP_ROUNDS").ok().and_then(|s| s.parse().ok()).filter(|&r| r >= 1).unwrap_or(4);
+    println!("one hop = half a round trip between two processes; {n} round trips each, in {rounds} alternating blocks; WaitSet wake-ups (no spinning)");
     for (k, w) in which.iter().enumerate() {
         let _ = match *w {
-            "action" => measure::<Action>(n, k as u64),
-            "reward_table" => measure::<RewardTable>(n, k as u64),
-            "dataset" => measure::<Dataset>(n, k as u64),
+            "action" => measure::<Action>(n, k as u64, rounds),
+            "reward_table" => measure::<RewardTable>(n, k as u64, rounds),
+            "dataset" => measure::<Dataset>(n, k as u64, rounds),
             other => {
                 eprintln!("unknown payload {other} (action, reward_table, dataset)");
                 std::process::exit(2);
