@@ -60,6 +60,17 @@
 //! ≥ 1/N. The plain weighted covariance under-estimates the spread when the effective sample
 //! size is not much larger than F, which is one cause of REPS' premature convergence.
 //!
+//! With `covariance_samples` = n only the first n samples enter S (weights renormalised over
+//! them; the `Leverage` factor is still computed from all of them); W uses every sample.
+//!
+//! Optional entropy bound `max_entropy_decrease` γ (as the entropy constraint of MORE,
+//! Abdolmaleki et al. 2015, here on the weighted-ML fit): with ΔH = H(π_new) − H(π_old) =
+//! ½ (ln det Σ_new − ln det Σ_old), if ΔH < −γ the fitted Σ_new is scaled by
+//! c = exp(2 (−γ − ΔH) / D_ω), which gives ΔH = −γ exactly and keeps the fitted shape
+//! (eigenvectors and eigenvalue ratios); W is unchanged. The spread then shrinks by at most
+//! the factor e^{−γ/D_ω} per update on average over the directions, so REPS cannot converge
+//! faster than a fixed entropy schedule.
+//!
 //! Two floors follow, both in the Loewner order (eigenvalues raised in a whitened metric, so
 //! Σ_ω stays positive definite and directions already above the floor are untouched):
 //! 1. optional `min_covariance_fraction` α: Σ_new ⪰ α Σ_old, i.e. no direction's variance
@@ -70,7 +81,7 @@
 use crate::error::{RepsError, Result, check_finite, check_len};
 use crate::features::FeatureMap;
 use crate::linalg::{
-    chol_solve_multi, cholesky_in_place, floor_covariance, symmetrize_from_lower,
+    chol_solve_multi, cholesky_in_place, floor_covariance, log_det_from_chol, symmetrize_from_lower,
 };
 use crate::policy::LinearGaussianPolicy;
 
@@ -122,6 +133,15 @@ pub struct RepsConfig {
     pub min_variance: Vec<f64>,
     /// Optional α ∈ (0, 1]: enforce Σ_new ⪰ α Σ_old. Default `None`.
     pub min_covariance_fraction: Option<f64>,
+    /// Optional γ ≥ 0 (nats): bound the entropy decrease of one update,
+    /// H(π_new) ≥ H(π_old) − γ, by scaling the fitted Σ_ω uniformly (module docs). Default
+    /// `None` (unbounded, the paper).
+    pub max_entropy_decrease: Option<f64>,
+    /// Optional n: Σ_ω is the weighted residual covariance of the first n samples only (their
+    /// weights renormalised; W still uses every sample). For model-scored virtual samples drawn
+    /// from a broader distribution than the policy, which may move the mean but must not widen
+    /// the spread. Default `None` (every sample).
+    pub covariance_samples: Option<usize>,
     /// Value features of the dual. Default [`ValueFeatures::PolicyFeatures`].
     pub value_features: ValueFeatures,
     /// Covariance bias correction. Default [`CovarianceCorrection::Leverage`].
@@ -146,6 +166,8 @@ impl Default for RepsConfig {
             ridge: 1e-6,
             min_variance: vec![1e-10],
             min_covariance_fraction: None,
+            max_entropy_decrease: None,
+            covariance_samples: None,
             value_features: ValueFeatures::PolicyFeatures,
             covariance_correction: CovarianceCorrection::Leverage,
             eta_bounds: (1e-8, 1e8),
@@ -178,6 +200,11 @@ impl RepsConfig {
         if let Some(a) = self.min_covariance_fraction {
             if !(a > 0.0 && a <= 1.0) {
                 return bad("min_covariance_fraction", format!("{a} must be in (0, 1]"));
+            }
+        }
+        if let Some(g) = self.max_entropy_decrease {
+            if !(g.is_finite() && g >= 0.0) {
+                return bad("max_entropy_decrease", format!("{g} must be finite and ≥ 0"));
             }
         }
         let (lo, hi) = self.eta_bounds;
@@ -242,6 +269,8 @@ pub struct RepsReport<F> {
     pub covariance_correction: f64,
     /// Whether a covariance floor raised Σ_ω.
     pub covariance_floor_active: bool,
+    /// Whether the entropy bound (`max_entropy_decrease`) scaled Σ_ω up.
+    pub entropy_bound_active: bool,
     /// Outer (η) iterations.
     pub outer_iterations: usize,
     /// Total inner Newton iterations.
@@ -828,7 +857,7 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
     let dual_n = eta_n * eps + best.f;
 
     let weights = ws.best_p.clone();
-    let (new_policy, correction, floor_active) =
+    let (new_policy, correction, floor_active, entropy_active) =
         weighted_ml_core(features, samples.len(), dw, &weights, cfg, Some(policy), ws)?;
     let entropy = new_policy.entropy();
     Ok(RepsReport {
@@ -849,6 +878,7 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
         reward_scale,
         covariance_correction: correction,
         covariance_floor_active: floor_active,
+        entropy_bound_active: entropy_active,
         outer_iterations: outer,
         inner_iterations: inner_total,
     })
@@ -901,12 +931,12 @@ pub fn fit_weighted_ml<F: FeatureMap + Clone>(
     let w: Vec<f64> = weights.iter().map(|w| w / total).collect();
     let mut ws = RepsWorkspace::new();
     fill_design(features, samples, dw, &mut ws);
-    let (policy, _, _) = weighted_ml_core(features, samples.len(), dw, &w, cfg, previous, &mut ws)?;
+    let (policy, _, _, _) = weighted_ml_core(features, samples.len(), dw, &w, cfg, previous, &mut ws)?;
     Ok(policy)
 }
 
 /// Weighted ML on ws.psi / ws.omega with normalised weights `d`.
-/// Returns (policy, correction c, floor active).
+/// Returns (policy, correction c, floor active, entropy bound active).
 fn weighted_ml_core<F: FeatureMap + Clone>(
     features: &F,
     n: usize,
@@ -915,7 +945,7 @@ fn weighted_ml_core<F: FeatureMap + Clone>(
     cfg: &RepsConfig,
     previous: Option<&LinearGaussianPolicy<F>>,
     ws: &mut RepsWorkspace,
-) -> Result<(LinearGaussianPolicy<F>, f64, bool)> {
+) -> Result<(LinearGaussianPolicy<F>, f64, bool, bool)> {
     let f = features.n_features();
     let psi = &ws.psi;
     let om = &ws.omega;
@@ -976,11 +1006,14 @@ fn weighted_ml_core<F: FeatureMap + Clone>(
     }
     chol_solve_multi(&s.gram_l, f, &mut s.w, dw);
 
-    // Residual covariance S = Σ d r rᵀ.
+    // Residual covariance S = Σ d r rᵀ (over the first `covariance_samples` with d renormalised).
     let mut cov = vec![0.0; dw * dw];
     s.res.resize(dw, 0.0);
-    for i in 0..n {
-        let di = d[i];
+    let n_cov = cfg.covariance_samples.map_or(n, |m| m.min(n));
+    let cov_total: f64 = d[..n_cov].iter().sum();
+    let (n_cov, cov_scale) = if n_cov < n && cov_total > 1e-300 { (n_cov, 1.0 / cov_total) } else { (n, 1.0) };
+    for i in 0..n_cov {
+        let di = d[i] * cov_scale;
         if di == 0.0 {
             continue;
         }
@@ -1002,7 +1035,7 @@ fn weighted_ml_core<F: FeatureMap + Clone>(
 
     let c = match cfg.covariance_correction {
         CovarianceCorrection::None => 1.0,
-        CovarianceCorrection::Weights => 1.0 - d.iter().map(|x| x * x).sum::<f64>(),
+        CovarianceCorrection::Weights => 1.0 - d[..n_cov].iter().map(|x| (x * cov_scale).powi(2)).sum::<f64>(),
         CovarianceCorrection::Leverage => {
             // X = G_λ⁻¹ G₂, Y = G_λ⁻¹ G; c = 1 − 2 tr X + tr(X Y).
             s.x.clone_from(&s.gram2);
@@ -1024,6 +1057,23 @@ fn weighted_ml_core<F: FeatureMap + Clone>(
         *v /= c;
     }
 
+    // Entropy bound: H(Σ) − H(Σ_old) = ½ (ln det Σ − ln det Σ_old) ≥ −γ, restored by Σ ← c Σ
+    // with ln c = 2 (−γ − ΔH) / D_ω (which raises ΔH by exactly ½ D_ω ln c).
+    let mut entropy_active = false;
+    if let (Some(gamma), Some(prev)) = (cfg.max_entropy_decrease, previous) {
+        let mut l = cov.clone();
+        if cholesky_in_place(&mut l, dw) {
+            let dh = 0.5 * (log_det_from_chol(&l, dw) - log_det_from_chol(prev.cholesky(), dw));
+            if dh < -gamma {
+                let scale = (2.0 * (-gamma - dh) / dw as f64).exp();
+                for v in &mut cov {
+                    *v *= scale;
+                }
+                entropy_active = true;
+            }
+        }
+    }
+
     // Floors.
     let mut floor_active = false;
     if let (Some(alpha), Some(prev)) = (cfg.min_covariance_fraction, previous) {
@@ -1039,5 +1089,5 @@ fn weighted_ml_core<F: FeatureMap + Clone>(
     floor_active |= floor_covariance(&mut cov, &l, dw)?;
 
     let policy = LinearGaussianPolicy::from_parts(features.clone(), s.w.clone(), cov)?;
-    Ok((policy, c, floor_active))
+    Ok((policy, c, floor_active, entropy_active))
 }

@@ -350,6 +350,72 @@ fn covariance_floors_hold() {
 }
 
 #[test]
+fn entropy_bound_scales_the_fitted_covariance_to_the_bound() {
+    let (policy, samples) = problem(13, 100, 1, 5, 3, 1.0);
+    let cfg = RepsConfig { epsilon: 2.5, ..RepsConfig::default() };
+    let free = reps_update(&policy, &samples, &cfg).unwrap();
+    let drop = policy.entropy() - free.entropy;
+    assert!(drop > 0.5, "the unbounded update must shrink the policy (drop {drop})");
+    assert!(!free.entropy_bound_active);
+    // Active bound: ΔH = −γ exactly, Σ = c Σ_free with c = exp(2 (drop − γ) / D_ω), W unchanged.
+    let gamma = 0.25 * drop;
+    let bounded = reps_update(&policy, &samples, &RepsConfig { max_entropy_decrease: Some(gamma), ..cfg.clone() }).unwrap();
+    assert!(bounded.entropy_bound_active);
+    assert!((bounded.entropy - (policy.entropy() - gamma)).abs() < 1e-9, "{} vs {}", bounded.entropy, policy.entropy() - gamma);
+    let c = (2.0 * (drop - gamma) / 3.0).exp();
+    for (x, y) in bounded.policy.covariance().iter().zip(free.policy.covariance()) {
+        assert!((x - c * y).abs() <= 1e-9 * (1.0 + (c * y).abs()), "{x} vs {}", c * y);
+    }
+    assert_eq!(bounded.policy.weights(), free.policy.weights());
+    assert_eq!(bounded.weights, free.weights);
+    // Inactive bound (γ above the drop): the update is the unbounded one.
+    let loose = reps_update(&policy, &samples, &RepsConfig { max_entropy_decrease: Some(drop + 0.1), ..cfg.clone() }).unwrap();
+    assert!(!loose.entropy_bound_active);
+    assert_eq!(loose.policy, free.policy);
+    // γ = 0: the entropy cannot decrease.
+    let zero = reps_update(&policy, &samples, &RepsConfig { max_entropy_decrease: Some(0.0), ..cfg.clone() }).unwrap();
+    assert!(zero.entropy >= policy.entropy() - 1e-9);
+    assert!(RepsConfig { max_entropy_decrease: Some(-1.0), ..cfg.clone() }.validate().is_err());
+    assert!(RepsConfig { max_entropy_decrease: Some(f64::NAN), ..cfg }.validate().is_err());
+}
+
+#[test]
+fn covariance_from_the_first_samples_only() {
+    // Real samples from a tight Gaussian, then "virtual" ones 10x wider: with covariance_samples
+    // = n_real, Σ is the (uniformly) weighted covariance of the real ones alone, W uses all.
+    let mut r = rng(29);
+    let feats = LinearFeatures::new(1).unwrap();
+    let tight = LinearGaussianPolicy::from_parts(feats, vec![1.0, -2.0, 0.5, 0.3], vec![0.04, 0.01, 0.01, 0.09]).unwrap();
+    let wide = LinearGaussianPolicy::from_parts(feats, vec![1.0, -2.0, 0.5, 0.3], vec![4.0, 1.0, 1.0, 9.0]).unwrap();
+    let mut samples = Vec::new();
+    for (p, m) in [(&tight, 4000), (&wide, 4000)] {
+        for _ in 0..m {
+            let s = vec![r.random_range(-1.0..1.0)];
+            samples.push(Sample { omega: p.sample(&s, &mut r).unwrap(), context: s, reward: 0.0 });
+        }
+    }
+    let cfg = RepsConfig { covariance_correction: CovarianceCorrection::None, ..RepsConfig::default() };
+    let all = fit_weighted_ml(&feats, &samples, &vec![1.0; 8000], &cfg, None).unwrap();
+    let first = fit_weighted_ml(&feats, &samples, &vec![1.0; 8000], &RepsConfig { covariance_samples: Some(4000), ..cfg.clone() }, None).unwrap();
+    assert_eq!(all.weights(), first.weights(), "W uses every sample");
+    // The residuals of the first 4000 about the common W, weighted uniformly: the exact value.
+    let mut s = [0.0; 4];
+    for x in &samples[..4000] {
+        let m = all.mean(&x.context).unwrap();
+        let e = [x.omega[0] - m[0], x.omega[1] - m[1]];
+        for a in 0..2 {
+            for b in 0..2 {
+                s[a * 2 + b] += e[a] * e[b] / 4000.0;
+            }
+        }
+    }
+    for (x, y) in first.covariance().iter().zip(&s) {
+        assert!((x - y).abs() < 1e-12, "{x} vs {y}");
+    }
+    assert!((first.covariance()[0] - 0.04).abs() < 0.005 && (all.covariance()[0] - 2.02).abs() < 0.2);
+}
+
+#[test]
 fn plain_ml_fit_recovers_a_linear_gaussian() {
     // ω = A s + b + noise with known Σ; uniform-weight ML with the leverage correction is unbiased.
     let mut r = rng(17);
