@@ -534,8 +534,8 @@ impl GpRegression {
                 self.x.extend_from_slice(x);
                 self.y.push(y);
                 let mut s = 0.0;
-                for d in 0..self.dim {
-                    let v = (x[d] - self.offset[d]) / self.hyper.lengthscales[d];
+                for ((xd, od), ld) in x.iter().zip(&self.offset).zip(&self.hyper.lengthscales) {
+                    let v = (xd - od) / ld;
                     self.z.push(v);
                     s += v * v;
                 }
