@@ -8,6 +8,9 @@
 pub mod codec;
 pub mod grasp;
 
+/// The ball task (gating's `gating.true_reward_targets` computes the true reward with it).
+pub use prefhrl_ball as ball;
+
 use prefhrl_ball::BallParams;
 use prefhrl_config::{Config, CovarianceCorrectionConfig, Task};
 use prefhrl_protocol::*;
@@ -40,6 +43,7 @@ pub fn reps_config(config: &Config) -> RepsConfig {
         ridge: config.learner.regularization,
         min_variance: vec![config.learner.min_std * config.learner.min_std],
         min_covariance_fraction: (config.learner.min_shrink > 0.0).then_some(config.learner.min_shrink),
+        max_entropy_decrease: config.learner.max_entropy_decrease.is_finite().then_some(config.learner.max_entropy_decrease),
         covariance_correction: match config.learner.covariance_correction {
             CovarianceCorrectionConfig::None => CovarianceCorrection::None,
             CovarianceCorrectionConfig::Weights => CovarianceCorrection::Weights,
@@ -65,6 +69,7 @@ pub struct LearnerMachine {
     policies: Vec<LinearGaussianPolicy>,
     reps: RepsConfig,
     window: usize,
+    virtual_in_covariance: bool,
     version: u64,
     last_kl: [f64; MAX_OPTIONS],
     started: bool,
@@ -84,6 +89,7 @@ impl LearnerMachine {
             policies: initial_policies(config)?,
             reps: reps_config(config),
             window: config.learner.window as usize,
+            virtual_in_covariance: config.learner.virtual_in_covariance,
             version: 0,
             last_kl: [0.0; MAX_OPTIONS],
             started: false,
@@ -134,7 +140,15 @@ impl LearnerMachine {
                 continue;
             }
             let _span = tracing::info_span!("reps_update", episode = d.header.episode, option = k, n = samples.len()).entered();
-            match prefhrl_reps::reps_update(policy, &samples, &self.reps) {
+            let reps = if self.virtual_in_covariance {
+                std::borrow::Cow::Borrowed(&self.reps)
+            } else {
+                // option_samples puts the real rollouts first.
+                let n_real = rows.iter().filter(|r| r.option as usize == k && r.kind == 0).count();
+                let n_real = if self.window > 0 { n_real.min(self.window) } else { n_real };
+                std::borrow::Cow::Owned(RepsConfig { covariance_samples: Some(n_real), ..self.reps.clone() })
+            };
+            match prefhrl_reps::reps_update(policy, &samples, &reps) {
                 Ok(report) => {
                     tracing::debug!(option = k, kl = report.kl, eta = report.eta, "policy updated");
                     self.last_kl[k] = report.kl;
@@ -223,6 +237,9 @@ mod tests {
         assert_eq!(r.covariance_correction, CovarianceCorrection::None);
         c.learner.min_shrink = 0.0;
         assert_eq!(reps_config(&c).min_covariance_fraction, None);
+        assert_eq!(reps_config(&c).max_entropy_decrease, None, "default: no entropy bound");
+        c.learner.max_entropy_decrease = 0.1;
+        assert_eq!(reps_config(&c).max_entropy_decrease, Some(0.1));
     }
 
     #[test]

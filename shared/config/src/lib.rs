@@ -293,6 +293,17 @@ pub struct GatingConfig {
     /// Virtual samples per option scored by the GP mean and sent to REPS with the real ones
     /// (0: REPS on the real rollouts only, the paper).
     pub virtual_samples: u32,
+    /// The virtual samples' search distribution is N(μ_k(s), κ² Σ_k + diag(σ_v²)) with κ this
+    /// factor (broader than the policy, so the GP mean can pull REPS towards better ω the real
+    /// rollouts have not reached yet). 1.0: the policy itself.
+    pub virtual_spread: f64,
+    /// σ_v of the virtual samples' search distribution, one per ω dimension (or one for all);
+    /// empty: none.
+    pub virtual_min_std: Vec<f64>,
+    /// Ball only, a reference rather than a method: the GP targets and REPS rewards are the true
+    /// reward of each outcome instead of the outcome model's R̄(o) (queries are still asked and
+    /// answered, their answers unused). false: R̄(o), the paper.
+    pub true_reward_targets: bool,
 }
 
 impl Default for GatingConfig {
@@ -306,6 +317,9 @@ impl Default for GatingConfig {
             constant_mean: false,
             pessimistic_mean: false,
             virtual_samples: 0,
+            virtual_spread: 1.0,
+            virtual_min_std: Vec::new(),
+            true_reward_targets: false,
         }
     }
 }
@@ -345,6 +359,13 @@ pub struct LearnerConfig {
     pub min_shrink: f64,
     /// Bias correction of the weighted residual covariance.
     pub covariance_correction: CovarianceCorrectionConfig,
+    /// γ (nats): at most this entropy decrease of a policy per update, H(π_new) ≥ H(π_old) − γ
+    /// (the fitted Σ_ω is scaled up uniformly when the bound is hit). inf: no bound (the paper).
+    pub max_entropy_decrease: f64,
+    /// Whether gating's virtual samples enter the covariance of the REPS policy update (true)
+    /// or only its mean (false: Σ_ω from the real rollouts alone, so a broad virtual-sample
+    /// search distribution moves the mean without widening the policy).
+    pub virtual_in_covariance: bool,
 }
 
 impl Default for LearnerConfig {
@@ -359,6 +380,8 @@ impl Default for LearnerConfig {
             min_std: 0.01,
             min_shrink: 0.0,
             covariance_correction: CovarianceCorrectionConfig::Leverage,
+            max_entropy_decrease: f64::INFINITY,
+            virtual_in_covariance: true,
         }
     }
 }
@@ -527,6 +550,17 @@ impl Config {
         if c.gating.virtual_samples > 1024 {
             bad("gating.virtual_samples", format!("must be ≤ 1024, got {}", c.gating.virtual_samples))?;
         }
+        pos("gating.virtual_spread", c.gating.virtual_spread)?;
+        let dw = c.dims().omega as usize;
+        if !(c.gating.virtual_min_std.is_empty() || c.gating.virtual_min_std.len() == 1 || c.gating.virtual_min_std.len() == dw) {
+            bad("gating.virtual_min_std", format!("must have 0, 1 or {dw} (the ω dimension) entries, got {}", c.gating.virtual_min_std.len()))?;
+        }
+        if let Some(v) = c.gating.virtual_min_std.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
+            bad("gating.virtual_min_std", format!("entries must be finite numbers ≥ 0, got {v}"))?;
+        }
+        if c.gating.true_reward_targets && c.run.task != Task::BallThrow {
+            bad("gating.true_reward_targets", "is defined for the ball task only")?;
+        }
         if c.learner.update_every == 0 {
             bad("learner.update_every", "must be ≥ 1")?;
         }
@@ -539,6 +573,9 @@ impl Config {
         pos("learner.min_std", c.learner.min_std)?;
         if !(c.learner.min_shrink >= 0.0 && c.learner.min_shrink <= 1.0) {
             bad("learner.min_shrink", format!("must be in [0, 1], got {}", c.learner.min_shrink))?;
+        }
+        if !(c.learner.max_entropy_decrease >= 0.0) {
+            bad("learner.max_entropy_decrease", format!("must be ≥ 0 (inf: no bound), got {}", c.learner.max_entropy_decrease))?;
         }
         nonneg("oracle.noise_std", c.oracle.noise_std)?;
         let g = &c.grasp;
@@ -694,6 +731,30 @@ mod tests {
         let e = Config::from_toml(text, "z.toml").unwrap_err().to_string();
         assert!(e.starts_with("z.toml:2:"), "{e}");
         assert!(e.contains("run.seed"), "{e}");
+    }
+
+    #[test]
+    fn exploration_options_parse_and_bad_values_are_named() {
+        let c = Config::from_toml(
+            "[gating]\nvirtual_samples = 300\nvirtual_spread = 2.0\nvirtual_min_std = [0.1, 0.1, 0.1, 0.3, 0.3, 0.3]\n[learner]\nmax_entropy_decrease = 0.3\nvirtual_in_covariance = false\n",
+            "v.toml",
+        )
+        .expect("valid");
+        assert_eq!((c.gating.virtual_spread, c.gating.virtual_min_std.len()), (2.0, 6));
+        assert_eq!((c.learner.max_entropy_decrease, c.learner.virtual_in_covariance), (0.3, false));
+        let d = Config::default();
+        assert!(d.learner.max_entropy_decrease.is_infinite() && d.learner.virtual_in_covariance && d.gating.virtual_spread == 1.0);
+        assert!(d.gating.virtual_min_std.is_empty() && !d.gating.true_reward_targets);
+        for (text, line, field) in [
+            ("[run]\nseed = 1\n[learner]\nmax_entropy_decrease = -0.1\n", 4, "learner.max_entropy_decrease"),
+            ("[gating]\nvirtual_spread = 0.0\n", 2, "gating.virtual_spread"),
+            ("[gating]\nvirtual_min_std = [0.1, 0.2]\n", 2, "gating.virtual_min_std"),
+            ("[gating]\nvirtual_min_std = [-0.1]\n", 2, "gating.virtual_min_std"),
+            ("[run]\ntask = \"grasp\"\n[gating]\ntrue_reward_targets = true\n", 4, "gating.true_reward_targets"),
+        ] {
+            let e = Config::from_toml(text, "w.toml").unwrap_err().to_string();
+            assert!(e.starts_with(&format!("w.toml:{line}:")) && e.contains(&format!("`{field}`")), "{e}");
+        }
     }
 
     #[test]
