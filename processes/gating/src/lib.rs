@@ -17,7 +17,9 @@
 //!
 //! Options beyond the paper: `gating.constant_mean` (prior mean = sample mean of the targets),
 //! `gating.pessimistic_mean` (prior mean = minimum of the targets, held as an offset: the GP
-//! stores targets − min with a zero mean and predictions add it back), `gating.virtual_samples`.
+//! stores targets − min with a zero mean and predictions add it back), `gating.virtual_samples`
+//! with `gating.virtual_spread` / `gating.virtual_min_std` (a broader search distribution for
+//! them), and `gating.true_reward_targets` (ball: the reference learner given the true reward).
 
 use std::collections::BTreeMap;
 
@@ -42,6 +44,9 @@ pub struct GatingMachine {
     icp_gamma: f64,
     update_every: u64,
     virtual_samples: usize,
+    /// `gating.virtual_spread` κ and `gating.virtual_min_std` σ_v (per ω dimension; empty: none).
+    virtual_spread: f64,
+    virtual_min_std: Vec<f64>,
     rng: ChaCha8Rng,
     /// One context-parameter GP per option.
     gps: Vec<GpRegression>,
@@ -63,6 +68,9 @@ pub struct GatingMachine {
     /// Episodes integrated (next to integrate).
     integrated: u64,
     scratch: UcbScratch,
+    /// `gating.true_reward_targets` (ball): the true reward of every integrated outcome, used
+    /// instead of the outcome model's R̄.
+    true_rewards: Option<Vec<f64>>,
 }
 
 impl GatingMachine {
@@ -93,6 +101,12 @@ impl GatingMachine {
             icp_gamma: config.gating.icp_gamma,
             update_every: config.learner.update_every,
             virtual_samples: config.gating.virtual_samples as usize,
+            virtual_spread: config.gating.virtual_spread,
+            virtual_min_std: match config.gating.virtual_min_std.as_slice() {
+                [] => Vec::new(),
+                [v] => vec![*v; w],
+                v => v.to_vec(),
+            },
             rng: ChaCha8Rng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Gating)),
             gps,
             pessimistic: config.gating.pessimistic_mean,
@@ -106,6 +120,7 @@ impl GatingMachine {
             next_action: 0,
             integrated: 0,
             scratch: UcbScratch::new(),
+            true_rewards: config.gating.true_reward_targets.then(Vec::new),
         })
     }
 
@@ -209,6 +224,19 @@ impl GatingMachine {
 
     fn integrate<O: Outbox>(&mut self, o: &Outcome, table: &RewardTable, out: &mut O) {
         let e = o.header.episode;
+        // `gating.true_reward_targets`: the outcome model's R̄ replaced by the true reward.
+        let replaced;
+        let table: &RewardTable = match &mut self.true_rewards {
+            Some(truth) => {
+                let ball = prefhrl_learner::ball::BallParams::default();
+                truth.push(prefhrl_learner::ball::true_reward(&ball, [o.outcome[0], o.outcome[1]]));
+                let mut t = Box::new(*table);
+                t.mean[..truth.len()].copy_from_slice(truth);
+                replaced = t;
+                &replaced
+            }
+            None => table,
+        };
         let _span = tracing::info_span!("reward_models_update", episode = e).entered();
         let (c, w) = (self.context_len, self.omega_len);
         let k = o.option as usize;
@@ -281,7 +309,12 @@ impl GatingMachine {
                     }
                     let x = contexts[self.rng.random_range(0..contexts.len())];
                     let s = &x[..c];
-                    if policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega).is_err() {
+                    let sampled = if self.virtual_spread == 1.0 && self.virtual_min_std.is_empty() {
+                        policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega)
+                    } else {
+                        broadened_sample(&policies[k], s, self.virtual_spread, &self.virtual_min_std, &mut self.rng, &mut psi, &mut z, &mut omega)
+                    };
+                    if sampled.is_err() {
                         continue;
                     }
                     let mut input = s.to_vec();
@@ -300,6 +333,36 @@ impl GatingMachine {
         rows.truncate(MAX_DATASET_ROWS);
         rows
     }
+}
+
+/// ω ~ N(μ(s), κ² Σ + diag(σ_v²)) for the policy's mean μ and covariance Σ = L Lᵀ:
+/// ω = μ(s) + κ L z₁ + σ_v ⊙ z₂ (`gating.virtual_spread`, `gating.virtual_min_std`; an empty σ_v
+/// adds nothing). `psi` holds at least F entries, `z` D_ω.
+#[allow(clippy::too_many_arguments)]
+pub fn broadened_sample(
+    policy: &LinearGaussianPolicy,
+    s: &[f64],
+    spread: f64,
+    min_std: &[f64],
+    rng: &mut ChaCha8Rng,
+    psi: &mut [f64],
+    z: &mut [f64],
+    omega: &mut [f64],
+) -> Result<(), prefhrl_reps::RepsError> {
+    let d = policy.omega_dim();
+    policy.mean_into(s, &mut psi[..policy.n_features()], omega)?;
+    for zi in z.iter_mut() {
+        *zi = rng.sample(rand_distr::StandardNormal);
+    }
+    let l = policy.cholesky();
+    for i in 0..d {
+        omega[i] += spread * l[i * d..i * d + i + 1].iter().zip(&z[..=i]).map(|(a, b)| a * b).sum::<f64>();
+    }
+    for (o, &m) in omega.iter_mut().zip(min_std) {
+        let zi: f64 = rng.sample(rand_distr::StandardNormal);
+        *o += m * zi;
+    }
+    Ok(())
 }
 
 /// The constant prior mean of `gating.pessimistic_mean`: the minimum of the targets (0 if none).
@@ -490,6 +553,33 @@ mod tests {
         let every = config.learner.update_every;
         let expected: Vec<u64> = (initial..=config.total_episodes()).filter(|n| (n - initial) % every == 0).collect();
         assert_eq!(updates, expected);
+    }
+
+    /// The broadened virtual-sample distribution has mean μ(s) and covariance κ² Σ + diag(σ_v²).
+    #[test]
+    fn broadened_sample_has_the_stated_moments() {
+        let config = small_config();
+        let p = &prefhrl_learner::initial_policies(&config).unwrap()[0];
+        let (kappa, sv) = (2.0, [0.1, 0.0, 0.3, 0.5, 0.0, 1.0]);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let (mut psi, mut z, mut w) = (vec![0.0; MAX_FEATURES], vec![0.0; 6], vec![0.0; 6]);
+        let n = 200_000;
+        let (mut m1, mut m2) = ([0.0; 6], [0.0; 6]);
+        for _ in 0..n {
+            broadened_sample(p, &[4.0], kappa, &sv, &mut rng, &mut psi, &mut z, &mut w).unwrap();
+            for j in 0..6 {
+                m1[j] += w[j] / n as f64;
+                m2[j] += w[j] * w[j] / n as f64;
+            }
+        }
+        let mu = p.mean(&[4.0]).unwrap();
+        let sd = p.std_devs();
+        for j in 0..6 {
+            let var = kappa * kappa * sd[j] * sd[j] + sv[j] * sv[j];
+            assert!((m1[j] - mu[j]).abs() < 5.0 * (var / n as f64).sqrt(), "mean {j}: {} vs {}", m1[j], mu[j]);
+            let v = m2[j] - m1[j] * m1[j];
+            assert!((v - var).abs() < 0.02 * var, "variance {j}: {v} vs {var}");
+        }
     }
 
     #[test]
