@@ -591,12 +591,12 @@ mod tests {
                 m.handle(Input::Outcome(&test_outcome(next)), &mut out);
                 next += 1;
                 progressed = true;
-                for (t, _, b) in std::mem::take(&mut out.0) {
+                for (t, e, b) in std::mem::take(&mut out.0) {
                     match t {
                         Topic::Query => held.push(answer(b.downcast_ref::<Query>().unwrap())),
                         Topic::RewardTable => {
                             let r = b.downcast_ref::<RewardTable>().unwrap();
-                            tables.push((r.header.episode, r.n, r.model_version, r.mean[..r.n as usize].to_vec()));
+                            tables.push((e, r.n, r.model_version, r.mean[..r.n as usize].to_vec()));
                         }
                         _ => {}
                     }
