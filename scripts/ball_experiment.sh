@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The paper's ball-throwing experiment (Pinsler et al. 2018, Sec. IV-A; constants in
-# ../shared/TASKS.md): 4 trials x 500 rollouts for ours, K = 1 and no-ORM, and 4 trials x 200
+# ../shared/TASKS.md): 4 trials x 500 rollouts for ours, K = 1 and no-ORM (plus two references:
+# ours given the true reward, and ours with an entropy bound on REPS), and 4 trials x 200
 # rollouts for each active-learning threshold lambda in {0.3, 0.5, 0.9}. Writes a markdown
 # results table (mean ± std over trials).
 #
@@ -22,7 +23,7 @@ BIN=target/release/inproc
 mkdir -p "$OUT"
 
 # name:config
-EXPERIMENTS="ours:configs/ball_throw.toml k1:configs/ball_throw_k1.toml no_orm:configs/ball_throw_no_orm.toml lambda_0.3:configs/ball_throw_lambda_0.3.toml lambda_0.5:configs/ball_throw_lambda_0.5.toml lambda_0.9:configs/ball_throw_lambda_0.9.toml"
+EXPERIMENTS="ours:configs/ball_throw.toml k1:configs/ball_throw_k1.toml no_orm:configs/ball_throw_no_orm.toml true_reward:configs/ball_throw_true_reward.toml entropy_0.3:configs/ball_throw_entropy_0.3.toml lambda_0.3:configs/ball_throw_lambda_0.3.toml lambda_0.5:configs/ball_throw_lambda_0.5.toml lambda_0.9:configs/ball_throw_lambda_0.9.toml"
 
 start=$(date +%s)
 jobs=()
@@ -80,7 +81,8 @@ lines.append("higher reward ceiling at their context, over rollouts 400–500 (2
 lines.append("")
 lines.append("| method | reward @100 | @200 | @500 | reward 400–500 | ceiling fraction @100 | @200 | @500 | correct option | queries |")
 lines.append("|---|---|---|---|---|---|---|---|---|---|")
-for name, label in (("ours", "ours (K = 2, ORM)"), ("k1", "K = 1"), ("no_orm", "no ORM")):
+for name, label in (("ours", "ours (K = 2, ORM)"), ("k1", "K = 1"), ("no_orm", "no ORM"),
+                    ("true_reward", "ours given the true reward (reference)"), ("entropy_0.3", "ours + entropy bound 0.3 (variant)")):
     runs = load(name)
     cols = []
     for col in ("true_reward", "ceiling_fraction"):
