@@ -574,7 +574,7 @@ impl Config {
         if !(c.learner.min_shrink >= 0.0 && c.learner.min_shrink <= 1.0) {
             bad("learner.min_shrink", format!("must be in [0, 1], got {}", c.learner.min_shrink))?;
         }
-        if !(c.learner.max_entropy_decrease >= 0.0) {
+        if c.learner.max_entropy_decrease.is_nan() || c.learner.max_entropy_decrease < 0.0 {
             bad("learner.max_entropy_decrease", format!("must be ≥ 0 (inf: no bound), got {}", c.learner.max_entropy_decrease))?;
         }
         nonneg("oracle.noise_std", c.oracle.noise_std)?;
