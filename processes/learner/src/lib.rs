@@ -242,6 +242,45 @@ mod tests {
         assert_eq!(reps_config(&c).max_entropy_decrease, Some(0.1));
     }
 
+    /// With `learner.virtual_in_covariance = false` the update is REPS with the covariance from
+    /// the option's real rollouts in the window only (they come first in `option_samples`).
+    #[test]
+    fn virtual_samples_can_be_kept_out_of_the_covariance() {
+        let mut c = Config::default();
+        c.learner.window = 6;
+        c.learner.virtual_in_covariance = false;
+        let mut d = Dataset::boxed_zeroed();
+        d.context_len = 1;
+        d.omega_len = 6;
+        let mut n = 0;
+        for i in 0..30 {
+            // 10 real rows of option 0, then 20 wide virtual rows of option 0.
+            let r = &mut d.rows[n];
+            r.option = 0;
+            r.kind = u32::from(i >= 10);
+            r.context[0] = 2.0 + 0.13 * i as f64;
+            let spread = if i >= 10 { 1.0 } else { 0.05 };
+            for j in 0..6 {
+                r.omega[j] = [2.36, 0.0, 0.0, -2.0, -1.0, -0.5][j] + spread * ((i * 7 + j * 3) % 11) as f64 / 11.0;
+            }
+            r.reward = -((i as f64) * 0.37).sin();
+            n += 1;
+        }
+        d.n = n as u32;
+        d.update = 1;
+        let mut l = LearnerMachine::new(&c, 1).unwrap();
+        let before = l.policies()[0].clone();
+        l.update(&d);
+        let samples = option_samples(&d.rows[..n], 0, 1, 6, 6);
+        assert_eq!(samples.len(), 26);
+        let cfg = RepsConfig { covariance_samples: Some(6), ..reps_config(&c) };
+        let expected = prefhrl_reps::reps_update(&before, &samples, &cfg).unwrap().policy;
+        assert_eq!(l.policies()[0], expected);
+        let all = prefhrl_reps::reps_update(&before, &samples, &reps_config(&c)).unwrap().policy;
+        assert_eq!(all.weights(), expected.weights(), "the mean uses every sample");
+        assert!(all.covariance()[0] > 10.0 * expected.covariance()[0], "the wide virtual rows widen Σ only when included");
+    }
+
     #[test]
     fn policies_change_only_on_update_datasets() {
         struct Keep(Vec<Box<PolicySet>>);
