@@ -115,3 +115,44 @@ fn grasp_run_through_the_supervisor_completes() {
         assert!(dir.join("plots").join(f).exists(), "{f} not rendered");
     }
 }
+
+/// The reference learner given the true reward (`gating.true_reward_targets`) on grasping: the
+/// gating then reads GroundTruth (it never does otherwise), and every real row of the Dataset the
+/// learner gets carries the true reward R(τ_i) of its episode instead of the outcome model's R̄.
+#[test]
+fn grasp_true_reward_reference_feeds_the_true_reward_to_the_learners() {
+    let mut config = Config::load(&grasp_toml()).expect("configs/grasp.toml");
+    config.run.rollouts = 3;
+    config.gating.true_reward_targets = true;
+    let mut pipeline = prefhrl_pipeline::InProcess::new(&config, 1).unwrap();
+    let mut truth: Vec<f64> = Vec::new();
+    let mut estimates: Vec<f64> = Vec::new();
+    let (mut datasets, mut updates, mut checked) = (0, 0, 0);
+    pipeline
+        .run(|m| match m {
+            Input::GroundTruth(g) => {
+                assert_eq!(g.header.episode as usize, truth.len());
+                truth.push(g.true_reward);
+            }
+            Input::RewardTable(t) => estimates = t.mean[..t.n as usize].to_vec(),
+            Input::Dataset(d) => {
+                datasets += 1;
+                let e = d.header.episode as usize;
+                if d.update == 1 {
+                    updates += 1;
+                    let real = d.rows[..d.n as usize].iter().filter(|r| r.kind == 0).count();
+                    assert_eq!(real, e + 1, "episode {e}: the update's Dataset has one real row per episode so far");
+                }
+                for (i, row) in d.rows[..d.n as usize].iter().enumerate().filter(|(_, r)| r.kind == 0) {
+                    assert_eq!(row.reward, truth[i], "episode {e}: row {i} carries {} instead of the true reward", row.reward);
+                    checked += 1;
+                }
+            }
+            _ => {}
+        })
+        .expect("in-process grasp run");
+    assert_eq!(datasets, truth.len(), "one Dataset per episode");
+    assert!(updates >= 1 && checked >= 36, "the policy update after the demonstrations was checked ({updates} updates, {checked} rows)");
+    // The outcome model still runs; its estimates are not what the learners got.
+    assert!(estimates.iter().zip(&truth).any(|(r, t)| (r - t).abs() > 1e-6), "R̄ equals R: the test would not tell them apart");
+}

@@ -68,9 +68,12 @@ pub struct GatingMachine {
     /// Episodes integrated (next to integrate).
     integrated: u64,
     scratch: UcbScratch,
-    /// `gating.true_reward_targets` (ball): the true reward of every integrated outcome, used
-    /// instead of the outcome model's R̄.
+    /// `gating.true_reward_targets`: the true reward of every integrated outcome, used instead
+    /// of the outcome model's R̄ (ball: computed from the outcome; grasp: read from GroundTruth).
     true_rewards: Option<Vec<f64>>,
+    /// Grasp with `gating.true_reward_targets`: GroundTruth R(τ) of episodes not yet integrated
+    /// (the grasp's reward needs the contact counts, which the outcome does not carry).
+    ground_truth: Option<BTreeMap<u64, f64>>,
 }
 
 impl GatingMachine {
@@ -121,6 +124,7 @@ impl GatingMachine {
             integrated: 0,
             scratch: UcbScratch::new(),
             true_rewards: config.gating.true_reward_targets.then(Vec::new),
+            ground_truth: (config.gating.true_reward_targets && config.run.task == prefhrl_config::Task::Grasp).then(BTreeMap::new),
         })
     }
 
@@ -216,20 +220,31 @@ impl GatingMachine {
             if !(self.outcomes.contains_key(&e) && self.tables.contains_key(&e)) {
                 return;
             }
+            let truth = match &mut self.ground_truth {
+                Some(g) => match g.remove(&e) {
+                    Some(r) => Some(r),
+                    None => return,
+                },
+                None => None,
+            };
             let (Some(o), Some(table)) = (self.outcomes.remove(&e), self.tables.remove(&e)) else { return };
-            self.integrate(&o, &table, out);
+            self.integrate(&o, &table, truth, out);
             self.integrated += 1;
         }
     }
 
-    fn integrate<O: Outbox>(&mut self, o: &Outcome, table: &RewardTable, out: &mut O) {
+    /// Integrates episode e; `ground_truth` is R(τ_e) from GroundTruth(e) (grasp with
+    /// `gating.true_reward_targets` only).
+    fn integrate<O: Outbox>(&mut self, o: &Outcome, table: &RewardTable, ground_truth: Option<f64>, out: &mut O) {
         let e = o.header.episode;
         // `gating.true_reward_targets`: the outcome model's R̄ replaced by the true reward.
         let replaced;
         let table: &RewardTable = match &mut self.true_rewards {
             Some(truth) => {
-                let ball = prefhrl_learner::ball::BallParams::default();
-                truth.push(prefhrl_learner::ball::true_reward(&ball, [o.outcome[0], o.outcome[1]]));
+                truth.push(match ground_truth {
+                    Some(r) => r,
+                    None => prefhrl_learner::ball::true_reward(&prefhrl_learner::ball::BallParams::default(), [o.outcome[0], o.outcome[1]]),
+                });
                 let mut t = Box::new(*table);
                 t.mean[..truth.len()].copy_from_slice(truth);
                 replaced = t;
@@ -377,7 +392,12 @@ impl StateMachine for GatingMachine {
     }
 
     fn subscriptions(&self) -> &'static [Topic] {
-        &[Topic::Candidates, Topic::Outcome, Topic::RewardTable, Topic::PolicySet]
+        if self.ground_truth.is_some() {
+            // The grasp reference learner given the true reward (`gating.true_reward_targets`).
+            &[Topic::Candidates, Topic::Outcome, Topic::RewardTable, Topic::PolicySet, Topic::GroundTruth]
+        } else {
+            &[Topic::Candidates, Topic::Outcome, Topic::RewardTable, Topic::PolicySet]
+        }
     }
 
     fn handle<O: Outbox>(&mut self, input: Input<'_>, out: &mut O) {
@@ -395,6 +415,13 @@ impl StateMachine for GatingMachine {
             Input::RewardTable(t) => {
                 if t.header.episode >= self.integrated {
                     self.tables.insert(t.header.episode, Box::new(*t));
+                }
+            }
+            Input::GroundTruth(g) => {
+                if let Some(truth) = &mut self.ground_truth
+                    && g.header.episode >= self.integrated
+                {
+                    truth.insert(g.header.episode, g.true_reward);
                 }
             }
             Input::PolicySet(p) => {

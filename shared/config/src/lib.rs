@@ -300,9 +300,10 @@ pub struct GatingConfig {
     /// σ_v of the virtual samples' search distribution, one per ω dimension (or one for all);
     /// empty: none.
     pub virtual_min_std: Vec<f64>,
-    /// Ball only, a reference rather than a method: the GP targets and REPS rewards are the true
-    /// reward of each outcome instead of the outcome model's R̄(o) (queries are still asked and
-    /// answered, their answers unused). false: R̄(o), the paper.
+    /// A reference rather than a method: the GP targets and REPS rewards are the true reward of
+    /// each outcome instead of the outcome model's R̄(o) (queries are still asked and answered,
+    /// their answers unused; ball: R computed from the outcome; grasp: the gating also reads
+    /// GroundTruth, which it never does otherwise). false: R̄(o), the paper.
     pub true_reward_targets: bool,
 }
 
@@ -558,9 +559,6 @@ impl Config {
         if let Some(v) = c.gating.virtual_min_std.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
             bad("gating.virtual_min_std", format!("entries must be finite numbers ≥ 0, got {v}"))?;
         }
-        if c.gating.true_reward_targets && c.run.task != Task::BallThrow {
-            bad("gating.true_reward_targets", "is defined for the ball task only")?;
-        }
         if c.learner.update_every == 0 {
             bad("learner.update_every", "must be ≥ 1")?;
         }
@@ -750,7 +748,6 @@ mod tests {
             ("[gating]\nvirtual_spread = 0.0\n", 2, "gating.virtual_spread"),
             ("[gating]\nvirtual_min_std = [0.1, 0.2]\n", 2, "gating.virtual_min_std"),
             ("[gating]\nvirtual_min_std = [-0.1]\n", 2, "gating.virtual_min_std"),
-            ("[run]\ntask = \"grasp\"\n[gating]\ntrue_reward_targets = true\n", 4, "gating.true_reward_targets"),
         ] {
             let e = Config::from_toml(text, "w.toml").unwrap_err().to_string();
             assert!(e.starts_with(&format!("w.toml:{line}:")) && e.contains(&format!("`{field}`")), "{e}");
