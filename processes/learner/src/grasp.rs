@@ -3,7 +3,8 @@
 //! **Initial policies** (published on Start): context-independent, the mean of the type's
 //! demonstrations' ω (the run's demonstrations,
 //! [`prefhrl_physics::grasp::demonstrations_of`], quaternion signs aligned) and per ω dimension the standard deviation of the
-//! demonstrations plus a floor, √(σ_demo² + `learner.min_std`²). Their features are
+//! demonstrations plus a floor, √(σ_demo² + σ_min²) (σ_min: `learner.min_std_per_dim`, or
+//! `learner.min_std` for every dimension). Their features are
 //! provisional (M centres at s = 0, unit bandwidth; the weights on them are zero).
 //!
 //! **Features** from the first contexts: at the first REPS update (after the demonstrations),
@@ -25,15 +26,16 @@ pub const CONTEXT_DIM: usize = 12;
 /// Dimension of ω.
 pub const OMEGA_DIM: usize = 10;
 
-/// Per-dimension mean and standard deviation (with the floor) of ω over demonstrations.
-pub fn demo_statistics(omegas: &[[f64; OMEGA_DIM]], floor: f64) -> ([f64; OMEGA_DIM], [f64; OMEGA_DIM]) {
+/// Per-dimension mean and standard deviation (with the per-dimension floor) of ω over
+/// demonstrations.
+pub fn demo_statistics(omegas: &[[f64; OMEGA_DIM]], floor: &[f64]) -> ([f64; OMEGA_DIM], [f64; OMEGA_DIM]) {
     let n = omegas.len().max(1) as f64;
     let mut mean = [0.0; OMEGA_DIM];
     let mut std = [0.0; OMEGA_DIM];
     for d in 0..OMEGA_DIM {
         mean[d] = omegas.iter().map(|w| w[d]).sum::<f64>() / n;
         let var = omegas.iter().map(|w| (w[d] - mean[d]).powi(2)).sum::<f64>() / n;
-        std[d] = (var + floor * floor).sqrt();
+        std[d] = (var + floor[d] * floor[d]).sqrt();
     }
     (mean, std)
 }
@@ -48,7 +50,7 @@ pub fn initial_policies(config: &Config) -> anyhow::Result<Vec<LinearGaussianPol
         .map(|&t| {
             let omegas: Vec<[f64; OMEGA_DIM]> = prefhrl_physics::grasp::demonstrations_of(t, per_type).iter().map(|d| d.omega).collect();
             anyhow::ensure!(!omegas.is_empty(), "learner: no demonstrations of {t:?}");
-            let (mean, std) = demo_statistics(&omegas, config.learner.min_std);
+            let (mean, std) = demo_statistics(&omegas, &config.learner.std_floors(OMEGA_DIM));
             Ok(LinearGaussianPolicy::context_independent(features.clone(), &mean, &std)?)
         })
         .collect()
@@ -107,7 +109,7 @@ mod tests {
         assert_eq!(ps.len(), 3);
         for (p, t) in ps.iter().zip(GraspType::ALL) {
             let omegas: Vec<_> = prefhrl_physics::grasp::demonstrations_of(t, 12).iter().map(|d| d.omega).collect();
-            let (mean, std) = demo_statistics(&omegas, c.learner.min_std);
+            let (mean, std) = demo_statistics(&omegas, &c.learner.std_floors(OMEGA_DIM));
             let m = p.mean(&[0.3; 12]).unwrap();
             for d in 0..10 {
                 assert!((m[d] - mean[d]).abs() < 1e-12);
@@ -115,6 +117,24 @@ mod tests {
                 assert!(std[d] >= c.learner.min_std);
             }
         }
+    }
+
+    #[test]
+    fn per_dimension_floors_reach_the_initial_policies_and_reps() {
+        let mut c = Config::default();
+        c.run.task = prefhrl_config::Task::Grasp;
+        c.learner.min_std_per_dim = vec![0.002, 0.002, 0.002, 0.002, 0.002, 0.002, 0.05, 0.05, 0.05, 0.05];
+        for p in initial_policies(&c).unwrap() {
+            for d in 0..OMEGA_DIM {
+                assert!(p.std_devs()[d] >= c.learner.min_std_per_dim[d] - 1e-15, "dimension {d}");
+            }
+            // The quaternion entries start at least at their 0.05 floor, far above min_std.
+            assert!(p.std_devs()[6..].iter().all(|&s| s >= 0.05 - 1e-15));
+        }
+        let reps = crate::reps_config(&c);
+        assert_eq!(reps.min_variance, c.learner.min_std_per_dim.iter().map(|v| v * v).collect::<Vec<_>>());
+        c.learner.min_std_per_dim.clear();
+        assert_eq!(crate::reps_config(&c).min_variance, vec![c.learner.min_std * c.learner.min_std]);
     }
 
     #[test]

@@ -356,6 +356,9 @@ pub struct LearnerConfig {
     pub regularization: f64,
     /// Minimum standard deviation of each ω dimension.
     pub min_std: f64,
+    /// Per-ω-dimension minimum standard deviations, overriding `min_std` when not empty (the
+    /// grasp's ω mixes palm positions in m with quaternion entries: one floor cannot suit both).
+    pub min_std_per_dim: Vec<f64>,
     /// Σ_new ⪰ this fraction of Σ_old per dimension (guards against premature collapse).
     pub min_shrink: f64,
     /// Bias correction of the weighted residual covariance.
@@ -369,6 +372,14 @@ pub struct LearnerConfig {
     pub virtual_in_covariance: bool,
 }
 
+impl LearnerConfig {
+    /// The floor of each of the `omega_dim` standard deviations: `min_std_per_dim`, or `min_std`
+    /// for every dimension.
+    pub fn std_floors(&self, omega_dim: usize) -> Vec<f64> {
+        if self.min_std_per_dim.len() == omega_dim { self.min_std_per_dim.clone() } else { vec![self.min_std; omega_dim] }
+    }
+}
+
 impl Default for LearnerConfig {
     fn default() -> Self {
         LearnerConfig {
@@ -379,6 +390,7 @@ impl Default for LearnerConfig {
             window: 0,
             regularization: 1e-6,
             min_std: 0.01,
+            min_std_per_dim: Vec::new(),
             min_shrink: 0.0,
             covariance_correction: CovarianceCorrectionConfig::Leverage,
             max_entropy_decrease: f64::INFINITY,
@@ -569,6 +581,12 @@ impl Config {
         pos("learner.feature_bandwidth", c.learner.feature_bandwidth)?;
         nonneg("learner.regularization", c.learner.regularization)?;
         pos("learner.min_std", c.learner.min_std)?;
+        if !(c.learner.min_std_per_dim.is_empty() || c.learner.min_std_per_dim.len() == dw) {
+            bad("learner.min_std_per_dim", format!("must have 0 or {dw} (the ω dimension) entries, got {}", c.learner.min_std_per_dim.len()))?;
+        }
+        if let Some(v) = c.learner.min_std_per_dim.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+            bad("learner.min_std_per_dim", format!("entries must be finite numbers > 0, got {v}"))?;
+        }
         if !(c.learner.min_shrink >= 0.0 && c.learner.min_shrink <= 1.0) {
             bad("learner.min_shrink", format!("must be in [0, 1], got {}", c.learner.min_shrink))?;
         }
@@ -748,6 +766,8 @@ mod tests {
             ("[gating]\nvirtual_spread = 0.0\n", 2, "gating.virtual_spread"),
             ("[gating]\nvirtual_min_std = [0.1, 0.2]\n", 2, "gating.virtual_min_std"),
             ("[gating]\nvirtual_min_std = [-0.1]\n", 2, "gating.virtual_min_std"),
+            ("[learner]\nmin_std_per_dim = [0.1, 0.2]\n", 2, "learner.min_std_per_dim"),
+            ("[learner]\nmin_std_per_dim = [0.1, 0.1, 0.1, 0.1, 0.1, 0.0]\n", 2, "learner.min_std_per_dim"),
         ] {
             let e = Config::from_toml(text, "w.toml").unwrap_err().to_string();
             assert!(e.starts_with(&format!("w.toml:{line}:")) && e.contains(&format!("`{field}`")), "{e}");
