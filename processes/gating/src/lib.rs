@@ -19,7 +19,8 @@
 //! `gating.pessimistic_mean` (prior mean = minimum of the targets, held as an offset: the GP
 //! stores targets − min with a zero mean and predictions add it back), `gating.virtual_samples`
 //! with `gating.virtual_spread` / `gating.virtual_min_std` (a broader search distribution for
-//! them), and `gating.true_reward_targets` (ball: the reference learner given the true reward).
+//! them), and `gating.true_reward_targets` (the reference learner given the true reward; ball:
+//! R computed from the outcome, grasp: R read from GroundTruth).
 
 use std::collections::BTreeMap;
 
