@@ -433,15 +433,7 @@ mod tests {
         let mut out = Recorder::default();
         let mut asked = Vec::new();
         for e in 0..episodes {
-            let mut o = Outcome::boxed_zeroed();
-            o.header.episode = e;
-            o.option = (e % 2) as u32;
-            o.context_len = 1;
-            o.omega_len = 6;
-            o.outcome_len = 2;
-            o.context[0] = 2.0 + (e % 8) as f64;
-            o.outcome[0] = ((e as f64) * 0.77).sin().abs() * 3.0;
-            o.outcome[1] = 6.0 + ((e as f64) * 0.31).cos() * 2.0;
+            let o = test_outcome(e);
             m.handle(Input::Outcome(&o), &mut out);
             let queries: Vec<Query> = out.0.iter().filter_map(|(t, _, b)| (*t == Topic::Query).then(|| *b.downcast_ref::<Query>().unwrap())).collect();
             for q in queries {
