@@ -5,9 +5,13 @@
 //!
 //! Per episode e it
 //! - acts on e (an [`Action`]) once it holds Candidates(e), has integrated every episode before
-//!   e (its Outcome and RewardTable), and holds the PolicySet that incorporates them (with
-//!   `run.episodes_in_flight` = F > 1 it may act up to F − 1 episodes ahead of both);
-//! - integrates e once it holds Outcome(e) and RewardTable(e): the new point (s_e, ω_e) joins
+//!   e (its Outcome and RewardTable), and holds the PolicySet that incorporates them; with
+//!   `run.episodes_in_flight` = F > 1 it acts on e with **exactly** the episodes before
+//!   e − F + 1 integrated and their PolicySet (F − 1 episodes ahead of both, never more, never
+//!   less: integrating e − F + 1 waits for the action on e), so a run does not depend on the
+//!   timing;
+//! - integrates e once it holds Outcome(e) and RewardTable(e) (and, with F > 1, has acted on
+//!   e + F − 1 or the run has no such episode): the new point (s_e, ω_e) joins
 //!   D_k with target R̄(o_e), every stored target is replaced by the re-estimated R̄(o_i), the
 //!   GP hyper-parameters are refitted on schedule, and a [`Dataset`] goes to the learner (with
 //!   `update = 1` when the policies are due for their REPS update).
@@ -219,6 +223,10 @@ impl GatingMachine {
         loop {
             let e = self.integrated;
             if !(self.outcomes.contains_key(&e) && self.tables.contains_key(&e)) {
+                return;
+            }
+            // With F > 1 the action on e + F − 1 is taken with e not yet integrated (module docs).
+            if self.next_action < (e + self.lag + 1).min(self.total) {
                 return;
             }
             let truth = match &mut self.ground_truth {
@@ -438,8 +446,15 @@ impl StateMachine for GatingMachine {
             }
             _ => return,
         }
-        self.try_integrate(out);
-        self.try_act(out);
+        // With F > 1 an action can free an integration and an integration an action.
+        loop {
+            let before = (self.integrated, self.next_action);
+            self.try_integrate(out);
+            self.try_act(out);
+            if (self.integrated, self.next_action) == before {
+                break;
+            }
+        }
     }
 
     fn last_episode(&self) -> u64 {
@@ -675,5 +690,62 @@ mod tests {
             actions
         };
         assert_eq!(run(false), run(true));
+    }
+
+    /// F = 3: whatever order the inputs arrive in (Candidates of every episode out early, the
+    /// Outcomes, RewardTables and PolicySets delivered in a random order once they exist), the
+    /// gating sends the same actions, and it acts on a with exactly the episodes before a − 2
+    /// integrated (Action(a) follows Dataset(a − 3) and precedes Dataset(a − 2)).
+    #[test]
+    fn with_episodes_in_flight_the_actions_do_not_depend_on_arrival_order() {
+        let mut config = small_config();
+        config.run.episodes_in_flight = 3;
+        let (initial, total) = (config.initial_episodes(), config.total_episodes());
+        let run = |seed: u64| {
+            let mut order = ChaCha8Rng::seed_from_u64(seed);
+            let mut g = GatingMachine::new(&config, 1).unwrap();
+            let mut out = Recorder::default();
+            let mut pending: Vec<Box<dyn Any>> = vec![policy_set(&config, 0)];
+            pending.extend((0..total).map(|e| candidates(e, initial) as Box<dyn Any>));
+            let (mut actions, mut sent_order) = (Vec::new(), Vec::new());
+            while !pending.is_empty() {
+                let m = pending.swap_remove(order.random_range(0..pending.len()));
+                if let Some(c) = m.downcast_ref::<Candidates>() {
+                    g.handle(Input::Candidates(c), &mut out);
+                } else if let Some(o) = m.downcast_ref::<Outcome>() {
+                    g.handle(Input::Outcome(o), &mut out);
+                } else if let Some(t) = m.downcast_ref::<RewardTable>() {
+                    g.handle(Input::RewardTable(t), &mut out);
+                } else if let Some(p) = m.downcast_ref::<PolicySet>() {
+                    g.handle(Input::PolicySet(p), &mut out);
+                }
+                for (topic, e, msg) in out.take() {
+                    sent_order.push((topic, e));
+                    if let Some(a) = msg.downcast_ref::<Action>() {
+                        actions.push((e, a.option, a.omega));
+                        pending.push(outcome(a, e));
+                        pending.push(table(e));
+                    } else if topic == Topic::Dataset {
+                        pending.push(policy_set(&config, e + 1));
+                    }
+                }
+            }
+            (actions, sent_order)
+        };
+        let (actions, sent) = run(1);
+        assert_eq!(actions.len() as u64, total);
+        let pos = |t: Topic, e: u64| sent.iter().position(|&m| m == (t, e));
+        for a in 0..total {
+            let at = pos(Topic::Action, a).unwrap();
+            if a >= 3 {
+                assert!(pos(Topic::Dataset, a - 3).unwrap() < at, "Action({a}) before Dataset({})", a - 3);
+            }
+            if a >= 2 {
+                assert!(at < pos(Topic::Dataset, a - 2).unwrap(), "Action({a}) after Dataset({})", a - 2);
+            }
+        }
+        for seed in 2..6 {
+            assert_eq!(run(seed).0, actions, "arrival order {seed}");
+        }
     }
 }

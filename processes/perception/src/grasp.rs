@@ -40,12 +40,17 @@
 //! does not see adds none, and a part of a handful of points would fit any surface (it made
 //! every grasp type match every object equally well).
 //!
-//! # Order
-//! Candidates of `Scene(e)` are computed only after `Outcome(e − 1)` has been applied to the
-//! database, and outcomes are applied in episode order, so the machine's outputs do not depend
-//! on how Scene and Outcome messages interleave (the journal replays them in any order). Every
-//! random draw (the partial clouds' seeds) comes from one RNG seeded from the run's seed, drawn
-//! in episode order.
+//! # Order and episodes in flight
+//! With F = `run.episodes_in_flight` the candidates of `Scene(e)` are computed against the
+//! database of exactly the outcomes before e − F + 1: after `Outcome(e − F)` has been applied
+//! and before `Outcome(e − F + 1)` is (F = 1: after `Outcome(e − 1)`, Algorithm 1). So with
+//! F > 1 the physics' scenes ahead are matched while the robot executes the episodes before
+//! them, and the database a match sees is at most F − 1 outcomes stale, always by the same
+//! amount. Outcomes are applied in episode order, Outcome(a) only once Scene(a + F − 1) is
+//! matched, so the machine's outputs do not depend on how Scene and Outcome messages
+//! interleave (the journal replays them in any order) nor on the timing. Every random draw (the
+//! partial clouds' seeds) comes from one RNG seeded from the run's seed, drawn in episode
+//! order.
 
 
 // NaN-rejecting `!(x > 0)` checks are intended.
@@ -177,6 +182,8 @@ pub struct GraspPerception {
     next_match: u64,
     /// Outcomes applied (episodes before it).
     applied: u64,
+    /// F − 1: how many outcomes the database lags behind the scene being matched.
+    lag: u64,
     /// (episode, grasp type) of every part added.
     added: Vec<(u64, usize)>,
 }
@@ -205,6 +212,7 @@ impl GraspPerception {
             outcomes: BTreeMap::new(),
             next_match: 0,
             applied: 0,
+            lag: u64::from(config.run.episodes_in_flight.max(1)) - 1,
             added: Vec::new(),
         })
     }
@@ -336,8 +344,11 @@ impl GraspPerception {
 
     fn progress<O: Outbox>(&mut self, out: &mut O) {
         loop {
-            if self.applied == self.next_match {
-                let e = self.next_match;
+            // Scene(e) is matched with the outcomes before e − lag applied; Outcome(a) is applied
+            // once Scene(a + lag) is matched (module docs), so when a match runs exactly
+            // e − lag outcomes are in.
+            let e = self.next_match;
+            if self.applied >= e.saturating_sub(self.lag) && self.scenes.contains_key(&e) {
                 let Some(scene) = self.scenes.remove(&e) else { return };
                 let _span = tracing::info_span!("candidates", episode = e).entered();
                 let (cands, prepared) = self.match_scene(&scene);
@@ -356,7 +367,7 @@ impl GraspPerception {
                 self.next_match += 1;
             } else {
                 let e = self.applied;
-                if !self.outcomes.contains_key(&e) {
+                if e + self.lag >= self.next_match || !self.outcomes.contains_key(&e) {
                     return;
                 }
                 let (Some(o), Some(p)) = (self.outcomes.remove(&e), self.prepared.remove(&e)) else { return };
@@ -582,8 +593,11 @@ mod tests {
         let scenes: Vec<_> = ds.iter().enumerate().map(|(e, d)| scene(e as u64, d.object_id, d.pose, d.grasp_type.index() as u32)).collect();
         let outcomes: Vec<_> = ds.iter().enumerate().map(|(e, d)| outcome(e as u64, d, false)).collect();
         let last = scene(4, 6, ObjectPose::new(0.02, 0.01, 0.4), u32::MAX);
+        for f in [1, 3] {
+        let mut c = config();
+        c.run.episodes_in_flight = f;
         let run = |order: &[(bool, usize)]| {
-            let mut p = GraspPerception::new(&config(), 1).unwrap();
+            let mut p = GraspPerception::new(&c, 1).unwrap();
             let mut out = Keep::default();
             for &(is_scene, e) in order {
                 if is_scene {
@@ -601,9 +615,45 @@ mod tests {
         let scenes_first: Vec<(bool, usize)> = (0..5).map(|e| (true, e)).chain((0..4).map(|e| (false, e))).collect();
         let outcomes_first: Vec<(bool, usize)> = (0..4).rev().map(|e| (false, e)).chain((0..5).rev().map(|e| (true, e))).collect();
         let a = run(&in_order);
-        assert_eq!(a.len(), 5);
-        assert_eq!(a, run(&scenes_first));
-        assert_eq!(a, run(&outcomes_first));
+        assert_eq!(a.len(), 5, "F = {f}");
+        assert_eq!(a, run(&scenes_first), "F = {f}");
+        assert_eq!(a, run(&outcomes_first), "F = {f}");
+        }
+    }
+
+    /// F = 3: Scene(e) is matched against the outcomes before e − 2 exactly: it waits for
+    /// Outcome(e − 3), and Outcome(e − 2)'s part is never in its database, whenever it arrives.
+    #[test]
+    fn with_episodes_in_flight_a_scene_sees_the_database_f_minus_1_outcomes_stale() {
+        let ds = demos(6);
+        let scenes: Vec<_> = ds.iter().enumerate().map(|(e, d)| scene(e as u64, d.object_id, d.pose, d.grasp_type.index() as u32)).collect();
+        let outcomes: Vec<_> = ds.iter().enumerate().map(|(e, d)| outcome(e as u64, d, false)).collect();
+        let mut c = config();
+        c.run.episodes_in_flight = 3;
+        let feed = |n_outcomes: usize| {
+            let mut p = GraspPerception::new(&c, 1).unwrap();
+            let mut out = Keep::default();
+            for s in &scenes {
+                p.handle(Input::Scene(s), &mut out);
+            }
+            for o in &outcomes[..n_outcomes] {
+                p.handle(Input::Outcome(o), &mut out);
+            }
+            let cs: Vec<_> = out.0.iter().map(|c| (c.header.episode, c.items[..c.n as usize].to_vec())).collect();
+            (cs, p.parts_added().iter().map(|a| a.0).collect::<Vec<_>>())
+        };
+        // Scenes 0..=2 need no outcome; Scene(3) waits for Outcome(0), Scene(5) for Outcome(2).
+        let (none, _) = feed(0);
+        assert_eq!(none.iter().map(|c| c.0).collect::<Vec<_>>(), vec![0, 1, 2]);
+        let (two, added_two) = feed(2);
+        assert_eq!(two.iter().map(|c| c.0).collect::<Vec<_>>(), vec![0, 1, 2, 3, 4]);
+        let (all, added_all) = feed(6);
+        assert_eq!(all.len(), 6);
+        assert_eq!(&all[..5], &two[..], "later outcomes change no earlier match");
+        // Outcome(a) waits for Scene(a + 2): 4 and 5 wait for scenes 6 and 7, which never come.
+        assert!(added_two.iter().all(|&e| e < 2), "{added_two:?}");
+        assert!(added_all.iter().all(|&e| e < 4), "{added_all:?}");
+        assert!(!added_all.is_empty(), "a demonstration added a part");
     }
 
     #[test]

@@ -32,10 +32,19 @@
 //! The Outcome's context is the action's s*, its ω the commanded ω. A rollout the simulator
 //! rejects (a degenerate quaternion ‖q‖ < 1e-9) counts as a grasp that never touched the
 //! object: o = 0, γ = 0, not lifted, reward 0 (Eq. 19 with Δq = 0 and log 0 := 0).
+//!
+//! # Episodes in flight
+//! The scenes do not depend on learning, so with `run.episodes_in_flight` = F the scenes of the
+//! next F episodes are out at any time: Scene(e + F) goes out right after the rollout of e
+//! (F = 1: Scene(e + 1), Algorithm 1), and the perception can match them while the robot
+//! works. The random stream draws every scene (object, pose, camera noise) in episode order and
+//! the rollouts draw nothing, so the scenes are the same whatever F and the timing.
 
 
 // NaN-rejecting `!(x > 0)` checks are intended.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+use std::collections::VecDeque;
 
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use prefhrl_config::Config;
@@ -271,7 +280,7 @@ pub fn demonstration_location(object_id: u32, contacts: &[[f32; 3]], omega: &[f6
     Some(s)
 }
 
-/// The episode in flight.
+/// An episode in flight (its scene is out).
 #[derive(Debug, Clone, Copy)]
 struct Current {
     episode: u64,
@@ -286,7 +295,12 @@ pub struct GraspPhysics {
     settings: GraspSettings,
     demos: Vec<Demonstration>,
     total: u64,
-    current: Option<Current>,
+    /// F = `run.episodes_in_flight`: how many scenes are out ahead of the actions.
+    window: u64,
+    /// The episodes whose scene is out and whose action is awaited, oldest first (at most F).
+    pending: VecDeque<Current>,
+    /// The next episode whose scene is to be published.
+    next_scene: u64,
     rng: ChaCha8Rng,
     done: u64,
 }
@@ -315,10 +329,21 @@ impl GraspPhysics {
             settings,
             demos,
             total: 0,
-            current: None,
+            window: u64::from(config.run.episodes_in_flight.max(1)),
+            pending: VecDeque::new(),
+            next_scene: 0,
             rng: ChaCha8Rng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Physics)),
             done: 0,
         })
+    }
+
+    /// Publishes scenes until F are awaiting their action (or the run's scenes are all out).
+    fn publish_scenes<O: Outbox>(&mut self, out: &mut O) {
+        while self.next_scene < self.total && (self.pending.len() as u64) < self.window {
+            let e = self.next_scene;
+            self.publish_scene(e, out);
+            self.next_scene += 1;
+        }
     }
 
     fn publish_scene<O: Outbox>(&mut self, e: u64, out: &mut O) {
@@ -343,7 +368,7 @@ impl GraspPhysics {
                 Vec::new()
             }
         };
-        self.current = Some(Current { episode: e, object_id, pose, demo });
+        self.pending.push_back(Current { episode: e, object_id, pose, demo });
         let n = cloud.len().min(MAX_CLOUD_POINTS);
         out.publish::<Scene>(e, |m| {
             m.task = TaskKind::Grasp as u32;
@@ -357,8 +382,8 @@ impl GraspPhysics {
 
     fn execute<O: Outbox>(&mut self, a: &Action, out: &mut O) {
         let e = a.header.episode;
-        let Some(cur) = self.current.filter(|c| c.episode == e) else {
-            tracing::warn!(episode = e, "action for an episode not in flight; ignored");
+        let Some(cur) = self.pending.front().copied().filter(|c| c.episode == e) else {
+            tracing::warn!(episode = e, "action for an episode other than the oldest in flight; ignored");
             return;
         };
         let _span = tracing::info_span!("rollout", episode = e).entered();
@@ -418,10 +443,8 @@ impl GraspPhysics {
             m.detail = [gamma.0 as f64, gamma.1 as f64, lifted as u32 as f64, object_type];
         });
         self.done = e + 1;
-        self.current = None;
-        if e + 1 < self.total {
-            self.publish_scene(e + 1, out);
-        }
+        self.pending.pop_front();
+        self.publish_scenes(out);
     }
 }
 
@@ -438,7 +461,7 @@ impl StateMachine for GraspPhysics {
         match input {
             Input::RunControl(c) if c.command == Command::Start as u32 && self.total == 0 && c.value > 0 => {
                 self.total = c.value;
-                self.publish_scene(0, out);
+                self.publish_scenes(out);
             }
             Input::Action(a) => self.execute(a, out),
             _ => {}
@@ -457,6 +480,61 @@ impl StateMachine for GraspPhysics {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Scenes and outcomes as sent: (episode, s̃ and cloud) and (episode, o, lifted).
+    #[derive(Default)]
+    struct Sent {
+        scenes: Vec<(u64, Vec<f64>, Vec<[f32; 3]>)>,
+        outcomes: Vec<(u64, Vec<f64>, u32)>,
+    }
+
+    impl Outbox for Sent {
+        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
+            let mut m = T::boxed_zeroed();
+            fill(&mut m);
+            let any = m as Box<dyn std::any::Any>;
+            if let Some(s) = any.downcast_ref::<Scene>() {
+                let gc = s.global_context[..s.global_context_len as usize].to_vec();
+                self.scenes.push((episode, gc, s.cloud[..s.n_points as usize].to_vec()));
+            } else if let Some(o) = any.downcast_ref::<Outcome>() {
+                self.outcomes.push((episode, o.outcome[..o.outcome_len as usize].to_vec(), o.lifted));
+            }
+        }
+    }
+
+    /// The scenes and outcomes of `total` episodes with F in flight, actions sent as soon as
+    /// their scene is out (the demonstrations ignore the action's ω).
+    fn run_with_in_flight(f: u32, total: u64) -> Sent {
+        let mut c = Config::default();
+        c.run.task = prefhrl_config::Task::Grasp;
+        c.run.episodes_in_flight = f;
+        let mut m = GraspPhysics::new(&c, 1).unwrap();
+        let mut out = Sent::default();
+        let mut start = RunControl::boxed_zeroed();
+        start.command = Command::Start as u32;
+        start.value = total;
+        m.handle(Input::RunControl(&start), &mut out);
+        for e in 0..total {
+            let out_ahead = out.scenes.iter().filter(|s| s.0 >= e).count() as u64;
+            assert_eq!(out_ahead, u64::from(f).min(total - e), "F = {f}: scenes out before the action of {e}");
+            let mut a = Action::boxed_zeroed();
+            a.header.episode = e;
+            a.omega_len = 10;
+            m.handle(Input::Action(&a), &mut out);
+        }
+        assert!(m.finished());
+        out
+    }
+
+    #[test]
+    fn scenes_of_the_next_f_episodes_are_out_ahead_and_the_same_for_every_f() {
+        let one = run_with_in_flight(1, 4);
+        let three = run_with_in_flight(3, 4);
+        assert_eq!(one.scenes.len(), 4);
+        assert_eq!(one.scenes, three.scenes, "the same scenes, byte for byte");
+        assert_eq!(one.outcomes, three.outcomes);
+        assert!(one.outcomes.iter().all(|o| o.2 == 1), "the demonstrations lift");
+    }
 
     #[test]
     fn the_schedule_is_round_robin_over_types() {

@@ -105,6 +105,9 @@ pub struct Recorder {
     ceiling: Option<CeilingTable>,
     episodes: BTreeMap<u64, EpisodeRow>,
     queries: BTreeMap<u64, QueryRow>,
+    /// Answers that arrived before their query (the Preference and Query services are read
+    /// independently, so an answer can overtake its query): (winner, loser, skipped).
+    early_answers: BTreeMap<u64, (u64, u64, bool)>,
     preferences: u64,
 }
 
@@ -115,7 +118,7 @@ impl Recorder {
             Task::BallThrow => Some(CeilingTable::compute(&prefhrl_physics::ball_params(config), CEILING_CONTEXTS)?),
             Task::Grasp => None,
         };
-        Ok(Recorder { dir: dir.to_path_buf(), config: config.clone(), ceiling, episodes: BTreeMap::new(), queries: BTreeMap::new(), preferences: 0 })
+        Ok(Recorder { dir: dir.to_path_buf(), config: config.clone(), ceiling, episodes: BTreeMap::new(), queries: BTreeMap::new(), early_answers: BTreeMap::new(), preferences: 0 })
     }
 
     pub fn record(&mut self, input: Input<'_>) {
@@ -150,19 +153,33 @@ impl Recorder {
                 row.queried = t.queried == 1;
             }
             Input::Query(q) => {
-                self.queries.insert(q.query_id, QueryRow { episode: e, first: q.first, second: q.second, gain: q.expected_information_gain, answer: None });
+                let row = QueryRow { episode: e, first: q.first, second: q.second, gain: q.expected_information_gain, answer: None };
+                self.queries.entry(q.query_id).or_insert(row);
+                if let Some(answer) = self.early_answers.remove(&q.query_id) {
+                    self.answer(q.query_id, answer);
+                }
             }
             Input::Preference(p) => {
-                if let Some(q) = self.queries.get_mut(&p.query_id) {
-                    if q.answer.is_none() {
-                        q.answer = Some((p.winner, p.loser, p.skipped == 1));
-                        if p.skipped == 0 {
-                            self.preferences += 1;
-                        }
-                    }
+                let answer = (p.winner, p.loser, p.skipped == 1);
+                if self.queries.contains_key(&p.query_id) {
+                    self.answer(p.query_id, answer);
+                } else {
+                    self.early_answers.entry(p.query_id).or_insert(answer);
                 }
             }
             _ => {}
+        }
+    }
+
+    /// Records the first answer to query `id`.
+    fn answer(&mut self, id: u64, answer: (u64, u64, bool)) {
+        if let Some(q) = self.queries.get_mut(&id)
+            && q.answer.is_none()
+        {
+            q.answer = Some(answer);
+            if !answer.2 {
+                self.preferences += 1;
+            }
         }
     }
 
@@ -310,4 +327,52 @@ fn pad(xs: &[f64], n: usize) -> Vec<f64> {
 
 fn write_file(path: &Path, text: &str) -> anyhow::Result<()> {
     std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn query(id: u64) -> Box<Query> {
+        let mut q = Query::boxed_zeroed();
+        q.header.episode = id;
+        q.query_id = id;
+        (q.first, q.second) = (id, id - 1);
+        q
+    }
+
+    fn preference(id: u64, skipped: bool) -> Box<Preference> {
+        let mut p = Preference::boxed_zeroed();
+        p.query_id = id;
+        (p.winner, p.loser) = (id - 1, id);
+        p.skipped = skipped as u32;
+        p
+    }
+
+    /// An answer that overtakes its query is kept: queries.csv is the same in either order.
+    #[test]
+    fn an_answer_before_its_query_is_recorded() {
+        let base = std::env::temp_dir().join(format!("prefhrl-recorder-{}", std::process::id()));
+        let csv = |answer_first: bool| {
+            let dir = base.join(if answer_first { "answer-first" } else { "query-first" });
+            let mut r = Recorder::new(&dir, &Config::default()).unwrap();
+            for id in 1..4 {
+                let (q, p) = (query(id), preference(id, id == 2));
+                if answer_first {
+                    r.record(Input::Preference(&p));
+                    r.record(Input::Query(&q));
+                } else {
+                    r.record(Input::Query(&q));
+                    r.record(Input::Preference(&p));
+                }
+            }
+            let summary = r.finish().unwrap();
+            (std::fs::read_to_string(dir.join("queries.csv")).unwrap(), summary.preferences)
+        };
+        let (in_order, n) = csv(false);
+        assert_eq!(in_order.lines().count(), 4, "{in_order}");
+        assert!(in_order.lines().skip(1).all(|l| !l.ends_with(",,,")), "every query answered: {in_order}");
+        assert_eq!(csv(true), (in_order, n));
+        let _ = std::fs::remove_dir_all(&base);
+    }
 }
