@@ -15,7 +15,12 @@
 //!   Action(e−1)), summed over the active wall time
 //!   of the run (first Scene sent → last PolicySet sent), and over the robot's own span (first
 //!   Scene → last Outcome sent: the wait for the last models after the last rollout is not the
-//!   robot waiting), with the idle time per action and the rollouts per second of that span.
+//!   robot waiting), with the idle time per action and the rollouts per second of that span;
+//!   and what the robot waited for: each action's idle interval [ready, Action(e) received]
+//!   split at Candidates(e) sent (before it: the perception; with episodes in flight the
+//!   candidates are often out before the robot is ready, and this part is 0) and at Action(e)
+//!   sent (between: the gating, waiting for the models' RewardTable and PolicySet and
+//!   selecting; after: the Action's hop).
 
 use prefhrl_protocol::{ProcessId, Topic};
 use std::collections::BTreeMap;
@@ -263,6 +268,17 @@ impl RunTrace {
         };
         let scenes = sends("scene");
         let outcomes = sends("outcome");
+        let first_send = |process: &str, topic: &str| -> BTreeMap<u64, u64> {
+            let mut m = BTreeMap::new();
+            for x in self.msgs.iter().filter(|x| x.recv_ns.is_none() && x.process == process && x.topic == topic) {
+                let t = m.entry(x.episode).or_insert(x.send_ns);
+                *t = (*t).min(x.send_ns);
+            }
+            m
+        };
+        let candidates_sent = first_send("perception", "candidates");
+        let actions_sent = first_send("gating", "action");
+        let (mut waiting_perception, mut waiting_gating) = (0u64, 0u64);
         // The end of handling Action(e): after the Outcome the physics still publishes the
         // GroundTruth and the next Scene (with F > 1 the Scene of e + F).
         let handled: BTreeMap<u64, u64> = self
@@ -286,6 +302,12 @@ impl RunTrace {
             let ready = ready.max(prev.and_then(|p| handled.get(&p)).copied().unwrap_or(0));
             idle += r.saturating_sub(ready);
             n += 1;
+            // [ready, r] split at Candidates(e) sent and Action(e) sent (both clamped into it).
+            let clamp = |t: u64| t.clamp(ready, r.max(ready));
+            let c = candidates_sent.get(&e).map_or(ready, |&t| clamp(t));
+            let a = actions_sent.get(&e).map_or(c, |&t| clamp(t)).max(c);
+            waiting_perception += c - ready;
+            waiting_gating += a - c;
         }
         let start = *scenes.values().min()?;
         let last_outcome = outcomes.values().max().copied().unwrap_or(start);
@@ -296,7 +318,14 @@ impl RunTrace {
             .map(|x| x.send_ns)
             .max()
             .unwrap_or_else(|| self.msgs.iter().map(|x| x.send_ns).max().unwrap_or(start));
-        Some(PhysicsTime { idle_ns: idle, wall_ns: end.saturating_sub(start), active_ns: last_outcome.saturating_sub(start), actions: n })
+        Some(PhysicsTime {
+            idle_ns: idle,
+            wall_ns: end.saturating_sub(start),
+            active_ns: last_outcome.saturating_sub(start),
+            actions: n,
+            waiting_for_perception_ns: waiting_perception,
+            waiting_for_gating_ns: waiting_gating,
+        })
     }
 
     /// The whole report.
@@ -334,7 +363,7 @@ impl RunTrace {
             }
         }
         match self.physics_time() {
-            Some(PhysicsTime { idle_ns: idle, wall_ns: wall, active_ns: active, actions: n }) => {
+            Some(PhysicsTime { idle_ns: idle, wall_ns: wall, active_ns: active, actions: n, waiting_for_perception_ns: wp, waiting_for_gating_ns: wg }) => {
                 let _ = writeln!(
                     o,
                     "\nphysics idle waiting for an Action: {:.3} s of {:.3} s wall (first Scene → last PolicySet) = {:.1} % ({n} actions)",
@@ -349,6 +378,18 @@ impl RunTrace {
                     100.0 * idle as f64 / active.max(1) as f64,
                     idle as f64 / 1e6 / n.max(1) as f64,
                     n as f64 / (active.max(1) as f64 / 1e9)
+                );
+                let share = |x: u64| 100.0 * x as f64 / idle.max(1) as f64;
+                let hop = idle.saturating_sub(wp + wg);
+                let _ = writeln!(
+                    o,
+                    "  waiting for: perception (until Candidates sent) {:.3} s ({:.1} %), gating (models and selection, until Action sent) {:.3} s ({:.1} %), the Action's hop {:.3} s ({:.1} %)",
+                    wp as f64 / 1e9,
+                    share(wp),
+                    wg as f64 / 1e9,
+                    share(wg),
+                    hop as f64 / 1e9,
+                    share(hop)
                 );
             }
             None => {
@@ -372,6 +413,11 @@ pub struct PhysicsTime {
     pub active_ns: u64,
     /// Actions counted.
     pub actions: usize,
+    /// The part of `idle_ns` before Candidates(e) was sent: waiting for the perception.
+    pub waiting_for_perception_ns: u64,
+    /// The part of `idle_ns` from Candidates(e) sent to Action(e) sent: waiting for the gating
+    /// (its models' RewardTable and PolicySet, and the selection itself).
+    pub waiting_for_gating_ns: u64,
 }
 
 /// The chain of one episode: (topic, the process that receives it on the path, optional).
@@ -541,6 +587,10 @@ mod tests {
         assert_eq!(wall, 270_000_000);
         let pt = t.physics_time().unwrap();
         assert_eq!((pt.idle_ns, pt.wall_ns, pt.actions), (idle, wall, n));
+        // Per episode: Scene at 0, Candidates sent at 1 ms, Action sent at 3 ms, received 10 µs
+        // later: 1 ms waiting for the perception, 2 ms for the gating, 10 µs on the hop.
+        assert_eq!(pt.waiting_for_perception_ns, 3 * 1_000_000);
+        assert_eq!(pt.waiting_for_gating_ns, 3 * 2_000_000);
         // First Scene → the last Outcome sent (episode 2).
         let last_outcome = t.msgs.iter().filter(|m| m.recv_ns.is_none() && m.process == "physics" && m.topic == "outcome").map(|m| m.send_ns).max().unwrap();
         assert_eq!(pt.active_ns, last_outcome - T0);
@@ -554,6 +604,7 @@ mod tests {
         assert_eq!(busy.physics_time().unwrap().idle_ns, idle - 1_000_000);
         let text = t.render();
         assert!(text.contains("physics idle"), "{text}");
+        assert!(text.contains("perception (until Candidates sent) 0.003 s (33.2 %)"), "{text}");
         assert!(text.contains("of the robot's span (first Scene → last Outcome, 0.208 s)"), "{text}");
         assert!(text.contains("critical path of the median episode (episode 1; median of the 3 with the whole chain)"), "{text}");
     }
