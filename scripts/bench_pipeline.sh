@@ -8,7 +8,9 @@
 #  (c) GP update per rollout (push + set_targets) at N = 1000 vs N = 100;
 #  (d) episodes in flight: CONFIG through the processes with run.episodes_in_flight = F for
 #      each F in $IN_FLIGHT and seed in $SEEDS: physics idle (supervisor inspect), wall time,
-#      and the learning (mean true reward and correct option over learning rollouts 400–500).
+#      and the learning (ball: mean true reward and correct option over learning rollouts
+#      400–500; grasp: success and correct grasp type over the last 50 learning rollouts).
+#      `SECTIONS=d scripts/bench_pipeline.sh 0 configs/grasp.toml` runs it on grasping.
 #
 # scripts/bench_pipeline.sh [ROUND_TRIPS] [CONFIG]    (defaults: 20000, configs/ball_throw.toml)
 # Environment: BENCH_OUT=DIR keeps the runs there (default: a temporary directory);
@@ -98,10 +100,9 @@ out, fs, seeds = sys.argv[1], sys.argv[2].split(), sys.argv[3].split()
 def ms(xs, fmt):
     sd = st.stdev(xs) if len(xs) > 1 else 0.0
     return (fmt + " ± " + fmt).format(st.mean(xs), sd) if len(xs) > 1 else fmt.format(xs[0])
-print("| F | wall (supervisor start) | physics idle / wall to last PolicySet | idle / robot's span | idle per action | rollouts/s | reward 400–500 | correct option 400–500 |")
-print("|---|---|---|---|---|---|---|---|")
+grasp = None
 for f in fs:
-    wall, share, span_share, per, rate, rew, corr = [], [], [], [], [], [], []
+    wall, share, span_share, per, rate, rew, corr, wait_p = [], [], [], [], [], [], [], []
     for s in seeds:
         d = f"{out}/inflight_f{f}_s{s}"
         wall.append(float(open(d + ".wall").read()))
@@ -110,9 +111,21 @@ for f in fs:
         share.append(float(m.group(3)))
         m = re.search(r"robot's span \(first Scene → last Outcome, ([\d.]+) s\): ([\d.]+) % idle; ([\d.]+) ms idle per action; ([\d.]+) rollouts/s", text)
         span_share.append(float(m.group(2))); per.append(float(m.group(3))); rate.append(float(m.group(4)))
-        rows = [r for r in csv.DictReader(open(d + "/episodes.csv")) if r["phase"] != "initial"][400:500]
-        rew.append(st.mean(float(r["true_reward"]) for r in rows))
+        m = re.search(r"waiting for: perception \(until Candidates sent\) [\d.]+ s \(([\d.]+) %\)", text)
+        wait_p.append(float(m.group(1)) if m else float("nan"))
+        learning = [r for r in csv.DictReader(open(d + "/episodes.csv")) if r["phase"] != "initial"]
+        if grasp is None:
+            grasp = learning[0].get("success", "") != ""
+            what = ("success", "correct type", "last 50 learning rollouts") if grasp else ("reward", "correct option", "400–500")
+            print(f"| F | wall (supervisor start) | physics idle / wall to last PolicySet | idle / robot's span | idle per action | of it waiting for perception | rollouts/s | {what[0]} {what[2]} | {what[1]} {what[2]} |")
+            print("|---|---|---|---|---|---|---|---|---|")
+        rows = learning[-50:] if grasp else learning[400:500]
+        if grasp:
+            rew.append(100 * st.mean(float(r["success"]) for r in rows))
+        else:
+            rew.append(st.mean(float(r["true_reward"]) for r in rows))
         corr.append(100 * st.mean(float(r["correct_option"]) for r in rows))
-    print(f"| {f} | {ms(wall, '{:.1f}')} s | {ms(share, '{:.1f}')} % | {ms(span_share, '{:.1f}')} % | {ms(per, '{:.2f}')} ms | {ms(rate, '{:.0f}')} | {ms(rew, '{:.3f}')} | {ms(corr, '{:.1f}')} % |")
+    rfmt = '{:.1f}' if grasp else '{:.3f}'
+    print(f"| {f} | {ms(wall, '{:.1f}')} s | {ms(share, '{:.1f}')} % | {ms(span_share, '{:.1f}')} % | {ms(per, '{:.2f}')} ms | {ms(wait_p, '{:.1f}')} % | {ms(rate, '{:.1f}')} | {ms(rew, rfmt)}{' %' if grasp else ''} | {ms(corr, '{:.1f}')} % |")
 PY
 fi

@@ -85,8 +85,20 @@ fn grasp_in_process_run_completes_and_the_db_grows_on_success_only() {
 /// and the run directory holds the same episodes as the in-process runner.
 #[test]
 fn grasp_run_through_the_supervisor_completes() {
-    let dir = temp_dir("grasp-e2e");
+    grasp_run_through_the_supervisor("grasp-e2e", 1);
+}
+
+/// The same with two episodes in flight (the perception matches Scene(e + 1) while the robot
+/// executes e): still the in-process runner's episodes, whatever the timing.
+#[test]
+fn grasp_run_with_episodes_in_flight_equals_the_in_process_run() {
+    grasp_run_through_the_supervisor("grasp-e2e-in-flight", 2);
+}
+
+fn grasp_run_through_the_supervisor(name: &str, in_flight: u32) {
+    let dir = temp_dir(name);
     let text = std::fs::read_to_string(grasp_toml()).unwrap()
+        .replace("episodes_in_flight = 1\n", &format!("episodes_in_flight = {in_flight}\n"))
         .replace("rollouts = 250", "rollouts = 6")
         .replace("demonstrations_per_type = 12", "demonstrations_per_type = 2")
         .replace("runs_dir = \"runs\"", &format!("runs_dir = \"{}\"", dir.join("runs").display()))
@@ -102,6 +114,7 @@ fn grasp_run_through_the_supervisor_completes() {
     assert_eq!(info.total_episodes, 12);
     assert_complete_journal(&run_dir, 12);
     let config = Config::load(&cfg).unwrap();
+    assert_eq!(config.run.episodes_in_flight, in_flight);
     let inproc = dir.join("inproc");
     prefhrl_pipeline::run_in_process(&config, 1, &inproc).expect("in-process run");
     let (h, multi) = rows(&run_dir);
