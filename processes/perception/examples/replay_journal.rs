@@ -8,9 +8,11 @@
 //! ```
 //!
 //! * Replay: prints, per bracket of episodes (0–35 demonstrations, 36–99, 100–199, 200+), the
-//!   median and mean wall time of one `Scene(e)` → `Candidates(e)` step (cloud to object frame,
-//!   voxel grid, normals, [`prefhrl_icp::SceneMatcher::candidates`]; in ms, single process) and
-//!   the contact-part database size, and how many episodes' candidates equal the journal's own
+//!   median, mean and largest wall time of one `Scene(e)` → `Candidates(e)` step (cloud to object
+//!   frame, voxel grid, normals, [`prefhrl_icp::SceneMatcher::candidates`]; ms), its mean CPU
+//!   time (all threads of the process; with one thread it is the wall time less any time the
+//!   process waited for a core, so it is the steadier figure on a busy machine) and the
+//!   contact-part database size, and how many episodes' candidates equal the journal's own
 //!   (bit for bit; they do when the matching code and settings are those of the run). `--set
 //!   grasp.icp_threads=2` overrides a configuration value (TOML syntax for the value) before
 //!   validation; `--episodes N` stops after N episodes.
@@ -85,6 +87,17 @@ fn rows_of(c: &Candidates, fallback_prior: f64) -> Vec<Row> {
             Row { episode: c.header.episode, index: i, option: it.option, d_icp: it.d_icp, fallback: it.d_icp == fallback_prior, s }
         })
         .collect()
+}
+
+/// CPU time of the whole process (every thread), s.
+fn cpu_seconds() -> f64 {
+    let mut ts = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes one timespec into the valid pointer given.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut ts) };
+    if rc != 0 {
+        return f64::NAN;
+    }
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
@@ -287,6 +300,7 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
     );
     let mut out = Collect::default();
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); BRACKETS.len()];
+    let mut cpu: Vec<Vec<f64>> = vec![Vec::new(); BRACKETS.len()];
     let mut db_range: Vec<(usize, usize)> = vec![(usize::MAX, 0); BRACKETS.len()];
     let mut rows = Vec::new();
     let (mut same, mut compared) = (0usize, 0usize);
@@ -299,13 +313,15 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
         let Some(s) = scenes.get(&e) else { bail!("the journal has no Scene of episode {e}") };
         let db = p.db().len();
         let before = out.0.len();
-        let t = Instant::now();
+        let (t, cpu0) = (Instant::now(), cpu_seconds());
         p.handle(Input::Scene(s), &mut out);
         let ms = t.elapsed().as_secs_f64() * 1e3;
+        let cpu_ms = (cpu_seconds() - cpu0) * 1e3;
         let b = bracket_of(e);
         db_range[b] = (db_range[b].0.min(db), db_range[b].1.max(db));
         if out.0.len() > before {
             times[b].push(ms);
+            cpu[b].push(cpu_ms);
         }
         for c in out.0.drain(..) {
             let r = rows_of(&c, fallback_prior);
@@ -316,20 +332,25 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
             rows.extend(r);
         }
     }
-    println!("{:>8} {:>6} {:>9} {:>9} {:>9} {:>12}", "episodes", "scenes", "p50 ms", "mean ms", "max ms", "db parts");
-    for (i, t) in times.iter_mut().enumerate() {
+    println!(
+        "{:>8} {:>6} {:>9} {:>9} {:>9} {:>13} {:>12}",
+        "episodes", "scenes", "p50 ms", "mean ms", "max ms", "mean CPU ms", "db parts"
+    );
+    for (i, (t, c)) in times.iter_mut().zip(&cpu).enumerate() {
         if t.is_empty() {
             continue;
         }
-        t.sort_by(f64::total_cmp);
         let mean = t.iter().sum::<f64>() / t.len() as f64;
+        let mean_cpu = c.iter().sum::<f64>() / c.len() as f64;
+        t.sort_by(f64::total_cmp);
         println!(
-            "{:>8} {:>6} {:>9.1} {:>9.1} {:>9.1} {:>5}..{:<5}",
+            "{:>8} {:>6} {:>9.1} {:>9.1} {:>9.1} {:>13.1} {:>5}..{:<5}",
             BRACKETS[i].2,
             t.len(),
             quantile(t, 0.5),
             mean,
             t[t.len() - 1],
+            mean_cpu,
             db_range[i].0,
             db_range[i].1
         );
