@@ -163,6 +163,19 @@ fn bench_candidates(c: &mut Criterion) {
         let mut r = ChaCha8Rng::seed_from_u64(9);
         b.iter(|| black_box(match_candidates(&db, &scene, 10, &mut r, &full_opts).unwrap()))
     });
+    // The speed options: threads (same result), the stage-0 cascade (keeps 8 pairs of 32 per
+    // type), both. The scene matcher is built once, as perception does per scene.
+    for (name, o) in [
+        ("threads_2", MatchOptions { threads: 2, ..opts.clone() }),
+        ("cascade_keep8_16pts_2it", MatchOptions { prune_keep: Some(8), ..opts.clone() }),
+        ("cascade_keep8_16pts_2it_threads_2", MatchOptions { prune_keep: Some(8), threads: 2, ..opts.clone() }),
+    ] {
+        let mut m = SceneMatcher::new(&scene, &o).unwrap();
+        g.bench_function(format!("2000pts_10partials_3x8parts_4yaw_{name}"), |b| {
+            let mut r = ChaCha8Rng::seed_from_u64(9);
+            b.iter(|| black_box(m.candidates(&db, 10, &mut r, &o).unwrap()))
+        });
+    }
     g.finish();
 }
 

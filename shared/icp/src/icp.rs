@@ -236,6 +236,18 @@ pub fn icp(
     scratch: &mut IcpScratch,
 ) -> Result<IcpResult> {
     opts.validate()?;
+    icp_prevalidated(source, target, init, opts, scratch)
+}
+
+/// [`icp`] without the check of `opts` (the caller has validated them once; the matching's
+/// inner loop runs thousands of registrations with the same options).
+pub(crate) fn icp_prevalidated(
+    source: &[Point3<f64>],
+    target: &IcpTarget,
+    init: &Isometry3<f64>,
+    opts: &IcpOptions,
+    scratch: &mut IcpScratch,
+) -> Result<IcpResult> {
     if source.is_empty() {
         return Err(IcpError::EmptyCloud);
     }

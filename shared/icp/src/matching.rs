@@ -16,8 +16,31 @@
 //! * `d_icp` = d_ij* (m); the grasp part p̂_i on P is [`SceneMatcher::grasp_part`].
 //!
 //! With `coarse_iterations = Some(c)`, every (part, hypothesis) pair first runs at most c ICP
-//! iterations on at most `coarse_max_points` points of the part; only the best pair per grasp type is then run to convergence, and its final
-//! error is the candidate's d. This prunes most of the cost; `None` runs every pair fully.
+//! iterations on at most `coarse_max_points` points of the part (the **coarse pass**); only the
+//! best pair per grasp type is then run to convergence, and its final error is the candidate's
+//! d. This prunes most of the cost; `None` runs every pair fully.
+//!
+//! ## Pruning cascade (stage 0, off by default)
+//! With `prune_keep = Some(T)`, a cheaper **stage 0** runs first over all P·M pairs of a grasp
+//! type: at most `prune_iterations` ICP iterations on at most `prune_points` points of the part;
+//! only the T pairs with the lowest stage-0 error d⁰ (ties: lower j·M + m) go on to the coarse
+//! pass, which visits them in the usual (j, m) order. With T ≥ P·M the result is exactly that
+//! of no stage 0. With `prune_points ≥ coarse_max_points` stage 0 is the first
+//! `prune_iterations` iterations of the coarse pass itself (**resume mode**): a kept pair's
+//! coarse registration continues from its stage-0 transform with the rest of the budget, so its
+//! coarse result is bit-identical to the uncut one (for coarse sources of fewer than
+//! 32·`coarse_stride` points, which the default 64 are), and the candidates differ from the
+//! uncut ones only where the uncut coarse winner was not kept. Cost per pair, in
+//! nearest-neighbour queries: coarse (c + 1)·min(n, `coarse_max_points`), stage 0
+//! (`prune_iterations` + 1)·min(n, `prune_points`).
+//!
+//! ## Cost and exactness of [`SceneMatcher::candidates`]
+//! * Partial clouds with identical point sets (on an object smaller than `partial_radius`
+//!   every seed gives the whole cloud) are matched once; the copies differ only in `seed`.
+//! * With `threads` > 1 the (distinct partial cloud, grasp type) units are matched on that many
+//!   threads, each with its own buffers, and the results are put back in (partial, type) order:
+//!   bit-identical for any thread count.
+//! * Options are validated once per call, not per registration.
 //!
 //! [`icp_prior`] turns d into the prior term of Eq. 18 so that a better (smaller) error gives a
 //! **larger** score.
@@ -29,7 +52,7 @@ use rand::{Rng, RngExt};
 
 use crate::cloud::{PointCloud, centroid};
 use crate::error::{IcpError, Result, check_positive};
-use crate::icp::{IcpOptions, IcpResult, IcpScratch, IcpTarget, icp};
+use crate::icp::{IcpOptions, IcpResult, IcpScratch, IcpTarget, icp_prevalidated};
 use crate::kdtree::KdIndex;
 use crate::normals::{NormalOrientation, estimate_normals};
 use crate::parts::{Contact, ContactPart, ContactPartDb, location_vector};
@@ -60,12 +83,25 @@ pub struct MatchOptions {
     /// In the coarse pass each part is represented by at most this many of its points (every
     /// ⌈n / this⌉-th point); the final pass always uses all points.
     pub coarse_max_points: usize,
+    /// Worker threads of [`SceneMatcher::candidates`] (≥ 1; 1 = serial). The distinct partial
+    /// clouds are shared out among them; the result does not depend on this number.
+    pub threads: usize,
+    /// Stage 0 of the pruning cascade (module docs): per grasp type only the `prune_keep` best
+    /// (part, hypothesis) pairs of the stage-0 pass go on to the coarse pass. `None` (the
+    /// default) runs every pair through it.
+    pub prune_keep: Option<usize>,
+    /// Stage 0: each part is represented by at most this many of its points (≥ 6; every
+    /// ⌈n / this⌉-th point).
+    pub prune_points: usize,
+    /// Stage 0: ICP iteration budget (≥ 1).
+    pub prune_iterations: usize,
 }
 
 impl Default for MatchOptions {
     /// 4 cm partials, point-to-plane ICP (1 cm max distance, 90 % trimming, 30 iterations),
     /// 4 yaw hypotheses about +z, ≥ 50 % inliers, 20-point partials, 4 mm refinement, k = 12,
-    /// 6 coarse iterations on at most 64 points per part.
+    /// 6 coarse iterations on at most 64 points per part, one thread, no stage 0 (its budget,
+    /// when enabled: 2 iterations on at most 16 points).
     fn default() -> Self {
         Self {
             partial_radius: 0.04,
@@ -82,6 +118,10 @@ impl Default for MatchOptions {
             normal_k: 12,
             coarse_iterations: Some(6),
             coarse_max_points: 64,
+            threads: 1,
+            prune_keep: None,
+            prune_points: 16,
+            prune_iterations: 2,
         }
     }
 }
@@ -112,6 +152,18 @@ impl MatchOptions {
         if self.coarse_iterations == Some(0) {
             return Err(IcpError::InvalidParameter { name: "coarse_iterations", reason: "must be ≥ 1".into() });
         }
+        if self.threads == 0 {
+            return Err(IcpError::InvalidParameter { name: "threads", reason: "must be ≥ 1".into() });
+        }
+        if self.prune_keep == Some(0) {
+            return Err(IcpError::InvalidParameter { name: "prune_keep", reason: "must be ≥ 1".into() });
+        }
+        if self.prune_points < 6 {
+            return Err(IcpError::InvalidParameter { name: "prune_points", reason: "must be ≥ 6".into() });
+        }
+        if self.prune_iterations == 0 {
+            return Err(IcpError::InvalidParameter { name: "prune_iterations", reason: "must be ≥ 1".into() });
+        }
         Ok(())
     }
 }
@@ -135,15 +187,42 @@ pub struct Candidate {
     pub seed: usize,
 }
 
+/// Buffers of one matching worker (one per thread), reused across partial clouds and scenes.
+#[derive(Clone, Debug, Default)]
+struct Worker {
+    scratch: IcpScratch,
+    /// The strided subset of a part (coarse pass, stage 0).
+    sub: Vec<Point3<f64>>,
+    /// Radius-query results (refinement).
+    idx: Vec<usize>,
+    /// Stage 0: (score, pair index j·M + m) of every pair of a grasp type.
+    rank: Vec<(f64, usize)>,
+    /// Stage 0: whether pair j·M + m goes on to the coarse pass.
+    keep: Vec<bool>,
+    /// Stage 0 in resume mode: the result of pair j·M + m, continued by the coarse pass.
+    stage0: Vec<Option<IcpResult>>,
+}
+
 /// An object cloud prepared for matching: the cloud with normals, its KD-tree and the ICP
 /// scratch. Build once per scene, query many times.
 #[derive(Debug)]
 pub struct SceneMatcher {
     cloud: PointCloud,
     tree: KdIndex,
-    scratch: IcpScratch,
+    /// One per thread (grown on demand, kept across calls).
+    workers: Vec<Worker>,
     idx: Vec<usize>,
-    sub: Vec<Point3<f64>>,
+}
+
+/// `points` if it has at most `max` points, else every ⌈n / max⌉-th of them (copied into `out`).
+fn strided<'a>(points: &'a [Point3<f64>], max: usize, out: &'a mut Vec<Point3<f64>>) -> &'a [Point3<f64>] {
+    if points.len() > max {
+        out.clear();
+        out.extend(points.iter().step_by(points.len().div_ceil(max)));
+        out
+    } else {
+        points
+    }
 }
 
 impl SceneMatcher {
@@ -159,7 +238,7 @@ impl SceneMatcher {
             let n = estimate_normals(cloud.points(), &tree, opts.normal_k, NormalOrientation::AwayFromCentroid)?;
             cloud.set_normals(n)?;
         }
-        Ok(Self { cloud, tree, scratch: IcpScratch::default(), idx: Vec::new(), sub: Vec::new() })
+        Ok(Self { cloud, tree, workers: vec![Worker::default()], idx: Vec::new() })
     }
 
     /// The prepared cloud (with normals).
@@ -173,7 +252,16 @@ impl SceneMatcher {
     }
 
     /// N random partial clouds, each matched against every grasp type: up to N·K candidates
-    /// (a type without parts, or without an acceptable match, yields none for that partial).
+    /// (a type without parts, or without an acceptable match, yields none for that partial),
+    /// in partial order and, within a partial, in grasp-type order.
+    ///
+    /// The N seeds are drawn from `rng` first (one `random_range` each, as N calls of
+    /// [`SceneMatcher::match_partial`] would). A partial cloud with the same point set as an
+    /// earlier one of the call (a seed on a small object whose whole cloud lies within
+    /// `partial_radius` of it) is not matched again: its candidates are the earlier one's with
+    /// its own `seed`. The distinct ones are matched on `opts.threads` threads. The result is
+    /// the same as N serial [`SceneMatcher::match_partial`] calls, bit for bit, for any number
+    /// of threads.
     pub fn candidates<R: Rng + ?Sized>(
         &mut self,
         db: &ContactPartDb,
@@ -182,10 +270,107 @@ impl SceneMatcher {
         opts: &MatchOptions,
     ) -> Result<Vec<Candidate>> {
         opts.validate()?;
-        let mut out = Vec::with_capacity(n_partials * db.num_types());
-        for _ in 0..n_partials {
-            let seed = rng.random_range(0..self.cloud.len());
-            out.extend(self.match_partial(db, seed, opts)?);
+        let seeds: Vec<usize> = (0..n_partials).map(|_| rng.random_range(0..self.cloud.len())).collect();
+        let sets: Vec<Vec<usize>> = seeds
+            .iter()
+            .map(|&s| {
+                let mut idx = Vec::new();
+                self.tree.within_into(&self.cloud.points()[s], opts.partial_radius, &mut idx);
+                idx.sort_unstable();
+                idx
+            })
+            .collect();
+        // first[i]: the slot in `distinct` of partial i's point set.
+        let mut distinct: Vec<usize> = Vec::new();
+        let mut first = Vec::with_capacity(n_partials);
+        for i in 0..n_partials {
+            match distinct.iter().position(|&d| sets[d] == sets[i]) {
+                Some(slot) => first.push(slot),
+                None => {
+                    first.push(distinct.len());
+                    distinct.push(i);
+                }
+            }
+        }
+        let n_types = db.num_types();
+        let (cloud, tree) = (&self.cloud, &self.tree);
+        // Serial: one unit per distinct partial (all types). Threaded: one unit per (distinct
+        // partial, grasp type), handed out in that order to whichever worker is free; a unit's
+        // result does not depend on the worker, and they are put back in unit order.
+        let threads = if n_types == 0 { 1 } else { opts.threads.min(distinct.len() * n_types).max(1) };
+        if self.workers.len() < threads {
+            self.workers.resize_with(threads, Worker::default);
+        }
+        let mut results: Vec<Vec<Candidate>> = Vec::with_capacity(distinct.len());
+        let mut error: Option<(usize, IcpError)> = None;
+        if threads == 1 {
+            for &i in &distinct {
+                match match_set(cloud, tree, db, 0..n_types, &sets[i], seeds[i], opts, &mut self.workers[0]) {
+                    Ok(c) => results.push(c),
+                    Err(e) => {
+                        error = Some((results.len(), e));
+                        break;
+                    }
+                }
+            }
+        } else {
+            let units = distinct.len() * n_types;
+            let next = std::sync::atomic::AtomicUsize::new(0);
+            let per_worker: Vec<Vec<(usize, Result<Vec<Candidate>>)>> = std::thread::scope(|scope| {
+                let handles: Vec<_> = self.workers[..threads]
+                    .iter_mut()
+                    .map(|worker| {
+                        let (distinct, sets, seeds, next) = (&distinct, &sets, &seeds, &next);
+                        scope.spawn(move || {
+                            let mut done = Vec::new();
+                            loop {
+                                let u = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                                if u >= units {
+                                    return done;
+                                }
+                                let (slot, k) = (u / n_types, u % n_types);
+                                let i = distinct[slot];
+                                done.push((u, match_set(cloud, tree, db, k..k + 1, &sets[i], seeds[i], opts, worker)));
+                            }
+                        })
+                    })
+                    .collect();
+                handles
+                    .into_iter()
+                    .map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
+                    .collect()
+            });
+            let mut by_unit: Vec<Option<Result<Vec<Candidate>>>> = vec![None; units];
+            for (u, r) in per_worker.into_iter().flatten() {
+                by_unit[u] = Some(r);
+            }
+            // Partial by partial, types in order; the first error (in that order) ends it, as
+            // in the serial loop.
+            'partials: for slot in 0..distinct.len() {
+                let mut cands = Vec::new();
+                for u in slot * n_types..(slot + 1) * n_types {
+                    match by_unit[u].take() {
+                        Some(Ok(c)) => cands.extend(c),
+                        Some(Err(e)) => {
+                            error = Some((slot, e));
+                            break 'partials;
+                        }
+                        None => unreachable!("every unit is matched"),
+                    }
+                }
+                results.push(cands);
+            }
+        }
+        let mut out = Vec::with_capacity(n_partials * n_types);
+        for (i, &slot) in first.iter().enumerate() {
+            // Slots are numbered in order of first appearance, so the first partial at or past
+            // the failed slot is its first occurrence: where the serial loop stops.
+            if let Some((bad, e)) = &error
+                && slot >= *bad
+            {
+                return Err(e.clone());
+            }
+            out.extend(results[slot].iter().map(|c| Candidate { seed: seeds[i], ..c.clone() }));
         }
         Ok(out)
     }
@@ -207,104 +392,13 @@ impl SceneMatcher {
         self.idx.clear();
         self.tree.within_into(&seed_pt, opts.partial_radius, &mut self.idx);
         self.idx.sort_unstable();
-        if self.idx.len() < opts.min_partial_points.max(6) {
-            return Ok(Vec::new());
-        }
-        let pts: Vec<Point3<f64>> = self.idx.iter().map(|&i| self.cloud.points()[i]).collect();
-        let normals = self.cloud.normals().map(|ns| self.idx.iter().map(|&i| ns[i]).collect());
-        let cp = centroid(&pts).ok_or(IcpError::EmptyCloud)?;
-        let target = IcpTarget::from_points(pts, normals)?;
-        let up = Unit::new_normalize(opts.up);
-        let inits: Vec<Isometry3<f64>> = (0..opts.yaw_hypotheses)
-            .map(|m| {
-                let yaw = TAU * m as f64 / opts.yaw_hypotheses as f64;
-                Isometry3::from_parts(Translation3::from(cp.coords), UnitQuaternion::from_axis_angle(&up, yaw))
-            })
-            .collect();
-        let coarse = opts.coarse_iterations.map(|c| IcpOptions {
-            max_iterations: c.min(opts.icp.max_iterations),
-            ..opts.icp.clone()
-        });
-        let mut out = Vec::new();
-        for k in 0..db.num_types() {
-            let parts = db.parts(k)?;
-            let mut best: Option<(usize, IcpResult)> = None;
-            for (j, part) in parts.iter().enumerate() {
-                self.sub.clear();
-                let src: &[Point3<f64>] = if coarse.is_some() && part.points().len() > opts.coarse_max_points {
-                    let stride = part.points().len().div_ceil(opts.coarse_max_points);
-                    self.sub.extend(part.points().iter().step_by(stride));
-                    &self.sub
-                } else {
-                    part.points()
-                };
-                for init in &inits {
-                    let o = coarse.as_ref().unwrap_or(&opts.icp);
-                    let Ok(r) = icp(src, &target, init, o, &mut self.scratch) else { continue };
-                    // In the coarse pass the fraction is checked after refinement only.
-                    if coarse.is_none() && r.inlier_fraction < opts.min_inlier_fraction {
-                        continue;
-                    }
-                    if best.as_ref().is_none_or(|(_, b)| r.rmse < b.rmse) {
-                        best = Some((j, r));
-                    }
-                }
-            }
-            let Some((j, mut r)) = best else { continue };
-            if coarse.is_some() {
-                let Ok(fine) = icp(parts[j].points(), &target, &r.transform, &opts.icp, &mut self.scratch)
-                else {
-                    continue;
-                };
-                r = fine;
-                if r.inlier_fraction < opts.min_inlier_fraction {
-                    continue;
-                }
-            }
-            let s = match opts.refine_radius {
-                Some(rad) => self.refined_location(&parts[j], &r.transform, rad),
-                None => parts[j].location_vector(&r.transform),
-            };
-            out.push(Candidate {
-                grasp_type: k,
-                s,
-                d_icp: r.rmse,
-                part: j,
-                transform: r.transform,
-                inlier_fraction: r.inlier_fraction,
-                seed,
-            });
-        }
-        Ok(out)
+        match_set(&self.cloud, &self.tree, db, 0..db.num_types(), &self.idx, seed, opts, &mut self.workers[0])
     }
 
     /// s of `part` placed by `h`, each contact refined on the cloud within `radius` (module
     /// docs).
     pub fn refined_location(&mut self, part: &ContactPart, h: &Isometry3<f64>, radius: f64) -> [f64; 12] {
-        let thumb = self.refine_contact(&part.thumb().transformed(h), radius);
-        let index = self.refine_contact(&part.index().transformed(h), radius);
-        location_vector(&thumb, &index)
-    }
-
-    fn refine_contact(&mut self, c: &Contact, radius: f64) -> Contact {
-        self.idx.clear();
-        self.tree.within_into(&c.centre, radius, &mut self.idx);
-        if self.idx.is_empty() {
-            return *c;
-        }
-        let pts = self.cloud.points();
-        let mut sp = Vector3::zeros();
-        let mut sn = Vector3::zeros();
-        for &i in &self.idx {
-            sp += pts[i].coords;
-            if let Some(ns) = self.cloud.normals() {
-                let n = ns[i];
-                sn += if n.dot(&c.normal) < 0.0 { -n } else { n };
-            }
-        }
-        let centre = Point3::from(sp / self.idx.len() as f64);
-        let normal = sn.try_normalize(1e-9).unwrap_or(c.normal);
-        Contact { centre, normal }
+        refined_location(&self.cloud, &self.tree, part, h, radius, &mut self.idx)
     }
 
     /// The grasp part p̂ on the cloud: indices (sorted) of the cloud points within `radius` (m)
@@ -318,6 +412,169 @@ impl SceneMatcher {
         out.dedup();
         out
     }
+}
+
+/// The candidates of the grasp types `types` on the partial cloud of the (sorted) indices `idx`
+/// into `cloud` (`seed`: its seed point, reported in the candidates). `opts` are validated by
+/// the caller.
+#[allow(clippy::too_many_arguments)]
+fn match_set(
+    cloud: &PointCloud,
+    tree: &KdIndex,
+    db: &ContactPartDb,
+    types: std::ops::Range<usize>,
+    idx: &[usize],
+    seed: usize,
+    opts: &MatchOptions,
+    w: &mut Worker,
+) -> Result<Vec<Candidate>> {
+    if idx.len() < opts.min_partial_points.max(6) {
+        return Ok(Vec::new());
+    }
+    let pts: Vec<Point3<f64>> = idx.iter().map(|&i| cloud.points()[i]).collect();
+    let normals = cloud.normals().map(|ns| idx.iter().map(|&i| ns[i]).collect());
+    let cp = centroid(&pts).ok_or(IcpError::EmptyCloud)?;
+    let target = IcpTarget::from_points(pts, normals)?;
+    let up = Unit::new_normalize(opts.up);
+    let inits: Vec<Isometry3<f64>> = (0..opts.yaw_hypotheses)
+        .map(|m| {
+            let yaw = TAU * m as f64 / opts.yaw_hypotheses as f64;
+            Isometry3::from_parts(Translation3::from(cp.coords), UnitQuaternion::from_axis_angle(&up, yaw))
+        })
+        .collect();
+    let coarse = opts.coarse_iterations.map(|c| IcpOptions {
+        max_iterations: c.min(opts.icp.max_iterations),
+        ..opts.icp.clone()
+    });
+    // The pass after stage 0: the coarse pass, or the full registration without one.
+    let pass = coarse.as_ref().unwrap_or(&opts.icp);
+    let pass_points = if coarse.is_some() { opts.coarse_max_points } else { usize::MAX };
+    // Resume mode (module docs): stage 0 is the start of the pass itself.
+    let resume = opts.prune_points >= pass_points;
+    let stage0 = IcpOptions { max_iterations: opts.prune_iterations.min(pass.max_iterations), ..opts.icp.clone() };
+    let rest = IcpOptions { max_iterations: pass.max_iterations - stage0.max_iterations, ..pass.clone() };
+    let n_inits = inits.len();
+    let mut out = Vec::new();
+    for k in types {
+        let parts = db.parts(k)?;
+        let n_pairs = parts.len() * n_inits;
+        // Stage 0: keep[j·M + m] for the `prune_keep` best pairs (all pairs without it).
+        w.keep.clear();
+        match opts.prune_keep {
+            Some(t) if t < n_pairs => {
+                w.rank.clear();
+                w.stage0.clear();
+                for (j, part) in parts.iter().enumerate() {
+                    let src = strided(part.points(), if resume { pass_points } else { opts.prune_points }, &mut w.sub);
+                    for (m, init) in inits.iter().enumerate() {
+                        let r = icp_prevalidated(src, &target, init, &stage0, &mut w.scratch).ok();
+                        w.rank.push((r.as_ref().map_or(f64::INFINITY, |r| r.rmse), j * n_inits + m));
+                        if resume {
+                            w.stage0.push(r);
+                        }
+                    }
+                }
+                w.rank.select_nth_unstable_by(t - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                w.keep.resize(n_pairs, false);
+                for &(_, pair) in &w.rank[..t] {
+                    w.keep[pair] = true;
+                }
+            }
+            _ => {
+                w.keep.resize(n_pairs, true);
+                w.stage0.clear();
+            }
+        }
+        let mut best: Option<(usize, IcpResult)> = None;
+        for (j, part) in parts.iter().enumerate() {
+            if !w.keep[j * n_inits..(j + 1) * n_inits].contains(&true) {
+                continue;
+            }
+            let src = strided(part.points(), pass_points, &mut w.sub);
+            for (m, init) in inits.iter().enumerate() {
+                let pair = j * n_inits + m;
+                if !w.keep[pair] {
+                    continue;
+                }
+                let r = match w.stage0.get(pair) {
+                    // Resume: continue stage 0's registration with the rest of the budget.
+                    Some(None) => continue,
+                    Some(Some(r0)) if r0.converged || rest.max_iterations == 0 => Ok(r0.clone()),
+                    Some(Some(r0)) => icp_prevalidated(src, &target, &r0.transform, &rest, &mut w.scratch),
+                    None => icp_prevalidated(src, &target, init, pass, &mut w.scratch),
+                };
+                let Ok(r) = r else { continue };
+                // In the coarse pass the fraction is checked after refinement only.
+                if coarse.is_none() && r.inlier_fraction < opts.min_inlier_fraction {
+                    continue;
+                }
+                if best.as_ref().is_none_or(|(_, b)| r.rmse < b.rmse) {
+                    best = Some((j, r));
+                }
+            }
+        }
+        let Some((j, mut r)) = best else { continue };
+        if coarse.is_some() {
+            let Ok(fine) = icp_prevalidated(parts[j].points(), &target, &r.transform, &opts.icp, &mut w.scratch)
+            else {
+                continue;
+            };
+            r = fine;
+            if r.inlier_fraction < opts.min_inlier_fraction {
+                continue;
+            }
+        }
+        let s = match opts.refine_radius {
+            Some(rad) => refined_location(cloud, tree, &parts[j], &r.transform, rad, &mut w.idx),
+            None => parts[j].location_vector(&r.transform),
+        };
+        out.push(Candidate {
+            grasp_type: k,
+            s,
+            d_icp: r.rmse,
+            part: j,
+            transform: r.transform,
+            inlier_fraction: r.inlier_fraction,
+            seed,
+        });
+    }
+    Ok(out)
+}
+
+/// s of `part` placed by `h`, each contact refined on `cloud` within `radius` (module docs);
+/// `idx` is a buffer.
+fn refined_location(
+    cloud: &PointCloud,
+    tree: &KdIndex,
+    part: &ContactPart,
+    h: &Isometry3<f64>,
+    radius: f64,
+    idx: &mut Vec<usize>,
+) -> [f64; 12] {
+    let thumb = refine_contact(cloud, tree, &part.thumb().transformed(h), radius, idx);
+    let index = refine_contact(cloud, tree, &part.index().transformed(h), radius, idx);
+    location_vector(&thumb, &index)
+}
+
+fn refine_contact(cloud: &PointCloud, tree: &KdIndex, c: &Contact, radius: f64, idx: &mut Vec<usize>) -> Contact {
+    idx.clear();
+    tree.within_into(&c.centre, radius, idx);
+    if idx.is_empty() {
+        return *c;
+    }
+    let pts = cloud.points();
+    let mut sp = Vector3::zeros();
+    let mut sn = Vector3::zeros();
+    for &i in idx.iter() {
+        sp += pts[i].coords;
+        if let Some(ns) = cloud.normals() {
+            let n = ns[i];
+            sn += if n.dot(&c.normal) < 0.0 { -n } else { n };
+        }
+    }
+    let centre = Point3::from(sp / idx.len() as f64);
+    let normal = sn.try_normalize(1e-9).unwrap_or(c.normal);
+    Contact { centre, normal }
 }
 
 /// The paper's candidate generation in one call: prepares `cloud` ([`SceneMatcher::new`]) and
