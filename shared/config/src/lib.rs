@@ -181,6 +181,18 @@ pub struct GraspConfig {
     pub d_scale: f64,
     /// Matching error given to a geometric fallback candidate, m.
     pub fallback_error: f64,
+    /// Threads of the ICP matching of one scene (≥ 1; 1 = serial). The candidates do not
+    /// depend on it (the distinct partial clouds are shared out among the threads).
+    pub icp_threads: u32,
+    /// Pruning cascade, stage 0: per grasp type and partial cloud only this many (part, yaw
+    /// hypothesis) pairs, the best after a cheap ICP pass (`icp_prune_points` points,
+    /// `icp_prune_iterations` iterations), go on to the coarse pass; 0 (default): off, every pair
+    /// goes on. Changes the candidates slightly (a pair stage 0 ranks low is not tried).
+    pub icp_prune_keep: u32,
+    /// Stage 0: points per part (every ⌈n / this⌉-th), ≥ 6.
+    pub icp_prune_points: u32,
+    /// Stage 0: ICP iterations, ≥ 1.
+    pub icp_prune_iterations: u32,
 }
 
 impl Default for GraspConfig {
@@ -206,6 +218,10 @@ impl Default for GraspConfig {
             min_part_points: 100,
             d_scale: 0.001,
             fallback_error: 0.01,
+            icp_threads: 1,
+            icp_prune_keep: 0,
+            icp_prune_points: 16,
+            icp_prune_iterations: 2,
         }
     }
 }
@@ -642,6 +658,15 @@ impl Config {
         }
         pos("grasp.d_scale", g.d_scale)?;
         nonneg("grasp.fallback_error", g.fallback_error)?;
+        if !(1..=64).contains(&g.icp_threads) {
+            bad("grasp.icp_threads", format!("must be in 1..=64, got {}", g.icp_threads))?;
+        }
+        if g.icp_prune_points < 6 {
+            bad("grasp.icp_prune_points", format!("must be ≥ 6, got {}", g.icp_prune_points))?;
+        }
+        if g.icp_prune_iterations == 0 {
+            bad("grasp.icp_prune_iterations", "must be ≥ 1")?;
+        }
         Ok(())
     }
 }
@@ -781,5 +806,26 @@ mod tests {
         assert_eq!(c.dims(), Dims { options: 3, context: 12, omega: 10, outcome: 3 });
         let e = Config::from_toml("[run]\ntask = \"grasp\"\n[grasp]\nobjects = [1, 9]\n", "h.toml").unwrap_err().to_string();
         assert!(e.contains("h.toml:4") && e.contains("grasp.objects"), "{e}");
+    }
+
+    #[test]
+    fn icp_speed_fields_default_off_parse_and_bad_values_are_named() {
+        let d = Config::default().grasp;
+        assert_eq!((d.icp_threads, d.icp_prune_keep, d.icp_prune_points, d.icp_prune_iterations), (1, 0, 16, 2));
+        let c = Config::from_toml(
+            "[grasp]\nicp_threads = 2\nicp_prune_keep = 8\nicp_prune_points = 24\nicp_prune_iterations = 3\n",
+            "p.toml",
+        )
+        .expect("valid");
+        assert_eq!((c.grasp.icp_threads, c.grasp.icp_prune_keep, c.grasp.icp_prune_points, c.grasp.icp_prune_iterations), (2, 8, 24, 3));
+        for (text, field) in [
+            ("[grasp]\nicp_threads = 0\n", "grasp.icp_threads"),
+            ("[grasp]\nicp_threads = 65\n", "grasp.icp_threads"),
+            ("[grasp]\nicp_prune_points = 5\n", "grasp.icp_prune_points"),
+            ("[grasp]\nicp_prune_iterations = 0\n", "grasp.icp_prune_iterations"),
+        ] {
+            let e = Config::from_toml(text, "q.toml").unwrap_err().to_string();
+            assert!(e.starts_with("q.toml:2:") && e.contains(&format!("`{field}`")), "{e}");
+        }
     }
 }
