@@ -24,7 +24,9 @@
 //! * Compare: per bracket, the share of episodes whose best grasp type (the type of the
 //!   highest d_icp, the ICP prior) agrees, the mean |Δ| of each type's best d_icp over the
 //!   episodes where both have that type (units of d_scale, i.e. mm by default), the largest
-//!   such |Δ|, and the share of episodes whose candidate sets are identical.
+//!   such |Δ|, the mean signed Δ (B − A) of the overall best d_icp (negative: B's best match is
+//!   worse), how many of the disagreeing episodes are near-ties (A's two best types within 0.1
+//!   d_scale), and the share of episodes whose candidate sets are identical.
 //!
 //! The database grows from the journal's outcomes (and the scenes' clouds) only, never from
 //! the candidates, and the partial clouds' seeds are drawn from the machine's RNG in the same
@@ -205,8 +207,8 @@ fn compare(a_path: &Path, b_path: &Path) -> anyhow::Result<()> {
     let b = read_csv(b_path)?;
     println!("compare {} (A) with {} (B)", a_path.display(), b_path.display());
     println!(
-        "{:>8} {:>8} {:>10} {:>9} {:>24} {:>24}",
-        "episodes", "n", "best-type", "identical", "mean |Δ best| per type", "max |Δ best| per type"
+        "{:>8} {:>5} {:>10} {:>10} {:>9} {:>24} {:>24} {:>12}",
+        "episodes", "n", "best-type", "near-ties", "identical", "mean |Δ best| per type", "max |Δ best| per type", "mean Δ best"
     );
     #[derive(Default, Clone)]
     struct Acc {
@@ -216,6 +218,10 @@ fn compare(a_path: &Path, b_path: &Path) -> anyhow::Result<()> {
         dsum: [f64; 3],
         dn: [usize; 3],
         dmax: [f64; 3],
+        /// Σ (B − A) of the overall best d_icp (the prior: negative = B's best match is worse).
+        dbest: f64,
+        /// Episodes whose best type differs while A's top two types are within 0.1 d_scale.
+        near_ties: usize,
     }
     let mut acc = vec![Acc::default(); BRACKETS.len() + 1];
     let mut missing = 0;
@@ -230,6 +236,11 @@ fn compare(a_path: &Path, b_path: &Path) -> anyhow::Result<()> {
             x.n += 1;
             x.agree += (best_type(&ba) == best_type(&bb)) as usize;
             x.identical += (ra == rb) as usize;
+            let (ka, kb) = (best_type(&ba), best_type(&bb));
+            x.dbest += bb[kb] - ba[ka];
+            let mut sorted = ba;
+            sorted.sort_by(|p, q| q.total_cmp(p));
+            x.near_ties += (ka != kb && sorted[0] - sorted[1] < 0.1) as usize;
             for k in 0..3 {
                 if ba[k].is_finite() && bb[k].is_finite() {
                     let d = (ba[k] - bb[k]).abs();
@@ -250,13 +261,15 @@ fn compare(a_path: &Path, b_path: &Path) -> anyhow::Result<()> {
             (0..3).map(|k| if x.dn[k] > 0 { format!("{:.3}", x.dsum[k] / x.dn[k] as f64) } else { "-".into() }).collect();
         let max: Vec<String> = (0..3).map(|k| format!("{:.3}", x.dmax[k])).collect();
         println!(
-            "{:>8} {:>8} {:>9.1}% {:>8.1}% {:>24} {:>24}",
+            "{:>8} {:>5} {:>9.1}% {:>10} {:>8.1}% {:>24} {:>24} {:>12.3}",
             name,
             x.n,
             100.0 * x.agree as f64 / x.n as f64,
+            x.near_ties,
             100.0 * x.identical as f64 / x.n as f64,
             mean.join(" "),
-            max.join(" ")
+            max.join(" "),
+            x.dbest / x.n as f64
         );
     }
     if missing > 0 {
