@@ -348,8 +348,8 @@ impl SceneMatcher {
             // in the serial loop.
             'partials: for slot in 0..distinct.len() {
                 let mut cands = Vec::new();
-                for u in slot * n_types..(slot + 1) * n_types {
-                    match by_unit[u].take() {
+                for unit in &mut by_unit[slot * n_types..(slot + 1) * n_types] {
+                    match unit.take() {
                         Some(Ok(c)) => cands.extend(c),
                         Some(Err(e)) => {
                             error = Some((slot, e));
