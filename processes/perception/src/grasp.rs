@@ -12,7 +12,12 @@
 //! The cloud (object frame, voxel-downsampled with edge `cloud_voxel`, PCA normals pointing
 //! away from its centroid) is matched by [`prefhrl_icp::SceneMatcher::candidates`]: N =
 //! `partial_clouds` random partial clouds, each against every part of every grasp type (yaw
-//! hypotheses, coarse-to-fine point-to-plane ICP with trimming). Each accepted match gives a
+//! hypotheses, coarse-to-fine point-to-plane ICP with trimming), on `icp_threads` threads
+//! (identical partial clouds matched once; the result does not depend on the thread count).
+//! With `icp_prune_keep` = T > 0 a cheap stage 0 (`icp_prune_points` points per part,
+//! `icp_prune_iterations` iterations) first ranks all (part, yaw) pairs of a type and only the
+//! best T go on to the coarse pass (prefhrl_icp's matching docs; this changes the candidates
+//! slightly, and is off by default). Each accepted match gives a
 //! candidate (k, s, d_icp): s ∈ R¹² = (thumb centre, thumb normal, index centre, index normal)
 //! of the best part moved onto the partial and refined on the cloud, and
 //!
@@ -103,6 +108,15 @@ pub struct PerceptionSettings {
     pub d_scale: f64,
     /// Matching error assigned to a fallback candidate, m.
     pub fallback_error: f64,
+    /// Threads of the ICP matching of one scene (1: serial; the candidates do not depend on it).
+    pub icp_threads: usize,
+    /// Pruning cascade, stage 0: (part, yaw) pairs kept per grasp type and partial cloud for the
+    /// coarse pass (0: off).
+    pub icp_prune_keep: usize,
+    /// Stage 0: points per part.
+    pub icp_prune_points: usize,
+    /// Stage 0: ICP iterations.
+    pub icp_prune_iterations: usize,
 }
 
 impl Default for PerceptionSettings {
@@ -131,6 +145,10 @@ impl PerceptionSettings {
             min_part_points: g.min_part_points as usize,
             d_scale: g.d_scale,
             fallback_error: g.fallback_error,
+            icp_threads: g.icp_threads as usize,
+            icp_prune_keep: g.icp_prune_keep as usize,
+            icp_prune_points: g.icp_prune_points as usize,
+            icp_prune_iterations: g.icp_prune_iterations as usize,
         }
     }
 
@@ -147,6 +165,10 @@ impl PerceptionSettings {
             yaw_hypotheses: self.yaw_hypotheses,
             min_inlier_fraction: self.min_inlier_fraction,
             refine_radius: (self.refine_radius > 0.0).then_some(self.refine_radius),
+            threads: self.icp_threads.max(1),
+            prune_keep: (self.icp_prune_keep > 0).then_some(self.icp_prune_keep),
+            prune_points: self.icp_prune_points,
+            prune_iterations: self.icp_prune_iterations,
             ..MatchOptions::default()
         }
     }
