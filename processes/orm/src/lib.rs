@@ -14,8 +14,10 @@
 //! up to F outcomes are owed a table at a time; the orm then coalesces: it still adds each
 //! outcome and decides its query on its own (step 2), but does the expensive part of step 3
 //! (re-estimating every R̄(o_i), and the hyper-parameter fit when one of the batch's episodes
-//! is due) once per batch of F, and publishes the batch's tables from that one update. With
-//! F = 1 every batch is one table: Algorithm 1 exactly, as before.
+//! is due) once per batch of F, and publishes the batch's tables from that one update. An
+//! outcome that overtakes the answer about its predecessor waits for it (with
+//! `orm.max_pending_queries` = 0), so every query decision sees the same answers whatever the
+//! timing. With F = 1 every batch is one table: Algorithm 1 exactly, as before.
 //!
 //! Options beyond the paper (all off by default): `orm.bootstrap_queries` asks the first N pairs
 //! regardless of λ; `orm.initial_sigma_f` and `orm.initial_lengthscales_from_span` set the prior
@@ -194,6 +196,22 @@ impl OrmMachine {
                 let means = self.model.mean_at_outcomes();
                 (0..e).max_by(|&a, &b| means[a as usize].total_cmp(&means[b as usize]))
             }
+        }
+    }
+
+    /// Adds the arrived outcomes in episode order, o_e once at most `orm.max_pending_queries`
+    /// of the queries before e are unanswered: the query decision for o_e (and the model it
+    /// uses) then sees the same answers whatever the timing. With F = 1 this always holds when
+    /// o_e arrives (the gating acted on e with the table of e − 1, which waited for them);
+    /// with F > 1 o_e can overtake the answer about o_{e−1}, and waits for it here.
+    fn add_arrived_outcomes<O: Outbox>(&mut self, out: &mut O) {
+        loop {
+            let next = self.outcomes.len() as u64;
+            if !self.arrived.contains_key(&next) || self.unanswered.range(..next).count() > self.max_pending {
+                return;
+            }
+            let Some(o) = self.arrived.remove(&next) else { return };
+            self.add_outcome(&o, out);
         }
     }
 
@@ -385,9 +403,6 @@ impl StateMachine for OrmMachine {
         match input {
             Input::Outcome(o) => {
                 self.arrived.insert(o.header.episode, Box::new(*o));
-                while let Some(next) = self.arrived.remove(&(self.outcomes.len() as u64)) {
-                    self.add_outcome(&next, out);
-                }
             }
             Input::Preference(p) => {
                 if self.unanswered.contains(&p.query_id) {
@@ -398,6 +413,7 @@ impl StateMachine for OrmMachine {
             }
             _ => return,
         }
+        self.add_arrived_outcomes(out);
         self.publish_ready(out);
     }
 
@@ -579,39 +595,42 @@ mod tests {
         while tables.len() < episodes as usize {
             let published = tables.len() as u64;
             let mut progressed = false;
-            while next < episodes && next < published + f {
-                m.handle(Input::Outcome(&test_outcome(next)), &mut out);
-                next += 1;
-                progressed = true;
+            // Queries sent become held answers, tables are collected.
+            let collect = |out: &mut Recorder, held: &mut Vec<Box<Preference>>, tables: &mut Tables| {
                 for (t, e, b) in std::mem::take(&mut out.0) {
                     match t {
                         Topic::Query => held.push(answer(b.downcast_ref::<Query>().unwrap())),
                         Topic::RewardTable => {
                             let r = b.downcast_ref::<RewardTable>().unwrap();
+                            assert_eq!(r.header.episode, 0, "the test outbox leaves the header zeroed");
                             tables.push((e, r.n, r.model_version, r.mean[..r.n as usize].to_vec()));
                         }
                         _ => {}
                     }
                 }
+            };
+            while next < episodes && next < published + f {
+                m.handle(Input::Outcome(&test_outcome(next)), &mut out);
+                next += 1;
+                progressed = true;
+                collect(&mut out, &mut held, &mut tables);
                 if !answers_last {
-                    for p in held.drain(..) {
+                    while let Some(p) = held.pop() {
                         m.handle(Input::Preference(&p), &mut out);
+                        collect(&mut out, &mut held, &mut tables);
                     }
                 }
             }
             if answers_last {
+                // Answers after the window's outcomes, newest first; the orm takes up an outcome
+                // that waited for an answer, which may ask the next query.
                 while let Some(p) = held.pop() {
                     m.handle(Input::Preference(&p), &mut out);
+                    collect(&mut out, &mut held, &mut tables);
                     progressed = true;
                 }
             }
-            for (t, e, b) in std::mem::take(&mut out.0) {
-                if t == Topic::RewardTable {
-                    let r = b.downcast_ref::<RewardTable>().unwrap();
-                    assert_eq!(r.header.episode, 0, "the test outbox leaves the header zeroed");
-                    tables.push((e, r.n, r.model_version, r.mean[..r.n as usize].to_vec()));
-                }
-            }
+            collect(&mut out, &mut held, &mut tables);
             assert!(progressed || tables.len() as u64 > published, "stalled at {published} tables");
             hypers.resize(tables.len(), m.model().hyper().clone());
         }
@@ -694,11 +713,20 @@ mod tests {
 
     #[test]
     fn batches_do_not_depend_on_the_arrival_order() {
-        let mut c = small_config(0.0, false);
+        // λ = 0 asks every pair; λ = 0.2 with the first 4 pairs bootstrapped makes the later
+        // query decisions depend on the answers so far (an outcome waits for them).
+        for (lambda, bootstrap) in [(0.0, 0), (0.2, 4)] {
+        let mut c = small_config(lambda, false);
+        c.orm.bootstrap_queries = bootstrap;
         c.run.episodes_in_flight = 4;
         let total = c.total_episodes();
-        let a = run_window(&c, total, false);
-        let b = run_window(&c, total, true);
+        let (a, ma, _) = run_window_machine(&c, total, false);
+        let (b, mb, _) = run_window_machine(&c, total, true);
+        if lambda > 0.0 {
+            let asked = ma.queried.len() as u64;
+            assert!(asked > bootstrap as u64 && asked < total - 1, "λ = {lambda}: {asked} of {} pairs asked", total - 1);
+        }
+        assert_eq!(ma.queried, mb.queried, "λ = {lambda}: the same queries");
         assert_eq!(a.len() as u64, total);
         // The same batches (episodes, sizes, model versions) ...
         let shape = |t: &[(u64, u32, u64, Vec<f64>)]| t.iter().map(|(e, n, v, _)| (*e, *n, *v)).collect::<Vec<_>>();
@@ -708,6 +736,7 @@ mod tests {
             for (p, q) in x.3.iter().zip(&y.3) {
                 assert!((p - q).abs() < 1e-9, "episode {}: {p} vs {q}", x.0);
             }
+        }
         }
     }
 }
