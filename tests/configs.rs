@@ -64,3 +64,28 @@ fn usage_errors_exit_2() {
     let out = supervisor(&["validate", good.to_str().unwrap()]);
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
+
+/// Every configuration shipped in configs/ is valid (`supervisor validate` exits 0), and the
+/// grasp variants differ from configs/grasp.toml only in the settings their header names.
+#[test]
+fn shipped_configs_validate() {
+    let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let mut n = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let out = supervisor(&["validate", path.to_str().unwrap()]);
+            assert!(out.status.success(), "{}: {}", path.display(), String::from_utf8_lossy(&out.stderr));
+            n += 1;
+        }
+    }
+    assert!(n >= 10, "{n} configs found in {}", dir.display());
+    // configs/grasp_fast.toml: grasp.toml with 4 episodes in flight and the ICP cascade.
+    let base = prefhrl_config::Config::load(&dir.join("grasp.toml")).unwrap();
+    let mut fast = prefhrl_config::Config::load(&dir.join("grasp_fast.toml")).unwrap();
+    assert_eq!((fast.run.episodes_in_flight, fast.grasp.icp_prune_keep), (4, 16));
+    fast.run.episodes_in_flight = base.run.episodes_in_flight;
+    (fast.grasp.icp_prune_keep, fast.grasp.icp_prune_points, fast.grasp.icp_prune_iterations) =
+        (base.grasp.icp_prune_keep, base.grasp.icp_prune_points, base.grasp.icp_prune_iterations);
+    assert_eq!(format!("{fast:?}"), format!("{base:?}"), "grasp_fast.toml differs from grasp.toml elsewhere");
+}
