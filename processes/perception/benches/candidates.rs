@@ -8,22 +8,10 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use prefhrl_config::{Config, Task};
 use prefhrl_perception::GraspPerception;
+use prefhrl_perception::grasp::CandidatesLog;
 use prefhrl_protocol::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-
-struct Keep(Vec<Box<Candidates>>);
-
-impl Outbox for Keep {
-    fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-        let mut m = T::boxed_zeroed();
-        fill(&mut m);
-        m.header_mut().episode = episode;
-        if let Ok(c) = (m as Box<dyn std::any::Any>).downcast::<Candidates>() {
-            self.0.push(c);
-        }
-    }
-}
 
 fn scene(e: u64, object_id: u32, pose: prefhrl_grasp::ObjectPose, forced: u32, rng: &mut ChaCha8Rng) -> Box<Scene> {
     let params = prefhrl_grasp::GraspParams::default();
@@ -46,7 +34,7 @@ fn bench(c: &mut Criterion) {
     let mut rng = ChaCha8Rng::seed_from_u64(5);
     let demos = prefhrl_physics::grasp::demonstration_schedule(12);
     let mut p = GraspPerception::new(&config, 1).expect("perception");
-    let mut out = Keep(Vec::new());
+    let mut out = CandidatesLog::default();
     for (e, d) in demos.iter().enumerate() {
         let e = e as u64;
         p.handle(Input::Scene(&scene(e, d.object_id, d.pose, d.grasp_type.index() as u32, &mut rng)), &mut out);

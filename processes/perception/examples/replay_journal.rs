@@ -41,6 +41,7 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use prefhrl_config::Config;
 use prefhrl_perception::GraspPerception;
+use prefhrl_perception::grasp::CandidatesLog;
 use prefhrl_protocol::*;
 use prefhrl_runtime::Journal;
 
@@ -50,21 +51,6 @@ const BRACKETS: [(u64, u64, &str); 4] =
 
 fn bracket_of(e: u64) -> usize {
     BRACKETS.iter().position(|&(lo, hi, _)| e >= lo && e < hi).unwrap_or(BRACKETS.len() - 1)
-}
-
-/// Collects every published Candidates.
-#[derive(Default)]
-struct Collect(Vec<Box<Candidates>>);
-
-impl Outbox for Collect {
-    fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-        let mut m = T::boxed_zeroed();
-        fill(&mut m);
-        m.header_mut().episode = episode;
-        if let Ok(c) = (m as Box<dyn std::any::Any>).downcast::<Candidates>() {
-            self.0.push(c);
-        }
-    }
 }
 
 /// One CSV row.
@@ -311,7 +297,7 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
         config.run.seed,
         sets
     );
-    let mut out = Collect::default();
+    let mut out = CandidatesLog::default();
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); BRACKETS.len()];
     let mut cpu: Vec<Vec<f64>> = vec![Vec::new(); BRACKETS.len()];
     let mut db_range: Vec<(usize, usize)> = vec![(usize::MAX, 0); BRACKETS.len()];

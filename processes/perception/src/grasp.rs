@@ -401,6 +401,22 @@ impl GraspPerception {
     }
 }
 
+/// An [`Outbox`] that keeps every published [`Candidates`] and drops the rest (tests,
+/// benchmarks and offline tools that drive [`GraspPerception`] without the pipeline).
+#[derive(Default)]
+pub struct CandidatesLog(pub Vec<Box<Candidates>>);
+
+impl Outbox for CandidatesLog {
+    fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
+        let mut m = T::boxed_zeroed();
+        fill(&mut m);
+        m.header_mut().episode = episode;
+        if let Ok(c) = (m as Box<dyn std::any::Any>).downcast::<Candidates>() {
+            self.0.push(c);
+        }
+    }
+}
+
 /// The matching error of a candidate: the RMSE of the part's points against the partial cloud
 /// with every non-inlier counted at the correspondence limit d_max,
 /// √(f·rmse² + (1 − f)·d_max²), f the inlier fraction (m). Unlike the inlier RMSE alone it
@@ -477,20 +493,6 @@ mod tests {
     use prefhrl_config::Task;
     use prefhrl_grasp::{Demonstration, GraspParams};
 
-    #[derive(Default)]
-    struct Keep(Vec<Box<Candidates>>);
-
-    impl Outbox for Keep {
-        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-            let mut m = T::boxed_zeroed();
-            fill(&mut m);
-            m.header_mut().episode = episode;
-            if let Ok(c) = (m as Box<dyn std::any::Any>).downcast::<Candidates>() {
-                self.0.push(c);
-            }
-        }
-    }
-
     fn config() -> Config {
         let mut c = Config::default();
         c.run.task = Task::Grasp;
@@ -551,7 +553,7 @@ mod tests {
     #[test]
     fn empty_database_gives_one_fallback_per_type() {
         let mut p = GraspPerception::new(&config(), 1).unwrap();
-        let mut out = Keep::default();
+        let mut out = CandidatesLog::default();
         p.handle(Input::Scene(&scene(0, 0, ObjectPose::new(0.0, 0.0, 0.3), 0)), &mut out);
         assert_eq!(out.0.len(), 1);
         let c = &out.0[0];
@@ -574,7 +576,7 @@ mod tests {
         // fewer than the default 100 points).
         let settings = PerceptionSettings { min_part_points: 10, ..PerceptionSettings::default() };
         let mut p = GraspPerception::with_settings(&config(), settings).unwrap();
-        let mut out = Keep::default();
+        let mut out = CandidatesLog::default();
         for (e, d) in ds.iter().enumerate() {
             let e = e as u64;
             p.handle(Input::Scene(&scene(e, d.object_id, d.pose, d.grasp_type.index() as u32)), &mut out);
@@ -620,7 +622,7 @@ mod tests {
         c.run.episodes_in_flight = f;
         let run = |order: &[(bool, usize)]| {
             let mut p = GraspPerception::new(&c, 1).unwrap();
-            let mut out = Keep::default();
+            let mut out = CandidatesLog::default();
             for &(is_scene, e) in order {
                 if is_scene {
                     let s = if e == 4 { &last } else { &scenes[e] };
@@ -654,7 +656,7 @@ mod tests {
         c.run.episodes_in_flight = 3;
         let feed = |n_outcomes: usize| {
             let mut p = GraspPerception::new(&c, 1).unwrap();
-            let mut out = Keep::default();
+            let mut out = CandidatesLog::default();
             for s in &scenes {
                 p.handle(Input::Scene(s), &mut out);
             }
