@@ -258,16 +258,7 @@ impl RunTrace {
 
     /// The physics' time: idle waiting for Actions, the run's wall, and the robot's own span.
     pub fn physics_time(&self) -> Option<PhysicsTime> {
-        let sends = |topic: &str| -> BTreeMap<u64, u64> {
-            let mut m = BTreeMap::new();
-            for x in self.msgs.iter().filter(|x| x.recv_ns.is_none() && x.process == "physics" && x.topic == topic) {
-                let t = m.entry(x.episode).or_insert(x.send_ns);
-                *t = (*t).min(x.send_ns);
-            }
-            m
-        };
-        let scenes = sends("scene");
-        let outcomes = sends("outcome");
+        // The first send time per episode of `topic` by `process`.
         let first_send = |process: &str, topic: &str| -> BTreeMap<u64, u64> {
             let mut m = BTreeMap::new();
             for x in self.msgs.iter().filter(|x| x.recv_ns.is_none() && x.process == process && x.topic == topic) {
@@ -276,6 +267,8 @@ impl RunTrace {
             }
             m
         };
+        let scenes = first_send("physics", "scene");
+        let outcomes = first_send("physics", "outcome");
         let candidates_sent = first_send("perception", "candidates");
         let actions_sent = first_send("gating", "action");
         let (mut waiting_perception, mut waiting_gating) = (0u64, 0u64);
