@@ -3,8 +3,9 @@
 #  (a) one message hop through the runtime vs a raw iceoryx2 ping-pong of the same payload
 #      between two processes (Action 256 B, RewardTable 16 KB, Dataset 393 KB);
 #  (b) a full ball-throwing run (configs/ball_throw.toml, 550 episodes) through the processes
-#      (`supervisor start`) vs the same state machines in one process (`inproc`), same seed,
-#      wall time ratio, and whether episodes.csv is identical;
+#      (`supervisor start`) vs the same state machines in one process (`inproc`), same seed:
+#      the median over $B_PAIRS back-to-back pairs of the wall-time ratio, and whether
+#      episodes.csv is identical;
 #  (c) GP update per rollout (push + set_targets) at N = 1000 vs N = 100;
 #  (d) episodes in flight: CONFIG through the processes with run.episodes_in_flight = F for
 #      each F in $IN_FLIGHT and seed in $SEEDS: physics idle (supervisor inspect), wall time,
@@ -14,7 +15,7 @@
 #
 # scripts/bench_pipeline.sh [ROUND_TRIPS] [CONFIG]    (defaults: 20000, configs/ball_throw.toml)
 # Environment: BENCH_OUT=DIR keeps the runs there (default: a temporary directory);
-# SECTIONS="a b c d" (default: all); IN_FLIGHT="1 2 4" and SEEDS="1" for (d).
+# SECTIONS="a b c d" (default: all); B_PAIRS=3 for (b); IN_FLIGHT="1 2 4" and SEEDS="1" for (d).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 N=${1:-20000}
@@ -23,6 +24,7 @@ OUT=${BENCH_OUT:-$(mktemp -d /tmp/prefhrl-bench.XXXXXX)}
 SECTIONS=${SECTIONS:-a b c d}
 IN_FLIGHT=${IN_FLIGHT:-1 2 4}
 SEEDS=${SEEDS:-1}
+B_PAIRS=${B_PAIRS:-3}
 mkdir -p "$OUT"
 want() { case " $SECTIONS " in *" $1 "*) return 0 ;; *) return 1 ;; esac; }
 
@@ -50,27 +52,40 @@ echo
 fi
 
 if want b; then
-echo "== (b) full run through the processes vs in one process ($CONFIG)"
+echo "== (b) full run through the processes vs in one process ($CONFIG), $B_PAIRS pairs"
 CFG="$OUT/bench.toml"
 bench_config "$CFG"
-rm -rf "$OUT/procs" "$OUT/inproc"
-t0=$(date +%s.%N)
-./target/release/supervisor start "$CFG" --run-dir "$OUT/procs" > "$OUT/procs.stdout" 2> "$OUT/procs.stderr"
-t1=$(date +%s.%N)
-./target/release/inproc "$CFG" "$OUT/inproc" > "$OUT/inproc.stdout" 2> "$OUT/inproc.stderr"
-t2=$(date +%s.%N)
-procs=$(echo "$t1 - $t0" | bc -l)
-inproc=$(echo "$t2 - $t1" | bc -l)
-printf 'processes (supervisor start, incl. start-up and shutdown): %.2f s\n' "$procs"
-printf 'in-process (inproc):                                       %.2f s\n' "$inproc"
-printf 'ratio processes / in-process: %.3f×  (target ≤ 1.05×)\n' "$(echo "$procs / $inproc" | bc -l)"
-if cmp -s "$OUT/procs/episodes.csv" "$OUT/inproc/episodes.csv"; then
-    echo "episodes.csv: identical ($(($(wc -l < "$OUT/procs/episodes.csv") - 1)) episodes)"
-else
-    echo "episodes.csv: DIFFERENT (diff $OUT/procs/episodes.csv $OUT/inproc/episodes.csv)"
-fi
-echo "inspect of the multi-process run: ./target/release/supervisor inspect $OUT/procs"
-./target/release/supervisor inspect "$OUT/procs" | sed -n '/^critical path/,$p'
+# One pair = one run each way, back to back (the order alternates from pair to pair), so a
+# change of the machine's speed during the benchmark hits both sides of a ratio alike; the
+# figure is the median of the pairs' ratios (single runs here vary by ±15 % from the host).
+ratios=()
+for pair in $(seq 1 "$B_PAIRS"); do
+    rm -rf "$OUT/procs$pair" "$OUT/inproc$pair"
+    run_procs() {
+        local t0 t1; t0=$(date +%s.%N)
+        ./target/release/supervisor start "$CFG" --run-dir "$OUT/procs$pair" > "$OUT/procs$pair.stdout" 2> "$OUT/procs$pair.stderr"
+        t1=$(date +%s.%N); procs=$(echo "$t1 - $t0" | bc -l)
+    }
+    run_inproc() {
+        local t0 t1; t0=$(date +%s.%N)
+        ./target/release/inproc "$CFG" "$OUT/inproc$pair" > "$OUT/inproc$pair.stdout" 2> "$OUT/inproc$pair.stderr"
+        t1=$(date +%s.%N); inproc=$(echo "$t1 - $t0" | bc -l)
+    }
+    if [ $((pair % 2)) -eq 1 ]; then run_procs; run_inproc; else run_inproc; run_procs; fi
+    ratio=$(echo "$procs / $inproc" | bc -l)
+    ratios+=("$ratio")
+    if cmp -s "$OUT/procs$pair/episodes.csv" "$OUT/inproc$pair/episodes.csv"; then
+        same="episodes.csv identical ($(($(wc -l < "$OUT/procs$pair/episodes.csv") - 1)) episodes)"
+    else
+        same="episodes.csv DIFFERENT (diff $OUT/procs$pair/episodes.csv $OUT/inproc$pair/episodes.csv)"
+    fi
+    printf 'pair %d: processes (supervisor start, incl. start-up and shutdown) %.2f s, in-process (inproc) %.2f s, ratio %.3f×; %s\n' \
+        "$pair" "$procs" "$inproc" "$ratio" "$same"
+done
+median=$(printf '%s\n' "${ratios[@]}" | sort -g | awk '{v[NR]=$1} END {print (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2}')
+printf 'ratio processes / in-process, median of %d pairs: %.3f×  (target ≤ 1.05×)\n' "$B_PAIRS" "$median"
+echo "inspect of the first multi-process run: ./target/release/supervisor inspect $OUT/procs1"
+./target/release/supervisor inspect "$OUT/procs1" | sed -n '/^critical path/,$p'
 echo
 fi
 

@@ -301,21 +301,23 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
                         return Flow::Stop;
                     }
                 }
-                if !started && kids.all_up() {
-                    if let Err(e) = control.send(Command::Start, total, &mut rec) {
-                        error = Some(e);
-                        return Flow::Stop;
-                    }
-                    started = true;
-                    info.state = "running".into();
-                    kids.write_info(&mut info, run_dir);
-                    tracing::info!(total, "all processes up; run started");
-                }
                 if last_info_write.elapsed() > Duration::from_secs(2) {
                     last_info_write = Instant::now();
                     rec.bar.set_message(format!("{} messages", rec.seen));
                 }
             }
+        }
+        // The run starts as soon as every child has sent its first heartbeat: checked after
+        // every message, not only on ticks (that cost up to a tick, 100 ms, of every run).
+        if !started && kids.all_up() {
+            if let Err(e) = control.send(Command::Start, total, &mut rec) {
+                error = Some(e);
+                return Flow::Stop;
+            }
+            started = true;
+            info.state = "running".into();
+            kids.write_info(&mut info, run_dir);
+            tracing::info!(total, "all processes up; run started");
         }
         Flow::Continue
     });

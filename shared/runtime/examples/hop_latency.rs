@@ -6,6 +6,11 @@
 //! `cargo run --release -p prefhrl-runtime --example hop_latency [-- ROUND_TRIPS [action|reward_table|dataset]…]`
 //!
 //! `HOP_ROUNDS=R` (default 4): runtime and raw are measured in R alternating blocks and pooled.
+//! `HOP_PIN=same` pins both processes to CPU 0, `HOP_PIN=split` the parent to CPU 0 and the echo
+//! to CPU 1 (default: the scheduler places them). On a VM the two placements differ by an order
+//! of magnitude (a wake-up on the other vCPU goes through the hypervisor), whichever path sends.
+//! `HOP_GAP_US=G` leaves both sides idle for G µs before each ping, as the pipeline's processes
+//! are between the messages of an episode.
 //! Set `HOP_TRACE_DIR=DIR` to have the runtime side write its Chrome trace (as a pipeline
 //! process does) into `DIR/trace/`: the ratio then includes the cost of tracing every message.
 //!
@@ -84,7 +89,11 @@ fn runtime_ping<T: Payload>(n: usize, run_ping: u64, run_pong: u64, child: &mut 
     let mut t0 = Instant::now();
     let mut samples = Vec::with_capacity(n);
     let mut got_first = false;
+    let gap = idle_gap();
     let send = |ping: &mut prefhrl_runtime::Pub<T>, seq: &mut u64, t0: &mut Instant| {
+        if !gap.is_zero() {
+            std::thread::sleep(gap);
+        }
         *t0 = Instant::now();
         let i = *seq;
         ping.publish(Stamp { sender: ProcessId::Gating, episode: 0, sequence: i }, |a: &mut T| a.fill(i)).unwrap();
@@ -220,7 +229,11 @@ fn raw_ping<T: Payload>(n: usize, tag: &str, child: &mut std::process::Child) ->
     }
     while raw_recv(&r, &ws, Duration::from_millis(50)).is_some() {}
     let mut samples = Vec::with_capacity(n);
+    let gap = idle_gap();
     for i in 0..(n + WARMUP) {
+        if !gap.is_zero() {
+            std::thread::sleep(gap);
+        }
         let t0 = Instant::now();
         raw_send(&r, i as u64 + 1);
         raw_recv(&r, &ws, Duration::from_secs(5)).expect("pong");
@@ -309,9 +322,49 @@ fn measure<T: Payload>(n: usize, k: u64, rounds: usize) -> (f64, f64) {
     (rt50 / raw50, rt99 / raw99)
 }
 
+/// `HOP_GAP_US`: how long both sides sit idle before each ping (not timed). The pipeline's
+/// processes wait milliseconds between messages, not microseconds as in a back-to-back
+/// ping-pong; a wake-up after a long sleep costs more on a VM (the idle vCPU is descheduled).
+fn idle_gap() -> Duration {
+    Duration::from_micros(std::env::var("HOP_GAP_US").ok().and_then(|s| s.parse().ok()).unwrap_or(0))
+}
+
+/// Pins the calling process to `cpu` (all its threads created afterwards inherit it).
+fn pin_to(cpu: usize) {
+    // SAFETY: a zeroed cpu_set_t is a valid empty set; CPU_SET writes inside it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut set);
+        if libc::sched_setaffinity(0, size_of::<libc::cpu_set_t>(), &set) != 0 {
+            eprintln!("HOP_PIN: cannot pin to CPU {cpu}: {}", std::io::Error::last_os_error());
+            std::process::exit(2);
+        }
+    }
+}
+
+/// Applies `HOP_PIN` to this process (`echo`: the re-executed child).
+fn apply_pinning(echo: bool) -> &'static str {
+    match std::env::var("HOP_PIN").as_deref() {
+        Ok("same") => {
+            pin_to(0);
+            "both processes on CPU 0"
+        }
+        Ok("split") => {
+            pin_to(if echo { 1 } else { 0 });
+            "ping on CPU 0, echo on CPU 1"
+        }
+        Ok("") | Err(_) => "placed by the scheduler",
+        Ok(other) => {
+            eprintln!("HOP_PIN={other}: expected `same` or `split`");
+            std::process::exit(2);
+        }
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.len() >= 3 && (args[1] == "--echo-runtime" || args[1] == "--echo-raw") {
+        apply_pinning(true);
         match args.get(3).map(String::as_str).unwrap_or("action") {
             "reward_table" => echo_main::<RewardTable>(&args[1], &args[2]),
             "dataset" => echo_main::<Dataset>(&args[1], &args[2]),
@@ -328,7 +381,12 @@ fn main() {
         prefhrl_runtime::trace::init("hop_latency", Some(std::path::Path::new(&dir)));
     }
     let rounds: usize = std::env::var("HOP_ROUNDS").ok().and_then(|s| s.parse().ok()).filter(|&r| r >= 1).unwrap_or(4);
-    println!("one hop = half a round trip between two processes; {n} round trips each, in {rounds} alternating blocks; WaitSet wake-ups (no spinning)");
+    let placement = apply_pinning(false);
+    let gap = match idle_gap().as_micros() {
+        0 => String::new(),
+        us => format!(", {us} µs idle before each ping"),
+    };
+    println!("one hop = half a round trip between two processes ({placement}{gap}); {n} round trips each, in {rounds} alternating blocks; WaitSet wake-ups (no spinning)");
     for (k, w) in which.iter().enumerate() {
         let _ = match *w {
             "action" => measure::<Action>(n, k as u64, rounds),
