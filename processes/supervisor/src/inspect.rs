@@ -9,7 +9,10 @@
 //!   journal's receive times against the headers' send times.
 //! * **critical path** of the median episode: Scene → Candidates → Action → Outcome →
 //!   (Query → Preference) → RewardTable → Dataset → PolicySet, the time in each process (from
-//!   receiving one message to sending the next) and on each hop.
+//!   receiving one message to sending the next) and on each hop. The gating acts on e once it
+//!   has Candidates(e) and the PolicySet of e − F (F = `run.episodes_in_flight`, from the run's
+//!   config.toml); when that PolicySet came last, the path starts at its receipt instead of at
+//!   the Scene (scenes go out ahead of time and wait: that wait is not on the path).
 //! * **physics idle**: for every Action(e) physics receives, the time since physics was ready
 //!   for it (the latest of its Outcome(e−1) and Scene(e) sends and the end of its handling of
 //!   Action(e−1)), summed over the active wall time
@@ -57,6 +60,9 @@ pub struct RunTrace {
     pub msgs: Vec<Msg>,
     /// (topic, sender, hop ns) of every journal record (the recorder's hops).
     pub journal_hops: Vec<(String, String, i64)>,
+    /// The run's `run.episodes_in_flight` F (1 when unknown): the gating acts on e once it has
+    /// the PolicySet of e − F.
+    pub episodes_in_flight: u64,
 }
 
 /// count, p50, p95, max of a sample.
@@ -131,7 +137,12 @@ impl RunTrace {
 
     /// Reads a run directory: `trace/*.json` and `journal.bin`.
     pub fn load(run_dir: &Path) -> anyhow::Result<RunTrace> {
-        let mut t = RunTrace::default();
+        let mut t = RunTrace { episodes_in_flight: 1, ..RunTrace::default() };
+        let config = run_dir.join("config.toml");
+        if config.exists() {
+            let c = prefhrl_config::Config::load(&config).map_err(|e| anyhow::anyhow!("{e}"))?;
+            t.episodes_in_flight = u64::from(c.run.episodes_in_flight.max(1));
+        }
         let files = prefhrl_runtime::trace::trace_files(run_dir);
         if files.is_empty() {
             anyhow::bail!("{} holds no Chrome traces (trace/*.json)", run_dir.display());
@@ -227,8 +238,23 @@ impl RunTrace {
             }
             links.push(l);
         }
+        // The gating acts on e once it has Candidates(e) and the PolicySet of e − F (at F = 1,
+        // Algorithm 1: the previous episode's policy update). When that PolicySet came later
+        // than the Candidates (the physics sends its Scenes ahead, so this is the rule once the
+        // run is going), the episode's path starts there, at the end of episode e − F's path:
+        // the Scene and the Candidates were out early and waited, they are not on the path.
+        let mut start_link = None;
+        if let Some(k) = e.checked_sub(self.episodes_in_flight.max(1))
+            && let Some((_, policy_recv)) = self.first_recv("policy_set", k, "gating")
+            && let [_, candidates, action, ..] = links.as_slice()
+            && candidates.3 < policy_recv
+            && policy_recv <= action.2
+        {
+            links.drain(..2);
+            start_link = Some((k, policy_recv));
+        }
         let mut steps = Vec::new();
-        let mut prev: Option<(u64, &str)> = None;
+        let mut prev: Option<(u64, &str)> = start_link.map(|(_, r)| (r, "gating"));
         for &(topic, receiver, send, recv) in &links {
             if let Some((prev_recv, prev_proc)) = prev {
                 steps.push(PathStep::Process { process: prev_proc.to_string(), ns: send.saturating_sub(prev_recv) });
@@ -236,9 +262,12 @@ impl RunTrace {
             steps.push(PathStep::Hop { topic: topic.to_string(), ns: recv.saturating_sub(send) });
             prev = Some((recv, receiver));
         }
-        let start = links.first()?.2;
+        let (start, starts_at) = match start_link {
+            Some((k, r)) => (r, PathStart::PolicySet { episode: k }),
+            None => (links.first()?.2, PathStart::Scene),
+        };
         let end = prev?.0;
-        Some(CriticalPath { episode: e, total_ns: end.saturating_sub(start), steps })
+        Some(CriticalPath { episode: e, total_ns: end.saturating_sub(start), starts_at, steps })
     }
 
     /// The median episode's path (by total).
@@ -336,8 +365,21 @@ impl RunTrace {
         }
         match self.median_path() {
             Some(p) => {
-                let n = self.critical_paths().len();
-                let _ = writeln!(o, "\ncritical path of the median episode (episode {}; median of the {n} with the whole chain): {:.3} ms, Scene sent → PolicySet received", p.episode, p.total_ns as f64 / 1e6);
+                let paths = self.critical_paths();
+                let n = paths.len();
+                let via_policy = paths.iter().filter(|p| p.starts_at != PathStart::Scene).count();
+                let _ = writeln!(
+                    o,
+                    "\ncritical path of the median episode (episode {}; median of the {n} with the whole chain): {:.3} ms, {} → PolicySet received",
+                    p.episode,
+                    p.total_ns as f64 / 1e6,
+                    p.starts_at.describe()
+                );
+                let _ = writeln!(
+                    o,
+                    "  (a path starts at the later of the gating's inputs for Action(e): Candidates(e), or the PolicySet of e − {}; the PolicySet in {via_policy} of the {n} episodes)",
+                    self.episodes_in_flight.max(1)
+                );
                 for s in &p.steps {
                     match s {
                         PathStep::Hop { topic, ns } => {
@@ -437,9 +479,29 @@ pub enum PathStep {
 #[derive(Debug, Clone, PartialEq)]
 pub struct CriticalPath {
     pub episode: u64,
-    /// Scene sent → PolicySet received.
+    /// The path's start → PolicySet(e) received by the gating.
     pub total_ns: u64,
+    pub starts_at: PathStart,
     pub steps: Vec<PathStep>,
+}
+
+/// Where an episode's critical path starts: at the later of the gating's two inputs for
+/// Action(e).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PathStart {
+    /// Scene(e) sent (the Candidates came last).
+    Scene,
+    /// PolicySet(`episode` = e − F) received by the gating (it came after the Candidates).
+    PolicySet { episode: u64 },
+}
+
+impl PathStart {
+    fn describe(self) -> String {
+        match self {
+            PathStart::Scene => "Scene sent".to_string(),
+            PathStart::PolicySet { episode } => format!("PolicySet of episode {episode} received by the gating"),
+        }
+    }
 }
 
 /// `supervisor inspect RUN_DIR`: the report as text.
@@ -551,6 +613,33 @@ mod tests {
         assert_eq!(procs.last().unwrap(), &("learner", 7_990_000));
         let sum: u64 = p.steps.iter().map(|s| match s { PathStep::Hop { ns, .. } | PathStep::Process { ns, .. } => *ns }).sum();
         assert_eq!(sum, p.total_ns);
+    }
+
+    #[test]
+    fn path_starts_at_the_policy_set_that_came_after_the_candidates() {
+        let mut t = synthetic();
+        assert_eq!(t.critical_path(1).unwrap().starts_at, PathStart::Scene);
+        // Scene(1) and Candidates(1) go out 95 ms early (at 5 ms and 6 ms), before the gating
+        // has PolicySet(0) (received at 15.01 ms): the gating waits for the PolicySet.
+        for m in t.msgs.iter_mut().filter(|m| (m.topic == "scene" || m.topic == "candidates") && m.episode == 1) {
+            m.send_ns -= 95_000_000;
+            if let Some(r) = m.recv_ns.as_mut() {
+                *r -= 95_000_000;
+            }
+        }
+        let p = t.critical_path(1).unwrap();
+        assert_eq!(p.starts_at, PathStart::PolicySet { episode: 0 });
+        // PolicySet(0) received at 15.01 ms → PolicySet(1) received at 120.01 ms.
+        assert_eq!(p.total_ns, 105_000_000);
+        assert_eq!(p.steps[0], PathStep::Process { process: "gating".into(), ns: 103_000_000 - 15_010_000 });
+        assert!(!p.steps.iter().any(|s| matches!(s, PathStep::Hop { topic, .. } if topic == "scene" || topic == "candidates")));
+        let sum: u64 = p.steps.iter().map(|s| match s { PathStep::Hop { ns, .. } | PathStep::Process { ns, .. } => *ns }).sum();
+        assert_eq!(sum, p.total_ns);
+        // With F = 2 the gating needs PolicySet(e − 2): episode 1 has none, so it starts at its Scene.
+        t.episodes_in_flight = 2;
+        assert_eq!(t.critical_path(1).unwrap().starts_at, PathStart::Scene);
+        t.episodes_in_flight = 1;
+        assert!(t.render().contains("the PolicySet in 1 of the 3 episodes"), "{}", t.render());
     }
 
     #[test]

@@ -239,8 +239,15 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
     } else {
         ProgressBar::hidden()
     };
+    // The journal exists before any child starts (a child replays it when it exists); the
+    // recorder (whose ball ceiling table takes ~0.15 s to compute) is built while the children
+    // start up, before the first message is read.
+    let journal = JournalWriter::create(&run_dir.join("journal.bin"), run_id)?;
+    let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).ok_or_else(|| anyhow!("no executable directory"))?;
+    let mut kids = Children::new(config, run_dir, &bin_dir, &managed_processes(config))?;
+    kids.spawn_all()?;
     let mut rec = Recording {
-        journal: JournalWriter::create(&run_dir.join("journal.bin"), run_id)?,
+        journal,
         recorder: prefhrl_pipeline::Recorder::new(run_dir, config)?,
         seen: 0,
         policy_episodes: BTreeSet::new(),
@@ -250,9 +257,6 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
         bar,
     };
 
-    let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).ok_or_else(|| anyhow!("no executable directory"))?;
-    let mut kids = Children::new(config, run_dir, &bin_dir, &managed_processes(config))?;
-    kids.spawn_all()?;
     kids.write_info(&mut info, run_dir);
     tracing::info!(run = info.run_id_hex, dir = %run_dir.display(), total, "run starting");
 
