@@ -177,6 +177,50 @@ impl RunTrace {
         m.into_iter().map(|(k, v)| (k, Stats::of(v))).collect()
     }
 
+    /// Per process: its `handle <topic>` spans as sorted, disjoint [start, end) intervals (a
+    /// process handles one message at a time; all its work is inside them).
+    pub fn busy_intervals(&self) -> BTreeMap<String, Vec<(u64, u64)>> {
+        let mut m: BTreeMap<String, Vec<(u64, u64)>> = BTreeMap::new();
+        for s in self.spans.iter().filter(|s| s.name.starts_with("handle ")) {
+            m.entry(s.process.clone()).or_default().push((s.start_ns, s.start_ns + s.dur_ns));
+        }
+        for v in m.values_mut() {
+            v.sort_unstable();
+        }
+        m
+    }
+
+    /// How much of [send, recv] the receiver spent handling other messages (from its
+    /// [`busy_intervals`](Self::busy_intervals)): the part of a hop that is queueing behind
+    /// the receiver's work, not transport.
+    pub fn receiver_busy_ns(busy: &[(u64, u64)], send: u64, recv: u64) -> u64 {
+        // The first interval that may overlap: the last one starting at or before `send`.
+        let first = busy.partition_point(|&(start, _)| start <= send).saturating_sub(1);
+        busy[first..]
+            .iter()
+            .take_while(|&&(start, _)| start < recv)
+            .map(|&(start, end)| end.min(recv).saturating_sub(start.max(send)))
+            .sum()
+    }
+
+    /// Per (topic, "sender → receiver"): the transport part of each hop in µs, i.e. send →
+    /// receive minus the time the receiver was busy handling other messages in between (the
+    /// processes' receives only; the recorder has no spans).
+    pub fn transport_stats(&self) -> BTreeMap<(String, String), Stats> {
+        let busy = self.busy_intervals();
+        let mut m: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
+        for x in &self.msgs {
+            if let Some(r) = x.recv_ns
+                && x.process != "supervisor"
+            {
+                let queued = busy.get(&x.process).map_or(0, |b| Self::receiver_busy_ns(b, x.send_ns, r));
+                let hop = (r as i64 - x.send_ns as i64 - queued as i64) as f64 / 1e3;
+                m.entry((x.topic.clone(), format!("{} → {}", x.sender, x.process))).or_default().push(hop);
+            }
+        }
+        m.into_iter().map(|(k, v)| (k, Stats::of(v))).collect()
+    }
+
     /// Per (topic, "sender → receiver"): hop latencies in µs. The recorder's hops come from the
     /// journal (receiver "recorder"), the others from the processes' receive events.
     pub fn hop_stats(&self) -> BTreeMap<(String, String), Stats> {
@@ -253,13 +297,15 @@ impl RunTrace {
             links.drain(..2);
             start_link = Some((k, policy_recv));
         }
+        let busy = self.busy_intervals();
         let mut steps = Vec::new();
         let mut prev: Option<(u64, &str)> = start_link.map(|(_, r)| (r, "gating"));
         for &(topic, receiver, send, recv) in &links {
             if let Some((prev_recv, prev_proc)) = prev {
                 steps.push(PathStep::Process { process: prev_proc.to_string(), ns: send.saturating_sub(prev_recv) });
             }
-            steps.push(PathStep::Hop { topic: topic.to_string(), ns: recv.saturating_sub(send) });
+            let queued_ns = busy.get(receiver).map_or(0, |b| Self::receiver_busy_ns(b, send, recv));
+            steps.push(PathStep::Hop { topic: topic.to_string(), ns: recv.saturating_sub(send), queued_ns });
             prev = Some((recv, receiver));
         }
         let (start, starts_at) = match start_link {
@@ -358,10 +404,20 @@ impl RunTrace {
         for ((p, n), s) in self.stage_stats() {
             let _ = writeln!(o, "  {p:<11} {n:<24} {:>7} {:>10.3} {:>10.3} {:>10.3}", s.count, s.p50, s.p95, s.max);
         }
-        let _ = writeln!(o, "\nIPC hops (send → receive, µs)");
-        let _ = writeln!(o, "  {:<13} {:<26} {:>7} {:>10} {:>10} {:>10}", "message", "sender → receiver", "count", "p50", "p95", "max");
+        let _ = writeln!(o, "\nIPC hops (send → receive, µs; transport = less the time the receiver was busy handling other messages)");
+        let _ = writeln!(
+            o,
+            "  {:<13} {:<26} {:>7} {:>10} {:>10} {:>10} {:>15} {:>15}",
+            "message", "sender → receiver", "count", "p50", "p95", "max", "transport p50", "transport p95"
+        );
+        let transport = self.transport_stats();
         for ((t, route), s) in self.hop_stats() {
-            let _ = writeln!(o, "  {t:<13} {route:<26} {:>7} {:>10.1} {:>10.1} {:>10.1}", s.count, s.p50, s.p95, s.max);
+            let _ = write!(o, "  {t:<13} {route:<26} {:>7} {:>10.1} {:>10.1} {:>10.1}", s.count, s.p50, s.p95, s.max);
+            match transport.get(&(t, route)) {
+                Some(x) => writeln!(o, " {:>15.1} {:>15.1}", x.p50, x.p95),
+                None => writeln!(o, " {:>15} {:>15}", "-", "-"),
+            }
+            .ok();
         }
         match self.median_path() {
             Some(p) => {
@@ -382,8 +438,18 @@ impl RunTrace {
                 );
                 for s in &p.steps {
                     match s {
-                        PathStep::Hop { topic, ns } => {
+                        PathStep::Hop { topic, ns, queued_ns: 0 } => {
                             let _ = writeln!(o, "  {:<30} {:>10.1} µs  (hop)", format!("  → {topic}"), *ns as f64 / 1e3);
+                        }
+                        PathStep::Hop { topic, ns, queued_ns } => {
+                            let _ = writeln!(
+                                o,
+                                "  {:<30} {:>10.1} µs  (hop: {:.1} µs transport, {:.1} µs queued while the receiver handled other messages)",
+                                format!("  → {topic}"),
+                                *ns as f64 / 1e3,
+                                ns.saturating_sub(*queued_ns) as f64 / 1e3,
+                                *queued_ns as f64 / 1e3
+                            );
                         }
                         PathStep::Process { process, ns } => {
                             let _ = writeln!(o, "  {process:<30} {:>10.3} ms", *ns as f64 / 1e6);
@@ -391,7 +457,19 @@ impl RunTrace {
                     }
                 }
                 let hops: u64 = p.steps.iter().map(|s| if let PathStep::Hop { ns, .. } = s { *ns } else { 0 }).sum();
-                let _ = writeln!(o, "  in processes {:.3} ms, on hops {:.3} ms ({:.2} %)", (p.total_ns - hops) as f64 / 1e6, hops as f64 / 1e6, 100.0 * hops as f64 / p.total_ns.max(1) as f64);
+                let queued: u64 = p.steps.iter().map(|s| if let PathStep::Hop { queued_ns, .. } = s { *queued_ns } else { 0 }).sum();
+                let total = p.total_ns.max(1) as f64;
+                let _ = writeln!(
+                    o,
+                    "  in processes {:.3} ms, on hops {:.3} ms ({:.2} %): transport {:.3} ms ({:.2} %), queued behind other messages {:.3} ms ({:.2} %)",
+                    (p.total_ns - hops) as f64 / 1e6,
+                    hops as f64 / 1e6,
+                    100.0 * hops as f64 / total,
+                    (hops - queued) as f64 / 1e6,
+                    100.0 * (hops - queued) as f64 / total,
+                    queued as f64 / 1e6,
+                    100.0 * queued as f64 / total
+                );
             }
             None => {
                 let _ = writeln!(o, "\ncritical path: no episode has the whole chain in the traces");
@@ -472,8 +550,10 @@ pub const CHAIN: &[(&str, &str, bool)] = &[
 pub enum PathStep {
     /// Time in `process` from receiving the previous message to sending the next.
     Process { process: String, ns: u64 },
-    /// One message's hop.
-    Hop { topic: String, ns: u64 },
+    /// One message's hop, send → receive; `queued_ns` of it the receiver was busy handling
+    /// other messages (with episodes in flight, often the previous episode's), the rest is
+    /// transport.
+    Hop { topic: String, ns: u64, queued_ns: u64 },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -604,7 +684,7 @@ mod tests {
         let p = t.median_path().unwrap();
         assert_eq!(p.episode, 1);
         assert_eq!(p.total_ns, 20_010_000);
-        let hops: Vec<_> = p.steps.iter().filter_map(|s| if let PathStep::Hop { topic, ns } = s { Some((topic.as_str(), *ns)) } else { None }).collect();
+        let hops: Vec<_> = p.steps.iter().filter_map(|s| if let PathStep::Hop { topic, ns, .. } = s { Some((topic.as_str(), *ns)) } else { None }).collect();
         assert_eq!(hops.len(), 9);
         assert!(hops.iter().all(|&(_, ns)| ns == 10_000));
         let procs: Vec<_> = p.steps.iter().filter_map(|s| if let PathStep::Process { process, ns } = s { Some((process.as_str(), *ns)) } else { None }).collect();
@@ -640,6 +720,37 @@ mod tests {
         assert_eq!(t.critical_path(1).unwrap().starts_at, PathStart::Scene);
         t.episodes_in_flight = 1;
         assert!(t.render().contains("the PolicySet in 1 of the 3 episodes"), "{}", t.render());
+    }
+
+    #[test]
+    fn receiver_busy_time_is_the_overlap_with_its_handle_spans() {
+        let busy = [(10, 20), (25, 30), (40, 50)];
+        assert_eq!(RunTrace::receiver_busy_ns(&busy, 15, 42), 5 + 5 + 2);
+        assert_eq!(RunTrace::receiver_busy_ns(&busy, 0, 5), 0);
+        assert_eq!(RunTrace::receiver_busy_ns(&busy, 21, 24), 0);
+        assert_eq!(RunTrace::receiver_busy_ns(&busy, 0, 100), 25);
+        assert_eq!(RunTrace::receiver_busy_ns(&[], 0, 100), 0);
+    }
+
+    #[test]
+    fn a_hop_to_a_busy_receiver_is_split_into_queueing_and_transport() {
+        let mut t = synthetic();
+        // The perception is still handling something when Scene(1) is sent, until 6 µs after.
+        let scene1 = t.msgs.iter().find(|m| m.recv_ns.is_none() && m.topic == "scene" && m.episode == 1).unwrap().send_ns;
+        t.spans.push(Span { process: "perception".into(), name: "handle candidates".into(), episode: Some(0), start_ns: scene1 - 1_000_000, dur_ns: 1_006_000 });
+        let p = t.critical_path(1).unwrap();
+        assert_eq!(p.steps[0], PathStep::Hop { topic: "scene".into(), ns: 10_000, queued_ns: 6_000 });
+        assert!(p.steps[1..].iter().all(|s| !matches!(s, PathStep::Hop { queued_ns, .. } if *queued_ns > 0)));
+        let tr = t.transport_stats();
+        let scene = tr[&("scene".to_string(), "physics → perception".to_string())];
+        // Three scene hops of 10 µs, one of them 6 µs queued: transport 10, 4, 10 µs.
+        assert_eq!(scene.count, 3);
+        assert!((scene.p50 - 10.0).abs() < 1e-9, "{scene:?}");
+        let hops = t.hop_stats();
+        assert_eq!(tr.len(), 9, "every route but the recorder's");
+        assert!(tr.iter().all(|(k, x)| x.p50 <= hops[k].p50 && x.p50 > 0.0));
+        let text = t.render();
+        assert!(text.contains("(hop: 4.0 µs transport, 6.0 µs queued while the receiver handled other messages)"), "{text}");
     }
 
     #[test]
