@@ -122,6 +122,7 @@ fn grasp_run_through_the_supervisor(name: &str, in_flight: u32) {
     assert_eq!(multi.len(), 12);
     assert!(h.iter().any(|c| c == "success"));
     assert_eq!(multi, single, "multi-process and in-process grasp runs differ");
+    assert_inspect_counts_and_hops(&run_dir, 12);
     let out = supervisor(&["report", run_dir.to_str().unwrap(), "--out", dir.join("plots").to_str().unwrap()]);
     assert!(out.status.success(), "report failed: {}", String::from_utf8_lossy(&out.stderr));
     for f in ["success.svg", "correct_option.svg", "reward.svg", "queries.svg"] {

@@ -249,3 +249,68 @@ pub fn signal(pid: u32, sig: i32) {
         libc::kill(pid as libc::pid_t, sig);
     }
 }
+
+/// The rows of one section of the inspect output (the lines after `title` up to a blank line),
+/// split on whitespace, header row skipped.
+fn section<'a>(text: &'a str, title: &str) -> Vec<Vec<&'a str>> {
+    text.lines()
+        .skip_while(|l| !l.starts_with(title))
+        .skip(2)
+        .take_while(|l| !l.trim().is_empty())
+        .map(|l| l.split_whitespace().collect())
+        .collect()
+}
+
+/// `supervisor inspect RUN_DIR` on a completed run of `total` episodes: it succeeds, the
+/// per-stage counts equal the episodes run, every hop latency is positive and finite, and the
+/// critical path and the robot's idle share are there.
+pub fn assert_inspect_counts_and_hops(run_dir: &Path, total: u64) {
+    let out = supervisor(&["inspect", run_dir.to_str().unwrap()]);
+    assert!(out.status.success(), "inspect failed: {}", String::from_utf8_lossy(&out.stderr));
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+
+    // Stages: one rollout, one Action selection, one reward-model update per episode.
+    let stages = section(&text, "stages");
+    let count = |process: &str, stage: &str| -> u64 {
+        let r = stages
+            .iter()
+            .find(|r| r[0] == process && r[1..r.len() - 4].join(" ") == stage)
+            .unwrap_or_else(|| panic!("no stage {process} {stage} in\n{text}"));
+        r[r.len() - 4].parse().unwrap()
+    };
+    assert_eq!(count("physics", "rollout"), total, "{text}");
+    assert_eq!(count("physics", "handle action"), total, "{text}");
+    assert_eq!(count("gating", "select_action"), total, "{text}");
+    assert_eq!(count("gating", "reward_models_update"), total, "{text}");
+    assert_eq!(count("orm", "orm_outcome"), total, "{text}");
+    assert_eq!(count("perception", "handle scene"), total, "{text}");
+    assert_eq!(count("learner", "handle dataset"), total, "{text}");
+
+    // Hops (message, sender, →, receiver, count, p50, p95, max, transport p50, transport p95):
+    // positive and finite, one per message; the transport part (less the receiver's handling
+    // of other messages) positive and at most the whole hop; the recorder's has none ("-").
+    let hops = section(&text, "IPC hops");
+    assert!(hops.len() >= 10, "{text}");
+    for r in &hops {
+        assert_eq!(r.len(), 10, "{r:?}\n{text}");
+        let count: u64 = r[4].parse().unwrap();
+        assert!(count > 0, "{r:?}");
+        let num = |v: &str| -> f64 { v.parse().unwrap_or_else(|_| panic!("{r:?}")) };
+        for v in &r[5..8] {
+            let x = num(v);
+            assert!(x.is_finite() && x > 0.0, "hop latency not positive and finite: {r:?}\n{text}");
+        }
+        if r[3] == "recorder" {
+            assert_eq!(&r[8..], ["-", "-"], "{r:?}");
+        } else {
+            let (p50, p95) = (num(r[8]), num(r[9]));
+            assert!(p50.is_finite() && p50 > 0.0 && p50 <= num(r[5]) + 1e-9, "transport p50: {r:?}\n{text}");
+            assert!(p95.is_finite() && p95 > 0.0 && p95 <= num(r[6]) + 1e-9, "transport p95: {r:?}\n{text}");
+        }
+    }
+    let action = hops.iter().find(|r| r[0] == "action" && r[1] == "gating" && r[3] == "physics").expect("action hop");
+    assert_eq!(action[4], total.to_string(), "{text}");
+
+    assert!(text.contains("critical path of the median episode"), "{text}");
+    assert!(text.contains("physics idle waiting for an Action"), "{text}");
+}
