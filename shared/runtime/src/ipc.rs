@@ -519,10 +519,13 @@ impl Inbox {
                         return;
                     }
                     if admit(validator, seen, no_dedupe, counters, &input) {
-                        crate::trace::message_received(input.topic(), input.header());
+                        // The receive time now, its trace event after the handling (off the
+                        // path to the messages the handling sends).
+                        let (topic, header, received) = (input.topic(), *input.header(), now_ns());
                         if on(Event::Input(input)) == Flow::Stop {
                             stop = true;
                         }
+                        crate::trace::message_received_at(topic, &header, received);
                     }
                 })?;
                 if stop {

@@ -19,7 +19,15 @@
 //! closing bracket is optional in this format).
 //!
 //! The Chrome trace is written for every span and message whatever `RUST_LOG` says (the
-//! filter governs the stderr and JSON-lines logs only).
+//! filter governs the stderr and JSON-lines logs only, and they log events, not spans).
+//! `PREFHRL_NO_CHROME_TRACE=1` in the environment turns the Chrome traces off (to measure what
+//! tracing costs; `supervisor inspect` then has nothing to read).
+//!
+//! Cost: a process handles most messages right after waking from a wait, with cold caches, and
+//! then a span costs several times what it costs in a hot loop (`examples/span_cost`: a
+//! receive event and a `handle` span 2.8 µs hot, 32 µs after 5 ms asleep — 43 µs when the log
+//! layers formatted every span too). So the log layers see events only, and the receive event
+//! is written after the handling (its time is taken on receipt).
 
 use std::fmt::Write as _;
 use std::io::Write as _;
@@ -30,7 +38,7 @@ use std::time::{Duration, Instant};
 use tracing::field::{Field, Visit};
 use tracing::span::{Attributes, Id, Record};
 use tracing_subscriber::EnvFilter;
-use tracing_subscriber::fmt::format::FmtSpan;
+use tracing_subscriber::filter::{FilterExt, filter_fn};
 use tracing_subscriber::layer::{Context, SubscriberExt};
 use tracing_subscriber::registry::LookupSpan;
 use tracing_subscriber::util::SubscriberInitExt;
@@ -38,8 +46,11 @@ use tracing_subscriber::util::SubscriberInitExt;
 /// Installs the global subscriber. `run_dir` None: stderr only. Safe to call twice (the second
 /// call is a no-op).
 pub fn init(process: &str, run_dir: Option<&Path>) {
-    let filter = || EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info"));
-    let stderr = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).with_filter_boxed(filter());
+    // The two log layers see events only: the spans (stages, `handle`) go to the Chrome trace
+    // alone. A span that every layer formats costs ~30 µs when the process has just woken up
+    // from a wait (cold caches; `examples/span_cost` with SPAN_GAP_US=5000), and every
+    // message on an episode's chain is handled right after such a wake-up.
+    let stderr = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).with_filter_boxed(log_filter());
     let file = run_dir.and_then(|d| {
         let dir = d.join("trace");
         std::fs::create_dir_all(&dir).ok()?;
@@ -47,13 +58,13 @@ pub fn init(process: &str, run_dir: Option<&Path>) {
         Some(
             tracing_subscriber::fmt::layer()
                 .json()
-                .with_span_events(FmtSpan::CLOSE)
                 .with_current_span(true)
                 .with_writer(Mutex::new(f))
-                .with_filter_boxed(filter()),
+                .with_filter_boxed(log_filter()),
         )
     });
-    let chrome = run_dir.and_then(|d| match ChromeWriter::create(&d.join("trace"), process) {
+    let chrome_off = std::env::var_os("PREFHRL_NO_CHROME_TRACE").is_some();
+    let chrome = run_dir.filter(|_| !chrome_off).and_then(|d| match ChromeWriter::create(&d.join("trace"), process) {
         Ok(w) => {
             let _ = CHROME.set(w);
             Some(ChromeLayer)
@@ -68,8 +79,18 @@ pub fn init(process: &str, run_dir: Option<&Path>) {
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
 }
 
+/// `RUST_LOG` (default `info`), events only.
+fn log_filter<S>() -> impl tracing_subscriber::layer::Filter<S> + Send + Sync + 'static
+where
+    S: tracing::Subscriber + for<'a> LookupSpan<'a>,
+{
+    EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")).and(filter_fn(|m| m.is_event()))
+}
+
 trait BoxedFilter<S> {
-    fn with_filter_boxed(self, f: EnvFilter) -> Box<dyn tracing_subscriber::Layer<S> + Send + Sync>;
+    fn with_filter_boxed<F>(self, f: F) -> Box<dyn tracing_subscriber::Layer<S> + Send + Sync>
+    where
+        F: tracing_subscriber::layer::Filter<S> + Send + Sync + 'static;
 }
 
 impl<S, L> BoxedFilter<S> for L
@@ -77,7 +98,10 @@ where
     S: tracing::Subscriber + for<'a> tracing_subscriber::registry::LookupSpan<'a>,
     L: tracing_subscriber::Layer<S> + Send + Sync + 'static,
 {
-    fn with_filter_boxed(self, f: EnvFilter) -> Box<dyn tracing_subscriber::Layer<S> + Send + Sync> {
+    fn with_filter_boxed<F>(self, f: F) -> Box<dyn tracing_subscriber::Layer<S> + Send + Sync>
+    where
+        F: tracing_subscriber::layer::Filter<S> + Send + Sync + 'static,
+    {
         Box::new(self.with_filter(f))
     }
 }
@@ -258,14 +282,20 @@ pub fn message_sent(topic: prefhrl_protocol::Topic, h: &prefhrl_protocol::Header
     });
 }
 
-/// Records a message received and admitted (called by [`crate::ipc::Inbox::serve`]).
+/// Records a message received and admitted now.
 #[inline]
 pub fn message_received(topic: prefhrl_protocol::Topic, h: &prefhrl_protocol::Header) {
+    message_received_at(topic, h, crate::ipc::now_ns());
+}
+
+/// Records a message received and admitted at `now` (ns since the epoch).
+/// [`crate::ipc::Inbox::serve`] takes the time on receipt and writes the event after the
+/// message was handled, so that formatting it is not on the path from one message to the next.
+pub fn message_received_at(topic: prefhrl_protocol::Topic, h: &prefhrl_protocol::Header, now: u64) {
     if topic == prefhrl_protocol::Topic::Heartbeat {
         return;
     }
     let Some(w) = CHROME.get() else { return };
-    let now = crate::ipc::now_ns();
     let tid = tid();
     let name = topic.name();
     let id = flow_id(h.sender, h.topic, h.sequence);
