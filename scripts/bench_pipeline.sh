@@ -4,8 +4,8 @@
 #      between two processes (Action 256 B, RewardTable 16 KB, Dataset 393 KB);
 #  (b) a full ball-throwing run (configs/ball_throw.toml, 550 episodes) through the processes
 #      (`supervisor start`) vs the same state machines in one process (`inproc`), same seed:
-#      the median over $B_PAIRS back-to-back pairs of the wall-time ratio, and whether
-#      episodes.csv is identical;
+#      the median over $B_PAIRS back-to-back pairs of the wall-time ratio (and with the Chrome
+#      traces off), and whether episodes.csv is identical;
 #  (c) GP update per rollout (push + set_targets) at N = 1000 vs N = 100;
 #  (d) episodes in flight: CONFIG through the processes with run.episodes_in_flight = F for
 #      each F in $IN_FLIGHT and seed in $SEEDS: physics idle (supervisor inspect), wall time,
@@ -58,32 +58,41 @@ bench_config "$CFG"
 # One pair = one run each way, back to back (the order alternates from pair to pair), so a
 # change of the machine's speed during the benchmark hits both sides of a ratio alike; the
 # figure is the median of the pairs' ratios (single runs here vary by ±15 % from the host).
+# Each pair also runs the processes with the Chrome traces off (PREFHRL_NO_CHROME_TRACE=1),
+# which shows what the tracing itself costs.
 ratios=()
+untraced_ratios=()
 for pair in $(seq 1 "$B_PAIRS"); do
-    rm -rf "$OUT/procs$pair" "$OUT/inproc$pair"
+    rm -rf "$OUT/procs$pair" "$OUT/untraced$pair" "$OUT/inproc$pair"
     run_procs() {
         local t0 t1; t0=$(date +%s.%N)
         ./target/release/supervisor start "$CFG" --run-dir "$OUT/procs$pair" > "$OUT/procs$pair.stdout" 2> "$OUT/procs$pair.stderr"
         t1=$(date +%s.%N); procs=$(echo "$t1 - $t0" | bc -l)
+    }
+    run_untraced() {
+        local t0 t1; t0=$(date +%s.%N)
+        PREFHRL_NO_CHROME_TRACE=1 ./target/release/supervisor start "$CFG" --run-dir "$OUT/untraced$pair" > "$OUT/untraced$pair.stdout" 2> "$OUT/untraced$pair.stderr"
+        t1=$(date +%s.%N); untraced=$(echo "$t1 - $t0" | bc -l)
     }
     run_inproc() {
         local t0 t1; t0=$(date +%s.%N)
         ./target/release/inproc "$CFG" "$OUT/inproc$pair" > "$OUT/inproc$pair.stdout" 2> "$OUT/inproc$pair.stderr"
         t1=$(date +%s.%N); inproc=$(echo "$t1 - $t0" | bc -l)
     }
-    if [ $((pair % 2)) -eq 1 ]; then run_procs; run_inproc; else run_inproc; run_procs; fi
+    if [ $((pair % 2)) -eq 1 ]; then run_procs; run_inproc; run_untraced; else run_untraced; run_inproc; run_procs; fi
     ratio=$(echo "$procs / $inproc" | bc -l)
+    untraced_ratio=$(echo "$untraced / $inproc" | bc -l)
     ratios+=("$ratio")
-    if cmp -s "$OUT/procs$pair/episodes.csv" "$OUT/inproc$pair/episodes.csv"; then
-        same="episodes.csv identical ($(($(wc -l < "$OUT/procs$pair/episodes.csv") - 1)) episodes)"
-    else
-        same="episodes.csv DIFFERENT (diff $OUT/procs$pair/episodes.csv $OUT/inproc$pair/episodes.csv)"
-    fi
-    printf 'pair %d: processes (supervisor start, incl. start-up and shutdown) %.2f s, in-process (inproc) %.2f s, ratio %.3f×; %s\n' \
-        "$pair" "$procs" "$inproc" "$ratio" "$same"
+    untraced_ratios+=("$untraced_ratio")
+    same="episodes.csv identical ($(($(wc -l < "$OUT/procs$pair/episodes.csv") - 1)) episodes)"
+    for other in "$OUT/inproc$pair" "$OUT/untraced$pair"; do
+        cmp -s "$OUT/procs$pair/episodes.csv" "$other/episodes.csv" || same="episodes.csv DIFFERENT (diff $OUT/procs$pair/episodes.csv $other/episodes.csv)"
+    done
+    printf 'pair %d: processes (supervisor start, incl. start-up and shutdown) %.2f s, untraced %.2f s, in-process (inproc) %.2f s; ratio %.3f× (untraced %.3f×); %s\n' \
+        "$pair" "$procs" "$untraced" "$inproc" "$ratio" "$untraced_ratio" "$same"
 done
-median=$(printf '%s\n' "${ratios[@]}" | sort -g | awk '{v[NR]=$1} END {print (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2}')
-printf 'ratio processes / in-process, median of %d pairs: %.3f×  (target ≤ 1.05×)\n' "$B_PAIRS" "$median"
+median() { printf '%s\n' "$@" | sort -g | awk '{v[NR]=$1} END {print (NR % 2) ? v[(NR + 1) / 2] : (v[NR / 2] + v[NR / 2 + 1]) / 2}'; }
+printf 'ratio processes / in-process, median of %d pairs: %.3f×  (target ≤ 1.05×); Chrome traces off: %.3f×\n' "$B_PAIRS" "$(median "${ratios[@]}")" "$(median "${untraced_ratios[@]}")"
 echo "inspect of the first multi-process run: ./target/release/supervisor inspect $OUT/procs1"
 ./target/release/supervisor inspect "$OUT/procs1" | sed -n '/^critical path/,$p'
 echo

@@ -489,6 +489,9 @@ impl Inbox {
             if stop_on_signal && crate::signals::termination_requested() {
                 return Ok(true);
             }
+            // What this process traced since its last wait is formatted now, after it has sent
+            // what its handling had to send (see `trace::write_pending`).
+            crate::trace::write_pending();
             fired.fill(false);
             let timeout = next_tick.saturating_duration_since(Instant::now());
             let r = waitset.wait_and_process_once_with_timeout(

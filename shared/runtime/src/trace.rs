@@ -207,6 +207,7 @@ pub fn chrome_path() -> Option<&'static Path> {
 /// Closes this process's Chrome trace (writes the closing bracket, flushes). Later events are
 /// dropped. Call at exit.
 pub fn finish() {
+    write_pending();
     if let Some(w) = CHROME.get() {
         w.finish();
     }
@@ -214,6 +215,7 @@ pub fn finish() {
 
 /// Flushes this process's Chrome trace buffer.
 pub fn flush() {
+    write_pending();
     if let Some(w) = CHROME.get()
         && let Ok(mut st) = w.state.lock()
     {
@@ -256,30 +258,85 @@ pub fn flow_id(sender: u32, topic: u32, sequence: u64) -> u64 {
     ((sender as u64) << 56) ^ ((topic as u64) << 48) ^ sequence
 }
 
+/// A message event not yet formatted: [`message_sent`] and [`message_received_at`] only queue
+/// it (a copy of the header), [`write_pending`] formats the queue. The pipeline's processes
+/// handle most messages right after waking up, when formatting is several times dearer than in a
+/// hot loop; `Inbox::serve` writes the queue just before it waits again, after the handling has
+/// sent what it had to send.
+#[derive(Clone, Copy)]
+struct PendingMsg {
+    topic: prefhrl_protocol::Topic,
+    header: prefhrl_protocol::Header,
+    /// None for a send.
+    received_ns: Option<u64>,
+    tid: u64,
+}
+
+/// Queued events beyond this are written at once (a thread that publishes outside `serve`).
+const MAX_PENDING: usize = 1024;
+
+static PENDING: Mutex<Vec<PendingMsg>> = Mutex::new(Vec::new());
+
+fn queue(m: PendingMsg) {
+    let full = match PENDING.lock() {
+        Ok(mut q) => {
+            q.push(m);
+            q.len() >= MAX_PENDING
+        }
+        Err(_) => return,
+    };
+    if full {
+        write_pending();
+    }
+}
+
+/// Formats and writes the queued message events (see [`PendingMsg`]).
+pub fn write_pending() {
+    let Some(w) = CHROME.get() else { return };
+    let batch = match PENDING.lock() {
+        Ok(mut q) if !q.is_empty() => std::mem::take(&mut *q),
+        _ => return,
+    };
+    for m in &batch {
+        match m.received_ns {
+            None => w.event(|l, pid| format_sent(l, pid, m)),
+            Some(now) => w.event(|l, pid| format_received(l, pid, m, now)),
+        }
+    }
+    // Give the allocation back for the next batch.
+    if let Ok(mut q) = PENDING.lock()
+        && q.is_empty()
+    {
+        let mut batch = batch;
+        batch.clear();
+        *q = batch;
+    }
+}
+
 /// Records a message sent (called by [`crate::ipc::Pub::publish`]).
 #[inline]
 pub fn message_sent(topic: prefhrl_protocol::Topic, h: &prefhrl_protocol::Header) {
-    if topic == prefhrl_protocol::Topic::Heartbeat {
+    if topic == prefhrl_protocol::Topic::Heartbeat || CHROME.get().is_none() {
         return;
     }
-    let Some(w) = CHROME.get() else { return };
-    let tid = tid();
-    let name = topic.name();
+    queue(PendingMsg { topic, header: *h, received_ns: None, tid: tid() });
+}
+
+fn format_sent(l: &mut String, pid: u32, m: &PendingMsg) {
+    let (h, tid, name) = (&m.header, m.tid, m.topic.name());
     let id = flow_id(h.sender, h.topic, h.sequence);
-    w.event(|l, pid| {
-        l.push_str(r#"{"ph":"i","s":"t","cat":"msg","name":"send "#);
-        l.push_str(name);
-        let _ = write!(l, r#"","pid":{pid},"tid":{tid},"ts":"#);
-        push_ts(l, h.send_time_ns);
-        let _ = write!(
-            l,
-            r#","args":{{"topic":"{name}","episode":{},"sequence":{},"sender":{},"send_time_ns":{}}}}}"#,
-            h.episode, h.sequence, h.sender, h.send_time_ns
-        );
-        let _ = write!(l, ",\n{{\"ph\":\"s\",\"cat\":\"msg\",\"name\":\"{name}\",\"id\":\"0x{id:x}\",\"pid\":{pid},\"tid\":{tid},\"ts\":");
-        push_ts(l, h.send_time_ns);
-        l.push('}');
-    });
+    l.push_str(r#"{"ph":"i","s":"t","cat":"msg","name":"send "#);
+    l.push_str(name);
+    let _ = write!(l, r#"","pid":{pid},"tid":{tid},"ts":"#);
+    push_ts(l, h.send_time_ns);
+    let _ = write!(
+        l,
+        r#","args":{{"topic":"{name}","episode":{},"sequence":{},"sender":{},"send_time_ns":{}}}}}"#,
+        h.episode, h.sequence, h.sender, h.send_time_ns
+    );
+    let _ = write!(l, ",\n{{\"ph\":\"s\",\"cat\":\"msg\",\"name\":\"{name}\",\"id\":\"0x{id:x}\",\"pid\":{pid},\"tid\":{tid},\"ts\":");
+    push_ts(l, h.send_time_ns);
+    l.push('}');
 }
 
 /// Records a message received and admitted now.
@@ -288,33 +345,32 @@ pub fn message_received(topic: prefhrl_protocol::Topic, h: &prefhrl_protocol::He
     message_received_at(topic, h, crate::ipc::now_ns());
 }
 
-/// Records a message received and admitted at `now` (ns since the epoch).
-/// [`crate::ipc::Inbox::serve`] takes the time on receipt and writes the event after the
-/// message was handled, so that formatting it is not on the path from one message to the next.
+/// Records a message received and admitted at `now` (ns since the epoch; `Inbox::serve` takes
+/// it on receipt and records the message after handling it).
 pub fn message_received_at(topic: prefhrl_protocol::Topic, h: &prefhrl_protocol::Header, now: u64) {
-    if topic == prefhrl_protocol::Topic::Heartbeat {
+    if topic == prefhrl_protocol::Topic::Heartbeat || CHROME.get().is_none() {
         return;
     }
-    let Some(w) = CHROME.get() else { return };
-    let tid = tid();
-    let name = topic.name();
+    queue(PendingMsg { topic, header: *h, received_ns: Some(now), tid: tid() });
+}
+
+fn format_received(l: &mut String, pid: u32, m: &PendingMsg, now: u64) {
+    let (h, tid, name) = (&m.header, m.tid, m.topic.name());
     let id = flow_id(h.sender, h.topic, h.sequence);
     let hop = now as i64 - h.send_time_ns as i64;
-    w.event(|l, pid| {
-        l.push_str(r#"{"ph":"i","s":"t","cat":"msg","name":"recv "#);
-        l.push_str(name);
-        let _ = write!(l, r#"","pid":{pid},"tid":{tid},"ts":"#);
-        push_ts(l, now);
-        let _ = write!(
-            l,
-            r#","args":{{"topic":"{name}","episode":{},"sequence":{},"sender":{},"send_time_ns":{},"recv_time_ns":{now},"hop_ns":{hop}}}}}"#,
-            h.episode, h.sequence, h.sender, h.send_time_ns
-        );
-        // The flow ends at the next slice that begins (the `handle` span).
-        let _ = write!(l, ",\n{{\"ph\":\"f\",\"cat\":\"msg\",\"name\":\"{name}\",\"id\":\"0x{id:x}\",\"pid\":{pid},\"tid\":{tid},\"ts\":");
-        push_ts(l, now);
-        l.push('}');
-    });
+    l.push_str(r#"{"ph":"i","s":"t","cat":"msg","name":"recv "#);
+    l.push_str(name);
+    let _ = write!(l, r#"","pid":{pid},"tid":{tid},"ts":"#);
+    push_ts(l, now);
+    let _ = write!(
+        l,
+        r#","args":{{"topic":"{name}","episode":{},"sequence":{},"sender":{},"send_time_ns":{},"recv_time_ns":{now},"hop_ns":{hop}}}}}"#,
+        h.episode, h.sequence, h.sender, h.send_time_ns
+    );
+    // The flow ends at the next slice that begins (the `handle` span).
+    let _ = write!(l, ",\n{{\"ph\":\"f\",\"cat\":\"msg\",\"name\":\"{name}\",\"id\":\"0x{id:x}\",\"pid\":{pid},\"tid\":{tid},\"ts\":");
+    push_ts(l, now);
+    l.push('}');
 }
 
 /// The fields of a span, as a JSON object body, and its start time.
