@@ -302,7 +302,8 @@ impl RunTrace {
         let mut prev: Option<(u64, &str)> = start_link.map(|(_, r)| (r, "gating"));
         for &(topic, receiver, send, recv) in &links {
             if let Some((prev_recv, prev_proc)) = prev {
-                steps.push(PathStep::Process { process: prev_proc.to_string(), ns: send.saturating_sub(prev_recv) });
+                let busy_ns = busy.get(prev_proc).map_or(0, |b| Self::receiver_busy_ns(b, prev_recv, send));
+                steps.push(PathStep::Process { process: prev_proc.to_string(), ns: send.saturating_sub(prev_recv), busy_ns });
             }
             let queued_ns = busy.get(receiver).map_or(0, |b| Self::receiver_busy_ns(b, send, recv));
             steps.push(PathStep::Hop { topic: topic.to_string(), ns: recv.saturating_sub(send), queued_ns });
@@ -451,8 +452,19 @@ impl RunTrace {
                                 *queued_ns as f64 / 1e3
                             );
                         }
-                        PathStep::Process { process, ns } => {
+                        // Split only when the wait is more than the gaps between a receive
+                        // and its handling (10 µs, or 5 % of the step).
+                        PathStep::Process { process, ns, busy_ns } if ns.saturating_sub(*busy_ns) < (ns / 20).max(10_000) => {
                             let _ = writeln!(o, "  {process:<30} {:>10.3} ms", *ns as f64 / 1e6);
+                        }
+                        PathStep::Process { process, ns, busy_ns } => {
+                            let _ = writeln!(
+                                o,
+                                "  {process:<30} {:>10.3} ms  ({:.3} ms handling messages, {:.3} ms waiting for another input)",
+                                *ns as f64 / 1e6,
+                                *busy_ns as f64 / 1e6,
+                                ns.saturating_sub(*busy_ns) as f64 / 1e6
+                            );
                         }
                     }
                 }
@@ -548,8 +560,10 @@ pub const CHAIN: &[(&str, &str, bool)] = &[
 
 #[derive(Debug, Clone, PartialEq)]
 pub enum PathStep {
-    /// Time in `process` from receiving the previous message to sending the next.
-    Process { process: String, ns: u64 },
+    /// Time in `process` from receiving the previous message to sending the next; `busy_ns` of
+    /// it inside its `handle` spans (this message's and others'), the rest idle, waiting for
+    /// another input (with F > 1 mostly by design: the orm's window, the gating's lag).
+    Process { process: String, ns: u64, busy_ns: u64 },
     /// One message's hop, send → receive; `queued_ns` of it the receiver was busy handling
     /// other messages (with episodes in flight, often the previous episode's), the rest is
     /// transport.
@@ -687,7 +701,7 @@ mod tests {
         let hops: Vec<_> = p.steps.iter().filter_map(|s| if let PathStep::Hop { topic, ns, .. } = s { Some((topic.as_str(), *ns)) } else { None }).collect();
         assert_eq!(hops.len(), 9);
         assert!(hops.iter().all(|&(_, ns)| ns == 10_000));
-        let procs: Vec<_> = p.steps.iter().filter_map(|s| if let PathStep::Process { process, ns } = s { Some((process.as_str(), *ns)) } else { None }).collect();
+        let procs: Vec<_> = p.steps.iter().filter_map(|s| if let PathStep::Process { process, ns, .. } = s { Some((process.as_str(), *ns)) } else { None }).collect();
         assert_eq!(procs[0], ("perception", 990_000));
         assert_eq!(procs[2], ("physics", 4_990_000));
         assert_eq!(procs.last().unwrap(), &("learner", 7_990_000));
@@ -711,7 +725,7 @@ mod tests {
         assert_eq!(p.starts_at, PathStart::PolicySet { episode: 0 });
         // PolicySet(0) received at 15.01 ms → PolicySet(1) received at 120.01 ms.
         assert_eq!(p.total_ns, 105_000_000);
-        assert_eq!(p.steps[0], PathStep::Process { process: "gating".into(), ns: 103_000_000 - 15_010_000 });
+        assert_eq!(p.steps[0], PathStep::Process { process: "gating".into(), ns: 103_000_000 - 15_010_000, busy_ns: 0 });
         assert!(!p.steps.iter().any(|s| matches!(s, PathStep::Hop { topic, .. } if topic == "scene" || topic == "candidates")));
         let sum: u64 = p.steps.iter().map(|s| match s { PathStep::Hop { ns, .. } | PathStep::Process { ns, .. } => *ns }).sum();
         assert_eq!(sum, p.total_ns);
@@ -749,8 +763,14 @@ mod tests {
         let hops = t.hop_stats();
         assert_eq!(tr.len(), 9, "every route but the recorder's");
         assert!(tr.iter().all(|(k, x)| x.p50 <= hops[k].p50 && x.p50 > 0.0));
+        // The gating handles the Candidates(1) for 0.5 ms of its 1.99 ms before Action(1).
+        let cand1 = t.msgs.iter().find(|m| m.process == "gating" && m.topic == "candidates" && m.episode == 1).unwrap().recv_ns.unwrap();
+        t.spans.push(Span { process: "gating".into(), name: "handle candidates".into(), episode: Some(1), start_ns: cand1, dur_ns: 500_000 });
+        let p = t.critical_path(1).unwrap();
+        assert_eq!(p.steps[3], PathStep::Process { process: "gating".into(), ns: 1_990_000, busy_ns: 500_000 });
         let text = t.render();
         assert!(text.contains("(hop: 4.0 µs transport, 6.0 µs queued while the receiver handled other messages)"), "{text}");
+        assert!(text.contains("1.990 ms  (0.500 ms handling messages, 1.490 ms waiting for another input)"), "{text}");
     }
 
     #[test]
