@@ -24,10 +24,12 @@
 //! tracing costs; `supervisor inspect` then has nothing to read).
 //!
 //! Cost: a process handles most messages right after waking from a wait, with cold caches, and
-//! then a span costs several times what it costs in a hot loop (`examples/span_cost`: a
-//! receive event and a `handle` span 2.8 µs hot, 32 µs after 5 ms asleep — 43 µs when the log
-//! layers formatted every span too). So the log layers see events only, and the receive event
-//! is written after the handling (its time is taken on receipt).
+//! then tracing costs several times what it costs in a hot loop (`examples/span_cost`: a
+//! receive event and a `handle` span 1.5 µs hot, 27 µs after 5 ms asleep; 9 µs and 44 µs when
+//! the log layers formatted every span and message events were formatted on the spot). So the
+//! log layers see events only, and message events are queued (a copy of the header, the time
+//! taken on send or receipt) and formatted by [`write_pending`], which `Inbox::serve` calls
+//! just before it waits again: after the handling has sent what it had to send.
 
 use std::fmt::Write as _;
 use std::io::Write as _;
