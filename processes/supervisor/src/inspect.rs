@@ -251,13 +251,20 @@ impl RunTrace {
         let mut episodes: Vec<u64> = self.msgs.iter().filter(|m| m.topic == "scene" && m.recv_ns.is_none()).map(|m| m.episode).collect();
         episodes.sort_unstable();
         episodes.dedup();
-        episodes.into_iter().filter_map(|e| self.critical_path(e)).collect()
+        let busy = self.busy_intervals();
+        episodes.into_iter().filter_map(|e| self.critical_path_with(e, &busy)).collect()
     }
 
     /// The chain of episode `e` (None if a mandatory link is missing). The optional links
     /// (Query → Preference) are on the path only if both are there and the Preference arrived
     /// before the next message (the RewardTable) was sent.
     pub fn critical_path(&self, e: u64) -> Option<CriticalPath> {
+        self.critical_path_with(e, &self.busy_intervals())
+    }
+
+    /// [`critical_path`](Self::critical_path) with the processes' busy intervals computed once
+    /// by the caller.
+    fn critical_path_with(&self, e: u64, busy: &BTreeMap<String, Vec<(u64, u64)>>) -> Option<CriticalPath> {
         // (topic, receiver, send, receive)
         let mut links: Vec<(&str, &str, u64, u64)> = Vec::new();
         let mut group: Vec<(&str, &str, u64, u64)> = Vec::new();
@@ -297,7 +304,6 @@ impl RunTrace {
             links.drain(..2);
             start_link = Some((k, policy_recv));
         }
-        let busy = self.busy_intervals();
         let mut steps = Vec::new();
         let mut prev: Option<(u64, &str)> = start_link.map(|(_, r)| (r, "gating"));
         for &(topic, receiver, send, recv) in &links {
@@ -319,12 +325,7 @@ impl RunTrace {
 
     /// The median episode's path (by total).
     pub fn median_path(&self) -> Option<CriticalPath> {
-        let mut v = self.critical_paths();
-        if v.is_empty() {
-            return None;
-        }
-        v.sort_by_key(|p| p.total_ns);
-        Some(v.swap_remove((v.len() - 1) / 2))
+        median_of(self.critical_paths())
     }
 
     /// Physics idle time waiting for an Action: (idle ns, active wall ns, Actions counted).
@@ -420,11 +421,11 @@ impl RunTrace {
             }
             .ok();
         }
-        match self.median_path() {
+        let paths = self.critical_paths();
+        let n = paths.len();
+        let via_policy = paths.iter().filter(|p| p.starts_at != PathStart::Scene).count();
+        match median_of(paths) {
             Some(p) => {
-                let paths = self.critical_paths();
-                let n = paths.len();
-                let via_policy = paths.iter().filter(|p| p.starts_at != PathStart::Scene).count();
                 let _ = writeln!(
                     o,
                     "\ncritical path of the median episode (episode {}; median of the {n} with the whole chain): {:.3} ms, {} → PolicySet received",
@@ -596,6 +597,15 @@ impl PathStart {
             PathStart::PolicySet { episode } => format!("PolicySet of episode {episode} received by the gating"),
         }
     }
+}
+
+/// The path with the median total.
+fn median_of(mut paths: Vec<CriticalPath>) -> Option<CriticalPath> {
+    if paths.is_empty() {
+        return None;
+    }
+    paths.sort_by_key(|p| p.total_ns);
+    Some(paths.swap_remove((paths.len() - 1) / 2))
 }
 
 /// `supervisor inspect RUN_DIR`: the report as text.
