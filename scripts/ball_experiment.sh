@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The paper's ball-throwing experiment (Pinsler et al. 2018, Sec. IV-A; constants in
-# ../shared/TASKS.md): 4 trials x 500 rollouts for ours, K = 1 and no-ORM (plus two references:
+# docs/TASKS.md): 4 trials x 500 rollouts for ours, K = 1 and no-ORM (plus two references:
 # ours given the true reward, and ours with an entropy bound on REPS), and 4 trials x 200
 # rollouts for each active-learning threshold lambda in {0.3, 0.5, 0.9}. Writes a markdown
 # results table (mean ± std over trials).

@@ -2,7 +2,8 @@
 //! starting the supervisor, reading journals, checking for leftovers).
 //!
 //! The tests start the real binaries: build them first with
-//! `cargo build --workspace --bins && cargo test --workspace`.
+//! `cargo build --release --workspace --bins && cargo test --release --workspace` (any one
+//! profile works: the binaries are looked up beside the test executable).
 
 use prefhrl_protocol::{Input, ProcessId, Topic};
 use prefhrl_runtime::{Journal, RunInfo};
@@ -25,7 +26,7 @@ pub fn bin_dir() -> PathBuf {
         let b = dir.join(name);
         assert!(
             b.is_file(),
-            "binary {} is missing: build the binaries first with `cargo build --workspace --bins` (then `cargo test --workspace`)",
+            "binary {} is missing: build the binaries of the same profile first: `cargo build --release --workspace --bins` (then `cargo test --release --workspace`)",
             b.display()
         );
     }

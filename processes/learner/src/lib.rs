@@ -1,7 +1,7 @@
 //! The learner process's state machine: the lower-level policies π_l^k(ω|s) = N(ψ(s)ᵀw, Σ_ω),
 //! improved by contextual REPS (paper Sec. III-B.2) on the dataset D_k gating sends each episode.
 //!
-//! On Start it publishes the initial, context-independent policies (TASKS.md). After each
+//! On Start it publishes the initial, context-independent policies (docs/TASKS.md). After each
 //! episode's [`Dataset`] it publishes the [`PolicySet`] (updated when the dataset says so, i.e.
 //! every `learner.update_every` rollouts), which is what lets gating act on the next episode.
 

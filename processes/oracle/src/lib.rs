@@ -1,6 +1,6 @@
 //! The oracle process's state machines: where preferences come from.
 //!
-//! [`OracleMachine`] is the synthetic oracle of the paper's experiments (Sec. IV and TASKS.md):
+//! [`OracleMachine`] is the synthetic oracle of the paper's experiments (Sec. IV and docs/TASKS.md):
 //! for a query (u, v) with true rewards R(u), R(v) it answers u ≻ v if R(u) + ε_u > R(v) + ε_v,
 //! ε ~ N(0, σ²) drawn fresh per query from its own seeded RNG (σ = `oracle.noise_std`, 1 by
 //! default). It is the only learning-side process that reads [`GroundTruth`].

@@ -2,7 +2,7 @@
 //!
 //! Episodes `0..initial_episodes` are the initial random rollouts of the paper's protocol: their
 //! option is forced (round-robin over the options) and their context is drawn from that option's
-//! initial range (TASKS.md: left U(2, 6), right U(6, 10); U(2, 10) for the K = 1 baseline).
+//! initial range (docs/TASKS.md: left U(2, 6), right U(6, 10); U(2, 10) for the K = 1 baseline).
 //!
 //! The contexts s̃ ~ µ(s̃) do not depend on learning, so with `run.episodes_in_flight` = F the
 //! scenes of the next F episodes are out at any time: Scene(e + F) goes out after the rollout of

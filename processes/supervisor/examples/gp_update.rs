@@ -1,6 +1,6 @@
 //! GP update per rollout as the data grows: what the gating does with its context-parameter GP
 //! each rollout (`push` of the new sample, then `set_targets` with every re-estimated R̄), at
-//! N ≈ 100 and N ≈ 1000 data points (D = 22, the sizes of TARGETS.md). Both should be O(N²),
+//! N ≈ 100 and N ≈ 1000 data points (D = 22, the sizes of docs/TARGETS.md). Both should be O(N²),
 //! so N = 1000 should cost about 100× N = 100 (a refactor from scratch would be 1000×).
 //!
 //! `cargo run --release -p prefhrl-supervisor --example gp_update [-- REPEATS]`

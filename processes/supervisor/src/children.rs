@@ -45,7 +45,7 @@ impl Children {
             let bin = bin_dir.join(id.name());
             if !bin.is_file() {
                 return Err(anyhow!(
-                    "process binary {} not found next to the supervisor; build them with `cargo build --workspace --bins`",
+                    "process binary {} not found next to the supervisor; build them with `cargo build --release --workspace --bins`",
                     bin.display()
                 ));
             }

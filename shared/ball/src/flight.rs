@@ -5,7 +5,7 @@
 //! `x(t) = x0 + vx t`,  `z(t) = z0 + vz t − g t² / 2`.
 //!
 //! It lands at the first `t > 0` with `z(t) ≤ h(x(t))`, i.e. the first root of the
-//! clearance `f(t) = z(t) − h(x(t))`. Rules (TASKS.md):
+//! clearance `f(t) = z(t) − h(x(t))`. Rules (docs/TASKS.md):
 //!
 //! * a release point at or below the landscape (`f(0) ≤ 0`) is its own landing point;
 //! * a ball that leaves `[x_min, x_max]` or is still flying after `max_flight_time` lands at

@@ -1,7 +1,7 @@
 //! The ball-throwing task of Pinsler et al. (ICRA 2018): arm kinematics, ballistic flight over
 //! the landscape, outcome, true reward, and the reward ceiling.
 //!
-//! A pure library (no IPC). All constants are in [`BallParams`] with the TASKS.md defaults.
+//! A pure library (no IPC). All constants are in [`BallParams`] with the docs/TASKS.md defaults.
 //!
 //! * [`kinematics`]: 3-link planar arm, `p = p_base + Σ l_i (cos θ_i, sin θ_i)`, `ṗ = J q̇`,
 //!   inverse kinematics.

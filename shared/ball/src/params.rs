@@ -1,6 +1,6 @@
-//! Task constants (TASKS.md, section "Ball throwing") and the landscape.
+//! Task constants (docs/TASKS.md, section "Ball throwing") and the landscape.
 //!
-//! Every default here is the value fixed by TASKS.md; a user may change them (they are plain
+//! Every default here is the value fixed by docs/TASKS.md; a user may change them (they are plain
 //! public fields, serialisable with serde), and [`BallParams::validate`] checks a changed set.
 
 use serde::{Deserialize, Serialize};
@@ -20,7 +20,7 @@ pub struct SineTerm {
 
 /// The landscape: height `h(x) = Σ_i a_i sin(f_i x + φ_i)` over `x ∈ [x_min, x_max]`.
 ///
-/// Default (TASKS.md): `h(x) = 0.6 sin(0.9 x) + 0.3 sin(2.1 x + 1.0)` on `[−8, 20]` m.
+/// Default (docs/TASKS.md): `h(x) = 0.6 sin(0.9 x) + 0.3 sin(2.1 x + 1.0)` on `[−8, 20]` m.
 /// An empty term list is the flat ground `h ≡ 0`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Landscape {
@@ -149,7 +149,7 @@ impl TryFrom<usize> for BallOption {
     }
 }
 
-/// All constants of the ball-throwing task. `Default` gives the values of TASKS.md.
+/// All constants of the ball-throwing task. `Default` gives the values of docs/TASKS.md.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct BallParams {
     /// Gravitational acceleration g (m/s²); default 9.81.

@@ -1,29 +1,13 @@
-//! Reproduces every row of `shared/data/ball_throws.csv` (200 noise-free throws computed by an
-//! independent implementation of the TASKS.md rules).
-//!
-//! The CSV is looked up at `$PREFHRL_SHARED_DIR/data/ball_throws.csv` if that variable is
-//! set, else at `CARGO_MANIFEST_DIR/../../../shared/data/ball_throws.csv` (the `shared/`
-//! folder beside the repository clone), else `CARGO_MANIFEST_DIR/../../shared/data/…`.
+//! Reproduces every row of `tests/data/ball_throws.csv`: 200 noise-free throws computed by an
+//! independent implementation of the ball-throwing rules of docs/TASKS.md (not this crate's
+//! code), shipped with the crate so that the test reads nothing outside the repository.
 
 use std::path::PathBuf;
 
 use prefhrl_ball::{BallOption, BallParams, Landing, throw};
 
 fn csv_path() -> PathBuf {
-    if let Some(dir) = std::env::var_os("PREFHRL_SHARED_DIR") {
-        return PathBuf::from(dir).join("data").join("ball_throws.csv");
-    }
-    let manifest = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let candidates = [
-        manifest.join("../../../shared/data/ball_throws.csv"),
-        manifest.join("../../shared/data/ball_throws.csv"),
-    ];
-    for c in &candidates {
-        if c.is_file() {
-            return c.clone();
-        }
-    }
-    candidates[0].clone()
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("data").join("ball_throws.csv")
 }
 
 struct Row {
@@ -41,7 +25,7 @@ fn load() -> Vec<Row> {
     let path = csv_path();
     let text = std::fs::read_to_string(&path).unwrap_or_else(|e| {
         panic!(
-            "cannot read reference data {}: {e} (set PREFHRL_SHARED_DIR)",
+            "cannot read reference data {}: {e}",
             path.display()
         )
     });

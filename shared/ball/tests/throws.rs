@@ -289,7 +289,7 @@ fn execution_noise_has_the_right_std() {
     }
 }
 
-/// The initial policies (TASKS.md): ω ~ N(mean, diag(std²)), noisy throws. TASKS.md says they
+/// The initial policies (docs/TASKS.md): ω ~ N(mean, diag(std²)), noisy throws. docs/TASKS.md says they
 /// land inside the range with a mean true reward of about −2.3.
 ///
 /// Measured (seed 2018, 20 000 throws per option and context distribution): contexts from the
@@ -352,7 +352,7 @@ fn initial_policies_land_in_range_and_their_mean_reward() {
     );
     assert!(
         (full + 2.3).abs() < 0.25,
-        "mean reward over s ~ U(2,10): {full}, TASKS.md says ≈ −2.3"
+        "mean reward over s ~ U(2,10): {full}, docs/TASKS.md says ≈ −2.3"
     );
     assert!(
         (own + 1.2).abs() < 0.15,

@@ -3,7 +3,7 @@
 //! Every table rejects unknown fields; every value is range-checked by [`Config::validate`].
 //! A bad file is reported with the file name, the line, and the dotted field path
 //! (`orm.lambda`), so a user can fix it without reading code. Defaults are the constants of
-//! ../shared/TASKS.md (the paper's protocol).
+//! docs/TASKS.md (the paper's protocol).
 
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -115,7 +115,7 @@ impl Default for SupervisorConfig {
     }
 }
 
-/// `[ball]`: the ball-throwing task (TASKS.md).
+/// `[ball]`: the ball-throwing task (docs/TASKS.md).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct BallConfig {
@@ -135,7 +135,7 @@ impl Default for BallConfig {
     }
 }
 
-/// `[grasp]`: the grasping task (TASKS.md "Grasping"; paper Sec. IV-B): scenes, demonstrations,
+/// `[grasp]`: the grasping task (docs/TASKS.md "Grasping"; paper Sec. IV-B): scenes, demonstrations,
 /// the depth camera and the ICP matching of perception.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -415,7 +415,7 @@ impl Default for LearnerConfig {
     }
 }
 
-/// `[oracle]`: the synthetic oracle (TASKS.md: true reward + N(0, 1) noise per query).
+/// `[oracle]`: the synthetic oracle (docs/TASKS.md: true reward + N(0, 1) noise per query).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct OracleConfig {

@@ -1,4 +1,4 @@
-//! Benchmarks of the GP crate at the sizes of TARGETS.md (D = 22).
+//! Benchmarks of the GP crate at the sizes of docs/TARGETS.md (D = 22).
 //!
 //! `cargo bench -p prefhrl-gp`
 

@@ -37,7 +37,7 @@ impl Default for MotorGains {
     }
 }
 
-/// All parameters of a grasp rollout. `Default` is the task of ../shared/TASKS.md.
+/// All parameters of a grasp rollout. `Default` is the task of docs/TASKS.md.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GraspParams {
     /// Physics time step, s (1/240).

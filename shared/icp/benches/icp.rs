@@ -1,4 +1,4 @@
-//! Benchmarks of prefhrl-icp against the TARGETS.md figures (2000 points, 15° / 17.5 mm):
+//! Benchmarks of prefhrl-icp against the docs/TARGETS.md figures (2000 points, 15° / 17.5 mm):
 //! one ICP match per variant (same-sample and resampled target), KD-tree build, and candidate
 //! generation for one scene. Accuracy of each benchmarked match is printed once.
 //!

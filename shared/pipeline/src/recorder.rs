@@ -10,7 +10,7 @@
 //! - `summary.json`: the figures of the paper's plots (mean true reward and fraction of ceiling
 //!   over windows of learning rollouts, correct-option rate, query counts).
 //!
-//! Ball throwing: the ceiling (the best noise-free reward at the episode's context, TASKS.md) and
+//! Ball throwing: the ceiling (the best noise-free reward at the episode's context, docs/TASKS.md) and
 //! the correct option come from [`prefhrl_ball::CeilingTable`].
 //!
 //! Grasping: there is no ceiling (NaN); `correct_option` is 1 when the chosen grasp type is the

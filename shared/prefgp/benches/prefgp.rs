@@ -1,4 +1,4 @@
-//! Benchmarks at the TARGETS.md size: 300 outcomes, 300 preferences (3-D outcomes, the paper's
+//! Benchmarks at the docs/TARGETS.md size: 300 outcomes, 300 preferences (3-D outcomes, the paper's
 //! noisy oracle).  Target: fit with hyper-parameters ≤ 73 ms (≥ 30× BoTorch PairwiseGP's 2.2 s)
 //! at equal ranking quality; Kendall τ against the true utility is printed once.
 
