@@ -21,7 +21,7 @@ fn assert_multi_process_equals_in_process(name: &str, in_flight: u32) {
     assert_eq!(config.run.episodes_in_flight, in_flight);
     config.run.seed = 11;
     let inproc_dir = dir.join("inproc");
-    prefhrl_pipeline::run_in_process(&config, 1, &inproc_dir).expect("in-process run");
+    prefhrl_inproc::run_in_process(&config, 1, &inproc_dir).expect("in-process run");
 
     let multi = std::fs::read_to_string(run_dir.join("episodes.csv")).expect("episodes.csv of the run");
     let single = std::fs::read_to_string(inproc_dir.join("episodes.csv")).expect("episodes.csv in-process");

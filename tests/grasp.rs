@@ -11,11 +11,6 @@ fn grasp_toml() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs/grasp.toml")
 }
 
-struct Sink;
-impl Outbox for Sink {
-    fn publish<T: Message>(&mut self, _episode: u64, _fill: impl FnOnce(&mut T)) {}
-}
-
 fn rows(dir: &std::path::Path) -> (Vec<String>, Vec<Vec<String>>) {
     let csv = std::fs::read_to_string(dir.join("episodes.csv")).expect("episodes.csv");
     let mut lines = csv.lines();
@@ -31,18 +26,22 @@ fn grasp_in_process_run_completes_and_the_db_grows_on_success_only() {
     let mut config = Config::load(&grasp_toml()).expect("configs/grasp.toml");
     config.run.rollouts = 12;
     let dir = temp_dir("grasp-inproc");
-    let mut recorder = prefhrl_pipeline::Recorder::new(&dir, &config).unwrap();
-    let mut pipeline = prefhrl_pipeline::InProcess::new(&config, 1).unwrap();
+    let mut recorder = prefhrl_inproc::Recorder::new(&dir, &config).unwrap();
+    let mut pipeline = prefhrl_inproc::InProcess::new(&config, 1).unwrap();
     let mut shadow = prefhrl_perception::GraspPerception::new(&config, 1).unwrap();
+    let mut shadow_out = SentLog::default();
     let (mut lifted, mut failed, mut grew_on_failure, mut grew) = (0, 0, 0, 0);
     pipeline
         .run(|m| {
             recorder.record(m);
             match m {
-                Input::Scene(s) => shadow.handle(Input::Scene(s), &mut Sink),
+                Input::Scene(s) => {
+                    shadow.handle(Input::Scene(s), &mut shadow_out);
+                    shadow_out.0.clear();
+                }
                 Input::Outcome(o) => {
                     let before = shadow.db().len();
-                    shadow.handle(Input::Outcome(o), &mut Sink);
+                    shadow.handle(Input::Outcome(o), &mut shadow_out);
                     let delta = shadow.db().len() - before;
                     assert!(delta <= 1, "one outcome added {delta} parts");
                     grew += delta;
@@ -116,7 +115,7 @@ fn grasp_run_through_the_supervisor(name: &str, in_flight: u32) {
     let config = Config::load(&cfg).unwrap();
     assert_eq!(config.run.episodes_in_flight, in_flight);
     let inproc = dir.join("inproc");
-    prefhrl_pipeline::run_in_process(&config, 1, &inproc).expect("in-process run");
+    prefhrl_inproc::run_in_process(&config, 1, &inproc).expect("in-process run");
     let (h, multi) = rows(&run_dir);
     let (_, single) = rows(&inproc);
     assert_eq!(multi.len(), 12);
@@ -138,7 +137,7 @@ fn grasp_true_reward_reference_feeds_the_true_reward_to_the_learners() {
     let mut config = Config::load(&grasp_toml()).expect("configs/grasp.toml");
     config.run.rollouts = 3;
     config.gating.true_reward_targets = true;
-    let mut pipeline = prefhrl_pipeline::InProcess::new(&config, 1).unwrap();
+    let mut pipeline = prefhrl_inproc::InProcess::new(&config, 1).unwrap();
     let mut truth: Vec<f64> = Vec::new();
     let mut estimates: Vec<f64> = Vec::new();
     let (mut datasets, mut updates, mut checked) = (0, 0, 0);

@@ -23,8 +23,10 @@
 //! `gating.pessimistic_mean` (prior mean = minimum of the targets, held as an offset: the GP
 //! stores targets − min with a zero mean and predictions add it back), `gating.virtual_samples`
 //! with `gating.virtual_spread` / `gating.virtual_min_std` (a broader search distribution for
-//! them), and `gating.true_reward_targets` (the reference learner given the true reward; ball:
-//! R computed from the outcome, grasp: R read from GroundTruth).
+//! them), and `gating.true_reward_targets` (the reference learner given the true reward, read
+//! from GroundTruth: [`targets`]).
+
+pub mod targets;
 
 use std::collections::BTreeMap;
 
@@ -41,7 +43,9 @@ pub struct GatingMachine {
     omega_len: usize,
     initial_episodes: u64,
     total: u64,
-    lag: u64,
+    /// F − 1 (F = `run.episodes_in_flight`): how many episodes the actions run ahead of the
+    /// integrated outcomes.
+    ahead: u64,
     beta: BetaSchedule,
     ucb_samples: usize,
     gp_hyper_every: u64,
@@ -73,12 +77,9 @@ pub struct GatingMachine {
     /// Episodes integrated (next to integrate).
     integrated: u64,
     scratch: UcbScratch,
-    /// `gating.true_reward_targets`: the true reward of every integrated outcome, used instead
-    /// of the outcome model's R̄ (ball: computed from the outcome; grasp: read from GroundTruth).
-    true_rewards: Option<Vec<f64>>,
-    /// Grasp with `gating.true_reward_targets`: GroundTruth R(τ) of episodes not yet integrated
-    /// (the grasp's reward needs the contact counts, which the outcome does not carry).
-    ground_truth: Option<BTreeMap<u64, f64>>,
+    /// Where the GP targets come from: the outcome model, or (the reference learner) the true
+    /// reward from GroundTruth.
+    target_source: targets::TargetSource,
 }
 
 impl GatingMachine {
@@ -101,7 +102,7 @@ impl GatingMachine {
             omega_len: w,
             initial_episodes: config.initial_episodes(),
             total: config.total_episodes(),
-            lag: config.run.episodes_in_flight as u64 - 1,
+            ahead: config.run.episodes_in_flight as u64 - 1,
             beta,
             ucb_samples: config.gating.ucb_samples as usize,
             gp_hyper_every: config.gating.hyper_every,
@@ -128,8 +129,7 @@ impl GatingMachine {
             next_action: 0,
             integrated: 0,
             scratch: UcbScratch::new(),
-            true_rewards: config.gating.true_reward_targets.then(Vec::new),
-            ground_truth: (config.gating.true_reward_targets && config.run.task == prefhrl_config::Task::Grasp).then(BTreeMap::new),
+            target_source: targets::TargetSource::new(config.gating.true_reward_targets),
         })
     }
 
@@ -150,7 +150,7 @@ impl GatingMachine {
             if a >= self.total || !self.candidates.contains_key(&a) {
                 return;
             }
-            let need = a.saturating_sub(self.lag);
+            let need = a.saturating_sub(self.ahead);
             let policy_ok = matches!(&self.policies, Some((inc, _)) if *inc >= need);
             if self.integrated < need || !policy_ok {
                 return;
@@ -174,7 +174,7 @@ impl GatingMachine {
         let (mut psi, mut z) = (vec![0.0; MAX_FEATURES], vec![0.0; w]);
         for (i, cand) in cands.items[..cands.n as usize].iter().enumerate() {
             let k = cand.option as usize;
-            if k >= self.n_options || (cands.forced_option != u32::MAX && cand.option != cands.forced_option) {
+            if k >= self.n_options || cands.forced().is_some_and(|f| cand.option != f) {
                 continue;
             }
             let s = &cand.context[..c];
@@ -226,41 +226,23 @@ impl GatingMachine {
                 return;
             }
             // With F > 1 the action on e + F − 1 is taken with e not yet integrated (module docs).
-            if self.next_action < (e + self.lag + 1).min(self.total) {
+            if self.next_action < (e + self.ahead + 1).min(self.total) {
                 return;
             }
-            let truth = match &mut self.ground_truth {
-                Some(g) => match g.remove(&e) {
-                    Some(r) => Some(r),
-                    None => return,
-                },
-                None => None,
-            };
+            if !self.target_source.ready(e) {
+                return;
+            }
             let (Some(o), Some(table)) = (self.outcomes.remove(&e), self.tables.remove(&e)) else { return };
-            self.integrate(&o, &table, truth, out);
+            self.integrate(&o, &table, out);
             self.integrated += 1;
         }
     }
 
-    /// Integrates episode e; `ground_truth` is R(τ_e) from GroundTruth(e) (grasp with
-    /// `gating.true_reward_targets` only).
-    fn integrate<O: Outbox>(&mut self, o: &Outcome, table: &RewardTable, ground_truth: Option<f64>, out: &mut O) {
+    /// Integrates episode e with the targets of [`targets::TargetSource`].
+    fn integrate<O: Outbox>(&mut self, o: &Outcome, table: &RewardTable, out: &mut O) {
         let e = o.header.episode;
-        // `gating.true_reward_targets`: the outcome model's R̄ replaced by the true reward.
-        let replaced;
-        let table: &RewardTable = match &mut self.true_rewards {
-            Some(truth) => {
-                truth.push(match ground_truth {
-                    Some(r) => r,
-                    None => prefhrl_learner::ball::true_reward(&prefhrl_learner::ball::BallParams::default(), [o.outcome[0], o.outcome[1]]),
-                });
-                let mut t = Box::new(*table);
-                t.mean[..truth.len()].copy_from_slice(truth);
-                replaced = t;
-                &replaced
-            }
-            None => table,
-        };
+        let table = self.target_source.targets(e, table);
+        let table: &RewardTable = &table;
         let _span = tracing::info_span!("reward_models_update", episode = e).entered();
         let (c, w) = (self.context_len, self.omega_len);
         let k = o.option as usize;
@@ -314,7 +296,7 @@ impl GatingMachine {
         let (c, w) = (self.context_len, self.omega_len);
         let mut rows = Vec::new();
         for (i, (k, x)) in self.points.iter().enumerate() {
-            let mut r = DatasetRow { option: *k, kind: 0, context: [0.0; MAX_CONTEXT_DIM], omega: [0.0; MAX_OMEGA_DIM], reward: table.mean[i] };
+            let mut r = DatasetRow { option: *k, kind: RowKind::Real as u32, context: [0.0; MAX_CONTEXT_DIM], omega: [0.0; MAX_OMEGA_DIM], reward: table.mean[i] };
             r.context[..c].copy_from_slice(&x[..c]);
             r.omega[..w].copy_from_slice(&x[c..]);
             rows.push(r);
@@ -347,7 +329,7 @@ impl GatingMachine {
                     if !mean.is_finite() {
                         continue;
                     }
-                    let mut r = DatasetRow { option: k as u32, kind: 1, context: [0.0; MAX_CONTEXT_DIM], omega: [0.0; MAX_OMEGA_DIM], reward: mean };
+                    let mut r = DatasetRow { option: k as u32, kind: RowKind::Virtual as u32, context: [0.0; MAX_CONTEXT_DIM], omega: [0.0; MAX_OMEGA_DIM], reward: mean };
                     r.context[..c].copy_from_slice(s);
                     r.omega[..w].copy_from_slice(&omega);
                     rows.push(r);
@@ -401,8 +383,8 @@ impl StateMachine for GatingMachine {
     }
 
     fn subscriptions(&self) -> &'static [Topic] {
-        if self.ground_truth.is_some() {
-            // The grasp reference learner given the true reward (`gating.true_reward_targets`).
+        if self.target_source.reads_ground_truth() {
+            // The reference learner given the true reward (`gating.true_reward_targets`).
             &[Topic::Candidates, Topic::Outcome, Topic::RewardTable, Topic::PolicySet, Topic::GroundTruth]
         } else {
             &[Topic::Candidates, Topic::Outcome, Topic::RewardTable, Topic::PolicySet]
@@ -427,16 +409,12 @@ impl StateMachine for GatingMachine {
                 }
             }
             Input::GroundTruth(g) => {
-                if let Some(truth) = &mut self.ground_truth
-                    && g.header.episode >= self.integrated
-                {
-                    truth.insert(g.header.episode, g.true_reward);
-                }
+                self.target_source.on_ground_truth(g.header.episode, g.true_reward, self.integrated);
             }
             Input::PolicySet(p) => {
                 let newer = self.policies.as_ref().is_none_or(|(inc, _)| p.episodes_incorporated > *inc);
                 if newer {
-                    let decoded: Result<Vec<_>, _> = p.options[..p.n_options as usize].iter().map(prefhrl_learner::codec::decode).collect();
+                    let decoded: Result<Vec<_>, _> = p.options[..p.n_options as usize].iter().map(prefhrl_policy::wire::decode).collect();
                     match decoded {
                         Ok(ps) if ps.len() == self.n_options => self.policies = Some((p.episodes_incorporated, ps)),
                         Ok(_) => tracing::warn!("policy set with the wrong number of options; ignored"),
@@ -471,34 +449,13 @@ mod tests {
     use super::*;
     use std::any::Any;
 
-    /// Records every published message.
-    #[derive(Default)]
-    struct Recorder {
-        sent: Vec<(Topic, u64, Box<dyn Any>)>,
-    }
-
-    impl Outbox for Recorder {
-        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-            let mut m = T::boxed_zeroed();
-            fill(&mut m);
-            m.header_mut().episode = episode;
-            self.sent.push((T::TOPIC, episode, m as Box<dyn Any>));
-        }
-    }
-
-    impl Recorder {
-        fn take(&mut self) -> Vec<(Topic, u64, Box<dyn Any>)> {
-            std::mem::take(&mut self.sent)
-        }
-    }
-
     fn policy_set(config: &Config, incorporated: u64) -> Box<PolicySet> {
-        let ps = prefhrl_learner::initial_policies(config).unwrap();
+        let ps = prefhrl_policy::initial_policies(config).unwrap();
         let mut m = PolicySet::boxed_zeroed();
         m.episodes_incorporated = incorporated;
         m.n_options = ps.len() as u32;
         for (slot, p) in m.options.iter_mut().zip(&ps) {
-            prefhrl_learner::codec::encode(p, slot);
+            prefhrl_policy::wire::encode(p, slot);
         }
         m
     }
@@ -506,7 +463,7 @@ mod tests {
     fn candidates(e: u64, initial: u64) -> Box<Candidates> {
         let mut c = Candidates::boxed_zeroed();
         c.header.episode = e;
-        c.forced_option = if e < initial { (e % 2) as u32 } else { u32::MAX };
+        c.set_forced((e < initial).then_some((e % 2) as u32));
         c.n = 2;
         for k in 0..2 {
             c.items[k].option = k as u32;
@@ -556,7 +513,7 @@ mod tests {
         let config = small_config();
         let initial = config.initial_episodes();
         let mut g = GatingMachine::new(&config, 1).unwrap();
-        let mut out = Recorder::default();
+        let mut out = SentLog::default();
         g.handle(Input::Candidates(&candidates(0, initial)), &mut out);
         assert!(out.take().is_empty(), "acted before any policy arrived");
         g.handle(Input::PolicySet(&policy_set(&config, 0)), &mut out);
@@ -602,7 +559,7 @@ mod tests {
     #[test]
     fn broadened_sample_has_the_stated_moments() {
         let config = small_config();
-        let p = &prefhrl_learner::initial_policies(&config).unwrap()[0];
+        let p = &prefhrl_policy::initial_policies(&config).unwrap()[0];
         let (kappa, sv) = (2.0, [0.1, 0.0, 0.3, 0.5, 0.0, 1.0]);
         let mut rng = ChaCha8Rng::seed_from_u64(3);
         let (mut psi, mut z, mut w) = (vec![0.0; MAX_FEATURES], vec![0.0; 6], vec![0.0; 6]);
@@ -641,7 +598,7 @@ mod tests {
         let initial = config.initial_episodes();
         let run = |shift: f64| {
             let mut g = GatingMachine::new(&config, 1).unwrap();
-            let mut out = Recorder::default();
+            let mut out = SentLog::default();
             g.handle(Input::PolicySet(&policy_set(&config, 0)), &mut out);
             g.handle(Input::Candidates(&candidates(0, initial)), &mut out);
             let mut actions = Vec::new();
@@ -668,7 +625,7 @@ mod tests {
         let initial = config.initial_episodes();
         let run = |table_first: bool| {
             let mut g = GatingMachine::new(&config, 1).unwrap();
-            let mut out = Recorder::default();
+            let mut out = SentLog::default();
             g.handle(Input::PolicySet(&policy_set(&config, 0)), &mut out);
             g.handle(Input::Candidates(&candidates(0, initial)), &mut out);
             let mut actions = Vec::new();
@@ -704,7 +661,7 @@ mod tests {
         let run = |seed: u64| {
             let mut order = ChaCha8Rng::seed_from_u64(seed);
             let mut g = GatingMachine::new(&config, 1).unwrap();
-            let mut out = Recorder::default();
+            let mut out = SentLog::default();
             let mut pending: Vec<Box<dyn Any>> = vec![policy_set(&config, 0)];
             pending.extend((0..total).map(|e| candidates(e, initial) as Box<dyn Any>));
             let (mut actions, mut sent_order) = (Vec::new(), Vec::new());

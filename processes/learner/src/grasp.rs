@@ -1,11 +1,6 @@
 //! Grasping's lower-level policies: one per grasp type, on the 12-D grasp location s.
 //!
-//! **Initial policies** (published on Start): context-independent, the mean of the type's
-//! demonstrations' ω (the run's demonstrations,
-//! [`prefhrl_physics::grasp::demonstrations_of`], quaternion signs aligned) and per ω dimension the standard deviation of the
-//! demonstrations plus a floor, √(σ_demo² + σ_min²) (σ_min: `learner.min_std_per_dim`, or
-//! `learner.min_std` for every dimension). Their features are
-//! provisional (M centres at s = 0, unit bandwidth; the weights on them are zero).
+//! **Initial policies** (published on Start): [`prefhrl_policy::initial`].
 //!
 //! **Features** from the first contexts: at the first REPS update (after the demonstrations),
 //! before REPS runs, each option's M centres are drawn without replacement from the contexts of
@@ -15,46 +10,12 @@
 //! setting fits the position (m) and normal (unit) entries of s alike. The policy is still
 //! context-independent then, so this changes no density; REPS then fits the weights.
 
-use prefhrl_config::Config;
-use prefhrl_grasp::GraspType;
 use prefhrl_protocol::DatasetRow;
 use prefhrl_reps::{ContextFeatures, LinearGaussianPolicy, RepsError};
 use rand::Rng;
 
 /// Dimension of the grasp location s.
-pub const CONTEXT_DIM: usize = 12;
-/// Dimension of ω.
-pub const OMEGA_DIM: usize = 10;
-
-/// Per-dimension mean and standard deviation (with the per-dimension floor) of ω over
-/// demonstrations.
-pub fn demo_statistics(omegas: &[[f64; OMEGA_DIM]], floor: &[f64]) -> ([f64; OMEGA_DIM], [f64; OMEGA_DIM]) {
-    let n = omegas.len().max(1) as f64;
-    let mut mean = [0.0; OMEGA_DIM];
-    let mut std = [0.0; OMEGA_DIM];
-    for d in 0..OMEGA_DIM {
-        mean[d] = omegas.iter().map(|w| w[d]).sum::<f64>() / n;
-        let var = omegas.iter().map(|w| (w[d] - mean[d]).powi(2)).sum::<f64>() / n;
-        std[d] = (var + floor[d] * floor[d]).sqrt();
-    }
-    (mean, std)
-}
-
-/// The initial policies of a grasping run (module docs).
-pub fn initial_policies(config: &Config) -> anyhow::Result<Vec<LinearGaussianPolicy>> {
-    let m = config.learner.features as usize;
-    let features = ContextFeatures::new(CONTEXT_DIM, vec![0.0; m * CONTEXT_DIM], vec![1.0; CONTEXT_DIM])?;
-    let per_type = config.grasp.demonstrations_per_type as usize;
-    GraspType::ALL
-        .iter()
-        .map(|&t| {
-            let omegas: Vec<[f64; OMEGA_DIM]> = prefhrl_physics::grasp::demonstrations_of(t, per_type).iter().map(|d| d.omega).collect();
-            anyhow::ensure!(!omegas.is_empty(), "learner: no demonstrations of {t:?}");
-            let (mean, std) = demo_statistics(&omegas, &config.learner.std_floors(OMEGA_DIM));
-            Ok(LinearGaussianPolicy::context_independent(features.clone(), &mean, &std)?)
-        })
-        .collect()
-}
+pub const CONTEXT_DIM: usize = prefhrl_policy::initial::GRASP_CONTEXT_DIM;
 
 /// `policy` with its features re-centred on option `k`'s real contexts in `rows` (module docs),
 /// keeping its mean and covariance; `None` if it is not context-independent or `k` has no
@@ -71,7 +32,7 @@ pub fn refeature<R: Rng + ?Sized>(
     if policy.context_dim() != CONTEXT_DIM || policy.weights()[d..].iter().any(|&w| w != 0.0) {
         return None;
     }
-    let contexts: Vec<&[f64]> = rows.iter().filter(|r| r.option as usize == k && r.kind == 0).map(|r| &r.context[..CONTEXT_DIM]).collect();
+    let contexts: Vec<&[f64]> = rows.iter().filter(|r| r.option as usize == k && r.is_real()).map(|r| &r.context[..CONTEXT_DIM]).collect();
     if contexts.is_empty() {
         return None;
     }
@@ -98,26 +59,10 @@ fn features_len(f: &ContextFeatures) -> usize {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use prefhrl_config::Config;
+    use prefhrl_policy::initial_policies;
     use prefhrl_protocol::{MAX_CONTEXT_DIM, MAX_OMEGA_DIM};
     use rand::SeedableRng;
-
-    #[test]
-    fn initial_policies_are_the_demonstrations_statistics() {
-        let mut c = Config::default();
-        c.run.task = prefhrl_config::Task::Grasp;
-        let ps = initial_policies(&c).unwrap();
-        assert_eq!(ps.len(), 3);
-        for (p, t) in ps.iter().zip(GraspType::ALL) {
-            let omegas: Vec<_> = prefhrl_physics::grasp::demonstrations_of(t, 12).iter().map(|d| d.omega).collect();
-            let (mean, std) = demo_statistics(&omegas, &c.learner.std_floors(OMEGA_DIM));
-            let m = p.mean(&[0.3; 12]).unwrap();
-            for d in 0..10 {
-                assert!((m[d] - mean[d]).abs() < 1e-12);
-                assert!((p.std_devs()[d] - std[d]).abs() < 1e-12);
-                assert!(std[d] >= c.learner.min_std);
-            }
-        }
-    }
 
     #[test]
     fn per_dimension_floors_reach_the_initial_policies_and_reps() {
@@ -125,7 +70,7 @@ mod tests {
         c.run.task = prefhrl_config::Task::Grasp;
         c.learner.min_std_per_dim = vec![0.002, 0.002, 0.002, 0.002, 0.002, 0.002, 0.05, 0.05, 0.05, 0.05];
         for p in initial_policies(&c).unwrap() {
-            for d in 0..OMEGA_DIM {
+            for d in 0..prefhrl_policy::initial::GRASP_OMEGA_DIM {
                 assert!(p.std_devs()[d] >= c.learner.min_std_per_dim[d] - 1e-15, "dimension {d}");
             }
             // The quaternion entries start at least at their 0.05 floor, far above min_std.

@@ -5,36 +5,13 @@
 //! episode's [`Dataset`] it publishes the [`PolicySet`] (updated when the dataset says so, i.e.
 //! every `learner.update_every` rollouts), which is what lets gating act on the next episode.
 
-pub mod codec;
 pub mod grasp;
 
-/// The ball task (gating's `gating.true_reward_targets` computes the true reward with it).
-pub use prefhrl_ball as ball;
+pub use prefhrl_policy::initial_policies;
 
-use prefhrl_ball::BallParams;
 use prefhrl_config::{Config, CovarianceCorrectionConfig, Task};
 use prefhrl_protocol::*;
-use prefhrl_reps::{ContextFeatures, CovarianceCorrection, LinearGaussianPolicy, RepsConfig, Sample};
-
-/// The initial lower-level policies of a run, one per option, and their feature map.
-/// Grasping: [`grasp::initial_policies`] (the demonstrations' ω statistics).
-///
-/// The M feature centres are spread evenly over the context range (a deterministic replacement for
-/// "M random context samples" that covers the 1-D ball context uniformly), with bandwidth
-/// `learner.feature_bandwidth`.
-pub fn initial_policies(config: &Config) -> anyhow::Result<Vec<LinearGaussianPolicy>> {
-    if config.run.task == Task::Grasp {
-        return grasp::initial_policies(config);
-    }
-    let ball = BallParams::default();
-    let m = config.learner.features as usize;
-    let [lo, hi] = config.ball.context_range;
-    let centres: Vec<f64> = (0..m).map(|i| if m == 1 { 0.5 * (lo + hi) } else { lo + (hi - lo) * i as f64 / (m - 1) as f64 }).collect();
-    let features = ContextFeatures::new(1, centres, vec![config.learner.feature_bandwidth])?;
-    (0..config.ball.options as usize)
-        .map(|k| Ok(LinearGaussianPolicy::context_independent(features.clone(), &ball.initial_policy_means[k], &ball.initial_policy_stds[k])?))
-        .collect()
-}
+use prefhrl_reps::{CovarianceCorrection, LinearGaussianPolicy, RepsConfig, Sample};
 
 /// The REPS settings of a run.
 pub fn reps_config(config: &Config) -> RepsConfig {
@@ -58,21 +35,22 @@ pub fn reps_config(config: &Config) -> RepsConfig {
 }
 
 /// The REPS samples of option `k` in a dataset: its real rollouts (`kind` 0), the latest
-/// `window` of them if `window` > 0, followed by all its virtual samples (`kind` 1), which the
-/// window does not count.
-pub fn option_samples(rows: &[DatasetRow], k: usize, c: usize, w: usize, window: usize) -> Vec<Sample> {
+/// `sample_window` of them if `sample_window` > 0, followed by all its virtual samples (`kind`
+/// 1), which the window does not count.
+pub fn option_samples(rows: &[DatasetRow], k: usize, c: usize, w: usize, sample_window: usize) -> Vec<Sample> {
     let to_sample = |r: &DatasetRow| Sample { context: r.context[..c].to_vec(), omega: r.omega[..w].to_vec(), reward: r.reward };
-    let real: Vec<&DatasetRow> = rows.iter().filter(|r| r.option as usize == k && r.kind == 0).collect();
-    let skip = if window > 0 { real.len().saturating_sub(window) } else { 0 };
+    let real: Vec<&DatasetRow> = rows.iter().filter(|r| r.option as usize == k && r.is_real()).collect();
+    let skip = if sample_window > 0 { real.len().saturating_sub(sample_window) } else { 0 };
     let mut samples: Vec<Sample> = real[skip..].iter().map(|r| to_sample(r)).collect();
-    samples.extend(rows.iter().filter(|r| r.option as usize == k && r.kind != 0).map(to_sample));
+    samples.extend(rows.iter().filter(|r| r.option as usize == k && r.is_virtual()).map(to_sample));
     samples
 }
 
 pub struct LearnerMachine {
     policies: Vec<LinearGaussianPolicy>,
     reps: RepsConfig,
-    window: usize,
+    /// `learner.sample_window` (0: every real sample).
+    sample_window: usize,
     virtual_in_covariance: bool,
     version: u64,
     last_kl: [f64; MAX_OPTIONS],
@@ -92,7 +70,7 @@ impl LearnerMachine {
         Ok(LearnerMachine {
             policies: initial_policies(config)?,
             reps: reps_config(config),
-            window: config.learner.window as usize,
+            sample_window: config.learner.sample_window as usize,
             virtual_in_covariance: config.learner.virtual_in_covariance,
             version: 0,
             last_kl: [0.0; MAX_OPTIONS],
@@ -120,7 +98,7 @@ impl LearnerMachine {
             m.n_options = policies.len() as u32;
             m.last_kl = last_kl;
             for (slot, p) in m.options.iter_mut().zip(policies) {
-                codec::encode(p, slot);
+                prefhrl_policy::wire::encode(p, slot);
             }
         });
     }
@@ -139,7 +117,7 @@ impl LearnerMachine {
             }
         }
         for (k, policy) in self.policies.iter_mut().enumerate() {
-            let samples = option_samples(rows, k, c, w, self.window);
+            let samples = option_samples(rows, k, c, w, self.sample_window);
             if samples.len() < 2 {
                 continue;
             }
@@ -148,8 +126,8 @@ impl LearnerMachine {
                 std::borrow::Cow::Borrowed(&self.reps)
             } else {
                 // option_samples puts the real rollouts first.
-                let n_real = rows.iter().filter(|r| r.option as usize == k && r.kind == 0).count();
-                let n_real = if self.window > 0 { n_real.min(self.window) } else { n_real };
+                let n_real = rows.iter().filter(|r| r.option as usize == k && r.is_real()).count();
+                let n_real = if self.sample_window > 0 { n_real.min(self.sample_window) } else { n_real };
                 std::borrow::Cow::Owned(RepsConfig { covariance_samples: Some(n_real), ..self.reps.clone() })
             };
             match prefhrl_reps::reps_update(policy, &samples, &reps) {
@@ -251,7 +229,7 @@ mod tests {
     #[test]
     fn virtual_samples_can_be_kept_out_of_the_covariance() {
         let mut c = Config::default();
-        c.learner.window = 6;
+        c.learner.sample_window = 6;
         c.learner.virtual_in_covariance = false;
         let mut d = Dataset::boxed_zeroed();
         d.context_len = 1;
@@ -287,26 +265,16 @@ mod tests {
 
     #[test]
     fn policies_change_only_on_update_datasets() {
-        struct Keep(Vec<Box<PolicySet>>);
-        impl Outbox for Keep {
-            fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-                let mut m = T::boxed_zeroed();
-                fill(&mut m);
-                m.header_mut().episode = episode;
-                if let Ok(p) = (m as Box<dyn std::any::Any>).downcast::<PolicySet>() {
-                    self.0.push(p);
-                }
-            }
-        }
         let c = Config::default();
         let mut l = LearnerMachine::new(&c, 1).unwrap();
-        let mut out = Keep(Vec::new());
+        let mut out = SentLog::default();
+        let sets = |out: &SentLog| out.of::<PolicySet>().copied().collect::<Vec<PolicySet>>();
         let mut start = RunControl::boxed_zeroed();
         start.command = Command::Start as u32;
         l.handle(Input::RunControl(&start), &mut out);
         l.handle(Input::RunControl(&start), &mut out);
-        assert_eq!(out.0.len(), 1, "one initial policy set, however many starts");
-        assert_eq!(out.0[0].episodes_incorporated, 0);
+        assert_eq!(sets(&out).len(), 1, "one initial policy set, however many starts");
+        assert_eq!(sets(&out)[0].episodes_incorporated, 0);
         let mut d = Dataset::boxed_zeroed();
         d.context_len = 1;
         d.omega_len = 6;
@@ -320,18 +288,18 @@ mod tests {
         d.header.episode = 0;
         d.update = 0;
         l.handle(Input::Dataset(&d), &mut out);
-        assert_eq!(out.0[1].episodes_incorporated, 1);
-        assert_eq!(out.0[1].version, 0);
-        assert_eq!(out.0[1].options, out.0[0].options, "no update flag, no change");
+        assert_eq!(sets(&out)[1].episodes_incorporated, 1);
+        assert_eq!(sets(&out)[1].version, 0);
+        assert_eq!(sets(&out)[1].options, sets(&out)[0].options, "no update flag, no change");
         // Out of order: ignored.
         d.header.episode = 5;
         l.handle(Input::Dataset(&d), &mut out);
-        assert_eq!(out.0.len(), 2);
+        assert_eq!(sets(&out).len(), 2);
         d.header.episode = 1;
         d.update = 1;
         l.handle(Input::Dataset(&d), &mut out);
-        assert_eq!(out.0[2].episodes_incorporated, 2);
-        assert_eq!(out.0[2].version, 1);
-        assert_ne!(out.0[2].options, out.0[0].options);
+        assert_eq!(sets(&out)[2].episodes_incorporated, 2);
+        assert_eq!(sets(&out)[2].version, 1);
+        assert_ne!(sets(&out)[2].options, sets(&out)[0].options);
     }
 }

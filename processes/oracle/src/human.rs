@@ -148,19 +148,6 @@ impl StateMachine for HumanOracle {
 mod tests {
     use super::*;
 
-    struct Sink(Vec<Preference>);
-    impl Outbox for Sink {
-        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-            let mut m = T::boxed_zeroed();
-            fill(&mut m);
-            m.header_mut().episode = episode;
-            let any: &dyn std::any::Any = &*m;
-            if let Some(p) = any.downcast_ref::<Preference>() {
-                self.0.push(*p);
-            }
-        }
-    }
-
     fn query(id: u64, first: u64, second: u64) -> Query {
         let mut q = *Query::boxed_zeroed();
         q.query_id = id;
@@ -175,7 +162,7 @@ mod tests {
     #[test]
     fn answers_map_to_winner_and_loser_in_query_order() {
         let mut h = HumanOracle::new(&Config::default(), 0).unwrap();
-        let mut out = Sink(Vec::new());
+        let mut out = SentLog::default();
         h.handle(Input::Query(&query(3, 3, 2)), &mut out);
         h.handle(Input::Query(&query(4, 4, 3)), &mut out);
         h.handle(Input::Query(&query(3, 3, 2)), &mut out); // duplicate: asked once
@@ -183,14 +170,15 @@ mod tests {
         assert!(h.answer(Answer::Second, &mut out));
         assert!(h.answer(Answer::Skip, &mut out));
         assert!(!h.answer(Answer::First, &mut out), "nothing left to answer");
-        assert_eq!((out.0[0].query_id, out.0[0].winner, out.0[0].loser, out.0[0].skipped), (3, 2, 3, 0));
-        assert_eq!((out.0[1].query_id, out.0[1].skipped), (4, 1));
+        let answers: Vec<&Preference> = out.of::<Preference>().collect();
+        assert_eq!((answers[0].query_id, answers[0].winner, answers[0].loser, answers[0].skipped), (3, 2, 3, 0));
+        assert_eq!((answers[1].query_id, answers[1].skipped), (4, 1));
     }
 
     #[test]
     fn a_query_answered_elsewhere_is_not_asked() {
         let mut h = HumanOracle::new(&Config::default(), 0).unwrap();
-        let mut out = Sink(Vec::new());
+        let mut out = SentLog::default();
         let mut p = *Preference::boxed_zeroed();
         p.query_id = 5;
         h.handle(Input::Preference(&p), &mut out);

@@ -61,7 +61,7 @@ pub struct OrmMachine {
     lengthscale_span_bounds: [f64; 2],
     max_pending: usize,
     /// F = `run.episodes_in_flight`: with F > 1 the reward tables go out in batches of up to F.
-    window: u64,
+    in_flight: u64,
     initial_episodes: u64,
     total: u64,
     model: PreferenceGp,
@@ -109,7 +109,7 @@ impl OrmMachine {
             hyper_fitted: false,
             lengthscale_span_bounds: config.orm.lengthscale_span_bounds,
             max_pending: config.orm.max_pending_queries as usize,
-            window: u64::from(config.run.episodes_in_flight.max(1)),
+            in_flight: u64::from(config.run.episodes_in_flight.max(1)),
             initial_episodes: config.initial_episodes(),
             total: config.total_episodes(),
             model: PreferenceGp::new(dim, hyper)?,
@@ -299,7 +299,7 @@ impl OrmMachine {
     /// same whatever the arrival order, and a table is never more than F − 1 outcomes behind
     /// the outcomes the physics produced.
     fn publish_ready<O: Outbox>(&mut self, out: &mut O) {
-        if self.window <= 1 {
+        if self.in_flight <= 1 {
             while let Some(&e) = self.owed.front() {
                 if !self.table_ready(e) {
                     break;
@@ -310,7 +310,7 @@ impl OrmMachine {
             return;
         }
         let Some(&last) = self.owed.back() else { return };
-        let complete = self.owed.len() as u64 >= self.window || last + 1 >= self.total;
+        let complete = self.owed.len() as u64 >= self.in_flight || last + 1 >= self.total;
         if complete && self.table_ready(last) {
             let batch: Vec<u64> = self.owed.drain(..).collect();
             self.publish_batch(&batch, out);
@@ -330,7 +330,7 @@ impl OrmMachine {
         let hyper_due = batch.iter().any(|&e| self.hyper_due(e));
         let count_due = self.preference_count_due();
         let due = (hyper_due || count_due) && self.n_preferences > 0;
-        let deferred = self.window > 1;
+        let deferred = self.in_flight > 1;
         {
             let _span = tracing::info_span!("orm_update", episode = last, first, tables = batch.len()).entered();
             if due && !deferred {
@@ -429,24 +429,12 @@ impl StateMachine for OrmMachine {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::any::Any;
-
-    #[derive(Default)]
-    struct Recorder(Vec<(Topic, u64, Box<dyn Any>)>);
-
-    impl Outbox for Recorder {
-        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-            let mut m = T::boxed_zeroed();
-            fill(&mut m);
-            self.0.push((T::TOPIC, episode, m as Box<dyn Any>));
-        }
-    }
 
     /// Runs `episodes` outcomes through the machine, answering every query at once (the better
     /// outcome is the one with the smaller Δp); returns the episodes that were queried.
     fn queried_episodes(config: &Config, episodes: u64) -> Vec<u64> {
         let mut m = OrmMachine::new(config, 1).unwrap();
-        let mut out = Recorder::default();
+        let mut out = SentLog::default();
         let mut asked = Vec::new();
         for e in 0..episodes {
             let o = test_outcome(e);
@@ -498,7 +486,7 @@ mod tests {
 
     /// Feeds `n` outcomes (Δp = e, v0 = 2e) and answers every query (smaller Δp wins).
     fn feed(m: &mut OrmMachine, n: u64) {
-        let mut out = Recorder::default();
+        let mut out = SentLog::default();
         for e in 0..n {
             let mut o = Outcome::boxed_zeroed();
             o.header.episode = e;
@@ -590,13 +578,13 @@ mod tests {
         let f = config.run.episodes_in_flight as u64;
         let mut hypers = Vec::new();
         let mut m = OrmMachine::new(config, 1).unwrap();
-        let mut out = Recorder::default();
+        let mut out = SentLog::default();
         let (mut tables, mut next, mut held) = (Vec::new(), 0u64, Vec::new());
         while tables.len() < episodes as usize {
             let published = tables.len() as u64;
             let mut progressed = false;
             // Queries sent become held answers, tables are collected.
-            let collect = |out: &mut Recorder, held: &mut Vec<Box<Preference>>, tables: &mut Tables| {
+            let collect = |out: &mut SentLog, held: &mut Vec<Box<Preference>>, tables: &mut Tables| {
                 for (t, e, b) in std::mem::take(&mut out.0) {
                     match t {
                         Topic::Query => held.push(answer(b.downcast_ref::<Query>().unwrap())),

@@ -8,7 +8,7 @@
 use criterion::{Criterion, criterion_group, criterion_main};
 use prefhrl_config::{Config, Task};
 use prefhrl_perception::GraspPerception;
-use prefhrl_perception::grasp::CandidatesLog;
+use prefhrl_protocol::SentLog;
 use prefhrl_protocol::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -32,9 +32,9 @@ fn bench(c: &mut Criterion) {
     config.run.task = Task::Grasp;
     let params = prefhrl_grasp::GraspParams::default();
     let mut rng = ChaCha8Rng::seed_from_u64(5);
-    let demos = prefhrl_physics::grasp::demonstration_schedule(12);
+    let demos = prefhrl_grasp::demonstration_schedule(12);
     let mut p = GraspPerception::new(&config, 1).expect("perception");
-    let mut out = CandidatesLog::default();
+    let mut out = SentLog::default();
     for (e, d) in demos.iter().enumerate() {
         let e = e as u64;
         p.handle(Input::Scene(&scene(e, d.object_id, d.pose, d.grasp_type.index() as u32, &mut rng)), &mut out);

@@ -12,11 +12,6 @@ use prefhrl_protocol::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-struct Sink;
-impl Outbox for Sink {
-    fn publish<T: Message>(&mut self, _episode: u64, _fill: impl FnOnce(&mut T)) {}
-}
-
 fn scene(e: u64, id: u32, pose: ObjectPose, forced: u32, rng: &mut ChaCha8Rng) -> Box<Scene> {
     let cloud = prefhrl_grasp::depth_cloud(&GraspParams::default(), id, &pose, rng).expect("cloud");
     let mut s = Scene::boxed_zeroed();
@@ -39,9 +34,10 @@ fn main() -> anyhow::Result<()> {
     let params = GraspParams::default();
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let mut p = GraspPerception::new(&config, 1)?;
-    for (e, d) in prefhrl_physics::grasp::demonstration_schedule(12).iter().enumerate() {
+    let mut out = SentLog::default();
+    for (e, d) in prefhrl_grasp::demonstration_schedule(12).iter().enumerate() {
         let e = e as u64;
-        p.handle(Input::Scene(&scene(e, d.object_id, d.pose, d.grasp_type.index() as u32, &mut rng)), &mut Sink);
+        p.handle(Input::Scene(&scene(e, d.object_id, d.pose, d.grasp_type.index() as u32, &mut rng)), &mut out);
         let r = prefhrl_grasp::rollout(&params, d.object_id, &d.pose, d.grasp_type, &d.omega)?;
         let mut o = Outcome::boxed_zeroed();
         o.header.episode = e;
@@ -50,7 +46,7 @@ fn main() -> anyhow::Result<()> {
         o.lifted = r.lifted as u32;
         o.n_contacts = r.contacts_object_frame.len() as u32;
         o.contacts[..r.contacts_object_frame.len()].copy_from_slice(&r.contacts_object_frame);
-        p.handle(Input::Outcome(&o), &mut Sink);
+        p.handle(Input::Outcome(&o), &mut out);
     }
     println!("parts per type: {:?}", (0..3).map(|k| p.db().len_of(k)).collect::<Vec<_>>());
     for k in 0..3 {

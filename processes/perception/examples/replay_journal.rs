@@ -41,7 +41,6 @@ use std::time::Instant;
 use anyhow::{Context, bail};
 use prefhrl_config::Config;
 use prefhrl_perception::GraspPerception;
-use prefhrl_perception::grasp::CandidatesLog;
 use prefhrl_protocol::*;
 use prefhrl_runtime::Journal;
 
@@ -297,7 +296,7 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
         config.run.seed,
         sets
     );
-    let mut out = CandidatesLog::default();
+    let mut out = SentLog::default();
     let mut times: Vec<Vec<f64>> = vec![Vec::new(); BRACKETS.len()];
     let mut cpu: Vec<Vec<f64>> = vec![Vec::new(); BRACKETS.len()];
     let mut db_range: Vec<(usize, usize)> = vec![(usize::MAX, 0); BRACKETS.len()];
@@ -322,7 +321,7 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
             times[b].push(ms);
             cpu[b].push(cpu_ms);
         }
-        for c in out.0.drain(..) {
+        for c in out.take_of::<Candidates>() {
             let r = rows_of(&c, fallback_prior);
             if let Some(j) = recorded.get(&c.header.episode) {
                 compared += 1;

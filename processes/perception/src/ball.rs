@@ -31,7 +31,7 @@ impl StateMachine for BallPerception {
         let s = scene.global_context[0];
         let n_options = self.n_options;
         out.publish::<Candidates>(e, |m| {
-            m.forced_option = scene.forced_option;
+            m.set_forced(scene.forced());
             m.n = n_options;
             for k in 0..n_options as usize {
                 m.items[k].option = k as u32;

@@ -37,7 +37,7 @@
 //!
 //! # Database growth
 //! `Outcome(e)` with `lifted = 1` adds one part to the grasp type of the outcome's option: the
-//! thumb and index contact centres ([`prefhrl_physics::grasp::finger_contact_centres`], from
+//! thumb and index contact centres ([`prefhrl_grasp::finger_contact_centres`], from
 //! the contacts and the executed ω's palm frame), with the cloud's normal nearest each centre
 //! (within 1.5 cm; otherwise the direction away from the other finger), cut out of `Scene(e)`'s
 //! cloud with radius `part_radius` and voxel edge `part_voxel`. Nothing grows on a failed
@@ -301,10 +301,10 @@ impl GraspPerception {
         }
         let fallback_prior = -self.settings.fallback_error / self.settings.d_scale;
         let s_fallback = fallback_location(matcher.as_ref().map(|m| m.cloud()));
-        let forced = scene.forced_option;
+        let forced = scene.forced();
         for k in 0..GRASP_TYPES as u32 {
             let has = out.iter().any(|c| c.option == k);
-            let need = self.db.len_of(k as usize) == 0 || (forced == k && !has) || out.is_empty();
+            let need = self.db.len_of(k as usize) == 0 || (forced == Some(k) && !has) || out.is_empty();
             if need && !has {
                 out.push(GraspCandidate { option: k, s: s_fallback, d_icp: fallback_prior, fallback: true });
             }
@@ -329,7 +329,7 @@ impl GraspPerception {
         let mut omega = [0.0; 10];
         omega.copy_from_slice(&o.omega[..10]);
         let n = (o.n_contacts as usize).min(MAX_CONTACTS);
-        let Some((t, i)) = prefhrl_physics::grasp::finger_contact_centres(&o.contacts[..n], &omega) else {
+        let Some((t, i)) = prefhrl_grasp::finger_contact_centres(&o.contacts[..n], &omega) else {
             tracing::debug!(episode = e, "contacts do not split into thumb and index: no part");
             return false;
         };
@@ -374,9 +374,9 @@ impl GraspPerception {
                 let Some(scene) = self.scenes.remove(&e) else { return };
                 let _span = tracing::info_span!("candidates", episode = e).entered();
                 let (cands, prepared) = self.match_scene(&scene);
-                let forced = scene.forced_option;
+                let forced = scene.forced();
                 out.publish::<Candidates>(e, |m| {
-                    m.forced_option = forced;
+                    m.set_forced(forced);
                     m.n = cands.len() as u32;
                     for (slot, c) in m.items.iter_mut().zip(&cands) {
                         slot.option = c.option;
@@ -397,22 +397,6 @@ impl GraspPerception {
                 self.apply_outcome(&o, &p);
                 self.applied += 1;
             }
-        }
-    }
-}
-
-/// An [`Outbox`] that keeps every published [`Candidates`] and drops the rest (tests,
-/// benchmarks and offline tools that drive [`GraspPerception`] without the pipeline).
-#[derive(Default)]
-pub struct CandidatesLog(pub Vec<Box<Candidates>>);
-
-impl Outbox for CandidatesLog {
-    fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-        let mut m = T::boxed_zeroed();
-        fill(&mut m);
-        m.header_mut().episode = episode;
-        if let Ok(c) = (m as Box<dyn std::any::Any>).downcast::<Candidates>() {
-            self.0.push(c);
         }
     }
 }
@@ -534,7 +518,7 @@ mod tests {
     }
 
     fn demos(n: usize) -> Vec<Demonstration> {
-        prefhrl_physics::grasp::demonstration_schedule(12).into_iter().take(n).collect()
+        prefhrl_grasp::demonstration_schedule(12).into_iter().take(n).collect()
     }
 
     #[test]
@@ -553,10 +537,11 @@ mod tests {
     #[test]
     fn empty_database_gives_one_fallback_per_type() {
         let mut p = GraspPerception::new(&config(), 1).unwrap();
-        let mut out = CandidatesLog::default();
+        let mut out = SentLog::default();
         p.handle(Input::Scene(&scene(0, 0, ObjectPose::new(0.0, 0.0, 0.3), 0)), &mut out);
-        assert_eq!(out.0.len(), 1);
-        let c = &out.0[0];
+        let cs: Vec<&Candidates> = out.of::<Candidates>().collect();
+        assert_eq!(cs.len(), 1);
+        let c = cs[0];
         assert_eq!(c.n, 3);
         assert_eq!(c.forced_option, 0);
         for (k, item) in c.items[..3].iter().enumerate() {
@@ -576,7 +561,7 @@ mod tests {
         // fewer than the default 100 points).
         let settings = PerceptionSettings { min_part_points: 10, ..PerceptionSettings::default() };
         let mut p = GraspPerception::with_settings(&config(), settings).unwrap();
-        let mut out = CandidatesLog::default();
+        let mut out = SentLog::default();
         for (e, d) in ds.iter().enumerate() {
             let e = e as u64;
             p.handle(Input::Scene(&scene(e, d.object_id, d.pose, d.grasp_type.index() as u32)), &mut out);
@@ -593,7 +578,7 @@ mod tests {
         assert_eq!((p.db().len_of(0), p.db().len_of(1), p.db().len_of(2)), (2, 0, 2));
         assert_eq!(p.parts_added().iter().map(|a| a.0).collect::<Vec<_>>(), vec![0, 2, 3, 5]);
         p.handle(Input::Scene(&scene(6, 7, ObjectPose::new(-0.04, 0.06, -2.0), u32::MAX)), &mut out);
-        let c = out.0.last().unwrap();
+        let c = out.of::<Candidates>().last().unwrap();
         assert_eq!(c.header.episode, 6);
         assert!(c.n >= 1 && c.n as usize <= MAX_CANDIDATES);
         let items = &c.items[..c.n as usize];
@@ -622,7 +607,7 @@ mod tests {
         c.run.episodes_in_flight = f;
         let run = |order: &[(bool, usize)]| {
             let mut p = GraspPerception::new(&c, 1).unwrap();
-            let mut out = CandidatesLog::default();
+            let mut out = SentLog::default();
             for &(is_scene, e) in order {
                 if is_scene {
                     let s = if e == 4 { &last } else { &scenes[e] };
@@ -631,7 +616,7 @@ mod tests {
                     p.handle(Input::Outcome(&outcomes[e]), &mut out);
                 }
             }
-            let mut cs: Vec<_> = out.0.iter().map(|c| (c.header.episode, c.n, c.items[..c.n as usize].to_vec())).collect();
+            let mut cs: Vec<_> = out.of::<Candidates>().map(|c| (c.header.episode, c.n, c.items[..c.n as usize].to_vec())).collect();
             cs.sort_by_key(|c| c.0);
             cs
         };
@@ -656,14 +641,14 @@ mod tests {
         c.run.episodes_in_flight = 3;
         let feed = |n_outcomes: usize| {
             let mut p = GraspPerception::new(&c, 1).unwrap();
-            let mut out = CandidatesLog::default();
+            let mut out = SentLog::default();
             for s in &scenes {
                 p.handle(Input::Scene(s), &mut out);
             }
             for o in &outcomes[..n_outcomes] {
                 p.handle(Input::Outcome(o), &mut out);
             }
-            let cs: Vec<_> = out.0.iter().map(|c| (c.header.episode, c.items[..c.n as usize].to_vec())).collect();
+            let cs: Vec<_> = out.of::<Candidates>().map(|c| (c.header.episode, c.items[..c.n as usize].to_vec())).collect();
             (cs, p.parts_added().iter().map(|a| a.0).collect::<Vec<_>>())
         };
         // Scenes 0..=2 need no outcome; Scene(3) waits for Outcome(0), Scene(5) for Outcome(2).

@@ -18,14 +18,9 @@ use prefhrl_protocol::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// Maps the run configuration onto the ball task's constants.
+/// Maps the run configuration onto the ball task's constants ([`Config::ball_params`]).
 pub fn ball_params(config: &Config) -> BallParams {
-    let mut p = BallParams { qdot_noise_std: config.ball.joint_velocity_noise_std, context_range: config.ball.context_range, ..BallParams::default() };
-    if config.ball.options == 1 {
-        // K = 1 baseline: the left base only, initial contexts from the whole range.
-        p.initial_context_ranges[0] = config.ball.context_range;
-    }
-    p
+    config.ball_params()
 }
 
 /// The physics state machine of the ball-throwing task.
@@ -36,7 +31,7 @@ pub struct BallPhysics {
     /// Total episodes of the run (from RunControl Start).
     total: u64,
     /// F = `run.episodes_in_flight`: how many scenes are out ahead of the actions.
-    window: u64,
+    in_flight: u64,
     /// The episodes whose scene was published and whose action is awaited, oldest first, with
     /// their context s (at most F).
     pending: VecDeque<(u64, f64)>,
@@ -55,7 +50,7 @@ impl BallPhysics {
             n_options: config.ball.options,
             initial_episodes: config.initial_episodes(),
             total: 0,
-            window: u64::from(config.run.episodes_in_flight.max(1)),
+            in_flight: u64::from(config.run.episodes_in_flight.max(1)),
             pending: VecDeque::new(),
             next_scene: 0,
             rng: ChaCha8Rng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Physics)),
@@ -65,7 +60,7 @@ impl BallPhysics {
 
     /// Publishes scenes until F are awaiting their action (or the run's scenes are all out).
     fn publish_scenes<O: Outbox>(&mut self, out: &mut O) {
-        while self.next_scene < self.total && (self.pending.len() as u64) < self.window {
+        while self.next_scene < self.total && (self.pending.len() as u64) < self.in_flight {
             let e = self.next_scene;
             self.publish_scene(e, out);
             self.next_scene += 1;
@@ -75,15 +70,15 @@ impl BallPhysics {
     fn publish_scene<O: Outbox>(&mut self, e: u64, out: &mut O) {
         let (forced, range) = if e < self.initial_episodes {
             let k = (e % self.n_options as u64) as u32;
-            (k, self.params.initial_context_ranges[k as usize])
+            (Some(k), self.params.initial_context_ranges[k as usize])
         } else {
-            (u32::MAX, self.params.context_range)
+            (None, self.params.context_range)
         };
         let s = self.rng.random_range(range[0]..range[1]);
         self.pending.push_back((e, s));
         out.publish::<Scene>(e, |m| {
             m.task = TaskKind::BallThrow as u32;
-            m.forced_option = forced;
+            m.set_forced(forced);
             m.global_context_len = 1;
             m.global_context[0] = s;
             m.n_points = 0;
@@ -174,25 +169,12 @@ impl StateMachine for BallPhysics {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use std::any::Any;
 
-    #[derive(Default)]
-    struct Sent(Vec<(Topic, u64, Box<dyn Any>)>);
-
-    impl Outbox for Sent {
-        fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-            let mut m = T::boxed_zeroed();
-            fill(&mut m);
-            self.0.push((T::TOPIC, episode, m as Box<dyn Any>));
-        }
-    }
-
-    impl Sent {
-        fn episodes(&mut self, topic: Topic) -> Vec<u64> {
-            let v = self.0.iter().filter(|(t, _, _)| *t == topic).map(|(_, e, _)| *e).collect();
-            self.0.clear();
-            v
-        }
+    /// The episodes of the messages of `topic` sent so far; forgets every message sent.
+    fn drain_episodes(out: &mut SentLog, topic: Topic) -> Vec<u64> {
+        let v = out.episodes(topic);
+        out.0.clear();
+        v
     }
 
     fn start(total: u64) -> Box<RunControl> {
@@ -216,9 +198,9 @@ mod tests {
         let mut c = Config::default();
         c.run.episodes_in_flight = 3;
         let mut m = BallPhysics::new(&c, 1).unwrap();
-        let mut out = Sent::default();
+        let mut out = SentLog::default();
         m.handle(Input::RunControl(&start(5)), &mut out);
-        assert_eq!(out.episodes(Topic::Scene), vec![0, 1, 2]);
+        assert_eq!(drain_episodes(&mut out, Topic::Scene), vec![0, 1, 2]);
         // Only the oldest episode in flight is executed.
         m.handle(Input::Action(&action(1)), &mut out);
         assert!(out.0.is_empty());
@@ -228,7 +210,7 @@ mod tests {
         for e in 1..5 {
             m.handle(Input::Action(&action(e)), &mut out);
             let scenes: Vec<u64> = out.0.iter().filter(|(t, _, _)| *t == Topic::Scene).map(|(_, e, _)| *e).collect();
-            assert_eq!(out.episodes(Topic::Outcome), vec![e]);
+            assert_eq!(drain_episodes(&mut out, Topic::Outcome), vec![e]);
             assert_eq!(scenes, if e + 3 < 5 { vec![e + 3] } else { vec![] }, "episode {e}");
         }
         assert!(m.finished());
@@ -237,9 +219,9 @@ mod tests {
     #[test]
     fn one_in_flight_publishes_the_next_scene_after_the_rollout() {
         let mut m = BallPhysics::new(&Config::default(), 1).unwrap();
-        let mut out = Sent::default();
+        let mut out = SentLog::default();
         m.handle(Input::RunControl(&start(3)), &mut out);
-        assert_eq!(out.episodes(Topic::Scene), vec![0]);
+        assert_eq!(drain_episodes(&mut out, Topic::Scene), vec![0]);
         for e in 0..3 {
             m.handle(Input::Action(&action(e)), &mut out);
             let sent: Vec<(Topic, u64)> = out.0.iter().map(|(t, e, _)| (*t, *e)).collect();

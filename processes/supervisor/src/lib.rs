@@ -99,7 +99,7 @@ impl RunEnd {
 /// The recorder side of the supervisor: journal + run recorder + progress.
 struct Recording {
     journal: JournalWriter,
-    recorder: prefhrl_pipeline::Recorder,
+    recorder: prefhrl_record::Recorder,
     seen: u64,
     policy_episodes: BTreeSet<u64>,
     reward_episodes: BTreeSet<u64>,
@@ -248,7 +248,7 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
     kids.spawn_all()?;
     let mut rec = Recording {
         journal,
-        recorder: prefhrl_pipeline::Recorder::new(run_dir, config)?,
+        recorder: prefhrl_record::Recorder::new(run_dir, config)?,
         seen: 0,
         policy_episodes: BTreeSet::new(),
         reward_episodes: BTreeSet::new(),

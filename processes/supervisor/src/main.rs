@@ -95,7 +95,7 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Cmd::Validate { config } => prefhrl_supervisor::validate(&config),
         Cmd::Report { run_dirs, out, window } => {
             let out = out.unwrap_or_else(|| run_dirs[0].join("plots"));
-            let table = prefhrl_pipeline::report::render(&run_dirs, &out, window).map_err(Failure::Usage)?;
+            let table = prefhrl_record::report::render(&run_dirs, &out, window).map_err(Failure::Usage)?;
             print!("{table}");
             println!("plots: {}", out.display());
             Ok(ExitCode::SUCCESS)

@@ -366,8 +366,10 @@ pub struct LearnerConfig {
     pub features: u32,
     /// Bandwidth of ψ_m, in context units.
     pub feature_bandwidth: f64,
-    /// Use the latest this many real samples of an option (0: all).
-    pub window: u32,
+    /// The REPS sample window: use the latest this many real samples of an option (0: all).
+    /// (`window` is accepted as the older name.)
+    #[serde(alias = "window")]
+    pub sample_window: u32,
     /// Ridge regularisation of the weighted ML update.
     pub regularization: f64,
     /// Minimum standard deviation of each ω dimension.
@@ -403,7 +405,7 @@ impl Default for LearnerConfig {
             epsilon: 0.5,
             features: 10,
             feature_bandwidth: 1.0,
-            window: 0,
+            sample_window: 0,
             regularization: 1e-6,
             min_std: 0.01,
             min_std_per_dim: Vec::new(),
@@ -457,6 +459,21 @@ pub struct Dims {
 }
 
 impl Config {
+    /// The ball task's constants of this run: docs/TASKS.md's defaults with the `[ball]`
+    /// section's execution noise and context range; for the K = 1 baseline the left base's
+    /// initial contexts are drawn from the whole range.
+    pub fn ball_params(&self) -> prefhrl_ball::BallParams {
+        let mut p = prefhrl_ball::BallParams {
+            qdot_noise_std: self.ball.joint_velocity_noise_std,
+            context_range: self.ball.context_range,
+            ..prefhrl_ball::BallParams::default()
+        };
+        if self.ball.options == 1 {
+            p.initial_context_ranges[0] = self.ball.context_range;
+        }
+        p
+    }
+
     /// Reads and validates a configuration file.
     pub fn load(path: &Path) -> Result<Config, ConfigError> {
         let file = path.display().to_string();

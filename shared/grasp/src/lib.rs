@@ -25,6 +25,9 @@
 //! * [`world`]: the rapier world ([`GraspSim`]) with a scripted-motion API.
 //! * [`rollout`]: one grasp ω → outcome o, contact counts, true reward ([`rollout()`]).
 //! * [`demo`]: the scripted demonstration planner and object ↔ world maps of ω.
+//! * [`canonical`]: demonstrations in canonical form under the objects' symmetries, and their
+//!   schedule over a run's first episodes.
+//! * [`contacts`]: thumb and index contact centres, surface normals, the grasp location s ∈ R¹².
 //! * [`camera`]: the virtual depth camera ([`depth_cloud`]).
 //!
 //! # Measured (release build, this machine)
@@ -56,6 +59,8 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord, clippy::needless_range_loop)]
 
 pub mod camera;
+pub mod canonical;
+pub mod contacts;
 pub mod demo;
 mod error;
 pub mod hand;
@@ -64,6 +69,8 @@ mod params;
 pub mod rollout;
 pub mod world;
 
+pub use canonical::{demonstration_schedule, demonstrations_of, rotate_omega_about_z, z_symmetries};
+pub use contacts::{demonstration_location, finger_contact_centres, surface_normal};
 pub use camera::{depth_cloud, depth_cloud_with_normals, CameraParams, CloudPoint};
 pub use demo::{
     demonstrations, omega_object_to_world, omega_world_to_object, plan_grasp, Demonstration,

@@ -25,7 +25,9 @@
 //! received message (lengths in range, finite floats, known option index) before any state
 //! machine sees it.
 
-use iceoryx2::prelude::ZeroCopySend;
+// The derive macro and the trait it implements (the same items iceoryx2::prelude re-exports).
+use iceoryx2_bb_derive_macros::ZeroCopySend;
+use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
 
 mod validate;
 pub use validate::{ProtocolError, Validator};
@@ -151,7 +153,8 @@ pub struct Scene {
     pub header: Header,
     /// [`TaskKind`] as u32.
     pub task: u32,
-    /// Forced option during initial rollouts / demonstrations, `u32::MAX` when π_u chooses.
+    /// Forced option during initial rollouts / demonstrations, [`NOT_FORCED`] when π_u chooses
+    /// (read and write it through [`Scene::forced`] / [`Scene::set_forced`]).
     pub forced_option: u32,
     /// Number of valid entries in `global_context`.
     pub global_context_len: u32,
@@ -180,6 +183,7 @@ pub struct Candidate {
 #[derive(Debug, Clone, Copy, ZeroCopySend)]
 pub struct Candidates {
     pub header: Header,
+    /// The scene's forced option, [`NOT_FORCED`] when π_u chooses ([`Candidates::forced`]).
     pub forced_option: u32,
     pub n: u32,
     pub items: [Candidate; MAX_CANDIDATES],
@@ -299,12 +303,66 @@ pub struct RewardTable {
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 pub struct DatasetRow {
     pub option: u32,
-    /// 0: a real rollout with target R̄(o_i); 1: a virtual sample scored by the context-parameter
-    /// GP mean µ_R(s, ω).
+    /// [`RowKind`] as u32 (read it through [`DatasetRow::kind`]).
     pub kind: u32,
     pub context: [f64; MAX_CONTEXT_DIM],
     pub omega: [f64; MAX_OMEGA_DIM],
     pub reward: f64,
+}
+
+/// `forced_option` of a [`Scene`] or [`Candidates`] when the upper-level policy π_u chooses the
+/// option (the wire value; in code use `forced()` / `set_forced()`).
+pub const NOT_FORCED: u32 = u32::MAX;
+
+impl Scene {
+    /// The option the scene forces (initial rollouts, demonstrations), `None` when π_u chooses.
+    pub fn forced(&self) -> Option<u32> {
+        (self.forced_option != NOT_FORCED).then_some(self.forced_option)
+    }
+
+    pub fn set_forced(&mut self, option: Option<u32>) {
+        self.forced_option = option.unwrap_or(NOT_FORCED);
+    }
+}
+
+impl Candidates {
+    /// The option the scene forces, `None` when π_u chooses.
+    pub fn forced(&self) -> Option<u32> {
+        (self.forced_option != NOT_FORCED).then_some(self.forced_option)
+    }
+
+    pub fn set_forced(&mut self, option: Option<u32>) {
+        self.forced_option = option.unwrap_or(NOT_FORCED);
+    }
+}
+
+/// What a [`DatasetRow`] is.
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RowKind {
+    /// A real rollout with target R̄(o_i).
+    Real = 0,
+    /// A virtual sample scored by the context-parameter GP mean µ_R(s, ω).
+    Virtual = 1,
+}
+
+impl DatasetRow {
+    /// The row's kind; `None` for a value no sender writes (validation rejects such rows).
+    pub fn kind(&self) -> Option<RowKind> {
+        match self.kind {
+            0 => Some(RowKind::Real),
+            1 => Some(RowKind::Virtual),
+            _ => None,
+        }
+    }
+
+    pub fn is_real(&self) -> bool {
+        self.kind() == Some(RowKind::Real)
+    }
+
+    pub fn is_virtual(&self) -> bool {
+        self.kind() == Some(RowKind::Virtual)
+    }
 }
 
 /// Gating → learner: the samples each option's REPS update uses, sent once per episode.
@@ -392,7 +450,23 @@ pub struct RunControl {
     pub value: u64,
 }
 
-/// The topics (one iceoryx2 publish-subscribe service each).
+/// Calls macro `$m` with the payload type of every topic, in topic order — the one list of the
+/// topics: the protocol's own tables below and every per-topic dispatch elsewhere (the runtime's
+/// publishers and subscribers, the journal, the in-process runner) are generated from it.
+///
+/// ```
+/// macro_rules! count { ($($t:ident),*) => { [$(stringify!($t)),*].len() } }
+/// assert_eq!(prefhrl_protocol::for_each_topic!(count), prefhrl_protocol::Topic::ALL.len());
+/// ```
+#[macro_export]
+macro_rules! for_each_topic {
+    ($m:ident) => {
+        $m! { Scene, Candidates, Action, Outcome, GroundTruth, Query, Preference, RewardTable, Dataset, PolicySet, Heartbeat, RunControl }
+    };
+}
+
+/// The topics (one iceoryx2 publish-subscribe service each), numbered in [`for_each_topic`]'s
+/// order; each topic carries the message type of the same name.
 #[repr(u32)]
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
 pub enum Topic {
@@ -410,22 +484,70 @@ pub enum Topic {
     RunControl = 11,
 }
 
-impl Topic {
-    pub const ALL: [Topic; 12] = [
-        Topic::Scene,
-        Topic::Candidates,
-        Topic::Action,
-        Topic::Outcome,
-        Topic::GroundTruth,
-        Topic::Query,
-        Topic::Preference,
-        Topic::RewardTable,
-        Topic::Dataset,
-        Topic::PolicySet,
-        Topic::Heartbeat,
-        Topic::RunControl,
-    ];
+macro_rules! topic_tables {
+    ($($t:ident),*) => {
+        impl Topic {
+            /// Every topic, in number order.
+            pub const ALL: [Topic; [$(Topic::$t),*].len()] = [$(Topic::$t),*];
 
+            /// Size in bytes of the topic's payload type.
+            pub fn payload_size(self) -> usize {
+                match self { $(Topic::$t => size_of::<$t>(),)* }
+            }
+        }
+
+        // SAFETY: every field of these types is an integer, a float, or an array/struct of them.
+        $(unsafe impl Message for $t {
+            const TOPIC: Topic = Topic::$t;
+            fn header(&self) -> &Header { &self.header }
+            fn header_mut(&mut self) -> &mut Header { &mut self.header }
+            fn validate(&self, v: &Validator) -> Result<(), ProtocolError> { v.$t(self) }
+        })*
+
+        /// A received message, borrowed (from shared memory in the pipeline, from a queue in the
+        /// in-process runner). State machines take this as their input.
+        #[derive(Debug, Clone, Copy)]
+        pub enum Input<'a> {
+            $($t(&'a $t),)*
+        }
+
+        impl<'a> Input<'a> {
+            pub fn topic(&self) -> Topic {
+                match self { $(Input::$t(_) => Topic::$t,)* }
+            }
+
+            pub fn header(&self) -> &'a Header {
+                match *self { $(Input::$t(m) => &m.header,)* }
+            }
+
+            pub fn validate(&self, v: &Validator) -> Result<(), ProtocolError> {
+                match *self { $(Input::$t(m) => m.validate(v),)* }
+            }
+
+            /// The message's raw bytes (for the journal).
+            pub fn as_bytes(&self) -> &'a [u8] {
+                match *self { $(Input::$t(m) => as_bytes(m),)* }
+            }
+
+            /// Reinterprets raw payload bytes of `topic` (e.g. a journal record) as a message.
+            /// Returns `None` if the length does not match or the buffer is misaligned.
+            pub fn from_bytes(topic: Topic, bytes: &'a [u8]) -> Option<Input<'a>> {
+                fn cast<T: Message>(bytes: &[u8]) -> Option<&T> {
+                    if bytes.len() != size_of::<T>() || (bytes.as_ptr() as usize) % align_of::<T>() != 0 {
+                        return None;
+                    }
+                    // SAFETY: length and alignment checked; every bit pattern of these plain-data
+                    // types is a valid value (integers and floats only).
+                    Some(unsafe { &*(bytes.as_ptr() as *const T) })
+                }
+                Some(match topic { $(Topic::$t => Input::$t(cast(bytes)?),)* })
+            }
+        }
+    };
+}
+for_each_topic!(topic_tables);
+
+impl Topic {
     pub fn name(self) -> &'static str {
         match self {
             Topic::Scene => "scene",
@@ -447,27 +569,49 @@ impl Topic {
         Self::ALL.get(v as usize).copied()
     }
 
-    /// Size in bytes of the topic's payload type.
-    pub fn payload_size(self) -> usize {
-        match self {
-            Topic::Scene => size_of::<Scene>(),
-            Topic::Candidates => size_of::<Candidates>(),
-            Topic::Action => size_of::<Action>(),
-            Topic::Outcome => size_of::<Outcome>(),
-            Topic::GroundTruth => size_of::<GroundTruth>(),
-            Topic::Query => size_of::<Query>(),
-            Topic::Preference => size_of::<Preference>(),
-            Topic::RewardTable => size_of::<RewardTable>(),
-            Topic::Dataset => size_of::<Dataset>(),
-            Topic::PolicySet => size_of::<PolicySet>(),
-            Topic::Heartbeat => size_of::<Heartbeat>(),
-            Topic::RunControl => size_of::<RunControl>(),
-        }
-    }
-
     /// The iceoryx2 service name of this topic in run `run_id`: runs never cross.
     pub fn service_name(self, run_id: u64) -> String {
         format!("prefhrl/{run_id:016x}/{}", self.name())
+    }
+}
+
+/// What a sender puts into every header: who sends, for which episode, with which sequence
+/// number. [`Stamp::header`] makes the whole header; the runtime's publishers and the in-process
+/// runner's outbox both stamp through it, and number their sends with a [`Sequencer`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stamp {
+    pub sender: ProcessId,
+    pub episode: u64,
+    pub sequence: u64,
+}
+
+impl Stamp {
+    /// The header of a message of `topic` in run `run_id` sent at `send_time_ns` (0: no clock).
+    pub fn header(&self, run_id: u64, topic: Topic, send_time_ns: u64) -> Header {
+        Header {
+            run_id,
+            episode: self.episode,
+            sequence: self.sequence,
+            send_time_ns,
+            sender: self.sender as u32,
+            topic: topic as u32,
+        }
+    }
+}
+
+/// One sender's sequence numbers: per topic, from 0, in publish order.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Sequencer {
+    next: [u64; Topic::ALL.len()],
+}
+
+impl Sequencer {
+    /// The sequence number of the next message on `topic` (and counts it).
+    pub fn next(&mut self, topic: Topic) -> u64 {
+        let n = &mut self.next[topic as usize];
+        let s = *n;
+        *n += 1;
+        s
     }
 }
 
@@ -501,130 +645,6 @@ pub unsafe trait Message: Copy + ZeroCopySend + core::fmt::Debug + Send + 'stati
     }
 }
 
-macro_rules! impl_message {
-    ($($ty:ident),* $(,)?) => {$(
-        // SAFETY: every field of these types is an integer, a float, or an array/struct of them.
-        unsafe impl Message for $ty {
-            const TOPIC: Topic = Topic::$ty;
-            fn header(&self) -> &Header { &self.header }
-            fn header_mut(&mut self) -> &mut Header { &mut self.header }
-            fn validate(&self, v: &Validator) -> Result<(), ProtocolError> { v.$ty(self) }
-        }
-    )*};
-}
-impl_message!(
-    Scene,
-    Candidates,
-    Action,
-    Outcome,
-    GroundTruth,
-    Query,
-    Preference,
-    RewardTable,
-    Dataset,
-    PolicySet,
-    Heartbeat,
-    RunControl,
-);
-
-/// A received message, borrowed (from shared memory in the pipeline, from a queue in the
-/// in-process runner). State machines take this as their input.
-#[derive(Debug, Clone, Copy)]
-pub enum Input<'a> {
-    Scene(&'a Scene),
-    Candidates(&'a Candidates),
-    Action(&'a Action),
-    Outcome(&'a Outcome),
-    GroundTruth(&'a GroundTruth),
-    Query(&'a Query),
-    Preference(&'a Preference),
-    RewardTable(&'a RewardTable),
-    Dataset(&'a Dataset),
-    PolicySet(&'a PolicySet),
-    Heartbeat(&'a Heartbeat),
-    RunControl(&'a RunControl),
-}
-
-impl<'a> Input<'a> {
-    pub fn topic(&self) -> Topic {
-        match self {
-            Input::Scene(_) => Topic::Scene,
-            Input::Candidates(_) => Topic::Candidates,
-            Input::Action(_) => Topic::Action,
-            Input::Outcome(_) => Topic::Outcome,
-            Input::GroundTruth(_) => Topic::GroundTruth,
-            Input::Query(_) => Topic::Query,
-            Input::Preference(_) => Topic::Preference,
-            Input::RewardTable(_) => Topic::RewardTable,
-            Input::Dataset(_) => Topic::Dataset,
-            Input::PolicySet(_) => Topic::PolicySet,
-            Input::Heartbeat(_) => Topic::Heartbeat,
-            Input::RunControl(_) => Topic::RunControl,
-        }
-    }
-
-    pub fn header(&self) -> &'a Header {
-        match *self {
-            Input::Scene(m) => &m.header,
-            Input::Candidates(m) => &m.header,
-            Input::Action(m) => &m.header,
-            Input::Outcome(m) => &m.header,
-            Input::GroundTruth(m) => &m.header,
-            Input::Query(m) => &m.header,
-            Input::Preference(m) => &m.header,
-            Input::RewardTable(m) => &m.header,
-            Input::Dataset(m) => &m.header,
-            Input::PolicySet(m) => &m.header,
-            Input::Heartbeat(m) => &m.header,
-            Input::RunControl(m) => &m.header,
-        }
-    }
-
-    pub fn validate(&self, v: &Validator) -> Result<(), ProtocolError> {
-        match *self {
-            Input::Scene(m) => m.validate(v),
-            Input::Candidates(m) => m.validate(v),
-            Input::Action(m) => m.validate(v),
-            Input::Outcome(m) => m.validate(v),
-            Input::GroundTruth(m) => m.validate(v),
-            Input::Query(m) => m.validate(v),
-            Input::Preference(m) => m.validate(v),
-            Input::RewardTable(m) => m.validate(v),
-            Input::Dataset(m) => m.validate(v),
-            Input::PolicySet(m) => m.validate(v),
-            Input::Heartbeat(m) => m.validate(v),
-            Input::RunControl(m) => m.validate(v),
-        }
-    }
-
-    /// Reinterprets raw payload bytes of `topic` (e.g. a journal record) as a message.
-    /// Returns `None` if the length does not match or the buffer is misaligned.
-    pub fn from_bytes(topic: Topic, bytes: &'a [u8]) -> Option<Input<'a>> {
-        fn cast<T: Message>(bytes: &[u8]) -> Option<&T> {
-            if bytes.len() != size_of::<T>() || (bytes.as_ptr() as usize) % align_of::<T>() != 0 {
-                return None;
-            }
-            // SAFETY: length and alignment checked; every bit pattern of these plain-data types
-            // is a valid value (integers and floats only).
-            Some(unsafe { &*(bytes.as_ptr() as *const T) })
-        }
-        Some(match topic {
-            Topic::Scene => Input::Scene(cast(bytes)?),
-            Topic::Candidates => Input::Candidates(cast(bytes)?),
-            Topic::Action => Input::Action(cast(bytes)?),
-            Topic::Outcome => Input::Outcome(cast(bytes)?),
-            Topic::GroundTruth => Input::GroundTruth(cast(bytes)?),
-            Topic::Query => Input::Query(cast(bytes)?),
-            Topic::Preference => Input::Preference(cast(bytes)?),
-            Topic::RewardTable => Input::RewardTable(cast(bytes)?),
-            Topic::Dataset => Input::Dataset(cast(bytes)?),
-            Topic::PolicySet => Input::PolicySet(cast(bytes)?),
-            Topic::Heartbeat => Input::Heartbeat(cast(bytes)?),
-            Topic::RunControl => Input::RunControl(cast(bytes)?),
-        })
-    }
-}
-
 /// Views a message as its raw bytes (for the journal).
 pub fn as_bytes<T: Message>(msg: &T) -> &[u8] {
     // SAFETY: T is plain data (Message contract); padding bytes are part of the representation
@@ -638,6 +658,47 @@ pub fn as_bytes<T: Message>(msg: &T) -> &[u8] {
 /// by the outbox; `fill` writes the body and the episode.
 pub trait Outbox {
     fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T));
+}
+
+/// One message an outbox kept: its topic, its episode and the message itself.
+pub type SentMessage = (Topic, u64, Box<dyn core::any::Any + Send>);
+
+/// An [`Outbox`] that keeps every published message on the heap, in publish order, with the
+/// episode written into its header (sequence, sender and time stay 0): the one outbox of the
+/// process crates' tests, the benchmarks and the offline tools that drive a state machine
+/// without the pipeline.
+#[derive(Default)]
+pub struct SentLog(pub Vec<SentMessage>);
+
+impl SentLog {
+    /// The kept messages of type `T`, in publish order.
+    pub fn of<T: Message>(&self) -> impl Iterator<Item = &T> {
+        self.0.iter().filter_map(|(_, _, m)| m.downcast_ref::<T>())
+    }
+
+    /// Takes every kept message out of the log.
+    pub fn take(&mut self) -> Vec<SentMessage> {
+        std::mem::take(&mut self.0)
+    }
+
+    /// Takes every kept message out of the log and returns those of type `T`.
+    pub fn take_of<T: Message>(&mut self) -> Vec<Box<T>> {
+        self.take().into_iter().filter_map(|(_, _, m)| m.downcast::<T>().ok()).collect()
+    }
+
+    /// The episodes of the kept messages of `topic`, in publish order.
+    pub fn episodes(&self, topic: Topic) -> Vec<u64> {
+        self.0.iter().filter(|(t, _, _)| *t == topic).map(|(_, e, _)| *e).collect()
+    }
+}
+
+impl Outbox for SentLog {
+    fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
+        let mut m = T::boxed_zeroed();
+        fill(&mut m);
+        m.header_mut().episode = episode;
+        self.0.push((T::TOPIC, episode, m));
+    }
 }
 
 /// A process's pure logic: inputs in, outputs through an [`Outbox`]. No IPC, no clock; every

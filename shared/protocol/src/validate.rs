@@ -91,7 +91,7 @@ impl Validator {
     }
 
     fn forced(&self, topic: &'static str, option: u32) -> Result<(), ProtocolError> {
-        if option == u32::MAX { Ok(()) } else { self.option(topic, "forced_option", option) }
+        if option == crate::NOT_FORCED { Ok(()) } else { self.option(topic, "forced_option", option) }
     }
 
     #[allow(non_snake_case)]
@@ -221,7 +221,7 @@ impl Validator {
         let n = len_le(T, "n", m.n as u64, MAX_DATASET_ROWS)?;
         for r in &m.rows[..n] {
             self.option(T, "rows.option", r.option)?;
-            if r.kind > 1 {
+            if r.kind().is_none() {
                 return Err(ProtocolError::InvalidValue { topic: T, field: "rows.kind", value: r.kind as f64 });
             }
             finite(T, "rows.context", &r.context[..c])?;

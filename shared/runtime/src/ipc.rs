@@ -175,38 +175,22 @@ impl Ipc {
 
     /// A type-erased subscriber of `topic`.
     pub fn subscriber_dyn(&self, topic: Topic) -> anyhow::Result<Box<dyn AnySub>> {
-        Ok(match topic {
-            Topic::Scene => Box::new(self.subscriber::<Scene>()?),
-            Topic::Candidates => Box::new(self.subscriber::<Candidates>()?),
-            Topic::Action => Box::new(self.subscriber::<Action>()?),
-            Topic::Outcome => Box::new(self.subscriber::<Outcome>()?),
-            Topic::GroundTruth => Box::new(self.subscriber::<GroundTruth>()?),
-            Topic::Query => Box::new(self.subscriber::<Query>()?),
-            Topic::Preference => Box::new(self.subscriber::<Preference>()?),
-            Topic::RewardTable => Box::new(self.subscriber::<RewardTable>()?),
-            Topic::Dataset => Box::new(self.subscriber::<Dataset>()?),
-            Topic::PolicySet => Box::new(self.subscriber::<PolicySet>()?),
-            Topic::Heartbeat => Box::new(self.subscriber::<Heartbeat>()?),
-            Topic::RunControl => Box::new(self.subscriber::<RunControl>()?),
-        })
+        macro_rules! dispatch {
+            ($($t:ident),*) => {
+                match topic { $(Topic::$t => Box::new(self.subscriber::<$t>()?),)* }
+            };
+        }
+        Ok(prefhrl_protocol::for_each_topic!(dispatch))
     }
 
     /// A type-erased publisher of `topic` (stored in a [`Publishers`] map).
     pub fn publisher_dyn(&self, topic: Topic) -> anyhow::Result<Box<dyn AnyPub>> {
-        Ok(match topic {
-            Topic::Scene => Box::new(self.publisher::<Scene>()?),
-            Topic::Candidates => Box::new(self.publisher::<Candidates>()?),
-            Topic::Action => Box::new(self.publisher::<Action>()?),
-            Topic::Outcome => Box::new(self.publisher::<Outcome>()?),
-            Topic::GroundTruth => Box::new(self.publisher::<GroundTruth>()?),
-            Topic::Query => Box::new(self.publisher::<Query>()?),
-            Topic::Preference => Box::new(self.publisher::<Preference>()?),
-            Topic::RewardTable => Box::new(self.publisher::<RewardTable>()?),
-            Topic::Dataset => Box::new(self.publisher::<Dataset>()?),
-            Topic::PolicySet => Box::new(self.publisher::<PolicySet>()?),
-            Topic::Heartbeat => Box::new(self.publisher::<Heartbeat>()?),
-            Topic::RunControl => Box::new(self.publisher::<RunControl>()?),
-        })
+        macro_rules! dispatch {
+            ($($t:ident),*) => {
+                match topic { $(Topic::$t => Box::new(self.publisher::<$t>()?),)* }
+            };
+        }
+        Ok(prefhrl_protocol::for_each_topic!(dispatch))
     }
 
     /// Removes the resources of dead nodes from every service (call after a child died, so that
@@ -224,13 +208,7 @@ pub struct Pub<T: Message> {
     sent: u64,
 }
 
-/// What the sender puts into every header.
-#[derive(Debug, Clone, Copy)]
-pub struct Stamp {
-    pub sender: ProcessId,
-    pub episode: u64,
-    pub sequence: u64,
-}
+pub use prefhrl_protocol::Stamp;
 
 impl<T: Message> Pub<T> {
     /// Loans a sample, zeroes it in place, lets `fill` write the body, stamps the header
@@ -243,14 +221,8 @@ impl<T: Message> Pub<T> {
             .map_err(|e| anyhow!("loan on {}: {e:?}", T::TOPIC.name()))?;
         let msg = T::zero_in_place(sample.payload_mut());
         fill(msg);
-        let h = msg.header_mut();
-        h.run_id = self.run_id;
-        h.episode = stamp.episode;
-        h.sequence = stamp.sequence;
-        h.sender = stamp.sender as u32;
-        h.topic = T::TOPIC as u32;
-        h.send_time_ns = now_ns();
-        let header = *h;
+        let header = stamp.header(self.run_id, T::TOPIC, now_ns());
+        *msg.header_mut() = header;
         // SAFETY: zero_in_place initialised the whole payload.
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| anyhow!("send on {}: {e:?}", T::TOPIC.name()))?;

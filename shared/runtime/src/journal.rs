@@ -132,22 +132,9 @@ impl JournalWriter {
     }
 }
 
-/// The raw bytes of a received message.
+/// The raw bytes of a received message ([`Input::as_bytes`]).
 pub fn input_bytes<'a>(input: &Input<'a>) -> &'a [u8] {
-    match *input {
-        Input::Scene(m) => as_bytes(m),
-        Input::Candidates(m) => as_bytes(m),
-        Input::Action(m) => as_bytes(m),
-        Input::Outcome(m) => as_bytes(m),
-        Input::GroundTruth(m) => as_bytes(m),
-        Input::Query(m) => as_bytes(m),
-        Input::Preference(m) => as_bytes(m),
-        Input::RewardTable(m) => as_bytes(m),
-        Input::Dataset(m) => as_bytes(m),
-        Input::PolicySet(m) => as_bytes(m),
-        Input::Heartbeat(m) => as_bytes(m),
-        Input::RunControl(m) => as_bytes(m),
-    }
+    input.as_bytes()
 }
 
 /// A journal read into memory (8-byte aligned).

@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use prefhrl_config::Config;
 use prefhrl_protocol::*;
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap, HashSet};
+use std::collections::{BTreeMap, HashSet};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -159,7 +159,7 @@ pub struct PipelineOutbox<'a> {
     ipc: &'a Ipc,
     pubs: Publishers,
     sender: ProcessId,
-    next_seq: HashMap<Topic, u64>,
+    sequencer: Sequencer,
     suppressed: HashSet<(u32, u64)>,
     pub published: u64,
     pub suppressed_count: u64,
@@ -172,7 +172,7 @@ impl<'a> PipelineOutbox<'a> {
             ipc,
             pubs: Publishers::new(ipc, publishes(sender))?,
             sender,
-            next_seq: HashMap::new(),
+            sequencer: Sequencer::default(),
             suppressed: HashSet::new(),
             published: 0,
             suppressed_count: 0,
@@ -196,9 +196,7 @@ impl<'a> PipelineOutbox<'a> {
 
 impl Outbox for PipelineOutbox<'_> {
     fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
-        let seq = self.next_seq.entry(T::TOPIC).or_insert(0);
-        let sequence = *seq;
-        *seq += 1;
+        let sequence = self.sequencer.next(T::TOPIC);
         if self.suppressed.contains(&(T::TOPIC as u32, sequence)) {
             // Run the fill on a scratch value, as live, but send nothing.
             let mut scratch = T::boxed_zeroed();

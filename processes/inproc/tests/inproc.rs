@@ -21,9 +21,9 @@ fn temp_dir(name: &str) -> std::path::PathBuf {
 #[test]
 fn same_seed_same_episodes_other_seed_other_episodes() {
     let (a, b, c) = (temp_dir("a"), temp_dir("b"), temp_dir("c"));
-    prefhrl_pipeline::run_in_process(&short_config(7), 1, &a).expect("run a");
-    prefhrl_pipeline::run_in_process(&short_config(7), 1, &b).expect("run b");
-    prefhrl_pipeline::run_in_process(&short_config(8), 1, &c).expect("run c");
+    prefhrl_inproc::run_in_process(&short_config(7), 1, &a).expect("run a");
+    prefhrl_inproc::run_in_process(&short_config(7), 1, &b).expect("run b");
+    prefhrl_inproc::run_in_process(&short_config(8), 1, &c).expect("run c");
     let read = |d: &std::path::Path| std::fs::read_to_string(d.join("episodes.csv")).expect("episodes.csv");
     assert_eq!(read(&a), read(&b));
     assert_ne!(read(&a), read(&c));
@@ -33,7 +33,7 @@ fn same_seed_same_episodes_other_seed_other_episodes() {
 fn every_episode_is_recorded_once_with_a_query_per_pair() {
     let d = temp_dir("rows");
     let config = short_config(3);
-    let summary = prefhrl_pipeline::run_in_process(&config, 1, &d).expect("run");
+    let summary = prefhrl_inproc::run_in_process(&config, 1, &d).expect("run");
     assert_eq!(summary.episodes, config.total_episodes());
     assert_eq!(summary.rollouts, config.run.rollouts);
     // λ = 0: every outcome but the first is compared with its predecessor, and the synthetic
@@ -66,9 +66,9 @@ fn every_episode_is_recorded_once_with_a_query_per_pair() {
 #[test]
 fn report_renders_svg_and_a_table() {
     let (a, b, out) = (temp_dir("ra"), temp_dir("rb"), temp_dir("rout"));
-    prefhrl_pipeline::run_in_process(&short_config(1), 1, &a).expect("run a");
-    prefhrl_pipeline::run_in_process(&short_config(2), 1, &b).expect("run b");
-    let table = prefhrl_pipeline::report::render(&[a, b], &out, 10).expect("report");
+    prefhrl_inproc::run_in_process(&short_config(1), 1, &a).expect("run a");
+    prefhrl_inproc::run_in_process(&short_config(2), 1, &b).expect("run b");
+    let table = prefhrl_record::report::render(&[a, b], &out, 10).expect("report");
     assert!(table.contains("| 30 |"), "{table}");
     for f in ["reward.svg", "ceiling_fraction.svg", "correct_option.svg", "queries.svg"] {
         let svg = std::fs::read_to_string(out.join(f)).expect("svg written");

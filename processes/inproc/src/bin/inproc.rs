@@ -29,7 +29,7 @@ fn run() -> anyhow::Result<()> {
     }
     config.validate().map_err(|(f, m)| anyhow::anyhow!("{f}: {m}"))?;
     let t = std::time::Instant::now();
-    let summary = prefhrl_pipeline::run_in_process(&config, config.run.seed, std::path::Path::new(out))?;
+    let summary = prefhrl_inproc::run_in_process(&config, config.run.seed, std::path::Path::new(out))?;
     eprintln!("{} episodes in {:.1} s", summary.episodes, t.elapsed().as_secs_f64());
     println!("{}", serde_json::to_string_pretty(&summary)?);
     Ok(())

@@ -115,7 +115,7 @@ impl Recorder {
     pub fn new(dir: &Path, config: &Config) -> anyhow::Result<Recorder> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create run directory {}", dir.display()))?;
         let ceiling = match config.run.task {
-            Task::BallThrow => Some(CeilingTable::compute(&prefhrl_physics::ball_params(config), CEILING_CONTEXTS)?),
+            Task::BallThrow => Some(CeilingTable::compute(&config.ball_params(), CEILING_CONTEXTS)?),
             Task::Grasp => None,
         };
         Ok(Recorder { dir: dir.to_path_buf(), config: config.clone(), ceiling, episodes: BTreeMap::new(), queries: BTreeMap::new(), early_answers: BTreeMap::new(), preferences: 0 })

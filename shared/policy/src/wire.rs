@@ -1,7 +1,17 @@
-//! Copies a lower-level policy into the fixed-capacity [`PolicyParams`] of a message and back.
+//! The policy wire format: a lower-level policy π_l^k(ω|s) = N(ψ(s)ᵀw, Σ_ω)
+//! ([`LinearGaussianPolicy`]) copied into the fixed-capacity [`PolicyParams`] of a
+//! [`prefhrl_protocol::PolicySet`] message and back.
+//!
+//! The message's capacities and the REPS crate's must agree, or a policy the learner holds
+//! would not fit its message: the `const` assertions below fail the build if they do not.
 
 use prefhrl_protocol::{PolicyParams, MAX_CONTEXT_DIM, MAX_FEATURES, MAX_OMEGA_DIM};
 use prefhrl_reps::{ContextFeatures, LinearGaussianPolicy};
+
+// The capacities of the message and of the policies it carries are one set of numbers.
+const _: () = assert!(MAX_FEATURES == prefhrl_reps::MAX_FEATURES, "protocol and reps disagree on MAX_FEATURES");
+const _: () = assert!(MAX_OMEGA_DIM >= prefhrl_reps::MAX_OMEGA_DIM, "a policy's ω does not fit PolicyParams");
+const _: () = assert!(MAX_CONTEXT_DIM >= prefhrl_reps::MAX_CONTEXT_DIM, "a policy's context does not fit PolicyParams");
 
 /// Writes `p` into `slot` (which the outbox has zeroed).
 pub fn encode(p: &LinearGaussianPolicy, slot: &mut PolicyParams) {

@@ -1,13 +1,12 @@
-//! The pipeline's state machines wired together in one process, without IPC, and the run
-//! [`Recorder`] that turns the messages of a run into its run directory files.
+//! The pipeline's state machines wired together in one process, without IPC: the reference the
+//! multi-process run is tested against. This crate is the top of the crate graph, the one crate
+//! that depends on every process crate (docs/ARCHITECTURE.md, "Crate map"); the run directory's
+//! files come from [`prefhrl_record::Recorder`], as in the supervisor.
 //!
 //! [`InProcess`] drives the same state machines the processes run, delivering every message to
 //! every machine that subscribes to its topic through a FIFO queue. Since every machine is
 //! deterministic and insensitive to the arrival order of its inputs across topics, a run here
 //! gives the same episodes as the multi-process pipeline with the same seed (tests/ checks this).
-
-pub mod recorder;
-pub mod report;
 
 use std::any::Any;
 use std::collections::{HashMap, VecDeque};
@@ -21,7 +20,7 @@ use prefhrl_perception::PerceptionMachine;
 use prefhrl_physics::PhysicsMachine;
 use prefhrl_protocol::*;
 
-pub use recorder::{Recorder, Summary};
+pub use prefhrl_record::{Recorder, Summary};
 
 /// A message owned on the heap (the in-process counterpart of a loaned shared-memory sample).
 pub struct OwnedMessage {
@@ -50,7 +49,7 @@ impl OwnedMessage {
                 }
             };
         }
-        view!(Scene, Candidates, Action, Outcome, GroundTruth, Query, Preference, RewardTable, Dataset, PolicySet, Heartbeat, RunControl)
+        for_each_topic!(view)
     }
 }
 
@@ -59,24 +58,16 @@ impl OwnedMessage {
 pub struct QueueOutbox<'q> {
     pub run_id: u64,
     pub sender: ProcessId,
-    pub sequences: &'q mut HashMap<(ProcessId, Topic), u64>,
+    pub sequences: &'q mut HashMap<ProcessId, Sequencer>,
     pub queue: &'q mut VecDeque<OwnedMessage>,
 }
 
 impl Outbox for QueueOutbox<'_> {
     fn publish<T: Message>(&mut self, episode: u64, fill: impl FnOnce(&mut T)) {
         let mut msg = T::boxed_zeroed();
-        let seq = self.sequences.entry((self.sender, T::TOPIC)).or_insert(0);
+        let sequence = self.sequences.entry(self.sender).or_default().next(T::TOPIC);
         fill(&mut msg);
-        *msg.header_mut() = Header {
-            run_id: self.run_id,
-            episode,
-            sequence: *seq,
-            send_time_ns: 0,
-            sender: self.sender as u32,
-            topic: T::TOPIC as u32,
-        };
-        *seq += 1;
+        *msg.header_mut() = Stamp { sender: self.sender, episode, sequence }.header(self.run_id, T::TOPIC, 0);
         self.queue.push_back(OwnedMessage::new(msg));
     }
 }
@@ -91,7 +82,7 @@ pub struct InProcess {
     orm: OrmMachine,
     learner: LearnerMachine,
     oracle: OracleMachine,
-    sequences: HashMap<(ProcessId, Topic), u64>,
+    sequences: HashMap<ProcessId, Sequencer>,
     queue: VecDeque<OwnedMessage>,
 }
 
