@@ -16,7 +16,7 @@ OUT=${1:-runs/ball_experiment}
 TRIALS=${2:-4}
 PARALLEL=${PARALLEL:-2}
 if [ "${BUILD:-1}" != 0 ]; then
-    cargo build --release -q -p prefhrl-pipeline
+    cargo build --release -q -p prefhrl-inproc
 fi
 BIN=target/release/inproc
 [ -x "$BIN" ] || { echo "missing $BIN" >&2; exit 1; }

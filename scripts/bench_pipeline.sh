@@ -43,7 +43,7 @@ bench_config() {
 
 cargo build --release --workspace --bins -q
 cargo build --release -q -p prefhrl-runtime --example hop_latency
-cargo build --release -q -p prefhrl-supervisor --example gp_update
+cargo build --release -q -p prefhrl-gp --example gp_update
 
 if want a; then
 echo "== (a) hop latency: runtime vs raw iceoryx2, same payload, two processes"
