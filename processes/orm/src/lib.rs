@@ -590,7 +590,7 @@ mod tests {
                         Topic::Query => held.push(answer(b.downcast_ref::<Query>().unwrap())),
                         Topic::RewardTable => {
                             let r = b.downcast_ref::<RewardTable>().unwrap();
-                            assert_eq!(r.header.episode, 0, "the test outbox leaves the header zeroed");
+                            assert_eq!(r.header.episode, e, "the outbox stamps the episode it was given");
                             tables.push((e, r.n, r.model_version, r.mean[..r.n as usize].to_vec()));
                         }
                         _ => {}

@@ -12,6 +12,7 @@
 
 mod children;
 pub mod inspect;
+pub mod sweep;
 
 use anyhow::{Context, anyhow};
 use children::{Children, Health};
@@ -46,6 +47,8 @@ pub struct StartOptions {
     pub seed: Option<u64>,
     pub rollouts: Option<u64>,
     pub run_dir: Option<PathBuf>,
+    /// `-v`: INFO on stderr (default WARN; `RUST_LOG` wins over both).
+    pub verbose: bool,
 }
 
 /// A random, non-zero run id (from /dev/urandom; time and pid if that fails).
@@ -179,7 +182,8 @@ pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
     }
     std::fs::create_dir_all(run_dir.join("logs")).with_context(|| format!("creating {}", run_dir.display())).map_err(failed)?;
     let run_dir = run_dir.canonicalize().map_err(failed)?;
-    prefhrl_runtime::trace::init("supervisor", Some(&run_dir));
+    let stderr_log = if opts.verbose { prefhrl_runtime::trace::StderrLog::Verbose } else { prefhrl_runtime::trace::StderrLog::Quiet };
+    prefhrl_runtime::trace::init_with("supervisor", Some(&run_dir), stderr_log, Some(&run_dir.join("logs").join("supervisor.log")));
     match supervise(&config, run_id, &run_dir) {
         Ok(end) => {
             println!("{}", run_dir.display());

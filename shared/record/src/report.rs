@@ -1,16 +1,24 @@
-//! `supervisor report`: the learning curves of one or more runs, rendered to SVG by the project
-//! itself (plotters' SVG backend: no system fonts or libraries needed).
+//! `supervisor report`: the learning curves of groups of runs, overlaid, rendered to SVG by the
+//! project itself (plotters' SVG backend: no system fonts or libraries needed).
 //!
-//! Reads each run directory's `episodes.csv` (written by the [`crate::Recorder`]) and plots, over
-//! learning rollouts, with the mean over runs and a ±1 std band:
+//! A [`Group`] is a labelled set of run directories (a method: "paper", "ours", "K = 1", …,
+//! each run one seed). Each run directory's `episodes.csv` (written by the [`crate::Recorder`])
+//! is read; every figure draws one curve per group, the mean over its runs with a ±1 std band,
+//! and the legend beside the plot, over learning rollouts:
 //! - `reward.svg`: true reward (moving average over `window` rollouts),
 //! - `ceiling_fraction.svg`: fraction of the reward ceiling (ball throwing),
 //! - `correct_option.svg`: correct-option rate (moving average; grasping: correct grasp type),
 //! - `success.svg`: success rate δ_lift (moving average; grasping, whose episodes.csv has a
 //!   `success` column; the ceiling plot is left out there, grasping has no ceiling),
-//! - `queries.svg`: cumulative number of queries.
+//! - `queries.svg`: cumulative number of queries,
+//! - `reward_vs_queries.svg`: the reward's moving average against the queries asked so far
+//!   (feedback efficiency: which group gets how far with how many answers).
 //!
-//! It also returns (and the supervisor prints) a table of the same figures at fixed rollouts.
+//! It refuses runs of different tasks in one report, warns about unfinished runs (no
+//! summary.json, or fewer learning rollouts than it announces), and returns (the supervisor
+//! prints) one table per group in the blocks of summary.json: the mean over learning rollouts
+//! (m − b, m] at m = b, 2b, … (b = 50, or the run's length if shorter) and the queries asked
+//! up to m — the same numbers as each run's summary.json checkpoints, averaged over runs.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -22,6 +30,11 @@ use plotters::prelude::*;
 #[derive(Debug, Clone, Default)]
 pub struct RunSeries {
     pub dir: PathBuf,
+    /// The run's task as summary.json names it, else as episodes.csv shows it (a `success`
+    /// column: grasping).
+    pub task: String,
+    /// Learning rollouts the run announces (summary.json); `None` without a summary.json.
+    pub announced_rollouts: Option<usize>,
     pub reward: Vec<f64>,
     pub ceiling_fraction: Vec<f64>,
     pub correct: Vec<f64>,
@@ -63,6 +76,12 @@ pub fn read_run(dir: &Path) -> anyhow::Result<RunSeries> {
     if s.reward.is_empty() {
         bail!("{}: no learning rollouts recorded", path.display());
     }
+    let summary = std::fs::read_to_string(dir.join("summary.json")).ok().and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok());
+    s.task = summary
+        .as_ref()
+        .and_then(|v| v["task"].as_str().map(String::from))
+        .unwrap_or_else(|| if success.is_some() { "Grasp".into() } else { "BallThrow".into() });
+    s.announced_rollouts = summary.as_ref().and_then(|v| v["rollouts"].as_u64()).map(|r| r as usize);
     Ok(s)
 }
 
@@ -96,95 +115,231 @@ pub fn mean_std(series: &[Vec<f64>]) -> (Vec<f64>, Vec<f64>) {
     (mean, std)
 }
 
-fn plot(path: &Path, title: &str, y_label: &str, series: &[Vec<f64>]) -> anyhow::Result<()> {
-    let (mean, std) = mean_std(series);
-    if mean.is_empty() {
-        bail!("{title}: nothing to plot");
+/// A labelled set of runs: one curve in every figure, one table.
+#[derive(Debug, Clone)]
+pub struct Group {
+    pub label: String,
+    pub runs: Vec<PathBuf>,
+}
+
+impl Group {
+    /// The groups a list of directories names: a directory with an `episodes.csv` is a run and
+    /// the runs given directly form one group (labelled by their common parent folder); a
+    /// directory without one is a group of the runs below it (labelled by its name).
+    pub fn from_dirs(dirs: &[PathBuf]) -> anyhow::Result<Vec<Group>> {
+        let is_run = |d: &Path| d.join("episodes.csv").is_file();
+        let name = |d: &Path| d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| d.display().to_string());
+        let mut groups = Vec::new();
+        let direct: Vec<PathBuf> = dirs.iter().filter(|d| is_run(d)).cloned().collect();
+        if !direct.is_empty() {
+            let parent = direct[0].parent().map(Path::to_path_buf).unwrap_or_default();
+            let label = if direct.iter().all(|d| d.parent() == Some(parent.as_path())) { name(&parent) } else { "runs".into() };
+            groups.push(Group { label, runs: direct });
+        }
+        for d in dirs.iter().filter(|d| !is_run(d)) {
+            let mut runs = Vec::new();
+            let mut stack = vec![d.clone()];
+            while let Some(p) = stack.pop() {
+                let entries = std::fs::read_dir(&p).with_context(|| format!("{}: neither a run (no episodes.csv) nor a folder of runs", p.display()))?;
+                let mut subdirs: Vec<PathBuf> = entries.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
+                subdirs.sort();
+                for s in subdirs {
+                    if is_run(&s) { runs.push(s) } else { stack.push(s) }
+                }
+            }
+            runs.sort();
+            if runs.is_empty() {
+                bail!("{}: no run below it (no episodes.csv)", d.display());
+            }
+            groups.push(Group { label: name(d), runs });
+        }
+        Ok(groups)
     }
-    let finite = |v: f64| if v.is_finite() { Some(v) } else { None };
-    let lo = mean.iter().zip(&std).filter_map(|(m, s)| finite(m - s)).fold(f64::INFINITY, f64::min);
-    let hi = mean.iter().zip(&std).filter_map(|(m, s)| finite(m + s)).fold(f64::NEG_INFINITY, f64::max);
-    let (lo, hi) = if lo.is_finite() && hi.is_finite() && hi > lo { (lo, hi) } else { (-1.0, 1.0) };
-    let pad = 0.05 * (hi - lo);
-    let root = SVGBackend::new(path, (800, 480)).into_drawing_area();
+}
+
+/// Colours of the groups' curves, in order (then repeating).
+const PALETTE: [RGBColor; 6] = [RGBColor(31, 119, 180), RGBColor(214, 39, 40), RGBColor(44, 160, 44), RGBColor(148, 103, 189), RGBColor(255, 127, 14), RGBColor(23, 190, 207)];
+
+/// One curve of a figure: x, the group's mean and std at x, its label.
+struct Curve {
+    label: String,
+    x: Vec<f64>,
+    mean: Vec<f64>,
+    std: Vec<f64>,
+}
+
+fn plot(path: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve]) -> anyhow::Result<()> {
     let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{}: {e}", path.display());
+    let finite = |v: f64| v.is_finite().then_some(v);
+    let pts = || curves.iter().flat_map(|c| (0..c.mean.len()).map(move |i| (c.x[i], c.mean[i], c.std[i])));
+    let lo = pts().filter_map(|(_, m, s)| finite(m - s)).fold(f64::INFINITY, f64::min);
+    let hi = pts().filter_map(|(_, m, s)| finite(m + s)).fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if lo.is_finite() && hi.is_finite() && hi > lo { (lo, hi) } else { (lo.min(0.0) - 1.0, hi.max(0.0) + 1.0) };
+    let x_max = pts().filter_map(|(x, _, _)| finite(x)).fold(1.0, f64::max);
+    let x_min = pts().filter_map(|(x, _, _)| finite(x)).fold(x_max, f64::min).min(1.0);
+    let pad = 0.05 * (hi - lo);
+    let root = SVGBackend::new(path, (960, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    let mut chart = ChartBuilder::on(&root)
+    // The legend sits in its own column right of the plot, never over a curve.
+    let (plot_area, legend_area) = root.split_horizontally(720);
+    let mut chart = ChartBuilder::on(&plot_area)
         .caption(title, ("sans-serif", 22))
         .margin(12)
         .x_label_area_size(40)
-        .y_label_area_size(60)
-        .build_cartesian_2d(1f64..mean.len() as f64, (lo - pad)..(hi + pad))
+        .y_label_area_size(64)
+        .build_cartesian_2d(x_min..x_max.max(x_min + 1.0), (lo - pad)..(hi + pad))
         .map_err(|e| err(&e))?;
-    chart.configure_mesh().x_desc("learning rollouts").y_desc(y_label).draw().map_err(|e| err(&e))?;
-    let band: Vec<(f64, f64)> = (0..mean.len())
-        .map(|i| ((i + 1) as f64, mean[i] + std[i]))
-        .chain((0..mean.len()).rev().map(|i| ((i + 1) as f64, mean[i] - std[i])))
-        .filter(|(_, y)| y.is_finite())
-        .collect();
-    chart.draw_series(std::iter::once(Polygon::new(band, BLUE.mix(0.15)))).map_err(|e| err(&e))?;
+    let y_span = hi - lo;
+    let y_digits = if y_span >= 20.0 { 0 } else if y_span >= 2.0 { 1 } else { 2 };
     chart
-        .draw_series(LineSeries::new((0..mean.len()).filter(|&i| mean[i].is_finite()).map(|i| ((i + 1) as f64, mean[i])), BLUE.stroke_width(2)))
-        .map_err(|e| err(&e))?
-        .label(format!("mean over {} run(s), ±1 std", series.len()))
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
-    chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw().map_err(|e| err(&e))?;
+        .configure_mesh()
+        .x_desc(x_label)
+        .y_desc(y_label)
+        .x_label_formatter(&|x| format!("{:.0}", x))
+        .y_label_formatter(&|y| format!("{:.*}", y_digits, y))
+        .draw()
+        .map_err(|e| err(&e))?;
+    for (i, c) in curves.iter().enumerate() {
+        let colour = PALETTE[i % PALETTE.len()];
+        let idx: Vec<usize> = (0..c.mean.len()).filter(|&j| c.x[j].is_finite() && c.mean[j].is_finite()).collect();
+        let band: Vec<(f64, f64)> = idx
+            .iter()
+            .map(|&j| (c.x[j], c.mean[j] + c.std[j]))
+            .chain(idx.iter().rev().map(|&j| (c.x[j], c.mean[j] - c.std[j])))
+            .filter(|(_, y)| y.is_finite())
+            .collect();
+        chart.draw_series(std::iter::once(Polygon::new(band, colour.mix(0.15)))).map_err(|e| err(&e))?;
+        chart.draw_series(LineSeries::new(idx.iter().map(|&j| (c.x[j], c.mean[j])), colour.stroke_width(2))).map_err(|e| err(&e))?;
+    }
+    let legend = legend_area.margin(60, 10, 10, 10);
+    for (i, c) in curves.iter().enumerate() {
+        let colour = PALETTE[i % PALETTE.len()];
+        let y = 10 + 28 * i as i32;
+        legend.draw(&PathElement::new(vec![(0, y), (28, y)], colour.stroke_width(3))).map_err(|e| err(&e))?;
+        legend.draw(&Text::new(c.label.clone(), (36, y - 8), ("sans-serif", 16))).map_err(|e| err(&e))?;
+    }
+    let note_y = 10 + 28 * curves.len() as i32;
+    legend.draw(&Text::new("mean ± 1 std over runs", (0, note_y), ("sans-serif", 13).into_font().color(&BLACK.mix(0.6)))).map_err(|e| err(&e))?;
     root.present().map_err(|e| err(&e))?;
     Ok(())
 }
 
-/// Renders the plots of `runs` into `out_dir` and returns the printed table.
-pub fn render(runs: &[PathBuf], out_dir: &Path, window: usize) -> anyhow::Result<String> {
-    if runs.is_empty() {
+/// What a report found besides its figures.
+#[derive(Debug, Clone, Default)]
+pub struct Report {
+    /// The tables (Markdown), one per group.
+    pub table: String,
+    /// Unfinished runs and the like, one line each.
+    pub warnings: Vec<String>,
+}
+
+/// The mean over runs (and its std) of a per-run figure.
+fn across(per_run: &[f64]) -> (f64, f64) {
+    let (m, s) = mean_std(&per_run.iter().map(|&x| vec![x]).collect::<Vec<_>>());
+    (m[0], s[0])
+}
+
+/// Renders the overlay figures of `groups` into `out_dir` and returns the tables (module docs).
+pub fn render_groups(groups: &[Group], out_dir: &Path, window: usize) -> anyhow::Result<Report> {
+    if groups.is_empty() || groups.iter().all(|g| g.runs.is_empty()) {
         bail!("no run directories given");
     }
-    let series: Vec<RunSeries> = runs.iter().map(|d| read_run(d)).collect::<anyhow::Result<_>>()?;
-    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
-    let ma = |f: fn(&RunSeries) -> &Vec<f64>| series.iter().map(|s| moving_average(f(s), window)).collect::<Vec<_>>();
-    plot(&out_dir.join("reward.svg"), "True reward", &format!("reward ({window}-rollout moving average)"), &ma(|s| &s.reward))?;
-    let grasp = series.iter().all(|s| !s.success.is_empty());
-    if grasp {
-        plot(&out_dir.join("success.svg"), "Success rate", &format!("rate ({window}-rollout moving average)"), &ma(|s| &s.success))?;
-        plot(&out_dir.join("correct_option.svg"), "Correct grasp type", &format!("rate ({window}-rollout moving average)"), &ma(|s| &s.correct))?;
-    } else {
-        plot(&out_dir.join("ceiling_fraction.svg"), "Fraction of the reward ceiling", "reward / ceiling", &ma(|s| &s.ceiling_fraction))?;
-        plot(&out_dir.join("correct_option.svg"), "Correct option", &format!("rate ({window}-rollout moving average)"), &ma(|s| &s.correct))?;
+    if window == 0 {
+        bail!("--window 0: the moving average needs a window of at least 1 rollout");
     }
-    plot(&out_dir.join("queries.svg"), "Queries", "cumulative queries", &series.iter().map(|s| s.queries.clone()).collect::<Vec<_>>())?;
-
-    let mut table = if grasp {
-        String::from("| rollouts | true reward | success | correct grasp type | queries |\n|---|---|---|---|---|\n")
-    } else {
-        String::from("| rollouts | true reward | fraction of ceiling | correct option | queries |\n|---|---|---|---|---|\n")
-    };
-    let n = series.iter().map(|s| s.reward.len()).min().unwrap_or(0);
-    let mut marks: Vec<usize> = [50, 100, 200, 300, 400, 500].into_iter().filter(|&m| m <= n).collect();
-    if marks.last() != Some(&n) {
-        marks.push(n);
+    let mut report = Report::default();
+    let series: Vec<(String, Vec<RunSeries>)> = groups
+        .iter()
+        .map(|g| Ok((g.label.clone(), g.runs.iter().map(|d| read_run(d)).collect::<anyhow::Result<Vec<_>>>()?)))
+        .collect::<anyhow::Result<_>>()?;
+    let tasks: std::collections::BTreeMap<&str, Vec<String>> = series.iter().flat_map(|(_, rs)| rs).fold(Default::default(), |mut m, r| {
+        m.entry(r.task.as_str()).or_insert_with(Vec::new).push(r.dir.display().to_string());
+        m
+    });
+    if tasks.len() > 1 {
+        let listing: Vec<String> = tasks.iter().map(|(t, dirs)| format!("{t}: {}", dirs.join(", "))).collect();
+        bail!("the runs are of different tasks; report them separately:\n  {}", listing.join("\n  "));
     }
-    let w = window.max(1);
-    for m in marks {
-        let at = |f: fn(&RunSeries) -> &Vec<f64>| {
-            let per_run: Vec<f64> = series.iter().map(|s| {
-                let xs = &f(s)[m.saturating_sub(w)..m];
-                xs.iter().sum::<f64>() / xs.len().max(1) as f64
-            }).collect();
-            let (mu, sd) = mean_std(&per_run.iter().map(|&x| vec![x]).collect::<Vec<_>>());
-            (mu[0], sd[0])
-        };
-        let (r, rs) = at(|s| &s.reward);
-        let (f, fs) = at(|s| &s.ceiling_fraction);
-        let (c, cs) = at(|s| &s.correct);
-        let q: Vec<f64> = series.iter().map(|s| s.queries[m - 1]).collect();
-        let (qm, qs) = mean_std(&q.iter().map(|&x| vec![x]).collect::<Vec<_>>());
-        if grasp {
-            let (g, gs) = at(|s| &s.success);
-            let _ = writeln!(table, "| {m} | {r:.3} ± {rs:.3} | {:.1} % ± {:.1} | {:.1} % ± {:.1} | {:.1} ± {:.1} |", 100.0 * g, 100.0 * gs, 100.0 * c, 100.0 * cs, qm[0], qs[0]);
-        } else {
-            let _ = writeln!(table, "| {m} | {r:.3} ± {rs:.3} | {f:.3} ± {fs:.3} | {:.1} % ± {:.1} | {:.1} ± {:.1} |", 100.0 * c, 100.0 * cs, qm[0], qs[0]);
+    for r in series.iter().flat_map(|(_, rs)| rs) {
+        match r.announced_rollouts {
+            None => report.warnings.push(format!("{}: unfinished run (no summary.json); its {} learning rollouts are included", r.dir.display(), r.reward.len())),
+            Some(n) if r.reward.len() < n => {
+                report.warnings.push(format!("{}: unfinished run ({} of {n} learning rollouts); included", r.dir.display(), r.reward.len()))
+            }
+            Some(_) => {}
         }
     }
-    Ok(table)
+    let grasp = series.iter().flat_map(|(_, rs)| rs).all(|s| !s.success.is_empty());
+    std::fs::create_dir_all(out_dir).with_context(|| format!("cannot create {}", out_dir.display()))?;
+    let curves = |f: &dyn Fn(&RunSeries) -> Vec<f64>| -> Vec<Curve> {
+        series
+            .iter()
+            .map(|(label, rs)| {
+                let (mean, std) = mean_std(&rs.iter().map(f).collect::<Vec<_>>());
+                Curve { label: format!("{label} ({} runs)", rs.len()), x: (1..=mean.len()).map(|i| i as f64).collect(), mean, std }
+            })
+            .collect()
+    };
+    let ma = |f: fn(&RunSeries) -> &Vec<f64>| move |s: &RunSeries| moving_average(f(s), window);
+    let rate = format!("rate ({window}-rollout moving average)");
+    plot(&out_dir.join("reward.svg"), "True reward", "learning rollouts", &format!("reward ({window}-rollout moving average)"), &curves(&ma(|s| &s.reward)))?;
+    if grasp {
+        plot(&out_dir.join("success.svg"), "Success rate", "learning rollouts", &rate, &curves(&ma(|s| &s.success)))?;
+        plot(&out_dir.join("correct_option.svg"), "Correct grasp type", "learning rollouts", &rate, &curves(&ma(|s| &s.correct)))?;
+    } else {
+        plot(&out_dir.join("ceiling_fraction.svg"), "Fraction of the reward ceiling", "learning rollouts", &format!("reward / ceiling ({window}-rollout moving average)"), &curves(&ma(|s| &s.ceiling_fraction)))?;
+        plot(&out_dir.join("correct_option.svg"), "Correct option", "learning rollouts", &rate, &curves(&ma(|s| &s.correct)))?;
+    }
+    plot(&out_dir.join("queries.svg"), "Queries", "learning rollouts", "queries asked (cumulative)", &curves(&|s| s.queries.clone()))?;
+    // Reward against queries: x is the group's mean query count at each rollout.
+    let vs_queries: Vec<Curve> = curves(&ma(|s| &s.reward))
+        .into_iter()
+        .zip(curves(&|s| s.queries.clone()))
+        .map(|(r, q)| Curve { label: r.label, x: q.mean, mean: r.mean, std: r.std })
+        .collect();
+    plot(&out_dir.join("reward_vs_queries.svg"), "True reward against queries asked", "queries asked", &format!("reward ({window}-rollout moving average)"), &vs_queries)?;
+
+    for (label, rs) in &series {
+        let n = rs.iter().map(|s| s.reward.len()).min().unwrap_or(0);
+        let block = 50.min(n.max(1));
+        let _ = writeln!(
+            report.table,
+            "\n{label}: {} run(s); each row the mean over learning rollouts (m − {block}, m] (summary.json's blocks), mean ± std over runs\n",
+            rs.len()
+        );
+        report.table.push_str(if grasp {
+            "| m | true reward | success | correct grasp type | queries up to m |\n|---|---|---|---|---|\n"
+        } else {
+            "| m | true reward | fraction of ceiling | correct option | queries up to m |\n|---|---|---|---|---|\n"
+        });
+        let mut m = block;
+        while m <= n {
+            let at = |f: fn(&RunSeries) -> &Vec<f64>| {
+                across(&rs.iter().map(|s| f(s)[m - block..m].iter().sum::<f64>() / block as f64).collect::<Vec<_>>())
+            };
+            let (r, rsd) = at(|s| &s.reward);
+            let (f, fsd) = at(|s| &s.ceiling_fraction);
+            let (c, csd) = at(|s| &s.correct);
+            let (q, qsd) = across(&rs.iter().map(|s| s.queries[m - 1]).collect::<Vec<_>>());
+            if grasp {
+                let (g, gsd) = at(|s| &s.success);
+                let _ = writeln!(report.table, "| {m} | {r:.3} ± {rsd:.3} | {:.1} % ± {:.1} | {:.1} % ± {:.1} | {q:.1} ± {qsd:.1} |", 100.0 * g, 100.0 * gsd, 100.0 * c, 100.0 * csd);
+            } else {
+                let _ = writeln!(report.table, "| {m} | {r:.3} ± {rsd:.3} | {f:.3} ± {fsd:.3} | {:.1} % ± {:.1} | {q:.1} ± {qsd:.1} |", 100.0 * c, 100.0 * csd);
+            }
+            m += block;
+        }
+    }
+    Ok(report)
+}
+
+/// Renders the runs in `runs` as one group (see [`Group::from_dirs`] for folders of runs) and
+/// returns the tables, warnings first.
+pub fn render(runs: &[PathBuf], out_dir: &Path, window: usize) -> anyhow::Result<String> {
+    let report = render_groups(&Group::from_dirs(runs)?, out_dir, window)?;
+    let mut text: String = report.warnings.iter().map(|w| format!("warning: {w}\n")).collect();
+    text.push_str(&report.table);
+    Ok(text)
 }
 
 #[cfg(test)]

@@ -131,7 +131,10 @@ where
             return ExitCode::from(2);
         }
     };
-    crate::trace::init(process.name(), Some(&ctx.run_dir));
+    // A child of the supervisor logs INFO into its logs/<process>.log (its stderr); a process a
+    // person attached in a terminal stays quiet there.
+    let stderr_log = if parent.is_some() { crate::trace::StderrLog::Verbose } else { crate::trace::StderrLog::Quiet };
+    crate::trace::init_with(process.name(), Some(&ctx.run_dir), stderr_log, None);
     let machine = match ctor(&ctx.config, ctx.run_id) {
         Ok(m) => m,
         Err(e) => {

@@ -1,6 +1,14 @@
-//! Tracing: `RUST_LOG` (EnvFilter, default `info`) to stderr, one JSON-lines log file per
-//! process in the run directory (`trace/<process>.jsonl`), and one Chrome trace per process
-//! (`trace/<process>.json`, the "Trace Event Format" that Perfetto and chrome://tracing open).
+//! Tracing: log events to stderr, one JSON-lines log file per process in the run directory
+//! (`trace/<process>.jsonl`), and one Chrome trace per process (`trace/<process>.json`, the
+//! "Trace Event Format" that Perfetto and chrome://tracing open).
+//!
+//! What goes to stderr: `RUST_LOG` (an EnvFilter) when it is set; otherwise [`StderrLog`]
+//! decides: a command a person runs in a terminal (`supervisor`, an attached `oracle`) is quiet,
+//! WARN and above (`supervisor -v`: INFO); a child of the supervisor, whose stderr is its
+//! `logs/<process>.log`, writes INFO and above there. ANSI colours only when stderr is a
+//! terminal and `NO_COLOR` is not set, so log files and captured output are plain text. The
+//! supervisor also writes its own INFO log to `logs/supervisor.log` ([`init_with`]'s
+//! `plain_log`).
 //!
 //! The Chrome trace holds
 //! * a complete event (`"ph":"X"`) for every closed span (the machines' stages such as
@@ -45,14 +53,58 @@ use tracing_subscriber::layer::{Context, SubscriberExt};
 use tracing_subscriber::registry::LookupSpan;
 use tracing_subscriber::util::SubscriberInitExt;
 
-/// Installs the global subscriber. `run_dir` None: stderr only. Safe to call twice (the second
-/// call is a no-op).
+/// How much a process logs to stderr when `RUST_LOG` is not set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StderrLog {
+    /// WARN and above: a command in a person's terminal.
+    Quiet,
+    /// INFO and above: a supervisor's child (stderr is its log file), or `-v`.
+    Verbose,
+}
+
+impl StderrLog {
+    fn default_directive(self) -> &'static str {
+        match self {
+            StderrLog::Quiet => "warn",
+            StderrLog::Verbose => "info",
+        }
+    }
+}
+
+/// Whether stderr gets ANSI colours: a terminal, and `NO_COLOR` unset (no-color.org).
+pub fn stderr_colours() -> bool {
+    use std::io::IsTerminal as _;
+    std::io::stderr().is_terminal() && std::env::var_os("NO_COLOR").is_none_or(|v| v.is_empty())
+}
+
+/// Installs the global subscriber with INFO on stderr (see [`init_with`]).
 pub fn init(process: &str, run_dir: Option<&Path>) {
-    // The two log layers see events only: the spans (stages, `handle`) go to the Chrome trace
+    init_with(process, run_dir, StderrLog::Verbose, None);
+}
+
+/// Installs the global subscriber. `run_dir` None: stderr only. `plain_log`: a plain-text INFO
+/// log file besides (the supervisor's `logs/supervisor.log`). Safe to call twice (the second
+/// call is a no-op).
+pub fn init_with(process: &str, run_dir: Option<&Path>, stderr_log: StderrLog, plain_log: Option<&Path>) {
+    // The log layers see events only: the spans (stages, `handle`) go to the Chrome trace
     // alone. A span that every layer formats costs ~30 µs when the process has just woken up
     // from a wait (cold caches; `examples/span_cost` with SPAN_GAP_US=5000), and every
     // message on an episode's chain is handled right after such a wake-up.
-    let stderr = tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_target(false).with_filter_boxed(log_filter());
+    let stderr = tracing_subscriber::fmt::layer()
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .with_ansi(stderr_colours())
+        .with_filter_boxed(log_filter(stderr_log.default_directive()));
+    let plain = plain_log.and_then(|p| {
+        let f = std::fs::OpenOptions::new().create(true).append(true).open(p).ok()?;
+        Some(
+            tracing_subscriber::fmt::layer()
+                .with_writer(Mutex::new(f))
+                .with_target(false)
+                .with_ansi(false)
+                .with_filter_boxed(log_filter("info")),
+        )
+    });
     let file = run_dir.and_then(|d| {
         let dir = d.join("trace");
         std::fs::create_dir_all(&dir).ok()?;
@@ -62,7 +114,7 @@ pub fn init(process: &str, run_dir: Option<&Path>) {
                 .json()
                 .with_current_span(true)
                 .with_writer(Mutex::new(f))
-                .with_filter_boxed(log_filter()),
+                .with_filter_boxed(log_filter("info")),
         )
     });
     let chrome_off = std::env::var_os("PREFHRL_NO_CHROME_TRACE").is_some();
@@ -76,17 +128,17 @@ pub fn init(process: &str, run_dir: Option<&Path>) {
             None
         }
     });
-    let _ = tracing_subscriber::registry().with(stderr).with(file).with(chrome).try_init();
+    let _ = tracing_subscriber::registry().with(stderr).with(plain).with(file).with(chrome).try_init();
     // iceoryx2's own logger: warnings and errors only unless IOX2_LOG_LEVEL says otherwise.
     iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Warn);
 }
 
-/// `RUST_LOG` (default `info`), events only.
-fn log_filter<S>() -> impl tracing_subscriber::layer::Filter<S> + Send + Sync + 'static
+/// `RUST_LOG` (else `default`), events only.
+fn log_filter<S>(default: &str) -> impl tracing_subscriber::layer::Filter<S> + Send + Sync + 'static
 where
     S: tracing::Subscriber + for<'a> LookupSpan<'a>,
 {
-    EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new("info")).and(filter_fn(|m| m.is_event()))
+    EnvFilter::try_from_default_env().unwrap_or_else(|_| EnvFilter::new(default)).and(filter_fn(|m| m.is_event()))
 }
 
 trait BoxedFilter<S> {

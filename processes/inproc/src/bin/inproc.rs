@@ -2,45 +2,77 @@
 //! machine in this one process (no IPC) and writes episodes.csv, queries.csv and summary.json
 //! into OUT_DIR. The reference the multi-process pipeline is compared against.
 
+use std::path::PathBuf;
 use std::process::ExitCode;
 
-use anyhow::{bail, Context as _};
+use anyhow::Context as _;
+use clap::Parser;
 
-fn run() -> anyhow::Result<()> {
-    let args: Vec<String> = std::env::args().skip(1).collect();
-    let mut positional = Vec::new();
-    let (mut seed, mut rollouts) = (None, None);
-    let mut it = args.iter();
-    while let Some(a) = it.next() {
-        match a.as_str() {
-            "--seed" => seed = Some(it.next().context("--seed needs a value")?.parse::<u64>().context("--seed: not an integer")?),
-            "--rollouts" => rollouts = Some(it.next().context("--rollouts needs a value")?.parse::<u64>().context("--rollouts: not an integer")?),
-            s if s.starts_with("--") => bail!("unknown flag {s}"),
-            s => positional.push(s.to_string()),
-        }
-    }
-    let [config_path, out] = positional.as_slice() else { bail!("usage: inproc CONFIG OUT_DIR [--seed N] [--rollouts N]") };
-    let mut config = prefhrl_config::Config::load(std::path::Path::new(config_path))?;
-    if let Some(s) = seed {
+#[derive(Debug, Parser)]
+#[command(
+    name = "inproc",
+    version,
+    about = "Runs a configuration with every state machine in one process (no IPC): the reference the multi-process run equals",
+    after_help = "Exit codes: 0 the run completed, 1 it failed, 2 usage and configuration errors.\n\
+                  Prints the summary (JSON) on stdout; episodes.csv, queries.csv and summary.json go to OUT_DIR."
+)]
+struct Cli {
+    /// The run configuration (TOML).
+    config: PathBuf,
+    /// Where episodes.csv, queries.csv and summary.json go (created if missing).
+    out_dir: PathBuf,
+    /// Override `run.seed`.
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Override `run.rollouts`.
+    #[arg(long)]
+    rollouts: Option<u64>,
+}
+
+/// A configuration that cannot be used (exit 2) or a run that failed (exit 1).
+enum Failure {
+    Usage(anyhow::Error),
+    Run(anyhow::Error),
+}
+
+fn run(cli: Cli) -> Result<(), Failure> {
+    let mut config = prefhrl_config::Config::load(&cli.config).map_err(|e| Failure::Usage(e.into()))?;
+    if let Some(s) = cli.seed {
         config.run.seed = s;
     }
-    if let Some(r) = rollouts {
+    if let Some(r) = cli.rollouts {
         config.run.rollouts = r;
     }
-    config.validate().map_err(|(f, m)| anyhow::anyhow!("{f}: {m}"))?;
+    config
+        .validate()
+        .map_err(|(f, m)| Failure::Usage(anyhow::anyhow!("{}: field `{f}` (from the command line): {m}", cli.config.display())))?;
     let t = std::time::Instant::now();
-    let summary = prefhrl_inproc::run_in_process(&config, config.run.seed, std::path::Path::new(out))?;
+    let summary = prefhrl_inproc::run_in_process(&config, config.run.seed, &cli.out_dir)
+        .with_context(|| format!("run of {} into {}", cli.config.display(), cli.out_dir.display()))
+        .map_err(Failure::Run)?;
     eprintln!("{} episodes in {:.1} s", summary.episodes, t.elapsed().as_secs_f64());
-    println!("{}", serde_json::to_string_pretty(&summary)?);
+    let json = serde_json::to_string_pretty(&summary).map_err(|e| Failure::Run(e.into()))?;
+    println!("{json}");
     Ok(())
 }
 
 fn main() -> ExitCode {
-    match run() {
-        Ok(()) => ExitCode::SUCCESS,
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
         Err(e) => {
+            let _ = e.print();
+            return if e.use_stderr() { ExitCode::from(2) } else { ExitCode::SUCCESS };
+        }
+    };
+    match run(cli) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(Failure::Usage(e)) => {
             eprintln!("inproc: {e:#}");
             ExitCode::from(2)
+        }
+        Err(Failure::Run(e)) => {
+            eprintln!("inproc: {e:#}");
+            ExitCode::from(1)
         }
     }
 }
