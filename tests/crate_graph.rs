@@ -1,6 +1,6 @@
 //! The crate map of docs/ARCHITECTURE.md, checked against the real dependency graph
 //! (`cargo metadata`): a process crate never depends on another process crate (only the
-//! in-process runner, the top of the graph, depends on them all); the maths crates reach
+//! in-process runner and the end-to-end tests, the top of the graph, depend on them); the maths crates reach
 //! neither iceoryx2 nor the protocol; the protocol needs only iceoryx2's derive crate, not its
 //! runtime; the supervisor links no simulator, no ICP and no GP.
 
@@ -12,8 +12,9 @@ use serde_json::Value;
 /// The process crates (one OS process each).
 const PROCESSES: &[&str] =
     &["prefhrl-physics", "prefhrl-perception", "prefhrl-gating", "prefhrl-orm", "prefhrl-learner", "prefhrl-oracle", "prefhrl-supervisor"];
-/// The in-process runner: the one crate allowed to depend on the process crates.
-const RUNNER: &str = "prefhrl-inproc";
+/// The in-process runner and the end-to-end tests: the crates above the process crates, the
+/// only ones allowed to depend on them.
+const TOP: &[&str] = &["prefhrl-inproc", "prefhrl-tests"];
 /// The maths crates: no IPC types, no messages.
 const MATHS: &[&str] = &["prefhrl-gp", "prefhrl-prefgp", "prefhrl-reps", "prefhrl-icp"];
 
@@ -29,8 +30,11 @@ impl Graph {
     fn load() -> Graph {
         let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
         let manifest = concat!(env!("CARGO_MANIFEST_DIR"), "/../Cargo.toml");
+        // The host's graph only: what builds here (and no download of other platforms' crates).
+        let host = Command::new("rustc").arg("-vV").output().expect("rustc -vV runs");
+        let host = String::from_utf8_lossy(&host.stdout).lines().find_map(|l| l.strip_prefix("host: ").map(str::to_string)).expect("rustc names its host");
         let out = Command::new(cargo)
-            .args(["metadata", "--format-version", "1", "--offline", "--manifest-path", manifest])
+            .args(["metadata", "--format-version", "1", "--offline", "--filter-platform", &host, "--manifest-path", manifest])
             .output()
             .expect("cargo metadata runs");
         assert!(out.status.success(), "cargo metadata failed: {}", String::from_utf8_lossy(&out.stderr));
@@ -83,12 +87,12 @@ impl Graph {
 fn the_crate_map_holds() {
     let g = Graph::load();
     assert!(g.names.len() > 50, "cargo metadata listed only {} packages", g.names.len());
-    for p in PROCESSES.iter().chain(MATHS).chain([&RUNNER, &"prefhrl-protocol"]) {
+    for p in PROCESSES.iter().chain(MATHS).chain(TOP).chain([&"prefhrl-protocol"]) {
         assert!(g.workspace.contains(*p), "{p} is not a workspace member: update this test and the crate map");
     }
     let mut offences = Vec::new();
     for p in &g.workspace {
-        if p == RUNNER {
+        if TOP.contains(&p.as_str()) {
             continue;
         }
         for d in g.direct(p) {

@@ -73,6 +73,10 @@ fn no_tracked_file_names_a_path_outside_the_repository() {
     let files = tracked_files(&root);
     assert!(files.len() > 50, "git ls-files listed only {} files", files.len());
     for rel in files {
+        // This file's own examples of bad paths are not references.
+        if rel == Path::new("tests/standalone.rs") {
+            continue;
+        }
         let Ok(text) = std::fs::read_to_string(root.join(&rel)) else { continue }; // binary
         let dir = rel.parent().unwrap_or(Path::new("")).to_path_buf();
         for (n, line) in text.lines().enumerate() {
