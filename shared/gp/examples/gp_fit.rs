@@ -7,10 +7,13 @@
 //!
 //! `TRAIN.csv`: header row, then rows `x_0,…,x_{D−1},y`. `QUERY.csv`: header row, then rows
 //! `x_0,…,x_{D−1}` (an extra last column is ignored). Blank lines and `#` lines are skipped.
-//! Output: the fitted hyper-parameters as `# ` lines, then CSV `x_0,…,x_{D−1},mean,std`.
+//! Output: the fitted hyper-parameters, the log marginal likelihood and the wall-clock seconds
+//! of the fit (3 starts, [`HyperFitOptions::default`]) and of the batched prediction as `# `
+//! lines, then CSV `x_0,…,x_{D−1},mean,std`. The start is `σ_f = 1`, `σ_n = 0.1`, `ℓ_d = 1`.
 
 use std::fmt;
 use std::process::ExitCode;
+use std::time::Instant;
 
 use prefhrl_gp::{GpConfig, GpRegression, Hyper, HyperFitOptions, PredictScratch};
 use rand::SeedableRng;
@@ -111,7 +114,9 @@ fn run(args: &[String]) -> Result<(), String> {
     let hyper = Hyper::isotropic(d, 1.0, 0.1, 1.0).map_err(|e| e.to_string())?;
     let mut gp = GpRegression::from_data(d, hyper, GpConfig::default(), &x, &y).map_err(|e| format!("{train_path}: {e}"))?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
+    let t_fit = Instant::now();
     let rep = gp.fit_hyperparameters(&HyperFitOptions::default(), &mut rng).map_err(|e| format!("{train_path}: fit failed: {e}"))?;
+    let fit_seconds = t_fit.elapsed().as_secs_f64();
     println!("# N = {n}, D = {d}");
     println!("# sigma_f = {:.6e}", rep.hyper.sigma_f);
     println!("# sigma_n = {:.6e}", rep.hyper.sigma_n);
@@ -120,18 +125,24 @@ fn run(args: &[String]) -> Result<(), String> {
     }
     println!("# log marginal likelihood = {:.6}", rep.log_marginal_likelihood);
     println!("# jitter = {:e}", gp.factor().jitter());
+    let evaluations: usize = rep.restarts.iter().map(|r| r.evaluations).sum();
+    println!("# starts = {}, best = {}, objective evaluations = {evaluations}", rep.restarts.len(), rep.best_restart);
+    println!("# fit seconds = {fit_seconds:.6}");
     let m = query.lines.len();
     let mut qx = Vec::with_capacity(m * d);
     for row in query.values.chunks_exact(query.ncols.max(1)) {
         qx.extend_from_slice(&row[..d]);
     }
     let (mut mean, mut var) = (vec![0.0; m], vec![0.0; m]);
+    let t_predict = Instant::now();
     gp.predict_batch(&qx, &mut mean, &mut var, &mut PredictScratch::new()).map_err(|e| format!("{query_path}: {e}"))?;
+    let std: Vec<f64> = var.iter().map(|v| v.sqrt()).collect();
+    println!("# predict seconds = {:.6} ({m} points, mean and std)", t_predict.elapsed().as_secs_f64());
     let names: Vec<String> = (0..d).map(|i| train.header[i].clone()).collect();
     println!("{},mean,std", names.join(","));
     for j in 0..m {
         let xs: Vec<String> = qx[j * d..(j + 1) * d].iter().map(|v| v.to_string()).collect();
-        println!("{},{:.9e},{:.9e}", xs.join(","), mean[j], var[j].sqrt());
+        println!("{},{:.9e},{:.9e}", xs.join(","), mean[j], std[j]);
     }
     Ok(())
 }

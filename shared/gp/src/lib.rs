@@ -6,7 +6,8 @@
 //! Modules:
 //! * [`kernel`] — `k(x,x') = σ_f² exp(−½ (x−x')ᵀ diag(ℓ)⁻² (x−x'))` and its gradients;
 //! * [`cholesky`] — jittered Cholesky, O(N²) rank extension, triangular solves;
-//! * [`gp`] — [`GpRegression`]: prediction, log marginal likelihood + gradient, ML-II fit;
+//! * [`gp`] — [`GpRegression`]: the model and its updates, with one file each for the
+//!   hyper-parameters, prediction, the log marginal likelihood + gradient, and the ML-II fit;
 //! * [`optimize`] — a bounded (projected) L-BFGS minimiser reused by the preference GP;
 //! * [`ucb`] — CGP-UCB, its Monte-Carlo expectation over `ω`, and `β_t` schedules.
 //!
@@ -20,7 +21,8 @@
 //! * `QUERY.csv`: one header row, then rows of `D` numbers `x_0, …, x_{D−1}` (a `D + 1`-th
 //!   column, e.g. a known `y`, is ignored).
 //!
-//! The program fits the hyper-parameters (3 restarts), prints them as `# ` comment lines, then
+//! The program fits the hyper-parameters (3 starts), prints them, the log marginal likelihood
+//! and the fit and prediction times as `# ` comment lines, then
 //! writes CSV `x_0,…,x_{D−1},mean,std` for the queries to stdout. Malformed input is reported
 //! as `FILE:LINE:COLUMN: message` with a non-zero exit status.
 
@@ -34,7 +36,7 @@ pub mod ucb;
 pub use cholesky::{CholeskyFactor, JitterPolicy};
 pub use error::GpError;
 pub use gp::{
-    GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, MeanFunction, Prediction,
+    GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, MeanFunction, Prediction,
     PredictScratch, RestartReport,
 };
 pub use kernel::{SeArd, exp_nonpositive};

@@ -10,7 +10,8 @@
 //!    two-loop recursion with `H₀ = (sᵀy / yᵀy) I`; components that would leave the box from a
 //!    bound are zeroed, and if `d` is not a descent direction the memory is dropped and the
 //!    projected steepest-descent direction is used instead;
-//! 4. the step `x(α) = P(x + α d)` is accepted when
+//! 4. the first trial step is 1 (for steepest descent `1/‖d‖_∞`, at most 1), shortened so that
+//!    `α ‖d‖_∞ ≤ max_step`; the step `x(α) = P(x + α d)` is accepted when
 //!    `f(x(α)) ≤ f(x) + c₁ ∇f(x)ᵀ (x(α) − x)` (Armijo), backtracking `α` with a safeguarded
 //!    quadratic interpolation (`α ← clamp(α_q, 0.1α, 0.5α)`); non-finite trial values count as
 //!    failures, so an objective may return `+∞`/NaN outside its domain;
@@ -38,6 +39,8 @@ pub struct LbfgsOptions {
     pub c1: f64,
     /// Maximum backtracking steps per line search. Default 40.
     pub max_line_search: usize,
+    /// Largest trial step `‖x(α) − x‖_∞` of one iteration. Default `∞`.
+    pub max_step: f64,
 }
 
 impl Default for LbfgsOptions {
@@ -50,6 +53,7 @@ impl Default for LbfgsOptions {
             ftol: 1e-12,
             c1: 1e-4,
             max_line_search: 40,
+            max_step: f64::INFINITY,
         }
     }
 }
@@ -267,6 +271,10 @@ pub fn minimize(
                 let dn = d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
                 if dn > 0.0 { (1.0 / dn).min(1.0) } else { 1.0 }
             };
+            let dn = d.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+            if step * dn > opts.max_step {
+                step = opts.max_step / dn;
+            }
             for _ in 0..opts.max_line_search {
                 if evals >= opts.max_evals {
                     break;

@@ -1,0 +1,388 @@
+//! ML-II: `θ* = argmax_θ log p(y | X, θ)` within box bounds, by the bounded L-BFGS of
+//! [`crate::optimize`] from several starts (objective `−log p / N`).
+//!
+//! # Why the defaults are what they are
+//!
+//! Measured on a 22-D ARD problem where only 4 inputs matter (the data in
+//! `shared/gp/tests/data`, see its README), three choices decide whether the fit reaches the
+//! good optimum (relevant inputs at moderate `ℓ`, the 18 others switched off) or a poor one
+//! where a weak but real input is switched off as well:
+//!
+//! 1. **Parametrisation** ([`LengthscaleParam`]). In `log ℓ_d` the gradient
+//!    `∂ log p / ∂ log ℓ_d = ℓ_d⁻² [Σ_i x_id² Σ_j P_ij − x_dᵀ P x_d]` vanishes like `ℓ_d⁻²` once
+//!    `ℓ_d` has grown past the data's range: an input pushed out by the first steps sits on an
+//!    exponentially flat plateau and never comes back. In the inverse length-scale
+//!    `ρ_d = 1/ℓ_d` the same gradient is `∂ log p / ∂ρ_d = −ℓ_d ∂ log p / ∂ log ℓ_d = O(ρ_d)`, linear
+//!    near `ρ_d = 0`, so "switched off" is an ordinary point of the box that the optimiser can
+//!    leave again when the input matters. `σ_f`, `σ_n` stay in log units. Default: inverse.
+//! 2. **Bounds** ([`HyperBounds::from_data`]). An irrelevant input costs nothing only when
+//!    `σ_f² r_d² / ℓ_d² ≪ σ_n²`; with `σ_f/σ_n` near 40 (as on that data) an upper bound of
+//!    `100 r_d` still leaves the 18 irrelevant inputs a 3.6-nat penalty (log ML 14.85 instead of
+//!    18.49 at scikit-learn's optimum) that tips the fit into the poor optimum. The upper bound
+//!    is now `1e5 r_d` (scikit-learn's default bound is `1e5` in absolute units).
+//! 3. **Starts.** Start 0 is the model's current hyper-parameters (a warm start), start 1 a
+//!    smooth, signal-dominated model ([`Hyper::smooth_start`]: `σ_f = 3 s_y`, `σ_n = s_y/10`,
+//!    `ℓ_d = r_d`) from which the optimiser shortens the length-scales that matter, and the
+//!    others log-uniform in a start box of plausible models
+//!    ([`HyperBounds::start_box_from_data`]) rather than in the whole (very wide) bounds.
+
+use rand::RngExt;
+
+use super::{GpRegression, Hyper};
+use crate::optimize::{LbfgsOptions, Termination, minimize};
+use crate::GpError;
+
+/// How the length-scales appear among the optimiser's variables (the first two, `log σ_f` and
+/// `log σ_n`, are the same for both).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LengthscaleParam {
+    /// `log ℓ_d`: scale-free, but an input whose `ℓ_d` has grown far beyond the data's range
+    /// has a vanishing gradient and stays switched off.
+    Log,
+    /// `ρ_d = 1/ℓ_d`, bounded by `[1/ℓ_max, 1/ℓ_min]`: the gradient is linear in `ρ_d` near 0,
+    /// so an input can be switched back on (see the module documentation).
+    #[default]
+    Inverse,
+}
+
+impl LengthscaleParam {
+    /// Optimiser variables of `h`.
+    pub fn encode(self, h: &Hyper) -> Vec<f64> {
+        let mut t = Vec::with_capacity(h.dim() + 2);
+        t.push(h.sigma_f.ln());
+        t.push(h.sigma_n.ln());
+        match self {
+            Self::Log => t.extend(h.lengthscales.iter().map(|l| l.ln())),
+            Self::Inverse => t.extend(h.lengthscales.iter().map(|l| 1.0 / l)),
+        }
+        t
+    }
+
+    /// Inverse of [`LengthscaleParam::encode`] (an error if a value decodes to a non-positive or
+    /// non-finite hyper-parameter).
+    pub fn decode(self, t: &[f64]) -> Result<Hyper, GpError> {
+        if t.len() < 3 {
+            return Err(GpError::DimensionMismatch { what: "theta", expected: 3, got: t.len() });
+        }
+        let ls = match self {
+            Self::Log => t[2..].iter().map(|v| v.exp()).collect(),
+            Self::Inverse => t[2..].iter().map(|v| 1.0 / v).collect(),
+        };
+        Hyper::new(t[0].exp(), t[1].exp(), ls)
+    }
+
+    /// Maps `∂ log p / ∂(log σ_f, log σ_n, log ℓ)` at `h` in place to the gradient with respect
+    /// to this parametrisation's variables: `∂/∂ρ_d = −ℓ_d ∂/∂ log ℓ_d`.
+    pub fn chain_gradient(self, h: &Hyper, g: &mut [f64]) {
+        if self == Self::Inverse {
+            for (gd, l) in g[2..].iter_mut().zip(&h.lengthscales) {
+                *gd *= -l;
+            }
+        }
+    }
+
+    /// The box of the optimiser's variables for `bounds` (`lower ≤ upper` componentwise).
+    fn var_box(self, bounds: &HyperBounds) -> (Vec<f64>, Vec<f64>) {
+        let mut lo = vec![bounds.sigma_f.0.ln(), bounds.sigma_n.0.ln()];
+        let mut hi = vec![bounds.sigma_f.1.ln(), bounds.sigma_n.1.ln()];
+        for &(a, b) in &bounds.lengthscales {
+            match self {
+                Self::Log => {
+                    lo.push(a.ln());
+                    hi.push(b.ln());
+                }
+                Self::Inverse => {
+                    lo.push(1.0 / b);
+                    hi.push(1.0 / a);
+                }
+            }
+        }
+        (lo, hi)
+    }
+}
+
+/// Per-restart outcome of [`GpRegression::fit_hyperparameters`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RestartReport {
+    /// Hyper-parameters the restart started from.
+    pub start: Hyper,
+    /// Fitted hyper-parameters (`None` if the restart failed).
+    pub hyper: Option<Hyper>,
+    /// Log marginal likelihood reached (`−∞` if the restart failed).
+    pub log_marginal_likelihood: f64,
+    /// L-BFGS iterations.
+    pub iterations: usize,
+    /// Objective evaluations (each one an O(N³) factorisation).
+    pub evaluations: usize,
+    /// Stopping reason, or the failure.
+    pub outcome: Result<Termination, String>,
+}
+
+/// Result of [`GpRegression::fit_hyperparameters`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct HyperFitReport {
+    /// Best hyper-parameters (now installed in the model).
+    pub hyper: Hyper,
+    /// Log marginal likelihood at `hyper`.
+    pub log_marginal_likelihood: f64,
+    /// Index into `restarts` of the winning start.
+    pub best_restart: usize,
+    /// One entry per start.
+    pub restarts: Vec<RestartReport>,
+    /// Bounds used.
+    pub bounds: HyperBounds,
+}
+
+/// Box constraints `(lower, upper)` on the hyper-parameters (in natural, not log, units).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HyperBounds {
+    /// Bounds on `σ_f`.
+    pub sigma_f: (f64, f64),
+    /// Bounds on `σ_n`.
+    pub sigma_n: (f64, f64),
+    /// Bounds on each `ℓ_d`.
+    pub lengthscales: Vec<(f64, f64)>,
+}
+
+/// The data's scales: `s_y` (root-mean-square of `y − m`, else `max|y|`, else 1) and the
+/// per-input ranges `r_d = max_i x_id − min_i x_id` (1 where the range is 0 or not finite).
+fn data_scales(inputs: &[f64], targets: &[f64], dim: usize, mean: f64) -> (f64, Vec<f64>) {
+    let n = targets.len();
+    let mut s_y =
+        if n > 0 { (targets.iter().map(|y| (y - mean) * (y - mean)).sum::<f64>() / n as f64).sqrt() } else { 0.0 };
+    if !(s_y.is_finite() && s_y > 0.0) {
+        s_y = targets.iter().fold(0.0f64, |m, y| m.max(y.abs()));
+    }
+    if !(s_y.is_finite() && s_y > 0.0) {
+        s_y = 1.0;
+    }
+    let mut ranges = Vec::with_capacity(dim);
+    for d in 0..dim {
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for row in inputs.chunks_exact(dim.max(1)) {
+            lo = lo.min(row[d]);
+            hi = hi.max(row[d]);
+        }
+        let r = hi - lo;
+        ranges.push(if r.is_finite() && r > 0.0 { r } else { 1.0 });
+    }
+    (s_y, ranges)
+}
+
+impl HyperBounds {
+    /// Default bounds derived from the data's scale (`s_y`, `r_d` as in the module docs: `s_y`
+    /// the root-mean-square of `y − m`, or `max|y|` if that is 0, or 1; `r_d` the range of input
+    /// `d`, or 1 if it is 0):
+    ///
+    /// * `σ_f ∈ [1e-2 s_y, 1e2 s_y]`;
+    /// * `σ_n ∈ [1e-4 s_y, 1e1 s_y]` — the lower bound keeps `K_y` conditioned to about 1e8·N;
+    /// * `ℓ_d ∈ [1e-2 r_d, 1e5 r_d]` — wide enough above that an irrelevant input costs
+    ///   nothing even at a high signal-to-noise ratio (until this change: `1e2 r_d`).
+    pub fn from_data(inputs: &[f64], targets: &[f64], dim: usize, mean: f64) -> Self {
+        let (s_y, r) = data_scales(inputs, targets, dim, mean);
+        Self {
+            sigma_f: (1e-2 * s_y, 1e2 * s_y),
+            sigma_n: (1e-4 * s_y, 1e1 * s_y),
+            lengthscales: r.iter().map(|&r| (1e-2 * r, 1e5 * r)).collect(),
+        }
+    }
+
+    /// The box the random starts are drawn from (log-uniform): plausible models rather than
+    /// the whole bounds — `σ_f ∈ [0.3 s_y, 10 s_y]`, `σ_n ∈ [1e-2 s_y, 0.5 s_y]`,
+    /// `ℓ_d ∈ [0.25 r_d, 4 r_d]`.
+    pub fn start_box_from_data(inputs: &[f64], targets: &[f64], dim: usize, mean: f64) -> Self {
+        let (s_y, r) = data_scales(inputs, targets, dim, mean);
+        Self {
+            sigma_f: (0.3 * s_y, 10.0 * s_y),
+            sigma_n: (1e-2 * s_y, 0.5 * s_y),
+            lengthscales: r.iter().map(|&r| (0.25 * r, 4.0 * r)).collect(),
+        }
+    }
+
+    /// Componentwise intersection with `other`, or `None` where they do not overlap.
+    fn intersect(&self, other: &Self) -> Option<Self> {
+        let meet = |a: (f64, f64), b: (f64, f64)| {
+            let m = (a.0.max(b.0), a.1.min(b.1));
+            (m.0 <= m.1).then_some(m)
+        };
+        let mut lengthscales = Vec::with_capacity(self.lengthscales.len());
+        for (&a, &b) in self.lengthscales.iter().zip(&other.lengthscales) {
+            lengthscales.push(meet(a, b)?);
+        }
+        Some(Self { sigma_f: meet(self.sigma_f, other.sigma_f)?, sigma_n: meet(self.sigma_n, other.sigma_n)?, lengthscales })
+    }
+
+    /// Whether every interval is finite, positive and non-empty.
+    fn check(&self) -> Result<(), GpError> {
+        let all = [self.sigma_f, self.sigma_n].into_iter().chain(self.lengthscales.iter().copied());
+        for (i, (a, b)) in all.enumerate() {
+            if !(a.is_finite() && b.is_finite() && a > 0.0 && a <= b) {
+                return Err(GpError::InvalidOption {
+                    name: "bounds",
+                    reason: format!("bound {i} is not a finite positive interval: [{a}, {b}]"),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+impl Hyper {
+    /// A smooth, signal-dominated model for the data: `σ_f = 3 s_y`, `σ_n = s_y / 10`,
+    /// `ℓ_d = r_d` (the data's scales, see [`HyperBounds::from_data`]). The second start of
+    /// [`GpRegression::fit_hyperparameters`].
+    pub fn smooth_start(inputs: &[f64], targets: &[f64], dim: usize, mean: f64) -> Result<Self, GpError> {
+        let (s_y, r) = data_scales(inputs, targets, dim, mean);
+        Hyper::new(3.0 * s_y, 0.1 * s_y, r)
+    }
+}
+
+/// Options of [`GpRegression::fit_hyperparameters`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct HyperFitOptions {
+    /// Number of starts: the first from the current hyper-parameters (clamped into the bounds),
+    /// the second (if `smooth_start`) from [`Hyper::smooth_start`], the others log-uniform at
+    /// random within `start_box` (intersected with the bounds). Default 3.
+    pub restarts: usize,
+    /// Bounds; `None` derives them with [`HyperBounds::from_data`].
+    pub bounds: Option<HyperBounds>,
+    /// Optimiser options (the objective is `−log p(y|X,θ) / N`). Default: `pgtol = 1e-5`,
+    /// `ftol = 1e-10`, `max_iter = 200`, `max_evals = 400`.
+    pub lbfgs: LbfgsOptions,
+    /// Optimiser variables for the length-scales. Default [`LengthscaleParam::Inverse`].
+    pub lengthscale_param: LengthscaleParam,
+    /// Whether the second start is [`Hyper::smooth_start`] (else it is random). Default true.
+    pub smooth_start: bool,
+    /// Box of the random starts; `None` derives it with [`HyperBounds::start_box_from_data`].
+    /// (`Some(bounds)` with `smooth_start: false` and [`LengthscaleParam::Log`] gives the
+    /// behaviour before these options existed, apart from the wider default bounds.)
+    pub start_box: Option<HyperBounds>,
+}
+
+impl Default for HyperFitOptions {
+    fn default() -> Self {
+        Self {
+            restarts: 3,
+            bounds: None,
+            lbfgs: LbfgsOptions { pgtol: 1e-5, ftol: 1e-10, max_iter: 200, max_evals: 400, ..Default::default() },
+            lengthscale_param: LengthscaleParam::Inverse,
+            smooth_start: true,
+            start_box: None,
+        }
+    }
+}
+
+impl GpRegression {
+    /// ML-II: maximises `log p(y | X, θ)` within bounds (default [`HyperBounds::from_data`])
+    /// with [`crate::optimize::minimize`] over the variables of `opts.lengthscale_param`, from
+    /// `opts.restarts` starts (see [`HyperFitOptions::restarts`]), and installs the best result.
+    pub fn fit_hyperparameters(
+        &mut self,
+        opts: &HyperFitOptions,
+        rng: &mut impl rand::Rng,
+    ) -> Result<HyperFitReport, GpError> {
+        let n = self.len();
+        if n == 0 {
+            return Err(GpError::EmptyData);
+        }
+        if opts.restarts == 0 {
+            return Err(GpError::InvalidOption { name: "restarts", reason: "must be at least 1".into() });
+        }
+        let mean = self.compute_mean();
+        let bounds = match &opts.bounds {
+            Some(b) => b.clone(),
+            None => HyperBounds::from_data(&self.x, &self.y, self.dim, mean),
+        };
+        let start_box = match &opts.start_box {
+            Some(b) => b.clone(),
+            None => HyperBounds::start_box_from_data(&self.x, &self.y, self.dim, mean),
+        };
+        for (what, b) in [("bounds.lengthscales", &bounds), ("start_box.lengthscales", &start_box)] {
+            if b.lengthscales.len() != self.dim {
+                return Err(GpError::DimensionMismatch { what, expected: self.dim, got: b.lengthscales.len() });
+            }
+            b.check()?;
+        }
+        // Random starts outside the bounds would be clamped onto them: draw from the overlap.
+        let start_box = start_box.intersect(&bounds).unwrap_or_else(|| bounds.clone());
+        let param = opts.lengthscale_param;
+        let (lo, hi) = param.var_box(&bounds);
+        let clamp = |t: Vec<f64>| -> Vec<f64> {
+            t.iter().zip(lo.iter().zip(&hi)).map(|(t, (&a, &b))| t.clamp(a, b)).collect()
+        };
+        let scale = 1.0 / n as f64;
+        let mut restarts = Vec::with_capacity(opts.restarts);
+        let mut best: Option<(usize, Hyper, f64)> = None;
+        for r in 0..opts.restarts {
+            let start_hyper = if r == 0 {
+                self.hyper.clone()
+            } else if r == 1 && opts.smooth_start {
+                Hyper::smooth_start(&self.x, &self.y, self.dim, mean)?
+            } else {
+                let mut log_uniform = |(a, b): (f64, f64)| if b > a { rng.random_range(a.ln()..b.ln()).exp() } else { a };
+                let sigma_f = log_uniform(start_box.sigma_f);
+                let sigma_n = log_uniform(start_box.sigma_n);
+                let ls = start_box.lengthscales.iter().map(|&ab| log_uniform(ab)).collect();
+                Hyper::new(sigma_f, sigma_n, ls)?
+            };
+            let theta0 = clamp(param.encode(&start_hyper));
+            let start = param.decode(&theta0)?;
+            let this = &*self;
+            let objective = |theta: &[f64], g: &mut [f64]| -> f64 {
+                let Ok(h) = param.decode(theta) else {
+                    return f64::INFINITY;
+                };
+                match this.lml_at(&h, Some(g)) {
+                    Ok(v) => {
+                        param.chain_gradient(&h, g);
+                        for gi in g.iter_mut() {
+                            *gi *= -scale;
+                        }
+                        -v * scale
+                    }
+                    Err(_) => f64::INFINITY,
+                }
+            };
+            match minimize(objective, &theta0, &lo, &hi, &opts.lbfgs) {
+                Ok(rep) => {
+                    let lml = -rep.f / scale;
+                    let h = param.decode(&rep.x)?;
+                    if best.as_ref().is_none_or(|b| lml > b.2) {
+                        best = Some((r, h.clone(), lml));
+                    }
+                    restarts.push(RestartReport {
+                        start,
+                        hyper: Some(h),
+                        log_marginal_likelihood: lml,
+                        iterations: rep.iterations,
+                        evaluations: rep.evaluations,
+                        outcome: Ok(rep.termination),
+                    });
+                }
+                Err(e) => restarts.push(RestartReport {
+                    start,
+                    hyper: None,
+                    log_marginal_likelihood: f64::NEG_INFINITY,
+                    iterations: 0,
+                    evaluations: 0,
+                    outcome: Err(e.to_string()),
+                }),
+            }
+        }
+        let Some((best_restart, hyper, _)) = best else {
+            let last = restarts
+                .last()
+                .and_then(|r| r.outcome.clone().err())
+                .unwrap_or_else(|| "no restart ran".into());
+            return Err(GpError::FitFailed { restarts: opts.restarts, last });
+        };
+        self.set_hyper(hyper.clone())?;
+        Ok(HyperFitReport {
+            hyper,
+            log_marginal_likelihood: self.log_marginal_likelihood(),
+            best_restart,
+            restarts,
+            bounds,
+        })
+    }
+}
