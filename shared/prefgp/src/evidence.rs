@@ -29,11 +29,12 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand::RngExt;
 
-use crate::kernel::{SeArd, comparison_gram, gram};
+use prefhrl_gp::{LbfgsOptions, SeArd, minimize};
+
+use crate::kernel::{comparison_gram, gram, se_kernel};
 use crate::laplace::{Laplace, NewtonOptions, newton};
 use crate::linalg::{Scratch, inverse_b, symv};
 use crate::model::{FitReport, PreferenceGp, PreferenceHyper};
-use crate::optimize::{LbfgsOptions, minimize};
 use crate::PrefGpError;
 
 /// Which of the two jointly-identifiable scale parameters is fitted (see the module docs).
@@ -133,7 +134,7 @@ impl<'a> EvidenceEvaluator<'a> {
     pub(crate) fn eval(&mut self, hyper: &PreferenceHyper, grad: Option<&mut [f64]>) -> Result<f64, PrefGpError> {
         let n = self.x.len() / self.dim;
         let m = self.pairs.len();
-        let kern = SeArd::new(hyper);
+        let kern = se_kernel(hyper)?;
         gram(self.x, self.dim, &kern, &mut self.kmat);
         comparison_gram(&self.kmat, n, self.pairs, &mut self.c);
         let s = std::f64::consts::SQRT_2 * hyper.sigma_h;
@@ -200,6 +201,7 @@ impl<'a> EvidenceEvaluator<'a> {
         }
         // Fused pass over K: explicit terms s₁ and h_p = (∂K_p) aβ for p = (ln σ_f, ln ℓ_d).
         let np = 1 + dim;
+        let inv_ell2 = kern.inv_lengthscales_sq();
         let mut s1 = vec![0.0; np];
         let mut h = vec![0.0; np * n];
         let mut e = vec![0.0; dim];
@@ -219,7 +221,7 @@ impl<'a> EvidenceEvaluator<'a> {
                 h[i] += 2.0 * kij * ab[j];
                 for d in 0..dim {
                     let dx = xi[d] - xj[d];
-                    e[d] = kij * dx * dx * kern.inv_ell2[d];
+                    e[d] = kij * dx * dx * inv_ell2[d];
                     s1[1 + d] += w * e[d];
                     h[(1 + d) * n + i] += e[d] * ab[j];
                 }
@@ -281,7 +283,8 @@ impl PreferenceGp {
         Ok((v, g))
     }
 
-    /// Fits `θ` by maximising the Laplace evidence with bounded L-BFGS in log space, from the
+    /// Fits `θ` by maximising the Laplace evidence with the bounded L-BFGS of
+    /// `prefhrl_gp::minimize` in log space, from the
     /// current hyper-parameters and `opts.restarts` random starts, then refits the MAP at the
     /// best `θ` and keeps it.
     pub fn fit_hyperparameters(&mut self, opts: &HyperOptions) -> Result<HyperReport, PrefGpError> {
@@ -360,7 +363,15 @@ impl PreferenceGp {
             }
             starts.push(u);
         }
-        let lopts = LbfgsOptions { max_iterations: opts.max_iterations, ..Default::default() };
+        // A handful of variables; steps of at most 2 in log units (a factor e² ≈ 7.4).
+        let lopts = LbfgsOptions {
+            max_iter: opts.max_iterations,
+            memory: 6,
+            pgtol: 1e-5,
+            ftol: 1e-9,
+            max_step: 2.0,
+            ..LbfgsOptions::default()
+        };
         let mut ev = EvidenceEvaluator::new(self);
         let mut evaluations = 0;
         let mut best: Option<(f64, Vec<f64>)> = None;
@@ -389,6 +400,11 @@ impl PreferenceGp {
                 &upper,
                 &lopts,
             );
+            // A start where the evidence is not finite is skipped (one evaluation spent).
+            let Ok(res) = res else {
+                evaluations += 1;
+                continue;
+            };
             evaluations += res.evaluations;
             if res.f.is_finite() && best.as_ref().is_none_or(|(f, _)| res.f < *f) {
                 best = Some((res.f, res.x));

@@ -1,51 +1,40 @@
-//! ARD squared-exponential kernel (paper Eq. 2) and the comparison-space Gram matrix.
+//! The comparison-space Gram matrix of the ARD SE kernel (paper Eq. 2).
 //!
-//! `k_SE(x, x') = σ_f² exp(−½ Σ_d (x_d − x'_d)² / ℓ_d²)`.
+//! `k_SE(x, x') = σ_f² exp(−½ Σ_d (x_d − x'_d)² / ℓ_d²)` is `prefhrl_gp::SeArd`, shared with the
+//! regression GP; this module builds it from a [`PreferenceHyper`] and forms the matrices the
+//! Laplace machinery needs.
 //!
 //! For preferences `v_j ≻ u_j` (rows of the `M × N` comparison matrix `A`, `A_{j v_j} = +1`,
 //! `A_{j u_j} = −1`) the prior covariance of the latent differences `g = A f` is
 //! `C = A K Aᵀ`, i.e. `C_{jk} = K(v_j, v_k) − K(v_j, u_k) − K(u_j, v_k) + K(u_j, u_k)`.
 //! All of the Laplace machinery works with `C` and never forms (or inverts) `K⁻¹`.
-//!
-//! This is a private copy; `prefhrl_gp::kernel::SeArd` is the shared implementation.
 
-use crate::PreferenceHyper;
+use prefhrl_gp::{GpError, SeArd};
 
-/// The ARD SE kernel with pre-computed `1/ℓ_d²`.
-#[derive(Clone, Debug)]
-pub(crate) struct SeArd {
-    pub(crate) sf2: f64,
-    pub(crate) inv_ell2: Vec<f64>,
-}
+use crate::{PrefGpError, PreferenceHyper};
 
-impl SeArd {
-    pub(crate) fn new(h: &PreferenceHyper) -> Self {
-        Self {
-            sf2: h.sigma_f * h.sigma_f,
-            inv_ell2: h.lengthscales.iter().map(|l| 1.0 / (l * l)).collect(),
-        }
-    }
-
-    /// `k(a, b)`.
-    #[inline]
-    pub(crate) fn eval(&self, a: &[f64], b: &[f64]) -> f64 {
-        let mut q = 0.0;
-        for ((x, y), w) in a.iter().zip(b).zip(&self.inv_ell2) {
-            let d = x - y;
-            q += d * d * w;
-        }
-        self.sf2 * (-0.5 * q).exp()
-    }
+/// The shared ARD SE kernel with `h`'s `σ_f` and length-scales.
+pub(crate) fn se_kernel(h: &PreferenceHyper) -> Result<SeArd, PrefGpError> {
+    SeArd::new(h.sigma_f, h.lengthscales.clone()).map_err(|e| match e {
+        GpError::InvalidHyper { value, .. } => PrefGpError::InvalidHyper { name: "sigma_f or a length-scale", value },
+        _ => PrefGpError::LengthscaleCount { expected: 1, got: 0 },
+    })
 }
 
 /// Fills the symmetric `N × N` Gram matrix (column-major) of the row-major outcomes `x`.
+///
+/// Entry by entry with [`SeArd::eval`] (`f64::exp`), not with the vectorised exponential of
+/// `SeArd::gram_into` (about 2 ulp): the Laplace-Newton iteration stops at `‖∇‖ ≤ 1e-10`, and
+/// with the cheaper exponential it stalls at ‖∇‖ ≈ 4e-9 on the 120-outcome test problem;
+/// at N ≤ a few hundred the Gram matrix is not where the time goes.
 pub(crate) fn gram(x: &[f64], dim: usize, k: &SeArd, out: &mut Vec<f64>) {
     let n = x.len() / dim;
     out.clear();
     out.resize(n * n, 0.0);
+    let s2 = k.variance();
     for j in 0..n {
         let xj = &x[j * dim..(j + 1) * dim];
-        out[j * n + j] = k.sf2;
+        out[j * n + j] = s2;
         for i in (j + 1)..n {
             let v = k.eval(&x[i * dim..(i + 1) * dim], xj);
             out[j * n + i] = v;

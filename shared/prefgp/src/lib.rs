@@ -14,6 +14,8 @@
 //! * Hyper-parameters by the Laplace evidence with an analytic gradient:
 //!   [`PreferenceGp::fit_hyperparameters`] (only `σ_f/σ_h` is identifiable; see [`ScaleMode`]).
 //! * The paper's query criterion: [`PreferenceGp::expected_information_gain`].
+//! * The SE kernel (`prefhrl_gp::SeArd`) and the bounded L-BFGS (`prefhrl_gp::minimize`) are
+//!   the regression GP's; this crate adds the comparison-space matrices and the Laplace steps.
 //!
 //! ```
 //! use prefhrl_prefgp::{PreferenceGp, PreferenceHyper};
@@ -51,7 +53,6 @@ mod laplace;
 mod linalg;
 mod model;
 pub mod normal;
-mod optimize;
 
 pub use error::PrefGpError;
 pub use evidence::{HyperOptions, HyperReport, ScaleMode};

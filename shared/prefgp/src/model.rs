@@ -10,7 +10,9 @@
 //! * Predictive preference (Eq. 9): `p(r ≻ s | D) = Φ((µ*_r − µ*_s)/σ*)`,
 //!   `σ*² = 2σ_h² + Σ*_rr + Σ*_ss − 2Σ*_rs`.
 
-use crate::kernel::{SeArd, comparison_gram, gram};
+use prefhrl_gp::SeArd;
+
+use crate::kernel::{comparison_gram, gram, se_kernel};
 use crate::laplace::{Laplace, NewtonOptions, newton};
 use crate::linalg::{Scratch, solve_l};
 use crate::normal::normal_cdf;
@@ -108,7 +110,7 @@ impl PreferenceGp {
         hyper.validate(dim)?;
         Ok(Self {
             dim,
-            kernel: SeArd::new(&hyper),
+            kernel: se_kernel(&hyper)?,
             hyper,
             x: Vec::new(),
             pairs: Vec::new(),
@@ -161,8 +163,9 @@ impl PreferenceGp {
     /// hyper-parameters and posterior are kept.
     pub fn set_hyper(&mut self, hyper: PreferenceHyper) -> Result<FitReport, PrefGpError> {
         hyper.validate(self.dim)?;
+        let kernel = se_kernel(&hyper)?;
         let old_hyper = std::mem::replace(&mut self.hyper, hyper);
-        let old_kernel = std::mem::replace(&mut self.kernel, SeArd::new(&self.hyper));
+        let old_kernel = std::mem::replace(&mut self.kernel, kernel);
         match self.fit() {
             Ok(r) => Ok(r),
             Err(e) => {
@@ -328,7 +331,7 @@ impl PreferenceGp {
         self.comparison_kernel(o, &mut q);
         let mu = q.iter().zip(&self.state.lap.alpha).map(|(q, a)| q * a).sum();
         self.whiten(&mut q);
-        let var = (self.kernel.sf2 - q.iter().map(|v| v * v).sum::<f64>()).max(0.0);
+        let var = (self.kernel.variance() - q.iter().map(|v| v * v).sum::<f64>()).max(0.0);
         Ok((mu, var))
     }
 
@@ -345,8 +348,8 @@ impl PreferenceGp {
         self.whiten(&mut qr);
         self.whiten(&mut qs);
         let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-        let srr = (self.kernel.sf2 - dot(&qr, &qr)).max(0.0);
-        let sss = (self.kernel.sf2 - dot(&qs, &qs)).max(0.0);
+        let srr = (self.kernel.variance() - dot(&qr, &qr)).max(0.0);
+        let sss = (self.kernel.variance() - dot(&qs, &qs)).max(0.0);
         let srs = self.kernel.eval(r, s) - dot(&qr, &qs);
         // Keep the 2 × 2 matrix positive semi-definite under rounding.
         let bound = (srr * sss).sqrt();
