@@ -47,10 +47,10 @@ impl GpRegression {
         }
         let n = self.len();
         let d = self.dim;
-        if let Some(g) = grad.as_ref() {
-            if g.len() != d + 2 {
-                return Err(GpError::DimensionMismatch { what: "grad", expected: d + 2, got: g.len() });
-            }
+        if let Some(g) = grad.as_ref()
+            && g.len() != d + 2
+        {
+            return Err(GpError::DimensionMismatch { what: "grad", expected: d + 2, got: g.len() });
         }
         if n == 0 {
             if let Some(g) = grad {

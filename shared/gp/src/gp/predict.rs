@@ -100,7 +100,7 @@ impl GpRegression {
         scratch: &mut PredictScratch,
     ) -> Result<(), GpError> {
         let d = self.dim;
-        if xs_row_major.len() % d != 0 {
+        if !xs_row_major.len().is_multiple_of(d) {
             return Err(GpError::DimensionMismatch {
                 what: "xs_row_major (multiple of dim)",
                 expected: (xs_row_major.len() / d) * d,
