@@ -23,7 +23,7 @@ const INV_SQRT_2PI: f64 = 0.398_942_280_401_432_7;
 /// `ln √(2π)`.
 const LN_SQRT_2PI: f64 = 0.918_938_533_204_672_8;
 /// `2/√π`.
-const TWO_OVER_SQRT_PI: f64 = 1.128_379_167_095_512_6;
+const TWO_OVER_SQRT_PI: f64 = std::f64::consts::FRAC_2_SQRT_PI;
 
 /// `ln Φ(z)` and its first three derivatives with respect to `z`.
 #[derive(Clone, Copy, Debug, PartialEq)]
