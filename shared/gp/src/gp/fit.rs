@@ -386,3 +386,63 @@ impl GpRegression {
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gp::GpConfig;
+
+    fn model() -> GpRegression {
+        let d = 3;
+        let n = 30;
+        let x: Vec<f64> = (0..n * d).map(|i| ((i as f64) * 0.37).sin()).collect();
+        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + 0.3 * r[1]).collect();
+        let h = Hyper::new(0.9, 0.2, vec![0.7, 1.9, 40.0]).unwrap();
+        GpRegression::from_data(d, h, GpConfig::default(), &x, &y).unwrap()
+    }
+
+    /// `log p` and its gradient in the variables of `param`, at the variables `t`.
+    fn value_and_grad(gp: &GpRegression, param: LengthscaleParam, t: &[f64]) -> (f64, Vec<f64>) {
+        let h = param.decode(t).unwrap();
+        let mut g = vec![0.0; t.len()];
+        let v = gp.lml_at(&h, Some(&mut g)).unwrap();
+        param.chain_gradient(&h, &mut g);
+        (v, g)
+    }
+
+    #[test]
+    fn chain_rule_gradient_matches_central_differences_in_both_parametrisations() {
+        let gp = model();
+        for param in [LengthscaleParam::Log, LengthscaleParam::Inverse] {
+            let t = param.encode(gp.hyper());
+            let back = param.decode(&t).unwrap().to_log();
+            for (a, b) in back.iter().zip(gp.hyper().to_log()) {
+                assert!((a - b).abs() <= 1e-15, "{param:?}: decode ∘ encode = id ({a} vs {b})");
+            }
+            let (_, g) = value_and_grad(&gp, param, &t);
+            for j in 0..t.len() {
+                let h = 1e-6 * t[j].abs().max(1e-2);
+                let (mut tp, mut tm) = (t.clone(), t.clone());
+                tp[j] += h;
+                tm[j] -= h;
+                let fd = (value_and_grad(&gp, param, &tp).0 - value_and_grad(&gp, param, &tm).0) / (2.0 * h);
+                assert!((fd - g[j]).abs() <= 1e-6 * (1.0 + fd.abs()), "{param:?} θ_{j}: analytic {} vs fd {fd}", g[j]);
+            }
+        }
+    }
+
+    #[test]
+    fn bounds_cover_the_starts_and_reject_bad_intervals() {
+        let gp = model();
+        let b = HyperBounds::from_data(gp.inputs(), gp.targets(), 3, 0.0);
+        let s = HyperBounds::start_box_from_data(gp.inputs(), gp.targets(), 3, 0.0);
+        assert_eq!(s.intersect(&b).as_ref(), Some(&s), "the start box lies inside the bounds");
+        let h = Hyper::smooth_start(gp.inputs(), gp.targets(), 3, 0.0).unwrap();
+        for (l, (lo, hi)) in h.lengthscales.iter().zip(&b.lengthscales) {
+            assert!(lo < l && l < hi);
+        }
+        let mut bad = b.clone();
+        bad.sigma_n = (1.0, 0.5);
+        assert!(matches!(bad.check(), Err(GpError::InvalidOption { .. })));
+    }
+}
