@@ -81,6 +81,34 @@ pub struct OrmMachine {
     n_preferences: u64,
     model_version: u64,
     published: u64,
+    /// `orm.pool_recent`, `orm.pool_spread` (pair = "most_informative").
+    pool_recent: usize,
+    pool_spread: usize,
+    /// `orm.max_queries` (0: no limit).
+    max_queries: usize,
+    /// The option of every added outcome, by episode.
+    options: Vec<u32>,
+}
+
+/// The partner pool of outcome e for `pair = "most_informative"`: the latest `recent` outcomes
+/// before e, the outcome with the highest R̄ of each option (`means`, `options` indexed by
+/// episode), and `spread` outcomes at evenly spaced episodes of the whole history 0..e;
+/// ascending, without repeats.
+pub fn query_pool(e: u64, options: &[u32], means: &[f64], recent: usize, spread: usize) -> Vec<u64> {
+    let mut pool: Vec<u64> = (e.saturating_sub(recent as u64)..e).collect();
+    let mut best: BTreeMap<u32, u64> = BTreeMap::new();
+    for i in 0..e {
+        let (Some(&k), Some(&m)) = (options.get(i as usize), means.get(i as usize)) else { continue };
+        let entry = best.entry(k).or_insert(i);
+        if m > means[*entry as usize] {
+            *entry = i;
+        }
+    }
+    pool.extend(best.values());
+    pool.extend((0..spread as u64).map(|j| j * e / spread.max(1) as u64).filter(|&i| i < e));
+    pool.sort_unstable();
+    pool.dedup();
+    pool
 }
 
 impl OrmMachine {
@@ -123,6 +151,10 @@ impl OrmMachine {
             n_preferences: 0,
             model_version: 0,
             published: 0,
+            pool_recent: config.orm.pool_recent as usize,
+            pool_spread: config.orm.pool_spread as usize,
+            max_queries: config.orm.max_queries as usize,
+            options: Vec::new(),
         })
     }
 
@@ -186,12 +218,14 @@ impl OrmMachine {
         due
     }
 
+    /// The partner of outcome e for `pair` = previous / best; for most_informative the
+    /// previous outcome (the pool is searched in `add_outcome`).
     fn partner(&self, e: u64) -> Option<u64> {
         if e == 0 {
             return None;
         }
         match self.pair {
-            QueryPair::Previous => Some(e - 1),
+            QueryPair::Previous | QueryPair::MostInformative => Some(e - 1),
             QueryPair::Best => {
                 let means = self.model.mean_at_outcomes();
                 (0..e).max_by(|&a, &b| means[a as usize].total_cmp(&means[b as usize]))
@@ -225,24 +259,40 @@ impl OrmMachine {
         let mut v = [0.0; MAX_OUTCOME_DIM];
         v[..self.outcome_len].copy_from_slice(&o.outcome[..self.outcome_len]);
         self.outcomes.push(v);
-        if let Some(p) = self.partner(e) {
+        self.options.push(o.option);
+        let budget_left = self.max_queries == 0 || self.queried.len() < self.max_queries;
+        if let Some(previous) = self.partner(e)
+            && budget_left
+        {
             let bootstrap = (self.query_initial && e < self.initial_episodes) || self.queried.len() < self.bootstrap_queries;
-            let (ask, gain) = if self.lambda <= 0.0 || bootstrap {
+            let informative = self.pair == QueryPair::MostInformative && !bootstrap;
+            let (ask, p, gain) = if (self.lambda <= 0.0 && !informative) || bootstrap {
                 // λ = 0 asks about every pair; the criterion is not computed (it is ≥ 0). So do
                 // the initial rollouts with `orm.query_initial_rollouts`, and the first
-                // `orm.bootstrap_queries` pairs.
-                (true, 0.0)
+                // `orm.bootstrap_queries` pairs (against the previous outcome: the model is
+                // too young to rank partners).
+                (true, previous, 0.0)
             } else {
                 self.apply_span_lengthscales();
                 if let Err(err) = self.model.fit() {
                     tracing::warn!(%err, "preference model fit failed before the query decision");
                 }
-                match self.model.expected_information_gain(e as usize, p as usize) {
-                    Ok(g) => (g > self.lambda, g),
-                    Err(err) => {
-                        tracing::warn!(%err, "information gain failed; asking");
-                        (true, 0.0)
+                let pool = if informative {
+                    query_pool(e, &self.options, self.model.mean_at_outcomes(), self.pool_recent, self.pool_spread)
+                } else {
+                    vec![previous]
+                };
+                let mut best: Option<(u64, f64)> = None;
+                for &q in &pool {
+                    match self.model.expected_information_gain(e as usize, q as usize) {
+                        Ok(g) if best.is_none_or(|(_, b)| g > b) => best = Some((q, g)),
+                        Ok(_) => {}
+                        Err(err) => tracing::warn!(%err, partner = q, "information gain failed"),
                     }
+                }
+                match best {
+                    Some((q, g)) => (g > self.lambda, q, g),
+                    None => (true, previous, 0.0),
                 }
             };
             if ask {
@@ -541,6 +591,52 @@ mod tests {
         // λ · unit = 1e-6 nats: (almost) every learning-phase pair is informative enough.
         let asked = queried_episodes(&c, 14);
         assert!(asked.iter().filter(|&&e| e >= 8).count() >= 4, "{asked:?}");
+    }
+
+    #[test]
+    fn the_pool_holds_the_latest_each_options_best_and_a_spread() {
+        let options = [0, 1, 0, 1, 0, 1, 0, 1, 0, 1];
+        let means = [0.0, 5.0, 9.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+        assert_eq!(query_pool(10, &options, &means, 2, 2), vec![0, 1, 2, 5, 8, 9]);
+        assert_eq!(query_pool(1, &options, &means, 4, 4), vec![0]);
+        assert!(query_pool(0, &options, &means, 4, 4).is_empty());
+    }
+
+    /// With `pair = "most_informative"` every query compares the new outcome with the pool
+    /// member of the largest expected information gain: checked against the gain of every
+    /// earlier outcome computed one by one on the same fitted model (the pool holds them all).
+    #[test]
+    fn the_most_informative_partner_is_the_brute_force_argmax() {
+        let mut c = small_config(1e-6, false);
+        c.orm.pair = QueryPair::MostInformative;
+        c.orm.pool_recent = 1000;
+        c.orm.bootstrap_queries = 4;
+        let mut m = OrmMachine::new(&c, 1).unwrap();
+        let mut out = SentLog::default();
+        let mut checked = 0;
+        for e in 0..24 {
+            m.handle(Input::Outcome(&test_outcome(e)), &mut out);
+            for (_, _, b) in out.take() {
+                let Some(q) = b.downcast_ref::<Query>() else { continue };
+                if m.queried.len() > c.orm.bootstrap_queries as usize {
+                    let gains: Vec<f64> = (0..e).map(|p| m.model().expected_information_gain(e as usize, p as usize).unwrap()).collect();
+                    let (argmax, max) = gains.iter().enumerate().fold((0, f64::NEG_INFINITY), |a, (i, &g)| if g > a.1 { (i, g) } else { a });
+                    assert_eq!(q.second, argmax as u64, "episode {e}: gains {gains:?}");
+                    assert_eq!(q.expected_information_gain, max);
+                    checked += 1;
+                }
+                m.handle(Input::Preference(&answer(q)), &mut out);
+                out.take();
+            }
+        }
+        assert!(checked > 10, "only {checked} queries checked");
+    }
+
+    #[test]
+    fn max_queries_is_a_budget_for_the_whole_run() {
+        let mut c = small_config(0.0, false);
+        c.orm.max_queries = 7;
+        assert_eq!(queried_episodes(&c, 30).len(), 7);
     }
 
     fn test_outcome(e: u64) -> Box<Outcome> {

@@ -55,6 +55,11 @@ pub enum QueryPair {
     Previous,
     /// The new outcome against the outcome with the highest R̄ so far.
     Best,
+    /// The new outcome against the member of a candidate pool (the latest `orm.pool_recent`
+    /// outcomes, the best R̄ of each option, `orm.pool_spread` outcomes spread over the whole
+    /// history) with the largest expected information gain (the paper's Eq. 10 criterion
+    /// evaluated over the pool).
+    MostInformative,
 }
 
 /// The exploration weight β of CGP-UCB (Eq. 10).
@@ -266,6 +271,14 @@ pub struct OrmConfig {
     /// Ask the first this many pairs regardless of λ (bootstraps an empty model: a threshold
     /// above the expected KL of the prior would otherwise never ask anything). 0: none.
     pub bootstrap_queries: u32,
+    /// `pair = "most_informative"`: how many of the latest outcomes are in the pool.
+    pub pool_recent: u32,
+    /// `pair = "most_informative"`: how many outcomes spread evenly over the whole history are
+    /// in the pool (besides the latest and each option's best).
+    pub pool_spread: u32,
+    /// The most queries the run may ask (a person's budget; bootstrap queries count). 0: no
+    /// limit.
+    pub max_queries: u32,
 }
 
 impl Default for OrmConfig {
@@ -283,6 +296,9 @@ impl Default for OrmConfig {
             hyper_at_preferences: Vec::new(),
             lengthscale_span_bounds: [0.01, 100.0],
             bootstrap_queries: 0,
+            pool_recent: 16,
+            pool_spread: 8,
+            max_queries: 0,
         }
     }
 }
@@ -570,6 +586,9 @@ impl Config {
         let [llo, lhi] = c.orm.lengthscale_span_bounds;
         if !(llo.is_finite() && lhi.is_finite() && llo > 0.0 && llo <= lhi) {
             bad("orm.lengthscale_span_bounds", format!("must be [lo, hi] with 0 < lo ≤ hi, got [{llo}, {lhi}]"))?;
+        }
+        if c.orm.pair == QueryPair::MostInformative && c.orm.pool_recent + c.orm.pool_spread == 0 {
+            bad("orm.pool_recent", "with pair = \"most_informative\", orm.pool_recent + orm.pool_spread must be ≥ 1")?;
         }
         if c.orm.hyper_every == 0 {
             bad("orm.hyper_every", "must be ≥ 1")?;
