@@ -64,7 +64,7 @@ impl GpRegression {
         let s2n = hyper.sigma_n * hyper.sigma_n;
         let mut ky = k.clone();
         for i in 0..n {
-            ky[(i, i)] += s2n;
+            ky[(i, i)] += s2n + self.noise[i];
         }
         let chol = CholeskyFactor::factor(ky.as_ref(), self.config.jitter)?;
         drop(ky);

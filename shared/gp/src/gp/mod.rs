@@ -21,6 +21,12 @@
 //! marginal likelihood with its analytic gradient, and ML-II hyper-parameter fitting
 //! ([`GpRegression::fit_hyperparameters`]) with the bounded L-BFGS of [`crate::optimize`].
 //!
+//! **Per-target noise** (heteroscedastic targets): each target may carry an extra noise
+//! variance v_i ≥ 0 on top of σ_n², `K_y = K + diag(σ_n² + v_i)` ([`GpRegression::push_with_noise`],
+//! [`GpRegression::set_targets_and_noise`]); with every v_i = 0 the model is the one above bit
+//! for bit. A target with a large v_i moves the posterior little: it is how a reward estimate
+//! that carries its own uncertainty (the outcome model's posterior variance of R̄(o_i)) enters.
+//!
 //! Files: this one holds the model (data, factor, weights and their updates); [`hyper`] the
 //! hyper-parameters `θ`; [`predict`] Eqs. 4–5; [`likelihood`] the log marginal likelihood and
 //! its gradient; [`fit`] ML-II.
@@ -72,6 +78,8 @@ pub struct GpRegression {
     /// Row-major `N × D` inputs.
     x: Vec<f64>,
     y: Vec<f64>,
+    /// Extra noise variance v_i of each target (module docs); 0 for a plain target.
+    noise: Vec<f64>,
     /// Centre subtracted from inputs in the scaled copy (improves the accuracy of the
     /// `‖a‖² + ‖b‖² − 2aᵀb` expansion used by `predict_batch`).
     offset: Vec<f64>,
@@ -124,6 +132,7 @@ impl GpRegression {
             config,
             x: Vec::new(),
             y: Vec::new(),
+            noise: Vec::new(),
             offset: vec![0.0; dim],
             z: Vec::new(),
             znorm: Vec::new(),
@@ -150,6 +159,7 @@ impl GpRegression {
         check_finite("targets", targets)?;
         gp.x = inputs.to_vec();
         gp.y = targets.to_vec();
+        gp.noise = vec![0.0; targets.len()];
         gp.rebuild(0.0)?;
         Ok(gp)
     }
@@ -269,7 +279,7 @@ impl GpRegression {
         self.kernel.gram_into(&self.x, gram.as_mut());
         let s2n = self.hyper.sigma_n * self.hyper.sigma_n;
         for i in 0..n {
-            gram[(i, i)] += s2n;
+            gram[(i, i)] += s2n + self.noise[i];
         }
         let chol = CholeskyFactor::factor_with_min_jitter(gram.as_ref(), self.config.jitter, min_jitter)?;
         self.chol = chol;
@@ -301,6 +311,14 @@ impl GpRegression {
     /// (e.g. a duplicate input with tiny noise) the model is refactored with escalated jitter.
     /// On error the model is unchanged.
     pub fn push(&mut self, x: &[f64], y: f64) -> Result<(), GpError> {
+        self.push_with_noise(x, y, 0.0)
+    }
+
+    /// [`push`](Self::push) with the target's extra noise variance `v` ≥ 0 (module docs).
+    pub fn push_with_noise(&mut self, x: &[f64], y: f64, v: f64) -> Result<(), GpError> {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(GpError::NonFinite { what: "target noise", index: self.len() });
+        }
         if x.len() != self.dim {
             return Err(GpError::DimensionMismatch { what: "x", expected: self.dim, got: x.len() });
         }
@@ -311,11 +329,12 @@ impl GpRegression {
         let n = self.len();
         self.kbuf.resize(n, 0.0);
         self.kernel.cross_into(&self.x, x, &mut self.kbuf);
-        let c = self.kernel.variance() + self.hyper.sigma_n * self.hyper.sigma_n;
+        let c = self.kernel.variance() + self.hyper.sigma_n * self.hyper.sigma_n + v;
         match self.chol.extend(&self.kbuf, c) {
             Ok(()) => {
                 self.x.extend_from_slice(x);
                 self.y.push(y);
+                self.noise.push(v);
                 let mut s = 0.0;
                 for ((xd, od), ld) in x.iter().zip(&self.offset).zip(&self.hyper.lengthscales) {
                     let v = (xd - od) / ld;
@@ -331,9 +350,11 @@ impl GpRegression {
                 let min_jitter = (self.chol.jitter() * policy.growth).max(policy.initial * c);
                 self.x.extend_from_slice(x);
                 self.y.push(y);
+                self.noise.push(v);
                 if let Err(e) = self.rebuild(min_jitter) {
                     self.x.truncate(n * self.dim);
                     self.y.truncate(n);
+                    self.noise.truncate(n);
                     return Err(e);
                 }
                 Ok(())
@@ -351,6 +372,32 @@ impl GpRegression {
         check_finite("targets", y)?;
         self.y.copy_from_slice(y);
         self.refresh_weights();
+        Ok(())
+    }
+
+    /// The extra noise variance v_i of every target (module docs).
+    pub fn target_noise(&self) -> &[f64] {
+        &self.noise
+    }
+
+    /// Replaces all targets and their extra noise variances. O(N²) if the variances are
+    /// unchanged, else a refactor (O(N³)). On error the model is unchanged.
+    pub fn set_targets_and_noise(&mut self, y: &[f64], v: &[f64]) -> Result<(), GpError> {
+        if y.len() != self.len() || v.len() != self.len() {
+            return Err(GpError::DimensionMismatch { what: "targets and noise", expected: self.len(), got: y.len().min(v.len()) });
+        }
+        check_finite("targets", y)?;
+        if let Some(i) = v.iter().position(|v| !(v.is_finite() && *v >= 0.0)) {
+            return Err(GpError::NonFinite { what: "target noise", index: i });
+        }
+        if v == self.noise.as_slice() {
+            return self.set_targets(y);
+        }
+        let old = (std::mem::replace(&mut self.y, y.to_vec()), std::mem::replace(&mut self.noise, v.to_vec()));
+        if let Err(e) = self.rebuild(0.0) {
+            (self.y, self.noise) = old;
+            return Err(e);
+        }
         Ok(())
     }
 
