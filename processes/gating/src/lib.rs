@@ -80,6 +80,9 @@ pub struct GatingMachine {
     /// Where the GP targets come from: the outcome model, or (the reference learner) the true
     /// reward from GroundTruth.
     target_source: targets::TargetSource,
+    /// `gating.target_noise_from_model`: the factor on R̄'s posterior variance that becomes each
+    /// target's extra noise variance (0: none, every target has σ_n²).
+    target_noise: f64,
 }
 
 impl GatingMachine {
@@ -130,6 +133,7 @@ impl GatingMachine {
             integrated: 0,
             scratch: UcbScratch::new(),
             target_source: targets::TargetSource::new(config.gating.true_reward_targets),
+            target_noise: config.gating.target_noise_from_model,
         })
     }
 
@@ -249,8 +253,9 @@ impl GatingMachine {
         let mut x = o.context[..c].to_vec();
         x.extend_from_slice(&o.omega[..w]);
         let target = table.mean[e as usize];
+        let noise = |i: u64| self.target_noise * table.variance[i as usize];
         self.points.push((o.option, x.clone()));
-        if let Err(err) = self.gps[k].push(&x, target - self.offsets[k]) {
+        if let Err(err) = self.gps[k].push_with_noise(&x, target - self.offsets[k], noise(e)) {
             tracing::warn!(%err, option = k, "GP extension failed");
         }
         self.members[k].push(e);
@@ -263,7 +268,8 @@ impl GatingMachine {
                 self.offsets[kk] = off;
             }
             if !y.is_empty() && y.len() == gp.len() {
-                if let Err(err) = gp.set_targets(&y) {
+                let v: Vec<f64> = self.members[kk].iter().map(|&i| noise(i)).collect();
+                if let Err(err) = gp.set_targets_and_noise(&y, &v) {
                     tracing::warn!(%err, option = kk, "GP target update failed");
                 }
             }

@@ -88,6 +88,10 @@ pub struct OrmMachine {
     max_queries: usize,
     /// The option of every added outcome, by episode.
     options: Vec<u32>,
+    /// `orm.min_sigma_ratio`: lower bound of the fitted σ_f/σ_h.
+    min_sigma_ratio: f64,
+    /// Whether the tables carry R̄'s posterior variance (`gating.target_noise_from_model` > 0).
+    publish_variance: bool,
 }
 
 /// The partner pool of outcome e for `pair = "most_informative"`: the latest `recent` outcomes
@@ -155,6 +159,8 @@ impl OrmMachine {
             pool_spread: config.orm.pool_spread as usize,
             max_queries: config.orm.max_queries as usize,
             options: Vec::new(),
+            publish_variance: config.gating.target_noise_from_model > 0.0,
+            min_sigma_ratio: config.orm.min_sigma_ratio,
         })
     }
 
@@ -393,6 +399,7 @@ impl OrmMachine {
             self.model_version += 1;
         }
         let means = self.model.mean_at_outcomes();
+        let variances = if self.publish_variance { self.model.variance_at_outcomes() } else { Vec::new() };
         let (version, n_prefs) = (self.model_version, self.n_preferences);
         for &e in batch {
             let n = (e + 1) as usize;
@@ -404,6 +411,9 @@ impl OrmMachine {
                 t.queried = queried as u32;
                 for (slot, &m) in t.mean[..n].iter_mut().zip(means) {
                     *slot = if m.is_finite() { m } else { 0.0 };
+                }
+                for (slot, &v) in t.variance[..n].iter_mut().zip(&variances) {
+                    *slot = if v.is_finite() && v >= 0.0 { v } else { 0.0 };
                 }
             });
         }
@@ -430,6 +440,7 @@ impl OrmMachine {
         let opts = HyperOptions {
             // The default bounds are the preference GP's own (spans of the compared outcomes).
             lengthscale_bounds: ([blo, bhi] != [0.01, 100.0]).then(|| self.input_spans().iter().map(|&sp| (blo * sp, bhi * sp)).collect()),
+            ratio_bounds: (self.min_sigma_ratio, HyperOptions::default().ratio_bounds.1),
             ..HyperOptions::default()
         };
         match self.model.fit_hyperparameters(&opts) {

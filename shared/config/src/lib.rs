@@ -279,6 +279,11 @@ pub struct OrmConfig {
     /// The most queries the run may ask (a person's budget; bootstrap queries count). 0: no
     /// limit.
     pub max_queries: u32,
+    /// Lower bound of the fitted σ_f/σ_h, the preference model's prior scale of the reward
+    /// against its preference noise (the preference GP's own default: 0.01). A few noisy
+    /// answers make the evidence prefer a small σ_f, after which no pair seems informative
+    /// and the criterion never asks again; a higher floor keeps the model humble.
+    pub min_sigma_ratio: f64,
 }
 
 impl Default for OrmConfig {
@@ -299,6 +304,7 @@ impl Default for OrmConfig {
             pool_recent: 16,
             pool_spread: 8,
             max_queries: 0,
+            min_sigma_ratio: 0.01,
         }
     }
 }
@@ -334,9 +340,14 @@ pub struct GatingConfig {
     pub virtual_min_std: Vec<f64>,
     /// A reference rather than a method: the GP targets and REPS rewards are the true reward of
     /// each outcome instead of the outcome model's R̄(o) (queries are still asked and answered,
-    /// their answers unused; ball: R computed from the outcome; grasp: the gating also reads
-    /// GroundTruth, which it never does otherwise). false: R̄(o), the paper.
+    /// their answers unused; both tasks: the gating then reads GroundTruth, which it never does
+    /// otherwise). false: R̄(o), the paper.
     pub true_reward_targets: bool,
+    /// Each GP target R̄(o_i) carries the outcome model's posterior variance of R̄(o_i) (times
+    /// this factor) as its own extra noise variance (a heteroscedastic GP): an outcome the
+    /// preference model knows little about moves the reward models little. 0: off (the paper:
+    /// every target has the same noise σ_n²).
+    pub target_noise_from_model: f64,
 }
 
 impl Default for GatingConfig {
@@ -353,6 +364,7 @@ impl Default for GatingConfig {
             virtual_spread: 1.0,
             virtual_min_std: Vec::new(),
             true_reward_targets: false,
+            target_noise_from_model: 0.0,
         }
     }
 }
@@ -581,6 +593,10 @@ impl Config {
             bad("ball.context_range", format!("must be [lo, hi] with −8 ≤ lo < hi ≤ 20, got [{lo}, {hi}]"))?;
         }
         nonneg("orm.lambda", c.orm.lambda)?;
+        nonneg("gating.target_noise_from_model", c.gating.target_noise_from_model)?;
+        if !(c.orm.min_sigma_ratio > 0.0 && c.orm.min_sigma_ratio < 100.0) {
+            bad("orm.min_sigma_ratio", format!("must be in (0, 100), got {}", c.orm.min_sigma_ratio))?;
+        }
         pos("orm.lambda_unit", c.orm.lambda_unit)?;
         pos("orm.initial_sigma_f", c.orm.initial_sigma_f)?;
         let [llo, lhi] = c.orm.lengthscale_span_bounds;

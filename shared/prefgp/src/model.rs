@@ -335,6 +335,20 @@ impl PreferenceGp {
         Ok((mu, var))
     }
 
+    /// The predictive variance of the latent reward at every stored outcome (as [`Self::predict`]
+    /// at each: O(N·M²) for N outcomes and M fitted preferences).
+    pub fn variance_at_outcomes(&self) -> Vec<f64> {
+        let mut q = Vec::new();
+        (0..self.num_outcomes())
+            .map(|i| {
+                let o = &self.x[i * self.dim..(i + 1) * self.dim];
+                self.comparison_kernel(o, &mut q);
+                self.whiten(&mut q);
+                (self.kernel.variance() - q.iter().map(|v| v * v).sum::<f64>()).max(0.0)
+            })
+            .collect()
+    }
+
     /// Joint predictive `N(R̄*, Σ*)` of the latent rewards at two outcomes `r`, `s` (Eqs. 7, 8).
     pub fn predict_pair(&self, r: &[f64], s: &[f64]) -> Result<([f64; 2], [[f64; 2]; 2]), PrefGpError> {
         self.check_point(r)?;

@@ -296,6 +296,9 @@ pub struct RewardTable {
     pub queried: u32,
     /// R̄(o_i), indexed by outcome index.
     pub mean: [f64; MAX_OUTCOMES],
+    /// The outcome model's posterior variance of R̄(o_i) (Laplace), indexed like `mean`; all 0
+    /// unless `gating.target_noise_from_model` asks for it (it costs O(N·M²) per table).
+    pub variance: [f64; MAX_OUTCOMES],
 }
 
 /// One row of D_k: (s_i, ω_i, R_i).

@@ -209,7 +209,12 @@ impl Validator {
         const T: &str = "reward_table";
         self.header(Topic::RewardTable, &m.header)?;
         let n = len_le(T, "n", m.n as u64, MAX_OUTCOMES)?;
-        finite(T, "mean", &m.mean[..n])
+        finite(T, "mean", &m.mean[..n])?;
+        finite(T, "variance", &m.variance[..n])?;
+        if let Some(&v) = m.variance[..n].iter().find(|v| **v < 0.0) {
+            return Err(ProtocolError::InvalidValue { topic: T, field: "variance", value: v });
+        }
+        Ok(())
     }
 
     #[allow(non_snake_case)]
