@@ -10,6 +10,9 @@
 //! Sizes follow the pipeline's fixed messages: D_s ≤ 12, M ≤ 31 (32 features with the bias),
 //! D_ω ≤ 10.
 
+// `!(x > 0.0)` is used on purpose: it is also true for NaN.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod error;
 pub mod features;
 mod linalg;

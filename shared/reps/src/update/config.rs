@@ -1,0 +1,139 @@
+//! Settings of one REPS update ([`RepsConfig`]) and the two choices it names: the value
+//! features φ(s) of the dual's context constraint (Eq. 15, [`ValueFeatures`]) and the bias
+//! correction c of the weighted residual covariance ([`CovarianceCorrection`], see
+//! [`super::correction`]).
+
+use crate::error::{RepsError, Result};
+
+/// Which value features φ(s) enter the dual's context constraint (Eq. 15).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum ValueFeatures {
+    /// φ(s) = the policy's ψ(s) without the bias entry (default).
+    #[default]
+    PolicyFeatures,
+    /// No context constraint beyond normalisation (episodic REPS).
+    BiasOnly,
+}
+
+/// Bias correction of the weighted residual covariance (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CovarianceCorrection {
+    /// c = 1: the plain weighted covariance.
+    None,
+    /// c = 1 − Σ d_i² (reliability weights).
+    Weights,
+    /// c = 1 − 2 tr(G_λ⁻¹G₂) + tr(G_λ⁻¹G₂G_λ⁻¹G) (weights and the fitted mean parameters).
+    #[default]
+    Leverage,
+}
+
+/// Settings of [`super::reps_update`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct RepsConfig {
+    /// KL bound ε of Eq. 14 (in nats, > 0). Default 0.5.
+    pub epsilon: f64,
+    /// Relative tolerance of the active bound: ε (1 − tol) ≤ KL ≤ ε. Default 1e-3.
+    pub kl_tolerance: f64,
+    /// Ridge λ on the non-bias rows of W (weights normalised to sum 1, so λ is relative to the
+    /// weighted second moment of the features). Default 1e-6.
+    pub ridge: f64,
+    /// Minimum variance per ω dimension (length 1: used for every dimension; else length D_ω);
+    /// entries > 0. Default `[1e-10]`.
+    pub min_variance: Vec<f64>,
+    /// Optional α ∈ (0, 1]: enforce Σ_new ⪰ α Σ_old. Default `None`.
+    pub min_covariance_fraction: Option<f64>,
+    /// Optional γ ≥ 0 (nats): bound the entropy decrease of one update,
+    /// H(π_new) ≥ H(π_old) − γ, by scaling the fitted Σ_ω uniformly (module docs). Default
+    /// `None` (unbounded, the paper).
+    pub max_entropy_decrease: Option<f64>,
+    /// Optional n: Σ_ω is the weighted residual covariance of the first n samples only (their
+    /// weights renormalised; W still uses every sample). For model-scored virtual samples drawn
+    /// from a broader distribution than the policy, which may move the mean but must not widen
+    /// the spread. Default `None` (every sample).
+    pub covariance_samples: Option<usize>,
+    /// Value features of the dual. Default [`ValueFeatures::PolicyFeatures`].
+    pub value_features: ValueFeatures,
+    /// Covariance bias correction. Default [`CovarianceCorrection::Leverage`].
+    pub covariance_correction: CovarianceCorrection,
+    /// Bounds of η in normalised-reward units (rewards with unit standard deviation).
+    /// Default (1e-8, 1e8).
+    pub eta_bounds: (f64, f64),
+    /// Maximum number of outer (η) iterations. Default 100.
+    pub max_outer_iterations: usize,
+    /// Maximum number of Newton iterations per inner (ν) solve. Default 50.
+    pub max_inner_iterations: usize,
+    /// Inner convergence: max_k |Σ p_i z_k(s_i)| ≤ tol in the whitened value features z (unit
+    /// variance under q), or the Newton decrement reaches round-off. Default 1e-10.
+    pub inner_tolerance: f64,
+}
+
+impl Default for RepsConfig {
+    fn default() -> Self {
+        Self {
+            epsilon: 0.5,
+            kl_tolerance: 1e-3,
+            ridge: 1e-6,
+            min_variance: vec![1e-10],
+            min_covariance_fraction: None,
+            max_entropy_decrease: None,
+            covariance_samples: None,
+            value_features: ValueFeatures::PolicyFeatures,
+            covariance_correction: CovarianceCorrection::Leverage,
+            eta_bounds: (1e-8, 1e8),
+            max_outer_iterations: 100,
+            max_inner_iterations: 50,
+            inner_tolerance: 1e-10,
+        }
+    }
+}
+
+impl RepsConfig {
+    /// Checks the settings (ranges listed on the fields).
+    pub fn validate(&self) -> Result<()> {
+        let bad = |what: &'static str, reason: String| Err(RepsError::InvalidParameter { what, reason });
+        if !(self.epsilon.is_finite() && self.epsilon >= 1e-10) {
+            return bad("epsilon", format!("{} must be finite and ≥ 1e-10", self.epsilon));
+        }
+        if !(self.kl_tolerance > 0.0 && self.kl_tolerance < 1.0) {
+            return bad("kl_tolerance", format!("{} must be in (0, 1)", self.kl_tolerance));
+        }
+        if !(self.ridge.is_finite() && self.ridge >= 0.0) {
+            return bad("ridge", format!("{} must be finite and ≥ 0", self.ridge));
+        }
+        if self.min_variance.is_empty() {
+            return bad("min_variance", "must have length 1 or D_ω".into());
+        }
+        if let Some(v) = self.min_variance.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+            return bad("min_variance", format!("entry {v} must be finite and > 0"));
+        }
+        if let Some(a) = self.min_covariance_fraction {
+            if !(a > 0.0 && a <= 1.0) {
+                return bad("min_covariance_fraction", format!("{a} must be in (0, 1]"));
+            }
+        }
+        if let Some(g) = self.max_entropy_decrease {
+            if !(g.is_finite() && g >= 0.0) {
+                return bad("max_entropy_decrease", format!("{g} must be finite and ≥ 0"));
+            }
+        }
+        let (lo, hi) = self.eta_bounds;
+        if !(lo > 0.0 && hi > lo && hi.is_finite()) {
+            return bad("eta_bounds", format!("({lo}, {hi}) must satisfy 0 < lo < hi < ∞"));
+        }
+        if self.max_outer_iterations == 0 {
+            return bad("max_outer_iterations", "must be ≥ 1".into());
+        }
+        if !(self.inner_tolerance > 0.0) {
+            return bad("inner_tolerance", format!("{} must be > 0", self.inner_tolerance));
+        }
+        Ok(())
+    }
+
+    pub(super) fn min_variance_for(&self, d: usize) -> Result<Vec<f64>> {
+        match self.min_variance.len() {
+            1 => Ok(vec![self.min_variance[0]; d]),
+            n if n == d => Ok(self.min_variance.clone()),
+            n => Err(RepsError::DimensionMismatch { what: "min_variance", expected: d, got: n }),
+        }
+    }
+}

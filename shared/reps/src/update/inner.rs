@@ -1,0 +1,119 @@
+//! The inner problem: min_ν g(η, ν) at fixed η, in the whitened value features.
+//!
+//! In the whitened coordinates u (ν = T u, [`super::whiten`]) the gradient is −m with
+//! m = Σ_i p_i z_i and the Hessian H = (1/η)(Σ_i p_i z_i z_iᵀ − m mᵀ) = (1/η) Cov_p[z]. A damped
+//! Newton method (H + μI, μ raised ×100 until the Cholesky factorisation succeeds) with Armijo
+//! back-tracking (c₁ = 1e-4, halving) runs until max_k |m_k| ≤ `inner_tolerance` (z has unit
+//! variance under q, so the tolerance means the same for any features), or the predicted
+//! decrease reaches the round-off of g; then at most three full Newton steps are taken and the
+//! gradient test decides. As η → 0 the problem becomes a linear program and Newton stops early;
+//! the outer search ([`super::temperature`]) copes with that.
+
+use crate::linalg::{chol_solve_multi, cholesky_in_place};
+
+use super::dual::{Eval, eval_weights, feature_mean};
+use super::workspace::RepsWorkspace;
+
+/// Minimises the dual over the whitened ν (u, with ν = T u) at fixed η (damped Newton, analytic
+/// Hessian, Armijo line search), starting from `ws.nu`. Leaves u, a, p of the minimiser in the
+/// workspace.
+pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
+    let mut ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
+    if k == 0 {
+        return (ev, 0);
+    }
+    let mut iters = 0;
+    let mut tiny_steps = 0;
+    for _ in 0..max_iter {
+        feature_mean(&ws.p, &ws.phi, k, &mut ws.grad);
+        let gmax = ws.grad.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        if gmax <= tol {
+            break;
+        }
+        iters += 1;
+        // H = (1/η)(Σ p_i z_i z_iᵀ − m mᵀ), lower triangle. (Plain loops: a faer GEMM here
+        // leaves AVX-512 state dirty and makes the following libm `exp` calls several times
+        // slower on this machine.)
+        ws.hess.fill(0.0);
+        for (row, &pi) in ws.phi.chunks_exact(k).zip(&ws.p) {
+            if pi < 1e-300 {
+                continue;
+            }
+            for j in 0..k {
+                let pj = pi * row[j];
+                for (hv, &x) in ws.hess[j * k..j * k + j + 1].iter_mut().zip(&row[..=j]) {
+                    *hv += pj * x;
+                }
+            }
+        }
+        let h = &mut ws.hess;
+        let inv_eta = 1.0 / eta;
+        let mut tr = 0.0;
+        for j in 0..k {
+            for l in 0..=j {
+                h[j * k + l] = (h[j * k + l] - ws.grad[j] * ws.grad[l]) * inv_eta;
+            }
+            tr += h[j * k + j];
+        }
+        // Damped Cholesky: H + μ I.
+        let mut mu = 1e-12 * (tr / k as f64).max(1e-300);
+        let mut ok = false;
+        for _ in 0..30 {
+            ws.step.copy_from_slice(&ws.hess[..k * k]);
+            for j in 0..k {
+                ws.step[j * k + j] += mu;
+            }
+            if cholesky_in_place(&mut ws.step[..k * k], k) {
+                ok = true;
+                break;
+            }
+            mu *= 100.0;
+        }
+        if !ok {
+            break;
+        }
+        // Newton direction Δ = (H + μI)⁻¹ m.
+        ws.dir.copy_from_slice(&ws.grad);
+        chol_solve_multi(&ws.step[..k * k], k, &mut ws.dir, 1);
+        let dir_deriv: f64 = -ws.grad.iter().zip(&ws.dir).map(|(a, b)| a * b).sum::<f64>();
+        if !(dir_deriv < 0.0) {
+            break;
+        }
+        if -dir_deriv <= 1e-12 * (1.0 + ev.f.abs()) {
+            // Quadratic regime: the predicted decrease is below the round-off of f, so Armijo
+            // cannot judge the step; take the full Newton step (a few times at most) and let the
+            // gradient test decide.
+            tiny_steps += 1;
+            if tiny_steps > 3 {
+                break;
+            }
+            for j in 0..k {
+                ws.nu[j] += ws.dir[j];
+            }
+            ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
+            continue;
+        }
+        let mut alpha = 1.0;
+        let mut accepted = false;
+        for _ in 0..40 {
+            for j in 0..k {
+                ws.nu_trial[j] = ws.nu[j] + alpha * ws.dir[j];
+            }
+            let tev = eval_weights(eta, &ws.nu_trial, &ws.r, &ws.phi, &mut ws.a, &mut ws.p_trial);
+            if tev.f <= ev.f + 1e-4 * alpha * dir_deriv {
+                ev = tev;
+                std::mem::swap(&mut ws.nu, &mut ws.nu_trial);
+                std::mem::swap(&mut ws.p, &mut ws.p_trial);
+                accepted = true;
+                break;
+            }
+            alpha *= 0.5;
+        }
+        if !accepted {
+            // No decrease beyond round-off: restore a/p consistent with ν and stop.
+            ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
+            break;
+        }
+    }
+    (ev, iters)
+}
