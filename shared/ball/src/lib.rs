@@ -9,6 +9,8 @@
 //!   stepping plus Newton (never skips a crossing).
 //! * [`throw`](mod@throw): ω → [`Throw`] (release, landing, outcome `(Δp, v0)`,
 //!   `R = −Δp − c1 v0² + c2`), with and without execution noise.
+//! * [`relabel`]: the context-free part (p_hit, v0) of a throw ([`ContextFreeOutcome`]) and
+//!   its outcome at any other context.
 //! * [`ceiling`]: best achievable reward per (context, option), [`CeilingTable`], correct option.
 //!
 //! Units: metres, seconds, radians.
@@ -21,6 +23,7 @@ pub mod error;
 pub mod flight;
 pub mod kinematics;
 pub mod params;
+pub mod relabel;
 pub mod throw;
 
 pub use ceiling::{
@@ -32,5 +35,6 @@ pub use kinematics::{
     Redundancy, end_effector_velocity, forward_kinematics, inverse_kinematics, jacobian,
     link_angles, release_state,
 };
+pub use relabel::ContextFreeOutcome;
 pub use params::{BallOption, BallParams, Landscape, SineTerm};
 pub use throw::{NoisyThrow, Throw, outcome, throw, throw_from_release, throw_noisy, true_reward};
