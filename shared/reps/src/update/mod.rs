@@ -44,7 +44,7 @@ mod entropy;
 mod floors;
 mod inner;
 mod report;
-mod samples;
+pub(crate) mod samples;
 mod temperature;
 mod weighted_ml;
 mod whiten;

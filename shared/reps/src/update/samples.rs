@@ -7,7 +7,7 @@ use crate::features::FeatureMap;
 use super::Sample;
 use super::workspace::RepsWorkspace;
 
-pub(super) fn validate_samples(samples: &[Sample], ds: usize, dw: usize) -> Result<()> {
+pub(crate) fn validate_samples(samples: &[Sample], ds: usize, dw: usize) -> Result<()> {
     if samples.is_empty() {
         return Err(RepsError::NoSamples);
     }
@@ -29,7 +29,7 @@ pub(super) fn validate_samples(samples: &[Sample], ds: usize, dw: usize) -> Resu
 }
 
 /// Fills ws.psi (N × F) and ws.omega (N × D_ω).
-pub(super) fn fill_design<F: FeatureMap>(features: &F, samples: &[Sample], dw: usize, ws: &mut RepsWorkspace) {
+pub(crate) fn fill_design<F: FeatureMap>(features: &F, samples: &[Sample], dw: usize, ws: &mut RepsWorkspace) {
     let f = features.n_features();
     let n = samples.len();
     ws.psi.resize(n * f, 0.0);
