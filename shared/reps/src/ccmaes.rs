@@ -82,11 +82,16 @@ pub struct CcmaesConfig {
     pub min_variance: Vec<f64>,
     /// Extra dimension n − D_ω in the learning rates; `None`: D_s (bolero's n = D_ω + D_s).
     pub rate_context_dim: Option<usize>,
+    /// How many samples share one independent draw (≥ 1): μ_w in the learning rates and the
+    /// paths is divided by it. 1 for fresh samples; for each real rollout relabelled at M
+    /// contexts, M (the M copies carry one draw of ω, so y = Σ w_i z_i has ≈ M times the
+    /// variance of fresh samples and the step-size path would otherwise grow σ). Default 1.
+    pub sample_multiplicity: f64,
 }
 
 impl Default for CcmaesConfig {
     fn default() -> Self {
-        Self { parents: None, baseline_features: BaselineFeatures::Quadratic, baseline_ridge: 1e-4, ridge: 1e-4, min_variance: vec![1e-10], rate_context_dim: None }
+        Self { parents: None, baseline_features: BaselineFeatures::Quadratic, baseline_ridge: 1e-4, ridge: 1e-4, min_variance: vec![1e-10], rate_context_dim: None, sample_multiplicity: 1.0 }
     }
 }
 
@@ -107,6 +112,9 @@ impl CcmaesConfig {
         }
         if let Some(v) = self.min_variance.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
             return bad("min_variance", format!("entry {v} must be finite and > 0"));
+        }
+        if !(self.sample_multiplicity.is_finite() && self.sample_multiplicity >= 1.0) {
+            return bad("sample_multiplicity", format!("{} must be finite and ≥ 1", self.sample_multiplicity));
         }
         Ok(())
     }
@@ -142,7 +150,7 @@ pub struct CcmaesReport<F> {
     pub policy: LinearGaussianPolicy<F>,
     /// The rank weights w_i of the samples (in sample order).
     pub weights: Vec<f64>,
-    /// μ_w = 1 / Σ w_i².
+    /// μ_w = 1 / Σ w_i², divided by `sample_multiplicity` (at least 1): the μ_w of the rates.
     pub mu_eff: f64,
     /// σ after the update.
     pub sigma: f64,
@@ -312,7 +320,8 @@ pub fn ccmaes_update_with<F: FeatureMap + Clone>(
     for (rank, &i) in ws.order.iter().take(mu).enumerate() {
         ws.w[i] = (ln_mu - ((rank + 1) as f64).ln()) / total;
     }
-    let mu_eff = 1.0 / ws.w.iter().map(|w| w * w).sum::<f64>();
+    let mu_weights = 1.0 / ws.w.iter().map(|w| w * w).sum::<f64>();
+    let mu_eff = (mu_weights / cfg.sample_multiplicity).max(1.0);
 
     // 3. Mean by weighted regression.
     let omega: Vec<f64> = samples.iter().flat_map(|s| s.omega.iter().copied()).collect();

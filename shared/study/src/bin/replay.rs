@@ -1,4 +1,4 @@
-//! `cargo run --release --bin replay -- RUN_DIR/episodes.csv [N]`: the last N (default 100)
+//! `cargo run --release -p prefhrl-study --bin replay -- RUN_DIR/episodes.csv [N]`: the last N (default 100)
 //! learning rollouts of a ball run replayed with `prefhrl-ball`: Δp of the commanded ω without
 //! execution noise, and the expected Δp and true reward of the commanded ω under the noise
 //! (100 draws), next to the logged true reward.

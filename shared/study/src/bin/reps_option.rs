@@ -1,3 +1,5 @@
+//! `cargo run --release -p prefhrl-study --bin reps_option -- [FLAGS]`
+//!
 //! Offline study of the ball task's lower-level learning, one option (left base, s ~ U(2, 6)):
 //! contextual REPS (the workspace's `prefhrl-reps`) on throws simulated with `prefhrl-ball`,
 //! learning from the true reward of the noisy throws (no preferences, no gating). It separates

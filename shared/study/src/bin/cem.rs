@@ -1,4 +1,4 @@
-//! `cargo run --release --bin cem [right]`: per context s ∈ {2, …, 10}, a cross-entropy search over
+//! `cargo run --release -p prefhrl-study --bin cem [right]`: per context s ∈ {2, …, 10}, a cross-entropy search over
 //! ω for the best expected true reward under the execution noise (common random numbers: 50 noise
 //! draws in the search, 200 for the reported figures), 4 restarts from the option's initial
 //! policy mean; then the initial mean's own figures at s = 3 and 5.

@@ -1,0 +1,380 @@
+//! `cargo run --release -p prefhrl-study --bin relabel -- [FLAGS]`
+//!
+//! Offline study of issue 11: lower-level learners for the ball task on real or *relabelled*
+//! outcomes, scored by the true reward or by a preference GP, on one option or on the K = 2
+//! task with the paper's protocol.
+//!
+//! * Task: `prefhrl-ball` with its defaults (execution noise N(0, 0.05²) on q̇). `--k2 0`: one
+//!   option (left base), s ~ U(2, 6), 25 initial rollouts from the initial policy, then
+//!   `--rollouts` (default 250) learning rollouts. `--k2 1`: both bases, 25 initial rollouts per
+//!   option (left s ~ U(2, 6), right s ~ U(6, 10)), then `--rollouts` (default 500) learning
+//!   rollouts with s ~ U(2, 10) and the option chosen by the upper level below.
+//! * Learners (`--learner`): `creps` (C-REPS, `prefhrl_reps::reps_update`) or `ccmaes`
+//!   (`prefhrl_reps::ccmaes_update`), every `--every` 5 rollouts of an option, on the option's
+//!   latest `--window` real rollouts; with `--relabel M` each of them enters M times, at its own
+//!   context and at M − 1 contexts s′ ~ U(option range) (one option: [2, 6]; K = 2: [2, 10]),
+//!   with the relabelled outcome o′ = (‖p_goal(s′) − p_hit‖, v0) (`prefhrl_ball::relabel`). The
+//!   ω of a relabelled sample is the commanded one: the execution noise does not depend on s,
+//!   so (ω, o′(s′)) is a draw of the outcome of ω at s′.
+//! * Scores (`--score`): `true` — R(o) = −Δp − 0.01 v0² + 3 of the (relabelled) noisy outcome,
+//!   an upper bound; `pref` — the posterior mean R̄(o) of a preference GP over outcomes
+//!   (`prefhrl-prefgp`, σ_h = 1/√2, σ_f from the evidence, length-scales initialised to the
+//!   outcome spans, hyper-parameters fitted at the end of the initial rollouts and every 50
+//!   rollouts, MAP refitted before every update) fitted to one synthetic preference per
+//!   rollout between it and the previous one (u ≻ v iff R(u) + ε_u > R(v) + ε_v, ε ~ N(0, 1),
+//!   own RNG). The learner never sees the true reward with `pref`.
+//! * Upper level (K = 2): the option with the higher estimate of its value at s, a
+//!   Nadaraya–Watson mean (bandwidth 0.5) of the scores of its latest samples (relabelled ones
+//!   included), an option without samples within 1.5 of s scoring −∞ (`--gate oracle`: the
+//!   correct option, s < 6 → left). Not the paper's GP-UCB: a stand-in to measure the lower
+//!   level on the full task.
+//! * Other flags (defaults = configs/ball_throw.toml where it has one): `--eps 1` (C-REPS KL
+//!   bound), `--ent γ` (entropy bound), `--ridge 1e-2`, `--minstd 0.01`, `--features 10`
+//!   (SE centres evenly over [2, 10]), `--bw 1`, `--parents μ` (C-CMA-ES, default all),
+//!   `--mult m` (C-CMA-ES sample multiplicity; default the relabel factor M), `--seeds 8`.
+//!
+//! Printed per seed and as mean ± std over seeds 1..=`--seeds`: the mean true reward of the
+//! learning rollouts in [0.4 R, 0.5 R) and [0.8 R, R) (R = `--rollouts`; for 500: 200–250 and
+//! 400–500), the correct-option rate over [0.8 R, R) (K = 2), and the wall time of one run.
+
+use std::time::Instant;
+
+use prefhrl_ball::{BallOption, BallParams, ContextFreeOutcome, throw_noisy, true_reward};
+use prefhrl_prefgp::{HyperOptions, PreferenceGp, PreferenceHyper};
+use prefhrl_reps::{
+    CcmaesConfig, CcmaesState, ContextFeatures, CovarianceCorrection, LinearGaussianPolicy, RepsConfig, RepsWorkspace, Sample,
+    ccmaes_update, reps_update_with,
+};
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, StandardNormal};
+
+fn args() -> Vec<String> {
+    std::env::args().collect()
+}
+
+fn num(name: &str, default: f64) -> f64 {
+    let a = args();
+    match a.iter().position(|x| x == name) {
+        Some(i) => match a.get(i + 1).and_then(|v| v.parse().ok()) {
+            Some(v) => v,
+            None => {
+                eprintln!("{name} needs a number");
+                std::process::exit(2)
+            }
+        },
+        None => default,
+    }
+}
+
+fn word(name: &str, default: &str) -> String {
+    let a = args();
+    a.iter().position(|x| x == name).and_then(|i| a.get(i + 1).cloned()).unwrap_or_else(|| default.to_string())
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Learner {
+    Creps,
+    Ccmaes,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Score {
+    True,
+    Pref,
+}
+
+struct Settings {
+    k2: bool,
+    rollouts: usize,
+    initial: usize,
+    every: usize,
+    window: usize,
+    relabel: usize,
+    learner: Learner,
+    score: Score,
+    oracle_gate: bool,
+    reps: RepsConfig,
+    cma: CcmaesConfig,
+    features: usize,
+    bw: f64,
+}
+
+/// One real rollout as the learner keeps it.
+struct Real {
+    option: usize,
+    s: f64,
+    omega: Vec<f64>,
+    free: ContextFreeOutcome,
+    outcome: [f64; 2],
+    model_index: usize,
+}
+
+/// The preference model of the outcome reward (ORM stand-in) and its oracle.
+struct Orm {
+    gp: PreferenceGp,
+    rng: ChaCha8Rng,
+    last: Option<(usize, f64)>,
+    fitted: bool,
+}
+
+impl Orm {
+    fn new(seed: u64) -> Self {
+        let hyper = PreferenceHyper { sigma_f: 1.0, sigma_h: std::f64::consts::FRAC_1_SQRT_2, lengthscales: vec![1.0; 2] };
+        let gp = PreferenceGp::new(2, hyper).unwrap_or_else(|e| panic!("preference GP: {e}"));
+        Orm { gp, rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0ac1e), last: None, fitted: false }
+    }
+
+    /// Adds an outcome and the oracle's answer to (it, previous).
+    fn observe(&mut self, o: [f64; 2], r: f64) -> usize {
+        let i = self.gp.add_outcome(&o).unwrap_or_else(|e| panic!("outcome: {e}"));
+        if let Some((j, rj)) = self.last {
+            let (e1, e2): (f64, f64) = (StandardNormal.sample(&mut self.rng), StandardNormal.sample(&mut self.rng));
+            let (w, l) = if r + e1 > rj + e2 { (i, j) } else { (j, i) };
+            self.gp.add_preference(w, l).unwrap_or_else(|e| panic!("preference: {e}"));
+        }
+        self.last = Some((i, r));
+        i
+    }
+
+    fn fit_hyper(&mut self) {
+        if !self.fitted {
+            // Length-scales from the outcome spans (orm.initial_lengthscales_from_span).
+            let n = self.gp.num_outcomes();
+            let mut span = [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY];
+            for i in 0..n {
+                if let Some(o) = self.gp.outcome(i) {
+                    span = [span[0].min(o[0]), span[1].max(o[0]), span[2].min(o[1]), span[3].max(o[1])];
+                }
+            }
+            let mut h = self.gp.hyper().clone();
+            h.lengthscales = vec![(span[1] - span[0]).max(1e-3), (span[3] - span[2]).max(1e-3)];
+            let _ = self.gp.set_hyper(h);
+            self.fitted = true;
+        }
+        if let Err(e) = self.gp.fit_hyperparameters(&HyperOptions::default()) {
+            eprintln!("preference hyper-parameters: {e} (kept)");
+        }
+    }
+
+    fn fit(&mut self) {
+        if let Err(e) = self.gp.fit() {
+            eprintln!("preference MAP: {e}");
+        }
+    }
+
+    fn score(&self, o: &[f64; 2]) -> f64 {
+        self.gp.predict(o).map(|(m, _)| m).unwrap_or(f64::NEG_INFINITY)
+    }
+}
+
+struct RunResult {
+    mid: f64,
+    end: f64,
+    correct: f64,
+    seconds: f64,
+}
+
+fn run(st: &Settings, seed: u64) -> RunResult {
+    let start = Instant::now();
+    let p = BallParams::default();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let k_opts = if st.k2 { 2 } else { 1 };
+    let centres: Vec<f64> = (0..st.features).map(|i| 2.0 + 8.0 * i as f64 / (st.features.max(2) - 1) as f64).collect();
+    let feats = ContextFeatures::new(1, centres, vec![st.bw]).unwrap_or_else(|e| panic!("features: {e}"));
+    let mut policies: Vec<LinearGaussianPolicy<ContextFeatures>> = (0..k_opts)
+        .map(|k| {
+            LinearGaussianPolicy::context_independent(feats.clone(), &p.initial_policy_means[k], &p.initial_policy_stds[k])
+                .unwrap_or_else(|e| panic!("initial policy: {e}"))
+        })
+        .collect();
+    let mut cma: Vec<CcmaesState> = policies.iter().map(CcmaesState::from_policy).collect();
+    let mut since_update = vec![0usize; k_opts];
+    let mut reals: Vec<Real> = Vec::new();
+    let mut orm = Orm::new(seed);
+    let mut ws = RepsWorkspace::new();
+    let relabel_range = if st.k2 { (2.0, 10.0) } else { (2.0, 6.0) };
+    let ranges = [(2.0, 6.0), (6.0, 10.0)];
+    let mut learning: Vec<(f64, bool)> = Vec::new();
+    // Latest scored samples per option, for the upper level.
+    let mut scored: Vec<Vec<Sample>> = vec![Vec::new(); k_opts];
+    let n_initial = st.initial * k_opts;
+    for t in 0..n_initial + st.rollouts {
+        let initial = t < n_initial;
+        let (k, s) = if initial {
+            let k = t / st.initial;
+            let (lo, hi) = ranges[k];
+            (k, lo + (hi - lo) * rng.random::<f64>())
+        } else {
+            let (lo, hi) = if st.k2 { (2.0, 10.0) } else { (2.0, 6.0) };
+            let s = lo + (hi - lo) * rng.random::<f64>();
+            let k = if !st.k2 {
+                0
+            } else if st.oracle_gate {
+                usize::from(s >= 6.0)
+            } else {
+                let v: Vec<f64> = scored.iter().map(|xs| nw_value(xs, s)).collect();
+                usize::from(v[1] > v[0])
+            };
+            (k, s)
+        };
+        let option = BallOption::from_index(k).unwrap_or_else(|e| panic!("{e}"));
+        let w = policies[k].sample(&[s], &mut rng).unwrap_or_else(|e| panic!("sample: {e}"));
+        let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
+        let nt = throw_noisy(&p, option, &w6, s, &mut rng).unwrap_or_else(|e| panic!("throw: {e}"));
+        let r_true = nt.throw.true_reward;
+        if !initial {
+            learning.push((r_true, !st.k2 || k == usize::from(s >= 6.0)));
+        }
+        let model_index = if st.score == Score::Pref { orm.observe(nt.throw.outcome, r_true) } else { 0 };
+        reals.push(Real { option: k, s, omega: w, free: ContextFreeOutcome::of_throw(&nt.throw), outcome: nt.throw.outcome, model_index });
+        if st.score == Score::Pref && (t + 1 == n_initial || (!initial && (t + 1 - n_initial) % 50 == 0)) {
+            orm.fit_hyper();
+        }
+        since_update[k] += 1;
+        let due = t + 1 >= n_initial && (t + 1 == n_initial || since_update[k] >= st.every);
+        if !due {
+            continue;
+        }
+        if st.score == Score::Pref {
+            orm.fit();
+        }
+        // At the end of the initial rollouts every option updates once.
+        let to_update: Vec<usize> = if t + 1 == n_initial { (0..k_opts).collect() } else { vec![k] };
+        for k in to_update {
+            since_update[k] = 0;
+            let mine: Vec<&Real> = reals.iter().filter(|r| r.option == k).collect();
+            let recent = &mine[mine.len().saturating_sub(st.window)..];
+            let mut samples = Vec::with_capacity(recent.len() * st.relabel.max(1));
+            for r in recent {
+                let own = match st.score {
+                    Score::True => true_reward(&p, r.outcome),
+                    Score::Pref => orm.gp.mean_at_outcomes().get(r.model_index).copied().unwrap_or(f64::NEG_INFINITY),
+                };
+                samples.push(Sample { context: vec![r.s], omega: r.omega.clone(), reward: own });
+                for _ in 1..st.relabel {
+                    let s2 = relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>();
+                    let o = r.free.outcome_at(&p, s2).unwrap_or_else(|e| panic!("relabel: {e}"));
+                    let score = match st.score {
+                        Score::True => true_reward(&p, o),
+                        Score::Pref => orm.score(&o),
+                    };
+                    samples.push(Sample { context: vec![s2], omega: r.omega.clone(), reward: score });
+                }
+            }
+            let updated = match st.learner {
+                Learner::Creps => reps_update_with(&policies[k], &samples, &st.reps, &mut ws).map(|r| r.policy),
+                Learner::Ccmaes => ccmaes_update(&policies[k], &mut cma[k], &samples, &st.cma).map(|r| r.policy),
+            };
+            match updated {
+                Ok(pol) => policies[k] = pol,
+                Err(e) => eprintln!("seed {seed} rollout {t}: update of option {k} failed: {e}"),
+            }
+            scored[k] = samples;
+        }
+    }
+    let n = st.rollouts;
+    let mean = |a: usize, b: usize| learning[a..b].iter().map(|x| x.0).sum::<f64>() / (b - a) as f64;
+    let correct = learning[4 * n / 5..].iter().filter(|x| x.1).count() as f64 / (n - 4 * n / 5) as f64;
+    RunResult { mid: mean(2 * n / 5, n / 2), end: mean(4 * n / 5, n), correct, seconds: start.elapsed().as_secs_f64() }
+}
+
+/// Nadaraya–Watson mean of the scores near s (bandwidth 0.5); −∞ without samples within 1.5.
+fn nw_value(samples: &[Sample], s: f64) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for x in samples {
+        let d = x.context[0] - s;
+        if d.abs() < 1.5 {
+            let w = (-0.5 * (d / 0.5).powi(2)).exp();
+            num += w * x.reward;
+            den += w;
+        }
+    }
+    if den > 1e-3 { num / den } else { f64::NEG_INFINITY }
+}
+
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    let n = v.len() as f64;
+    let m = v.iter().sum::<f64>() / n;
+    let sd = (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1.0).max(1.0)).sqrt();
+    (m, sd)
+}
+
+fn main() {
+    let k2 = num("--k2", 0.0) > 0.5;
+    let relabel = num("--relabel", 1.0).max(1.0) as usize;
+    let learner = match word("--learner", "creps").as_str() {
+        "creps" => Learner::Creps,
+        "ccmaes" => Learner::Ccmaes,
+        other => {
+            eprintln!("--learner {other}: expected creps or ccmaes");
+            std::process::exit(2)
+        }
+    };
+    let score = match word("--score", "true").as_str() {
+        "true" => Score::True,
+        "pref" => Score::Pref,
+        other => {
+            eprintln!("--score {other}: expected true or pref");
+            std::process::exit(2)
+        }
+    };
+    let oracle_gate = word("--gate", "greedy") == "oracle";
+    let ent = num("--ent", f64::INFINITY);
+    let min_std = num("--minstd", 0.01);
+    let ridge = num("--ridge", 1e-2);
+    let parents = num("--parents", 0.0) as usize;
+    let st = Settings {
+        k2,
+        rollouts: num("--rollouts", if k2 { 500.0 } else { 250.0 }) as usize,
+        initial: 25,
+        every: num("--every", 5.0) as usize,
+        window: num("--window", 40.0) as usize,
+        relabel,
+        learner,
+        score,
+        oracle_gate,
+        reps: RepsConfig {
+            epsilon: num("--eps", 1.0),
+            ridge,
+            min_variance: vec![min_std * min_std],
+            covariance_correction: CovarianceCorrection::None,
+            max_entropy_decrease: ent.is_finite().then_some(ent),
+            ..RepsConfig::default()
+        },
+        cma: CcmaesConfig {
+            parents: (parents > 0).then_some(parents),
+            ridge: num("--cmaridge", 1e-4),
+            min_variance: vec![min_std * min_std],
+            sample_multiplicity: num("--mult", relabel as f64),
+            ..CcmaesConfig::default()
+        },
+        features: num("--features", 10.0) as usize,
+        bw: num("--bw", 1.0),
+    };
+    let seeds = num("--seeds", 8.0) as u64;
+    let (mut mids, mut ends, mut corrects, mut secs) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for seed in 1..=seeds {
+        let r = run(&st, seed);
+        eprintln!("seed {seed}: {:.3} / {:.3}, correct {:.1} %, {:.1} s", r.mid, r.end, 100.0 * r.correct, r.seconds);
+        mids.push(r.mid);
+        ends.push(r.end);
+        corrects.push(r.correct);
+        secs.push(r.seconds);
+    }
+    let (m1, s1) = mean_sd(&mids);
+    let (m2, s2) = mean_sd(&ends);
+    let (c, cs) = mean_sd(&corrects);
+    let (w, ws) = mean_sd(&secs);
+    let n = st.rollouts;
+    println!(
+        "rollouts {}-{}: {m1:.2} ± {s1:.2} | {}-{}: {m2:.2} ± {s2:.2} | correct {:.1} % ± {:.1} | {w:.1} ± {ws:.1} s per run | {} seeds",
+        2 * n / 5,
+        n / 2,
+        4 * n / 5,
+        n,
+        100.0 * c,
+        100.0 * cs,
+        seeds
+    );
+}
