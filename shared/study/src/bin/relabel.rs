@@ -28,6 +28,14 @@
 //!   included), an option without samples within 1.5 of s scoring −∞ (`--gate oracle`: the
 //!   correct option, s < 6 → left). Not the paper's GP-UCB: a stand-in to measure the lower
 //!   level on the full task.
+//! * `--fm V`: V virtual samples per update, ω ~ N(µ(s′), κ²Σ) (`--vspread κ`, default 1)
+//!   at s′ ~ U(option range), scored by the score of the outcome a *forward model* predicts:
+//!   per option, three GP regressions ω ↦ (p_hit,x, p_hit,z, v0) on the option's real throws
+//!   (ARD SE, sample-mean prior, hyper-parameters with the preference model's schedule); no
+//!   kinematics or ballistics in the learner. `--fmdeg 1|2`: instead, a local polynomial
+//!   (linear / quadratic in ω, ridge least squares) on the option's latest `--fmwindow` (80)
+//!   throws, refitted after every throw. `--fmexact 1`: the simulator's noise-free throw
+//!   instead (an upper bound, not a learner).
 //! * Other flags (defaults = configs/ball_throw.toml where it has one): `--eps 1` (C-REPS KL
 //!   bound), `--ent γ` (entropy bound), `--ridge 1e-2`, `--minstd 0.01`, `--features 10`
 //!   (SE centres evenly over [2, 10]), `--bw 1`, `--parents μ` (C-CMA-ES, default all),
@@ -40,6 +48,7 @@
 use std::time::Instant;
 
 use prefhrl_ball::{BallOption, BallParams, ContextFreeOutcome, throw_noisy, true_reward};
+use prefhrl_gp::{GpConfig, GpRegression, Hyper, HyperFitOptions, MeanFunction};
 use prefhrl_prefgp::{HyperOptions, PreferenceGp, PreferenceHyper};
 use prefhrl_reps::{
     CcmaesConfig, CcmaesState, ContextFeatures, CovarianceCorrection, LinearGaussianPolicy, RepsConfig, RepsWorkspace, Sample,
@@ -96,6 +105,11 @@ struct Settings {
     oracle_gate: bool,
     reps: RepsConfig,
     cma: CcmaesConfig,
+    virtual_samples: usize,
+    virtual_spread: f64,
+    exact_model: bool,
+    fm_degree: usize,
+    fm_window: usize,
     features: usize,
     bw: f64,
 }
@@ -168,6 +182,128 @@ impl Orm {
     }
 }
 
+/// Forward model of one option: ω ↦ context-free outcome (p_hit, v0), three GP regressions
+/// on ω (ARD SE, sample-mean prior mean), refitted with the preference model's schedule. It
+/// knows nothing of the arm or of ballistics; it is fitted to the option's real throws only.
+struct ForwardModel {
+    gps: Vec<GpRegression>,
+    /// Local polynomial alternative: degree (1 or 2), window, data and coefficients.
+    degree: usize,
+    window: usize,
+    xs: Vec<Vec<f64>>,
+    ys: Vec<[f64; 3]>,
+    coef: Vec<[f64; 3]>,
+}
+
+/// Regressors of the local polynomial model: 1, ω − ω̄ and (degree 2) the products.
+fn poly_features(w: &[f64], degree: usize, out: &mut Vec<f64>) {
+    out.clear();
+    out.push(1.0);
+    out.extend_from_slice(w);
+    if degree >= 2 {
+        for i in 0..w.len() {
+            for j in i..w.len() {
+                out.push(w[i] * w[j]);
+            }
+        }
+    }
+}
+
+impl ForwardModel {
+    fn new() -> Self {
+        let cfg = GpConfig { mean: MeanFunction::SampleMean, ..GpConfig::default() };
+        let gps = (0..3)
+            .map(|_| {
+                let h = Hyper::new(1.0, 0.1, vec![1.0; 6]).unwrap_or_else(|e| panic!("hyper: {e}"));
+                GpRegression::with_config(6, h, cfg).unwrap_or_else(|e| panic!("GP: {e}"))
+            })
+            .collect();
+        ForwardModel { gps, degree: 0, window: 0, xs: Vec::new(), ys: Vec::new(), coef: Vec::new() }
+    }
+
+    fn polynomial(degree: usize, window: usize) -> Self {
+        ForwardModel { gps: Vec::new(), degree, window, xs: Vec::new(), ys: Vec::new(), coef: Vec::new() }
+    }
+
+    /// Ridge least squares (λ = 1e-6 · mean diagonal) of each target on the regressors of the
+    /// latest `window` throws.
+    fn fit_polynomial(&mut self) {
+        let n0 = self.xs.len().saturating_sub(self.window);
+        let mut phi = Vec::new();
+        let rows: Vec<Vec<f64>> = self.xs[n0..]
+            .iter()
+            .map(|x| {
+                poly_features(x, self.degree, &mut phi);
+                phi.clone()
+            })
+            .collect();
+        let f = rows.first().map_or(0, Vec::len);
+        if rows.len() < 2 {
+            return;
+        }
+        let mut g = vec![0.0; f * f];
+        let mut b = vec![[0.0; 3]; f];
+        for (r, y) in rows.iter().zip(&self.ys[n0..]) {
+            for i in 0..f {
+                for j in 0..f {
+                    g[i * f + j] += r[i] * r[j];
+                }
+                for t in 0..3 {
+                    b[i][t] += r[i] * y[t];
+                }
+            }
+        }
+        let tr = (0..f).map(|i| g[i * f + i]).sum::<f64>() / f as f64;
+        for i in 0..f {
+            g[i * f + i] += 1e-6 * tr;
+        }
+        let m = faer::Mat::<f64>::from_fn(f, f, |i, j| g[i * f + j]);
+        let rhs = faer::Mat::<f64>::from_fn(f, 3, |i, t| b[i][t]);
+        use faer::linalg::solvers::Solve;
+        let Ok(llt) = m.llt(faer::Side::Lower) else { return };
+        let x = llt.solve(&rhs);
+        self.coef = (0..f).map(|i| [x[(i, 0)], x[(i, 1)], x[(i, 2)]]).collect();
+    }
+
+    fn push(&mut self, omega: &[f64], free: &ContextFreeOutcome) {
+        if self.degree > 0 {
+            self.xs.push(omega.to_vec());
+            self.ys.push([free.p_hit[0], free.p_hit[1], free.v0]);
+            return;
+        }
+        for (gp, y) in self.gps.iter_mut().zip([free.p_hit[0], free.p_hit[1], free.v0]) {
+            if let Err(e) = gp.push(omega, y) {
+                eprintln!("forward model: {e}");
+            }
+        }
+    }
+
+    fn fit(&mut self, rng: &mut ChaCha8Rng) {
+        for gp in &mut self.gps {
+            let opts = HyperFitOptions { restarts: 2, ..HyperFitOptions::default() };
+            if let Err(e) = gp.fit_hyperparameters(&opts, rng) {
+                eprintln!("forward model hyper-parameters: {e} (kept)");
+            }
+        }
+    }
+
+    fn predict(&self, omega: &[f64]) -> ContextFreeOutcome {
+        if self.degree > 0 {
+            let mut phi = Vec::new();
+            poly_features(omega, self.degree, &mut phi);
+            let mut m = [0.0; 3];
+            for (x, c) in phi.iter().zip(&self.coef) {
+                for t in 0..3 {
+                    m[t] += x * c[t];
+                }
+            }
+            return ContextFreeOutcome { p_hit: [m[0], m[1]], v0: m[2].max(0.0) };
+        }
+        let m: Vec<f64> = self.gps.iter().map(|gp| gp.predict(omega).mean).collect();
+        ContextFreeOutcome { p_hit: [m[0], m[1]], v0: m[2].max(0.0) }
+    }
+}
+
 struct RunResult {
     mid: f64,
     end: f64,
@@ -192,6 +328,9 @@ fn run(st: &Settings, seed: u64) -> RunResult {
     let mut since_update = vec![0usize; k_opts];
     let mut reals: Vec<Real> = Vec::new();
     let mut orm = Orm::new(seed);
+    let mut models: Vec<ForwardModel> = (0..k_opts)
+        .map(|_| if st.fm_degree == 0 { ForwardModel::new() } else { ForwardModel::polynomial(st.fm_degree, st.fm_window) })
+        .collect();
     let mut ws = RepsWorkspace::new();
     let relabel_range = if st.k2 { (2.0, 10.0) } else { (2.0, 6.0) };
     let ranges = [(2.0, 6.0), (6.0, 10.0)];
@@ -228,8 +367,19 @@ fn run(st: &Settings, seed: u64) -> RunResult {
         }
         let model_index = if st.score == Score::Pref { orm.observe(nt.throw.outcome, r_true) } else { 0 };
         reals.push(Real { option: k, s, omega: w, free: ContextFreeOutcome::of_throw(&nt.throw), outcome: nt.throw.outcome, model_index });
-        if st.score == Score::Pref && (t + 1 == n_initial || (!initial && (t + 1 - n_initial) % 50 == 0)) {
+        let hyper_due = t + 1 == n_initial || (!initial && (t + 1 - n_initial) % 50 == 0);
+        if st.score == Score::Pref && hyper_due {
             orm.fit_hyper();
+        }
+        if st.virtual_samples > 0 {
+            models[k].push(&w6, &ContextFreeOutcome::of_throw(&nt.throw));
+            if st.fm_degree > 0 {
+                models[k].fit_polynomial();
+            } else if hyper_due {
+                for m in &mut models {
+                    m.fit(&mut rng);
+                }
+            }
         }
         since_update[k] += 1;
         let due = t + 1 >= n_initial && (t + 1 == n_initial || since_update[k] >= st.every);
@@ -262,6 +412,33 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                     samples.push(Sample { context: vec![s2], omega: r.omega.clone(), reward: score });
                 }
             }
+            // Virtual samples: ω from the (broadened) policy at s′, scored through the forward model.
+            for _ in 0..st.virtual_samples {
+                let s2 = relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>();
+                let pol = &policies[k];
+                let mut w = pol.mean(&[s2]).unwrap_or_else(|e| panic!("mean: {e}"));
+                let l = pol.cholesky();
+                let z: Vec<f64> = (0..6).map(|_| StandardNormal.sample(&mut rng)).collect();
+                for i in 0..6 {
+                    for j in 0..=i {
+                        w[i] += st.virtual_spread * l[i * 6 + j] * z[j];
+                    }
+                }
+                let free = if st.exact_model {
+                    let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
+                    prefhrl_ball::throw(&p, option_of(k), &w6, s2).map(|t| ContextFreeOutcome::of_throw(&t)).ok()
+                } else {
+                    Some(models[k].predict(&w))
+                };
+                let o = free.and_then(|f| f.outcome_at(&p, s2).ok()).unwrap_or([f64::INFINITY, 0.0]);
+                let score = match st.score {
+                    Score::True => true_reward(&p, o),
+                    Score::Pref => orm.score(&o),
+                };
+                if score.is_finite() {
+                    samples.push(Sample { context: vec![s2], omega: w, reward: score });
+                }
+            }
             let updated = match st.learner {
                 Learner::Creps => reps_update_with(&policies[k], &samples, &st.reps, &mut ws).map(|r| r.policy),
                 Learner::Ccmaes => ccmaes_update(&policies[k], &mut cma[k], &samples, &st.cma).map(|r| r.policy),
@@ -273,10 +450,25 @@ fn run(st: &Settings, seed: u64) -> RunResult {
             scored[k] = samples;
         }
     }
+    if std::env::var_os("STUDY_DIAG").is_some() {
+        for (k, pol) in policies.iter().enumerate() {
+            let r2 = |v: Vec<f64>| v.iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>();
+            let at = |s: f64| {
+                let mu = pol.mean(&[s]).unwrap_or_default();
+                let w6: [f64; 6] = std::array::from_fn(|j| mu[j]);
+                prefhrl_ball::throw(&p, BallOption::from_index(k).unwrap_or(BallOption::Left), &w6, s).map(|t| (t.true_reward * 100.0).round() / 100.0).unwrap_or(-10.0)
+            };
+            eprintln!("  option {k}: std {:?}; mean at 4 {:?}; noise-free R of the mean at 2/4/6/8/10: {} {} {} {} {}", r2(pol.std_devs()), r2(pol.mean(&[4.0]).unwrap_or_default()), at(2.0), at(4.0), at(6.0), at(8.0), at(10.0));
+        }
+    }
     let n = st.rollouts;
     let mean = |a: usize, b: usize| learning[a..b].iter().map(|x| x.0).sum::<f64>() / (b - a) as f64;
     let correct = learning[4 * n / 5..].iter().filter(|x| x.1).count() as f64 / (n - 4 * n / 5) as f64;
     RunResult { mid: mean(2 * n / 5, n / 2), end: mean(4 * n / 5, n), correct, seconds: start.elapsed().as_secs_f64() }
+}
+
+fn option_of(k: usize) -> BallOption {
+    if k == 0 { BallOption::Left } else { BallOption::Right }
 }
 
 /// Nadaraya–Watson mean of the scores near s (bandwidth 0.5); −∞ without samples within 1.5.
@@ -349,6 +541,11 @@ fn main() {
             sample_multiplicity: num("--mult", relabel as f64),
             ..CcmaesConfig::default()
         },
+        virtual_samples: num("--fm", 0.0) as usize,
+        virtual_spread: num("--vspread", 1.0),
+        exact_model: num("--fmexact", 0.0) > 0.5,
+        fm_degree: num("--fmdeg", 0.0) as usize,
+        fm_window: num("--fmwindow", 80.0) as usize,
         features: num("--features", 10.0) as usize,
         bw: num("--bw", 1.0),
     };
