@@ -14,6 +14,7 @@
 //!   latest `--window` real rollouts; with `--relabel M` each of them enters M times, at its own
 //!   context and at M − 1 contexts s′ ~ U(option range) (one option: [2, 6]; K = 2: [2, 10]),
 //!   with the relabelled outcome o′ = (‖p_goal(s′) − p_hit‖, v0) (`prefhrl_ball::relabel`). The
+//!   `--radius r` draws s′ within ±r of the throw's own context instead. The
 //!   ω of a relabelled sample is the commanded one: the execution noise does not depend on s,
 //!   so (ω, o′(s′)) is a draw of the outcome of ω at s′.
 //! * Scores (`--score`): `true` — R(o) = −Δp − 0.01 v0² + 3 of the (relabelled) noisy outcome,
@@ -100,6 +101,7 @@ struct Settings {
     every: usize,
     window: usize,
     relabel: usize,
+    radius: Option<f64>,
     learner: Learner,
     score: Score,
     oracle_gate: bool,
@@ -338,6 +340,7 @@ fn run(st: &Settings, seed: u64) -> RunResult {
     // Latest scored samples per option, for the upper level.
     let mut scored: Vec<Vec<Sample>> = vec![Vec::new(); k_opts];
     let n_initial = st.initial * k_opts;
+    let diag = std::env::var_os("STUDY_DIAG").is_some() && seed == 1;
     for t in 0..n_initial + st.rollouts {
         let initial = t < n_initial;
         let (k, s) = if initial {
@@ -381,6 +384,27 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                 }
             }
         }
+        if diag && !initial && (t + 1 - n_initial) % 100 == 0 {
+            // Within one context (s = 4, option 0): Spearman correlation with the exact
+            // noise-free reward of (a) the forward model's score and (b) the preference GP's
+            // score of the exact outcome, over 200 ω from the current policy.
+            let (mut exact, mut model, mut pref) = (Vec::new(), Vec::new(), Vec::new());
+            for _ in 0..200 {
+                let w = policies[0].sample(&[4.0], &mut rng).unwrap_or_else(|e| panic!("{e}"));
+                let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
+                let Ok(th) = prefhrl_ball::throw(&p, BallOption::Left, &w6, 4.0) else { continue };
+                exact.push(th.true_reward);
+                let o = models[0].predict(&w).outcome_at(&p, 4.0).unwrap_or([f64::INFINITY, 0.0]);
+                model.push(true_reward(&p, o));
+                pref.push(orm.score(&th.outcome));
+            }
+            eprintln!(
+                "  rollout {}: within s = 4, Spearman with the exact reward: forward model {:.2}, preference GP {:.2}",
+                t + 1 - n_initial,
+                spearman(&model, &exact),
+                if st.score == Score::Pref { spearman(&pref, &exact) } else { f64::NAN }
+            );
+        }
         since_update[k] += 1;
         let due = t + 1 >= n_initial && (t + 1 == n_initial || since_update[k] >= st.every);
         if !due {
@@ -403,7 +427,11 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                 };
                 samples.push(Sample { context: vec![r.s], omega: r.omega.clone(), reward: own });
                 for _ in 1..st.relabel {
-                    let s2 = relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>();
+                    let (lo, hi) = match st.radius {
+                        Some(rad) => ((r.s - rad).max(relabel_range.0), (r.s + rad).min(relabel_range.1)),
+                        None => relabel_range,
+                    };
+                    let s2 = lo + (hi - lo) * rng.random::<f64>();
                     let o = r.free.outcome_at(&p, s2).unwrap_or_else(|e| panic!("relabel: {e}"));
                     let score = match st.score {
                         Score::True => true_reward(&p, o),
@@ -451,6 +479,10 @@ fn run(st: &Settings, seed: u64) -> RunResult {
         }
     }
     if std::env::var_os("STUDY_DIAG").is_some() {
+        if st.score == Score::Pref {
+            let (a, b): (Vec<f64>, Vec<f64>) = reals.iter().map(|r| (orm.score(&r.outcome), true_reward(&p, r.outcome))).unzip();
+            eprintln!("  preference GP: corr(R̄, R) over all outcomes {:.3}; hyper {:?}", corr(&a, &b), orm.gp.hyper());
+        }
         for (k, pol) in policies.iter().enumerate() {
             let r2 = |v: Vec<f64>| v.iter().map(|x| (x * 100.0).round() / 100.0).collect::<Vec<_>>();
             let at = |s: f64| {
@@ -483,6 +515,29 @@ fn nw_value(samples: &[Sample], s: f64) -> f64 {
         }
     }
     if den > 1e-3 { num / den } else { f64::NEG_INFINITY }
+}
+
+fn ranks(a: &[f64]) -> Vec<f64> {
+    let mut idx: Vec<usize> = (0..a.len()).collect();
+    idx.sort_by(|&i, &j| a[i].total_cmp(&a[j]));
+    let mut r = vec![0.0; a.len()];
+    for (k, &i) in idx.iter().enumerate() {
+        r[i] = k as f64;
+    }
+    r
+}
+
+fn spearman(a: &[f64], b: &[f64]) -> f64 {
+    corr(&ranks(a), &ranks(b))
+}
+
+fn corr(a: &[f64], b: &[f64]) -> f64 {
+    let n = a.len() as f64;
+    let (ma, mb) = (a.iter().sum::<f64>() / n, b.iter().sum::<f64>() / n);
+    let sab: f64 = a.iter().zip(b).map(|(x, y)| (x - ma) * (y - mb)).sum();
+    let saa: f64 = a.iter().map(|x| (x - ma).powi(2)).sum();
+    let sbb: f64 = b.iter().map(|y| (y - mb).powi(2)).sum();
+    sab / (saa * sbb).sqrt()
 }
 
 fn mean_sd(v: &[f64]) -> (f64, f64) {
@@ -523,6 +578,7 @@ fn main() {
         every: num("--every", 5.0) as usize,
         window: num("--window", 40.0) as usize,
         relabel,
+        radius: { let r = num("--radius", f64::INFINITY); r.is_finite().then_some(r) },
         learner,
         score,
         oracle_gate,
