@@ -25,8 +25,8 @@
 //!   rollout between it and the previous one (u ≻ v iff R(u) + ε_u > R(v) + ε_v, ε ~ N(0, 1),
 //!   own RNG). The learner never sees the true reward with `pref`.
 //! * Upper level (K = 2): the option with the higher estimate of its value at s, a
-//!   Nadaraya–Watson mean (bandwidth 0.5) of the scores of its latest samples (relabelled ones
-//!   included), an option without samples within 1.5 of s scoring −∞ (`--gate oracle`: the
+//!   Nadaraya–Watson mean (bandwidth 0.5) of the scores of its latest real samples (relabelled
+//!   ones included, virtual ones not), an option without samples within 1.5 of s scoring −∞ (`--gate oracle`: the
 //!   correct option, s < 6 → left). Not the paper's GP-UCB: a stand-in to measure the lower
 //!   level on the full task.
 //! * `--fm V`: V virtual samples per update, ω ~ N(µ(s′), κ²Σ) (`--vspread κ`, default 1)
@@ -440,6 +440,8 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                     samples.push(Sample { context: vec![s2], omega: r.omega.clone(), reward: score });
                 }
             }
+            // The upper level's value estimate uses the real (relabelled) samples only.
+            scored[k] = samples.clone();
             // Virtual samples: ω from the (broadened) policy at s′, scored through the forward model.
             for _ in 0..st.virtual_samples {
                 let s2 = relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>();
@@ -475,7 +477,6 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                 Ok(pol) => policies[k] = pol,
                 Err(e) => eprintln!("seed {seed} rollout {t}: update of option {k} failed: {e}"),
             }
-            scored[k] = samples;
         }
     }
     if std::env::var_os("STUDY_DIAG").is_some() {
