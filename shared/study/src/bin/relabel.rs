@@ -27,7 +27,9 @@
 //! * Upper level (K = 2): the option with the higher estimate of its value at s, a
 //!   Nadaraya–Watson mean (bandwidth 0.5) of the scores of its latest real samples (relabelled
 //!   ones included, virtual ones not), an option without samples within 1.5 of s scoring −∞ (`--gate oracle`: the
-//!   correct option, s < 6 → left). Not the paper's GP-UCB: a stand-in to measure the lower
+//!   correct option, s < 6 → left; `--gaterelabel G`: the value estimate from the option's
+//!   latest real rollouts each relabelled at G contexts over [2, 10], whatever the learner
+//!   gets). Not the paper's GP-UCB: a stand-in to measure the lower
 //!   level on the full task.
 //! * `--fm V`: V virtual samples per update, ω ~ N(µ(s′), κ²Σ) (`--vspread κ`, default 1)
 //!   at s′ ~ U(option range), scored by the score of the outcome a *forward model* predicts:
@@ -102,6 +104,7 @@ struct Settings {
     window: usize,
     relabel: usize,
     radius: Option<f64>,
+    gate_relabel: usize,
     learner: Learner,
     score: Score,
     oracle_gate: bool,
@@ -440,8 +443,25 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                     samples.push(Sample { context: vec![s2], omega: r.omega.clone(), reward: score });
                 }
             }
-            // The upper level's value estimate uses the real (relabelled) samples only.
-            scored[k] = samples.clone();
+            // The upper level's value estimate uses the real (relabelled) samples only; with
+            // `--gaterelabel G` its own relabelling, G contexts over the whole range.
+            if st.gate_relabel > 0 {
+                let mut g = Vec::with_capacity(recent.len() * st.gate_relabel);
+                for r in recent {
+                    for _ in 0..st.gate_relabel {
+                        let s2 = relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>();
+                        let o = r.free.outcome_at(&p, s2).unwrap_or_else(|e| panic!("relabel: {e}"));
+                        let score = match st.score {
+                            Score::True => true_reward(&p, o),
+                            Score::Pref => orm.score(&o),
+                        };
+                        g.push(Sample { context: vec![s2], omega: Vec::new(), reward: score });
+                    }
+                }
+                scored[k] = g;
+            } else {
+                scored[k] = samples.clone();
+            }
             // Virtual samples: ω from the (broadened) policy at s′, scored through the forward model.
             for _ in 0..st.virtual_samples {
                 let s2 = relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>();
@@ -580,6 +600,7 @@ fn main() {
         window: num("--window", 40.0) as usize,
         relabel,
         radius: { let r = num("--radius", f64::INFINITY); r.is_finite().then_some(r) },
+        gate_relabel: num("--gaterelabel", 0.0) as usize,
         learner,
         score,
         oracle_gate,
