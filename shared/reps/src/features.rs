@@ -78,7 +78,7 @@ impl ContextFeatures {
                 got: context_dim,
             });
         }
-        if centres.len() % context_dim != 0 {
+        if !centres.len().is_multiple_of(context_dim) {
             return Err(RepsError::InvalidParameter {
                 what: "centres",
                 reason: format!(

@@ -60,7 +60,7 @@ impl<F: FeatureMap> LinearGaussianPolicy<F> {
     /// is then symmetrised exactly) and positive definite.
     pub fn from_parts(features: F, weights: Vec<f64>, covariance: Vec<f64>) -> Result<Self> {
         let f = features.n_features();
-        if f == 0 || weights.is_empty() || weights.len() % f != 0 {
+        if f == 0 || weights.is_empty() || !weights.len().is_multiple_of(f) {
             return Err(RepsError::InvalidParameter {
                 what: "weights",
                 reason: format!("length {} is not a positive multiple of F = {f}", weights.len()),

@@ -106,15 +106,15 @@ impl RepsConfig {
         if let Some(v) = self.min_variance.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
             return bad("min_variance", format!("entry {v} must be finite and > 0"));
         }
-        if let Some(a) = self.min_covariance_fraction {
-            if !(a > 0.0 && a <= 1.0) {
-                return bad("min_covariance_fraction", format!("{a} must be in (0, 1]"));
-            }
+        if let Some(a) = self.min_covariance_fraction
+            && !(a > 0.0 && a <= 1.0)
+        {
+            return bad("min_covariance_fraction", format!("{a} must be in (0, 1]"));
         }
-        if let Some(g) = self.max_entropy_decrease {
-            if !(g.is_finite() && g >= 0.0) {
-                return bad("max_entropy_decrease", format!("{g} must be finite and ≥ 0"));
-            }
+        if let Some(g) = self.max_entropy_decrease
+            && !(g.is_finite() && g >= 0.0)
+        {
+            return bad("max_entropy_decrease", format!("{g} must be finite and ≥ 0"));
         }
         let (lo, hi) = self.eta_bounds;
         if !(lo > 0.0 && hi > lo && hi.is_finite()) {

@@ -18,17 +18,17 @@ pub(super) fn centre_value_features(n: usize, f: usize, k: usize, ws: &mut RepsW
     ws.phi_c.resize(n * k, 0.0);
     if k > 0 {
         let mut mean = vec![0.0; k];
-        for i in 0..n {
-            for j in 0..k {
-                mean[j] += ws.psi[i * f + 1 + j];
+        for row in ws.psi.chunks_exact(f).take(n) {
+            for (m, &x) in mean.iter_mut().zip(&row[1..=k]) {
+                *m += x;
             }
         }
         for m in &mut mean {
             *m /= n as f64;
         }
-        for i in 0..n {
-            for j in 0..k {
-                ws.phi_c[i * k + j] = ws.psi[i * f + 1 + j] - mean[j];
+        for (out, row) in ws.phi_c.chunks_exact_mut(k).zip(ws.psi.chunks_exact(f)) {
+            for ((o, &x), &m) in out.iter_mut().zip(&row[1..=k]).zip(&mean) {
+                *o = x - m;
             }
         }
     }
