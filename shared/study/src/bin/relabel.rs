@@ -23,7 +23,8 @@
 //!   outcome spans, hyper-parameters fitted at the end of the initial rollouts and every 50
 //!   rollouts, MAP refitted before every update) fitted to one synthetic preference per
 //!   rollout between it and the previous one (u ≻ v iff R(u) + ε_u > R(v) + ε_v, ε ~ N(0, 1),
-//!   own RNG). The learner never sees the true reward with `pref`.
+//!   own RNG). The learner never sees the true reward with `pref`. `--clamp 1`: outcomes are
+//!   scored at their projection onto the box of the outcomes the model holds.
 //! * Upper level (K = 2): the option with the higher estimate of its value at s, a
 //!   Nadaraya–Watson mean (bandwidth 0.5) of the scores of its latest real samples (relabelled
 //!   ones included, virtual ones not), an option without samples within 1.5 of s scoring −∞ (`--gate oracle`: the
@@ -108,6 +109,7 @@ struct Settings {
     learner: Learner,
     score: Score,
     oracle_gate: bool,
+    clamp: bool,
     reps: RepsConfig,
     cma: CcmaesConfig,
     virtual_samples: usize,
@@ -135,13 +137,14 @@ struct Orm {
     rng: ChaCha8Rng,
     last: Option<(usize, f64)>,
     fitted: bool,
+    clamp: Option<[f64; 4]>,
 }
 
 impl Orm {
     fn new(seed: u64) -> Self {
         let hyper = PreferenceHyper { sigma_f: 1.0, sigma_h: std::f64::consts::FRAC_1_SQRT_2, lengthscales: vec![1.0; 2] };
         let gp = PreferenceGp::new(2, hyper).unwrap_or_else(|e| panic!("preference GP: {e}"));
-        Orm { gp, rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0ac1e), last: None, fitted: false }
+        Orm { gp, rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0ac1e), last: None, fitted: false, clamp: None }
     }
 
     /// Adds an outcome and the oracle's answer to (it, previous).
@@ -183,7 +186,27 @@ impl Orm {
     }
 
     fn score(&self, o: &[f64; 2]) -> f64 {
-        self.gp.predict(o).map(|(m, _)| m).unwrap_or(f64::NEG_INFINITY)
+        let q = match self.clamp {
+            Some([lo0, hi0, lo1, hi1]) => [o[0].clamp(lo0, hi0), o[1].clamp(lo1, hi1)],
+            None => *o,
+        };
+        self.gp.predict(&q).map(|(m, _)| m).unwrap_or(f64::NEG_INFINITY)
+    }
+
+    /// With `--clamp 1`: relabelled outcomes are scored at their projection onto the box of the
+    /// outcomes the model has seen (no extrapolation of R̄ beyond the data, where the GP
+    /// reverts to its prior mean).
+    fn update_clamp(&mut self, on: bool) {
+        if !on {
+            return;
+        }
+        let mut b = [f64::INFINITY, f64::NEG_INFINITY, f64::INFINITY, f64::NEG_INFINITY];
+        for i in 0..self.gp.num_outcomes() {
+            if let Some(o) = self.gp.outcome(i) {
+                b = [b[0].min(o[0]), b[1].max(o[0]), b[2].min(o[1]), b[3].max(o[1])];
+            }
+        }
+        self.clamp = Some(b);
     }
 }
 
@@ -415,6 +438,7 @@ fn run(st: &Settings, seed: u64) -> RunResult {
         }
         if st.score == Score::Pref {
             orm.fit();
+            orm.update_clamp(st.clamp);
         }
         // At the end of the initial rollouts every option updates once.
         let to_update: Vec<usize> = if t + 1 == n_initial { (0..k_opts).collect() } else { vec![k] };
@@ -604,6 +628,7 @@ fn main() {
         learner,
         score,
         oracle_gate,
+        clamp: num("--clamp", 0.0) > 0.5,
         reps: RepsConfig {
             epsilon: num("--eps", 1.0),
             ridge,
