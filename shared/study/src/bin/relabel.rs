@@ -367,6 +367,8 @@ fn run(st: &Settings, seed: u64) -> RunResult {
     let mut scored: Vec<Vec<Sample>> = vec![Vec::new(); k_opts];
     let n_initial = st.initial * k_opts;
     let diag = std::env::var_os("STUDY_DIAG").is_some() && seed == 1;
+    // The diagnostics draw from their own generator, so they change no result.
+    let mut diag_rng = ChaCha8Rng::seed_from_u64(seed ^ 0xd1a9);
     for t in 0..n_initial + st.rollouts {
         let initial = t < n_initial;
         let (k, s) = if initial {
@@ -416,7 +418,7 @@ fn run(st: &Settings, seed: u64) -> RunResult {
             // score of the exact outcome, over 200 ω from the current policy.
             let (mut exact, mut model, mut pref) = (Vec::new(), Vec::new(), Vec::new());
             for _ in 0..200 {
-                let w = policies[0].sample(&[4.0], &mut rng).unwrap_or_else(|e| panic!("{e}"));
+                let w = policies[0].sample(&[4.0], &mut diag_rng).unwrap_or_else(|e| panic!("{e}"));
                 let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
                 let Ok(th) = prefhrl_ball::throw(&p, BallOption::Left, &w6, 4.0) else { continue };
                 exact.push(th.true_reward);
