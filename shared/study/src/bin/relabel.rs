@@ -14,7 +14,8 @@
 //!   latest `--window` real rollouts; with `--relabel M` each of them enters M times, at its own
 //!   context and at M − 1 contexts s′ ~ U(option range) (one option: [2, 6]; K = 2: [2, 10]),
 //!   with the relabelled outcome o′ = (‖p_goal(s′) − p_hit‖, v0) (`prefhrl_ball::relabel`). The
-//!   `--radius r` draws s′ within ±r of the throw's own context instead. The
+//!   `--radius r` draws s′ within ±r of the throw's own context instead (`--hindsight 1`:
+//!   within ±r of the throw's hit point x_hit, where the throw is a hit). The
 //!   ω of a relabelled sample is the commanded one: the execution noise does not depend on s,
 //!   so (ω, o′(s′)) is a draw of the outcome of ω at s′.
 //! * Scores (`--score`): `true` — R(o) = −Δp − 0.01 v0² + 3 of the (relabelled) noisy outcome,
@@ -105,6 +106,9 @@ struct Settings {
     window: usize,
     relabel: usize,
     radius: Option<f64>,
+    /// `--hindsight 1`: relabel around the throw's hit point x_hit (where it is a perfect
+    /// throw, Δp′ ≈ 0) instead of around its own context.
+    hindsight: bool,
     gate_relabel: usize,
     learner: Learner,
     score: Score,
@@ -456,8 +460,9 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                 };
                 samples.push(Sample { context: vec![r.s], omega: r.omega.clone(), reward: own });
                 for _ in 1..st.relabel {
+                    let centre = if st.hindsight { r.free.p_hit[0].clamp(relabel_range.0, relabel_range.1) } else { r.s };
                     let (lo, hi) = match st.radius {
-                        Some(rad) => ((r.s - rad).max(relabel_range.0), (r.s + rad).min(relabel_range.1)),
+                        Some(rad) => ((centre - rad).max(relabel_range.0), (centre + rad).min(relabel_range.1)),
                         None => relabel_range,
                     };
                     let s2 = lo + (hi - lo) * rng.random::<f64>();
@@ -626,6 +631,7 @@ fn main() {
         window: num("--window", 40.0) as usize,
         relabel,
         radius: { let r = num("--radius", f64::INFINITY); r.is_finite().then_some(r) },
+        hindsight: num("--hindsight", 0.0) != 0.0,
         gate_relabel: num("--gaterelabel", 0.0) as usize,
         learner,
         score,
