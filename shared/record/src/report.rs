@@ -168,7 +168,8 @@ struct Curve {
     std: Vec<f64>,
 }
 
-fn plot(path: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve]) -> anyhow::Result<()> {
+/// Draws one figure. `y_limits`: the axis never goes beyond these (rates stay in [0, 1]).
+fn plot(path: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve], y_limits: Option<(f64, f64)>) -> anyhow::Result<()> {
     let err = |e: &dyn std::fmt::Display| anyhow::anyhow!("{}: {e}", path.display());
     let finite = |v: f64| v.is_finite().then_some(v);
     let pts = || curves.iter().flat_map(|c| (0..c.mean.len()).map(move |i| (c.x[i], c.mean[i], c.std[i])));
@@ -178,9 +179,16 @@ fn plot(path: &Path, title: &str, x_label: &str, y_label: &str, curves: &[Curve]
     let x_max = pts().filter_map(|(x, _, _)| finite(x)).fold(1.0, f64::max);
     let x_min = pts().filter_map(|(x, _, _)| finite(x)).fold(x_max, f64::min).min(1.0);
     let pad = 0.05 * (hi - lo);
-    let root = SVGBackend::new(path, (960, 480)).into_drawing_area();
+    let (lo, hi) = match y_limits {
+        Some((a, b)) => ((lo - pad).max(a) + pad, (hi + pad).min(b) - pad),
+        None => (lo, hi),
+    };
+    // The legend sits in its own column right of the plot, never over a curve, as wide as its
+    // longest label needs (about 9 px a character at 16 px).
+    let longest = curves.iter().map(|c| c.label.chars().count()).max().unwrap_or(0) as u32;
+    let legend_width = (9 * longest + 60).max(240);
+    let root = SVGBackend::new(path, (720 + legend_width, 480)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(&e))?;
-    // The legend sits in its own column right of the plot, never over a curve.
     let (plot_area, legend_area) = root.split_horizontally(720);
     let mut chart = ChartBuilder::on(&plot_area)
         .caption(title, ("sans-serif", 22))
@@ -276,28 +284,29 @@ pub fn render_groups(groups: &[Group], out_dir: &Path, window: usize) -> anyhow:
             .iter()
             .map(|(label, rs)| {
                 let (mean, std) = mean_std(&rs.iter().map(f).collect::<Vec<_>>());
-                Curve { label: format!("{label} ({} runs)", rs.len()), x: (1..=mean.len()).map(|i| i as f64).collect(), mean, std }
+                let runs = if rs.len() == 1 { "1 run".to_string() } else { format!("{} runs", rs.len()) };
+                Curve { label: format!("{label} ({runs})"), x: (1..=mean.len()).map(|i| i as f64).collect(), mean, std }
             })
             .collect()
     };
     let ma = |f: fn(&RunSeries) -> &Vec<f64>| move |s: &RunSeries| moving_average(f(s), window);
     let rate = format!("rate ({window}-rollout moving average)");
-    plot(&out_dir.join("reward.svg"), "True reward", "learning rollouts", &format!("reward ({window}-rollout moving average)"), &curves(&ma(|s| &s.reward)))?;
+    plot(&out_dir.join("reward.svg"), "True reward", "learning rollouts", &format!("reward ({window}-rollout moving average)"), &curves(&ma(|s| &s.reward)), None)?;
     if grasp {
-        plot(&out_dir.join("success.svg"), "Success rate", "learning rollouts", &rate, &curves(&ma(|s| &s.success)))?;
-        plot(&out_dir.join("correct_option.svg"), "Correct grasp type", "learning rollouts", &rate, &curves(&ma(|s| &s.correct)))?;
+        plot(&out_dir.join("success.svg"), "Success rate", "learning rollouts", &rate, &curves(&ma(|s| &s.success)), Some((0.0, 1.0)))?;
+        plot(&out_dir.join("correct_option.svg"), "Correct grasp type", "learning rollouts", &rate, &curves(&ma(|s| &s.correct)), Some((0.0, 1.0)))?;
     } else {
-        plot(&out_dir.join("ceiling_fraction.svg"), "Fraction of the reward ceiling", "learning rollouts", &format!("reward / ceiling ({window}-rollout moving average)"), &curves(&ma(|s| &s.ceiling_fraction)))?;
-        plot(&out_dir.join("correct_option.svg"), "Correct option", "learning rollouts", &rate, &curves(&ma(|s| &s.correct)))?;
+        plot(&out_dir.join("ceiling_fraction.svg"), "Fraction of the reward ceiling", "learning rollouts", &format!("reward / ceiling ({window}-rollout moving average)"), &curves(&ma(|s| &s.ceiling_fraction)), None)?;
+        plot(&out_dir.join("correct_option.svg"), "Correct option", "learning rollouts", &rate, &curves(&ma(|s| &s.correct)), Some((0.0, 1.0)))?;
     }
-    plot(&out_dir.join("queries.svg"), "Queries", "learning rollouts", "queries asked (cumulative)", &curves(&|s| s.queries.clone()))?;
+    plot(&out_dir.join("queries.svg"), "Queries", "learning rollouts", "queries asked (cumulative)", &curves(&|s| s.queries.clone()), Some((0.0, f64::INFINITY)))?;
     // Reward against queries: x is the group's mean query count at each rollout.
     let vs_queries: Vec<Curve> = curves(&ma(|s| &s.reward))
         .into_iter()
         .zip(curves(&|s| s.queries.clone()))
         .map(|(r, q)| Curve { label: r.label, x: q.mean, mean: r.mean, std: r.std })
         .collect();
-    plot(&out_dir.join("reward_vs_queries.svg"), "True reward against queries asked", "queries asked", &format!("reward ({window}-rollout moving average)"), &vs_queries)?;
+    plot(&out_dir.join("reward_vs_queries.svg"), "True reward against queries asked", "queries asked", &format!("reward ({window}-rollout moving average)"), &vs_queries, None)?;
 
     for (label, rs) in &series {
         let n = rs.iter().map(|s| s.reward.len()).min().unwrap_or(0);
