@@ -19,9 +19,9 @@ TRIALS=${2:-8}
 if [ "${BUILD:-1}" != 0 ]; then
     cargo build --release -q --workspace --bins
 fi
-CONFIGS="configs/ball_throw.toml configs/ball_throw_k1.toml configs/ball_throw_no_orm.toml configs/ball_throw_true_reward.toml configs/ball_throw_entropy_0.3.toml configs/ball_throw_lambda_0.3.toml configs/ball_throw_lambda_0.5.toml configs/ball_throw_lambda_0.9.toml configs/ball_throw_lambda_0.3_informative.toml configs/ball_throw_lambda_0.5_informative.toml configs/ball_throw_lambda_0.9_informative.toml"
+CONFIGS="configs/ball_throw.toml configs/ball_throw_k1.toml configs/ball_throw_no_orm.toml configs/ball_throw_true_reward.toml configs/ball_throw_entropy_0.3.toml configs/ball_throw_lambda_0.3.toml configs/ball_throw_lambda_0.5.toml configs/ball_throw_lambda_0.9.toml configs/ball_throw_lambda_0.3_informative.toml configs/ball_throw_lambda_0.5_informative.toml configs/ball_throw_lambda_0.9_informative.toml configs/ball_throw_person.toml"
 # shellcheck disable=SC2086
 ./target/release/supervisor sweep $CONFIGS --seeds "1-$TRIALS" ${JOBS:+--jobs "$JOBS"} --out "$OUT"
-./target/release/supervisor report "$OUT/ball_throw" "$OUT/ball_throw_k1" "$OUT/ball_throw_no_orm" "$OUT/ball_throw_true_reward" --out "$OUT/plots" > "$OUT/plots.md"
+./target/release/supervisor report "$OUT/ball_throw" "$OUT/ball_throw_k1" "$OUT/ball_throw_no_orm" "$OUT/ball_throw_true_reward" "$OUT/ball_throw_person" --out "$OUT/plots" > "$OUT/plots.md"
 ./target/release/supervisor report "$OUT"/ball_throw_lambda_* --out "$OUT/plots_lambda" > "$OUT/plots_lambda.md"
 echo "plots: $OUT/plots, $OUT/plots_lambda"
