@@ -7,6 +7,7 @@ use prefhrl_protocol::{Heartbeat, ProcessId};
 use prefhrl_runtime::ipc::Ipc;
 use prefhrl_runtime::{ProcessInfo, RunInfo, SUPERVISOR_PID_ENV};
 use std::os::unix::process::CommandExt;
+use crate::restart::RestartBudget;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -16,7 +17,7 @@ struct Kid {
     bin: PathBuf,
     child: Option<Child>,
     pid: u32,
-    restarts: u32,
+    restarts: RestartBudget,
     spawned_at: Instant,
     last_heartbeat: Option<Instant>,
     restart_at: Option<Instant>,
@@ -27,7 +28,6 @@ pub struct Children {
     run_dir: PathBuf,
     timeout: Duration,
     backoff: Duration,
-    max_restarts: u32,
 }
 
 pub enum Health {
@@ -49,14 +49,14 @@ impl Children {
                     bin.display()
                 ));
             }
-            kids.push(Kid { id, bin, child: None, pid: 0, restarts: 0, spawned_at: Instant::now(), last_heartbeat: None, restart_at: None });
+            let restarts = RestartBudget::new(config.supervisor.max_restarts, Duration::from_millis(config.supervisor.restart_window_ms));
+            kids.push(Kid { id, bin, child: None, pid: 0, restarts, spawned_at: Instant::now(), last_heartbeat: None, restart_at: None });
         }
         Ok(Children {
             kids,
             run_dir: run_dir.to_path_buf(),
             timeout: Duration::from_millis(config.supervisor.heartbeat_timeout_ms),
             backoff: Duration::from_millis(config.supervisor.restart_backoff_ms),
-            max_restarts: config.supervisor.max_restarts,
         })
     }
 
@@ -91,7 +91,7 @@ impl Children {
         kid.spawned_at = Instant::now();
         kid.last_heartbeat = None;
         kid.restart_at = None;
-        tracing::info!(process = name, pid = kid.pid, restarts = kid.restarts, "spawned");
+        tracing::info!(process = name, pid = kid.pid, restarts = kid.restarts.total(), "spawned");
         Ok(())
     }
 
@@ -142,10 +142,10 @@ impl Children {
                 }
             }
             if k.child.is_none() && k.restart_at.is_none() {
-                if k.restarts >= self.max_restarts {
+                if !k.restarts.allows(now) {
                     return Health::OutOfRestarts(k.id.name());
                 }
-                let delay = self.backoff.saturating_mul(1u32 << k.restarts.min(16));
+                let delay = k.restarts.delay(now, self.backoff);
                 k.restart_at = Some(now + delay);
                 tracing::info!(process = k.id.name(), delay_ms = delay.as_millis() as u64, "restart scheduled");
                 health = Health::Changed;
@@ -162,7 +162,7 @@ impl Children {
                 && let Some(at) = k.restart_at
                 && now >= at
             {
-                k.restarts += 1;
+                k.restarts.record(now);
                 if let Err(e) = Self::spawn(&self.run_dir, k) {
                     tracing::error!(process = k.id.name(), "restart failed: {e:#}");
                     k.restart_at = None;
@@ -177,7 +177,7 @@ impl Children {
         info.processes = self
             .kids
             .iter()
-            .map(|k| (k.id.name().to_string(), ProcessInfo { pid: k.pid, restarts: k.restarts }))
+            .map(|k| (k.id.name().to_string(), ProcessInfo { pid: k.pid, restarts: k.restarts.total() }))
             .collect();
         if let Err(e) = info.save(run_dir) {
             tracing::warn!("run.json: {e:#}");

@@ -6,12 +6,13 @@
 //! `RunControl Start` and journals every message until the PolicySet and RewardTable of the last
 //! episode are in. A child that exits or stops sending heartbeats is restarted with
 //! exponential backoff (it rebuilds its state from the journal); after `max_restarts` restarts
-//! of one process the run fails. The end, a Ctrl-C or a SIGTERM all shut down the same way:
+//! of one process within `restart_window_ms` the run fails (`restart.rs`). The end, a Ctrl-C or a SIGTERM all shut down the same way:
 //! Stop message, grace, SIGTERM to each process group, grace, SIGKILL, cleanup of dead
 //! iceoryx2 nodes.
 
 mod children;
 pub mod inspect;
+mod restart;
 pub mod sweep;
 
 use anyhow::{Context, anyhow};

@@ -99,7 +99,11 @@ pub struct SupervisorConfig {
     pub heartbeat_interval_ms: u64,
     /// A process silent for this long is considered hung and restarted.
     pub heartbeat_timeout_ms: u64,
+    /// At most this many restarts of one process within `restart_window_ms` (the run fails
+    /// on the next one).
     pub max_restarts: u32,
+    /// The window of the restart budget (ms).
+    pub restart_window_ms: u64,
     /// First restart delay; doubled on each further restart of the same process.
     pub restart_backoff_ms: u64,
     /// Time between the stop message and SIGTERM, and between SIGTERM and SIGKILL.
@@ -113,6 +117,7 @@ impl Default for SupervisorConfig {
             heartbeat_interval_ms: 200,
             heartbeat_timeout_ms: 10_000,
             max_restarts: 5,
+            restart_window_ms: 60_000,
             restart_backoff_ms: 100,
             stop_grace_ms: 2_000,
             progress_bar: true,
