@@ -33,7 +33,56 @@ pub type Svc = ipc::Service;
 /// The iceoryx2 configuration every process uses (the built-in defaults; no file is read, so
 /// all processes agree whatever their working directory).
 pub fn iox_config() -> iceoryx2::config::Config {
-    iceoryx2::config::Config::default()
+    let mut cfg = iceoryx2::config::Config::default();
+    if let Some(prefix) = std::env::var_os(IOX_PREFIX_ENV).and_then(|p| p.into_string().ok())
+        && let Ok(name) = FileName::new(prefix.as_bytes())
+    {
+        cfg.global.prefix = name;
+    }
+    cfg
+}
+
+/// Environment variable that sets the prefix of every iceoryx2 file this process and its
+/// children create (default `iox2_`): tests that damage shared-memory files use their own.
+pub const IOX_PREFIX_ENV: &str = "PREFHRL_IOX_PREFIX";
+
+/// How old an empty, unreadable file must be before it counts as abandoned (a live creator
+/// sizes and opens its file within microseconds).
+pub const HALF_CREATED_MIN_AGE: std::time::Duration = std::time::Duration::from_secs(2);
+
+/// The folder iceoryx2 keeps its shared-memory files in.
+const SHM_DIR: &str = "/dev/shm";
+
+/// Removes the files a creator killed mid-creation left behind: iceoryx2 creates a shared-memory
+/// file write-only (no read bit), sizes it, then makes it readable; a file of ours (the
+/// configured prefix) that is still empty and unreadable `min_age` after it was made never
+/// will be, and opening it makes iceoryx2 retry forever (it maps a zero-sized file). Returns the
+/// files removed; each is also logged. Called before every cleanup of dead nodes.
+pub fn remove_half_created_files(min_age: std::time::Duration) -> Vec<std::path::PathBuf> {
+    use std::os::unix::fs::PermissionsExt as _;
+    let prefix = iox_config().global.prefix.to_string();
+    let mut removed = Vec::new();
+    let Ok(entries) = std::fs::read_dir(SHM_DIR) else { return removed };
+    for entry in entries.flatten() {
+        let name = entry.file_name().to_string_lossy().into_owned();
+        if !name.starts_with(&prefix) {
+            continue;
+        }
+        let Ok(meta) = entry.metadata() else { continue };
+        let old_enough = meta.modified().ok().and_then(|t| t.elapsed().ok()).is_some_and(|age| age >= min_age);
+        let unreadable_and_empty = meta.is_file() && meta.len() == 0 && meta.permissions().mode() & 0o444 == 0;
+        if unreadable_and_empty && old_enough {
+            let path = entry.path();
+            match std::fs::remove_file(&path) {
+                Ok(()) => {
+                    tracing::warn!(file = %path.display(), "removed a half-created iceoryx2 file (0 bytes, not readable): its creator died while making it");
+                    removed.push(path);
+                }
+                Err(e) => tracing::error!(file = %path.display(), "cannot remove a half-created iceoryx2 file: {e}"),
+            }
+        }
+    }
+    removed
 }
 
 /// Quality of service of one topic.
@@ -196,6 +245,7 @@ impl Ipc {
     /// Removes the resources of dead nodes from every service (call after a child died, so that
     /// publishers stop counting its subscribers).
     pub fn cleanup_dead_nodes(&self) -> u64 {
+        remove_half_created_files(HALF_CREATED_MIN_AGE);
         self.node.try_cleanup_dead_nodes().cleanups
     }
 }
@@ -547,6 +597,7 @@ pub fn validator(config: &prefhrl_config::Config, run_id: u64) -> Validator {
 /// Removes the stale iceoryx2 resources of every dead node on this machine (nodes of killed
 /// runs). Returns (removed, failed).
 pub fn remove_stale_resources() -> (u64, u64) {
+    remove_half_created_files(HALF_CREATED_MIN_AGE);
     let cfg = iox_config();
     let mut dead = Vec::new();
     let _ = Node::<Svc>::list(&cfg, |state| {
