@@ -69,6 +69,13 @@ fn sweep_table_equals_the_run_summaries_and_a_second_sweep_runs_only_what_is_mis
     assert!(String::from_utf8_lossy(&second.stderr).contains("4 runs, 3 done, 1 to run"), "{}", String::from_utf8_lossy(&second.stderr));
     assert!(out.join("one/2/summary.json").is_file(), "the missing run was redone");
     assert_eq!(mtime(&kept), t_kept, "a finished run was run again");
+
+    // An edited config is run again, the other config's runs are kept.
+    ball(&dir, "one", 100, "options = 1\njoint_velocity_noise_std = 0.04\n");
+    let third = supervisor(&args);
+    assert!(third.status.success(), "third sweep failed: {}", String::from_utf8_lossy(&third.stderr));
+    assert!(String::from_utf8_lossy(&third.stderr).contains("4 runs, 2 done, 2 to run"), "{}", String::from_utf8_lossy(&third.stderr));
+    assert_eq!(mtime(&kept), t_kept, "a run of the unchanged config was run again");
 }
 
 #[test]

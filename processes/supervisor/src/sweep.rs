@@ -2,9 +2,11 @@
 //! seed as one run, `--jobs` at a time, and the table a results section needs.
 //!
 //! Run (config c, seed s) goes to `DIR/<c's file stem>/<s>/`. A run is done when its folder
-//! holds a `summary.json` (the recorder writes it last); a sweep run again skips the done runs
-//! and redoes the others from scratch (an interrupted run's folder is emptied first), so an
-//! interrupted sweep finishes where it stopped. By default each run is the in-process runner
+//! holds a `summary.json` (the recorder writes it last) and a `sweep_config.toml` equal to the
+//! config file as it is now (the sweep copies the file there when it starts the run); a sweep
+//! run again skips the done runs and redoes the others from scratch (an interrupted run's folder
+//! is emptied first), so an interrupted sweep finishes where it stopped and an edited config is
+//! run again. By default each run is the in-process runner
 //! (`inproc`, beside this binary: the same episodes as the processes, checked by the tests);
 //! `--processes` runs `supervisor start` instead. Each run's wall time goes to its
 //! `wall_seconds` file.
@@ -74,8 +76,13 @@ pub struct SweepRun {
 }
 
 impl SweepRun {
+    /// Finished, and with the config as it is now (module docs).
     pub fn done(&self) -> bool {
-        self.dir.join("summary.json").is_file()
+        let same_config = match (std::fs::read(&self.config), std::fs::read(self.dir.join("sweep_config.toml"))) {
+            (Ok(now), Ok(then)) => now == then,
+            _ => false,
+        };
+        same_config && self.dir.join("summary.json").is_file()
     }
 }
 
@@ -102,6 +109,7 @@ fn execute(run: &SweepRun, processes: bool, bin_dir: &Path) -> anyhow::Result<()
         std::fs::remove_dir_all(&run.dir).with_context(|| format!("clearing the unfinished run {}", run.dir.display()))?;
     }
     std::fs::create_dir_all(&run.dir).with_context(|| format!("creating {}", run.dir.display()))?;
+    std::fs::copy(&run.config, run.dir.join("sweep_config.toml")).with_context(|| format!("copying {} into {}", run.config.display(), run.dir.display()))?;
     let log = std::fs::File::create(run.dir.join("sweep.log")).with_context(|| format!("creating {}/sweep.log", run.dir.display()))?;
     let mut cmd = if processes {
         let mut c = Command::new(bin_dir.join("supervisor"));
