@@ -24,6 +24,8 @@ struct Graph {
     normal: BTreeMap<String, BTreeSet<String>>,
     dev: BTreeMap<String, BTreeSet<String>>,
     workspace: BTreeSet<String>,
+    /// Workspace packages whose manifest lies under `processes/`.
+    under_processes: BTreeSet<String>,
 }
 
 impl Graph {
@@ -40,8 +42,14 @@ impl Graph {
         assert!(out.status.success(), "cargo metadata failed: {}", String::from_utf8_lossy(&out.stderr));
         let meta: Value = serde_json::from_slice(&out.stdout).expect("cargo metadata prints JSON");
         let mut names = BTreeMap::new();
+        let processes_dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).parent().expect("repository root").join("processes");
+        let mut under_processes = BTreeSet::new();
         for p in meta["packages"].as_array().expect("packages") {
-            names.insert(p["id"].as_str().unwrap().to_string(), p["name"].as_str().unwrap().to_string());
+            let name = p["name"].as_str().unwrap().to_string();
+            if p["manifest_path"].as_str().is_some_and(|m| std::path::Path::new(m).starts_with(&processes_dir)) {
+                under_processes.insert(name.clone());
+            }
+            names.insert(p["id"].as_str().unwrap().to_string(), name);
         }
         let workspace = meta["workspace_members"].as_array().unwrap().iter().map(|id| names[id.as_str().unwrap()].clone()).collect();
         let (mut normal, mut dev) = (BTreeMap::new(), BTreeMap::new());
@@ -60,7 +68,7 @@ impl Graph {
                 }
             }
         }
-        Graph { names, normal, dev, workspace }
+        Graph { names, normal, dev, workspace, under_processes }
     }
 
     /// Every package `root` links (normal and build dependencies, transitively).
@@ -91,6 +99,12 @@ fn the_crate_map_holds() {
         assert!(g.workspace.contains(*p), "{p} is not a workspace member: update this test and the crate map");
     }
     let mut offences = Vec::new();
+    // processes/ holds the process crates and nothing else (the runner lives in tests/inproc).
+    for p in &g.under_processes {
+        if !PROCESSES.contains(&p.as_str()) {
+            offences.push(format!("{p} lies under processes/ but is not a process crate"));
+        }
+    }
     for p in &g.workspace {
         if TOP.contains(&p.as_str()) {
             continue;
