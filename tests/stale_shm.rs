@@ -10,8 +10,8 @@
 
 use prefhrl_tests::*;
 use std::os::unix::fs::PermissionsExt as _;
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 fn ours(prefix: &str) -> Vec<PathBuf> {
@@ -22,20 +22,25 @@ fn ours(prefix: &str) -> Vec<PathBuf> {
     v
 }
 
+/// `supervisor start CONFIG --run-dir RUN` with the test's iceoryx2 prefix, stderr to a file.
+fn start(config: &Path, run: &Path, prefix: &str, stderr: &Path) -> Child {
+    Command::new(supervisor_bin())
+        .args(["start", config.to_str().unwrap(), "--run-dir", run.to_str().unwrap()])
+        .env(prefhrl_runtime::ipc::IOX_PREFIX_ENV, prefix)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(stderr).unwrap())
+        .spawn()
+        .unwrap()
+}
+
 #[test]
 fn a_half_created_file_of_a_killed_run_is_removed_and_start_completes() {
     let dir = temp_dir("stale-shm");
     let prefix = format!("phst{}_", std::process::id());
     let long = small_config(&dir, 1500, "");
     let run = dir.join("killed");
-    let mut sup = Command::new(supervisor_bin())
-        .args(["start", long.to_str().unwrap(), "--run-dir", run.to_str().unwrap()])
-        .env(prefhrl_runtime::ipc::IOX_PREFIX_ENV, &prefix)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join("killed.stderr")).unwrap())
-        .spawn()
-        .unwrap();
+    let mut sup = start(&long, &run, &prefix, &dir.join("killed.stderr"));
     let info = wait_run_info(&run);
     wait_until("the killed run has outcomes", || outcomes_so_far(&run) > 3);
     // Kill the whole run at once: nobody cleans up.
@@ -57,14 +62,7 @@ fn a_half_created_file_of_a_killed_run_is_removed_and_start_completes() {
     std::fs::create_dir_all(dir.join("tiny")).unwrap();
     let tiny = small_config(&dir.join("tiny"), 2, "");
     let next = dir.join("next");
-    let mut again = Command::new(supervisor_bin())
-        .args(["start", tiny.to_str().unwrap(), "--run-dir", next.to_str().unwrap()])
-        .env(prefhrl_runtime::ipc::IOX_PREFIX_ENV, &prefix)
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(std::fs::File::create(dir.join("next.stderr")).unwrap())
-        .spawn()
-        .unwrap();
+    let mut again = start(&tiny, &next, &prefix, &dir.join("next.stderr"));
     let status = wait_exit(&mut again, "start after the damage");
     let stderr = std::fs::read_to_string(dir.join("next.stderr")).unwrap();
     assert!(status.success(), "start failed: {stderr}");

@@ -18,11 +18,6 @@ use prefhrl_protocol::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-/// Maps the run configuration onto the ball task's constants ([`Config::ball_params`]).
-pub fn ball_params(config: &Config) -> BallParams {
-    config.ball_params()
-}
-
 /// The physics state machine of the ball-throwing task.
 pub struct BallPhysics {
     params: BallParams,
@@ -43,7 +38,7 @@ pub struct BallPhysics {
 
 impl BallPhysics {
     pub fn new(config: &Config, _run_id: u64) -> anyhow::Result<Self> {
-        let params = ball_params(config);
+        let params = config.ball_params();
         params.validate()?;
         Ok(BallPhysics {
             params,

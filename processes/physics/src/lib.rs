@@ -11,7 +11,7 @@
 pub mod ball;
 pub mod grasp;
 
-pub use ball::{ball_params, BallPhysics};
+pub use ball::BallPhysics;
 pub use grasp::GraspPhysics;
 
 use prefhrl_config::{Config, Task};

@@ -22,7 +22,7 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
-use std::sync::{Arc, Mutex};
+use std::sync::Mutex;
 use std::time::Instant;
 
 use anyhow::{Context as _, anyhow, bail};
@@ -137,8 +137,9 @@ fn execute(run: &SweepRun, processes: bool, bin_dir: &Path) -> anyhow::Result<()
 }
 
 /// Runs every run not done yet, `jobs` at a time; stops starting new ones after the first
-/// failure or when `stop` is set (Ctrl-C), and returns the failures.
-pub fn run_sweep(opts: &SweepOptions, stop: &AtomicBool) -> anyhow::Result<Vec<String>> {
+/// failure, and returns the failures. (A Ctrl-C ends the sweep and its runs together; the
+/// interrupted runs have no summary.json and are redone next time.)
+pub fn run_sweep(opts: &SweepOptions) -> anyhow::Result<Vec<String>> {
     let runs = plan(opts)?;
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).context("the supervisor's folder")?;
     let exe = if opts.processes { "supervisor" } else { "inproc" };
@@ -161,7 +162,7 @@ pub fn run_sweep(opts: &SweepOptions, stop: &AtomicBool) -> anyhow::Result<Vec<S
         for _ in 0..opts.jobs.max(1).min(todo.len().max(1)) {
             scope.spawn(|| {
                 loop {
-                    if stop.load(Ordering::Relaxed) || failed.load(Ordering::Relaxed) {
+                    if failed.load(Ordering::Relaxed) {
                         return;
                     }
                     let i = next.fetch_add(1, Ordering::Relaxed);
@@ -322,8 +323,7 @@ pub fn table(opts: &SweepOptions) -> anyhow::Result<(String, String)> {
 /// `supervisor sweep`: runs what is missing, then writes and returns the table.
 pub fn sweep(opts: &SweepOptions) -> anyhow::Result<(String, Vec<String>)> {
     std::fs::create_dir_all(&opts.out).with_context(|| format!("creating {}", opts.out.display()))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    let failures = run_sweep(opts, &stop)?;
+    let failures = run_sweep(opts)?;
     let (md, csv) = table(opts)?;
     std::fs::write(opts.out.join("table.md"), &md).with_context(|| format!("writing {}/table.md", opts.out.display()))?;
     std::fs::write(opts.out.join("table.csv"), &csv).with_context(|| format!("writing {}/table.csv", opts.out.display()))?;

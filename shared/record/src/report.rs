@@ -291,7 +291,8 @@ pub fn render_groups(groups: &[Group], out_dir: &Path, window: usize) -> anyhow:
     };
     let ma = |f: fn(&RunSeries) -> &Vec<f64>| move |s: &RunSeries| moving_average(f(s), window);
     let rate = format!("rate ({window}-rollout moving average)");
-    plot(&out_dir.join("reward.svg"), "True reward", "learning rollouts", &format!("reward ({window}-rollout moving average)"), &curves(&ma(|s| &s.reward)), None)?;
+    let reward_curves = curves(&ma(|s| &s.reward));
+    plot(&out_dir.join("reward.svg"), "True reward", "learning rollouts", &format!("reward ({window}-rollout moving average)"), &reward_curves, None)?;
     if grasp {
         plot(&out_dir.join("success.svg"), "Success rate", "learning rollouts", &rate, &curves(&ma(|s| &s.success)), Some((0.0, 1.0)))?;
         plot(&out_dir.join("correct_option.svg"), "Correct grasp type", "learning rollouts", &rate, &curves(&ma(|s| &s.correct)), Some((0.0, 1.0)))?;
@@ -299,12 +300,13 @@ pub fn render_groups(groups: &[Group], out_dir: &Path, window: usize) -> anyhow:
         plot(&out_dir.join("ceiling_fraction.svg"), "Fraction of the reward ceiling", "learning rollouts", &format!("reward / ceiling ({window}-rollout moving average)"), &curves(&ma(|s| &s.ceiling_fraction)), None)?;
         plot(&out_dir.join("correct_option.svg"), "Correct option", "learning rollouts", &rate, &curves(&ma(|s| &s.correct)), Some((0.0, 1.0)))?;
     }
-    plot(&out_dir.join("queries.svg"), "Queries", "learning rollouts", "queries asked (cumulative)", &curves(&|s| s.queries.clone()), Some((0.0, f64::INFINITY)))?;
+    let query_curves = curves(&|s| s.queries.clone());
+    plot(&out_dir.join("queries.svg"), "Queries", "learning rollouts", "queries asked (cumulative)", &query_curves, Some((0.0, f64::INFINITY)))?;
     // Reward against queries: x is the group's mean query count at each rollout.
-    let vs_queries: Vec<Curve> = curves(&ma(|s| &s.reward))
+    let vs_queries: Vec<Curve> = reward_curves
         .into_iter()
-        .zip(curves(&|s| s.queries.clone()))
-        .map(|(r, q)| Curve { label: r.label, x: q.mean, mean: r.mean, std: r.std })
+        .zip(&query_curves)
+        .map(|(r, q)| Curve { label: r.label, x: q.mean.clone(), mean: r.mean, std: r.std })
         .collect();
     plot(&out_dir.join("reward_vs_queries.svg"), "True reward against queries asked", "queries asked", &format!("reward ({window}-rollout moving average)"), &vs_queries, None)?;
 

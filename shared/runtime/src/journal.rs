@@ -116,7 +116,7 @@ impl JournalWriter {
     /// Appends a received message.
     pub fn append_input(&mut self, input: &Input<'_>, receive_time_ns: u64) -> anyhow::Result<()> {
         let h = input.header();
-        self.append_raw(input.topic(), h.sender, h.sequence, h.episode, receive_time_ns, input_bytes(input))
+        self.append_raw(input.topic(), h.sender, h.sequence, h.episode, receive_time_ns, input.as_bytes())
     }
 
     /// Appends a message this process sent itself (e.g. the supervisor's run control).
@@ -130,11 +130,6 @@ impl JournalWriter {
         self.file.sync_all()?;
         Ok(())
     }
-}
-
-/// The raw bytes of a received message ([`Input::as_bytes`]).
-pub fn input_bytes<'a>(input: &Input<'a>) -> &'a [u8] {
-    input.as_bytes()
 }
 
 /// A journal read into memory (8-byte aligned).
