@@ -87,7 +87,6 @@ fn n500_reaches_sklearn_log_ml() {
 }
 
 #[test]
-#[ignore = "N = 1000 takes 1–1.5 min in the dev profile; run with --ignored"]
 fn n1000_reaches_sklearn_log_ml_and_rmse() {
     let (lml, rmse, _) = fit(1000);
     assert!(lml >= 783.44, "log ML {lml} < scikit-learn's 783.44");
