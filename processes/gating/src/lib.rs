@@ -24,13 +24,17 @@
 //! stores targets − min with a zero mean and predictions add it back), `gating.virtual_samples`
 //! with `gating.virtual_spread` / `gating.virtual_min_std` (a broader search distribution for
 //! them), and `gating.true_reward_targets` (the reference learner given the true reward, read
-//! from GroundTruth: [`targets`]).
+//! from GroundTruth: [`targets`]), and with `learner.model_iterations` the forward models of the
+//! context-free outcome and R̄ as a function of the outcome for the learner
+//! ([`prefhrl_policy::surrogate`]).
 
 pub mod targets;
 
 use std::collections::BTreeMap;
 
-use prefhrl_config::{BetaConfig, Config};
+use prefhrl_ball::BallParams;
+use prefhrl_policy::surrogate;
+use prefhrl_config::{BetaConfig, Config, OptionMean};
 use prefhrl_gp::{expected_ucb, BetaSchedule, GpConfig, GpRegression, Hyper, HyperFitOptions, MeanFunction, UcbScratch};
 use prefhrl_protocol::*;
 use prefhrl_reps::LinearGaussianPolicy;
@@ -83,6 +87,14 @@ pub struct GatingMachine {
     /// `gating.target_noise_from_model`: the factor on R̄'s posterior variance that becomes each
     /// target's extra noise variance (0: none, every target has σ_n²).
     target_noise: f64,
+    /// `learner.model_iterations` > 0: every update's Dataset carries the [`Surrogate`] (the
+    /// ball task's parameters for the forward model's input, each option's latest throws).
+    model_based: Option<BallParams>,
+    throw_windows: Vec<surrogate::ThrowWindow>,
+    /// `gating.option_mean = "model"`: the upper level's mean term from the surrogate, which
+    /// `latest` (its `surrogate` field) holds as of the last integrated episode.
+    option_mean_model: bool,
+    latest: Box<Dataset>,
 }
 
 impl GatingMachine {
@@ -134,6 +146,10 @@ impl GatingMachine {
             scratch: UcbScratch::new(),
             target_source: targets::TargetSource::new(config.gating.true_reward_targets),
             target_noise: config.gating.target_noise_from_model,
+            model_based: (config.learner.model_iterations > 0 || config.gating.option_mean == OptionMean::Model).then(|| config.ball_params()),
+            option_mean_model: config.gating.option_mean == OptionMean::Model,
+            latest: Dataset::boxed_zeroed(),
+            throw_windows: vec![surrogate::ThrowWindow::new(config.gating.forward_model_window as usize); dims.options as usize],
         })
     }
 
@@ -176,6 +192,7 @@ impl GatingMachine {
         let mut omegas = vec![0.0; m * w];
         let mut omega = vec![0.0; w];
         let (mut psi, mut z) = (vec![0.0; MAX_FEATURES], vec![0.0; w]);
+        let mut phi = Vec::with_capacity(MAX_FORWARD_FEATURES);
         for (i, cand) in cands.items[..cands.n as usize].iter().enumerate() {
             let k = cand.option as usize;
             if k >= self.n_options || cands.forced().is_some_and(|f| cand.option != f) {
@@ -189,8 +206,19 @@ impl GatingMachine {
                 omegas[j * w..(j + 1) * w].copy_from_slice(&omega);
             }
             let off = self.offsets[k];
+            let model_mean = match (&self.model_based, self.option_mean_model) {
+                (Some(params), true) if surrogate::can_score(&self.latest.surrogate, k) => {
+                    let scores: Vec<f64> = omegas.chunks(w).filter_map(|om| surrogate::ball_score(&self.latest.surrogate, params, k, om, s[0], &mut phi)).collect();
+                    (!scores.is_empty()).then(|| scores.iter().sum::<f64>() / scores.len() as f64)
+                }
+                _ => None,
+            };
             let (score, mean, std) = match expected_ucb(&self.gps[k], s, &omegas, beta, &mut self.scratch) {
-                Ok(u) => (u.score + off + self.icp_gamma * cand.d_icp, u.mean + off, u.std),
+                Ok(u) => match model_mean {
+                    // µ from the model, β·σ from the GP: score − mean of the GP is β·E[σ].
+                    Some(mu) => (mu + (u.score - u.mean) + self.icp_gamma * cand.d_icp, mu, u.std),
+                    None => (u.score + off + self.icp_gamma * cand.d_icp, u.mean + off, u.std),
+                },
                 Err(err) => {
                     tracing::warn!(%err, option = k, "expected UCB failed; candidate skipped");
                     continue;
@@ -259,6 +287,19 @@ impl GatingMachine {
             tracing::warn!(%err, option = k, "GP extension failed");
         }
         self.members[k].push(e);
+        if let Some(params) = &self.model_based {
+            let cf = o.context_free_len as usize;
+            match surrogate::ball_model_input(params, o.option, &o.measured_omega[..w]) {
+                Some(xm) if cf >= surrogate::BALL_CONTEXT_FREE_LEN => {
+                    let c3: [f64; surrogate::BALL_CONTEXT_FREE_LEN] = std::array::from_fn(|j| o.context_free[j]);
+                    self.throw_windows[k].push(xm, c3);
+                }
+                _ => tracing::warn!(episode = e, context_free_len = cf, "outcome without a context-free part; the forward model skips it"),
+            }
+            if self.option_mean_model {
+                surrogate::fill_surrogate(&mut self.latest.surrogate, table, self.target_source.reads_ground_truth(), &self.throw_windows);
+            }
+        }
         // R̄(o_i) is re-estimated after every model update: replace every target.
         for (kk, gp) in self.gps.iter_mut().enumerate() {
             let mut y: Vec<f64> = self.members[kk].iter().map(|&i| table.mean[i as usize]).collect();
@@ -287,7 +328,13 @@ impl GatingMachine {
         }
         let update = self.update_due(e, self.update_every);
         let rows = if update { self.dataset_rows(table) } else { Vec::new() };
+        let surrogate = update && self.model_based.is_some();
+        let true_reward = self.target_source.reads_ground_truth();
+        let windows = &self.throw_windows;
         out.publish::<Dataset>(e, |d| {
+            if surrogate {
+                surrogate::fill_surrogate(&mut d.surrogate, table, true_reward, windows);
+            }
             d.update = update as u32;
             d.context_len = c as u32;
             d.omega_len = w as u32;

@@ -6,6 +6,7 @@
 //! every `learner.update_every` rollouts), which is what lets gating act on the next episode.
 
 pub mod grasp;
+pub mod model;
 
 pub use prefhrl_policy::initial_policies;
 
@@ -63,6 +64,9 @@ pub struct LearnerMachine {
     features: usize,
     bandwidth_scale: f64,
     rng: rand_chacha::ChaCha8Rng,
+    /// `learner.model_iterations` > 0: the model iterations ([`model`]).
+    model: Option<model::ModelSearch>,
+    workspace: prefhrl_reps::RepsWorkspace,
 }
 
 impl LearnerMachine {
@@ -81,6 +85,17 @@ impl LearnerMachine {
             features: config.learner.features as usize,
             bandwidth_scale: config.learner.feature_bandwidth,
             rng: rand::SeedableRng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Learner)),
+            model: (config.learner.model_iterations > 0).then(|| model::ModelSearch {
+                iterations: config.learner.model_iterations as usize,
+                samples: config.learner.model_samples as usize,
+                reps: RepsConfig {
+                    epsilon: config.learner.model_epsilon,
+                    max_entropy_decrease: config.learner.model_max_entropy_decrease.is_finite().then_some(config.learner.model_max_entropy_decrease),
+                    ..reps_config(config)
+                },
+                params: config.ball_params(),
+            }),
+            workspace: prefhrl_reps::RepsWorkspace::new(),
         })
     }
 
@@ -130,6 +145,21 @@ impl LearnerMachine {
                 let n_real = if self.sample_window > 0 { n_real.min(self.sample_window) } else { n_real };
                 std::borrow::Cow::Owned(RepsConfig { covariance_samples: Some(n_real), ..self.reps.clone() })
             };
+            if let Some(search) = &self.model {
+                let _span = tracing::info_span!("model_iterations", episode = d.header.episode, option = k).entered();
+                let contexts: Vec<f64> = rows.iter().filter(|r| r.option as usize == k && r.is_real()).map(|r| r.context[0]).collect();
+                match search.improve(policy, k, &samples, &contexts, &d.surrogate, &mut self.rng, &mut self.workspace) {
+                    Ok((p, kl)) => {
+                        self.last_kl[k] = kl;
+                        *policy = p;
+                        continue;
+                    }
+                    Err(err @ (model::ModelError::NoSurrogate | model::ModelError::NoForwardModel(_) | model::ModelError::NoContexts(_))) => {
+                        tracing::debug!(option = k, %err, "model iterations not possible yet; the paper's single step");
+                    }
+                    Err(err) => tracing::warn!(option = k, %err, "model iterations failed; the paper's single step"),
+                }
+            }
             match prefhrl_reps::reps_update(policy, &samples, &reps) {
                 Ok(report) => {
                     tracing::debug!(option = k, kl = report.kl, eta = report.eta, "policy updated");

@@ -400,6 +400,11 @@ impl OrmMachine {
         }
         let means = self.model.mean_at_outcomes();
         let variances = if self.publish_variance { self.model.variance_at_outcomes() } else { Vec::new() };
+        // R̄ as a function of the outcome (`RewardTable::weights`), for whoever scores outcomes
+        // that were never observed; only a model on the outcome space has one.
+        let weights = if self.space == RewardModelSpace::Outcome { self.model.outcome_weights() } else { Vec::new() };
+        let hyper = self.model.hyper().clone();
+        let support: Vec<&[f64]> = (0..weights.len()).filter_map(|i| self.model.outcome(i)).collect();
         let (version, n_prefs) = (self.model_version, self.n_preferences);
         for &e in batch {
             let n = (e + 1) as usize;
@@ -414,6 +419,23 @@ impl OrmMachine {
                 }
                 for (slot, &v) in t.variance[..n].iter_mut().zip(&variances) {
                     *slot = if v.is_finite() && v >= 0.0 { v } else { 0.0 };
+                }
+                let d = hyper.lengthscales.len().min(MAX_OUTCOME_DIM);
+                let usable = !weights.is_empty()
+                    && weights.len() == support.len()
+                    && weights.len() <= MAX_OUTCOMES
+                    && weights.iter().all(|b| b.is_finite())
+                    && hyper.sigma_f > 0.0
+                    && hyper.lengthscales.iter().all(|l| *l > 0.0 && l.is_finite());
+                if usable {
+                    t.outcome_len = d as u32;
+                    t.n_support = weights.len() as u32;
+                    t.weights[..weights.len()].copy_from_slice(&weights);
+                    for (slot, x) in t.support.iter_mut().zip(&support) {
+                        slot[..d].copy_from_slice(&x[..d]);
+                    }
+                    t.kernel_sigma_f = hyper.sigma_f;
+                    t.kernel_lengthscales[..d].copy_from_slice(&hyper.lengthscales[..d]);
                 }
             });
         }

@@ -116,6 +116,10 @@ impl BallPhysics {
             m.omega[..6].copy_from_slice(&omega);
             m.outcome_len = 2;
             m.outcome[..2].copy_from_slice(&t.outcome);
+            m.measured_omega[..6].copy_from_slice(&thrown.executed_omega);
+            let free = prefhrl_ball::ContextFreeOutcome::of_throw(&t);
+            m.context_free_len = 3;
+            m.context_free[..3].copy_from_slice(&[free.p_hit[0], free.p_hit[1], free.v0]);
         });
         out.publish::<GroundTruth>(e, |m| {
             m.option = a.option;

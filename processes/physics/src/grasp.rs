@@ -253,6 +253,7 @@ impl GraspPhysics {
             m.lifted = lifted as u32;
             m.n_contacts = n as u32;
             m.contacts[..n].copy_from_slice(&contacts[..n]);
+            m.measured_omega[..10].copy_from_slice(&executed);
         });
         out.publish::<GroundTruth>(e, |m| {
             m.option = option;

@@ -353,6 +353,22 @@ pub struct GatingConfig {
     /// preference model knows little about moves the reward models little. 0: off (the paper:
     /// every target has the same noise σ_n²).
     pub target_noise_from_model: f64,
+    /// The forward model of `learner.model_iterations` is fitted to an option's latest this
+    /// many throws.
+    pub forward_model_window: u32,
+    /// The mean term of the upper level's score E_ω[CGP-UCB(s, ω)] (Eq. 12): `gp`, the
+    /// context-parameter GP's µ_R(s, ω) (the paper); `model`, R̄ of the outcome the forward
+    /// model of `learner.model_iterations` predicts for ω at s (ball_throw only), which follows
+    /// the policy as it improves, with the GP's σ_R(s, ω) still as the exploration term.
+    pub option_mean: OptionMean,
+}
+
+/// See [`GatingConfig::option_mean`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum OptionMean {
+    Gp,
+    Model,
 }
 
 impl Default for GatingConfig {
@@ -370,6 +386,8 @@ impl Default for GatingConfig {
             virtual_min_std: Vec::new(),
             true_reward_targets: false,
             target_noise_from_model: 0.0,
+            forward_model_window: 80,
+            option_mean: OptionMean::Gp,
         }
     }
 }
@@ -421,6 +439,21 @@ pub struct LearnerConfig {
     /// or only its mean (false: Σ_ω from the real rollouts alone, so a broad virtual-sample
     /// search distribution moves the mean without widening the policy).
     pub virtual_in_covariance: bool,
+    /// Model-based policy improvement (not the paper): after each update's data arrive, this
+    /// many C-REPS iterations per option, each on the option's real rollouts plus
+    /// `model_samples` ω drawn from the policy the previous iteration produced, at the
+    /// option's real contexts, and scored by R̄ of the outcome a forward model of the
+    /// context-free outcome predicts for them (gating fits it to the option's latest
+    /// `gating.forward_model_window` throws: measured ω → (p_hit, v0), through the arm's own
+    /// forward kinematics). Needs a task with a context-free outcome (ball_throw). 0: off, the
+    /// paper's single C-REPS step on the dataset.
+    pub model_iterations: u32,
+    /// ω drawn per model iteration and option.
+    pub model_samples: u32,
+    /// The KL bound ε of each model iteration.
+    pub model_epsilon: f64,
+    /// The entropy bound γ (nats) of each model iteration; inf: none.
+    pub model_max_entropy_decrease: f64,
 }
 
 impl LearnerConfig {
@@ -446,6 +479,10 @@ impl Default for LearnerConfig {
             covariance_correction: CovarianceCorrectionConfig::Leverage,
             max_entropy_decrease: f64::INFINITY,
             virtual_in_covariance: true,
+            model_iterations: 0,
+            model_samples: 1000,
+            model_epsilon: 2.0,
+            model_max_entropy_decrease: 0.2,
         }
     }
 }
@@ -643,6 +680,27 @@ impl Config {
         }
         if let Some(v) = c.gating.virtual_min_std.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
             bad("gating.virtual_min_std", format!("entries must be finite numbers ≥ 0, got {v}"))?;
+        }
+        if c.gating.option_mean == OptionMean::Model && c.run.task != Task::BallThrow {
+            bad("gating.option_mean", "\"model\" needs a task with a context-free outcome (ball_throw); use \"gp\"")?;
+        }
+        if c.learner.model_iterations > 0 {
+            if c.run.task != Task::BallThrow {
+                bad("learner.model_iterations", format!("needs a task with a context-free outcome (ball_throw); this run's task has none, set it to 0 (got {})", c.learner.model_iterations))?;
+            }
+            if c.learner.model_iterations > 100 {
+                bad("learner.model_iterations", format!("must be ≤ 100, got {}", c.learner.model_iterations))?;
+            }
+            if c.learner.model_samples == 0 || c.learner.model_samples > 100_000 {
+                bad("learner.model_samples", format!("must be in 1..=100000, got {}", c.learner.model_samples))?;
+            }
+            pos("learner.model_epsilon", c.learner.model_epsilon)?;
+            if !(c.learner.model_max_entropy_decrease > 0.0) {
+                bad("learner.model_max_entropy_decrease", format!("must be > 0 (inf: no bound), got {}", c.learner.model_max_entropy_decrease))?;
+            }
+            if c.gating.forward_model_window < 16 {
+                bad("gating.forward_model_window", format!("must be ≥ 16 (the quadratic model has 15 coefficients), got {}", c.gating.forward_model_window))?;
+            }
         }
         if c.learner.update_every == 0 {
             bad("learner.update_every", "must be ≥ 1")?;

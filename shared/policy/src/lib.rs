@@ -6,6 +6,7 @@
 //! crate depends on the other.
 
 pub mod initial;
+pub mod surrogate;
 pub mod wire;
 
 pub use initial::{grasp_initial_policies, initial_policies};

@@ -280,6 +280,20 @@ impl PreferenceGp {
         &self.mean
     }
 
+    /// The posterior mean as weights on the stored outcomes: `R̄(o) = Σ_i β_i k(o, o_i)` with
+    /// `β_i = Σ_k α_k ([v_k = i] − [u_k = i])` over the fitted preferences v_k ≻ u_k (the same
+    /// µ as [`Self::predict`], Eq. 7, regrouped by outcome). Length `N`; all 0 before a fit.
+    /// With it and the kernel's hyper-parameters, another process evaluates R̄ anywhere.
+    pub fn outcome_weights(&self) -> Vec<f64> {
+        let mut beta = vec![0.0; self.num_outcomes()];
+        let m = self.state.m;
+        for (&(v, u), a) in self.pairs[..m].iter().zip(&self.state.lap.alpha) {
+            beta[v] += a;
+            beta[u] -= a;
+        }
+        beta
+    }
+
     /// `∇_r ln p(r | D)` at `r_MAP` (length `N`), i.e. `Aᵀ(∇_g ln p(D|g) − α)`; zero at the MAP.
     pub fn map_gradient(&self) -> Vec<f64> {
         let mut out = vec![0.0; self.num_outcomes()];

@@ -374,3 +374,34 @@ proptest! {
         prop_assert!(groups.iter().map(|(_, s)| s * s).sum::<f64>().sqrt() < 1e-6);
     }
 }
+
+/// `R̄(o) = Σ_i β_i k(o, o_i)` with [`PreferenceGp::outcome_weights`] and the kernel written out
+/// here equals [`PreferenceGp::predict`] at new outcomes and `mean_at_outcomes` at the stored
+/// ones (what another process evaluates from the published weights).
+#[test]
+fn outcome_weights_reproduce_the_posterior_mean() {
+    let (mut gp, _, mut rng) = synthetic(2, 40, 80, &utility_3d_2, 7);
+    gp.set_hyper(PreferenceHyper { sigma_f: 1.7, sigma_h: 0.8, lengthscales: vec![0.2, 0.45] }).unwrap();
+    gp.fit().unwrap();
+    let beta = gp.outcome_weights();
+    let h = gp.hyper().clone();
+    let mean_at = |o: &[f64]| -> f64 {
+        (0..gp.num_outcomes())
+            .map(|i| {
+                let x = gp.outcome(i).unwrap();
+                let q: f64 = o.iter().zip(x).zip(&h.lengthscales).map(|((a, b), l)| ((a - b) / l).powi(2)).sum();
+                beta[i] * h.sigma_f * h.sigma_f * (-0.5 * q).exp()
+            })
+            .sum()
+    };
+    for _ in 0..50 {
+        let o = [rng.random::<f64>() * 1.4 - 0.2, rng.random::<f64>() * 1.4 - 0.2];
+        let (mu, _) = gp.predict(&o).unwrap();
+        assert!((mean_at(&o) - mu).abs() < 1e-9 * (1.0 + mu.abs()), "{} vs {mu}", mean_at(&o));
+    }
+    for i in 0..gp.num_outcomes() {
+        let o = gp.outcome(i).unwrap().to_vec();
+        let r = gp.mean_at_outcomes()[i];
+        assert!((mean_at(&o) - r).abs() < 1e-6 * (1.0 + r.abs()), "outcome {i}: {} vs {r}", mean_at(&o));
+    }
+}

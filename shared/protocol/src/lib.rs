@@ -230,7 +230,19 @@ pub struct Outcome {
     pub n_contacts: u32,
     /// Hand–object contact points of a successful grasp, object frame, m.
     pub contacts: [[f32; 3]; MAX_CONTACTS],
+    /// ω as the robot's joint encoders measured it when it was executed (commanded ω plus the
+    /// environment's noise): proprioception, which a real robot has; it carries no reward.
+    pub measured_omega: [f64; MAX_OMEGA_DIM],
+    /// Length of [`Outcome::context_free`]; 0 where the task has no context-free outcome (grasp).
+    pub context_free_len: u32,
+    pub _pad: u32,
+    /// The part of the outcome that does not depend on the context, from which the outcome at
+    /// any other context follows (docs/TASKS.md). Ball: (p_hit,x, p_hit,z, v0).
+    pub context_free: [f64; MAX_CONTEXT_FREE_DIM],
 }
+
+/// Capacity of [`Outcome::context_free`].
+pub const MAX_CONTEXT_FREE_DIM: usize = 4;
 
 /// Physics → oracle (synthetic) and recorder only: what the learners never see.
 #[repr(C)]
@@ -299,6 +311,23 @@ pub struct RewardTable {
     /// The outcome model's posterior variance of R̄(o_i) (Laplace), indexed like `mean`; all 0
     /// unless `gating.target_noise_from_model` asks for it (it costs O(N·M²) per table).
     pub variance: [f64; MAX_OUTCOMES],
+    /// The posterior mean as a function of any outcome o (Eqs. 7–8):
+    /// R̄(o) = Σ_i β_i k(o, o_i), k(o, o′) = σ_f² exp(−½ Σ_d (o_d − o′_d)² / ℓ_d²), over the
+    /// outcomes o_i (indexed like `mean`). `weights` holds β_i; σ_f and ℓ are below.
+    pub weights: [f64; MAX_OUTCOMES],
+    /// The outcomes o_i the weights sit on (first `outcome_len` entries of each; `n_support`
+    /// of them), so the table is self-contained.
+    pub support: [[f64; MAX_OUTCOME_DIM]; MAX_OUTCOMES],
+    pub n_support: u32,
+    pub _pad2: u32,
+    /// σ_f of the preference model's SE kernel.
+    pub kernel_sigma_f: f64,
+    /// ℓ_d of the preference model's SE kernel (first `outcome_len` entries).
+    pub kernel_lengthscales: [f64; MAX_OUTCOME_DIM],
+    /// Number of entries of [`RewardTable::kernel_lengthscales`]; 0 if `weights` is not filled
+    /// (the true-reward reference, a model without preferences).
+    pub outcome_len: u32,
+    pub _pad: u32,
 }
 
 /// One row of D_k: (s_i, ω_i, R_i).
@@ -379,6 +408,113 @@ pub struct Dataset {
     pub omega_len: u32,
     pub n: u32,
     pub rows: [DatasetRow; MAX_DATASET_ROWS],
+    /// What the learner needs to score ω it draws itself (`learner.model_iterations`): the
+    /// reward of outcomes and a forward model of the context-free outcome per option.
+    pub surrogate: Surrogate,
+}
+
+/// Capacity of [`ForwardModel::coefficients`]: the quadratic regressors of a 4-D input.
+pub const MAX_FORWARD_FEATURES: usize = 16;
+
+/// Per option: a least-squares model of the context-free outcome, c(ω) ≈ Bᵀ φ(x(ω)), with
+/// x(ω) the task's input map (ball: the arm's release state (p, ṗ) from its own forward
+/// kinematics) and φ(x) = (1, x, x_i x_j (i ≤ j)).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct ForwardModel {
+    /// 0: no model for this option (too few throws).
+    pub n_features: u32,
+    pub output_len: u32,
+    /// B, row j for regressor j, column for output.
+    pub coefficients: [[f64; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES],
+}
+
+/// How the learner scores an outcome o it predicts (see [`Dataset::surrogate`]).
+#[repr(u32)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SurrogateKind {
+    /// No surrogate: the learner uses the dataset's rows only.
+    None = 0,
+    /// R̄(o) of the preference model ([`RewardTable::weights`] over `support`).
+    PreferenceMean = 1,
+    /// The task's true reward R(o) (the true-reward reference only).
+    TrueReward = 2,
+}
+
+/// R̄ as a function of the outcome, and the forward models.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct Surrogate {
+    /// [`SurrogateKind`] as u32.
+    pub kind: u32,
+    pub outcome_len: u32,
+    pub n_support: u32,
+    pub _pad: u32,
+    pub sigma_f: f64,
+    pub lengthscales: [f64; MAX_OUTCOME_DIM],
+    /// Offset added to R̄ (the same for every outcome; keeps scores comparable with the rows).
+    pub offset: f64,
+    pub support: [[f64; MAX_OUTCOME_DIM]; MAX_OUTCOMES],
+    pub weights: [f64; MAX_OUTCOMES],
+    pub forward: [ForwardModel; MAX_OPTIONS],
+}
+
+impl Surrogate {
+    pub fn kind(&self) -> SurrogateKind {
+        match self.kind {
+            1 => SurrogateKind::PreferenceMean,
+            2 => SurrogateKind::TrueReward,
+            _ => SurrogateKind::None,
+        }
+    }
+
+    /// R̄(o) = offset + Σ_i β_i σ_f² exp(−½ Σ_d (o_d − o_i,d)² / ℓ_d²) (PreferenceMean only).
+    pub fn preference_mean(&self, o: &[f64]) -> f64 {
+        let d = (self.outcome_len as usize).min(MAX_OUTCOME_DIM).min(o.len());
+        let n = (self.n_support as usize).min(MAX_OUTCOMES);
+        let s2 = self.sigma_f * self.sigma_f;
+        let mut acc = 0.0;
+        for (x, b) in self.support[..n].iter().zip(&self.weights[..n]) {
+            let mut q = 0.0;
+            for j in 0..d {
+                let t = (o[j] - x[j]) / self.lengthscales[j];
+                q += t * t;
+            }
+            acc += b * (-0.5 * q).exp();
+        }
+        self.offset + s2 * acc
+    }
+}
+
+impl ForwardModel {
+    /// φ(x) = (1, x, x_i x_j for i ≤ j) into `out` (its length: 1 + n + n(n+1)/2).
+    pub fn regressors(x: &[f64], out: &mut Vec<f64>) {
+        out.clear();
+        out.push(1.0);
+        out.extend_from_slice(x);
+        for i in 0..x.len() {
+            for j in i..x.len() {
+                out.push(x[i] * x[j]);
+            }
+        }
+    }
+
+    /// Bᵀ φ(x) into `out[..output_len]`; `None` without a model.
+    pub fn predict(&self, x: &[f64], phi: &mut Vec<f64>, out: &mut [f64]) -> Option<()> {
+        let f = self.n_features as usize;
+        if f == 0 {
+            return None;
+        }
+        Self::regressors(x, phi);
+        if phi.len() != f {
+            return None;
+        }
+        let m = (self.output_len as usize).min(out.len());
+        for (t, o) in out[..m].iter_mut().enumerate() {
+            *o = phi.iter().zip(&self.coefficients[..f]).map(|(p, c)| p * c[t]).sum();
+        }
+        Some(())
+    }
 }
 
 /// One lower-level policy π_l^k(ω|s) = N(ω | Wᵀψ(s), Σ_ω), ψ(s) = (1, k_SE(s, s_1), …, k_SE(s, s_M)).

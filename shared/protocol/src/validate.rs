@@ -43,6 +43,13 @@ fn finite(topic: &'static str, field: &'static str, xs: &[f64]) -> Result<(), Pr
     }
 }
 
+fn positive(topic: &'static str, field: &'static str, xs: &[f64]) -> Result<(), ProtocolError> {
+    match xs.iter().find(|x| !(x.is_finite() && **x > 0.0)) {
+        Some(&value) => Err(ProtocolError::InvalidValue { topic, field, value }),
+        None => Ok(()),
+    }
+}
+
 fn finite32(topic: &'static str, field: &'static str, pts: &[[f32; 3]]) -> Result<(), ProtocolError> {
     for (i, p) in pts.iter().enumerate() {
         for &c in p {
@@ -158,6 +165,9 @@ impl Validator {
         }
         let n = len_le(T, "n_contacts", m.n_contacts as u64, MAX_CONTACTS)?;
         finite32(T, "contacts", &m.contacts[..n])?;
+        finite(T, "measured_omega", &m.measured_omega[..w])?;
+        let cf = len_le(T, "context_free_len", m.context_free_len as u64, MAX_CONTEXT_FREE_DIM)?;
+        finite(T, "context_free", &m.context_free[..cf])?;
         if m.header.episode >= MAX_OUTCOMES as u64 {
             return Err(ProtocolError::LengthOutOfRange { topic: T, field: "header.episode", len: m.header.episode, max: MAX_OUTCOMES as u64 - 1 });
         }
@@ -214,6 +224,16 @@ impl Validator {
         if let Some(&v) = m.variance[..n].iter().find(|v| **v < 0.0) {
             return Err(ProtocolError::InvalidValue { topic: T, field: "variance", value: v });
         }
+        let d = len_le(T, "outcome_len", m.outcome_len as u64, MAX_OUTCOME_DIM)?;
+        let ns = len_le(T, "n_support", m.n_support as u64, MAX_OUTCOMES)?;
+        if d > 0 {
+            finite(T, "weights", &m.weights[..ns])?;
+            for x in &m.support[..ns] {
+                finite(T, "support", &x[..d])?;
+            }
+            positive(T, "kernel_sigma_f", &[m.kernel_sigma_f])?;
+            positive(T, "kernel_lengthscales", &m.kernel_lengthscales[..d])?;
+        }
         Ok(())
     }
 
@@ -232,6 +252,28 @@ impl Validator {
             finite(T, "rows.context", &r.context[..c])?;
             finite(T, "rows.omega", &r.omega[..w])?;
             finite(T, "rows.reward", &[r.reward])?;
+        }
+        let g = &m.surrogate;
+        if g.kind > 2 {
+            return Err(ProtocolError::InvalidValue { topic: T, field: "surrogate.kind", value: g.kind as f64 });
+        }
+        let d = len_le(T, "surrogate.outcome_len", g.outcome_len as u64, MAX_OUTCOME_DIM)?;
+        let ns = len_le(T, "surrogate.n_support", g.n_support as u64, MAX_OUTCOMES)?;
+        if g.kind == 1 {
+            positive(T, "surrogate.sigma_f", &[g.sigma_f])?;
+            positive(T, "surrogate.lengthscales", &g.lengthscales[..d])?;
+            finite(T, "surrogate.offset", &[g.offset])?;
+            for x in &g.support[..ns] {
+                finite(T, "surrogate.support", &x[..d])?;
+            }
+            finite(T, "surrogate.weights", &g.weights[..ns])?;
+        }
+        for f in &g.forward {
+            let nf = len_le(T, "surrogate.forward.n_features", f.n_features as u64, MAX_FORWARD_FEATURES)?;
+            let no = len_le(T, "surrogate.forward.output_len", f.output_len as u64, MAX_CONTEXT_FREE_DIM)?;
+            for c in &f.coefficients[..nf] {
+                finite(T, "surrogate.forward.coefficients", &c[..no])?;
+            }
         }
         Ok(())
     }

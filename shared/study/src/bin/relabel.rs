@@ -123,6 +123,19 @@ struct Settings {
     fm_window: usize,
     features: usize,
     bw: f64,
+    /// `--fmexec 1`: the forward model is fitted to the *executed* ω (the joint state at release
+    /// the robot's encoders measure), a noise-free map, instead of the commanded one.
+    fm_executed: bool,
+    /// `--fmnoise J`: a virtual sample's score is the mean over J draws of the execution noise
+    /// (its std estimated from executed − commanded q̇ of the real throws) of the score of the
+    /// model's outcome; 0: the outcome of ω itself.
+    fm_noise_draws: usize,
+    /// `--inner N`: N C-REPS iterations per update, each on freshly drawn virtual samples from
+    /// the policy the previous iteration produced (the real samples in every iteration).
+    inner: usize,
+    /// `--fmkin 1`: the forward model's input is the release state (p, ṗ) = FK(ω) of the arm
+    /// (the robot's own kinematics) instead of ω; it still knows nothing of the ball's flight.
+    fm_kin: bool,
 }
 
 /// One real rollout as the learner keeps it.
@@ -242,12 +255,12 @@ fn poly_features(w: &[f64], degree: usize, out: &mut Vec<f64>) {
 }
 
 impl ForwardModel {
-    fn new() -> Self {
+    fn new(dim: usize) -> Self {
         let cfg = GpConfig { mean: MeanFunction::SampleMean, ..GpConfig::default() };
         let gps = (0..3)
             .map(|_| {
-                let h = Hyper::new(1.0, 0.1, vec![1.0; 6]).unwrap_or_else(|e| panic!("hyper: {e}"));
-                GpRegression::with_config(6, h, cfg).unwrap_or_else(|e| panic!("GP: {e}"))
+                let h = Hyper::new(1.0, 0.1, vec![1.0; dim]).unwrap_or_else(|e| panic!("hyper: {e}"));
+                GpRegression::with_config(dim, h, cfg).unwrap_or_else(|e| panic!("GP: {e}"))
             })
             .collect();
         ForwardModel { gps, degree: 0, window: 0, xs: Vec::new(), ys: Vec::new(), coef: Vec::new() }
@@ -361,9 +374,10 @@ fn run(st: &Settings, seed: u64) -> RunResult {
     let mut reals: Vec<Real> = Vec::new();
     let mut orm = Orm::new(seed);
     let mut models: Vec<ForwardModel> = (0..k_opts)
-        .map(|_| if st.fm_degree == 0 { ForwardModel::new() } else { ForwardModel::polynomial(st.fm_degree, st.fm_window) })
+        .map(|_| if st.fm_degree == 0 { ForwardModel::new(if st.fm_kin { 4 } else { 6 }) } else { ForwardModel::polynomial(st.fm_degree, st.fm_window) })
         .collect();
     let mut ws = RepsWorkspace::new();
+    let (mut noise_ss, mut noise_n) = (0.0f64, 0usize);
     let relabel_range = if st.k2 { (2.0, 10.0) } else { (2.0, 6.0) };
     let ranges = [(2.0, 6.0), (6.0, 10.0)];
     let mut learning: Vec<(f64, bool)> = Vec::new();
@@ -407,7 +421,12 @@ fn run(st: &Settings, seed: u64) -> RunResult {
             orm.fit_hyper();
         }
         if st.virtual_samples > 0 {
-            models[k].push(&w6, &ContextFreeOutcome::of_throw(&nt.throw));
+            let fit_to = if st.fm_executed { &nt.executed_omega } else { &w6 };
+            models[k].push(&fm_input(&p, st.fm_kin, k, fit_to), &ContextFreeOutcome::of_throw(&nt.throw));
+            for j in 3..6 {
+                noise_ss += (nt.executed_omega[j] - w6[j]).powi(2);
+            }
+            noise_n += 3;
             if st.fm_degree > 0 {
                 models[k].fit_polynomial();
             } else if hyper_due {
@@ -426,7 +445,7 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                 let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
                 let Ok(th) = prefhrl_ball::throw(&p, BallOption::Left, &w6, 4.0) else { continue };
                 exact.push(th.true_reward);
-                let o = models[0].predict(&w).outcome_at(&p, 4.0).unwrap_or([f64::INFINITY, 0.0]);
+                let o = models[0].predict(&fm_input(&p, st.fm_kin, 0, &w)).outcome_at(&p, 4.0).unwrap_or([f64::INFINITY, 0.0]);
                 model.push(true_reward(&p, o));
                 pref.push(orm.score(&th.outcome));
             }
@@ -493,37 +512,61 @@ fn run(st: &Settings, seed: u64) -> RunResult {
             } else {
                 scored[k] = samples.clone();
             }
-            // Virtual samples: ω from the (broadened) policy at s′, scored through the forward model.
-            for _ in 0..st.virtual_samples {
-                let s2 = relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>();
-                let pol = &policies[k];
-                let mut w = pol.mean(&[s2]).unwrap_or_else(|e| panic!("mean: {e}"));
-                let l = pol.cholesky();
-                let z: Vec<f64> = (0..6).map(|_| StandardNormal.sample(&mut rng)).collect();
-                for i in 0..6 {
-                    for j in 0..=i {
-                        w[i] += st.virtual_spread * l[i * 6 + j] * z[j];
+            // Virtual samples: ω from the (broadened) policy at s′, scored through the forward
+            // model; with `--inner N` N updates, each on fresh virtual samples of the latest policy.
+            let real_samples = samples;
+            let noise_std = if noise_n > 0 { (noise_ss / noise_n as f64).sqrt() } else { 0.0 };
+            let mut updated = Ok(policies[k].clone());
+            for _ in 0..st.inner {
+                let Ok(pol) = updated.as_ref() else { break };
+                let pol = pol.clone();
+                let mut samples = real_samples.clone();
+                for _ in 0..st.virtual_samples {
+                    let s2 = relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>();
+                    let mut w = pol.mean(&[s2]).unwrap_or_else(|e| panic!("mean: {e}"));
+                    let l = pol.cholesky();
+                    let z: Vec<f64> = (0..6).map(|_| StandardNormal.sample(&mut rng)).collect();
+                    for i in 0..6 {
+                        for j in 0..=i {
+                            w[i] += st.virtual_spread * l[i * 6 + j] * z[j];
+                        }
+                    }
+                    let score_of = |w: &[f64]| -> f64 {
+                        let free = if st.exact_model {
+                            let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
+                            prefhrl_ball::throw(&p, option_of(k), &w6, s2).map(|t| ContextFreeOutcome::of_throw(&t)).ok()
+                        } else {
+                            Some(models[k].predict(&fm_input(&p, st.fm_kin, k, w)))
+                        };
+                        let o = free.and_then(|f| f.outcome_at(&p, s2).ok()).unwrap_or([f64::INFINITY, 0.0]);
+                        match st.score {
+                            Score::True => true_reward(&p, o),
+                            Score::Pref => orm.score(&o),
+                        }
+                    };
+                    let score = if st.fm_noise_draws == 0 {
+                        score_of(&w)
+                    } else {
+                        let mut acc = 0.0;
+                        for _ in 0..st.fm_noise_draws {
+                            let mut x = w.clone();
+                            for xj in &mut x[3..6] {
+                                let e: f64 = StandardNormal.sample(&mut rng);
+                                *xj += noise_std * e;
+                            }
+                            acc += score_of(&x);
+                        }
+                        acc / st.fm_noise_draws as f64
+                    };
+                    if score.is_finite() {
+                        samples.push(Sample { context: vec![s2], omega: w, reward: score });
                     }
                 }
-                let free = if st.exact_model {
-                    let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
-                    prefhrl_ball::throw(&p, option_of(k), &w6, s2).map(|t| ContextFreeOutcome::of_throw(&t)).ok()
-                } else {
-                    Some(models[k].predict(&w))
+                updated = match st.learner {
+                    Learner::Creps => reps_update_with(&pol, &samples, &st.reps, &mut ws).map(|r| r.policy),
+                    Learner::Ccmaes => ccmaes_update(&pol, &mut cma[k], &samples, &st.cma).map(|r| r.policy),
                 };
-                let o = free.and_then(|f| f.outcome_at(&p, s2).ok()).unwrap_or([f64::INFINITY, 0.0]);
-                let score = match st.score {
-                    Score::True => true_reward(&p, o),
-                    Score::Pref => orm.score(&o),
-                };
-                if score.is_finite() {
-                    samples.push(Sample { context: vec![s2], omega: w, reward: score });
-                }
             }
-            let updated = match st.learner {
-                Learner::Creps => reps_update_with(&policies[k], &samples, &st.reps, &mut ws).map(|r| r.policy),
-                Learner::Ccmaes => ccmaes_update(&policies[k], &mut cma[k], &samples, &st.cma).map(|r| r.policy),
-            };
             match updated {
                 Ok(pol) => policies[k] = pol,
                 Err(e) => eprintln!("seed {seed} rollout {t}: update of option {k} failed: {e}"),
@@ -549,6 +592,17 @@ fn run(st: &Settings, seed: u64) -> RunResult {
     let mean = |a: usize, b: usize| learning[a..b].iter().map(|x| x.0).sum::<f64>() / (b - a) as f64;
     let correct = learning[4 * n / 5..].iter().filter(|x| x.1).count() as f64 / (n - 4 * n / 5) as f64;
     RunResult { mid: mean(2 * n / 5, n / 2), end: mean(4 * n / 5, n), correct, seconds: start.elapsed().as_secs_f64() }
+}
+
+/// The forward model's input for ω of option k: ω itself, or with `--fmkin 1` the release
+/// state (p_x, p_z, ṗ_x, ṗ_z) of the arm.
+fn fm_input(p: &BallParams, kin: bool, k: usize, w: &[f64]) -> Vec<f64> {
+    if !kin {
+        return w.to_vec();
+    }
+    let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
+    let (pos, vel) = prefhrl_ball::release_state(p, option_of(k), &w6);
+    vec![pos[0], pos[1], vel[0], vel[1]]
 }
 
 fn option_of(k: usize) -> BallOption {
@@ -659,6 +713,10 @@ fn main() {
         fm_window: num("--fmwindow", 80.0) as usize,
         features: num("--features", 10.0) as usize,
         bw: num("--bw", 1.0),
+        fm_executed: num("--fmexec", 0.0) > 0.5,
+        fm_noise_draws: num("--fmnoise", 0.0) as usize,
+        inner: num("--inner", 1.0).max(1.0) as usize,
+        fm_kin: num("--fmkin", 0.0) > 0.5,
     };
     let seeds = num("--seeds", 8.0) as u64;
     let (mut mids, mut ends, mut corrects, mut secs) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());

@@ -1,0 +1,99 @@
+//! Model-based policy improvement (`learner.model_iterations`, not the paper): C-REPS iterated
+//! on ω the learner draws itself and scores through the [`Surrogate`] gating sends with each
+//! update's [`Dataset`].
+//!
+//! One update of option k with N = `model_iterations`, V = `model_samples`:
+//!
+//! ```text
+//! π⁰ = π_k
+//! for n in 1..=N:
+//!     D = the option's real rollouts (the dataset's rows, the REPS window)
+//!       ∪ { (s_j, ω_j, R̄(o(ω_j, s_j))) : s_j one of the option's real contexts drawn at
+//!           random, ω_j ~ πⁿ⁻¹(·|s_j), j ≤ V }
+//!     πⁿ = C-REPS(πⁿ⁻¹, D; ε = model_epsilon, γ = model_max_entropy_decrease)
+//! π_k ← πᴺ
+//! ```
+//!
+//! o(ω, s) is the ball task's outcome at context s of the context-free outcome
+//! c = (p_hit, v0) the option's forward model predicts for ω (gating's
+//! [`ForwardModel`], on the arm's release state): o = (‖p_goal(s) − p_hit‖, v0)
+//! ([`prefhrl_ball::ContextFreeOutcome::outcome_at`]). R̄ is the preference model's posterior
+//! mean ([`Surrogate::preference_mean`]); for the true-reward reference, R(o).
+//!
+//! Each iteration moves the policy by at most ε in KL, so N iterations reach further than the
+//! paper's single step on the same real data; the entropy bound keeps the search broad enough
+//! for the next real rollouts to correct the model.
+
+use prefhrl_ball::BallParams;
+use prefhrl_policy::surrogate::ball_score;
+use prefhrl_protocol::*;
+use prefhrl_reps::{LinearGaussianPolicy, RepsConfig, RepsError, RepsWorkspace, Sample, reps_update_with};
+use rand::{Rng, RngExt};
+
+/// The settings of the model iterations of one run.
+#[derive(Debug, Clone)]
+pub struct ModelSearch {
+    pub iterations: usize,
+    pub samples: usize,
+    pub reps: RepsConfig,
+    pub params: BallParams,
+}
+
+/// Why an update fell back to the paper's single step.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    #[error("the dataset carries no surrogate (kind none: no preference fitted yet)")]
+    NoSurrogate,
+    #[error("option {0} has no forward model yet (fewer throws than regressors)")]
+    NoForwardModel(usize),
+    #[error("option {0} has no real rollout in the dataset")]
+    NoContexts(usize),
+    #[error("REPS on the model samples failed: {0}")]
+    Reps(#[from] RepsError),
+}
+
+impl ModelSearch {
+    /// π_k after the model iterations on `real` (the option's real REPS samples), and the KL
+    /// of the last iteration's step. The model samples are drawn at `contexts` (the option's
+    /// real contexts, all of them: where the upper level has used the option).
+    pub fn improve<R: Rng + ?Sized>(
+        &self,
+        policy: &LinearGaussianPolicy,
+        k: usize,
+        real: &[Sample],
+        contexts: &[f64],
+        surrogate: &Surrogate,
+        rng: &mut R,
+        ws: &mut RepsWorkspace,
+    ) -> Result<(LinearGaussianPolicy, f64), ModelError> {
+        if surrogate.kind() == SurrogateKind::None {
+            return Err(ModelError::NoSurrogate);
+        }
+        // (kind and forward model checked: every draw can be scored)
+        if surrogate.forward.get(k).is_none_or(|f| f.n_features == 0) {
+            return Err(ModelError::NoForwardModel(k));
+        }
+        if contexts.is_empty() {
+            return Err(ModelError::NoContexts(k));
+        }
+        let mut current = policy.clone();
+        let mut kl = 0.0;
+        let mut phi = Vec::with_capacity(MAX_FORWARD_FEATURES);
+        let mut samples: Vec<Sample> = Vec::with_capacity(real.len() + self.samples);
+        for _ in 0..self.iterations {
+            samples.clear();
+            samples.extend_from_slice(real);
+            for _ in 0..self.samples {
+                let s = contexts[rng.random_range(0..contexts.len())];
+                let Ok(omega) = current.sample(&[s], rng) else { continue };
+                if let Some(r) = ball_score(surrogate, &self.params, k, &omega, s, &mut phi) {
+                    samples.push(Sample { context: vec![s], omega, reward: r });
+                }
+            }
+            let report = reps_update_with(&current, &samples, &self.reps, ws)?;
+            kl = report.kl;
+            current = report.policy;
+        }
+        Ok((current, kl))
+    }
+}
