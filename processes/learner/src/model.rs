@@ -97,3 +97,69 @@ impl ModelSearch {
         Ok((current, kl))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use prefhrl_ball::{BallOption, throw};
+    use prefhrl_config::Config;
+    use prefhrl_policy::surrogate::{ThrowWindow, ball_model_input, fill_surrogate};
+    use rand::SeedableRng;
+
+    /// Mean noise-free true reward of `n` throws of `policy` at each of `contexts`.
+    fn expected_reward(policy: &LinearGaussianPolicy, contexts: &[f64], p: &BallParams, rng: &mut rand_chacha::ChaCha8Rng) -> f64 {
+        let (mut acc, mut n) = (0.0, 0);
+        for &s in contexts {
+            for _ in 0..200 {
+                let w = policy.sample(&[s], rng).unwrap();
+                let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
+                acc += throw(p, BallOption::Left, &w6, s).map(|t| t.true_reward).unwrap_or(-10.0);
+                n += 1;
+            }
+        }
+        acc / n as f64
+    }
+
+    /// With the true-reward surrogate and a forward model fitted to throws of the initial
+    /// policy, the model iterations raise the left option's expected true reward at the
+    /// contexts they sample, and the last step stays within its KL bound ε.
+    #[test]
+    fn model_iterations_improve_the_policy_and_respect_the_kl_bound() {
+        let config = Config::default();
+        let p = config.ball_params();
+        let policy = prefhrl_policy::initial_policies(&config).unwrap().remove(0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let contexts = [3.0, 3.5, 4.0, 4.5, 5.0];
+        let mut window = ThrowWindow::new(200);
+        for i in 0..200 {
+            let s = contexts[i % contexts.len()];
+            let w = policy.sample(&[s], &mut rng).unwrap();
+            let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
+            let t = throw(&p, BallOption::Left, &w6, s).unwrap();
+            let c = prefhrl_ball::ContextFreeOutcome::of_throw(&t);
+            window.push(ball_model_input(&p, 0, &w).unwrap(), [c.p_hit[0], c.p_hit[1], c.v0]);
+        }
+        let mut d = Dataset::boxed_zeroed();
+        let table = RewardTable::boxed_zeroed();
+        fill_surrogate(&mut d.surrogate, &table, true, &[window.clone(), window]);
+        let reps = RepsConfig { epsilon: 1.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
+        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone() };
+        let mut ws = RepsWorkspace::new();
+        let (improved, kl) = search.improve(&policy, 0, &[], &contexts, &d.surrogate, &mut rng, &mut ws).unwrap();
+        assert!(kl <= 1.0 + 1e-3, "the last step's KL {kl} exceeds ε = 1");
+        let before = expected_reward(&policy, &contexts, &p, &mut rng);
+        let after = expected_reward(&improved, &contexts, &p, &mut rng);
+        assert!(after > before + 0.5, "expected true reward {before:.3} -> {after:.3}");
+    }
+
+    #[test]
+    fn without_a_surrogate_the_iterations_refuse() {
+        let config = Config::default();
+        let policy = prefhrl_policy::initial_policies(&config).unwrap().remove(0);
+        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params() };
+        let d = Dataset::boxed_zeroed();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+        let r = search.improve(&policy, 0, &[], &[3.0], &d.surrogate, &mut rng, &mut RepsWorkspace::new());
+        assert!(matches!(r, Err(ModelError::NoSurrogate)), "{r:?}");
+    }
+}

@@ -591,6 +591,52 @@ mod tests {
         }
     }
 
+    /// Every table carries R̄ as a function of the outcome (weights on its outcomes and the
+    /// kernel): evaluated at the table's own outcomes through `Surrogate::preference_mean` (what
+    /// gating and the learner use) it gives the table's means, and at a new outcome the
+    /// preference model's predictive mean.
+    #[test]
+    fn the_table_weights_reproduce_the_posterior_mean() {
+        let c = small_config(0.0, false);
+        let mut m = OrmMachine::new(&c, 1).unwrap();
+        let mut out = SentLog::default();
+        let mut last: Option<RewardTable> = None;
+        for e in 0..14u64 {
+            let mut o = test_outcome(e);
+            o.header.episode = e;
+            m.handle(Input::Outcome(&o), &mut out);
+            loop {
+                let sent = std::mem::take(&mut out.0);
+                if sent.is_empty() {
+                    break;
+                }
+                for (t, _, b) in sent {
+                    match t {
+                        Topic::Query => m.handle(Input::Preference(&answer(b.downcast_ref::<Query>().unwrap())), &mut out),
+                        Topic::RewardTable => last = Some(*b.downcast_ref::<RewardTable>().unwrap()),
+                        _ => {}
+                    }
+                }
+            }
+        }
+        let t = last.expect("tables were published");
+        assert_eq!((t.outcome_len, t.n_support), (2, t.n));
+        let mut d = Dataset::boxed_zeroed();
+        let g = &mut d.surrogate;
+        g.kind = SurrogateKind::PreferenceMean as u32;
+        (g.outcome_len, g.n_support, g.sigma_f) = (t.outcome_len, t.n_support, t.kernel_sigma_f);
+        g.lengthscales = t.kernel_lengthscales;
+        g.support = t.support;
+        g.weights = t.weights;
+        for i in 0..t.n as usize {
+            let r = g.preference_mean(&t.support[i][..2]);
+            assert!((r - t.mean[i]).abs() < 1e-6 * (1.0 + t.mean[i].abs()), "outcome {i}: {r} vs {}", t.mean[i]);
+        }
+        let o = [1.3, 4.2];
+        let (mu, _) = m.model().predict(&o).unwrap();
+        assert!((g.preference_mean(&o) - mu).abs() < 1e-9 * (1.0 + mu.abs()));
+    }
+
     #[test]
     fn span_lengthscales_until_the_first_fit_then_fitted_at_the_preference_count() {
         let mut c = small_config(0.0, false);
