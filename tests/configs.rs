@@ -19,6 +19,11 @@ const CASES: &[(&str, &str, &str)] = &[
     ("timeout below interval", "[supervisor]\nheartbeat_interval_ms = 500\nheartbeat_timeout_ms = 100\n", "supervisor.heartbeat_timeout_ms"),
     ("srinivas delta", "[gating.beta]\nkind = \"srinivas\"\ndelta = 2.0\ndomain_size = 10.0\n", "gating.beta.delta"),
     ("unknown oracle mode", "[oracle]\nmode = \"telepathy\"\n", "oracle.mode"),
+    ("model iterations on grasp", "[run]\ntask = \"grasp\"\n[learner]\nmodel_iterations = 5\n", "learner.model_iterations"),
+    ("zero model samples", "[learner]\nmodel_iterations = 5\nmodel_samples = 0\n", "learner.model_samples"),
+    ("tiny forward-model window", "[learner]\nmodel_iterations = 5\n[gating]\nforward_model_window = 4\n", "gating.forward_model_window"),
+    ("unknown option mean", "[gating]\noption_mean = \"oracle\"\n", "gating.option_mean"),
+    ("model option mean on grasp", "[run]\ntask = \"grasp\"\n[gating]\noption_mean = \"model\"\n", "gating.option_mean"),
 ];
 
 #[test]

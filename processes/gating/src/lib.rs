@@ -95,6 +95,8 @@ pub struct GatingMachine {
     /// `latest` (its `surrogate` field) holds as of the last integrated episode.
     option_mean_model: bool,
     latest: Box<Dataset>,
+    /// R̄ of `latest`, built at the first use after it changed.
+    latest_score: Option<Option<surrogate::OutcomeScore>>,
 }
 
 impl GatingMachine {
@@ -149,6 +151,7 @@ impl GatingMachine {
             model_based: (config.learner.model_iterations > 0 || config.gating.option_mean == OptionMean::Model).then(|| config.ball_params()),
             option_mean_model: config.gating.option_mean == OptionMean::Model,
             latest: Dataset::boxed_zeroed(),
+            latest_score: None,
             throw_windows: vec![surrogate::ThrowWindow::new(config.gating.forward_model_window as usize); dims.options as usize],
         })
     }
@@ -208,7 +211,11 @@ impl GatingMachine {
             let off = self.offsets[k];
             let model_mean = match (&self.model_based, self.option_mean_model) {
                 (Some(params), true) if surrogate::can_score(&self.latest.surrogate, k) => {
-                    let scores: Vec<f64> = omegas.chunks(w).filter_map(|om| surrogate::ball_score(&self.latest.surrogate, params, k, om, s[0], &mut phi)).collect();
+                    let score = self.latest_score.get_or_insert_with(|| surrogate::OutcomeScore::of(&self.latest.surrogate));
+                    let scores: Vec<f64> = match score {
+                        Some(score) => omegas.chunks(w).filter_map(|om| surrogate::ball_score(&self.latest.surrogate, score, params, k, om, s[0], &mut phi)).collect(),
+                        None => Vec::new(),
+                    };
                     (!scores.is_empty()).then(|| scores.iter().sum::<f64>() / scores.len() as f64)
                 }
                 _ => None,
@@ -298,6 +305,7 @@ impl GatingMachine {
             }
             if self.option_mean_model {
                 surrogate::fill_surrogate(&mut self.latest.surrogate, table, self.target_source.reads_ground_truth(), &self.throw_windows);
+                self.latest_score = None;
             }
         }
         // R̄(o_i) is re-estimated after every model update: replace every target.

@@ -25,7 +25,7 @@
 //! for the next real rollouts to correct the model.
 
 use prefhrl_ball::BallParams;
-use prefhrl_policy::surrogate::ball_score;
+use prefhrl_policy::surrogate::{OutcomeScore, ball_score};
 use prefhrl_protocol::*;
 use prefhrl_reps::{LinearGaussianPolicy, RepsConfig, RepsError, RepsWorkspace, Sample, reps_update_with};
 use rand::{Rng, RngExt};
@@ -66,10 +66,7 @@ impl ModelSearch {
         rng: &mut R,
         ws: &mut RepsWorkspace,
     ) -> Result<(LinearGaussianPolicy, f64), ModelError> {
-        if surrogate.kind() == SurrogateKind::None {
-            return Err(ModelError::NoSurrogate);
-        }
-        // (kind and forward model checked: every draw can be scored)
+        let Some(score) = OutcomeScore::of(surrogate) else { return Err(ModelError::NoSurrogate) };
         if surrogate.forward.get(k).is_none_or(|f| f.n_features == 0) {
             return Err(ModelError::NoForwardModel(k));
         }
@@ -86,7 +83,7 @@ impl ModelSearch {
             for _ in 0..self.samples {
                 let s = contexts[rng.random_range(0..contexts.len())];
                 let Ok(omega) = current.sample(&[s], rng) else { continue };
-                if let Some(r) = ball_score(surrogate, &self.params, k, &omega, s, &mut phi) {
+                if let Some(r) = ball_score(surrogate, &score, &self.params, k, &omega, s, &mut phi) {
                     samples.push(Sample { context: vec![s], omega, reward: r });
                 }
             }

@@ -92,6 +92,9 @@ pub struct OrmMachine {
     min_sigma_ratio: f64,
     /// Whether the tables carry R̄'s posterior variance (`gating.target_noise_from_model` > 0).
     publish_variance: bool,
+    /// Whether the tables carry R̄ as a function of the outcome (`RewardTable::weights`): only
+    /// its users need it (`learner.model_iterations`, `gating.option_mean = "model"`).
+    publish_weights: bool,
 }
 
 /// The partner pool of outcome e for `pair = "most_informative"`: the latest `recent` outcomes
@@ -160,6 +163,7 @@ impl OrmMachine {
             max_queries: config.orm.max_queries as usize,
             options: Vec::new(),
             publish_variance: config.gating.target_noise_from_model > 0.0,
+            publish_weights: config.learner.model_iterations > 0 || config.gating.option_mean == prefhrl_config::OptionMean::Model,
             min_sigma_ratio: config.orm.min_sigma_ratio,
         })
     }
@@ -402,7 +406,7 @@ impl OrmMachine {
         let variances = if self.publish_variance { self.model.variance_at_outcomes() } else { Vec::new() };
         // R̄ as a function of the outcome (`RewardTable::weights`), for whoever scores outcomes
         // that were never observed; only a model on the outcome space has one.
-        let weights = if self.space == RewardModelSpace::Outcome { self.model.outcome_weights() } else { Vec::new() };
+        let weights = if self.publish_weights && self.space == RewardModelSpace::Outcome { self.model.outcome_weights() } else { Vec::new() };
         let hyper = self.model.hyper().clone();
         let support: Vec<&[f64]> = (0..weights.len()).filter_map(|i| self.model.outcome(i)).collect();
         let (version, n_prefs) = (self.model_version, self.n_preferences);
@@ -597,7 +601,8 @@ mod tests {
     /// preference model's predictive mean.
     #[test]
     fn the_table_weights_reproduce_the_posterior_mean() {
-        let c = small_config(0.0, false);
+        let mut c = small_config(0.0, false);
+        c.learner.model_iterations = 1;
         let mut m = OrmMachine::new(&c, 1).unwrap();
         let mut out = SentLog::default();
         let mut last: Option<RewardTable> = None;

@@ -20,6 +20,7 @@ use std::collections::VecDeque;
 
 use faer::linalg::solvers::Solve;
 use prefhrl_ball::{BallOption, BallParams, ContextFreeOutcome, release_state, true_reward};
+use prefhrl_gp::exp_nonpositive;
 use prefhrl_protocol::*;
 
 /// Outputs of the ball's context-free outcome: p_hit,x, p_hit,z, v0.
@@ -103,18 +104,156 @@ impl ThrowWindow {
     }
 }
 
+/// R̄(o) = offset + Σ_i β_i σ_f² exp(−½ Σ_d (o_d − o_i,d)² / ℓ_d²) laid out for speed: the
+/// support scaled by 1/ℓ per dimension, one slice per dimension, β_i σ_f² in one slice, and
+/// the branch-free [`exp_nonpositive`] so the loop vectorises. Same value as
+/// [`Surrogate::preference_mean`] (the definition) to round-off.
+#[derive(Debug, Clone, Default)]
+pub struct RewardFunction {
+    inv_lengthscales: Vec<f64>,
+    /// `scaled[d][i]` = o_i,d / ℓ_d.
+    scaled: Vec<Vec<f64>>,
+    weights: Vec<f64>,
+    offset: f64,
+}
+
+impl RewardFunction {
+    /// R̄ of a [`SurrogateKind::PreferenceMean`] surrogate; `None` for the other kinds.
+    pub fn from_surrogate(s: &Surrogate) -> Option<Self> {
+        if s.kind() != SurrogateKind::PreferenceMean {
+            return None;
+        }
+        let d = (s.outcome_len as usize).min(MAX_OUTCOME_DIM);
+        let n = (s.n_support as usize).min(MAX_OUTCOMES);
+        let inv: Vec<f64> = s.lengthscales[..d].iter().map(|l| 1.0 / l).collect();
+        let scaled = (0..d).map(|j| s.support[..n].iter().map(|x| x[j] * inv[j]).collect()).collect();
+        let s2 = s.sigma_f * s.sigma_f;
+        let weights = s.weights[..n].iter().map(|b| b * s2).collect();
+        Some(RewardFunction { inv_lengthscales: inv, scaled, weights, offset: s.offset })
+    }
+
+    pub fn eval(&self, o: &[f64]) -> f64 {
+        let mut acc = 0.0;
+        match self.scaled.as_slice() {
+            [x0, x1] => {
+                let (a, b) = (o[0] * self.inv_lengthscales[0], o[1] * self.inv_lengthscales[1]);
+                #[cfg(target_arch = "x86_64")]
+                if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("avx512dq") {
+                    // SAFETY: the CPU has the features the function is compiled for.
+                    return self.offset + unsafe { sum_2d_avx512(a, b, x0, x1, &self.weights) };
+                }
+                acc = sum_2d(a, b, x0, x1, &self.weights);
+            }
+            dims => {
+                let z: Vec<f64> = o.iter().zip(&self.inv_lengthscales).map(|(x, l)| x * l).collect();
+                for (i, w) in self.weights.iter().enumerate() {
+                    let q: f64 = dims.iter().zip(&z).map(|(x, zj)| (zj - x[i]) * (zj - x[i])).sum();
+                    acc += w * exp_nonpositive(-0.5 * q);
+                }
+            }
+        }
+        self.offset + acc
+    }
+}
+
+/// Σ_i w_i exp(−½((a − u_i)² + (b − v_i)²)) in blocks of 64: the exponents of a block into
+/// one array, their exponentials (a branch-free copy of [`exp_nonpositive`] written on whole
+/// arrays, so each step vectorises), then eight partial sums; the result differs from a
+/// sequential sum by round-off only.
+#[inline(always)]
+fn sum_2d(a: f64, b: f64, u: &[f64], v: &[f64], w: &[f64]) -> f64 {
+    const B: usize = 64;
+    let n = w.len().min(u.len()).min(v.len());
+    let mut total = 0.0;
+    let mut x = [0.0f64; B];
+    let mut start = 0;
+    while start < n {
+        let m = (n - start).min(B);
+        let (uu, vv, ww) = (&u[start..start + m], &v[start..start + m], &w[start..start + m]);
+        for i in 0..m {
+            x[i] = -0.5 * ((a - uu[i]) * (a - uu[i]) + (b - vv[i]) * (b - vv[i]));
+        }
+        exp_block(&mut x[..m]);
+        let mut acc = [0.0f64; 8];
+        for (i, (e, wi)) in x[..m].iter().zip(ww).enumerate() {
+            acc[i % 8] += e * wi;
+        }
+        total += acc.iter().sum::<f64>();
+        start += m;
+    }
+    total
+}
+
+/// `x ← exp(x)` for x ≤ 0 element-wise: the reduction and polynomial of [`exp_nonpositive`]
+/// (2 ulp), 2ⁿ built from the integer bits of the rounded n (no float → int conversion).
+#[inline(always)]
+fn exp_block(x: &mut [f64]) {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    for xi in x.iter_mut() {
+        let xc = xi.clamp(-708.0, 0.0);
+        let shifted = xc * LOG2E + MAGIC;
+        let n = shifted - MAGIC;
+        let r = (xc - n * LN2_HI) - n * LN2_LO;
+        let mut p = 1.0 / 6_227_020_800.0;
+        p = p * r + 1.0 / 479_001_600.0;
+        p = p * r + 1.0 / 39_916_800.0;
+        p = p * r + 1.0 / 3_628_800.0;
+        p = p * r + 1.0 / 362_880.0;
+        p = p * r + 1.0 / 40_320.0;
+        p = p * r + 1.0 / 5_040.0;
+        p = p * r + 1.0 / 720.0;
+        p = p * r + 1.0 / 120.0;
+        p = p * r + 1.0 / 24.0;
+        p = p * r + 1.0 / 6.0;
+        p = p * r + 0.5;
+        p = p * r + 1.0;
+        p = p * r + 1.0;
+        // The low bits of `shifted` hold n (two's complement, |n| < 2^11): 2^n's exponent field.
+        let nbits = shifted.to_bits().wrapping_sub(MAGIC.to_bits());
+        let scale = f64::from_bits(nbits.wrapping_add(1023) << 52);
+        *xi = if *xi < -708.0 { 0.0 } else { p * scale };
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,avx512dq")]
+unsafe fn sum_2d_avx512(a: f64, b: f64, u: &[f64], v: &[f64], w: &[f64]) -> f64 {
+    sum_2d(a, b, u, v, w)
+}
+
+/// How a predicted outcome is scored: R̄ of the preference model, or the task's true reward
+/// (the true-reward reference).
+#[derive(Debug, Clone)]
+pub enum OutcomeScore {
+    Preference(RewardFunction),
+    TrueReward,
+}
+
+impl OutcomeScore {
+    /// `None` for a surrogate of kind None.
+    pub fn of(s: &Surrogate) -> Option<Self> {
+        match s.kind() {
+            SurrogateKind::PreferenceMean => RewardFunction::from_surrogate(s).map(OutcomeScore::Preference),
+            SurrogateKind::TrueReward => Some(OutcomeScore::TrueReward),
+            SurrogateKind::None => None,
+        }
+    }
+}
+
 /// R̄ (or R, for the true-reward reference) of the outcome the forward model of option k
 /// predicts for ω at context s: o = (‖p_goal(s) − p̂_hit‖, v̂0) from ĉ = Bᵀφ(x(ω)).
-pub fn ball_score(surrogate: &Surrogate, params: &BallParams, k: usize, omega: &[f64], s: f64, phi: &mut Vec<f64>) -> Option<f64> {
+pub fn ball_score(surrogate: &Surrogate, score: &OutcomeScore, params: &BallParams, k: usize, omega: &[f64], s: f64, phi: &mut Vec<f64>) -> Option<f64> {
     let x = ball_model_input(params, k as u32, omega)?;
     let mut c = [0.0; 3];
     surrogate.forward.get(k)?.predict(&x, phi, &mut c)?;
     let free = ContextFreeOutcome::new([c[0], c[1]], c[2].max(0.0)).ok()?;
     let o = free.outcome_at(params, s).ok()?;
-    let r = match surrogate.kind() {
-        SurrogateKind::PreferenceMean => surrogate.preference_mean(&o),
-        SurrogateKind::TrueReward => true_reward(params, o),
-        SurrogateKind::None => return None,
+    let r = match score {
+        OutcomeScore::Preference(f) => f.eval(&o),
+        OutcomeScore::TrueReward => true_reward(params, o),
     };
     r.is_finite().then_some(r)
 }
@@ -172,6 +311,26 @@ mod tests {
             for (a, b) in out.iter().zip(truth(&x)) {
                 assert!((a - b).abs() < 1e-4, "{a} vs {b}");
             }
+        }
+    }
+
+    /// The fast R̄ equals the definition ([`Surrogate::preference_mean`]).
+    #[test]
+    fn the_fast_reward_function_equals_the_definition() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(9);
+        let mut d = Dataset::boxed_zeroed();
+        let s = &mut d.surrogate;
+        (s.kind, s.outcome_len, s.n_support, s.sigma_f, s.offset) = (SurrogateKind::PreferenceMean as u32, 2, 300, 1.7, -0.4);
+        s.lengthscales[..2].copy_from_slice(&[0.8, 2.5]);
+        for i in 0..300 {
+            s.support[i][..2].copy_from_slice(&[rng.random::<f64>() * 6.0, 4.0 + rng.random::<f64>() * 6.0]);
+            s.weights[i] = rng.random::<f64>() - 0.5;
+        }
+        let f = RewardFunction::from_surrogate(s).unwrap();
+        for _ in 0..100 {
+            let o = [rng.random::<f64>() * 8.0 - 1.0, rng.random::<f64>() * 12.0];
+            let (a, b) = (f.eval(&o), s.preference_mean(&o));
+            assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
         }
     }
 

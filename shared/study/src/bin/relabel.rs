@@ -40,7 +40,13 @@
 //!   kinematics or ballistics in the learner. `--fmdeg 1|2`: instead, a local polynomial
 //!   (linear / quadratic in ω, ridge least squares) on the option's latest `--fmwindow` (80)
 //!   throws, refitted after every throw. `--fmexact 1`: the simulator's noise-free throw
-//!   instead (an upper bound, not a learner).
+//!   instead (an upper bound, not a learner). `--fmexec 1`: the model is fitted to the
+//!   *executed* ω (what the joint encoders measure: commanded + noise), a noise-free map;
+//!   `--fmkin 1`: its input is the arm's release state (p, ṗ) = FK(ω) (the robot's own
+//!   kinematics; still nothing of the flight); `--fmnoise J`: a virtual sample's score is the
+//!   mean over J draws of the execution noise (its std estimated from executed − commanded);
+//!   `--inner N`: N C-REPS iterations per update, each on fresh virtual samples of the policy
+//!   the previous iteration produced (what the pipeline's `learner.model_iterations` does).
 //! * Other flags (defaults = configs/ball_throw.toml where it has one): `--eps 1` (C-REPS KL
 //!   bound), `--ent γ` (entropy bound), `--ridge 1e-2`, `--minstd 0.01`, `--features 10`
 //!   (SE centres evenly over [2, 10]), `--bw 1`, `--parents μ` (C-CMA-ES, default all),
