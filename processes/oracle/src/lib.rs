@@ -7,9 +7,17 @@
 //!
 //! Queries are answered strictly in the order they were asked, each once both true rewards are
 //! known, so the answers are a function of the seed alone.
+//!
+//! A person answers through [`human::HumanOracle`] (the query bookkeeping), shown in a terminal
+//! ([`terminal`]) or a local web page ([`web`]); [`present`] builds what both show and [`draw`]
+//! draws the rollouts. [`attach`] reads what an attaching oracle needs from the run's journal.
 
+pub mod attach;
+pub mod draw;
 pub mod human;
+pub mod present;
 pub mod terminal;
+pub mod web;
 
 use std::collections::{BTreeMap, VecDeque};
 

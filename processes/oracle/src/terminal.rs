@@ -1,47 +1,61 @@
-//! The terminal side of the human oracle: [`TerminalOracle`] wraps the pure [`HumanOracle`]
-//! state machine with a terminal. Lines typed by the person arrive on a channel (a reader thread
-//! owns stdin); prompts are written to the terminal. The runtime calls `on_tick` when idle, which
-//! is where typed answers are turned into [`Preference`] messages.
+//! The terminal face of the human oracle: [`TerminalOracle`] wraps the pure [`HumanOracle`]
+//! with a terminal. Lines typed by the person arrive on a channel (a reader thread owns stdin);
+//! each query is written to the terminal as [`crate::present::query_text`] (both rollouts as
+//! text drawings, the outcome numbers and which way each is better). The runtime calls
+//! `on_tick` when idle, which is where typed answers become [`Preference`] messages. Logs stay
+//! out of the prompt: the runtime prints only WARN and above in a person's terminal, and the
+//! full log goes to `RUN_DIR/trace/oracle.jsonl`.
 
 use std::io::Write;
 use std::sync::mpsc::{Receiver, TryRecvError};
 
 use prefhrl_protocol::*;
 
-use crate::human::{parse_answer, render_query, Answer, HumanOracle};
+use crate::human::{Answer, HumanOracle, parse_answer};
+use crate::present::{Drawer, answer_message, query_text};
 
 pub struct TerminalOracle<W: Write> {
     inner: HumanOracle,
+    drawer: Drawer,
     lines: Receiver<String>,
     term: W,
+    columns: usize,
     /// The query id whose prompt is on the screen.
     prompted: Option<u64>,
     waiting_note: bool,
     quit: bool,
-    answered: u64,
 }
 
 impl<W: Write> TerminalOracle<W> {
-    pub fn new(inner: HumanOracle, lines: Receiver<String>, term: W) -> Self {
-        TerminalOracle { inner, lines, term, prompted: None, waiting_note: false, quit: false, answered: 0 }
+    pub fn new(inner: HumanOracle, drawer: Drawer, lines: Receiver<String>, term: W, columns: usize) -> Self {
+        TerminalOracle { inner, drawer, lines, term, columns, prompted: None, waiting_note: false, quit: false }
     }
 
-    /// Queries answered in this session.
-    pub fn answered(&self) -> u64 {
-        self.answered
+    /// Answers given in this session, and skips among them.
+    pub fn session_counts(&self) -> (u64, u64) {
+        self.inner.session_counts()
     }
 
     fn prompt(&mut self) {
-        let current = self.inner.current().map(|q| (q.query_id, render_query(self.inner.task(), q, self.inner.waiting())));
+        let current = self.inner.current().map(|q| q.query_id);
+        if let Some(shown) = self.prompted
+            && current != Some(shown)
+            && self.inner.recorded(shown).is_some_and(|r| !r.here)
+        {
+            let _ = writeln!(self.term, "\nQuery {shown} was answered elsewhere (another oracle); moving on.");
+        }
         match current {
-            Some((id, text)) if self.prompted != Some(id) => {
+            Some(id) if self.prompted != Some(id) => {
+                let q = *self.inner.current().expect("current query");
+                let text = query_text(&self.inner, &self.drawer, &q, self.columns);
                 let _ = self.term.write_all(text.as_bytes());
                 let _ = self.term.flush();
                 self.prompted = Some(id);
                 self.waiting_note = false;
             }
             None if !self.waiting_note => {
-                let _ = writeln!(self.term, "\nNo query waiting; rollouts go on. (q to quit)");
+                let (done, total) = self.inner.progress();
+                let _ = writeln!(self.term, "\nNo query waiting; rollouts go on (episode {done} of {total}). (q to quit)");
                 let _ = self.term.flush();
                 self.waiting_note = true;
                 self.prompted = None;
@@ -68,19 +82,24 @@ impl<W: Write> StateMachine for TerminalOracle<W> {
     }
 
     fn on_tick<O: Outbox>(&mut self, out: &mut O) {
+        self.inner.on_tick(out);
         loop {
             match self.lines.try_recv() {
                 Ok(line) => match parse_answer(&line) {
                     Some(Answer::Quit) => {
-                        let _ = writeln!(self.term, "Detaching; unanswered queries stay queued in the run.");
+                        self.inner.tally().quit.store(true, std::sync::atomic::Ordering::Relaxed);
                         self.quit = true;
                         return;
                     }
                     Some(a) => {
-                        if self.inner.answer(a, out) {
-                            self.answered += 1;
-                            self.prompted = None;
+                        let id = self.inner.current().map(|q| q.query_id);
+                        let r = self.inner.answer_current(a, out);
+                        if r.is_err() || id.is_none() {
+                            let (m, _) = answer_message(id.unwrap_or(0), &r);
+                            let _ = writeln!(self.term, "{m}");
                         }
+                        self.prompted = None;
+                        self.waiting_note = false;
                         self.prompt();
                     }
                     None => {
@@ -102,6 +121,6 @@ impl<W: Write> StateMachine for TerminalOracle<W> {
     }
 
     fn last_episode(&self) -> u64 {
-        self.answered
+        self.inner.last_episode()
     }
 }

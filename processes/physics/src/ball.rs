@@ -123,6 +123,7 @@ impl BallPhysics {
             m.true_reward = t.true_reward;
             m.executed_omega[..6].copy_from_slice(&thrown.executed_omega);
             m.detail = [t.hit[0], t.hit[1], t.release[0], t.release[1]];
+            m.view[0] = s;
         });
         self.done = e + 1;
         self.pending.pop_front();

@@ -8,8 +8,10 @@
 //!   the action's option, one [`prefhrl_grasp::rollout`]; the physics alone decides success;
 //! - publishes `Outcome(e)`: o = (Δp_xy, Δp_z, Δq), `lifted` = δ_lift, and the hand–object
 //!   contact points (object frame) of a successful grasp; no reward;
-//! - publishes `GroundTruth(e)`: the true reward (Eq. 19) and `detail` = (γ_grasp, γ_lift,
-//!   success, the object's grasp type index), for the oracle and the recorder only.
+//! - publishes `GroundTruth(e)`: the true reward (Eq. 19), `detail` = (γ_grasp, γ_lift,
+//!   success, the object's grasp type index) and `view` (s̃, the object's pose before the grasp
+//!   and after the hold, the closed finger angles: what the human oracle draws), for the
+//!   oracle and the recorder only.
 //!
 //! # Demonstrations
 //! Episodes `0..3·n` (n = `grasp.demonstrations_per_type`, 12 by default: 36 demonstrations)
@@ -222,9 +224,23 @@ impl GraspPhysics {
                 (t, w)
             }
         };
+        // What a person watching would see (GroundTruth::view): s̃, the object before and after,
+        // the closed fingers. A rejected rollout leaves the poses zero (the object lay untouched).
+        let mut view = [0.0; MAX_VIEW_DIM];
+        let v = GroundTruth::GRASP_VIEW;
+        view[v.scene..v.scene + 4].copy_from_slice(&[cur.object_id as f64, cur.pose.x, cur.pose.y, cur.pose.yaw]);
         let (outcome, lifted, gamma, reward, executed, contacts) =
             match prefhrl_grasp::rollout(&self.params, cur.object_id, &cur.pose, grasp_type, &omega) {
-                Ok(r) => (r.outcome, r.lifted, (r.gamma_grasp, r.gamma_lift), r.true_reward, r.executed_omega, r.contacts_object_frame),
+                Ok(r) => {
+                    for (at, (p, q)) in [(v.before, r.object_before), (v.after, r.object_after)] {
+                        view[at..at + 3].copy_from_slice(&p);
+                        view[at + 3..at + 7].copy_from_slice(&q);
+                    }
+                    for (f, angles) in r.closed_angles.iter().enumerate() {
+                        view[v.fingers + 2 * f..v.fingers + 2 * f + 2].copy_from_slice(angles);
+                    }
+                    (r.outcome, r.lifted, (r.gamma_grasp, r.gamma_lift), r.true_reward, r.executed_omega, r.contacts_object_frame)
+                }
                 Err(err) => {
                     tracing::warn!(episode = e, %err, "rollout rejected; counted as a grasp that never touched the object");
                     ([0.0; 3], false, (0, 0), 0.0, omega, Vec::new())
@@ -260,6 +276,7 @@ impl GraspPhysics {
             m.true_reward = reward;
             m.executed_omega[..10].copy_from_slice(&executed);
             m.detail = [gamma.0 as f64, gamma.1 as f64, lifted as u32 as f64, object_type];
+            m.view = view;
         });
         self.done = e + 1;
         self.pending.pop_front();

@@ -244,8 +244,33 @@ pub struct GroundTruth {
     /// ω as executed, after the environment noise.
     pub executed_omega: [f64; MAX_OMEGA_DIM],
     /// Task-specific detail. Ball: (hit_x, hit_z, release_x, release_z). Grasp: (γ_grasp,
-    /// γ_lift, success, 0).
+    /// γ_lift, success, the object's grasp type index).
     pub detail: [f64; 4],
+    /// What a person watching the rollout would see, for the human oracle's drawings (no
+    /// learner reads it). Ball: `[0]` = the context s (the goal's x); the executed ω gives the
+    /// arm and, through the flight, the hit point. Grasp ([`GroundTruth::GRASP_VIEW`] layout):
+    /// the scene's s̃ = (object id, x, y, yaw), the object's centre (x, y, z) and orientation
+    /// (w, x, y, z) before the grasp and after the hold (world frame), and the closed fingers'
+    /// joint angles (θ₁, θ₂ of thumb, index, middle).
+    pub view: [f64; MAX_VIEW_DIM],
+}
+
+/// Length of [`GroundTruth::view`].
+pub const MAX_VIEW_DIM: usize = 24;
+
+impl GroundTruth {
+    /// Offsets into [`GroundTruth::view`] for the grasping task: s̃ (4), object before (7),
+    /// object after (7), finger angles (6).
+    pub const GRASP_VIEW: GraspView = GraspView { scene: 0, before: 4, after: 11, fingers: 18 };
+}
+
+/// Where the parts of a grasp rollout's [`GroundTruth::view`] start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct GraspView {
+    pub scene: usize,
+    pub before: usize,
+    pub after: usize,
+    pub fingers: usize,
 }
 
 /// Orm → oracle: a request for a preference between two outcomes of the run.

@@ -172,7 +172,8 @@ impl Validator {
         let w = len_eq(T, "omega_len", m.omega_len, self.omega_len)?;
         finite(T, "true_reward", &[m.true_reward])?;
         finite(T, "executed_omega", &m.executed_omega[..w])?;
-        finite(T, "detail", &m.detail)
+        finite(T, "detail", &m.detail)?;
+        finite(T, "view", &m.view)
     }
 
     #[allow(non_snake_case)]
