@@ -19,6 +19,10 @@
 //! `orm.max_pending_queries` = 0), so every query decision sees the same answers whatever the
 //! timing. With F = 1 every batch is one table: Algorithm 1 exactly, as before.
 //!
+//! An answer counts once: it must name a query the orm asked and that query's pair; a second
+//! answer, an answer to a query never asked or about another pair is counted
+//! ([`OrmMachine::refused_answers`]), logged at WARN and dropped.
+//!
 //! Options beyond the paper (all off by default): `orm.bootstrap_queries` asks the first N pairs
 //! regardless of λ; `orm.initial_sigma_f` and `orm.initial_lengthscales_from_span` set the prior
 //! before the first hyper-parameter fit (σ_f, and ℓ_d = span of the outcomes so far);
@@ -76,6 +80,11 @@ pub struct OrmMachine {
     unanswered: BTreeSet<u64>,
     /// Answers that arrived before their query was registered (replay order).
     early_answers: BTreeMap<u64, Preference>,
+    /// Every query asked: id → its pair (first, second). An answer must name a query asked,
+    /// once, with that pair.
+    asked: BTreeMap<u64, (u64, u64)>,
+    /// Answers refused (a second answer, a query never asked, a pair not the query's).
+    refused_answers: u64,
     /// Episodes for which a query was asked.
     queried: BTreeSet<u64>,
     n_preferences: u64,
@@ -151,6 +160,8 @@ impl OrmMachine {
             owed: VecDeque::new(),
             unanswered: BTreeSet::new(),
             early_answers: BTreeMap::new(),
+            asked: BTreeMap::new(),
+            refused_answers: 0,
             queried: BTreeSet::new(),
             n_preferences: 0,
             model_version: 0,
@@ -315,12 +326,49 @@ impl OrmMachine {
                 });
                 self.queried.insert(e);
                 self.unanswered.insert(e);
+                self.asked.insert(e, (e, p));
                 if let Some(answer) = self.early_answers.remove(&e) {
-                    self.apply_answer(&answer);
+                    self.take_answer(&answer);
                 }
             }
         }
         self.owed.push_back(e);
+    }
+
+    /// Answers refused so far (each logged at WARN): a second answer to a query, an answer to
+    /// a query never asked, or one whose pair is not the query's.
+    pub fn refused_answers(&self) -> u64 {
+        self.refused_answers
+    }
+
+    /// Applies an answer to an asked query if it is the first and names the query's pair;
+    /// otherwise counts it, logs a WARN and drops it.
+    fn take_answer(&mut self, p: &Preference) {
+        let Some(&(first, second)) = self.asked.get(&p.query_id) else {
+            return self.refuse(p, "answers a query that was never asked");
+        };
+        if !self.unanswered.contains(&p.query_id) {
+            return self.refuse(p, "is a second answer to the query (the first one stands)");
+        }
+        let pair_ok = p.skipped != 0 || (p.winner == first && p.loser == second) || (p.winner == second && p.loser == first);
+        if !pair_ok {
+            return self.refuse(p, "names outcomes other than the query's pair");
+        }
+        self.apply_answer(p);
+    }
+
+    fn refuse(&mut self, p: &Preference, why: &str) {
+        self.refused_answers += 1;
+        tracing::warn!(
+            query = p.query_id,
+            winner = p.winner,
+            loser = p.loser,
+            skipped = p.skipped,
+            sender = p.header.sender,
+            sequence = p.header.sequence,
+            refused = self.refused_answers,
+            "answer refused: it {why}; dropped"
+        );
     }
 
     fn apply_answer(&mut self, p: &Preference) {
@@ -466,10 +514,17 @@ impl StateMachine for OrmMachine {
                 self.arrived.insert(o.header.episode, Box::new(*o));
             }
             Input::Preference(p) => {
-                if self.unanswered.contains(&p.query_id) {
-                    self.apply_answer(p);
-                } else if p.query_id >= self.outcomes.len() as u64 {
-                    self.early_answers.insert(p.query_id, *p);
+                if self.asked.contains_key(&p.query_id) {
+                    self.take_answer(p);
+                } else if p.query_id >= self.outcomes.len() as u64 && (p.query_id as usize) < MAX_OUTCOMES {
+                    // Its query is not asked yet (a replay delivers topics in journal order).
+                    if self.early_answers.contains_key(&p.query_id) {
+                        self.refuse(p, "is a second answer to a query not asked yet");
+                    } else {
+                        self.early_answers.insert(p.query_id, *p);
+                    }
+                } else {
+                    self.refuse(p, "answers a query that was never asked");
                 }
             }
             _ => return,
@@ -641,6 +696,31 @@ mod tests {
             }
         }
         assert!(checked > 10, "only {checked} queries checked");
+    }
+
+    #[test]
+    fn an_answer_counts_once_for_a_query_asked_and_its_pair() {
+        let c = small_config(0.0, false);
+        let mut m = OrmMachine::new(&c, 0).unwrap();
+        let mut out = SentLog::default();
+        m.handle(Input::Outcome(&test_outcome(0)), &mut out);
+        m.handle(Input::Outcome(&test_outcome(1)), &mut out);
+        let q = *out.of::<Query>().next().expect("λ = 0 asks about the pair (1, 0)");
+        assert_eq!(m.refused_answers(), 0);
+        // A pair that is not the query's: refused, the query stays open.
+        let mut wrong = answer(&q);
+        wrong.loser = 5;
+        m.handle(Input::Preference(&wrong), &mut out);
+        assert_eq!((m.refused_answers(), m.n_preferences), (1, 0));
+        // The answer, then the same answer again (a second oracle session): once.
+        m.handle(Input::Preference(&answer(&q)), &mut out);
+        m.handle(Input::Preference(&answer(&q)), &mut out);
+        assert_eq!((m.refused_answers(), m.n_preferences), (2, 1));
+        // A query never asked (episode 0 has no query).
+        let mut never = answer(&q);
+        never.query_id = 0;
+        m.handle(Input::Preference(&never), &mut out);
+        assert_eq!((m.refused_answers(), m.n_preferences), (3, 1));
     }
 
     #[test]
