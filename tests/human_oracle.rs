@@ -51,7 +51,7 @@ fn a_person_answers_queries_in_a_terminal() {
             }
         })
     };
-    let prompts = || screen.lock().unwrap().matches("Which outcome is better?").count();
+    let prompts = || screen.lock().unwrap().matches("Which rollout is better?").count();
 
     // Query 1: an invalid line first (asked again), then "a". Query 2: "b". Query 3: skip.
     // Every later query: "a".

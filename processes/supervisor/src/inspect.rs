@@ -23,7 +23,9 @@
 //!   split at Candidates(e) sent (before it: the perception; with episodes in flight the
 //!   candidates are often out before the robot is ready, and this part is 0) and at Action(e)
 //!   sent (between: the gating, waiting for the models' RewardTable and PolicySet and
-//!   selecting; after: the Action's hop).
+//!   selecting; after: the Action's hop); of the gating's part, the time until the answer
+//!   that released the models (the orm sent the RewardTable of e − F while handling a
+//!   Preference) reached the orm is the oracle's: a person thinking, in attach mode.
 
 use prefhrl_protocol::{ProcessId, Topic};
 use std::collections::BTreeMap;
@@ -348,7 +350,13 @@ impl RunTrace {
         let outcomes = first_send("physics", "outcome");
         let candidates_sent = first_send("perception", "candidates");
         let actions_sent = first_send("gating", "action");
-        let (mut waiting_perception, mut waiting_gating) = (0u64, 0u64);
+        let (mut waiting_perception, mut waiting_gating, mut waiting_oracle) = (0u64, 0u64, 0u64);
+        // The gating acts on e with the models of e − F; the RewardTable of e − F waited for the
+        // oracle when the orm sent it while handling a Preference (the answer released it).
+        let tables = first_send("orm", "reward_table");
+        let answer_spans: Vec<(u64, u64)> =
+            self.spans.iter().filter(|s| s.process == "orm" && s.name == "handle preference").map(|s| (s.start_ns, s.start_ns + s.dur_ns)).collect();
+        let in_flight = self.episodes_in_flight.max(1);
         // The end of handling Action(e): after the Outcome the physics still publishes the
         // GroundTruth and the next Scene (with F > 1 the Scene of e + F).
         let handled: BTreeMap<u64, u64> = self
@@ -376,8 +384,15 @@ impl RunTrace {
             let clamp = |t: u64| t.clamp(ready, r.max(ready));
             let c = candidates_sent.get(&e).map_or(ready, |&t| clamp(t));
             let a = actions_sent.get(&e).map_or(c, |&t| clamp(t)).max(c);
+            // Until the answer that released the models reached the orm: the oracle's time.
+            let answered = e
+                .checked_sub(in_flight)
+                .and_then(|k| tables.get(&k))
+                .and_then(|&t| answer_spans.iter().find(|(s, end)| *s <= t && t <= *end))
+                .map_or(c, |&(s, _)| clamp(s).clamp(c, a));
             waiting_perception += c - ready;
-            waiting_gating += a - c;
+            waiting_oracle += answered - c;
+            waiting_gating += a - answered;
         }
         let start = *scenes.values().min()?;
         let last_outcome = outcomes.values().max().copied().unwrap_or(start);
@@ -395,6 +410,7 @@ impl RunTrace {
             actions: n,
             waiting_for_perception_ns: waiting_perception,
             waiting_for_gating_ns: waiting_gating,
+            waiting_for_oracle_ns: waiting_oracle,
         })
     }
 
@@ -489,7 +505,15 @@ impl RunTrace {
             }
         }
         match self.physics_time() {
-            Some(PhysicsTime { idle_ns: idle, wall_ns: wall, active_ns: active, actions: n, waiting_for_perception_ns: wp, waiting_for_gating_ns: wg }) => {
+            Some(PhysicsTime {
+                idle_ns: idle,
+                wall_ns: wall,
+                active_ns: active,
+                actions: n,
+                waiting_for_perception_ns: wp,
+                waiting_for_gating_ns: wg,
+                waiting_for_oracle_ns: wo,
+            }) => {
                 let _ = writeln!(
                     o,
                     "\nphysics idle waiting for an Action: {:.3} s of {:.3} s wall (first Scene → last PolicySet) = {:.1} % ({n} actions)",
@@ -506,12 +530,14 @@ impl RunTrace {
                     n as f64 / (active.max(1) as f64 / 1e9)
                 );
                 let share = |x: u64| 100.0 * x as f64 / idle.max(1) as f64;
-                let hop = idle.saturating_sub(wp + wg);
+                let hop = idle.saturating_sub(wp + wg + wo);
                 let _ = writeln!(
                     o,
-                    "  waiting for: perception (until Candidates sent) {:.3} s ({:.1} %), gating (models and selection, until Action sent) {:.3} s ({:.1} %), the Action's hop {:.3} s ({:.1} %)",
+                    "  waiting for: perception (until Candidates sent) {:.3} s ({:.1} %), the oracle (answers the models waited for) {:.3} s ({:.1} %), gating (models and selection, until Action sent) {:.3} s ({:.1} %), the Action's hop {:.3} s ({:.1} %)",
                     wp as f64 / 1e9,
                     share(wp),
+                    wo as f64 / 1e9,
+                    share(wo),
                     wg as f64 / 1e9,
                     share(wg),
                     hop as f64 / 1e9,
@@ -542,8 +568,13 @@ pub struct PhysicsTime {
     /// The part of `idle_ns` before Candidates(e) was sent: waiting for the perception.
     pub waiting_for_perception_ns: u64,
     /// The part of `idle_ns` from Candidates(e) sent to Action(e) sent: waiting for the gating
-    /// (its models' RewardTable and PolicySet, and the selection itself).
+    /// (its models' RewardTable and PolicySet, and the selection itself), less
+    /// `waiting_for_oracle_ns`.
     pub waiting_for_gating_ns: u64,
+    /// The part of that interval before the answer that released the models arrived: when the
+    /// orm sent the RewardTable of e − F while handling a Preference, the time until that
+    /// Preference reached it (a person thinking, in attach mode).
+    pub waiting_for_oracle_ns: u64,
 }
 
 /// The chain of one episode: (topic, the process that receives it on the path, optional).
@@ -799,6 +830,27 @@ mod tests {
     }
 
     #[test]
+    fn time_waiting_for_the_oracle_is_its_own() {
+        // Episode 1's Action waits for the models of episode 0, whose RewardTable the orm sent
+        // only when the answer arrived, 2 ms into episode 1 (1 ms after Candidates(1)).
+        let mut t = synthetic();
+        let base1 = T0 + 100_000_000;
+        let answer_at = base1 + 2_000_000;
+        for m in t.msgs.iter_mut().filter(|m| m.topic == "reward_table" && m.episode == 0) {
+            m.send_ns = answer_at + 100_000;
+            if let Some(r) = m.recv_ns.as_mut() {
+                *r = answer_at + 110_000;
+            }
+        }
+        t.spans.push(Span { process: "orm".into(), name: "handle preference".into(), episode: Some(0), start_ns: answer_at, dur_ns: 200_000 });
+        let pt = t.physics_time().unwrap();
+        assert_eq!(pt.waiting_for_oracle_ns, 1_000_000);
+        assert_eq!(pt.waiting_for_gating_ns, 3 * 2_000_000 - 1_000_000);
+        assert_eq!(pt.waiting_for_perception_ns, 3 * 1_000_000);
+        assert!(t.render().contains("the oracle (answers the models waited for) 0.001 s"), "{}", t.render());
+    }
+
+    #[test]
     fn physics_idle_share() {
         let t = synthetic();
         let (idle, wall, n) = t.physics_idle().unwrap();
@@ -814,6 +866,7 @@ mod tests {
         // later: 1 ms waiting for the perception, 2 ms for the gating, 10 µs on the hop.
         assert_eq!(pt.waiting_for_perception_ns, 3 * 1_000_000);
         assert_eq!(pt.waiting_for_gating_ns, 3 * 2_000_000);
+        assert_eq!(pt.waiting_for_oracle_ns, 0, "every answer came before the gating waited");
         // First Scene → the last Outcome sent (episode 2).
         let last_outcome = t.msgs.iter().filter(|m| m.recv_ns.is_none() && m.process == "physics" && m.topic == "outcome").map(|m| m.send_ns).max().unwrap();
         assert_eq!(pt.active_ns, last_outcome - T0);

@@ -420,8 +420,9 @@ pub fn status(run_dir: &Path) -> Result<ExitCode, Failure> {
     println!("supervisor pid {} {}", info.supervisor_pid, if alive(info.supervisor_pid) { "alive" } else { "gone" });
     let mut policy = BTreeSet::new();
     let mut outcomes = BTreeSet::new();
-    let mut queries = 0u64;
-    let mut preferences = 0u64;
+    let mut asked = BTreeSet::new();
+    let mut answered = BTreeSet::new();
+    let mut oracle_pid: Option<u32> = None;
     let mut records = 0u64;
     let mut dropped: BTreeMap<&'static str, u64> = BTreeMap::new();
     if let Ok(j) = Journal::open(&run_dir.join("journal.bin")) {
@@ -434,11 +435,18 @@ pub fn status(run_dir: &Path) -> Result<ExitCode, Failure> {
                 Some(Input::Outcome(o)) => {
                     outcomes.insert(o.header.episode);
                 }
-                Some(Input::Query(_)) => queries += 1,
-                Some(Input::Preference(_)) => preferences += 1,
+                Some(Input::Query(q)) => {
+                    asked.insert(q.query_id);
+                }
+                Some(Input::Preference(p)) => {
+                    answered.insert(p.query_id);
+                }
                 Some(Input::Heartbeat(h)) => {
                     if let Some(p) = ProcessId::from_u32(h.header.sender) {
                         dropped.insert(p.name(), h.dropped);
+                    }
+                    if h.header.sender == ProcessId::Oracle as u32 {
+                        oracle_pid = Some(h.pid);
                     }
                 }
                 _ => {}
@@ -446,7 +454,21 @@ pub fn status(run_dir: &Path) -> Result<ExitCode, Failure> {
         }
     }
     println!("episodes   {}/{} done ({} outcomes)", policy.len(), info.total_episodes, outcomes.len());
-    println!("queries    {queries} asked, {preferences} answered");
+    let waiting = asked.difference(&answered).count();
+    println!("queries    {} asked, {} answered, {waiting} waiting for an answer", asked.len(), asked.intersection(&answered).count());
+    // A person's oracle is not a child of the supervisor: it is attached while the process of
+    // the last oracle heartbeat lives.
+    let attach = Config::load(&run_dir.join("config.toml")).is_ok_and(|c| c.oracle.mode == OracleMode::Attach);
+    if attach {
+        match oracle_pid.filter(|&p| alive(p)) {
+            Some(pid) => println!("oracle     attached (pid {pid})"),
+            None => println!(
+                "oracle     none attached{}: queries wait (attach one with `oracle web --run {1}` or `oracle human --run {1}`)",
+                if oracle_pid.is_some() { " (the last one left)" } else { "" },
+                run_dir.display()
+            ),
+        }
+    }
     println!("journal    {records} records");
     for (name, p) in &info.processes {
         let d = dropped.get(name.as_str()).copied().unwrap_or(0);
