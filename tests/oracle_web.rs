@@ -56,7 +56,10 @@ impl WebOracle {
             .spawn()
             .expect("starting oracle web");
         let mut line = String::new();
-        BufReader::new(child.stdout.take().unwrap()).read_line(&mut line).expect("the URL line");
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        out.read_line(&mut line).expect("the URL line");
+        // Keep reading what it prints (its final line) so that its stdout stays open.
+        std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
         let url = line.trim().rsplit(' ').next().unwrap_or_default().to_string();
         let rest = url.strip_prefix("http://127.0.0.1:").unwrap_or_else(|| panic!("not a loopback URL: {line:?}"));
         let (port, token) = rest.split_once("/?token=").unwrap_or_else(|| panic!("no token in {line:?}"));
@@ -423,8 +426,10 @@ fn an_oracle_reattached_after_kill_9_asks_nothing_answered_and_loses_nothing() {
         if status == 200 {
             later.insert(id, (a, b));
         } else {
-            // The run may end between the state and the answer; nothing else refuses.
-            assert!(sup.try_wait().unwrap().is_some(), "answer to query {id} refused: {status} {msg}");
+            // The run may end between the state and the answer (the oracle stops with it);
+            // nothing else refuses.
+            assert!(status == 503 && msg.contains("oracle stopped"), "answer to query {id} refused: {status} {msg}");
+            break;
         }
     }
     assert!(wait_exit(&mut sup, "supervisor").success(), "{}", supervisor_stderr(&run_dir));

@@ -25,6 +25,16 @@ use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
+/// println! that does not panic when stdout is gone (a closed pipe): the oracle goes on.
+macro_rules! say {
+    ($($t:tt)*) => {{
+        use std::io::Write as _;
+        let mut out = std::io::stdout().lock();
+        let _ = writeln!(out, $($t)*);
+        let _ = out.flush();
+    }};
+}
+
 #[derive(Debug, Parser)]
 #[command(name = "oracle", about = "Answers the preference queries of a prefhrl run")]
 struct Cli {
@@ -74,7 +84,7 @@ fn final_line(dir: &Path, tally: &SessionTally, command: &str) {
     let (n, skipped) = (tally.answered.load(Ordering::Relaxed), tally.skipped.load(Ordering::Relaxed));
     let answers = format!("{n} answer{} in this session ({skipped} skipped)", if n == 1 { "" } else { "s" });
     if tally.quit.load(Ordering::Relaxed) {
-        println!("Detached after {answers}; unanswered queries stay queued: attach again with `oracle {command} --run {}`.", dir.display());
+        say!("Detached after {answers}; unanswered queries stay queued: attach again with `oracle {command} --run {}`.", dir.display());
         return;
     }
     // The supervisor writes the run's final state once its processes have exited.
@@ -86,10 +96,10 @@ fn final_line(dir: &Path, tally: &SessionTally, command: &str) {
     }
     match info {
         Some(i) if i.state == "running" && pid_alive(i.supervisor_pid) => {
-            println!("Oracle stopped after {answers}; the run goes on: attach again with `oracle {command} --run {}`.", dir.display())
+            say!("Oracle stopped after {answers}; the run goes on: attach again with `oracle {command} --run {}`.", dir.display())
         }
-        Some(i) => println!("The run is over ({}): {answers}. Its answers are in {}.", i.state, dir.join("queries.csv").display()),
-        None => println!("Oracle stopped after {answers}."),
+        Some(i) => say!("The run is over ({}): {answers}. Its answers are in {}.", i.state, dir.join("queries.csv").display()),
+        None => say!("Oracle stopped after {answers}."),
     }
 }
 
@@ -164,16 +174,16 @@ fn main() -> ExitCode {
             let drawer = Drawer::new(&config);
             let shared = Arc::new(prefhrl_oracle::web::Shared::default());
             let (tx, rx) = std::sync::mpsc::channel();
-            let router = prefhrl_oracle::web::router(token.clone(), shared.clone(), tx);
+            // The page has a state before the URL is printed.
+            let machine = prefhrl_oracle::web::WebOracle::new(human, drawer, rx, shared.clone());
+            let router = prefhrl_oracle::web::router(token.clone(), shared, tx);
             if let Err(e) = prefhrl_oracle::web::serve(listener, router) {
                 eprintln!("oracle: cannot start the web server: {e:#}");
                 return ExitCode::from(1);
             }
-            println!("Answer the queries of this run at: http://{addr}/?token={token}");
-            println!("(listening on 127.0.0.1 only; the token keeps other local users out; Ctrl-C detaches)");
-            let code = prefhrl_runtime::run_process(ProcessId::Oracle, &run, move |_, _| {
-                Ok(prefhrl_oracle::web::WebOracle::new(human, drawer, rx, shared))
-            });
+            say!("Answer the queries of this run at: http://{addr}/?token={token}");
+            say!("(listening on 127.0.0.1 only; the token keeps other local users out; Ctrl-C detaches)");
+            let code = prefhrl_runtime::run_process(ProcessId::Oracle, &run, move |_, _| Ok(machine));
             final_line(&run.run_dir, &tally, "web");
             code
         }

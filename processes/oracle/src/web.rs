@@ -200,8 +200,10 @@ async fn page() -> impl IntoResponse {
     ([(header::CONTENT_TYPE, "text/html; charset=utf-8"), (header::CACHE_CONTROL, "no-store")], PAGE)
 }
 
-async fn state(State(app): State<AppState>) -> impl IntoResponse {
-    ([(header::CONTENT_TYPE, "application/json"), (header::CACHE_CONTROL, "no-store")], app.shared.state_json())
+async fn state(State(app): State<AppState>) -> Response {
+    let json = app.shared.state_json();
+    let code = if json.is_empty() { StatusCode::SERVICE_UNAVAILABLE } else { StatusCode::OK };
+    (code, [(header::CONTENT_TYPE, "application/json"), (header::CACHE_CONTROL, "no-store")], json).into_response()
 }
 
 async fn answer(State(app): State<AppState>, Json(body): Json<AnswerBody>) -> Response {
@@ -224,7 +226,11 @@ async fn answer(State(app): State<AppState>, Json(body): Json<AnswerBody>) -> Re
             let code = if recorded { StatusCode::OK } else { StatusCode::CONFLICT };
             (code, Json(serde_json::json!({"recorded": recorded, "message": message}))).into_response()
         }
-        _ => {
+        Ok(Err(_)) => {
+            let msg = "the oracle stopped before it took the answer (the run is over, or it detached); the answer was not recorded";
+            (StatusCode::SERVICE_UNAVAILABLE, Json(serde_json::json!({"recorded": false, "message": msg}))).into_response()
+        }
+        Err(_) => {
             let msg = "the oracle did not take the answer in time; reload and look whether it was recorded";
             (StatusCode::SERVICE_UNAVAILABLE, Json(serde_json::json!({"recorded": false, "message": msg}))).into_response()
         }
