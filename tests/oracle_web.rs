@@ -288,9 +288,16 @@ fn answer_by_page(b: &Browser, web: &WebOracle, sup: &mut Child, screenshot: Opt
             b.click(&format!("#answer-{answer}"));
         }
         given.insert(id, answer);
+        let message = || b.exec("return document.getElementById('message').textContent;").as_str().unwrap_or_default().to_string();
+        let mut run_over = false;
         wait_until("the page takes the answer", || {
-            b.shown_query() != Some(id) || b.exec("return document.getElementById('message').textContent;").as_str().is_some_and(|m| m.contains(&format!("query {id}")))
+            run_over = sup.try_wait().unwrap().is_some();
+            b.shown_query() != Some(id) || message().contains(&format!("query {id}")) || run_over
         });
+        if run_over && !message().contains(&format!("query {id}")) {
+            // The run ended (it needed no more answers) before this one was taken.
+            given.remove(&id);
+        }
         if n == 0 {
             // A second answer to the same query (say, from a second tab) is refused, with a message.
             let (status, msg) = web.answer(id, "b");
