@@ -122,7 +122,7 @@ impl Browser {
             "binary": CHROMIUM,
             "args": ["--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                      "--disable-background-networking", "--disable-component-update", "--disable-sync",
-                     "--disable-dev-shm-usage", "--window-size=1380,1000", format!("--user-data-dir={}", profile.display())]
+                     "--disable-dev-shm-usage", "--window-size=1380,1050", format!("--user-data-dir={}", profile.display())]
         }}}});
         let v = b.call("POST", "/session", Some(caps));
         b.session = v["sessionId"].as_str().unwrap_or_else(|| panic!("no session: {v}")).to_string();

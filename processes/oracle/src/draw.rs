@@ -60,6 +60,7 @@ const MISS: Style = Style { dashed: true, ..style("#117a2e", "none", 1.5, '-') }
 const TABLE: Style = style("#6b4f2a", "#e8dcc0", 1.0, '_');
 const OBJECT_BEFORE: Style = Style { opacity: 0.35, ..style("#8a5a00", "#f5b041", 1.0, ':') };
 const OBJECT: Style = Style { opacity: 0.85, ..style("#8a5a00", "#f5b041", 1.5, '@') };
+const OBJECT_OUTLINE: Style = Style { dashed: true, fill: "none", ..style("#8a5a00", "none", 1.5, '@') };
 const PALM: Style = Style { opacity: 0.8, ..style("#1f4e9c", "#85a9e0", 1.0, 'H') };
 const FINGER: Style = Style { opacity: 0.9, ..style("#1f4e9c", "#4a78c2", 1.0, 'h') };
 const PATH: Style = Style { dashed: true, ..style("#1f4e9c", "none", 1.0, '\'') };
@@ -407,8 +408,8 @@ pub fn grasp_figure(scene: &GraspScene) -> Figure {
     for view in [View::Side, View::Top] {
         for after in [false, true] {
             let (x, y) = match view {
-                View::Side => ([c[0] - half, c[0] + half], [-0.04, 0.38]),
-                View::Top => ([c[0] - half, c[0] + half], [c[1] - 0.15, c[1] + 0.15]),
+                View::Side => ([c[0] - half, c[0] + half], [-0.02, 0.36]),
+                View::Top => ([c[0] - half, c[0] + half], [c[1] - 0.12, c[1] + 0.12]),
             };
             let mut shapes = Vec::new();
             if view == View::Side {
@@ -431,6 +432,11 @@ pub fn grasp_figure(scene: &GraspScene) -> Figure {
             let (palm, angles) = if after { (&scene.palm_after, &scene.fingers_closed) } else { (&scene.palm_before, &scene.fingers_open) };
             for (pts, is_palm) in hand_outlines(view, scene.grasp_type, palm, angles) {
                 shapes.push(Shape::Polygon { points: pts, style: if is_palm { PALM } else { FINGER } });
+            }
+            if view == View::Top {
+                // From above the hand hides the object: its outline on top.
+                let now = if after { iso(scene.object_after.0, scene.object_after.1) } else { before_t };
+                shapes.push(Shape::Polygon { points: outline(view, &now, &body), style: OBJECT_OUTLINE });
             }
             let caption = format!(
                 "{} — {}",
