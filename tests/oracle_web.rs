@@ -405,6 +405,16 @@ fn an_oracle_reattached_after_kill_9_asks_nothing_answered_and_loses_nothing() {
 
     // Session 2: asks only what is unanswered; a second answer to an earlier query is refused.
     let second = WebOracle::start(&run_dir);
+    // One oracle at a time: a third one while the second is attached is turned away.
+    wait_until("the second oracle's heartbeat in the journal", || {
+        prefhrl_runtime::Journal::open(&run_dir.join("journal.bin")).is_ok_and(|j| {
+            j.records().any(|r| matches!(r.input(), Some(prefhrl_protocol::Input::Heartbeat(h)) if h.pid == second.child.id()))
+        })
+    });
+    let third = Command::new(bin_dir().join("oracle")).args(["web", "--run"]).arg(&run_dir).output().expect("a third oracle");
+    let why = String::from_utf8_lossy(&third.stderr);
+    assert_eq!(third.status.code(), Some(2), "{why}");
+    assert!(why.contains(&format!("another oracle (pid {}) is attached", second.child.id())), "{why}");
     let mut asked_again = BTreeSet::new();
     let mut later: BTreeMap<u64, (u64, u64)> = BTreeMap::new();
     let mut refused_checked = false;
