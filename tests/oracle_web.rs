@@ -33,6 +33,18 @@ fn require_browser() {
     }
 }
 
+/// The run's supervisor; a test that fails stops it (SIGTERM: the orderly stop) on the way out.
+struct Run(Child);
+
+impl Drop for Run {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            signal(self.0.id(), libc::SIGTERM);
+            let _ = self.0.wait();
+        }
+    }
+}
+
 fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
 }
@@ -335,14 +347,15 @@ fn a_person_answers_a_ball_run_on_the_web_page_in_a_real_browser() {
     let dir = temp_dir("oracle-web-ball");
     let cfg = small_config(&dir, 6, "\n[orm]\nmax_pending_queries = 2\n\n[oracle]\nmode = \"attach\"\n");
     let run_dir = dir.join("run");
-    let mut sup = start_supervisor(&cfg, &run_dir, &[]);
+    let mut run = Run(start_supervisor(&cfg, &run_dir, &[]));
+    let sup = &mut run.0;
     wait_run_info(&run_dir);
     let web = WebOracle::start(&run_dir);
     check_token_and_loopback(&web);
     let b = Browser::start(dir.join("chromium-profile"));
     b.goto(&web.url());
-    let given = answer_by_page(&b, &web, &mut sup, screenshot_path("ball.png"));
-    let status = wait_exit(&mut sup, "supervisor");
+    let given = answer_by_page(&b, &web, sup, screenshot_path("ball.png"));
+    let status = wait_exit(sup, "supervisor");
     assert!(status.success(), "{}", supervisor_stderr(&run_dir));
     assert!(given.len() >= 4, "only {} queries answered: {given:?}", given.len());
     check_answers_reached_the_run(&run_dir, &given);
@@ -363,14 +376,15 @@ fn a_person_answers_a_grasp_run_on_the_web_page() {
     let cfg = dir.join("grasp.toml");
     std::fs::write(&cfg, text).unwrap();
     let run_dir = dir.join("run");
-    let mut sup = start_supervisor(&cfg, &run_dir, &[]);
+    let mut run = Run(start_supervisor(&cfg, &run_dir, &[]));
+    let sup = &mut run.0;
     wait_run_info(&run_dir);
     let web = WebOracle::start(&run_dir);
     check_token_and_loopback(&web);
     let b = Browser::start(dir.join("chromium-profile"));
     b.goto(&web.url());
-    let given = answer_by_page(&b, &web, &mut sup, screenshot_path("grasp.png"));
-    let status = wait_exit(&mut sup, "supervisor");
+    let given = answer_by_page(&b, &web, sup, screenshot_path("grasp.png"));
+    let status = wait_exit(sup, "supervisor");
     assert!(status.success(), "{}", supervisor_stderr(&run_dir));
     assert!(given.len() >= 4, "only {} queries answered: {given:?}", given.len());
     check_answers_reached_the_run(&run_dir, &given);
@@ -381,7 +395,8 @@ fn an_oracle_reattached_after_kill_9_asks_nothing_answered_and_loses_nothing() {
     let dir = temp_dir("oracle-resume");
     let cfg = small_config(&dir, 8, "\n[orm]\nmax_pending_queries = 2\n\n[oracle]\nmode = \"attach\"\n");
     let run_dir = dir.join("run");
-    let mut sup = start_supervisor(&cfg, &run_dir, &[]);
+    let mut run = Run(start_supervisor(&cfg, &run_dir, &[]));
+    let sup = &mut run.0;
     wait_run_info(&run_dir);
 
     // Session 1: three answers, then kill -9 right after the third was acknowledged.
@@ -449,7 +464,7 @@ fn an_oracle_reattached_after_kill_9_asks_nothing_answered_and_loses_nothing() {
             break;
         }
     }
-    assert!(wait_exit(&mut sup, "supervisor").success(), "{}", supervisor_stderr(&run_dir));
+    assert!(wait_exit(sup, "supervisor").success(), "{}", supervisor_stderr(&run_dir));
     assert!(asked_again.is_empty(), "queries answered before the kill were asked again: {asked_again:?}");
     assert!(!later.is_empty(), "the second session answered nothing");
     let csv = answers_in_csv(&run_dir);
