@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The paper's ball-throwing experiment (Pinsler et al. 2018, Sec. IV-A; constants in
-# docs/TASKS.md) as one `supervisor sweep`: the paper's configuration (ball_throw), the
-# model-based lower level and upper-level mean (ball_throw_model, its true-reward reference and
-# its 40-question variant for a person), K = 1, no ORM, ours given the true reward,
-# ours with an entropy bound (500 rollouts each) and the active-learning thresholds
-# lambda in {0.3, 0.5, 0.9} (200 rollouts), the paper's criterion and ours (`*_informative`),
-# seeds 1..TRIALS; then the overlay plots.
+# docs/TASKS.md) as one `supervisor sweep`, seeds 1..TRIALS, then the overlay plots:
+# - ours, the default (ball_throw: model-based lower level and upper-level mean), its
+#   true-reward reference and its 40-question variant for a person;
+# - the paper's configuration (ball_throw_paper), its true-reward reference and 40-question
+#   variant, the paper's baselines K = 1 and no ORM, and an entropy-bound variant;
+# - active learning, 200 rollouts: ours at lambda in {0.3, 0.5, 0.9} (most informative pair),
+#   and the paper's learner with the paper's criterion and with the most informative pair.
 #
 #   scripts/ball_experiment.sh [OUT_DIR] [TRIALS]      (default: runs/ball_experiment, 8)
 #
@@ -21,9 +22,9 @@ TRIALS=${2:-8}
 if [ "${BUILD:-1}" != 0 ]; then
     cargo build --release -q --workspace --bins
 fi
-CONFIGS="configs/ball_throw.toml configs/ball_throw_model.toml configs/ball_throw_model_true_reward.toml configs/ball_throw_model_person.toml configs/ball_throw_k1.toml configs/ball_throw_no_orm.toml configs/ball_throw_true_reward.toml configs/ball_throw_entropy_0.3.toml configs/ball_throw_lambda_0.3.toml configs/ball_throw_lambda_0.5.toml configs/ball_throw_lambda_0.9.toml configs/ball_throw_lambda_0.3_informative.toml configs/ball_throw_lambda_0.5_informative.toml configs/ball_throw_lambda_0.9_informative.toml configs/ball_throw_person.toml"
+CONFIGS="configs/ball_throw.toml configs/ball_throw_true_reward.toml configs/ball_throw_person.toml configs/ball_throw_paper.toml configs/ball_throw_paper_true_reward.toml configs/ball_throw_paper_person.toml configs/ball_throw_k1.toml configs/ball_throw_no_orm.toml configs/ball_throw_paper_entropy_0.3.toml configs/ball_throw_lambda_0.3.toml configs/ball_throw_lambda_0.5.toml configs/ball_throw_lambda_0.9.toml configs/ball_throw_paper_lambda_0.3.toml configs/ball_throw_paper_lambda_0.5.toml configs/ball_throw_paper_lambda_0.9.toml configs/ball_throw_paper_lambda_0.3_informative.toml configs/ball_throw_paper_lambda_0.5_informative.toml configs/ball_throw_paper_lambda_0.9_informative.toml"
 # shellcheck disable=SC2086
 ./target/release/supervisor sweep $CONFIGS --seeds "1-$TRIALS" ${JOBS:+--jobs "$JOBS"} --out "$OUT"
-./target/release/supervisor report "$OUT/ball_throw" "$OUT/ball_throw_model" "$OUT/ball_throw_model_true_reward" "$OUT/ball_throw_model_person" "$OUT/ball_throw_k1" "$OUT/ball_throw_no_orm" "$OUT/ball_throw_true_reward" "$OUT/ball_throw_person" --out "$OUT/plots" > "$OUT/plots.md"
-./target/release/supervisor report "$OUT"/ball_throw_lambda_* --out "$OUT/plots_lambda" > "$OUT/plots_lambda.md"
+./target/release/supervisor report "$OUT/ball_throw" "$OUT/ball_throw_true_reward" "$OUT/ball_throw_person" "$OUT/ball_throw_paper" "$OUT/ball_throw_k1" "$OUT/ball_throw_no_orm" --out "$OUT/plots" > "$OUT/plots.md"
+./target/release/supervisor report "$OUT"/ball_throw_lambda_* "$OUT"/ball_throw_paper_lambda_* --out "$OUT/plots_lambda" > "$OUT/plots_lambda.md"
 echo "plots: $OUT/plots, $OUT/plots_lambda"

@@ -66,7 +66,6 @@ pub struct LearnerMachine {
     rng: rand_chacha::ChaCha8Rng,
     /// `learner.model_iterations` > 0: the model iterations ([`model`]).
     model: Option<model::ModelSearch>,
-    workspace: prefhrl_reps::RepsWorkspace,
 }
 
 impl LearnerMachine {
@@ -95,7 +94,6 @@ impl LearnerMachine {
                 },
                 params: config.ball_params(),
             }),
-            workspace: prefhrl_reps::RepsWorkspace::new(),
         })
     }
 
@@ -131,6 +129,7 @@ impl LearnerMachine {
                 }
             }
         }
+        let mut model_results = self.model_iterations(d, rows, c, w);
         for (k, policy) in self.policies.iter_mut().enumerate() {
             let samples = option_samples(rows, k, c, w, self.sample_window);
             if samples.len() < 2 {
@@ -145,10 +144,8 @@ impl LearnerMachine {
                 let n_real = if self.sample_window > 0 { n_real.min(self.sample_window) } else { n_real };
                 std::borrow::Cow::Owned(RepsConfig { covariance_samples: Some(n_real), ..self.reps.clone() })
             };
-            if let Some(search) = &self.model {
-                let _span = tracing::info_span!("model_iterations", episode = d.header.episode, option = k).entered();
-                let contexts: Vec<f64> = rows.iter().filter(|r| r.option as usize == k && r.is_real()).map(|r| r.context[0]).collect();
-                match search.improve(policy, k, &samples, &contexts, &d.surrogate, &mut self.rng, &mut self.workspace) {
+            if let Some(result) = model_results.get_mut(k).and_then(Option::take) {
+                match result {
                     Ok((p, kl)) => {
                         self.last_kl[k] = kl;
                         *policy = p;
@@ -170,6 +167,49 @@ impl LearnerMachine {
             }
         }
         self.version += 1;
+    }
+
+    /// The model iterations of every option ([`model`]), one thread per option (they are
+    /// independent; each has its own random stream, seeded from the learner's in option order,
+    /// so the result does not depend on the threads' timing). `None` for an option with fewer
+    /// than two samples or without model iterations.
+    fn model_iterations(&mut self, d: &Dataset, rows: &[DatasetRow], c: usize, w: usize) -> Vec<Option<Result<(LinearGaussianPolicy, f64), model::ModelError>>> {
+        let n = self.policies.len();
+        let Some(search) = &self.model else { return (0..n).map(|_| None).collect() };
+        let seeds: Vec<u64> = (0..n).map(|_| rand::RngExt::random(&mut self.rng)).collect();
+        let window = self.sample_window;
+        let episode = d.header.episode;
+        std::thread::scope(|scope| {
+            let handles: Vec<_> = self
+                .policies
+                .iter()
+                .enumerate()
+                .map(|(k, policy)| {
+                    let seed = seeds[k];
+                    scope.spawn(move || {
+                        let samples = option_samples(rows, k, c, w, window);
+                        if samples.len() < 2 {
+                            return None;
+                        }
+                        let _span = tracing::info_span!("model_iterations", episode, option = k).entered();
+                        let contexts: Vec<f64> = rows.iter().filter(|r| r.option as usize == k && r.is_real()).map(|r| r.context[0]).collect();
+                        let mut rng: rand_chacha::ChaCha8Rng = rand::SeedableRng::seed_from_u64(seed);
+                        let mut ws = prefhrl_reps::RepsWorkspace::new();
+                        Some(search.improve(policy, k, &samples, &contexts, &d.surrogate, &mut rng, &mut ws))
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .enumerate()
+                .map(|(k, h)| {
+                    h.join().unwrap_or_else(|_| {
+                        tracing::warn!(option = k, "model iterations panicked; the paper's single step");
+                        None
+                    })
+                })
+                .collect()
+        })
     }
 }
 
