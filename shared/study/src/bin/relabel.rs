@@ -47,7 +47,7 @@
 //!   mean over J draws of the execution noise (its std estimated from executed − commanded);
 //!   `--inner N`: N C-REPS iterations per update, each on fresh virtual samples of the policy
 //!   the previous iteration produced (what the pipeline's `learner.model_iterations` does).
-//! * Other flags (defaults = configs/ball_throw.toml where it has one): `--eps 1` (C-REPS KL
+//! * Other flags (defaults = configs/ball_throw_paper.toml where it has one): `--eps 1` (C-REPS KL
 //!   bound), `--ent γ` (entropy bound), `--ridge 1e-2`, `--minstd 0.01`, `--features 10`
 //!   (SE centres evenly over [2, 10]), `--bw 1`, `--parents μ` (C-CMA-ES, default all),
 //!   `--mult m` (C-CMA-ES sample multiplicity; default the relabel factor M), `--seeds 8`.

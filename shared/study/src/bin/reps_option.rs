@@ -22,7 +22,7 @@
 //! mean).
 //!
 //! Other flags: --seeds 4 --rollouts 250 --every 5 --window 40 --eps 1.0 --ridge 1e-2
-//! --minstd 0.01 --features 10 --bw 1.0 (the values of configs/ball_throw.toml, each option
+//! --minstd 0.01 --features 10 --bw 1.0 (the values of configs/ball_throw_paper.toml, each option
 //! getting about half of the 500 rollouts); --cleanreal 1 (REPS sees the noise-free reward of the
 //! real rollouts); --kin 1 (GP input: context, release point and velocity instead of (s, ω));
 //! --gpreal 1 (the real samples' rewards replaced by the GP mean); --mom β (momentum on W);
