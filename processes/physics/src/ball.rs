@@ -234,4 +234,42 @@ mod tests {
         }
         assert!(m.finished());
     }
+
+    /// The Outcome's measured ω is the executed ω of GroundTruth, and its context-free part is
+    /// the hit point and release speed of that executed throw: the outcome at the episode's own
+    /// context follows from it exactly, and so does the outcome at any other context.
+    #[test]
+    fn the_outcome_carries_the_measured_omega_and_its_context_free_part() {
+        let c = Config::default();
+        let p = c.ball_params();
+        let mut m = BallPhysics::new(&c, 1).unwrap();
+        let mut out = SentLog::default();
+        m.handle(Input::RunControl(&start(4)), &mut out);
+        for e in 0..4 {
+            m.handle(Input::Action(&action(e)), &mut out);
+        }
+        let outcomes: Vec<Outcome> = out.0.iter().filter_map(|(t, _, b)| (*t == Topic::Outcome).then(|| *b.downcast_ref::<Outcome>().unwrap())).collect();
+        let truths: Vec<GroundTruth> = out.0.iter().filter_map(|(t, _, b)| (*t == Topic::GroundTruth).then(|| *b.downcast_ref::<GroundTruth>().unwrap())).collect();
+        assert_eq!((outcomes.len(), truths.len()), (4, 4));
+        for (o, g) in outcomes.iter().zip(&truths) {
+            assert_eq!(o.measured_omega[..6], g.executed_omega[..6]);
+            assert_ne!(o.measured_omega[3..6], o.omega[3..6], "the execution noise is in the measurement");
+            assert_eq!(o.context_free_len, 3);
+            assert_eq!(o.context_free[..2], g.detail[..2], "p_hit");
+            let w: [f64; 6] = std::array::from_fn(|j| o.measured_omega[j]);
+            let option = prefhrl_ball::BallOption::from_index(o.option as usize).unwrap();
+            for s in [o.context[0], 2.0, 7.5] {
+                let exact = prefhrl_ball::throw(&p, option, &w, s).unwrap();
+                let free = prefhrl_ball::ContextFreeOutcome::new([o.context_free[0], o.context_free[1]], o.context_free[2]).unwrap();
+                let at = free.outcome_at(&p, s).unwrap();
+                assert!((at[0] - exact.outcome[0]).abs() < 1e-9 && (at[1] - exact.outcome[1]).abs() < 1e-9, "s = {s}: {at:?} vs {:?}", exact.outcome);
+            }
+            assert!((o.outcome[0] - free_at(o, &p)).abs() < 1e-9);
+        }
+    }
+
+    fn free_at(o: &Outcome, p: &prefhrl_ball::BallParams) -> f64 {
+        let free = prefhrl_ball::ContextFreeOutcome::new([o.context_free[0], o.context_free[1]], o.context_free[2]).unwrap();
+        free.outcome_at(p, o.context[0]).unwrap()[0]
+    }
 }
