@@ -97,6 +97,11 @@ pub struct GatingMachine {
     latest: Box<Dataset>,
     /// R̄ of `latest`, built at the first use after it changed.
     latest_score: Option<Option<surrogate::OutcomeScore>>,
+    /// `gating.model_bias_bandwidth` and each option's latest throws (context, measured ω,
+    /// outcome) for the model's local bias.
+    bias_bandwidth: f64,
+    recent_throws: Vec<std::collections::VecDeque<(f64, [f64; 6], [f64; 2])>>,
+    forward_window: usize,
 }
 
 impl GatingMachine {
@@ -152,6 +157,9 @@ impl GatingMachine {
             option_mean_model: config.gating.option_mean == OptionMean::Model,
             latest: Dataset::boxed_zeroed(),
             latest_score: None,
+            bias_bandwidth: config.gating.model_bias_bandwidth,
+            recent_throws: vec![std::collections::VecDeque::new(); dims.options as usize],
+            forward_window: config.gating.forward_model_window as usize,
             throw_windows: vec![surrogate::ThrowWindow::new(config.gating.forward_model_window as usize); dims.options as usize],
         })
     }
@@ -216,7 +224,20 @@ impl GatingMachine {
                         Some(score) => omegas.chunks(w).filter_map(|om| surrogate::ball_score(&self.latest.surrogate, score, params, k, om, s[0], &mut phi)).collect(),
                         None => Vec::new(),
                     };
-                    (!scores.is_empty()).then(|| scores.iter().sum::<f64>() / scores.len() as f64)
+                    let bias = match score {
+                        Some(score) if self.bias_bandwidth > 0.0 => {
+                            let residuals: Vec<(f64, f64)> = self.recent_throws[k]
+                                .iter()
+                                .filter_map(|(si, wi, oi)| {
+                                    let pred = surrogate::ball_score(&self.latest.surrogate, score, params, k, wi, *si, &mut phi)?;
+                                    Some((*si, pred - surrogate::outcome_value(score, params, *oi)))
+                                })
+                                .collect();
+                            surrogate::local_bias(&residuals, s[0], self.bias_bandwidth)
+                        }
+                        _ => 0.0,
+                    };
+                    (!scores.is_empty()).then(|| scores.iter().sum::<f64>() / scores.len() as f64 - bias)
                 }
                 _ => None,
             };
@@ -300,6 +321,13 @@ impl GatingMachine {
                 Some(xm) if cf >= surrogate::BALL_CONTEXT_FREE_LEN => {
                     let c3: [f64; surrogate::BALL_CONTEXT_FREE_LEN] = std::array::from_fn(|j| o.context_free[j]);
                     self.throw_windows[k].push(xm, c3);
+                    if self.bias_bandwidth > 0.0 {
+                        let q = &mut self.recent_throws[k];
+                        q.push_back((o.context[0], std::array::from_fn(|j| o.measured_omega[j]), [o.outcome[0], o.outcome[1]]));
+                        while q.len() > self.forward_window {
+                            q.pop_front();
+                        }
+                    }
                 }
                 _ => tracing::warn!(episode = e, context_free_len = cf, "outcome without a context-free part; the forward model skips it"),
             }

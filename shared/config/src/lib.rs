@@ -361,6 +361,10 @@ pub struct GatingConfig {
     /// model of `learner.model_iterations` predicts for ω at s (ball_throw only), which follows
     /// the policy as it improves, with the GP's σ_R(s, ω) still as the exploration term.
     pub option_mean: OptionMean,
+    /// With `option_mean = "model"`: the model's mean at s is corrected by the local bias of
+    /// its predictions for the option's own latest throws (Nadaraya–Watson over the context with
+    /// this bandwidth, context units); 0: no correction.
+    pub model_bias_bandwidth: f64,
 }
 
 /// See [`GatingConfig::option_mean`].
@@ -388,6 +392,7 @@ impl Default for GatingConfig {
             target_noise_from_model: 0.0,
             forward_model_window: 80,
             option_mean: OptionMean::Gp,
+            model_bias_bandwidth: 0.0,
         }
     }
 }
@@ -681,6 +686,7 @@ impl Config {
         if let Some(v) = c.gating.virtual_min_std.iter().find(|v| !(v.is_finite() && **v >= 0.0)) {
             bad("gating.virtual_min_std", format!("entries must be finite numbers ≥ 0, got {v}"))?;
         }
+        nonneg("gating.model_bias_bandwidth", c.gating.model_bias_bandwidth)?;
         if c.gating.option_mean == OptionMean::Model && c.run.task != Task::BallThrow {
             bad("gating.option_mean", "\"model\" needs a task with a context-free outcome (ball_throw); use \"gp\"")?;
         }

@@ -258,6 +258,30 @@ pub fn ball_score(surrogate: &Surrogate, score: &OutcomeScore, params: &BallPara
     r.is_finite().then_some(r)
 }
 
+/// The score of an observed outcome o (R̄(o), or R(o) for the true-reward reference).
+pub fn outcome_value(score: &OutcomeScore, params: &BallParams, o: [f64; 2]) -> f64 {
+    match score {
+        OutcomeScore::Preference(f) => f.eval(&o),
+        OutcomeScore::TrueReward => true_reward(params, o),
+    }
+}
+
+/// The model's local bias at context s: the Nadaraya–Watson mean (Gaussian weights of bandwidth
+/// h in the context) of the residuals r_i = score(ω_i, s_i) − value(o_i) of an option's real
+/// throws (s_i, measured ω_i, outcome o_i); 0 where the weights sum below 0.5 (no throw near
+/// s). Subtracting it from the model's mean corrects the forward model where the option's own
+/// throws showed it wrong (typically: extrapolated to contexts the arm throws to badly).
+pub fn local_bias(residuals: &[(f64, f64)], s: f64, h: f64) -> f64 {
+    let (mut num, mut den) = (0.0, 0.0);
+    for &(si, r) in residuals {
+        let t = (s - si) / h;
+        let wgt = (-0.5 * t * t).exp();
+        num += wgt * r;
+        den += wgt;
+    }
+    if den >= 0.5 { num / den } else { 0.0 }
+}
+
 /// Whether option k can be scored: a reward model and a fitted forward model.
 pub fn can_score(surrogate: &Surrogate, k: usize) -> bool {
     surrogate.kind() != SurrogateKind::None && surrogate.forward.get(k).is_some_and(|f| f.n_features > 0)
@@ -341,6 +365,17 @@ mod tests {
             w.push([i as f64, 0.0, 1.0, 2.0], [0.0; 3]);
         }
         assert_eq!(w.fit().n_features, 0);
+    }
+
+    /// The local bias is the kernel-weighted mean residual near s and 0 far from every throw.
+    #[test]
+    fn local_bias_is_the_weighted_mean_residual_near_the_throws() {
+        let r = [(3.0, 1.0), (3.2, 1.0), (7.0, -2.0)];
+        assert!((local_bias(&r, 3.1, 0.5) - 1.0).abs() < 1e-3);
+        assert!((local_bias(&r, 7.0, 0.5) + 2.0).abs() < 1e-6);
+        assert_eq!(local_bias(&r, 5.2, 0.2), 0.0);
+        let mid = local_bias(&r, 5.0, 1.0);
+        assert!(mid > -2.0 && mid < 1.0);
     }
 
     /// The model input is the release state of the task's own kinematics.
