@@ -53,7 +53,10 @@ pub fn exp_nonpositive(x: f64) -> f64 {
     p = p * r + 0.5;
     p = p * r + 1.0;
     p = p * r + 1.0;
-    let scale = f64::from_bits(((n as i64 + 1023) as u64) << 52);
+    // 2^n from the integer bits of the rounded n, which sit in the low bits of n + MAGIC (two's
+    // complement, |n| < 2^11): no float → int conversion, so loops over slices vectorise.
+    let nbits = (xc * LOG2E + MAGIC).to_bits().wrapping_sub(MAGIC.to_bits());
+    let scale = f64::from_bits(nbits.wrapping_add(1023) << 52);
     if underflow { 0.0 } else { p * scale }
 }
 

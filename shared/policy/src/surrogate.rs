@@ -184,37 +184,11 @@ fn sum_2d(a: f64, b: f64, u: &[f64], v: &[f64], w: &[f64]) -> f64 {
     total
 }
 
-/// `x ← exp(x)` for x ≤ 0 element-wise: the reduction and polynomial of [`exp_nonpositive`]
-/// (2 ulp), 2ⁿ built from the integer bits of the rounded n (no float → int conversion).
+/// `x ← exp(x)` for x ≤ 0 element-wise ([`exp_nonpositive`], branch-free: the loop vectorises).
 #[inline(always)]
 fn exp_block(x: &mut [f64]) {
-    const LOG2E: f64 = std::f64::consts::LOG2_E;
-    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
-    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
-    const MAGIC: f64 = 6_755_399_441_055_744.0;
     for xi in x.iter_mut() {
-        let xc = xi.clamp(-708.0, 0.0);
-        let shifted = xc * LOG2E + MAGIC;
-        let n = shifted - MAGIC;
-        let r = (xc - n * LN2_HI) - n * LN2_LO;
-        let mut p = 1.0 / 6_227_020_800.0;
-        p = p * r + 1.0 / 479_001_600.0;
-        p = p * r + 1.0 / 39_916_800.0;
-        p = p * r + 1.0 / 3_628_800.0;
-        p = p * r + 1.0 / 362_880.0;
-        p = p * r + 1.0 / 40_320.0;
-        p = p * r + 1.0 / 5_040.0;
-        p = p * r + 1.0 / 720.0;
-        p = p * r + 1.0 / 120.0;
-        p = p * r + 1.0 / 24.0;
-        p = p * r + 1.0 / 6.0;
-        p = p * r + 0.5;
-        p = p * r + 1.0;
-        p = p * r + 1.0;
-        // The low bits of `shifted` hold n (two's complement, |n| < 2^11): 2^n's exponent field.
-        let nbits = shifted.to_bits().wrapping_sub(MAGIC.to_bits());
-        let scale = f64::from_bits(nbits.wrapping_add(1023) << 52);
-        *xi = if *xi < -708.0 { 0.0 } else { p * scale };
+        *xi = exp_nonpositive(*xi);
     }
 }
 
