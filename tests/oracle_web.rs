@@ -341,24 +341,31 @@ fn screenshot_path(name: &str) -> Option<PathBuf> {
     std::env::var_os("PREFHRL_ORACLE_SCREENSHOTS").map(|d| PathBuf::from(d).join(name))
 }
 
-#[test]
-fn a_person_answers_a_ball_run_on_the_web_page_in_a_real_browser() {
-    require_browser();
-    let dir = temp_dir("oracle-web-ball");
-    let cfg = small_config(&dir, 6, "\n[orm]\nmax_pending_queries = 2\n\n[oracle]\nmode = \"attach\"\n");
+/// Starts the run of `cfg` in attach mode, `oracle web` and a headless browser on its page,
+/// checks the token and the loopback binding, answers by the page until the run ends (a
+/// screenshot named `shot` when asked for), and checks that the answers reached the run.
+fn answer_a_run_in_the_browser(dir: &std::path::Path, cfg: &std::path::Path, shot: &str) {
     let run_dir = dir.join("run");
-    let mut run = Run(start_supervisor(&cfg, &run_dir, &[]));
+    let mut run = Run(start_supervisor(cfg, &run_dir, &[]));
     let sup = &mut run.0;
     wait_run_info(&run_dir);
     let web = WebOracle::start(&run_dir);
     check_token_and_loopback(&web);
     let b = Browser::start(dir.join("chromium-profile"));
     b.goto(&web.url());
-    let given = answer_by_page(&b, &web, sup, screenshot_path("ball.png"));
+    let given = answer_by_page(&b, &web, sup, screenshot_path(shot));
     let status = wait_exit(sup, "supervisor");
     assert!(status.success(), "{}", supervisor_stderr(&run_dir));
     assert!(given.len() >= 4, "only {} queries answered: {given:?}", given.len());
     check_answers_reached_the_run(&run_dir, &given);
+}
+
+#[test]
+fn a_person_answers_a_ball_run_on_the_web_page_in_a_real_browser() {
+    require_browser();
+    let dir = temp_dir("oracle-web-ball");
+    let cfg = small_config(&dir, 6, "\n[orm]\nmax_pending_queries = 2\n\n[oracle]\nmode = \"attach\"\n");
+    answer_a_run_in_the_browser(&dir, &cfg, "ball.png");
 }
 
 #[test]
@@ -375,19 +382,7 @@ fn a_person_answers_a_grasp_run_on_the_web_page() {
         + "\n[supervisor]\nprogress_bar = false\nheartbeat_interval_ms = 50\nheartbeat_timeout_ms = 60000\nstop_grace_ms = 2000\nrestart_backoff_ms = 50\n";
     let cfg = dir.join("grasp.toml");
     std::fs::write(&cfg, text).unwrap();
-    let run_dir = dir.join("run");
-    let mut run = Run(start_supervisor(&cfg, &run_dir, &[]));
-    let sup = &mut run.0;
-    wait_run_info(&run_dir);
-    let web = WebOracle::start(&run_dir);
-    check_token_and_loopback(&web);
-    let b = Browser::start(dir.join("chromium-profile"));
-    b.goto(&web.url());
-    let given = answer_by_page(&b, &web, sup, screenshot_path("grasp.png"));
-    let status = wait_exit(sup, "supervisor");
-    assert!(status.success(), "{}", supervisor_stderr(&run_dir));
-    assert!(given.len() >= 4, "only {} queries answered: {given:?}", given.len());
-    check_answers_reached_the_run(&run_dir, &given);
+    answer_a_run_in_the_browser(&dir, &cfg, "grasp.png");
 }
 
 #[test]
