@@ -28,14 +28,15 @@ pub struct Children {
     run_dir: PathBuf,
     timeout: Duration,
     backoff: Duration,
+    window: Duration,
 }
 
 pub enum Health {
     Ok,
     /// A process died, was restarted or is hung (run.json should be rewritten).
     Changed,
-    /// This process has used up its restarts.
-    OutOfRestarts(&'static str),
+    /// A process has used up its restarts (the cause, naming it and the budget).
+    OutOfRestarts(String),
 }
 
 impl Children {
@@ -57,6 +58,7 @@ impl Children {
             run_dir: run_dir.to_path_buf(),
             timeout: Duration::from_millis(config.supervisor.heartbeat_timeout_ms),
             backoff: Duration::from_millis(config.supervisor.restart_backoff_ms),
+            window: Duration::from_millis(config.supervisor.restart_window_ms),
         })
     }
 
@@ -143,7 +145,12 @@ impl Children {
             }
             if k.child.is_none() && k.restart_at.is_none() {
                 if !k.restarts.allows(now) {
-                    return Health::OutOfRestarts(k.id.name());
+                    return Health::OutOfRestarts(format!(
+                        "restart budget spent: {} needed a restart after {} within {} s (supervisor.max_restarts, supervisor.restart_window_ms)",
+                        k.id.name(),
+                        k.restarts.in_window(now),
+                        self.window.as_secs_f64()
+                    ));
                 }
                 let delay = k.restarts.delay(now, self.backoff);
                 k.restart_at = Some(now + delay);

@@ -63,6 +63,8 @@ pub struct RunTrace {
     /// The run's `run.episodes_in_flight` F (1 when unknown): the gating acts on e once it has
     /// the PolicySet of e − F.
     pub episodes_in_flight: u64,
+    /// The journal's damage, when `--salvage` let inspect use its intact prefix.
+    pub journal_damage: Option<String>,
 }
 
 /// count, p50, p95, max of a sample.
@@ -136,7 +138,7 @@ impl RunTrace {
     }
 
     /// Reads a run directory: `trace/*.json` and `journal.bin`.
-    pub fn load(run_dir: &Path) -> anyhow::Result<RunTrace> {
+    pub fn load(run_dir: &Path, salvage: bool) -> anyhow::Result<RunTrace> {
         let mut t = RunTrace { episodes_in_flight: 1, ..RunTrace::default() };
         let config = run_dir.join("config.toml");
         if config.exists() {
@@ -152,7 +154,16 @@ impl RunTrace {
             let events = prefhrl_runtime::trace::read_events(&f)?;
             t.add_chrome_events(stem.split('-').next().unwrap_or(&stem), &events);
         }
-        if let Ok(j) = prefhrl_runtime::Journal::open(&run_dir.join("journal.bin")) {
+        let jpath = run_dir.join("journal.bin");
+        if jpath.exists() {
+            let j = prefhrl_runtime::Journal::open(&jpath)?;
+            if let Some(d) = j.damage() {
+                if !salvage {
+                    anyhow::bail!("{d}
+`supervisor inspect --salvage` uses the intact prefix");
+                }
+                t.journal_damage = Some(d.to_string());
+            }
             for r in j.records() {
                 if r.topic == Topic::Heartbeat || r.sender == ProcessId::Supervisor as u32 {
                     continue;
@@ -609,9 +620,12 @@ fn median_of(mut paths: Vec<CriticalPath>) -> Option<CriticalPath> {
 }
 
 /// `supervisor inspect RUN_DIR`: the report as text.
-pub fn inspect(run_dir: &Path) -> anyhow::Result<String> {
-    let t = RunTrace::load(run_dir)?;
+pub fn inspect(run_dir: &Path, salvage: bool) -> anyhow::Result<String> {
+    let t = RunTrace::load(run_dir, salvage)?;
     let mut o = format!("run {}\n\n", run_dir.display());
+    if let Some(d) = &t.journal_damage {
+        o.push_str(&format!("journal damaged (--salvage: the recorder's hops use its intact prefix): {d}\n\n"));
+    }
     o.push_str(&t.render());
     Ok(o)
 }

@@ -80,22 +80,22 @@ pub fn validate(path: &Path) -> Result<ExitCode, Failure> {
 }
 
 /// How a run ended.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub enum RunEnd {
     /// The rollout budget is spent: exit 0.
     Completed,
     /// Ctrl-C / SIGTERM / `supervisor stop` before the end: exit 1.
     Interrupted,
-    /// A process exceeded its restart budget or the supervisor hit an error: exit 1.
-    Failed,
+    /// A process exceeded its restart budget or the supervisor hit an error (the cause): exit 1.
+    Failed(String),
 }
 
 impl RunEnd {
-    fn state(self) -> &'static str {
+    fn state(&self) -> &'static str {
         match self {
             RunEnd::Completed => "completed",
             RunEnd::Interrupted => "stopped",
-            RunEnd::Failed => "failed",
+            RunEnd::Failed(_) => "failed",
         }
     }
 }
@@ -114,8 +114,16 @@ struct Recording {
 }
 
 impl Recording {
+    /// Journals a received message, then notes it.
     fn record(&mut self, input: Input<'_>) -> anyhow::Result<()> {
         self.journal.append_input(&input, now_ns())?;
+        self.note(input);
+        Ok(())
+    }
+
+    /// Feeds a message to the recorder and the progress counters (live, or from the journal on
+    /// `resume`).
+    fn note(&mut self, input: Input<'_>) {
         self.recorder.record(input);
         self.seen += 1;
         match input {
@@ -133,7 +141,6 @@ impl Recording {
             }
             _ => {}
         }
-        Ok(())
     }
 
     fn complete(&self) -> bool {
@@ -164,8 +171,17 @@ impl Control {
     }
 }
 
+/// How the supervision loop begins: a fresh run, or a run continued from its journal.
+enum Beginning {
+    Fresh(JournalWriter),
+    /// `resume`: the journal read (its intact prefix is what the run continues from) and the
+    /// writer appending after it.
+    Resume(Journal, JournalWriter),
+}
+
 /// `supervisor start`.
 pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
+    signals::install();
     let mut config = Config::load(&opts.config).map_err(|e| usage(anyhow!("{e}")))?;
     if let Some(s) = opts.seed {
         config.run.seed = s;
@@ -179,59 +195,182 @@ pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
     let run_id = new_run_id();
     let run_dir = opts.run_dir.clone().unwrap_or_else(|| config.run.runs_dir.join(format!("{run_id:016x}")));
     if run_dir.join("journal.bin").exists() {
-        return Err(usage(anyhow!("{} already holds a run (journal.bin exists)", run_dir.display())));
+        return Err(usage(anyhow!(
+            "{0} already holds a run (journal.bin exists); continue it with `supervisor resume {0}`",
+            run_dir.display()
+        )));
     }
     std::fs::create_dir_all(run_dir.join("logs")).with_context(|| format!("creating {}", run_dir.display())).map_err(failed)?;
     let run_dir = run_dir.canonicalize().map_err(failed)?;
-    let stderr_log = if opts.verbose { prefhrl_runtime::trace::StderrLog::Verbose } else { prefhrl_runtime::trace::StderrLog::Quiet };
-    prefhrl_runtime::trace::init_with("supervisor", Some(&run_dir), stderr_log, Some(&run_dir.join("logs").join("supervisor.log")));
-    match supervise(&config, run_id, &run_dir) {
-        Ok(end) => {
-            println!("{}", run_dir.display());
-            match end {
-                RunEnd::Completed => Ok(ExitCode::SUCCESS),
-                RunEnd::Interrupted => {
-                    eprintln!("run interrupted before its budget was spent");
-                    Ok(ExitCode::from(1))
-                }
-                RunEnd::Failed => {
-                    eprintln!("run failed (see {}/logs and trace)", run_dir.display());
-                    Ok(ExitCode::from(1))
-                }
-            }
-        }
-        Err(e) => {
-            println!("{}", run_dir.display());
-            Err(failed(e))
-        }
-    }
-}
-
-fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<RunEnd> {
-    std::fs::write(run_dir.join("config.toml"), config.to_toml()).context("writing config.toml")?;
-    let total = config.total_episodes();
+    init_tracing(&run_dir, opts.verbose);
     let mut info = RunInfo {
         run_id,
         run_id_hex: format!("{run_id:016x}"),
         seed: config.run.seed,
         supervisor_pid: std::process::id(),
         start_time_ns: now_ns(),
-        total_episodes: total,
+        total_episodes: config.total_episodes(),
         state: "starting".into(),
         processes: BTreeMap::new(),
+        cause: None,
+        resumes: 0,
     };
-    info.save(run_dir)?;
+    let setup = (|| -> anyhow::Result<JournalWriter> {
+        std::fs::write(run_dir.join("config.toml"), config.to_toml()).context("writing config.toml")?;
+        info.save(&run_dir)?;
+        let (removed, failed_cleanups) = remove_stale_resources();
+        if removed + failed_cleanups > 0 {
+            tracing::info!(removed, failed = failed_cleanups, "removed stale iceoryx2 resources of dead nodes");
+        }
+        // The journal exists before any child starts (a child replays it when it exists).
+        JournalWriter::create(&run_dir.join("journal.bin"), run_id)
+    })();
+    let result = setup.and_then(|journal| supervise(&config, &run_dir, &mut info, Beginning::Fresh(journal)));
+    conclude(&run_dir, &mut info, result)
+}
 
-    let (removed, failed_cleanups) = remove_stale_resources();
-    if removed + failed_cleanups > 0 {
-        tracing::info!(removed, failed = failed_cleanups, "removed stale iceoryx2 resources of dead nodes");
+fn init_tracing(run_dir: &Path, verbose: bool) {
+    let stderr_log = if verbose { prefhrl_runtime::trace::StderrLog::Verbose } else { prefhrl_runtime::trace::StderrLog::Quiet };
+    prefhrl_runtime::trace::init_with("supervisor", Some(run_dir), stderr_log, Some(&run_dir.join("logs").join("supervisor.log")));
+}
+
+/// Ends `start` and `resume` alike: run.json gets the final state (and the cause of a
+/// failure), stdout the run directory, stderr as its last line how the run ended.
+fn conclude(run_dir: &Path, info: &mut RunInfo, result: anyhow::Result<RunEnd>) -> Result<ExitCode, Failure> {
+    let end = match result {
+        Ok(end) => end,
+        Err(e) => {
+            tracing::error!("supervisor: {e:#}");
+            RunEnd::Failed(format!("{e:#}"))
+        }
+    };
+    info.state = end.state().into();
+    info.cause = match &end {
+        RunEnd::Failed(cause) => Some(cause.clone()),
+        _ => None,
+    };
+    let saved = info.save(run_dir);
+    println!("{}", run_dir.display());
+    if let Err(e) = &saved {
+        eprintln!("error: cannot record the run's end in run.json: {e:#}");
     }
+    match end {
+        RunEnd::Completed => Ok(ExitCode::SUCCESS),
+        RunEnd::Interrupted => {
+            eprintln!("run interrupted before its budget was spent; continue it with `supervisor resume {}`", run_dir.display());
+            Ok(ExitCode::from(1))
+        }
+        RunEnd::Failed(cause) => {
+            eprintln!("run failed: {cause} (logs: {}/logs)", run_dir.display());
+            Ok(ExitCode::from(1))
+        }
+    }
+}
+
+/// True if `pid` is a live process whose command name is `name` (a pid of a dead process may
+/// have been reused by another program).
+pub fn process_is(pid: u32, name: &str) -> bool {
+    signals::pid_alive(pid)
+        && std::fs::read_to_string(format!("/proc/{pid}/comm")).is_ok_and(|c| c.trim_end() == name || c.trim_end().starts_with(name))
+}
+
+/// True while the supervisor named in run.json is running.
+pub fn supervisor_alive(info: &RunInfo) -> bool {
+    process_is(info.supervisor_pid, "supervisor")
+}
+
+/// `supervisor resume RUN_DIR`: continues a run whose supervisor died or was stopped.
+///
+/// The journal is read (a record cut short by the supervisor's death is dropped, naming it;
+/// other damage refuses unless `salvage`), the old run's children are ended and its iceoryx2
+/// resources removed, the recorder is rebuilt from the journal, and every process is started
+/// afresh: each rebuilds its state from the journal (as after a restart) and the run goes on
+/// exactly as it would have. Exit codes as `start`.
+pub fn resume(run_dir: &Path, salvage: bool, verbose: bool) -> Result<ExitCode, Failure> {
+    signals::install();
+    let mut info = RunInfo::load(run_dir).map_err(usage)?;
+    let run_dir = run_dir.canonicalize().map_err(usage)?;
+    if supervisor_alive(&info) {
+        return Err(usage(anyhow!("run {} is still supervised (supervisor pid {})", info.run_id_hex, info.supervisor_pid)));
+    }
+    if info.state == "completed" {
+        return Err(usage(anyhow!("run {} is completed; there is nothing to resume", info.run_id_hex)));
+    }
+    let config_path = run_dir.join("config.toml");
+    let config = Config::load(&config_path).map_err(|e| usage(anyhow!("{e}")))?;
+    let jpath = run_dir.join("journal.bin");
+    let journal = Journal::open(&jpath).map_err(failed)?;
+    if journal.run_id() != info.run_id {
+        return Err(failed(anyhow!("{}: journal of run {:016x}, run.json says {}", jpath.display(), journal.run_id(), info.run_id_hex)));
+    }
+    init_tracing(&run_dir, verbose);
+    if let Some(d) = journal.damage() {
+        if d.is_torn_tail() {
+            eprintln!("warning: {d}: the record being written when the supervisor died; it is dropped (its sender sends it again)");
+        } else if salvage {
+            eprintln!("warning: {d}: --salvage: continuing from the {} intact records (what was lost is computed again; answers a person gave after the damage are lost)", d.intact_records);
+        } else {
+            return Err(failed(anyhow!("{d}\nresume refuses a damaged journal; `supervisor resume --salvage {}` continues from its intact prefix", run_dir.display())));
+        }
+        tracing::warn!(offset = d.offset, lost_bytes = d.lost_bytes, "journal cut to its intact prefix: {d}");
+    }
+    let result = (|| -> anyhow::Result<RunEnd> {
+        end_leftover_children(&info)?;
+        let writer = JournalWriter::append_to(&jpath, info.run_id, journal.intact_len())?;
+        info.supervisor_pid = std::process::id();
+        info.resumes += 1;
+        info.state = "starting".into();
+        info.cause = None;
+        info.save(&run_dir)?;
+        tracing::info!(run = info.run_id_hex, records = journal.intact_records(), resumes = info.resumes, "resuming the run from its journal");
+        supervise(&config, &run_dir, &mut info, Beginning::Resume(journal, writer))
+    })();
+    conclude(&run_dir, &mut info, result)
+}
+
+/// Makes sure no process of the run's previous supervisor is left (they die with it by
+/// PR_SET_PDEATHSIG; a straggler is killed), waits until their iceoryx2 nodes count as dead,
+/// and removes those nodes' resources (the run's files in /dev/shm).
+fn end_leftover_children(info: &RunInfo) -> anyhow::Result<()> {
+    let deadline = Instant::now() + Duration::from_secs(10);
+    loop {
+        let left: Vec<(&String, u32)> = info.processes.iter().filter(|(n, p)| process_is(p.pid, n)).map(|(n, p)| (n, p.pid)).collect();
+        if left.is_empty() {
+            break;
+        }
+        if Instant::now() > deadline {
+            return Err(anyhow!("processes of the previous supervisor are still running after 10 s: {left:?}"));
+        }
+        for (name, pid) in &left {
+            tracing::warn!(process = name.as_str(), pid, "a process of the previous supervisor is still running; killing it");
+            children::kill_group(*pid, libc::SIGKILL);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // A node turns dead when the kernel releases its owner's lock, which can trail the exit.
+    loop {
+        let alive: Vec<String> = prefhrl_runtime::ipc::run_nodes(info.run_id).into_iter().filter(|(_, a)| *a).map(|(n, _)| n).collect();
+        if alive.is_empty() {
+            break;
+        }
+        if Instant::now() > deadline {
+            return Err(anyhow!("iceoryx2 nodes of the run are still alive after 10 s (is another supervisor running it?): {alive:?}"));
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (removed, failed_cleanups) = remove_stale_resources();
+    tracing::info!(removed, failed = failed_cleanups, "removed the iceoryx2 resources of the previous supervisor's nodes");
+    Ok(())
+}
+
+fn supervise(config: &Config, run_dir: &Path, info: &mut RunInfo, beginning: Beginning) -> anyhow::Result<RunEnd> {
+    let total = config.total_episodes();
+    let run_id = info.run_id;
 
     // The recorder's subscriptions exist before any child does.
     let ipc = Ipc::open(run_id, "supervisor")?;
     let mut inbox = Inbox::new(&ipc, &Topic::ALL, validator(config, run_id))?;
     let mut control = Control { publisher: ipc.publisher::<RunControl>()?, sequence: 0 };
-    signals::install();
 
     let bar = if config.supervisor.progress_bar && std::io::stderr().is_terminal() {
         let b = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
@@ -244,13 +383,15 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
     } else {
         ProgressBar::hidden()
     };
-    // The journal exists before any child starts (a child replays it when it exists); the
-    // recorder (whose ball ceiling table takes ~0.15 s to compute) is built while the children
-    // start up, before the first message is read.
-    let journal = JournalWriter::create(&run_dir.join("journal.bin"), run_id)?;
+    let (journal, prior) = match beginning {
+        Beginning::Fresh(w) => (w, None),
+        Beginning::Resume(j, w) => (w, Some(j)),
+    };
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).ok_or_else(|| anyhow!("no executable directory"))?;
     let mut kids = Children::new(config, run_dir, &bin_dir, &managed_processes(config))?;
     kids.spawn_all()?;
+    // The recorder (whose ball ceiling table takes ~0.15 s to compute) is built while the
+    // children start up, before the first message is read.
     let mut rec = Recording {
         journal,
         recorder: prefhrl_record::Recorder::new(run_dir, config)?,
@@ -261,12 +402,31 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
         heartbeats: BTreeMap::new(),
         bar,
     };
+    // Resume: what the journal holds is recorded already; the run was started if it holds the
+    // Start, and the supervisor's next run control follows its last.
+    let mut started = false;
+    if let Some(j) = &prior {
+        for r in j.records() {
+            let Some(input) = r.input() else { continue };
+            if r.topic != Topic::Heartbeat {
+                inbox.seen.insert(prefhrl_runtime::ipc::msg_key(input.header()));
+            }
+            if let Input::RunControl(rc) = input
+                && rc.header.sender == ProcessId::Supervisor as u32
+            {
+                control.sequence = control.sequence.max(rc.header.sequence + 1);
+                started |= rc.command == Command::Start as u32;
+            }
+            rec.note(input);
+        }
+        tracing::info!(episodes = rec.policy_episodes.len(), total, started, "recorder rebuilt from the journal");
+    }
 
-    kids.write_info(&mut info, run_dir);
+    kids.write_info(info, run_dir);
     tracing::info!(run = info.run_id_hex, dir = %run_dir.display(), total, "run starting");
 
     let attach = config.oracle.mode == OracleMode::Attach;
-    let mut started = false;
+    let mut announced = false;
     let mut end: Option<RunEnd> = None;
     let mut error: Option<anyhow::Error> = None;
     let tick = Duration::from_millis(config.supervisor.heartbeat_interval_ms.clamp(10, 100));
@@ -295,7 +455,7 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
                     error = Some(e);
                     return Flow::Stop;
                 }
-                if started && rec.complete() {
+                if announced && rec.complete() {
                     end = Some(RunEnd::Completed);
                     return Flow::Stop;
                 }
@@ -303,10 +463,10 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
             Event::Tick => {
                 match kids.check(&ipc) {
                     Health::Ok => {}
-                    Health::Changed => kids.write_info(&mut info, run_dir),
-                    Health::OutOfRestarts(name) => {
-                        tracing::error!(process = name, "restart budget spent; the run fails");
-                        end = Some(RunEnd::Failed);
+                    Health::Changed => kids.write_info(info, run_dir),
+                    Health::OutOfRestarts(cause) => {
+                        tracing::error!("{cause}; the run fails");
+                        end = Some(RunEnd::Failed(cause));
                         return Flow::Stop;
                     }
                 }
@@ -318,33 +478,42 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
         }
         // The run starts as soon as every child has sent its first heartbeat: checked after
         // every message, not only on ticks (that cost up to a tick, 100 ms, of every run).
-        if !started && kids.all_up() {
-            if let Err(e) = control.send(Command::Start, total, &mut rec) {
-                error = Some(e);
+        if !announced && kids.all_up() {
+            if !started {
+                if let Err(e) = control.send(Command::Start, total, &mut rec) {
+                    error = Some(e);
+                    return Flow::Stop;
+                }
+                started = true;
+            }
+            announced = true;
+            info.state = "running".into();
+            kids.write_info(info, run_dir);
+            tracing::info!(total, resumed = prior.is_some(), "all processes up; run started");
+            // A resumed run may have been complete but for the supervisor's last reads.
+            if rec.complete() {
+                end = Some(RunEnd::Completed);
                 return Flow::Stop;
             }
-            started = true;
-            info.state = "running".into();
-            kids.write_info(&mut info, run_dir);
-            tracing::info!(total, "all processes up; run started");
         }
         Flow::Continue
     });
+    drop(prior);
     let end = match (signalled, error, end) {
         (Err(e), _, _) => {
             tracing::error!("supervisor loop: {e:#}");
-            RunEnd::Failed
+            RunEnd::Failed(format!("supervisor loop: {e:#}"))
         }
         (Ok(_), Some(e), _) => {
             tracing::error!("supervisor: {e:#}");
-            RunEnd::Failed
+            RunEnd::Failed(format!("{e:#}"))
         }
         (Ok(true), None, _) => {
             tracing::warn!(signal = signals::last_signal(), "termination requested; stopping the run");
             RunEnd::Interrupted
         }
         (Ok(false), None, Some(end)) => end,
-        (Ok(false), None, None) => RunEnd::Failed,
+        (Ok(false), None, None) => RunEnd::Failed("the supervisor loop ended without a reason".into()),
     };
     rec.bar.finish_and_clear();
 
@@ -382,15 +551,19 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
     drop(inbox);
     drop(ipc);
 
+    let mut end = end;
     if let Err(e) = rec.journal.sync() {
         tracing::warn!("journal sync: {e:#}");
     }
-    match rec.recorder.finish() {
-        Ok(_) => {}
-        Err(e) => tracing::warn!("recorder: {e:#}"),
+    // The files of the episodes so far (all of them once the run is complete; a resumed run
+    // rewrites them).
+    if let Err(e) = rec.recorder.finish() {
+        tracing::error!("recorder: {e:#}");
+        if !matches!(end, RunEnd::Failed(_)) {
+            end = RunEnd::Failed(format!("writing the run's results: {e:#}"));
+        }
     }
-    info.state = end.state().into();
-    kids.write_info(&mut info, run_dir);
+    kids.write_info(info, run_dir);
     // Every child has exited (its Chrome trace is closed): merge them with ours.
     prefhrl_runtime::trace::finish();
     match prefhrl_runtime::trace::merge(run_dir) {
@@ -411,55 +584,105 @@ fn supervise(config: &Config, run_id: u64, run_dir: &Path) -> anyhow::Result<Run
     Ok(end)
 }
 
-/// `supervisor status RUN_DIR`.
-pub fn status(run_dir: &Path) -> Result<ExitCode, Failure> {
+/// `supervisor status RUN_DIR [--salvage]`: exit 0, or 1 when the journal is damaged (unless
+/// `salvage`: the counts are then those of its intact prefix) or cannot be read.
+pub fn status(run_dir: &Path, salvage: bool) -> Result<ExitCode, Failure> {
     let info = RunInfo::load(run_dir).map_err(usage)?;
-    let alive = |pid: u32| signals::pid_alive(pid);
+    let sup_alive = supervisor_alive(&info);
     println!("run        {} ({})", info.run_id_hex, run_dir.display());
-    println!("state      {}{}", info.state, if alive(info.supervisor_pid) { "" } else { " (supervisor not running)" });
-    println!("supervisor pid {} {}", info.supervisor_pid, if alive(info.supervisor_pid) { "alive" } else { "gone" });
+    let state = match (info.state.as_str(), sup_alive) {
+        ("starting" | "running", false) => format!("supervisor died — `supervisor resume {}`", run_dir.display()),
+        ("stopped", _) => format!("stopped — `supervisor resume {}` continues it", run_dir.display()),
+        ("failed", _) => format!(
+            "failed: {}{}",
+            info.cause.as_deref().unwrap_or("(no cause recorded)"),
+            if sup_alive { String::new() } else { format!(" — `supervisor resume {}` retries it", run_dir.display()) }
+        ),
+        (s, _) => s.to_string(),
+    };
+    println!("state      {state}");
+    println!("supervisor pid {} {}", info.supervisor_pid, if sup_alive { "alive" } else { "gone" });
+    if info.resumes > 0 {
+        println!("resumed    {} time{}", info.resumes, if info.resumes == 1 { "" } else { "s" });
+    }
     let mut policy = BTreeSet::new();
     let mut outcomes = BTreeSet::new();
     let mut queries = 0u64;
     let mut preferences = 0u64;
     let mut records = 0u64;
     let mut dropped: BTreeMap<&'static str, u64> = BTreeMap::new();
-    if let Ok(j) = Journal::open(&run_dir.join("journal.bin")) {
-        for r in j.records() {
-            records += 1;
-            match r.input() {
-                Some(Input::PolicySet(p)) => {
-                    policy.insert(p.header.episode);
-                }
-                Some(Input::Outcome(o)) => {
-                    outcomes.insert(o.header.episode);
-                }
-                Some(Input::Query(_)) => queries += 1,
-                Some(Input::Preference(_)) => preferences += 1,
-                Some(Input::Heartbeat(h)) => {
-                    if let Some(p) = ProcessId::from_u32(h.header.sender) {
-                        dropped.insert(p.name(), h.dropped);
-                    }
-                }
-                _ => {}
+    let jpath = run_dir.join("journal.bin");
+    let journal = Journal::open(&jpath).map_err(failed)?;
+    let mut damaged = false;
+    if let Some(d) = journal.damage() {
+        if sup_alive && d.is_torn_tail() {
+            // The live supervisor is writing that record.
+        } else {
+            damaged = true;
+            eprintln!("{}: {d}", if salvage { "warning" } else { "error" });
+        }
+    }
+    for r in journal.records() {
+        records += 1;
+        match r.input() {
+            Some(Input::PolicySet(p)) => {
+                policy.insert(p.header.episode);
             }
+            Some(Input::Outcome(o)) => {
+                outcomes.insert(o.header.episode);
+            }
+            Some(Input::Query(_)) => queries += 1,
+            Some(Input::Preference(_)) => preferences += 1,
+            Some(Input::Heartbeat(h)) => {
+                if let Some(p) = ProcessId::from_u32(h.header.sender) {
+                    dropped.insert(p.name(), h.dropped);
+                }
+            }
+            _ => {}
         }
     }
     println!("episodes   {}/{} done ({} outcomes)", policy.len(), info.total_episodes, outcomes.len());
     println!("queries    {queries} asked, {preferences} answered");
-    println!("journal    {records} records");
+    println!("journal    {records} records{}", if damaged { " (intact prefix; damaged after it)" } else { "" });
     for (name, p) in &info.processes {
         let d = dropped.get(name.as_str()).copied().unwrap_or(0);
-        println!("  {name:<11} pid {:<8} {:<6} restarts {}  dropped {d}", p.pid, if alive(p.pid) { "alive" } else { "gone" }, p.restarts);
+        let state = if sup_alive && process_is(p.pid, name) { "alive" } else { "gone" };
+        println!("  {name:<11} pid {:<8} {state:<6} restarts {}  dropped {d}", p.pid, p.restarts);
+    }
+    if damaged && !salvage {
+        eprintln!("the counts above are of the journal's intact prefix; `supervisor status --salvage` accepts that");
+        return Ok(ExitCode::from(1));
     }
     Ok(ExitCode::SUCCESS)
+}
+
+/// Checks the journal of every run that has one (runs of the in-process runner have none):
+/// damage is an error naming the file, the offset and what was lost, unless `salvage` (then a
+/// warning on stderr).
+pub fn check_journals(runs: &[PathBuf], salvage: bool) -> anyhow::Result<()> {
+    for run in runs {
+        let path = run.join("journal.bin");
+        if !path.exists() {
+            continue;
+        }
+        let journal = Journal::open(&path)?;
+        if let Some(d) = journal.damage() {
+            if salvage {
+                eprintln!("warning: {d}");
+            } else {
+                return Err(anyhow!("{d}
+`--salvage` reports the run anyway (episodes.csv was written from the run itself, not from the journal)"));
+            }
+        }
+    }
+    Ok(())
 }
 
 /// `supervisor stop RUN_DIR`: SIGTERM to the run's supervisor, then wait for it to finish.
 pub fn stop(run_dir: &Path) -> Result<ExitCode, Failure> {
     let info = RunInfo::load(run_dir).map_err(usage)?;
     let pid = info.supervisor_pid;
-    if !signals::pid_alive(pid) {
+    if !supervisor_alive(&info) {
         println!("run {} is not running (state {})", info.run_id_hex, info.state);
         return Ok(ExitCode::SUCCESS);
     }
@@ -477,6 +700,7 @@ pub fn stop(run_dir: &Path) -> Result<ExitCode, Failure> {
     println!("stopped run {}", info.run_id_hex);
     Ok(ExitCode::SUCCESS)
 }
+
 
 #[cfg(test)]
 mod tests {

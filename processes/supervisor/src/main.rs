@@ -2,11 +2,12 @@
 //!
 //! ```text
 //! supervisor start CONFIG [--seed N] [--rollouts N] [--run-dir DIR]
-//! supervisor status RUN_DIR
+//! supervisor status RUN_DIR [--salvage]
+//! supervisor resume RUN_DIR [--salvage]
 //! supervisor stop RUN_DIR
 //! supervisor validate CONFIG
-//! supervisor report DIR [DIR…] [--out DIR] [--window N]
-//! supervisor inspect RUN_DIR
+//! supervisor report DIR [DIR…] [--out DIR] [--window N] [--salvage]
+//! supervisor inspect RUN_DIR [--salvage]
 //! supervisor sweep CONFIG… [--seeds 1-8] [--jobs N] [--processes] --out DIR
 //! ```
 //! Exit codes: 0 success (a run that spent its budget), 1 a failed or interrupted run,
@@ -56,10 +57,28 @@ enum Cmd {
         #[arg(short, long)]
         verbose: bool,
     },
-    /// Show a run's progress and processes.
+    /// Show a run's progress and processes; names any damage in its journal (exit 1 unless
+    /// --salvage).
     Status {
         /// The run directory (printed by `start`).
         run_dir: PathBuf,
+        /// Accept a damaged journal: count its intact prefix (the damage is still reported).
+        #[arg(long)]
+        salvage: bool,
+    },
+    /// Continue a run whose supervisor died or was stopped, from its journal: the processes
+    /// rebuild their state from it and the run goes on with the same episodes as an
+    /// uninterrupted run.
+    Resume {
+        /// The run directory (printed by `start`).
+        run_dir: PathBuf,
+        /// Continue from the intact prefix of a damaged journal (what was lost is computed
+        /// again; answers a person gave after the damage are lost).
+        #[arg(long)]
+        salvage: bool,
+        /// INFO log lines on stderr (default: WARN and above).
+        #[arg(short, long)]
+        verbose: bool,
     },
     /// Ask the supervisor of a run to stop it (orderly: stop message, SIGTERM, SIGKILL).
     Stop {
@@ -85,6 +104,9 @@ enum Cmd {
         /// Moving-average window of the curves, in rollouts (at least 1).
         #[arg(long, default_value_t = 25, value_parser = clap::value_parser!(u64).range(1..))]
         window: u64,
+        /// Report runs whose journal is damaged (the damage is still named).
+        #[arg(long)]
+        salvage: bool,
     },
     /// Run every CONFIG × seed (the in-process runner, or the processes with --processes),
     /// JOBS at a time, into OUT/<config>/<seed>/, and write OUT/table.md and OUT/table.csv
@@ -113,6 +135,9 @@ enum Cmd {
     Inspect {
         /// The run directory (printed by `start`).
         run_dir: PathBuf,
+        /// Use the intact prefix of a damaged journal (the damage is still named).
+        #[arg(long)]
+        salvage: bool,
     },
 }
 
@@ -142,12 +167,15 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
         Cmd::Start { config, seed, rollouts, run_dir, verbose } => {
             prefhrl_supervisor::start(StartOptions { config, seed, rollouts, run_dir, verbose })
         }
-        Cmd::Status { run_dir } => prefhrl_supervisor::status(&run_dir),
+        Cmd::Status { run_dir, salvage } => prefhrl_supervisor::status(&run_dir, salvage),
+        Cmd::Resume { run_dir, salvage, verbose } => prefhrl_supervisor::resume(&run_dir, salvage, verbose),
         Cmd::Stop { run_dir } => prefhrl_supervisor::stop(&run_dir),
         Cmd::Validate { config } => prefhrl_supervisor::validate(&config),
-        Cmd::Report { run_dirs, out, window } => {
+        Cmd::Report { run_dirs, out, window, salvage } => {
             let out = out.unwrap_or_else(|| run_dirs[0].join("plots"));
             let groups = prefhrl_record::report::Group::from_dirs(&run_dirs).map_err(Failure::Usage)?;
+            let runs: Vec<PathBuf> = groups.iter().flat_map(|g| g.runs.iter().cloned()).collect();
+            prefhrl_supervisor::check_journals(&runs, salvage).map_err(Failure::Run)?;
             let report = prefhrl_record::report::render_groups(&groups, &out, window as usize).map_err(Failure::Usage)?;
             for w in &report.warnings {
                 eprintln!("warning: {w}");
@@ -176,8 +204,8 @@ fn run(cli: Cli) -> Result<ExitCode, Failure> {
                 Ok(ExitCode::from(1))
             }
         }
-        Cmd::Inspect { run_dir } => {
-            let text = prefhrl_supervisor::inspect::inspect(&run_dir).map_err(Failure::Usage)?;
+        Cmd::Inspect { run_dir, salvage } => {
+            let text = prefhrl_supervisor::inspect::inspect(&run_dir, salvage).map_err(Failure::Run)?;
             print!("{text}");
             Ok(ExitCode::SUCCESS)
         }

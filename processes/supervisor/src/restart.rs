@@ -50,6 +50,12 @@ impl RestartBudget {
         self.total += 1;
     }
 
+    /// Restarts inside the window ending at `now`.
+    pub fn in_window(&mut self, now: Instant) -> u32 {
+        self.forget_old(now);
+        self.recent.len() as u32
+    }
+
     /// Restarts over the whole run.
     pub fn total(&self) -> u32 {
         self.total

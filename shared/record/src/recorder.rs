@@ -325,8 +325,16 @@ fn pad(xs: &[f64], n: usize) -> Vec<f64> {
     v
 }
 
+/// Writes `path` whole or not at all (a temporary file beside it, then a rename): a full disk
+/// leaves no empty or cut-short episodes.csv behind, only the error.
 fn write_file(path: &Path, text: &str) -> anyhow::Result<()> {
-    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.tmp"));
+    let r = std::fs::write(&tmp, text).and_then(|()| std::fs::rename(&tmp, path));
+    if r.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    r.with_context(|| format!("cannot write {}", path.display()))
 }
 
 #[cfg(test)]

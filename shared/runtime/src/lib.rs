@@ -16,7 +16,7 @@ pub mod signals;
 pub mod trace;
 
 pub use ipc::{Event, Flow, Inbox, Ipc, Pub, Stamp, now_ns, publishes, qos, validator};
-pub use journal::{Journal, JournalWriter, Record};
+pub use journal::{Damage, DamageKind, Journal, JournalError, JournalWriter, Record};
 pub use machine::{
     HeartbeatThread, PipelineOutbox, ProcessContext, ProcessInfo, RunArgs, RunInfo, SUPERVISOR_PID_ENV, main_for,
     replay, run_machine, run_process,

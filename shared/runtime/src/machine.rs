@@ -31,6 +31,12 @@ pub struct RunInfo {
     /// "starting", "running", "completed", "failed", "stopped".
     pub state: String,
     pub processes: BTreeMap<String, ProcessInfo>,
+    /// Why a `failed` run failed (the supervisor's last error line says the same).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cause: Option<String>,
+    /// How many times `supervisor resume` continued this run.
+    #[serde(default)]
+    pub resumes: u32,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, Default, PartialEq)]
@@ -50,13 +56,20 @@ impl RunInfo {
         serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
     }
 
-    /// Writes run.json atomically (temporary file + rename).
+    /// Writes run.json atomically (temporary file + rename). On a full disk, where the
+    /// temporary file cannot be written, run.json is rewritten in place (truncating it frees
+    /// the space the new text needs): the state a run ends in must reach the file.
     pub fn save(&self, run_dir: &Path) -> anyhow::Result<()> {
         let p = Self::path(run_dir);
         let tmp = run_dir.join(".run.json.tmp");
-        std::fs::write(&tmp, serde_json::to_string_pretty(self)?)?;
-        std::fs::rename(&tmp, &p).with_context(|| format!("writing {}", p.display()))?;
-        Ok(())
+        let text = serde_json::to_string_pretty(self)?;
+        match std::fs::write(&tmp, &text).and_then(|()| std::fs::rename(&tmp, &p)) {
+            Ok(()) => Ok(()),
+            Err(first) => {
+                let _ = std::fs::remove_file(&tmp);
+                std::fs::write(&p, &text).with_context(|| format!("writing {} (after the temporary file failed: {first})", p.display()))
+            }
+        }
     }
 }
 
@@ -379,6 +392,14 @@ pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> any
     let jpath = ctx.journal_path();
     if jpath.exists() {
         let journal = Journal::open(&jpath)?;
+        // A growing journal may end in the record being written; any other damage means the
+        // journal cannot be trusted to rebuild this process: refuse, naming it.
+        if let Some(d) = journal.damage() {
+            if !d.is_torn_tail() {
+                bail!("cannot rebuild from the journal: {d}");
+            }
+            tracing::debug!(offset = d.offset, "journal ends in a record being written; replaying the intact records");
+        }
         if journal.run_id() != ctx.run_id {
             bail!("journal {} belongs to run {:#x}, not {:#x}", jpath.display(), journal.run_id(), ctx.run_id);
         }

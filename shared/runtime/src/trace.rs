@@ -39,6 +39,7 @@
 //! taken on send or receipt) and formatted by [`write_pending`], which `Inbox::serve` calls
 //! just before it waits again: after the handling has sent what it had to send.
 
+use anyhow::Context as _;
 use std::fmt::Write as _;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
@@ -557,9 +558,14 @@ where
 
 /// Parses a Chrome trace written by this module (one event per line; a torn last line and a
 /// missing closing bracket are tolerated) or any JSON array / `{"traceEvents": […]}` file.
+/// Anything else — bytes that are not UTF-8, a line before the last that is not an event — is
+/// an error naming the file and where.
 pub fn read_events(path: &Path) -> anyhow::Result<Vec<serde_json::Value>> {
-    let text = std::fs::read_to_string(path)?;
-    parse_events(&text)
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read the trace file {}", path.display()))?;
+    let text = std::str::from_utf8(&bytes).map_err(|e| {
+        anyhow::anyhow!("trace file {} is damaged: not UTF-8 at byte {} (of {})", path.display(), e.valid_up_to(), bytes.len())
+    })?;
+    parse_events(text).with_context(|| format!("trace file {} is damaged", path.display()))
 }
 
 pub fn parse_events(text: &str) -> anyhow::Result<Vec<serde_json::Value>> {
@@ -575,13 +581,18 @@ pub fn parse_events(text: &str) -> anyhow::Result<Vec<serde_json::Value>> {
         }
     }
     let mut out = Vec::new();
-    for line in text.lines() {
+    let lines: Vec<&str> = text.lines().collect();
+    let last = lines.iter().rposition(|l| !l.trim().is_empty());
+    for (i, line) in lines.iter().enumerate() {
         let l = line.trim().trim_start_matches('[').trim_end_matches(']').trim().trim_end_matches(',').trim();
-        if l.is_empty() {
+        if l.is_empty() || l.starts_with("{\"traceEvents\"") {
             continue;
         }
-        if let Ok(v) = serde_json::from_str::<serde_json::Value>(l) {
-            out.push(v);
+        match serde_json::from_str::<serde_json::Value>(l) {
+            Ok(v) => out.push(v),
+            // The last line of a file whose writer was killed mid-flush.
+            Err(_) if Some(i) == last => {}
+            Err(e) => anyhow::bail!("line {}: not a trace event ({e}): {:?}", i + 1, l.chars().take(60).collect::<String>()),
         }
     }
     Ok(out)
@@ -642,6 +653,20 @@ mod tests {
         assert_eq!(ev.len(), 2);
         let full = "[\n{\"ph\":\"X\",\"name\":\"a\",\"ts\":1.5,\"dur\":2.000}\n]\n";
         assert_eq!(parse_events(full).unwrap().len(), 1);
+    }
+
+    /// Injected: garbage in the middle of a trace, random non-UTF-8 bytes. Checked: errors that
+    /// name the line, and the file and byte.
+    #[test]
+    fn damaged_trace_files_are_named() {
+        let text = "[\n{\"ph\":\"X\",\"name\":\"a\",\"ts\":1.5,\"dur\":2.000}\n,\nGARBAGE\n,\n{\"ph\":\"i\",\"name\":\"b\",\"ts\":3}\n]";
+        let e = parse_events(text).unwrap_err().to_string();
+        assert!(e.contains("line 4") && e.contains("GARBAGE"), "{e}");
+        let path = std::env::temp_dir().join(format!("prefhrl-trace-bad-{}.json", std::process::id()));
+        std::fs::write(&path, [b'[', b'\n', 0xff, 0xfe, 0x00, 0x80]).unwrap();
+        let e = format!("{:#}", read_events(&path).unwrap_err());
+        assert!(e.contains(&path.display().to_string()) && e.contains("not UTF-8 at byte 2"), "{e}");
+        let _ = std::fs::remove_file(&path);
     }
 
     #[test]
