@@ -1,5 +1,10 @@
 //! The process table: spawning, heartbeats, death and hang detection, restarts with backoff,
 //! signalling whole process groups.
+//!
+//! A process is hung when its heartbeats stop (the whole process is stuck or stopped) or when
+//! they go on but report its main thread inside one handling for longer than
+//! `supervisor.heartbeat_timeout_ms` (`Heartbeat::busy_ms`: it holds work and handles nothing);
+//! either way it is killed and restarted.
 
 use anyhow::{Context, anyhow};
 use prefhrl_config::Config;
@@ -20,6 +25,10 @@ struct Kid {
     restarts: RestartBudget,
     spawned_at: Instant,
     last_heartbeat: Option<Instant>,
+    /// The last heartbeat's `busy_ms` and `handled`: how long the main thread has been inside
+    /// one handling, and whether it got anything done.
+    busy_ms: u32,
+    handled: u64,
     restart_at: Option<Instant>,
 }
 
@@ -51,7 +60,18 @@ impl Children {
                 ));
             }
             let restarts = RestartBudget::new(config.supervisor.max_restarts, Duration::from_millis(config.supervisor.restart_window_ms));
-            kids.push(Kid { id, bin, child: None, pid: 0, restarts, spawned_at: Instant::now(), last_heartbeat: None, restart_at: None });
+            kids.push(Kid {
+                id,
+                bin,
+                child: None,
+                pid: 0,
+                restarts,
+                spawned_at: Instant::now(),
+                last_heartbeat: None,
+                busy_ms: 0,
+                handled: 0,
+                restart_at: None,
+            });
         }
         Ok(Children {
             kids,
@@ -92,6 +112,8 @@ impl Children {
         kid.child = Some(child);
         kid.spawned_at = Instant::now();
         kid.last_heartbeat = None;
+        kid.busy_ms = 0;
+        kid.handled = 0;
         kid.restart_at = None;
         tracing::info!(process = name, pid = kid.pid, restarts = kid.restarts.total(), "spawned");
         Ok(())
@@ -109,6 +131,8 @@ impl Children {
         for k in &mut self.kids {
             if k.id as u32 == h.header.sender && k.pid == h.pid && k.child.is_some() {
                 k.last_heartbeat = Some(Instant::now());
+                k.busy_ms = h.busy_ms;
+                k.handled = h.handled;
                 return true;
             }
         }
@@ -137,6 +161,18 @@ impl Children {
                         let silent_since = k.last_heartbeat.unwrap_or(k.spawned_at);
                         if now.duration_since(silent_since) > self.timeout {
                             tracing::warn!(process = k.id.name(), pid = k.pid, "no heartbeat within the timeout: hung; killing it");
+                            kill_group(k.pid, libc::SIGKILL);
+                        } else if u128::from(k.busy_ms) > self.timeout.as_millis() {
+                            // Its heartbeat thread beats, but the main thread has been inside one
+                            // handling (work in hand, nothing handled since) beyond the timeout.
+                            tracing::warn!(
+                                process = k.id.name(),
+                                pid = k.pid,
+                                busy_ms = k.busy_ms,
+                                handled = k.handled,
+                                "main thread stuck in one handling beyond the hang timeout (heartbeats go on, nothing is handled): killing it"
+                            );
+                            k.busy_ms = 0;
                             kill_group(k.pid, libc::SIGKILL);
                         }
                     }

@@ -269,9 +269,17 @@ fn conclude(run_dir: &Path, info: &mut RunInfo, result: anyhow::Result<RunEnd>) 
 
 /// True if `pid` is a live process whose command name is `name` (a pid of a dead process may
 /// have been reused by another program).
+/// A zombie (exited, not yet reaped by whoever inherited it) counts as dead.
 pub fn process_is(pid: u32, name: &str) -> bool {
-    signals::pid_alive(pid)
-        && std::fs::read_to_string(format!("/proc/{pid}/comm")).is_ok_and(|c| c.trim_end() == name || c.trim_end().starts_with(name))
+    if pid == 0 || !signals::pid_alive(pid) {
+        return false;
+    }
+    let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else { return false };
+    // "pid (comm) state …": the command name is in parentheses, the state follows.
+    let Some((head, rest)) = stat.rsplit_once(')') else { return false };
+    let comm = head.split_once('(').map(|(_, c)| c).unwrap_or("");
+    let state = rest.trim_start().chars().next().unwrap_or('?');
+    state != 'Z' && state != 'X' && (comm == name || (comm.len() >= 15 && name.starts_with(comm)))
 }
 
 /// True while the supervisor named in run.json is running.
@@ -333,6 +341,7 @@ pub fn resume(run_dir: &Path, salvage: bool, verbose: bool) -> Result<ExitCode, 
 /// and removes those nodes' resources (the run's files in /dev/shm).
 fn end_leftover_children(info: &RunInfo) -> anyhow::Result<()> {
     let deadline = Instant::now() + Duration::from_secs(10);
+    let mut warned = BTreeSet::new();
     loop {
         let left: Vec<(&String, u32)> = info.processes.iter().filter(|(n, p)| process_is(p.pid, n)).map(|(n, p)| (n, p.pid)).collect();
         if left.is_empty() {
@@ -342,7 +351,9 @@ fn end_leftover_children(info: &RunInfo) -> anyhow::Result<()> {
             return Err(anyhow!("processes of the previous supervisor are still running after 10 s: {left:?}"));
         }
         for (name, pid) in &left {
-            tracing::warn!(process = name.as_str(), pid, "a process of the previous supervisor is still running; killing it");
+            if warned.insert(*pid) {
+                tracing::warn!(process = name.as_str(), pid, "a process of the previous supervisor is still running; killing it");
+            }
             children::kill_group(*pid, libc::SIGKILL);
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -691,10 +702,10 @@ pub fn stop(run_dir: &Path) -> Result<ExitCode, Failure> {
         libc::kill(pid as libc::pid_t, libc::SIGTERM);
     }
     let end = Instant::now() + Duration::from_secs(60);
-    while signals::pid_alive(pid) && Instant::now() < end {
+    while process_is(pid, "supervisor") && Instant::now() < end {
         std::thread::sleep(Duration::from_millis(50));
     }
-    if signals::pid_alive(pid) {
+    if process_is(pid, "supervisor") {
         return Err(failed(anyhow!("supervisor {pid} is still running after 60 s")));
     }
     println!("stopped run {}", info.run_id_hex);

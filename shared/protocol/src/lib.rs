@@ -424,7 +424,10 @@ pub struct PolicySet {
 pub struct Heartbeat {
     pub header: Header,
     pub pid: u32,
-    pub _pad: u32,
+    /// How long the process's main thread has been inside the handling of its current input
+    /// (or tick), in ms; 0 while it waits for input. The supervisor restarts a process that
+    /// stays busy beyond the hang timeout (its heartbeat thread beats on regardless).
+    pub busy_ms: u32,
     pub handled: u64,
     /// Messages rejected by validation and dropped.
     pub dropped: u64,

@@ -413,9 +413,25 @@ pub struct Counters {
     pub dropped: AtomicU64,
     pub duplicates: AtomicU64,
     pub last_episode: AtomicU64,
+    /// CLOCK_REALTIME ns at which the main thread began handling its current input or tick;
+    /// 0 while it waits. The heartbeat thread reports how long that has lasted (`busy_ms`).
+    pub busy_since_ns: AtomicU64,
 }
 
 impl Counters {
+    /// Marks the start (`true`) or end of a handling.
+    pub fn set_busy(&self, busy: bool) {
+        self.busy_since_ns.store(if busy { now_ns().max(1) } else { 0 }, Ordering::Relaxed);
+    }
+
+    /// How long the current handling has lasted, in ms (0 while waiting).
+    pub fn busy_ms(&self) -> u32 {
+        match self.busy_since_ns.load(Ordering::Relaxed) {
+            0 => 0,
+            since => (now_ns().saturating_sub(since) / 1_000_000).min(u32::MAX as u64) as u32,
+        }
+    }
+
     pub fn handled(&self) -> u64 {
         self.handled.load(Ordering::Relaxed)
     }
@@ -547,9 +563,11 @@ impl Inbox {
                         // The receive time now, its trace event after the handling (off the
                         // path to the messages the handling sends).
                         let (topic, header, received) = (input.topic(), *input.header(), now_ns());
+                        counters.set_busy(true);
                         if on(Event::Input(input)) == Flow::Stop {
                             stop = true;
                         }
+                        counters.set_busy(false);
                         crate::trace::message_received_at(topic, &header, received);
                     }
                 })?;
@@ -560,7 +578,10 @@ impl Inbox {
             let now = Instant::now();
             if now >= next_tick {
                 next_tick = now + tick;
-                if on(Event::Tick) == Flow::Stop {
+                counters.set_busy(true);
+                let flow = on(Event::Tick);
+                counters.set_busy(false);
+                if flow == Flow::Stop {
                     return Ok(false);
                 }
             }

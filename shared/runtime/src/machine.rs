@@ -279,6 +279,7 @@ impl HeartbeatThread {
                 let last = counters.last_episode.load(Ordering::Relaxed);
                 let r = publisher.publish(Stamp { sender: process, episode: last, sequence: seq }, |h: &mut Heartbeat| {
                     h.pid = pid;
+                    h.busy_ms = counters.busy_ms();
                     h.handled = counters.handled();
                     h.dropped = counters.dropped();
                     h.last_episode = last;
@@ -313,6 +314,38 @@ impl HeartbeatThread {
 impl Drop for HeartbeatThread {
     fn drop(&mut self) {
         self.stop();
+    }
+}
+
+/// Environment variable (a test hook): `PROCESS:EPISODE:MS` makes PROCESS's main thread sleep
+/// MS milliseconds once, before it handles the first live input of episode EPISODE or later —
+/// a main thread stuck while its heartbeat thread beats on. "Once" is per run: a marker file
+/// `RUN_DIR/.froze-PROCESS` keeps the restarted process from freezing again.
+pub const FREEZE_ENV: &str = "PREFHRL_TEST_FREEZE";
+
+struct FreezeHook {
+    episode: u64,
+    duration: Duration,
+    marker: PathBuf,
+}
+
+impl FreezeHook {
+    fn from_env(process: ProcessId, run_dir: &Path) -> Option<FreezeHook> {
+        let v = std::env::var(FREEZE_ENV).ok()?;
+        let mut parts = v.split(':');
+        let (name, episode, ms) = (parts.next()?, parts.next()?.parse().ok()?, parts.next()?.parse().ok()?);
+        (name == process.name()).then(|| FreezeHook {
+            episode,
+            duration: Duration::from_millis(ms),
+            marker: run_dir.join(format!(".froze-{name}")),
+        })
+    }
+
+    fn maybe_freeze(&self, episode: u64) {
+        if episode >= self.episode && !self.marker.exists() && std::fs::write(&self.marker, b"").is_ok() {
+            tracing::warn!(episode, ms = self.duration.as_millis() as u64, "test hook {FREEZE_ENV}: main thread frozen");
+            std::thread::sleep(self.duration);
+        }
     }
 }
 
@@ -357,7 +390,9 @@ pub fn replay<M: StateMachine>(
             continue;
         }
         let _span = tracing::info_span!("replay", topic = r.topic.name(), episode = r.episode).entered();
+        inbox.counters.set_busy(true);
         machine.handle(input, outbox);
+        inbox.counters.set_busy(false);
         stats.inputs += 1;
         if let Some(e) = outbox.take_error() {
             return Err(e.context("publishing during replay"));
@@ -419,6 +454,7 @@ pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> any
     tracing::info!(process = name, pid = std::process::id(), run = format!("{:016x}", ctx.run_id), "up");
 
     let supervisor_pid = ctx.info.supervisor_pid;
+    let freeze = FreezeHook::from_env(process, &ctx.run_dir);
     let tick = interval.min(Duration::from_millis(100));
     let mut failure: Option<anyhow::Error> = None;
     let mut stopped_by = "stop message";
@@ -434,6 +470,9 @@ pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> any
             }
             {
                 let h = input.header();
+                if let Some(f) = &freeze {
+                    f.maybe_freeze(h.episode);
+                }
                 let _span = tracing::info_span!("handle", topic = input.topic().name(), episode = h.episode).entered();
                 machine.handle(input, &mut outbox);
             }
