@@ -315,3 +315,66 @@ pub fn assert_inspect_counts_and_hops(run_dir: &Path, total: u64) {
     assert!(text.contains("critical path of the median episode"), "{text}");
     assert!(text.contains("physics idle waiting for an Action"), "{text}");
 }
+
+/// `supervisor ARGS…` as a child with extra environment, stdout/stderr into `DIR/NAME.stdout`
+/// and `DIR/NAME.stderr` (DIR = the run directory's parent, NAME = `label`).
+pub fn spawn_supervisor(args: &[&str], env: &[(&str, &str)], log_dir: &Path, label: &str) -> Child {
+    std::fs::create_dir_all(log_dir).unwrap();
+    let out = std::fs::File::create(log_dir.join(format!("{label}.stdout"))).unwrap();
+    let err = std::fs::File::create(log_dir.join(format!("{label}.stderr"))).unwrap();
+    let mut cmd = Command::new(supervisor_bin());
+    cmd.args(args).stdin(Stdio::null()).stdout(out).stderr(err);
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    cmd.spawn().expect("spawning the supervisor")
+}
+
+/// What `spawn_supervisor(…, label)` wrote to stderr.
+pub fn logged_stderr(log_dir: &Path, label: &str) -> String {
+    std::fs::read_to_string(log_dir.join(format!("{label}.stderr"))).unwrap_or_default()
+}
+
+/// The in-process runner's episodes.csv for `config` with `seed`: what the calm multi-process
+/// run gives (tests/determinism.rs).
+pub fn calm_episodes(config: &Path, seed: u64, out: &Path) -> String {
+    let mut c = prefhrl_config::Config::load(config).expect("config");
+    c.run.seed = seed;
+    prefhrl_inproc::run_in_process(&c, 1, out).expect("in-process run");
+    std::fs::read_to_string(out.join("episodes.csv")).expect("episodes.csv in-process")
+}
+
+/// Asserts two episodes.csv texts are equal, naming the first line that differs.
+pub fn assert_same_episodes(got: &str, want: &str, what: &str) {
+    for (i, (a, b)) in got.lines().zip(want.lines()).enumerate() {
+        assert_eq!(a, b, "{what}: episodes.csv differs at line {}", i + 1);
+    }
+    assert_eq!(got.lines().count(), want.lines().count(), "{what}: episodes.csv has a different number of lines");
+}
+
+/// The files in /dev/shm whose names start with `prefix` (a test's own iceoryx2 prefix),
+/// iceoryx2's one global management file per prefix excepted.
+pub fn shm_files(prefix: &str) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir("/dev/shm")
+        .map(|rd| {
+            rd.flatten()
+                .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+                .map(|e| e.path())
+                .filter(|p| !p.to_string_lossy().ends_with(".global_mgmt"))
+                .collect()
+        })
+        .unwrap_or_default();
+    v.sort();
+    v
+}
+
+/// Removes every /dev/shm file with `prefix` (a test's own, at its end).
+pub fn remove_shm_files(prefix: &str) {
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}

@@ -400,38 +400,50 @@ fn supervise(config: &Config, run_dir: &Path, info: &mut RunInfo, beginning: Beg
     };
     let bin_dir = std::env::current_exe()?.parent().map(Path::to_path_buf).ok_or_else(|| anyhow!("no executable directory"))?;
     let mut kids = Children::new(config, run_dir, &bin_dir, &managed_processes(config))?;
-    kids.spawn_all()?;
-    // The recorder (whose ball ceiling table takes ~0.15 s to compute) is built while the
-    // children start up, before the first message is read.
-    let mut rec = Recording {
-        journal,
-        recorder: prefhrl_record::Recorder::new(run_dir, config)?,
-        seen: 0,
-        policy_episodes: BTreeSet::new(),
-        reward_episodes: BTreeSet::new(),
-        total,
-        heartbeats: BTreeMap::new(),
-        bar,
+    let new_recording = |journal| -> anyhow::Result<Recording> {
+        Ok(Recording {
+            journal,
+            recorder: prefhrl_record::Recorder::new(run_dir, config)?,
+            seen: 0,
+            policy_episodes: BTreeSet::new(),
+            reward_episodes: BTreeSet::new(),
+            total,
+            heartbeats: BTreeMap::new(),
+            bar,
+        })
     };
-    // Resume: what the journal holds is recorded already; the run was started if it holds the
-    // Start, and the supervisor's next run control follows its last.
     let mut started = false;
-    if let Some(j) = &prior {
-        for r in j.records() {
-            let Some(input) = r.input() else { continue };
-            if r.topic != Topic::Heartbeat {
-                inbox.seen.insert(prefhrl_runtime::ipc::msg_key(input.header()));
-            }
-            if let Input::RunControl(rc) = input
-                && rc.header.sender == ProcessId::Supervisor as u32
-            {
-                control.sequence = control.sequence.max(rc.header.sequence + 1);
-                started |= rc.command == Command::Start as u32;
-            }
-            rec.note(input);
+    let mut rec = match prior.as_ref() {
+        None => {
+            // The recorder (whose ball ceiling table takes ~0.15 s to compute) is built while
+            // the children start up: nothing but heartbeats flows before the Start.
+            kids.spawn_all()?;
+            new_recording(journal)?
         }
-        tracing::info!(episodes = rec.policy_episodes.len(), total, started, "recorder rebuilt from the journal");
-    }
+        Some(j) => {
+            // Resume: the recorder is rebuilt from the journal *before* the children start (they
+            // start working at once, and a subscriber that is not reading yet is not connected:
+            // what overflows its buffer would be lost). The run was started if the journal holds
+            // the Start; the supervisor's next run control follows its last.
+            let mut rec = new_recording(journal)?;
+            for r in j.records() {
+                let Some(input) = r.input() else { continue };
+                if r.topic != Topic::Heartbeat {
+                    inbox.seen.insert(prefhrl_runtime::ipc::msg_key(input.header()));
+                }
+                if let Input::RunControl(rc) = input
+                    && rc.header.sender == ProcessId::Supervisor as u32
+                {
+                    control.sequence = control.sequence.max(rc.header.sequence + 1);
+                    started |= rc.command == Command::Start as u32;
+                }
+                rec.note(input);
+            }
+            tracing::info!(episodes = rec.policy_episodes.len(), total, started, "recorder rebuilt from the journal");
+            kids.spawn_all()?;
+            rec
+        }
+    };
 
     kids.write_info(info, run_dir);
     tracing::info!(run = info.run_id_hex, dir = %run_dir.display(), total, "run starting");

@@ -348,6 +348,11 @@ pub trait AnySub {
     fn listener(&self) -> &Listener<Svc>;
     /// Hands every waiting sample to `f`; returns how many.
     fn drain(&self, f: &mut dyn FnMut(Input<'_>)) -> anyhow::Result<usize>;
+    /// Connects to publishers that appeared since the last receive. A sender blocks on a
+    /// full buffer (RetryUntilDelivered) only once the receiving side is connected; before
+    /// that, what overflows the buffer is lost — so a receiver busy elsewhere (a replay)
+    /// connects now and then.
+    fn update_connections(&self);
     /// Consumes pending wake-up events.
     fn clear_events(&self) {
         let _ = self.listener().try_wait(|_| {});
@@ -360,6 +365,9 @@ impl<T: Message> AnySub for Sub<T> {
     }
     fn listener(&self) -> &Listener<Svc> {
         &self.listener
+    }
+    fn update_connections(&self) {
+        let _ = self.subscriber.update_connections();
     }
     fn drain(&self, f: &mut dyn FnMut(Input<'_>)) -> anyhow::Result<usize> {
         let mut n = 0;
@@ -497,6 +505,14 @@ impl Inbox {
 
     pub fn topics(&self) -> Vec<Topic> {
         self.subs.iter().map(|s| s.topic()).collect()
+    }
+
+    /// Connects every subscriber to the publishers that appeared since (see
+    /// [`AnySub::update_connections`]): call it while busy with anything but `serve`.
+    pub fn update_connections(&self) {
+        for s in &self.subs {
+            s.update_connections();
+        }
     }
 
     /// Validates and de-duplicates; true if the input should be handled. Counts drops.

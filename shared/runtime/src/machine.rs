@@ -394,6 +394,11 @@ pub fn replay<M: StateMachine>(
         machine.handle(input, outbox);
         inbox.counters.set_busy(false);
         stats.inputs += 1;
+        if stats.inputs % 32 == 0 {
+            // Live messages wait in the subscribers' buffers meanwhile; connected, their
+            // senders wait for room instead of overflowing them.
+            inbox.update_connections();
+        }
         if let Some(e) = outbox.take_error() {
             return Err(e.context("publishing during replay"));
         }
