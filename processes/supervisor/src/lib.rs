@@ -8,7 +8,13 @@
 //! exponential backoff (it rebuilds its state from the journal); after `max_restarts` restarts
 //! of one process within `restart_window_ms` the run fails (`restart.rs`). The end, a Ctrl-C or a SIGTERM all shut down the same way:
 //! Stop message, grace, SIGTERM to each process group, grace, SIGKILL, cleanup of dead
-//! iceoryx2 nodes.
+//! iceoryx2 nodes; a fatal error (a full disk, a spent budget) too, with run.json `failed` and
+//! the cause on the last line.
+//!
+//! `resume` continues a run whose supervisor died or was stopped: the journal (damage named,
+//! refused unless `--salvage`) rebuilds the recorder, and every process starts afresh and
+//! rebuilds itself from it. `status` names journal damage and says when a run's supervisor
+//! died.
 
 mod children;
 pub mod inspect;
