@@ -1,6 +1,7 @@
 //! A malformed message injected into a live run's service (an Outcome with a NaN, an Outcome
 //! with an unknown option) is counted and dropped by every receiver (orm, gating), not a crash; the run
-//! completes.
+//! completes. The injector signs its messages with the run's secret (it reads `RUN_DIR/secret`),
+//! so it is validation, not the MAC, that refuses them.
 
 use prefhrl_protocol::*;
 use prefhrl_runtime::ipc::Ipc;
@@ -25,13 +26,17 @@ fn malformed_messages_are_counted_and_dropped() {
             send_time_ns: 0,
             sender: ProcessId::Physics as u32,
             topic: Topic::Outcome as u32,
+            mac: 0,
         };
+        let secret = prefhrl_runtime::mac::RunSecret::load(&run_dir).expect("the run's secret");
+        let sign = |o: &mut Outcome| o.header.mac = prefhrl_runtime::mac::mac(secret, as_bytes(&*o));
         p.publish_raw(|o: &mut Outcome| {
             o.header = header(1_000_000);
             o.option = 7; // unknown option
             o.context_len = 1;
             o.omega_len = 6;
             o.outcome_len = 2;
+            sign(o);
         })
         .unwrap();
         p.publish_raw(|o: &mut Outcome| {
@@ -41,6 +46,7 @@ fn malformed_messages_are_counted_and_dropped() {
             o.omega_len = 6;
             o.outcome_len = 2;
             o.outcome[1] = f64::NAN;
+            sign(o);
         })
         .unwrap();
         // Keep the injecting publisher alive until every receiver has seen both messages (a

@@ -100,6 +100,9 @@ impl Children {
             .stdout(log.try_clone()?)
             .stderr(log)
             .process_group(0);
+        if let Some(secret) = prefhrl_runtime::mac::secret() {
+            cmd.env(prefhrl_runtime::mac::SECRET_ENV, secret.to_hex());
+        }
         // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
         unsafe {
             cmd.pre_exec(|| {

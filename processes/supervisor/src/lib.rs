@@ -27,6 +27,7 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use prefhrl_config::{Config, OracleMode};
 use prefhrl_protocol::*;
 use prefhrl_runtime::ipc::{Event, Flow, Inbox, Ipc, Pub, Stamp, remove_stale_resources, validator};
+use prefhrl_runtime::mac::RunSecret;
 use prefhrl_runtime::{Journal, JournalWriter, RunInfo, now_ns, signals};
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::IsTerminal;
@@ -224,6 +225,10 @@ pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
     let setup = (|| -> anyhow::Result<JournalWriter> {
         std::fs::write(run_dir.join("config.toml"), config.to_toml()).context("writing config.toml")?;
         info.save(&run_dir)?;
+        // The run's secret: every message of the run carries a MAC under it.
+        let secret = RunSecret::generate()?;
+        secret.save(&run_dir).with_context(|| format!("writing {}", run_dir.join(prefhrl_runtime::mac::SECRET_FILE).display()))?;
+        prefhrl_runtime::mac::install(Some(secret));
         let (removed, failed_cleanups) = remove_stale_resources();
         if removed + failed_cleanups > 0 {
             tracing::info!(removed, failed = failed_cleanups, "removed stale iceoryx2 resources of dead nodes");
@@ -317,6 +322,8 @@ pub fn resume(run_dir: &Path, salvage: bool, verbose: bool) -> Result<ExitCode, 
     if journal.run_id() != info.run_id {
         return Err(failed(anyhow!("{}: journal of run {:016x}, run.json says {}", jpath.display(), journal.run_id(), info.run_id_hex)));
     }
+    let secret = RunSecret::load(&run_dir).map_err(failed)?;
+    prefhrl_runtime::mac::install(Some(secret));
     init_tracing(&run_dir, verbose);
     if let Some(d) = journal.damage() {
         if d.is_torn_tail() {

@@ -129,11 +129,18 @@ pub struct Header {
     pub sender: u32,
     /// [`Topic`] of the message, as u32 (lets the journal and validation check the kind).
     pub topic: u32,
+    /// Message authentication code: SipHash-2-4 under the run's secret of the whole message
+    /// with this field zero (the runtime sets it on send and checks it on receipt, so only the
+    /// run's own processes take part); 0 in the in-process runner.
+    pub mac: u64,
 }
+
+/// Byte offset of [`Header::mac`] in every message (the header comes first).
+pub const MAC_OFFSET: usize = std::mem::offset_of!(Header, mac);
 
 impl Header {
     pub const fn zeroed() -> Self {
-        Header { run_id: 0, episode: 0, sequence: 0, send_time_ns: 0, sender: 0, topic: 0 }
+        Header { run_id: 0, episode: 0, sequence: 0, send_time_ns: 0, sender: 0, topic: 0, mac: 0 }
     }
 }
 
@@ -601,6 +608,7 @@ impl Stamp {
             send_time_ns,
             sender: self.sender as u32,
             topic: topic as u32,
+            mac: 0,
         }
     }
 }

@@ -271,8 +271,12 @@ impl<T: Message> Pub<T> {
             .map_err(|e| anyhow!("loan on {}: {e:?}", T::TOPIC.name()))?;
         let msg = T::zero_in_place(sample.payload_mut());
         fill(msg);
-        let header = stamp.header(self.run_id, T::TOPIC, now_ns());
+        let mut header = stamp.header(self.run_id, T::TOPIC, now_ns());
         *msg.header_mut() = header;
+        if let Some(secret) = crate::mac::secret() {
+            header.mac = crate::mac::mac(secret, as_bytes(&*msg));
+            msg.header_mut().mac = header.mac;
+        }
         // SAFETY: zero_in_place initialised the whole payload.
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| anyhow!("send on {}: {e:?}", T::TOPIC.name()))?;
@@ -612,9 +616,20 @@ fn admit(
     counters: &Counters,
     input: &Input<'_>,
 ) -> bool {
+    // The MAC first: a message not from the run's processes must not reach validation's
+    // verdicts or the de-duplication set (a forged sequence number would shadow a real one).
+    if !crate::mac::verify(input.as_bytes()) {
+        let n = counters.dropped.fetch_add(1, Ordering::Relaxed);
+        if log_drop(n) {
+            tracing::warn!(topic = input.topic().name(), sender = input.header().sender, dropped = n + 1, "invalid message dropped: bad MAC (not from this run's processes, or altered)");
+        }
+        return false;
+    }
     if let Err(e) = input.validate(validator) {
-        counters.dropped.fetch_add(1, Ordering::Relaxed);
-        tracing::warn!(topic = input.topic().name(), sender = input.header().sender, error = %e, "invalid message dropped");
+        let n = counters.dropped.fetch_add(1, Ordering::Relaxed);
+        if log_drop(n) {
+            tracing::warn!(topic = input.topic().name(), sender = input.header().sender, error = %e, dropped = n + 1, "invalid message dropped");
+        }
         return false;
     }
     if !no_dedupe.contains(&input.topic()) && !seen.insert(msg_key(input.header())) {
@@ -623,6 +638,12 @@ fn admit(
         return false;
     }
     true
+}
+
+/// Whether the `n`-th drop (0-based) is logged: the first 20, then every 1000th (a flood of bad
+/// messages must not flood the logs; the count is in every heartbeat).
+fn log_drop(n: u64) -> bool {
+    n < 20 || (n + 1) % 1000 == 0
 }
 
 /// The validator of a run.

@@ -10,8 +10,8 @@
 //!   checksum u64 (of the record header's first 40 bytes, then the payload)
 //! payload: payload_len bytes, then zero padding to a multiple of 8
 //! ```
-//! Version 1 (read, not written) is the same layout with a checksum of the payload alone: its
-//! header fields (topic, sender, length, sequence, episode) are not covered.
+//! Version 1 had a checksum of the payload alone (the record header's fields were not covered)
+//! and its messages had no `Header::mac`: it is refused with a message saying so.
 //!
 //! Every record is written with one `write` call on an unbuffered file, so once `append`
 //! returns the bytes are in the kernel (a crash of the writer loses at most the record being
@@ -41,8 +41,9 @@ use std::path::{Path, PathBuf};
 pub const MAGIC: &[u8; 8] = b"PHRLJRNL";
 /// The version this build writes.
 pub const VERSION: u32 = 2;
-/// The oldest version this build reads (its record checksums cover the payload only).
-pub const OLDEST_READABLE_VERSION: u32 = 1;
+/// The oldest version this build reads (version 1 checksummed payloads only, and its messages
+/// had no MAC field in their header: another layout).
+pub const OLDEST_READABLE_VERSION: u32 = 2;
 pub const FILE_HEADER_LEN: usize = 32;
 pub const RECORD_MAGIC: u32 = u32::from_le_bytes(*b"RECD");
 pub const RECORD_HEADER_LEN: usize = 48;
@@ -77,9 +78,9 @@ fn checksum_parts(parts: &[&[u8]]) -> u64 {
     h
 }
 
-/// The checksum a record of `version` stores.
-fn record_checksum(version: u32, header: &[u8], payload: &[u8]) -> u64 {
-    if version >= 2 { checksum_parts(&[&header[..CHECKED_HEADER_LEN], payload]) } else { checksum(payload) }
+/// The checksum a record stores: of its header's first 40 bytes, then its payload.
+fn record_checksum(header: &[u8], payload: &[u8]) -> u64 {
+    checksum_parts(&[&header[..CHECKED_HEADER_LEN], payload])
 }
 
 /// A journal that cannot be read at all.
@@ -92,7 +93,8 @@ pub enum JournalError {
     #[error("{path}: not a prefhrl journal: bad magic {found:?} at byte 0 (expected \"PHRLJRNL\")")]
     BadMagic { path: String, found: String },
     #[error(
-        "{path}: journal version {found} (byte 8); this build reads versions {OLDEST_READABLE_VERSION} to {VERSION}"
+        "{path}: journal version {found} (byte 8); this build reads version {VERSION} only{}",
+        if *found == 1 { " (version 1 journals hold messages without a MAC field and unchecked record headers: read them with the release that wrote them)" } else { "" }
     )]
     Version { path: String, found: u32 },
 }
@@ -108,7 +110,7 @@ pub enum DamageKind {
     UnknownTopic { found: u32 },
     /// The stored length exceeds the size of its topic's message.
     LengthTooLarge { topic: &'static str, len: usize, max: usize },
-    /// The checksum (header fields and payload; payload only in version 1) does not match.
+    /// The checksum (header fields and payload) does not match.
     BadChecksum { stored: u64, computed: u64 },
 }
 
@@ -271,7 +273,7 @@ impl JournalWriter {
         self.buf.extend_from_slice(&sequence.to_le_bytes());
         self.buf.extend_from_slice(&episode.to_le_bytes());
         self.buf.extend_from_slice(&receive_time_ns.to_le_bytes());
-        let sum = record_checksum(VERSION, &self.buf, payload);
+        let sum = record_checksum(&self.buf, payload);
         self.buf.extend_from_slice(&sum.to_le_bytes());
         self.buf.extend_from_slice(payload);
         self.buf.resize(RECORD_HEADER_LEN + padded, 0);
@@ -368,7 +370,7 @@ struct Checked {
 }
 
 /// Checks the record at `p`.
-fn check_record(b: &[u8], p: usize, version: u32) -> Result<Checked, DamageKind> {
+fn check_record(b: &[u8], p: usize) -> Result<Checked, DamageKind> {
     let have = b.len() - p;
     if have < RECORD_HEADER_LEN {
         // A header cut short: its own magic, if present, must still be right.
@@ -396,7 +398,7 @@ fn check_record(b: &[u8], p: usize, version: u32) -> Result<Checked, DamageKind>
     }
     let start = p + RECORD_HEADER_LEN;
     let stored = u64_at(b, p + 40);
-    let computed = record_checksum(version, &b[p..p + RECORD_HEADER_LEN], &b[start..start + len]);
+    let computed = record_checksum(&b[p..p + RECORD_HEADER_LEN], &b[start..start + len]);
     if stored != computed {
         return Err(DamageKind::BadChecksum { stored, computed });
     }
@@ -462,7 +464,7 @@ impl Journal {
         let mut n = 0;
         let mut damage = None;
         while p < b.len() {
-            match check_record(b, p, self.version) {
+            match check_record(b, p) {
                 Ok(c) => {
                     let _ = c.topic;
                     p += RECORD_HEADER_LEN + c.padded;
@@ -473,7 +475,7 @@ impl Journal {
                     let mut after = 0;
                     let mut q = p + 8;
                     while q + RECORD_HEADER_LEN <= b.len() {
-                        if let Ok(c) = check_record(b, q, self.version) {
+                        if let Ok(c) = check_record(b, q) {
                             after += 1;
                             q += RECORD_HEADER_LEN + c.padded;
                         } else {
@@ -546,7 +548,7 @@ impl Journal {
 
     /// Iterates over the intact records (the prefix before any damage), in file order.
     pub fn records(&self) -> Records<'_> {
-        Records { bytes: &self.bytes()[..self.intact_len], pos: FILE_HEADER_LEN, version: self.version }
+        Records { bytes: &self.bytes()[..self.intact_len], pos: FILE_HEADER_LEN }
     }
 
     /// True if the file ends in anything but intact records (see [`Self::damage`]).
@@ -559,7 +561,6 @@ impl Journal {
 pub struct Records<'a> {
     bytes: &'a [u8],
     pos: usize,
-    version: u32,
 }
 
 impl<'a> Iterator for Records<'a> {
@@ -573,7 +574,7 @@ impl<'a> Iterator for Records<'a> {
         }
         // The prefix was checked when the journal was read; check again (cheap) rather than
         // trust it.
-        let Ok(Checked { topic, len, padded }) = check_record(b, p, self.version) else {
+        let Ok(Checked { topic, len, padded }) = check_record(b, p) else {
             self.pos = b.len();
             return None;
         };
@@ -721,7 +722,7 @@ mod tests {
         let d = j.damage().expect("damage");
         assert_eq!(d.offset, off[1]);
         assert_eq!(d.kind, DamageKind::LengthTooLarge { topic: "outcome", len: 0xffff_fff0, max: size_of::<Outcome>() });
-        assert!(d.to_string().contains("exceeds the 1032 bytes of a outcome message"), "{d}");
+        assert!(d.to_string().contains(&format!("exceeds the {} bytes of a outcome message", size_of::<Outcome>())), "{d}");
     }
 
     /// Injected: a record magic overwritten, an unknown topic number.
@@ -753,29 +754,20 @@ mod tests {
         b[8..12].copy_from_slice(&7u32.to_le_bytes());
         std::fs::write(&path, &b).unwrap();
         let e = Journal::open(&path).err().expect("refused").to_string();
-        assert!(e.contains(&path.display().to_string()) && e.contains("journal version 7") && e.contains("reads versions 1 to 2"), "{e}");
+        assert!(e.contains(&path.display().to_string()) && e.contains("journal version 7") && e.contains("reads version 2 only"), "{e}");
         std::fs::write(&path, &bytes[..20]).unwrap();
         let e = Journal::open(&path).err().expect("refused").to_string();
         assert!(e.contains("20 bytes, shorter than"), "{e}");
         let _ = std::fs::remove_file(&path);
     }
 
-    /// A version-1 journal (checksum of the payload only) is still read; a flipped header byte
-    /// there goes unnoticed (that is why version 2 exists).
+    /// A version-1 journal is refused, saying why.
     #[test]
-    fn version_1_is_read() {
-        let (mut bytes, off) = three_records("v1");
+    fn version_1_is_refused() {
+        let (mut bytes, _) = three_records("v1");
         bytes[8..12].copy_from_slice(&1u32.to_le_bytes());
-        for &o in &off {
-            let len = u32_at(&bytes, o + 12) as usize;
-            let sum = checksum(&bytes[o + RECORD_HEADER_LEN..o + RECORD_HEADER_LEN + len]);
-            bytes[o + 40..o + 48].copy_from_slice(&sum.to_le_bytes());
-        }
-        let j = Journal::from_bytes(&bytes).unwrap();
-        assert_eq!((j.version(), j.records().count()), (1, 3));
-        assert!(j.damage().is_none());
-        bytes[off[1] + 24] ^= 1;
-        assert!(Journal::from_bytes(&bytes).unwrap().damage().is_none());
+        let e = Journal::from_bytes(&bytes).err().expect("refused").to_string();
+        assert!(e.contains("journal version 1") && e.contains("without a MAC field"), "{e}");
     }
 
     /// `open_checked` refuses damage unless told to salvage; `append_to` cuts a torn tail and

@@ -4,6 +4,7 @@
 //! * [`ipc`]: nodes, services with settings that never drop, in-place publishing, the
 //!   [`ipc::Inbox`] (WaitSet with timeouts, validation, de-duplication).
 //! * [`journal`]: the append-only journal and its reader.
+//! * [`mac`]: the run's secret and the MAC every message carries.
 //! * [`machine`]: [`run_machine`] (a `StateMachine` as a process, with replay) and
 //!   [`main_for`], the whole `main` of a process binary.
 //! * [`signals`]: SIGINT/SIGTERM as a flag, parent-death signal.
@@ -11,6 +12,7 @@
 
 pub mod ipc;
 pub mod journal;
+pub mod mac;
 pub mod machine;
 pub mod signals;
 pub mod trace;

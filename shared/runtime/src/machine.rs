@@ -144,10 +144,25 @@ where
             return ExitCode::from(2);
         }
     };
+    // The run's secret: from the supervisor, or (attach mode only) from the run directory.
+    let secret = match crate::mac::RunSecret::from_env() {
+        Some(Ok(s)) => Some(s),
+        Some(Err(e)) => {
+            eprintln!("{}: {e}", process.name());
+            return ExitCode::from(2);
+        }
+        None if ctx.config.oracle.mode == prefhrl_config::OracleMode::Attach => crate::mac::RunSecret::load(&ctx.run_dir).ok(),
+        None => None,
+    };
+    let strange = secret.is_none();
+    crate::mac::install(secret);
     // A child of the supervisor logs INFO into its logs/<process>.log (its stderr); a process a
     // person attached in a terminal stays quiet there.
     let stderr_log = if parent.is_some() { crate::trace::StderrLog::Verbose } else { crate::trace::StderrLog::Quiet };
     crate::trace::init_with(process.name(), Some(&ctx.run_dir), stderr_log, None);
+    if strange {
+        tracing::warn!("no run secret (not started by the run's supervisor, and the run is not in attach mode): the run's processes will refuse this process's messages");
+    }
     let machine = match ctor(&ctx.config, ctx.run_id) {
         Ok(m) => m,
         Err(e) => {

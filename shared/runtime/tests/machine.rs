@@ -73,10 +73,10 @@ fn machine_handles_validates_dedupes_and_replays() {
         let mut w = JournalWriter::create(&dir.join("journal.bin"), run_id).unwrap();
         let mut c = Candidates::boxed_zeroed();
         candidates(&mut c);
-        c.header = Header { run_id, episode: 0, sequence: 0, send_time_ns: 1, sender: ProcessId::Perception as u32, topic: Topic::Candidates as u32 };
+        c.header = Header { run_id, episode: 0, sequence: 0, send_time_ns: 1, sender: ProcessId::Perception as u32, topic: Topic::Candidates as u32, mac: 0 };
         w.append_message(&*c, 2).unwrap();
         let mut a = Action::boxed_zeroed();
-        a.header = Header { run_id, episode: 0, sequence: 0, send_time_ns: 3, sender: ProcessId::Gating as u32, topic: Topic::Action as u32 };
+        a.header = Header { run_id, episode: 0, sequence: 0, send_time_ns: 3, sender: ProcessId::Gating as u32, topic: Topic::Action as u32, mac: 0 };
         w.append_message(&*a, 4).unwrap();
     }
     let ipc = Ipc::open(run_id, "test").unwrap();
