@@ -6,6 +6,8 @@
 //! episodes of an undisturbed run of the same seed, no process restarted, every bad message
 //! counted as dropped by every process that subscribes to its topic (the heartbeats' `dropped`)
 //! and by the supervisor (its final count), and the replays changed nothing (de-duplicated).
+//! The flood falls into an 8 s pause of the learner (`PREFHRL_TEST_FREEZE`), so the run is still
+//! going when it ends, on any machine.
 
 use prefhrl_protocol::*;
 use prefhrl_runtime::Journal;
@@ -171,25 +173,33 @@ fn dropped_so_far(run: &Path) -> BTreeMap<&'static str, u64> {
 #[test]
 fn a_flood_of_bad_messages_of_every_type_changes_nothing_and_is_counted() {
     let dir = temp_dir("fuzz");
-    let cfg = small_config(&dir, 700, "");
+    let cfg = small_config(&dir, 200, "");
     let calm = calm_episodes(&cfg, 4, &dir.join("calm"));
     let run = dir.join("run");
-    let mut sup = start_supervisor(&cfg, &run, &["--seed", "4"]);
+    // The learner's main thread sleeps 8 s at episode 120 (the test hook; the hang timeout is
+    // 20 s): the run cannot end while the flood goes on, whatever the machine's speed.
+    let mut sup = spawn_supervisor(
+        &["start", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap(), "--seed", "4"],
+        &[(prefhrl_runtime::machine::FREEZE_ENV, "learner:120:8000")],
+        &dir,
+        "run",
+    );
     let info = wait_run_info(&run);
-    wait_until("a few outcomes", || outcomes_so_far(&run) >= 8);
-    let real = real_messages(&run);
+    wait_until("the first outcome", || outcomes_so_far(&run) >= 1);
     let mut rng = Rng(0x5eed_f022);
     let ipc = Ipc::open(info.run_id, "fuzzer").expect("node");
+    // Every topic's publisher first, while every receiver still drains: a receiver connects to
+    // a new publisher on its next drain (at least once a tick), and only a connected receiver
+    // makes a sender wait when its buffer is full — one that is not yet connected loses what
+    // overflows (a frozen process never connects). From then on nothing the fuzzer sends is lost.
+    let mut pubs = Publishers::new(&ipc);
+    pubs.update_connections();
+    wait_until("the learner's pause", || run.join(".froze-learner").exists());
+    pubs.update_connections();
+    let real = real_messages(&run);
 
-    let t0 = std::time::Instant::now();
     let mut bad: BTreeMap<Topic, usize> = BTreeMap::new();
     let mut replays = 0usize;
-    // Every topic's publisher first, then time for every receiver to connect to them (a
-    // receiver connects on its next drain, at least once a tick): from then on a full buffer
-    // makes the fuzzer wait, and nothing it sends is lost.
-    let mut pubs = Publishers::new(&ipc);
-    std::thread::sleep(std::time::Duration::from_millis(1500));
-    pubs.update_connections();
     for &t in Topic::ALL.iter() {
         let empty = Vec::new();
         let originals = real.get(&t).unwrap_or(&empty);
@@ -209,10 +219,8 @@ fn a_flood_of_bad_messages_of_every_type_changes_nothing_and_is_counted() {
             }
         }
         replays += replay.len();
-        let t1 = std::time::Instant::now();
         pubs.send(t, &batch);
         pubs.send(t, &replay);
-        eprintln!("{t:?}: {} bad + {} replays sent in {:?} (at {:?})", batch.len(), replay.len(), t1.elapsed(), t0.elapsed());
     }
     let total: usize = bad.values().sum();
     assert!(total >= 100_000, "{total} bad messages");
@@ -231,7 +239,7 @@ fn a_flood_of_bad_messages_of_every_type_changes_nothing_and_is_counted() {
     drop(pubs);
     drop(ipc);
     let status = wait_exit(&mut sup, "supervisor");
-    assert!(status.success(), "{}", supervisor_stderr(&run));
+    assert!(status.success(), "{}", logged_stderr(&dir, "run"));
 
     let after = run_info(&run).unwrap();
     assert!(after.processes.values().all(|p| p.restarts == 0), "a process restarted: {:?}", after.processes);
