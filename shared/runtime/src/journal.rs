@@ -260,7 +260,7 @@ impl JournalWriter {
             return Err(std::io::Error::from_raw_os_error(libc::ENOSPC))
                 .with_context(|| format!("appending to {} (test hook {FAIL_AFTER_ENV})", self.path.display()));
         }
-        let used = payload.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+        let used = crate::mac::used_len(payload);
         let keep = (used.div_ceil(8) * 8).min(payload.len());
         let payload = &payload[..keep];
         let padded = payload.len().div_ceil(8) * 8;

@@ -186,10 +186,26 @@ impl SipHash {
     }
 }
 
+/// The length of `bytes` up to and including its last non-zero byte (scanned a word at a
+/// time: a mostly empty Dataset is 393 KB of zeros).
+pub fn used_len(bytes: &[u8]) -> usize {
+    // SAFETY: any bytes are a valid u64; align_to splits off the unaligned ends.
+    let (pre, mid, post) = unsafe { bytes.align_to::<u64>() };
+    if let Some(i) = post.iter().rposition(|&b| b != 0) {
+        return pre.len() + mid.len() * 8 + i + 1;
+    }
+    if let Some(i) = mid.iter().rposition(|&w| w != 0) {
+        // Little endian: the highest non-zero byte of the word.
+        let top = 7 - (u64::from_le(mid[i]).leading_zeros() / 8) as usize;
+        return pre.len() + i * 8 + top + 1;
+    }
+    pre.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1)
+}
+
 /// The MAC of a whole message's bytes (`Header::mac` included in `bytes`, read as zero).
 pub fn mac(secret: RunSecret, bytes: &[u8]) -> u64 {
     // Up to the last non-zero word, the header always.
-    let used = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+    let used = used_len(bytes);
     let covered = (used.div_ceil(8) * 8).clamp(MAC_OFFSET + 8, bytes.len());
     let mut h = SipHash::new(secret.0);
     h.write(&(covered as u64).to_le_bytes());
@@ -258,6 +274,24 @@ mod tests {
         let mut b = a.clone();
         b.omega[5] = 1e-300;
         assert_ne!(mac(s, as_bytes(&*b)), m, "a non-zero word past the old end");
+    }
+
+    #[test]
+    fn used_len_agrees_with_a_byte_scan() {
+        let slow = |b: &[u8]| b.iter().rposition(|&x| x != 0).map_or(0, |i| i + 1);
+        let mut words = vec![0u64; 40];
+        // SAFETY: a u64 buffer viewed as bytes.
+        let bytes = unsafe { std::slice::from_raw_parts_mut(words.as_mut_ptr() as *mut u8, 320) };
+        for start in 0..3 {
+            for at in [None, Some(0), Some(5), Some(7), Some(8), Some(100), Some(316)] {
+                bytes.fill(0);
+                if let Some(a) = at {
+                    bytes[a + start] = 0x80;
+                }
+                let b = &bytes[start..start + 317];
+                assert_eq!(used_len(b), slow(b), "start {start}, at {at:?}");
+            }
+        }
     }
 
     #[test]
