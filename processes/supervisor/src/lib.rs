@@ -188,7 +188,7 @@ enum Beginning {
 
 /// `supervisor start`.
 pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
-    signals::install();
+    install_signals();
     let mut config = Config::load(&opts.config).map_err(|e| usage(anyhow!("{e}")))?;
     if let Some(s) = opts.seed {
         config.run.seed = s;
@@ -238,6 +238,17 @@ pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
     })();
     let result = setup.and_then(|journal| supervise(&config, &run_dir, &mut info, Beginning::Fresh(journal)));
     conclude(&run_dir, &mut info, result)
+}
+
+/// SIGINT/SIGTERM handlers from the start of `start` and `resume`. Installing them makes an
+/// iceoryx2 node, and iceoryx2 retries forever to open a file its creator died making: such
+/// files are removed first (`tests/stale_shm.rs` hung here without).
+fn install_signals() {
+    // Logging is not set up yet: say it on stderr.
+    for f in prefhrl_runtime::ipc::remove_half_created_files(prefhrl_runtime::ipc::HALF_CREATED_MIN_AGE) {
+        eprintln!("warning: removed a half-created iceoryx2 file {} (0 bytes, not readable): its creator died while making it", f.display());
+    }
+    signals::install();
 }
 
 fn init_tracing(run_dir: &Path, verbose: bool) {
@@ -306,7 +317,7 @@ pub fn supervisor_alive(info: &RunInfo) -> bool {
 /// afresh: each rebuilds its state from the journal (as after a restart) and the run goes on
 /// exactly as it would have. Exit codes as `start`.
 pub fn resume(run_dir: &Path, salvage: bool, verbose: bool) -> Result<ExitCode, Failure> {
-    signals::install();
+    install_signals();
     let mut info = RunInfo::load(run_dir).map_err(usage)?;
     let run_dir = run_dir.canonicalize().map_err(usage)?;
     if supervisor_alive(&info) {
