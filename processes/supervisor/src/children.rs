@@ -1,5 +1,10 @@
 //! The process table: spawning, heartbeats, death and hang detection, restarts with backoff,
 //! signalling whole process groups.
+//!
+//! A process is hung when its heartbeats stop (the whole process is stuck or stopped) or when
+//! they go on but report its main thread inside one handling for longer than
+//! `supervisor.heartbeat_timeout_ms` (`Heartbeat::busy_ms`: it holds work and handles nothing);
+//! either way it is killed and restarted.
 
 use anyhow::{Context, anyhow};
 use prefhrl_config::Config;
@@ -20,6 +25,10 @@ struct Kid {
     restarts: RestartBudget,
     spawned_at: Instant,
     last_heartbeat: Option<Instant>,
+    /// The last heartbeat's `busy_ms` and `handled`: how long the main thread has been inside
+    /// one handling, and whether it got anything done.
+    busy_ms: u32,
+    handled: u64,
     restart_at: Option<Instant>,
 }
 
@@ -28,14 +37,15 @@ pub struct Children {
     run_dir: PathBuf,
     timeout: Duration,
     backoff: Duration,
+    window: Duration,
 }
 
 pub enum Health {
     Ok,
     /// A process died, was restarted or is hung (run.json should be rewritten).
     Changed,
-    /// This process has used up its restarts.
-    OutOfRestarts(&'static str),
+    /// A process has used up its restarts (the cause, naming it and the budget).
+    OutOfRestarts(String),
 }
 
 impl Children {
@@ -50,13 +60,25 @@ impl Children {
                 ));
             }
             let restarts = RestartBudget::new(config.supervisor.max_restarts, Duration::from_millis(config.supervisor.restart_window_ms));
-            kids.push(Kid { id, bin, child: None, pid: 0, restarts, spawned_at: Instant::now(), last_heartbeat: None, restart_at: None });
+            kids.push(Kid {
+                id,
+                bin,
+                child: None,
+                pid: 0,
+                restarts,
+                spawned_at: Instant::now(),
+                last_heartbeat: None,
+                busy_ms: 0,
+                handled: 0,
+                restart_at: None,
+            });
         }
         Ok(Children {
             kids,
             run_dir: run_dir.to_path_buf(),
             timeout: Duration::from_millis(config.supervisor.heartbeat_timeout_ms),
             backoff: Duration::from_millis(config.supervisor.restart_backoff_ms),
+            window: Duration::from_millis(config.supervisor.restart_window_ms),
         })
     }
 
@@ -78,6 +100,9 @@ impl Children {
             .stdout(log.try_clone()?)
             .stderr(log)
             .process_group(0);
+        if let Some(secret) = prefhrl_runtime::mac::secret() {
+            cmd.env(prefhrl_runtime::mac::SECRET_ENV, secret.to_hex());
+        }
         // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec.
         unsafe {
             cmd.pre_exec(|| {
@@ -90,6 +115,8 @@ impl Children {
         kid.child = Some(child);
         kid.spawned_at = Instant::now();
         kid.last_heartbeat = None;
+        kid.busy_ms = 0;
+        kid.handled = 0;
         kid.restart_at = None;
         tracing::info!(process = name, pid = kid.pid, restarts = kid.restarts.total(), "spawned");
         Ok(())
@@ -107,6 +134,8 @@ impl Children {
         for k in &mut self.kids {
             if k.id as u32 == h.header.sender && k.pid == h.pid && k.child.is_some() {
                 k.last_heartbeat = Some(Instant::now());
+                k.busy_ms = h.busy_ms;
+                k.handled = h.handled;
                 return true;
             }
         }
@@ -136,6 +165,18 @@ impl Children {
                         if now.duration_since(silent_since) > self.timeout {
                             tracing::warn!(process = k.id.name(), pid = k.pid, "no heartbeat within the timeout: hung; killing it");
                             kill_group(k.pid, libc::SIGKILL);
+                        } else if u128::from(k.busy_ms) > self.timeout.as_millis() {
+                            // Its heartbeat thread beats, but the main thread has been inside one
+                            // handling (work in hand, nothing handled since) beyond the timeout.
+                            tracing::warn!(
+                                process = k.id.name(),
+                                pid = k.pid,
+                                busy_ms = k.busy_ms,
+                                handled = k.handled,
+                                "main thread stuck in one handling beyond the hang timeout (heartbeats go on, nothing is handled): killing it"
+                            );
+                            k.busy_ms = 0;
+                            kill_group(k.pid, libc::SIGKILL);
                         }
                     }
                     Err(e) => tracing::warn!(process = k.id.name(), "waitpid: {e}"),
@@ -143,7 +184,12 @@ impl Children {
             }
             if k.child.is_none() && k.restart_at.is_none() {
                 if !k.restarts.allows(now) {
-                    return Health::OutOfRestarts(k.id.name());
+                    return Health::OutOfRestarts(format!(
+                        "restart budget spent: {} needed a restart after {} within {} s (supervisor.max_restarts, supervisor.restart_window_ms)",
+                        k.id.name(),
+                        k.restarts.in_window(now),
+                        self.window.as_secs_f64()
+                    ));
                 }
                 let delay = k.restarts.delay(now, self.backoff);
                 k.restart_at = Some(now + delay);

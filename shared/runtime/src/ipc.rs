@@ -271,8 +271,12 @@ impl<T: Message> Pub<T> {
             .map_err(|e| anyhow!("loan on {}: {e:?}", T::TOPIC.name()))?;
         let msg = T::zero_in_place(sample.payload_mut());
         fill(msg);
-        let header = stamp.header(self.run_id, T::TOPIC, now_ns());
+        let mut header = stamp.header(self.run_id, T::TOPIC, now_ns());
         *msg.header_mut() = header;
+        if let Some(secret) = crate::mac::secret() {
+            header.mac = crate::mac::mac(secret, as_bytes(&*msg));
+            msg.header_mut().mac = header.mac;
+        }
         // SAFETY: zero_in_place initialised the whole payload.
         let sample = unsafe { sample.assume_init() };
         sample.send().map_err(|e| anyhow!("send on {}: {e:?}", T::TOPIC.name()))?;
@@ -348,6 +352,11 @@ pub trait AnySub {
     fn listener(&self) -> &Listener<Svc>;
     /// Hands every waiting sample to `f`; returns how many.
     fn drain(&self, f: &mut dyn FnMut(Input<'_>)) -> anyhow::Result<usize>;
+    /// Connects to publishers that appeared since the last receive. A sender blocks on a
+    /// full buffer (RetryUntilDelivered) only once the receiving side is connected; before
+    /// that, what overflows the buffer is lost — so a receiver busy elsewhere (a replay)
+    /// connects now and then.
+    fn update_connections(&self);
     /// Consumes pending wake-up events.
     fn clear_events(&self) {
         let _ = self.listener().try_wait(|_| {});
@@ -360,6 +369,9 @@ impl<T: Message> AnySub for Sub<T> {
     }
     fn listener(&self) -> &Listener<Svc> {
         &self.listener
+    }
+    fn update_connections(&self) {
+        let _ = self.subscriber.update_connections();
     }
     fn drain(&self, f: &mut dyn FnMut(Input<'_>)) -> anyhow::Result<usize> {
         let mut n = 0;
@@ -413,9 +425,25 @@ pub struct Counters {
     pub dropped: AtomicU64,
     pub duplicates: AtomicU64,
     pub last_episode: AtomicU64,
+    /// CLOCK_REALTIME ns at which the main thread began handling its current input or tick;
+    /// 0 while it waits. The heartbeat thread reports how long that has lasted (`busy_ms`).
+    pub busy_since_ns: AtomicU64,
 }
 
 impl Counters {
+    /// Marks the start (`true`) or end of a handling.
+    pub fn set_busy(&self, busy: bool) {
+        self.busy_since_ns.store(if busy { now_ns().max(1) } else { 0 }, Ordering::Relaxed);
+    }
+
+    /// How long the current handling has lasted, in ms (0 while waiting).
+    pub fn busy_ms(&self) -> u32 {
+        match self.busy_since_ns.load(Ordering::Relaxed) {
+            0 => 0,
+            since => (now_ns().saturating_sub(since) / 1_000_000).min(u32::MAX as u64) as u32,
+        }
+    }
+
     pub fn handled(&self) -> u64 {
         self.handled.load(Ordering::Relaxed)
     }
@@ -483,6 +511,14 @@ impl Inbox {
         self.subs.iter().map(|s| s.topic()).collect()
     }
 
+    /// Connects every subscriber to the publishers that appeared since (see
+    /// [`AnySub::update_connections`]): call it while busy with anything but `serve`.
+    pub fn update_connections(&self) {
+        for s in &self.subs {
+            s.update_connections();
+        }
+    }
+
     /// Validates and de-duplicates; true if the input should be handled. Counts drops.
     pub fn admit(&mut self, input: &Input<'_>) -> bool {
         admit(&self.validator, &mut self.seen, &self.no_dedupe, &self.counters, input)
@@ -547,9 +583,11 @@ impl Inbox {
                         // The receive time now, its trace event after the handling (off the
                         // path to the messages the handling sends).
                         let (topic, header, received) = (input.topic(), *input.header(), now_ns());
+                        counters.set_busy(true);
                         if on(Event::Input(input)) == Flow::Stop {
                             stop = true;
                         }
+                        counters.set_busy(false);
                         crate::trace::message_received_at(topic, &header, received);
                     }
                 })?;
@@ -560,7 +598,10 @@ impl Inbox {
             let now = Instant::now();
             if now >= next_tick {
                 next_tick = now + tick;
-                if on(Event::Tick) == Flow::Stop {
+                counters.set_busy(true);
+                let flow = on(Event::Tick);
+                counters.set_busy(false);
+                if flow == Flow::Stop {
                     return Ok(false);
                 }
             }
@@ -575,9 +616,20 @@ fn admit(
     counters: &Counters,
     input: &Input<'_>,
 ) -> bool {
+    // The MAC first: a message not from the run's processes must not reach validation's
+    // verdicts or the de-duplication set (a forged sequence number would shadow a real one).
+    if !crate::mac::verify(input.as_bytes()) {
+        let n = counters.dropped.fetch_add(1, Ordering::Relaxed);
+        if log_drop(n) {
+            tracing::warn!(topic = input.topic().name(), sender = input.header().sender, dropped = n + 1, "invalid message dropped: bad MAC (not from this run's processes, or altered)");
+        }
+        return false;
+    }
     if let Err(e) = input.validate(validator) {
-        counters.dropped.fetch_add(1, Ordering::Relaxed);
-        tracing::warn!(topic = input.topic().name(), sender = input.header().sender, error = %e, "invalid message dropped");
+        let n = counters.dropped.fetch_add(1, Ordering::Relaxed);
+        if log_drop(n) {
+            tracing::warn!(topic = input.topic().name(), sender = input.header().sender, error = %e, dropped = n + 1, "invalid message dropped");
+        }
         return false;
     }
     if !no_dedupe.contains(&input.topic()) && !seen.insert(msg_key(input.header())) {
@@ -586,6 +638,12 @@ fn admit(
         return false;
     }
     true
+}
+
+/// Whether the `n`-th drop (0-based) is logged: the first 20, then every 1000th (a flood of bad
+/// messages must not flood the logs; the count is in every heartbeat).
+fn log_drop(n: u64) -> bool {
+    n < 20 || (n + 1) % 1000 == 0
 }
 
 /// The validator of a run.

@@ -31,6 +31,12 @@ pub struct RunInfo {
     /// "starting", "running", "completed", "failed", "stopped".
     pub state: String,
     pub processes: BTreeMap<String, ProcessInfo>,
+    /// Why a `failed` run failed (the supervisor's last error line says the same).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cause: Option<String>,
+    /// How many times `supervisor resume` continued this run.
+    #[serde(default)]
+    pub resumes: u32,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, Default, PartialEq)]
@@ -50,13 +56,20 @@ impl RunInfo {
         serde_json::from_str(&text).with_context(|| format!("parsing {}", p.display()))
     }
 
-    /// Writes run.json atomically (temporary file + rename).
+    /// Writes run.json atomically (temporary file + rename). On a full disk, where the
+    /// temporary file cannot be written, run.json is rewritten in place (truncating it frees
+    /// the space the new text needs): the state a run ends in must reach the file.
     pub fn save(&self, run_dir: &Path) -> anyhow::Result<()> {
         let p = Self::path(run_dir);
         let tmp = run_dir.join(".run.json.tmp");
-        std::fs::write(&tmp, serde_json::to_string_pretty(self)?)?;
-        std::fs::rename(&tmp, &p).with_context(|| format!("writing {}", p.display()))?;
-        Ok(())
+        let text = serde_json::to_string_pretty(self)?;
+        match std::fs::write(&tmp, &text).and_then(|()| std::fs::rename(&tmp, &p)) {
+            Ok(()) => Ok(()),
+            Err(first) => {
+                let _ = std::fs::remove_file(&tmp);
+                std::fs::write(&p, &text).with_context(|| format!("writing {} (after the temporary file failed: {first})", p.display()))
+            }
+        }
     }
 }
 
@@ -131,10 +144,25 @@ where
             return ExitCode::from(2);
         }
     };
+    // The run's secret: from the supervisor, or (attach mode only) from the run directory.
+    let secret = match crate::mac::RunSecret::from_env() {
+        Some(Ok(s)) => Some(s),
+        Some(Err(e)) => {
+            eprintln!("{}: {e}", process.name());
+            return ExitCode::from(2);
+        }
+        None if ctx.config.oracle.mode == prefhrl_config::OracleMode::Attach => crate::mac::RunSecret::load(&ctx.run_dir).ok(),
+        None => None,
+    };
+    let strange = secret.is_none();
+    crate::mac::install(secret);
     // A child of the supervisor logs INFO into its logs/<process>.log (its stderr); a process a
     // person attached in a terminal stays quiet there.
     let stderr_log = if parent.is_some() { crate::trace::StderrLog::Verbose } else { crate::trace::StderrLog::Quiet };
     crate::trace::init_with(process.name(), Some(&ctx.run_dir), stderr_log, None);
+    if strange {
+        tracing::warn!("no run secret (not started by the run's supervisor, and the run is not in attach mode): the run's processes will refuse this process's messages");
+    }
     let machine = match ctor(&ctx.config, ctx.run_id) {
         Ok(m) => m,
         Err(e) => {
@@ -266,6 +294,7 @@ impl HeartbeatThread {
                 let last = counters.last_episode.load(Ordering::Relaxed);
                 let r = publisher.publish(Stamp { sender: process, episode: last, sequence: seq }, |h: &mut Heartbeat| {
                     h.pid = pid;
+                    h.busy_ms = counters.busy_ms();
                     h.handled = counters.handled();
                     h.dropped = counters.dropped();
                     h.last_episode = last;
@@ -300,6 +329,38 @@ impl HeartbeatThread {
 impl Drop for HeartbeatThread {
     fn drop(&mut self) {
         self.stop();
+    }
+}
+
+/// Environment variable (a test hook): `PROCESS:EPISODE:MS` makes PROCESS's main thread sleep
+/// MS milliseconds once, before it handles the first live input of episode EPISODE or later —
+/// a main thread stuck while its heartbeat thread beats on. "Once" is per run: a marker file
+/// `RUN_DIR/.froze-PROCESS` keeps the restarted process from freezing again.
+pub const FREEZE_ENV: &str = "PREFHRL_TEST_FREEZE";
+
+struct FreezeHook {
+    episode: u64,
+    duration: Duration,
+    marker: PathBuf,
+}
+
+impl FreezeHook {
+    fn from_env(process: ProcessId, run_dir: &Path) -> Option<FreezeHook> {
+        let v = std::env::var(FREEZE_ENV).ok()?;
+        let mut parts = v.split(':');
+        let (name, episode, ms) = (parts.next()?, parts.next()?.parse().ok()?, parts.next()?.parse().ok()?);
+        (name == process.name()).then(|| FreezeHook {
+            episode,
+            duration: Duration::from_millis(ms),
+            marker: run_dir.join(format!(".froze-{name}")),
+        })
+    }
+
+    fn maybe_freeze(&self, episode: u64) {
+        if episode >= self.episode && !self.marker.exists() && std::fs::write(&self.marker, b"").is_ok() {
+            tracing::warn!(episode, ms = self.duration.as_millis() as u64, "test hook {FREEZE_ENV}: main thread frozen");
+            std::thread::sleep(self.duration);
+        }
     }
 }
 
@@ -344,8 +405,15 @@ pub fn replay<M: StateMachine>(
             continue;
         }
         let _span = tracing::info_span!("replay", topic = r.topic.name(), episode = r.episode).entered();
+        inbox.counters.set_busy(true);
         machine.handle(input, outbox);
+        inbox.counters.set_busy(false);
         stats.inputs += 1;
+        if stats.inputs % 32 == 0 {
+            // Live messages wait in the subscribers' buffers meanwhile; connected, their
+            // senders wait for room instead of overflowing them.
+            inbox.update_connections();
+        }
         if let Some(e) = outbox.take_error() {
             return Err(e.context("publishing during replay"));
         }
@@ -379,6 +447,14 @@ pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> any
     let jpath = ctx.journal_path();
     if jpath.exists() {
         let journal = Journal::open(&jpath)?;
+        // A growing journal may end in the record being written; any other damage means the
+        // journal cannot be trusted to rebuild this process: refuse, naming it.
+        if let Some(d) = journal.damage() {
+            if !d.is_torn_tail() {
+                bail!("cannot rebuild from the journal: {d}");
+            }
+            tracing::debug!(offset = d.offset, "journal ends in a record being written; replaying the intact records");
+        }
         if journal.run_id() != ctx.run_id {
             bail!("journal {} belongs to run {:#x}, not {:#x}", jpath.display(), journal.run_id(), ctx.run_id);
         }
@@ -398,6 +474,7 @@ pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> any
     tracing::info!(process = name, pid = std::process::id(), run = format!("{:016x}", ctx.run_id), "up");
 
     let supervisor_pid = ctx.info.supervisor_pid;
+    let freeze = FreezeHook::from_env(process, &ctx.run_dir);
     let tick = interval.min(Duration::from_millis(100));
     let mut failure: Option<anyhow::Error> = None;
     let mut stopped_by = "stop message";
@@ -413,6 +490,9 @@ pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> any
             }
             {
                 let h = input.header();
+                if let Some(f) = &freeze {
+                    f.maybe_freeze(h.episode);
+                }
                 let _span = tracing::info_span!("handle", topic = input.topic().name(), episode = h.episode).entered();
                 machine.handle(input, &mut outbox);
             }
