@@ -17,7 +17,11 @@
 //! With `icp_prune_keep` = T > 0 a cheap stage 0 (`icp_prune_points` points per part,
 //! `icp_prune_iterations` iterations) first ranks all (part, yaw) pairs of a type and only the
 //! best T go on to the coarse pass (prefhrl_icp's matching docs; this changes the candidates
-//! slightly, and is off by default). Each accepted match gives a
+//! slightly, and is off by default). With `icp_part_prefilter` = Q > 0 only the Q parts of each
+//! type whose source cloud's shape descriptor (σ₁ ≥ σ₂ ≥ σ₃, the spreads along its principal
+//! axes, m) is nearest the scene cloud's are matched at all, so the ICP work of a scene is
+//! bounded by Q·K parts however large the database grows (off by default = the exact search;
+//! Q at or above a type's part count gives its exact candidates). Each accepted match gives a
 //! candidate (k, s, d_icp): s ∈ R¹² = (thumb centre, thumb normal, index centre, index normal)
 //! of the best part moved onto the partial and refined on the cloud, and
 //!
@@ -117,6 +121,8 @@ pub struct PerceptionSettings {
     pub icp_prune_points: usize,
     /// Stage 0: ICP iterations.
     pub icp_prune_iterations: usize,
+    /// Shape prefilter: parts per grasp type matched per scene, the nearest in shape (0: off).
+    pub icp_part_prefilter: usize,
 }
 
 impl Default for PerceptionSettings {
@@ -149,6 +155,7 @@ impl PerceptionSettings {
             icp_prune_keep: g.icp_prune_keep as usize,
             icp_prune_points: g.icp_prune_points as usize,
             icp_prune_iterations: g.icp_prune_iterations as usize,
+            icp_part_prefilter: g.icp_part_prefilter as usize,
         }
     }
 
@@ -169,6 +176,7 @@ impl PerceptionSettings {
             prune_keep: (self.icp_prune_keep > 0).then_some(self.icp_prune_keep),
             prune_points: self.icp_prune_points,
             prune_iterations: self.icp_prune_iterations,
+            part_prefilter: (self.icp_part_prefilter > 0).then_some(self.icp_part_prefilter),
             ..MatchOptions::default()
         }
     }

@@ -203,6 +203,12 @@ pub struct GraspConfig {
     pub icp_prune_points: u32,
     /// Stage 0: ICP iterations, ≥ 1.
     pub icp_prune_iterations: u32,
+    /// Shape prefilter: per grasp type only this many contact parts, those whose source
+    /// cloud's shape descriptor (the spreads σ₁ ≥ σ₂ ≥ σ₃ of its principal axes) is nearest
+    /// the scene cloud's, are matched by ICP, so a scene's matching cost stops growing with
+    /// the database; 0 (default): off, every part is matched (the exact search). With a value
+    /// at or above a type's part count the candidates equal the exact search's.
+    pub icp_part_prefilter: u32,
 }
 
 impl Default for GraspConfig {
@@ -232,6 +238,7 @@ impl Default for GraspConfig {
             icp_prune_keep: 0,
             icp_prune_points: 16,
             icp_prune_iterations: 2,
+            icp_part_prefilter: 0,
         }
     }
 }
@@ -933,11 +940,16 @@ mod tests {
         )
         .expect("valid");
         assert_eq!((c.grasp.icp_threads, c.grasp.icp_prune_keep, c.grasp.icp_prune_points, c.grasp.icp_prune_iterations), (2, 8, 24, 3));
+        assert_eq!(d.icp_part_prefilter, 0, "the prefilter is off by default");
+        let c = Config::from_toml("[grasp]\nicp_part_prefilter = 6\n", "p.toml").expect("valid");
+        assert_eq!(c.grasp.icp_part_prefilter, 6);
         for (text, field) in [
             ("[grasp]\nicp_threads = 0\n", "grasp.icp_threads"),
             ("[grasp]\nicp_threads = 65\n", "grasp.icp_threads"),
             ("[grasp]\nicp_prune_points = 5\n", "grasp.icp_prune_points"),
             ("[grasp]\nicp_prune_iterations = 0\n", "grasp.icp_prune_iterations"),
+            ("[grasp]\nicp_part_prefilter = -1\n", "grasp.icp_part_prefilter"),
+            ("[grasp]\nicp_part_prefilter = 2.5\n", "grasp.icp_part_prefilter"),
         ] {
             let e = Config::from_toml(text, "q.toml").unwrap_err().to_string();
             assert!(e.starts_with("q.toml:2:") && e.contains(&format!("`{field}`")), "{e}");

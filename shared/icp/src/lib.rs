@@ -64,5 +64,6 @@ pub use matching::{
 pub use normals::{NormalOrientation, estimate_cloud_normals, estimate_normals};
 pub use parts::{
     Contact, ContactPart, ContactPartDb, NUM_GRASP_TYPES, contacts_from_location, location_vector,
+    shape_descriptor, shape_distance,
 };
 pub use shapes::{Shape, sample_union};

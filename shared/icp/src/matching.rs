@@ -34,6 +34,16 @@
 //! nearest-neighbour queries: coarse (c + 1)·min(n, `coarse_max_points`), stage 0
 //! (`prune_iterations` + 1)·min(n, `prune_points`).
 //!
+//! ## Shape prefilter (off by default)
+//! With `part_prefilter = Some(Q)`, before any ICP only the Q parts of each grasp type whose
+//! source-cloud [`shape_descriptor`] (σ₁ ≥ σ₂ ≥ σ₃ of the cloud a part was cut from, m) is
+//! nearest to the scene cloud's are matched, for every partial cloud of the scene
+//! ([`ContactPartDb::nearest_by_shape`]; ties: the lower index). The kept parts are visited in
+//! their database order, so with Q ≥ a type's part count the result is bit-identical to no
+//! prefilter. It costs one 3×3 covariance per scene and one distance per stored part, so the ICP
+//! work of a scene is bounded by Q·K parts whatever the database size; it changes the candidates
+//! where the exact search's best part is not among the Q nearest shapes.
+//!
 //! ## Cost and exactness of [`SceneMatcher::candidates`]
 //! * Partial clouds with identical point sets (on an object smaller than `partial_radius`
 //!   every seed gives the whole cloud) are matched once; the copies differ only in `seed`.
@@ -55,7 +65,7 @@ use crate::error::{IcpError, Result, check_positive};
 use crate::icp::{IcpOptions, IcpResult, IcpScratch, IcpTarget, icp_prevalidated};
 use crate::kdtree::KdIndex;
 use crate::normals::{NormalOrientation, estimate_normals};
-use crate::parts::{Contact, ContactPart, ContactPartDb, location_vector};
+use crate::parts::{Contact, ContactPart, ContactPartDb, location_vector, shape_descriptor};
 
 /// Parameters of [`match_candidates`]. Distances in metres.
 #[derive(Clone, Debug, PartialEq)]
@@ -95,13 +105,16 @@ pub struct MatchOptions {
     pub prune_points: usize,
     /// Stage 0: ICP iteration budget (≥ 1).
     pub prune_iterations: usize,
+    /// Shape prefilter (module docs): per grasp type only the Q parts whose source shape is
+    /// nearest the scene's are matched (≥ 1). `None` (the default): every part.
+    pub part_prefilter: Option<usize>,
 }
 
 impl Default for MatchOptions {
     /// 4 cm partials, point-to-plane ICP (1 cm max distance, 90 % trimming, 30 iterations),
     /// 4 yaw hypotheses about +z, ≥ 50 % inliers, 20-point partials, 4 mm refinement, k = 12,
     /// 6 coarse iterations on at most 64 points per part, one thread, no stage 0 (its budget,
-    /// when enabled: 2 iterations on at most 16 points).
+    /// when enabled: 2 iterations on at most 16 points), no shape prefilter.
     fn default() -> Self {
         Self {
             partial_radius: 0.04,
@@ -122,6 +135,7 @@ impl Default for MatchOptions {
             prune_keep: None,
             prune_points: 16,
             prune_iterations: 2,
+            part_prefilter: None,
         }
     }
 }
@@ -163,6 +177,9 @@ impl MatchOptions {
         }
         if self.prune_iterations == 0 {
             return Err(IcpError::InvalidParameter { name: "prune_iterations", reason: "must be ≥ 1".into() });
+        }
+        if self.part_prefilter == Some(0) {
+            return Err(IcpError::InvalidParameter { name: "part_prefilter", reason: "must be ≥ 1".into() });
         }
         Ok(())
     }
@@ -209,6 +226,8 @@ struct Worker {
 pub struct SceneMatcher {
     cloud: PointCloud,
     tree: KdIndex,
+    /// [`shape_descriptor`] of `cloud` (m).
+    shape: [f64; 3],
     /// One per thread (grown on demand, kept across calls).
     workers: Vec<Worker>,
     idx: Vec<usize>,
@@ -238,7 +257,25 @@ impl SceneMatcher {
             let n = estimate_normals(cloud.points(), &tree, opts.normal_k, NormalOrientation::AwayFromCentroid)?;
             cloud.set_normals(n)?;
         }
-        Ok(Self { cloud, tree, workers: vec![Worker::default()], idx: Vec::new() })
+        let shape = shape_descriptor(cloud.points()).ok_or(IcpError::NonFinite(0))?;
+        Ok(Self { cloud, tree, shape, workers: vec![Worker::default()], idx: Vec::new() })
+    }
+
+    /// The [`shape_descriptor`] of the prepared cloud (m).
+    pub fn shape(&self) -> &[f64; 3] {
+        &self.shape
+    }
+
+    /// Per grasp type, the indices (ascending) of the parts the matching of this scene visits:
+    /// all of them, or with `opts.part_prefilter = Some(Q)` the Q nearest in shape (module
+    /// docs).
+    pub fn selected_parts(&self, db: &ContactPartDb, opts: &MatchOptions) -> Result<Vec<Vec<usize>>> {
+        (0..db.num_types())
+            .map(|k| match opts.part_prefilter {
+                Some(q) => db.nearest_by_shape(k, &self.shape, q),
+                None => Ok((0..db.len_of(k)).collect()),
+            })
+            .collect()
     }
 
     /// The prepared cloud (with normals).
@@ -293,6 +330,8 @@ impl SceneMatcher {
             }
         }
         let n_types = db.num_types();
+        let selected = self.selected_parts(db, opts)?;
+        let selected = &selected;
         let (cloud, tree) = (&self.cloud, &self.tree);
         // Serial: one unit per distinct partial (all types). Threaded: one unit per (distinct
         // partial, grasp type), handed out in that order to whichever worker is free; a unit's
@@ -305,7 +344,7 @@ impl SceneMatcher {
         let mut error: Option<(usize, IcpError)> = None;
         if threads == 1 {
             for &i in &distinct {
-                match match_set(cloud, tree, db, 0..n_types, &sets[i], seeds[i], opts, &mut self.workers[0]) {
+                match match_set(cloud, tree, db, selected, 0..n_types, &sets[i], seeds[i], opts, &mut self.workers[0]) {
                     Ok(c) => results.push(c),
                     Err(e) => {
                         error = Some((results.len(), e));
@@ -330,7 +369,7 @@ impl SceneMatcher {
                                 }
                                 let (slot, k) = (u / n_types, u % n_types);
                                 let i = distinct[slot];
-                                done.push((u, match_set(cloud, tree, db, k..k + 1, &sets[i], seeds[i], opts, worker)));
+                                done.push((u, match_set(cloud, tree, db, selected, k..k + 1, &sets[i], seeds[i], opts, worker)));
                             }
                         })
                     })
@@ -392,7 +431,8 @@ impl SceneMatcher {
         self.idx.clear();
         self.tree.within_into(&seed_pt, opts.partial_radius, &mut self.idx);
         self.idx.sort_unstable();
-        match_set(&self.cloud, &self.tree, db, 0..db.num_types(), &self.idx, seed, opts, &mut self.workers[0])
+        let selected = self.selected_parts(db, opts)?;
+        match_set(&self.cloud, &self.tree, db, &selected, 0..db.num_types(), &self.idx, seed, opts, &mut self.workers[0])
     }
 
     /// s of `part` placed by `h`, each contact refined on the cloud within `radius` (module
@@ -415,13 +455,14 @@ impl SceneMatcher {
 }
 
 /// The candidates of the grasp types `types` on the partial cloud of the (sorted) indices `idx`
-/// into `cloud` (`seed`: its seed point, reported in the candidates). `opts` are validated by
-/// the caller.
+/// into `cloud` (`seed`: its seed point, reported in the candidates), visiting of type k only
+/// the parts `selected[k]` (ascending indices). `opts` are validated by the caller.
 #[allow(clippy::too_many_arguments)]
 fn match_set(
     cloud: &PointCloud,
     tree: &KdIndex,
     db: &ContactPartDb,
+    selected: &[Vec<usize>],
     types: std::ops::Range<usize>,
     idx: &[usize],
     seed: usize,
@@ -457,20 +498,26 @@ fn match_set(
     let mut out = Vec::new();
     for k in types {
         let parts = db.parts(k)?;
+        let sel = selected.get(k).map_or(&[][..], Vec::as_slice);
         let n_pairs = parts.len() * n_inits;
-        // Stage 0: keep[j·M + m] for the `prune_keep` best pairs (all pairs without it).
+        // Stage 0: keep[j·M + m] for the `prune_keep` best pairs of the selected parts (all of
+        // their pairs without it).
         w.keep.clear();
         match opts.prune_keep {
-            Some(t) if t < n_pairs => {
+            Some(t) if t < sel.len() * n_inits => {
                 w.rank.clear();
                 w.stage0.clear();
-                for (j, part) in parts.iter().enumerate() {
+                if resume {
+                    w.stage0.resize(n_pairs, None);
+                }
+                for &j in sel {
+                    let part = &parts[j];
                     let src = strided(part.points(), if resume { pass_points } else { opts.prune_points }, &mut w.sub);
                     for (m, init) in inits.iter().enumerate() {
                         let r = icp_prevalidated(src, &target, init, &stage0, &mut w.scratch).ok();
                         w.rank.push((r.as_ref().map_or(f64::INFINITY, |r| r.rmse), j * n_inits + m));
                         if resume {
-                            w.stage0.push(r);
+                            w.stage0[j * n_inits + m] = r;
                         }
                     }
                 }
@@ -481,12 +528,16 @@ fn match_set(
                 }
             }
             _ => {
-                w.keep.resize(n_pairs, true);
+                w.keep.resize(n_pairs, false);
+                for &j in sel {
+                    w.keep[j * n_inits..(j + 1) * n_inits].fill(true);
+                }
                 w.stage0.clear();
             }
         }
         let mut best: Option<(usize, IcpResult)> = None;
-        for (j, part) in parts.iter().enumerate() {
+        for &j in sel {
+            let part = &parts[j];
             if !w.keep[j * n_inits..(j + 1) * n_inits].contains(&true) {
                 continue;
             }

@@ -13,8 +13,20 @@
 //!
 //! [`ContactPartDb`] keeps parts per grasp type k ∈ {0, …, K−1}; it is seeded from the
 //! demonstrations and grows only through [`ContactPartDb::add`] (the caller decides success).
+//!
+//! ## Shape descriptor (the prefilter's index)
+//! Each part also keeps the [`shape_descriptor`] of the cloud it was cut from: the square roots
+//! of the eigenvalues of that cloud's 3×3 point covariance, largest first, σ₁ ≥ σ₂ ≥ σ₃ (m), the
+//! spread of the object as the camera saw it along its principal axes. It does not change
+//! under any rotation or translation of the cloud, so a part cut from an object at one pose
+//! carries the same descriptor as the same object seen at another pose (up to the parts the
+//! camera sees). [`ContactPartDb::nearest_by_shape`] ranks a type's parts by the Euclidean
+//! distance of their descriptors to a scene's: the cheap index behind
+//! [`crate::MatchOptions::part_prefilter`].
 
 use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+
+use nalgebra::Matrix3;
 
 use crate::cloud::{PointCloud, centroid};
 use crate::error::{IcpError, Result, check_positive};
@@ -68,6 +80,31 @@ pub fn contacts_from_location(s: &[f64; 12]) -> Result<(Contact, Contact)> {
     ))
 }
 
+/// The shape descriptor of a cloud (module docs): (σ₁, σ₂, σ₃), the square roots of the
+/// eigenvalues of the 3×3 covariance (1/n) Σ (p − p̄)(p − p̄)ᵀ, largest first (m). `None` for
+/// no points or a non-finite result.
+pub fn shape_descriptor(points: &[Point3<f64>]) -> Option<[f64; 3]> {
+    let c = centroid(points)?;
+    let mut cov = Matrix3::zeros();
+    for p in points {
+        let d = p - c;
+        cov += d * d.transpose();
+    }
+    cov /= points.len() as f64;
+    let eig = cov.symmetric_eigen();
+    let mut s = [0.0; 3];
+    for (v, e) in s.iter_mut().zip(eig.eigenvalues.iter()) {
+        *v = e.max(0.0).sqrt();
+    }
+    s.sort_by(|a, b| b.total_cmp(a));
+    s.iter().all(|v| v.is_finite()).then_some(s)
+}
+
+/// Euclidean distance of two shape descriptors (m).
+pub fn shape_distance(a: &[f64; 3], b: &[f64; 3]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum::<f64>().sqrt()
+}
+
 /// A contact part C_j in its part frame (module docs).
 #[derive(Clone, Debug, PartialEq)]
 pub struct ContactPart {
@@ -76,13 +113,16 @@ pub struct ContactPart {
     index: Contact,
     frame: Isometry3<f64>,
     radius: f64,
+    /// [`shape_descriptor`] of the cloud the part was cut from (m).
+    source_shape: [f64; 3],
 }
 
 impl ContactPart {
     /// Cuts a part out of `cloud` (in any frame F, e.g. the world at grasp time): the points
     /// within `radius` (m) of either contact centre, optionally voxel-downsampled with edge
     /// `voxel` (m). `thumb` / `index` are given in F. `tree` must index `cloud.points()`.
-    /// Fails if fewer than `min_points` (at least 3) points are selected.
+    /// Fails if fewer than `min_points` (at least 3) points are selected. The part's
+    /// [`ContactPart::source_shape`] is the [`shape_descriptor`] of the whole `cloud`.
     pub fn from_cloud(
         cloud: &PointCloud,
         tree: &KdIndex,
@@ -109,11 +149,14 @@ impl ContactPart {
         if let Some(v) = voxel {
             sel = sel.voxel_downsample(v)?;
         }
-        Self::from_points(sel.points().to_vec(), thumb, index, min_points)
+        let source = shape_descriptor(cloud.points()).ok_or(IcpError::NonFinite(0))?;
+        Ok(Self::from_points(sel.points().to_vec(), thumb, index, min_points)?.with_source_shape(source))
     }
 
     /// A part from points and contacts given in the same frame F; they are re-expressed in the
-    /// part frame (origin at the points' centroid, axes of F).
+    /// part frame (origin at the points' centroid, axes of F). Its
+    /// [`ContactPart::source_shape`] is the [`shape_descriptor`] of `points` themselves (the
+    /// source cloud is not known here; [`ContactPart::with_source_shape`] sets it).
     pub fn from_points(
         points: Vec<Point3<f64>>,
         thumb: Contact,
@@ -132,7 +175,19 @@ impl ContactPart {
         let inv = frame.inverse();
         let points: Vec<_> = points.iter().map(|p| inv * p).collect();
         let radius = points.iter().map(|p| p.coords.norm()).fold(0.0, f64::max);
-        Ok(Self { points, thumb: thumb.transformed(&inv), index: index.transformed(&inv), frame, radius })
+        let source_shape = shape_descriptor(&points).ok_or(IcpError::NonFinite(0))?;
+        Ok(Self { points, thumb: thumb.transformed(&inv), index: index.transformed(&inv), frame, radius, source_shape })
+    }
+
+    /// This part with its source cloud's shape descriptor set to `shape` (m).
+    pub fn with_source_shape(mut self, shape: [f64; 3]) -> Self {
+        self.source_shape = shape;
+        self
+    }
+
+    /// [`shape_descriptor`] of the cloud the part was cut from (m).
+    pub fn source_shape(&self) -> &[f64; 3] {
+        &self.source_shape
     }
 
     /// Points in the part frame (m).
@@ -221,5 +276,23 @@ impl ContactPartDb {
     /// True if no type holds a part.
     pub fn is_empty(&self) -> bool {
         self.len() == 0
+    }
+
+    /// The indices of the (at most) `q` parts of `grasp_type` whose
+    /// [`ContactPart::source_shape`] is nearest to `shape` (Euclidean, m; ties: the lower
+    /// index), in ascending index order. With `q` ≥ the type's part count: every index.
+    pub fn nearest_by_shape(&self, grasp_type: usize, shape: &[f64; 3], q: usize) -> Result<Vec<usize>> {
+        let parts = self.parts(grasp_type)?;
+        if q >= parts.len() {
+            return Ok((0..parts.len()).collect());
+        }
+        let mut ranked: Vec<(f64, usize)> =
+            parts.iter().enumerate().map(|(j, p)| (shape_distance(p.source_shape(), shape), j)).collect();
+        if q > 0 {
+            ranked.select_nth_unstable_by(q - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        }
+        let mut kept: Vec<usize> = ranked[..q].iter().map(|&(_, j)| j).collect();
+        kept.sort_unstable();
+        Ok(kept)
     }
 }
