@@ -673,6 +673,38 @@ mod tests {
         assert!(!added_all.is_empty(), "a demonstration added a part");
     }
 
+    /// `grasp.icp_part_prefilter` reaches the matcher (0: off), and a prefilter at or above
+    /// every type's part count gives the exact search's candidates in the machine.
+    #[test]
+    fn part_prefilter_setting_reaches_the_matcher_and_at_the_database_size_changes_nothing() {
+        let mut c = config();
+        assert_eq!(PerceptionSettings::from_config(&c).match_options().part_prefilter, None);
+        c.grasp.icp_part_prefilter = 5;
+        assert_eq!(PerceptionSettings::from_config(&c).match_options().part_prefilter, Some(5));
+        let ds = demos(6);
+        let last = scene(6, 7, ObjectPose::new(-0.04, 0.06, -2.0), u32::MAX);
+        let run = |q: usize, c: &Config| {
+            let settings = PerceptionSettings { min_part_points: 10, icp_part_prefilter: q, ..PerceptionSettings::from_config(c) };
+            let mut p = GraspPerception::with_settings(c, settings).unwrap();
+            let mut out = SentLog::default();
+            for (e, d) in ds.iter().enumerate() {
+                p.handle(Input::Scene(&scene(e as u64, d.object_id, d.pose, d.grasp_type.index() as u32)), &mut out);
+                p.handle(Input::Outcome(&outcome(e as u64, d, false)), &mut out);
+            }
+            p.handle(Input::Scene(&last), &mut out);
+            let largest = (0..GRASP_TYPES).map(|k| p.db().len_of(k)).max().unwrap_or(0);
+            let cs: Vec<_> = out.of::<Candidates>().map(|c| c.items[..c.n as usize].to_vec()).collect();
+            (cs, largest)
+        };
+        let (exact, largest) = run(0, &c);
+        assert!(largest >= 2, "the demonstrations add parts");
+        assert_eq!(run(largest, &c).0, exact);
+        // One part per type: the last scene's candidates change or not, but stay well-formed.
+        let (one, _) = run(1, &c);
+        assert_eq!(one.len(), exact.len());
+        assert!(one.last().unwrap().iter().all(|i| i.d_icp <= 0.0 && i.context[..12].iter().all(|v| v.is_finite())));
+    }
+
     #[test]
     fn fallback_straddles_the_narrow_axis() {
         let s = scene(0, 2, ObjectPose::new(0.0, 0.0, 0.0), u32::MAX); // flat block 5 × 3 cm

@@ -4,6 +4,9 @@
 //! * **stages**: per process and span name (`rollout`, `select_action`, `handle <topic>`, …):
 //!   count, p50, p95, max in ms. Spans of a replay (a restarted process rebuilding its state)
 //!   are left out.
+//! * **per-scene matching**: the perception's `candidates` span (one Scene's matching) per
+//!   block of 50 episodes (1–50, 51–100, …): count and p50 in ms, and the p50 of each block
+//!   over that of episodes 1–50 (does the cost grow with the contact-part database?).
 //! * **hops**: send → receive per message type and (sender → receiver), in µs: from the
 //!   processes' `recv` events (`hop_ns`), and, for the recorder (the supervisor), from the
 //!   journal's receive times against the headers' send times.
@@ -66,6 +69,9 @@ pub struct RunTrace {
     /// the PolicySet of e − F.
     pub episodes_in_flight: u64,
 }
+
+/// Episodes per block of [`RunTrace::scene_matching_blocks`].
+pub const MATCHING_BLOCK: u64 = 50;
 
 /// count, p50, p95, max of a sample.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -177,6 +183,19 @@ impl RunTrace {
             m.entry((s.process.clone(), s.name.clone())).or_default().push(s.dur_ns as f64 / 1e6);
         }
         m.into_iter().map(|(k, v)| (k, Stats::of(v))).collect()
+    }
+
+    /// The perception's `candidates` spans (ms) per block of [`MATCHING_BLOCK`] episodes
+    /// b·50 + 1 … (b + 1)·50 (episode 0 is in no block): (first episode, last episode, stats),
+    /// blocks without a span left out.
+    pub fn scene_matching_blocks(&self) -> Vec<(u64, u64, Stats)> {
+        let mut m: BTreeMap<u64, Vec<f64>> = BTreeMap::new();
+        for s in self.spans.iter().filter(|s| s.process == "perception" && s.name == "candidates") {
+            if let Some(e) = s.episode.filter(|&e| e >= 1) {
+                m.entry((e - 1) / MATCHING_BLOCK).or_default().push(s.dur_ns as f64 / 1e6);
+            }
+        }
+        m.into_iter().map(|(b, v)| (b * MATCHING_BLOCK + 1, (b + 1) * MATCHING_BLOCK, Stats::of(v))).collect()
     }
 
     /// Per process: its `handle <topic>` spans as sorted, disjoint [start, end) intervals (a
@@ -421,6 +440,14 @@ impl RunTrace {
         let _ = writeln!(o, "  {:<11} {:<24} {:>7} {:>10} {:>10} {:>10}", "process", "stage", "count", "p50", "p95", "max");
         for ((p, n), s) in self.stage_stats() {
             let _ = writeln!(o, "  {p:<11} {n:<24} {:>7} {:>10.3} {:>10.3} {:>10.3}", s.count, s.p50, s.p95, s.max);
+        }
+        let blocks = self.scene_matching_blocks();
+        if let Some(first) = blocks.first().filter(|b| b.0 == 1).map(|b| b.2.p50) {
+            let _ = writeln!(o, "\nper-scene matching (perception candidates, ms) per block of episodes");
+            let _ = writeln!(o, "  {:<10} {:>7} {:>10} {:>10}", "episodes", "count", "p50", "÷ 1–50");
+            for (lo, hi, s) in &blocks {
+                let _ = writeln!(o, "  {:<10} {:>7} {:>10.3} {:>10.2}", format!("{lo}–{hi}"), s.count, s.p50, s.p50 / first);
+            }
         }
         let _ = writeln!(o, "\nIPC hops (send → receive, µs; transport = less the time the receiver was busy handling other messages)");
         let _ = writeln!(
@@ -717,6 +744,24 @@ mod tests {
         assert_eq!(r.count, 3);
         assert!((r.p50 - 5.0).abs() < 1e-6 && (r.max - 6.0).abs() < 1e-6, "{r:?}");
         assert_eq!(st.len(), 1);
+    }
+
+    #[test]
+    fn scene_matching_is_split_into_blocks_of_50_episodes() {
+        let mut t = RunTrace::default();
+        // Episode e's matching takes e ms; episode 0 and other spans are in no block.
+        for e in 0..=120u64 {
+            t.spans.push(Span { process: "perception".into(), name: "candidates".into(), episode: Some(e), start_ns: e * 1_000_000_000, dur_ns: e * 1_000_000 });
+        }
+        t.spans.push(Span { process: "gating".into(), name: "candidates".into(), episode: Some(5), start_ns: 0, dur_ns: 9_000_000_000 });
+        t.spans.push(Span { process: "perception".into(), name: "handle scene".into(), episode: Some(5), start_ns: 0, dur_ns: 9_000_000_000 });
+        let b = t.scene_matching_blocks();
+        assert_eq!(b.iter().map(|x| (x.0, x.1, x.2.count)).collect::<Vec<_>>(), vec![(1, 50, 50), (51, 100, 50), (101, 150, 20)]);
+        assert!((b[0].2.p50 - 25.0).abs() < 1e-9 && (b[1].2.p50 - 75.0).abs() < 1e-9, "{b:?}");
+        assert!((b[2].2.max - 120.0).abs() < 1e-9);
+        let text = t.render();
+        assert!(text.contains("per-scene matching"), "{text}");
+        assert!(text.contains("51–100") && text.contains("3.00"), "{text}");
     }
 
     #[test]
