@@ -24,9 +24,7 @@
 //! distance of their descriptors to a scene's: the cheap index behind
 //! [`crate::MatchOptions::part_prefilter`].
 
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
-
-use nalgebra::Matrix3;
+use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 
 use crate::cloud::{PointCloud, centroid};
 use crate::error::{IcpError, Result, check_positive};
