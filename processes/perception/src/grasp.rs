@@ -17,7 +17,11 @@
 //! With `icp_prune_keep` = T > 0 a cheap stage 0 (`icp_prune_points` points per part,
 //! `icp_prune_iterations` iterations) first ranks all (part, yaw) pairs of a type and only the
 //! best T go on to the coarse pass (prefhrl_icp's matching docs; this changes the candidates
-//! slightly, and is off by default). Each accepted match gives a
+//! slightly, and is off by default). With `icp_part_prefilter` = Q > 0 only the Q parts of each
+//! type whose source cloud's shape descriptor (σ₁ ≥ σ₂ ≥ σ₃, the spreads along its principal
+//! axes, m) is nearest the scene cloud's are matched at all, so the ICP work of a scene is
+//! bounded by Q·K parts however large the database grows (off by default = the exact search;
+//! Q at or above a type's part count gives its exact candidates). Each accepted match gives a
 //! candidate (k, s, d_icp): s ∈ R¹² = (thumb centre, thumb normal, index centre, index normal)
 //! of the best part moved onto the partial and refined on the cloud, and
 //!
@@ -117,6 +121,8 @@ pub struct PerceptionSettings {
     pub icp_prune_points: usize,
     /// Stage 0: ICP iterations.
     pub icp_prune_iterations: usize,
+    /// Shape prefilter: parts per grasp type matched per scene, the nearest in shape (0: off).
+    pub icp_part_prefilter: usize,
 }
 
 impl Default for PerceptionSettings {
@@ -149,6 +155,7 @@ impl PerceptionSettings {
             icp_prune_keep: g.icp_prune_keep as usize,
             icp_prune_points: g.icp_prune_points as usize,
             icp_prune_iterations: g.icp_prune_iterations as usize,
+            icp_part_prefilter: g.icp_part_prefilter as usize,
         }
     }
 
@@ -169,6 +176,7 @@ impl PerceptionSettings {
             prune_keep: (self.icp_prune_keep > 0).then_some(self.icp_prune_keep),
             prune_points: self.icp_prune_points,
             prune_iterations: self.icp_prune_iterations,
+            part_prefilter: (self.icp_part_prefilter > 0).then_some(self.icp_part_prefilter),
             ..MatchOptions::default()
         }
     }
@@ -663,6 +671,38 @@ mod tests {
         assert!(added_two.iter().all(|&e| e < 2), "{added_two:?}");
         assert!(added_all.iter().all(|&e| e < 4), "{added_all:?}");
         assert!(!added_all.is_empty(), "a demonstration added a part");
+    }
+
+    /// `grasp.icp_part_prefilter` reaches the matcher (0: off), and a prefilter at or above
+    /// every type's part count gives the exact search's candidates in the machine.
+    #[test]
+    fn part_prefilter_setting_reaches_the_matcher_and_at_the_database_size_changes_nothing() {
+        let mut c = config();
+        assert_eq!(PerceptionSettings::from_config(&c).match_options().part_prefilter, None);
+        c.grasp.icp_part_prefilter = 5;
+        assert_eq!(PerceptionSettings::from_config(&c).match_options().part_prefilter, Some(5));
+        let ds = demos(6);
+        let last = scene(6, 7, ObjectPose::new(-0.04, 0.06, -2.0), u32::MAX);
+        let run = |q: usize, c: &Config| {
+            let settings = PerceptionSettings { min_part_points: 10, icp_part_prefilter: q, ..PerceptionSettings::from_config(c) };
+            let mut p = GraspPerception::with_settings(c, settings).unwrap();
+            let mut out = SentLog::default();
+            for (e, d) in ds.iter().enumerate() {
+                p.handle(Input::Scene(&scene(e as u64, d.object_id, d.pose, d.grasp_type.index() as u32)), &mut out);
+                p.handle(Input::Outcome(&outcome(e as u64, d, false)), &mut out);
+            }
+            p.handle(Input::Scene(&last), &mut out);
+            let largest = (0..GRASP_TYPES).map(|k| p.db().len_of(k)).max().unwrap_or(0);
+            let cs: Vec<_> = out.of::<Candidates>().map(|c| c.items[..c.n as usize].to_vec()).collect();
+            (cs, largest)
+        };
+        let (exact, largest) = run(0, &c);
+        assert!(largest >= 2, "the demonstrations add parts");
+        assert_eq!(run(largest, &c).0, exact);
+        // One part per type: the last scene's candidates change or not, but stay well-formed.
+        let (one, _) = run(1, &c);
+        assert_eq!(one.len(), exact.len());
+        assert!(one.last().unwrap().iter().all(|i| i.d_icp <= 0.0 && i.context[..12].iter().all(|v| v.is_finite())));
     }
 
     #[test]
