@@ -1,4 +1,4 @@
-//! Fuzzing a live run: ≥ 100 000 bad messages of every type are sent into a running ball run
+//! Fuzzing a live run: more than 100 000 bad messages of every type are sent into a running ball run
 //! from a process that is not one of the run's (it has the journal to copy from, not the run's
 //! secret): random bytes, real messages with one bit flipped, cut short (their tail zeroed),
 //! with a huge length field, with a future sequence number, forged RunControl Stops and
@@ -6,8 +6,9 @@
 //! episodes of an undisturbed run of the same seed, no process restarted, every bad message
 //! counted as dropped by every process that subscribes to its topic (the heartbeats' `dropped`)
 //! and by the supervisor (its final count), and the replays changed nothing (de-duplicated).
-//! The flood falls into an 8 s pause of the learner (`PREFHRL_TEST_FREEZE`), so the run is still
-//! going when it ends, on any machine.
+//! The flood falls into a pause of the learner (`PREFHRL_TEST_FREEZE`, thawed by the test once
+//! the other processes have counted everything), so the run stands still until then, on any
+//! machine.
 
 use prefhrl_protocol::*;
 use prefhrl_runtime::Journal;
@@ -40,12 +41,24 @@ impl Rng {
     }
 }
 
-/// How many bad messages of each topic the flood sends (the big types fewer).
+/// How many bad messages of each topic the flood sends (the big types fewer). The paused
+/// learner's topics (RunControl, Dataset) get no more than its buffers hold (2 048 and 8, with
+/// their replays), so no sender waits on it while it sleeps.
 fn count_of(topic: Topic) -> usize {
     match topic {
-        Topic::Dataset => 300,
+        Topic::Dataset => 6,
+        Topic::RunControl => 1_600,
         Topic::Scene | Topic::PolicySet | Topic::RewardTable => 1_000,
-        _ => 12_200,
+        _ => 14_000,
+    }
+}
+
+/// Exact replays of real messages sent after the bad ones of a topic.
+fn replays_of(topic: Topic) -> usize {
+    match topic {
+        Topic::Heartbeat => 0,
+        Topic::Dataset => 1,
+        t => count_of(t) / 10,
     }
 }
 
@@ -173,32 +186,41 @@ fn dropped_so_far(run: &Path) -> BTreeMap<&'static str, u64> {
 #[test]
 fn a_flood_of_bad_messages_of_every_type_changes_nothing_and_is_counted() {
     let dir = temp_dir("fuzz");
-    let cfg = small_config(&dir, 200, "");
+    let cfg = small_config(&dir, 300, "");
     let calm = calm_episodes(&cfg, 4, &dir.join("calm"));
     let run = dir.join("run");
-    // The learner's main thread sleeps 8 s at episode 120 (the test hook; the hang timeout is
-    // 20 s): the run cannot end while the flood goes on, whatever the machine's speed.
+    // The learner's main thread pauses at episode 150 (the test hook) until the test thaws it,
+    // once every other process has counted the whole flood: the run cannot end in between,
+    // whatever the machine's speed. (The hang timeout, 20 s, bounds the pause.)
     let mut sup = spawn_supervisor(
         &["start", cfg.to_str().unwrap(), "--run-dir", run.to_str().unwrap(), "--seed", "4"],
-        &[(prefhrl_runtime::machine::FREEZE_ENV, "learner:120:8000")],
+        &[(prefhrl_runtime::machine::FREEZE_ENV, "learner:150:15000")],
         &dir,
         "run",
     );
-    let info = wait_run_info(&run);
-    wait_until("the first outcome", || outcomes_so_far(&run) >= 1);
+    // The fuzzer's publishers exist before the run gets going (run.json names the run before
+    // anything is spawned): a receiver connects to a new publisher on its next receive, and only
+    // a connected receiver makes a sender wait when its buffer is full — one not yet connected
+    // loses what is sent (a paused process never connects). The learner receives ~150 Datasets
+    // before its pause: connected by then, like everyone. From then on nothing is lost.
+    let mut info = None;
+    wait_until("run.json", || {
+        info = run_info(&run);
+        info.is_some()
+    });
+    let info = info.unwrap();
     let mut rng = Rng(0x5eed_f022);
     let ipc = Ipc::open(info.run_id, "fuzzer").expect("node");
-    // Every topic's publisher first, while every receiver still drains: a receiver connects to
-    // a new publisher on its next drain (at least once a tick), and only a connected receiver
-    // makes a sender wait when its buffer is full — one that is not yet connected loses what
-    // overflows (a frozen process never connects). From then on nothing the fuzzer sends is lost.
     let mut pubs = Publishers::new(&ipc);
-    pubs.update_connections();
-    wait_until("the learner's pause", || run.join(".froze-learner").exists());
-    pubs.update_connections();
+    wait_until("the learner's pause", || {
+        pubs.update_connections();
+        run.join(".froze-learner").exists() || sup.try_wait().unwrap().is_some()
+    });
+    assert!(sup.try_wait().unwrap().is_none(), "the run ended before the learner paused");
+    let mut bad: BTreeMap<Topic, usize> = BTreeMap::new();
+    let expect = |bad: &BTreeMap<Topic, usize>, topics: &[Topic]| topics.iter().map(|t| bad.get(t).copied().unwrap_or(0) as u64).sum::<u64>();
     let real = real_messages(&run);
 
-    let mut bad: BTreeMap<Topic, usize> = BTreeMap::new();
     let mut replays = 0usize;
     for &t in Topic::ALL.iter() {
         let empty = Vec::new();
@@ -213,8 +235,8 @@ fn a_flood_of_bad_messages_of_every_type_changes_nothing_and_is_counted() {
         *bad.entry(t).or_default() += batch.len();
         // Exact replays of real messages (valid MACs): de-duplicated, not dropped.
         let mut replay = Vec::new();
-        if t != Topic::Heartbeat && !originals.is_empty() {
-            for _ in 0..count_of(t) / 10 {
+        if !originals.is_empty() {
+            for _ in 0..replays_of(t) {
                 replay.push(originals[rng.below(originals.len())].clone());
             }
         }
@@ -225,17 +247,22 @@ fn a_flood_of_bad_messages_of_every_type_changes_nothing_and_is_counted() {
     let total: usize = bad.values().sum();
     assert!(total >= 100_000, "{total} bad messages");
     assert!(sup.try_wait().unwrap().is_none(), "the run ended before the flood did");
-    let expect = |topics: &[Topic]| topics.iter().map(|t| bad[t] as u64).sum::<u64>();
-    // Polled slowly: reading the whole journal is not free.
+    let expect = |topics: &[Topic]| expect(&bad, topics);
+    // Every process but the paused learner counts the flood while the run stands still; then
+    // the learner is thawed and works through what waits in its buffers. Polled slowly: reading
+    // the whole journal is not free.
     let end = std::time::Instant::now() + LIVENESS;
     loop {
         let d = dropped_so_far(&run);
-        if SUBSCRIBERS.iter().all(|(p, topics)| d.get(p).copied().unwrap_or(0) >= expect(topics)) || sup.try_wait().unwrap().is_some() {
+        let others = SUBSCRIBERS.iter().filter(|(p, _)| *p != "learner").all(|(p, topics)| d.get(p).copied().unwrap_or(0) >= expect(topics));
+        if others || sup.try_wait().unwrap().is_some() {
             break;
         }
         assert!(std::time::Instant::now() < end, "timed out waiting for the receivers to count the bad messages: {d:?}");
         std::thread::sleep(std::time::Duration::from_millis(250));
     }
+    assert!(sup.try_wait().unwrap().is_none(), "the run ended during the learner's pause");
+    std::fs::write(run.join(".thaw-learner"), b"").unwrap();
     drop(pubs);
     drop(ipc);
     let status = wait_exit(&mut sup, "supervisor");

@@ -334,7 +334,8 @@ impl Drop for HeartbeatThread {
 
 /// Environment variable (a test hook): `PROCESS:EPISODE:MS` makes PROCESS's main thread sleep
 /// MS milliseconds once, before it handles the first live input of episode EPISODE or later —
-/// a main thread stuck while its heartbeat thread beats on. "Once" is per run: a marker file
+/// a main thread stuck while its heartbeat thread beats on — or until the file
+/// `RUN_DIR/.thaw-PROCESS` appears. "Once" is per run: a marker file
 /// `RUN_DIR/.froze-PROCESS` keeps the restarted process from freezing again.
 pub const FREEZE_ENV: &str = "PREFHRL_TEST_FREEZE";
 
@@ -342,6 +343,7 @@ struct FreezeHook {
     episode: u64,
     duration: Duration,
     marker: PathBuf,
+    thaw: PathBuf,
 }
 
 impl FreezeHook {
@@ -353,13 +355,17 @@ impl FreezeHook {
             episode,
             duration: Duration::from_millis(ms),
             marker: run_dir.join(format!(".froze-{name}")),
+            thaw: run_dir.join(format!(".thaw-{name}")),
         })
     }
 
     fn maybe_freeze(&self, episode: u64) {
         if episode >= self.episode && !self.marker.exists() && std::fs::write(&self.marker, b"").is_ok() {
             tracing::warn!(episode, ms = self.duration.as_millis() as u64, "test hook {FREEZE_ENV}: main thread frozen");
-            std::thread::sleep(self.duration);
+            let end = std::time::Instant::now() + self.duration;
+            while std::time::Instant::now() < end && !self.thaw.exists() {
+                std::thread::sleep(Duration::from_millis(10));
+            }
         }
     }
 }
