@@ -28,18 +28,7 @@ const SUBSCRIBERS: &[(&str, &[Topic])] = &[
     ("oracle", &[Topic::RunControl, Topic::GroundTruth, Topic::Query]),
 ];
 
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-    fn below(&mut self, n: usize) -> usize {
-        (self.next() % n as u64) as usize
-    }
-}
+type Rng = XorShift64;
 
 /// How many bad messages of each topic the flood sends (the big types fewer). The paused
 /// learner's topics (RunControl, Dataset) get no more than its buffers hold (2 048 and 8, with
@@ -209,7 +198,7 @@ fn a_flood_of_bad_messages_of_every_type_changes_nothing_and_is_counted() {
         info.is_some()
     });
     let info = info.unwrap();
-    let mut rng = Rng(0x5eed_f022);
+    let mut rng = XorShift64(0x5eed_f022);
     let ipc = Ipc::open(info.run_id, "fuzzer").expect("node");
     let mut pubs = Publishers::new(&ipc);
     wait_until("the learner's pause", || {

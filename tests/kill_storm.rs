@@ -16,19 +16,6 @@ const CHILD_KILLS: usize = 30;
 const SUPERVISOR_KILLS: usize = 3;
 const SEED: &str = "9";
 
-/// xorshift64*: the kill schedule.
-struct Rng(u64);
-impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 ^= self.0 >> 12;
-        self.0 ^= self.0 << 25;
-        self.0 ^= self.0 >> 27;
-        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
-    }
-    fn below(&mut self, n: u64) -> u64 {
-        self.next() % n
-    }
-}
 
 /// True if `pid` is alive and runs `name` (not a reused pid, not a zombie).
 fn runs(pid: u32, name: &str) -> bool {
@@ -46,7 +33,7 @@ fn thirty_child_kills_and_three_supervisor_kills_end_with_the_calm_runs_episodes
     let seed = std::env::var("KILL_STORM_SEED").ok().and_then(|s| s.parse().ok()).unwrap_or_else(|| {
         std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_nanos() as u64 | 1
     });
-    let mut rng = Rng(seed);
+    let mut rng = XorShift64(seed);
     // Restarts are the point here: a budget no storm spends (the default is 5 a minute).
     let cfg = small_config(&dir, 700, "max_restarts = 1000\n");
     let calm = calm_episodes(&cfg, SEED.parse().unwrap(), &dir.join("calm"));
@@ -58,7 +45,7 @@ fn thirty_child_kills_and_three_supervisor_kills_end_with_the_calm_runs_episodes
     // Supervisor kills fall among the child kills at random places.
     let mut sup_kill_at = BTreeSet::new();
     while sup_kill_at.len() < SUPERVISOR_KILLS {
-        sup_kill_at.insert(3 + rng.below((CHILD_KILLS - 6) as u64) as usize);
+        sup_kill_at.insert(3 + rng.below(CHILD_KILLS - 6));
     }
     let mut child_kills = 0;
     let mut sup_kills = 0;
@@ -69,7 +56,7 @@ fn thirty_child_kills_and_three_supervisor_kills_end_with_the_calm_runs_episodes
     while child_kills < CHILD_KILLS || sup_kills < SUPERVISOR_KILLS {
         assert!(Instant::now() < deadline, "seed {seed}: the storm did not get its kills in ({child_kills} children, {sup_kills} supervisors): {log:?}");
         assert!(sup.try_wait().unwrap().is_none(), "seed {seed}: the run ended before the storm did ({child_kills} child kills, {sup_kills} supervisor kills): {log:?}\n{}", logged_stderr(&dir, &format!("resume{resumes}")));
-        std::thread::sleep(Duration::from_millis(100 + rng.below(300)));
+        std::thread::sleep(Duration::from_millis(100 + rng.below(300) as u64));
         let Some(info) = run_info(&run) else { continue };
         for (n, p) in &info.processes {
             pids.insert((n.clone(), p.pid));
@@ -91,7 +78,7 @@ fn thirty_child_kills_and_three_supervisor_kills_end_with_the_calm_runs_episodes
             });
             continue;
         }
-        let name = CHILDREN[rng.below(CHILDREN.len() as u64) as usize];
+        let name = CHILDREN[rng.below(CHILDREN.len())];
         let Some(p) = info.processes.get(name) else { continue };
         if runs(p.pid, name) {
             signal(p.pid, libc::SIGKILL);

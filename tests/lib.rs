@@ -378,3 +378,21 @@ pub fn remove_shm_files(prefix: &str) {
         }
     }
 }
+
+/// xorshift64*: a tiny deterministic generator for test schedules (kill times, fuzz bytes), so a
+/// failing schedule is reproduced from its seed alone.
+pub struct XorShift64(pub u64);
+
+impl XorShift64 {
+    pub fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545_f491_4f6c_dd1d)
+    }
+
+    /// Uniform-ish in 0..n (`next() % n`).
+    pub fn below(&mut self, n: usize) -> usize {
+        (self.next() % n as u64) as usize
+    }
+}

@@ -367,9 +367,14 @@ impl GatingMachine {
         let surrogate = update && self.model_based.is_some();
         let true_reward = self.target_source.reads_ground_truth();
         let windows = &self.throw_windows;
+        // With the model's option mean, `latest` already holds this episode's surrogate.
+        let latest = self.option_mean_model.then_some(&self.latest.surrogate);
         out.publish::<Dataset>(e, |d| {
             if surrogate {
-                surrogate::fill_surrogate(&mut d.surrogate, table, true_reward, windows);
+                match latest {
+                    Some(s) => d.surrogate = *s,
+                    None => surrogate::fill_surrogate(&mut d.surrogate, table, true_reward, windows),
+                }
             }
             d.update = update as u32;
             d.context_len = c as u32;
