@@ -160,7 +160,7 @@ impl GatingMachine {
             bias_bandwidth: config.gating.model_bias_bandwidth,
             recent_throws: vec![std::collections::VecDeque::new(); dims.options as usize],
             forward_window: config.gating.forward_model_window as usize,
-            throw_windows: vec![surrogate::ThrowWindow::new(config.gating.forward_model_window as usize); dims.options as usize],
+            throw_windows: vec![surrogate::ThrowWindow::local(config.gating.forward_model_window as usize, config.gating.forward_model_bandwidth); dims.options as usize],
         })
     }
 
@@ -220,9 +220,10 @@ impl GatingMachine {
             let model_mean = match (&self.model_based, self.option_mean_model) {
                 (Some(params), true) if surrogate::can_score(&self.latest.surrogate, k) => {
                     let score = self.latest_score.get_or_insert_with(|| surrogate::OutcomeScore::of(&self.latest.surrogate));
-                    let scores: Vec<f64> = match score {
-                        Some(score) => omegas.chunks(w).filter_map(|om| surrogate::ball_score(&self.latest.surrogate, score, params, k, om, s[0], &mut phi)).collect(),
-                        None => Vec::new(),
+                    let model = surrogate::model_at(&self.latest.surrogate.forward[k], s[0]);
+                    let scores: Vec<f64> = match (&*score, model) {
+                        (Some(score), Some(model)) => omegas.chunks(w).filter_map(|om| surrogate::ball_score_with(&model, score, params, k, om, s[0], &mut phi)).collect(),
+                        _ => Vec::new(),
                     };
                     let bias = match score {
                         Some(score) if self.bias_bandwidth > 0.0 => {
@@ -320,7 +321,7 @@ impl GatingMachine {
             match surrogate::ball_model_input(params, o.option, &o.measured_omega[..w]) {
                 Some(xm) if cf >= surrogate::BALL_CONTEXT_FREE_LEN => {
                     let c3: [f64; surrogate::BALL_CONTEXT_FREE_LEN] = std::array::from_fn(|j| o.context_free[j]);
-                    self.throw_windows[k].push(xm, c3);
+                    self.throw_windows[k].push(o.context[0], xm, c3);
                     if self.bias_bandwidth > 0.0 {
                         let q = &mut self.recent_throws[k];
                         q.push_back((o.context[0], std::array::from_fn(|j| o.measured_omega[j]), [o.outcome[0], o.outcome[1]]));
@@ -540,6 +541,12 @@ impl StateMachine for GatingMachine {
 
 #[cfg(test)]
 mod tests {
+    /// The config crate's mirror of the local forward model's capacity is the protocol's.
+    #[test]
+    fn the_forward_throw_capacity_mirror_agrees() {
+        assert_eq!(prefhrl_config::PROTOCOL_MAX_FORWARD_THROWS, prefhrl_protocol::MAX_FORWARD_THROWS);
+    }
+
     use super::*;
     use std::any::Any;
 

@@ -25,7 +25,7 @@
 //! for the next real rollouts to correct the model.
 
 use prefhrl_ball::BallParams;
-use prefhrl_policy::surrogate::{OutcomeScore, ball_score};
+use prefhrl_policy::surrogate::{FittedModel, OutcomeScore, ball_score_with, model_at};
 use prefhrl_protocol::*;
 use prefhrl_reps::{LinearGaussianPolicy, RepsConfig, RepsError, RepsWorkspace, Sample, reps_update_with};
 use rand::{Rng, RngExt};
@@ -77,13 +77,19 @@ impl ModelSearch {
         let mut kl = 0.0;
         let mut phi = Vec::with_capacity(MAX_FORWARD_FEATURES);
         let mut samples: Vec<Sample> = Vec::with_capacity(real.len() + self.samples);
+        // The model that scores ω at each real context (a local model is refitted per
+        // context, once per update: the models do not change between the iterations).
+        let forward = &surrogate.forward[k];
+        let mut models: Vec<Option<Option<FittedModel>>> = vec![None; contexts.len()];
         for _ in 0..self.iterations {
             samples.clear();
             samples.extend_from_slice(real);
             for _ in 0..self.samples {
-                let s = contexts[rng.random_range(0..contexts.len())];
+                let i = rng.random_range(0..contexts.len());
+                let s = contexts[i];
                 let Ok(omega) = current.sample(&[s], rng) else { continue };
-                if let Some(r) = ball_score(surrogate, &score, &self.params, k, &omega, s, &mut phi) {
+                let Some(model) = models[i].get_or_insert_with(|| model_at(forward, s)) else { continue };
+                if let Some(r) = ball_score_with(model, &score, &self.params, k, &omega, s, &mut phi) {
                     samples.push(Sample { context: vec![s], omega, reward: r });
                 }
             }
@@ -134,7 +140,7 @@ mod tests {
             let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
             let t = throw(&p, BallOption::Left, &w6, s).unwrap();
             let c = prefhrl_ball::ContextFreeOutcome::of_throw(&t);
-            window.push(ball_model_input(&p, 0, &w).unwrap(), [c.p_hit[0], c.p_hit[1], c.v0]);
+            window.push(s, ball_model_input(&p, 0, &w).unwrap(), [c.p_hit[0], c.p_hit[1], c.v0]);
         }
         let mut d = Dataset::boxed_zeroed();
         let table = RewardTable::boxed_zeroed();

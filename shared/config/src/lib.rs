@@ -363,6 +363,10 @@ pub struct GatingConfig {
     /// The forward model of `learner.model_iterations` is fitted to an option's latest this
     /// many throws.
     pub forward_model_window: u32,
+    /// h > 0: the forward model is local in the context (not the paper; ball_throw only): the
+    /// model that scores ω at context s is refitted with weights exp(−½ (s_i − s)²/h²) on the
+    /// option's throws (window at most 256). 0: one global fit per option.
+    pub forward_model_bandwidth: f64,
     /// The mean term of the upper level's score E_ω[CGP-UCB(s, ω)] (Eq. 12): `gp`, the
     /// context-parameter GP's µ_R(s, ω) (the paper); `model`, R̄ of the outcome the forward
     /// model of `learner.model_iterations` predicts for ω at s (ball_throw only), which follows
@@ -398,6 +402,7 @@ impl Default for GatingConfig {
             true_reward_targets: false,
             target_noise_from_model: 0.0,
             forward_model_window: 80,
+            forward_model_bandwidth: 0.0,
             option_mean: OptionMean::Gp,
             model_bias_bandwidth: 0.0,
         }
@@ -714,6 +719,12 @@ impl Config {
             if c.gating.forward_model_window < 16 {
                 bad("gating.forward_model_window", format!("must be ≥ 16 (the quadratic model has 15 coefficients), got {}", c.gating.forward_model_window))?;
             }
+            if !(c.gating.forward_model_bandwidth >= 0.0) || !c.gating.forward_model_bandwidth.is_finite() {
+                bad("gating.forward_model_bandwidth", format!("must be a finite number ≥ 0 (0: a global model), got {}", c.gating.forward_model_bandwidth))?;
+            }
+            if c.gating.forward_model_bandwidth > 0.0 && c.gating.forward_model_window as usize > PROTOCOL_MAX_FORWARD_THROWS {
+                bad("gating.forward_model_window", format!("must be ≤ {} with a local model (gating.forward_model_bandwidth > 0), got {}", PROTOCOL_MAX_FORWARD_THROWS, c.gating.forward_model_window))?;
+            }
         }
         if c.learner.update_every == 0 {
             bad("learner.update_every", "must be ≥ 1")?;
@@ -798,6 +809,9 @@ impl Config {
         Ok(())
     }
 }
+
+/// Mirror of `prefhrl_protocol::MAX_FORWARD_THROWS` (a test in the gating checks the two agree).
+pub const PROTOCOL_MAX_FORWARD_THROWS: usize = 256;
 
 /// Mirror of `prefhrl_protocol::MAX_OUTCOMES` (this crate does not depend on the protocol; a
 /// test in the supervisor checks the two agree).

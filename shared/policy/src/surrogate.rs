@@ -35,20 +35,31 @@ pub fn ball_model_input(params: &BallParams, option: u32, omega: &[f64]) -> Opti
     x.iter().all(|v| v.is_finite()).then_some(x)
 }
 
-/// The latest throws of one option: (x(ω_measured), context-free outcome).
+/// The latest throws of one option: (context s, x(ω_measured), context-free outcome), and
+/// how the model fitted to them is used (`bandwidth` h: 0 global, > 0 local in the context).
 #[derive(Debug, Clone, Default)]
 pub struct ThrowWindow {
     capacity: usize,
-    throws: VecDeque<([f64; 4], [f64; BALL_CONTEXT_FREE_LEN])>,
+    bandwidth: f64,
+    throws: VecDeque<(f64, [f64; 4], [f64; BALL_CONTEXT_FREE_LEN])>,
 }
 
 impl ThrowWindow {
+    /// A global model on the latest `capacity` throws.
     pub fn new(capacity: usize) -> Self {
-        ThrowWindow { capacity, throws: VecDeque::with_capacity(capacity + 1) }
+        Self::local(capacity, 0.0)
     }
 
-    pub fn push(&mut self, x: [f64; 4], c: [f64; BALL_CONTEXT_FREE_LEN]) {
-        self.throws.push_back((x, c));
+    /// A model local in the context with bandwidth h (`gating.forward_model_bandwidth`; 0 =
+    /// global). A local window keeps at most [`MAX_FORWARD_THROWS`] throws (they travel with the
+    /// model).
+    pub fn local(capacity: usize, bandwidth: f64) -> Self {
+        let capacity = if bandwidth > 0.0 { capacity.min(MAX_FORWARD_THROWS) } else { capacity };
+        ThrowWindow { capacity, bandwidth: bandwidth.max(0.0), throws: VecDeque::with_capacity(capacity + 1) }
+    }
+
+    pub fn push(&mut self, s: f64, x: [f64; 4], c: [f64; BALL_CONTEXT_FREE_LEN]) {
+        self.throws.push_back((s, x, c));
         while self.throws.len() > self.capacity {
             self.throws.pop_front();
         }
@@ -62,46 +73,130 @@ impl ThrowWindow {
         self.throws.is_empty()
     }
 
-    /// Ridge least squares B = (ΦᵀΦ + λI)⁻¹ Φᵀ C with λ = 1e-6 · tr(ΦᵀΦ)/F; `n_features` 0
-    /// (no model) with fewer throws than regressors or a singular system.
+    /// The unweighted fit ([`weighted_fit`]) and, for a local model, the throws; `n_features`
+    /// 0 (no model) with fewer throws than regressors or a singular system.
     pub fn fit(&self) -> ForwardModel {
-        let mut model = ForwardModel { n_features: 0, output_len: BALL_CONTEXT_FREE_LEN as u32, coefficients: [[0.0; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES] };
-        let mut phi = Vec::with_capacity(MAX_FORWARD_FEATURES);
-        ForwardModel::regressors(&[0.0; 4], &mut phi);
-        let f = phi.len();
-        if self.throws.len() < f || f > MAX_FORWARD_FEATURES {
-            return model;
-        }
-        let mut g = faer::Mat::<f64>::zeros(f, f);
-        let mut b = faer::Mat::<f64>::zeros(f, BALL_CONTEXT_FREE_LEN);
-        for (x, c) in &self.throws {
-            ForwardModel::regressors(x, &mut phi);
-            for i in 0..f {
-                for j in 0..f {
-                    g[(i, j)] += phi[i] * phi[j];
-                }
-                for (t, ct) in c.iter().enumerate() {
-                    b[(i, t)] += phi[i] * ct;
-                }
+        let mut model = ForwardModel {
+            n_features: 0,
+            output_len: BALL_CONTEXT_FREE_LEN as u32,
+            n_throws: 0,
+            _pad: 0,
+            local_bandwidth: 0.0,
+            coefficients: [[0.0; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES],
+            throws: [ForwardThrow { context: 0.0, input: [0.0; 4], output: [0.0; MAX_CONTEXT_FREE_DIM] }; MAX_FORWARD_THROWS],
+        };
+        let Some(fit) = weighted_fit(self.throws.iter().map(|(_, x, c)| (x, c, 1.0))) else { return model };
+        model.n_features = fit.n_features as u32;
+        model.coefficients = fit.coefficients;
+        if self.bandwidth > 0.0 {
+            model.local_bandwidth = self.bandwidth;
+            model.n_throws = self.throws.len() as u32;
+            for (slot, (s, x, c)) in model.throws.iter_mut().zip(&self.throws) {
+                slot.context = *s;
+                slot.input = *x;
+                slot.output[..BALL_CONTEXT_FREE_LEN].copy_from_slice(c);
             }
         }
-        let ridge = 1e-6 * (0..f).map(|i| g[(i, i)]).sum::<f64>() / f as f64;
-        for i in 0..f {
-            g[(i, i)] += ridge;
-        }
-        let Ok(llt) = g.llt(faer::Side::Lower) else { return model };
-        let coef = llt.solve(&b);
-        if (0..f).any(|i| (0..BALL_CONTEXT_FREE_LEN).any(|t| !coef[(i, t)].is_finite())) {
-            return model;
-        }
-        for i in 0..f {
-            for t in 0..BALL_CONTEXT_FREE_LEN {
-                model.coefficients[i][t] = coef[(i, t)];
-            }
-        }
-        model.n_features = f as u32;
         model
     }
+}
+
+/// The coefficients B of one fitted forward model (what scores ω at one context).
+#[derive(Debug, Clone, Copy)]
+pub struct FittedModel {
+    pub n_features: usize,
+    pub coefficients: [[f64; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES],
+}
+
+impl FittedModel {
+    /// ĉ = Bᵀ φ(x) (p̂_hit,x, p̂_hit,z, v̂0) into `out`.
+    pub fn predict(&self, x: &[f64; 4], phi: &mut Vec<f64>, out: &mut [f64; BALL_CONTEXT_FREE_LEN]) -> Option<()> {
+        ForwardModel::regressors(x, phi);
+        if phi.len() != self.n_features {
+            return None;
+        }
+        for (t, o) in out.iter_mut().enumerate() {
+            *o = phi.iter().zip(&self.coefficients[..self.n_features]).map(|(p, c)| p * c[t]).sum();
+        }
+        Some(())
+    }
+}
+
+/// Weighted ridge least squares B = (ΦᵀWΦ + λI)⁻¹ ΦᵀW C over (x_i, c_i, w_i), λ = 1e-6 ·
+/// tr(ΦᵀWΦ)/F (relative, so a common scale of the weights changes nothing); `None` with fewer
+/// throws than regressors, a singular system or a non-finite coefficient.
+pub fn weighted_fit<'a>(throws: impl Iterator<Item = (&'a [f64; 4], &'a [f64; BALL_CONTEXT_FREE_LEN], f64)> + Clone) -> Option<FittedModel> {
+    let mut phi = Vec::with_capacity(MAX_FORWARD_FEATURES);
+    ForwardModel::regressors(&[0.0; 4], &mut phi);
+    let f = phi.len();
+    if throws.clone().count() < f || f > MAX_FORWARD_FEATURES {
+        return None;
+    }
+    let mut g = faer::Mat::<f64>::zeros(f, f);
+    let mut b = faer::Mat::<f64>::zeros(f, BALL_CONTEXT_FREE_LEN);
+    for (x, c, wt) in throws {
+        ForwardModel::regressors(x, &mut phi);
+        for i in 0..f {
+            let wp = wt * phi[i];
+            for j in 0..f {
+                g[(i, j)] += wp * phi[j];
+            }
+            for (t, ct) in c.iter().enumerate() {
+                b[(i, t)] += wp * ct;
+            }
+        }
+    }
+    let ridge = 1e-6 * (0..f).map(|i| g[(i, i)]).sum::<f64>() / f as f64;
+    if !(ridge > 0.0) {
+        return None;
+    }
+    for i in 0..f {
+        g[(i, i)] += ridge;
+    }
+    let llt = g.llt(faer::Side::Lower).ok()?;
+    let coef = llt.solve(&b);
+    let mut out = FittedModel { n_features: f, coefficients: [[0.0; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES] };
+    for i in 0..f {
+        for t in 0..BALL_CONTEXT_FREE_LEN {
+            if !coef[(i, t)].is_finite() {
+                return None;
+            }
+            out.coefficients[i][t] = coef[(i, t)];
+        }
+    }
+    Some(out)
+}
+
+/// The model that scores ω at context s: the global fit, or for a local model
+/// (`local_bandwidth` h > 0) the fit with weights w_i = exp(−½ (s_i − s)²/h²) on the option's
+/// throws. Where few throws are near s (effective count (Σw)²/Σw² below twice the number of
+/// regressors) h is widened by 1.5× up to four times, then the global fit is used. `None`
+/// without a model.
+pub fn model_at(fm: &ForwardModel, s: f64) -> Option<FittedModel> {
+    let f = fm.n_features as usize;
+    if f == 0 || f > MAX_FORWARD_FEATURES {
+        return None;
+    }
+    let global = FittedModel { n_features: f, coefficients: fm.coefficients };
+    let n = (fm.n_throws as usize).min(MAX_FORWARD_THROWS);
+    if !(fm.local_bandwidth > 0.0) || n == 0 {
+        return Some(global);
+    }
+    let throws = &fm.throws[..n];
+    let mut h = fm.local_bandwidth;
+    for _ in 0..5 {
+        let weight = |t: &ForwardThrow| exp_nonpositive(-0.5 * ((t.context - s) / h).powi(2));
+        let (sw, sw2) = throws.iter().map(weight).fold((0.0, 0.0), |(a, b), w| (a + w, b + w * w));
+        if sw2 > 0.0 && sw * sw / sw2 >= 2.0 * f as f64 {
+            let items = throws.iter().map(move |t| {
+                let c: &[f64; BALL_CONTEXT_FREE_LEN] = t.output[..BALL_CONTEXT_FREE_LEN].try_into().unwrap_or(&[0.0; BALL_CONTEXT_FREE_LEN]);
+                (&t.input, c, weight(t))
+            });
+            return Some(weighted_fit(items).unwrap_or(global));
+        }
+        h *= 1.5;
+    }
+    Some(global)
 }
 
 /// R̄(o) = offset + Σ_i β_i σ_f² exp(−½ Σ_d (o_d − o_i,d)² / ℓ_d²) laid out for speed: the
@@ -218,11 +313,19 @@ impl OutcomeScore {
 }
 
 /// R̄ (or R, for the true-reward reference) of the outcome the forward model of option k
-/// predicts for ω at context s: o = (‖p_goal(s) − p̂_hit‖, v̂0) from ĉ = Bᵀφ(x(ω)).
+/// predicts for ω at context s: o = (‖p_goal(s) − p̂_hit‖, v̂0) from ĉ = Bᵀφ(x(ω)). Refits a
+/// local model at s on every call: a caller scoring many ω at one context takes
+/// [`model_at`] once and [`ball_score_with`].
 pub fn ball_score(surrogate: &Surrogate, score: &OutcomeScore, params: &BallParams, k: usize, omega: &[f64], s: f64, phi: &mut Vec<f64>) -> Option<f64> {
+    let model = model_at(surrogate.forward.get(k)?, s)?;
+    ball_score_with(&model, score, params, k, omega, s, phi)
+}
+
+/// [`ball_score`] with the model of option k at context s already fitted ([`model_at`]).
+pub fn ball_score_with(model: &FittedModel, score: &OutcomeScore, params: &BallParams, k: usize, omega: &[f64], s: f64, phi: &mut Vec<f64>) -> Option<f64> {
     let x = ball_model_input(params, k as u32, omega)?;
     let mut c = [0.0; 3];
-    surrogate.forward.get(k)?.predict(&x, phi, &mut c)?;
+    model.predict(&x, phi, &mut c)?;
     let free = ContextFreeOutcome::new([c[0], c[1]], c[2].max(0.0)).ok()?;
     let o = free.outcome_at(params, s).ok()?;
     let r = match score {
@@ -297,7 +400,7 @@ mod tests {
         let mut w = ThrowWindow::new(60);
         for _ in 0..100 {
             let x: [f64; 4] = std::array::from_fn(|_| rng.random::<f64>() * 4.0 - 2.0);
-            w.push(x, truth(&x));
+            w.push(0.0, x, truth(&x));
         }
         assert_eq!(w.len(), 60);
         let m = w.fit();
@@ -332,11 +435,65 @@ mod tests {
         }
     }
 
+    /// A local model with a bandwidth far wider than the contexts weighs every throw alike:
+    /// it is the global fit (to round-off).
+    #[test]
+    fn a_very_wide_local_model_is_the_global_fit() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(4);
+        let mut w = ThrowWindow::local(100, 1e6);
+        for _ in 0..100 {
+            let x: [f64; 4] = std::array::from_fn(|_| rng.random::<f64>() * 2.0 - 1.0);
+            let c = [x[0].sin() + x[1] * x[3], x[2].exp(), 3.0 + x[0] * x[1]];
+            w.push(2.0 + 8.0 * rng.random::<f64>(), x, c);
+        }
+        let fm = w.fit();
+        assert_eq!(fm.n_throws, 100);
+        let (local, global) = (model_at(&fm, 4.0).unwrap(), model_at(&ThrowWindow::new(100).fit(), 4.0));
+        assert!(global.is_none(), "an empty window has no model");
+        for (a, b) in local.coefficients.iter().flatten().zip(fm.coefficients.iter().flatten()) {
+            assert!((a - b).abs() < 1e-9 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+    }
+
+    /// Where the map from the input to the outcome changes with the context (two quadratic maps,
+    /// one for s < 6 and one for s ≥ 6), the local model at a context recovers that context's map
+    /// far better than the one global quadratic; far from every throw it widens its bandwidth and
+    /// still gives a model.
+    #[test]
+    fn a_local_model_follows_a_map_that_changes_with_the_context() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let a = |x: &[f64; 4]| [1.0 + x[0] * x[0] - 2.0 * x[2], x[1] * x[3], 5.0 + x[3]];
+        let b = |x: &[f64; 4]| [-3.0 + 2.0 * x[1] + x[2] * x[2], -x[0], 7.0 - x[0] * x[2]];
+        let mut window = ThrowWindow::local(200, 0.5);
+        for _ in 0..200 {
+            let s = 2.0 + 8.0 * rng.random::<f64>();
+            let x: [f64; 4] = std::array::from_fn(|_| rng.random::<f64>() * 2.0 - 1.0);
+            window.push(s, x, if s < 6.0 { a(&x) } else { b(&x) });
+        }
+        let fm = window.fit();
+        let global = model_at(&ForwardModel { local_bandwidth: 0.0, ..fm }, 3.0).unwrap();
+        let (mut phi, mut out) = (Vec::new(), [0.0; 3]);
+        let mut err = |m: &FittedModel, truth: &dyn Fn(&[f64; 4]) -> [f64; 3], rng: &mut rand_chacha::ChaCha8Rng| {
+            let mut e = 0.0;
+            for _ in 0..50 {
+                let x: [f64; 4] = std::array::from_fn(|_| rng.random::<f64>() * 2.0 - 1.0);
+                m.predict(&x, &mut phi, &mut out).unwrap();
+                e += out.iter().zip(truth(&x)).map(|(p, t)| (p - t).abs()).sum::<f64>();
+            }
+            e / 50.0
+        };
+        let (at3, at9) = (model_at(&fm, 3.0).unwrap(), model_at(&fm, 9.0).unwrap());
+        let (e_local3, e_local9, e_global) = (err(&at3, &a, &mut rng), err(&at9, &b, &mut rng), err(&global, &a, &mut rng));
+        assert!(e_local3 < 0.02 && e_local9 < 0.02, "local errors {e_local3} / {e_local9}");
+        assert!(e_global > 1.0, "the global fit should not represent both maps: error {e_global}");
+        assert!(model_at(&fm, 30.0).is_some(), "far from the throws: a model all the same");
+    }
+
     #[test]
     fn too_few_throws_give_no_model() {
         let mut w = ThrowWindow::new(80);
         for i in 0..14 {
-            w.push([i as f64, 0.0, 1.0, 2.0], [0.0; 3]);
+            w.push(0.0, [i as f64, 0.0, 1.0, 2.0], [0.0; 3]);
         }
         assert_eq!(w.fit().n_features, 0);
     }

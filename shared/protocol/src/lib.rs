@@ -448,17 +448,42 @@ pub struct Dataset {
 /// Capacity of [`ForwardModel::coefficients`]: the quadratic regressors of a 4-D input.
 pub const MAX_FORWARD_FEATURES: usize = 16;
 
+/// Capacity of [`ForwardModel::throws`] (`gating.forward_model_window` at most this when the
+/// model is local, `gating.forward_model_bandwidth` > 0).
+pub const MAX_FORWARD_THROWS: usize = 256;
+
+/// One throw a forward model was fitted to: its context s, the model's input x(ω) and the
+/// context-free outcome c it produced.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+pub struct ForwardThrow {
+    pub context: f64,
+    pub input: [f64; 4],
+    pub output: [f64; MAX_CONTEXT_FREE_DIM],
+}
+
 /// Per option: a least-squares model of the context-free outcome, c(ω) ≈ Bᵀ φ(x(ω)), with
 /// x(ω) the task's input map (ball: the arm's release state (p, ṗ) from its own forward
 /// kinematics) and φ(x) = (1, x, x_i x_j (i ≤ j)).
+///
+/// With `local_bandwidth` h > 0 the model is *local in the context*: the scorer refits B at
+/// each context s it scores, weighting the throws by exp(−½ (s_i − s)²/h²) (see
+/// `prefhrl_policy::surrogate::local_model`); the throws travel with the model for that, and
+/// `coefficients` is the unweighted fit (the fallback where no throw is near s).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 pub struct ForwardModel {
     /// 0: no model for this option (too few throws).
     pub n_features: u32,
     pub output_len: u32,
+    /// Throws in `throws` (0 for a global model).
+    pub n_throws: u32,
+    pub _pad: u32,
+    /// h (context units); 0: the global fit `coefficients` everywhere.
+    pub local_bandwidth: f64,
     /// B, row j for regressor j, column for output.
     pub coefficients: [[f64; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES],
+    pub throws: [ForwardThrow; MAX_FORWARD_THROWS],
 }
 
 /// How the learner scores an outcome o it predicts (see [`Dataset::surrogate`]).

@@ -142,6 +142,12 @@ struct Settings {
     /// `--fmkin 1`: the forward model's input is the release state (p, ṗ) = FK(ω) of the arm
     /// (the robot's own kinematics) instead of ω; it still knows nothing of the ball's flight.
     fm_kin: bool,
+    /// `--vctx 1`: virtual samples at the option's real contexts (drawn from all of them, as
+    /// the pipeline's model iterations do) instead of s′ ~ U(range).
+    vctx_real: bool,
+    /// `--fmlocal h`: with `--vctx 1`, the polynomial model scoring a virtual sample at s is
+    /// fitted with Gaussian weights of bandwidth h on the throws' contexts around s.
+    fm_local: f64,
 }
 
 /// One real rollout as the learner keeps it.
@@ -243,6 +249,8 @@ struct ForwardModel {
     window: usize,
     xs: Vec<Vec<f64>>,
     ys: Vec<[f64; 3]>,
+    /// The context of each throw (for `--fmlocal`).
+    ctx: Vec<f64>,
     coef: Vec<[f64; 3]>,
 }
 
@@ -269,16 +277,24 @@ impl ForwardModel {
                 GpRegression::with_config(dim, h, cfg).unwrap_or_else(|e| panic!("GP: {e}"))
             })
             .collect();
-        ForwardModel { gps, degree: 0, window: 0, xs: Vec::new(), ys: Vec::new(), coef: Vec::new() }
+        ForwardModel { gps, degree: 0, window: 0, xs: Vec::new(), ys: Vec::new(), ctx: Vec::new(), coef: Vec::new() }
     }
 
     fn polynomial(degree: usize, window: usize) -> Self {
-        ForwardModel { gps: Vec::new(), degree, window, xs: Vec::new(), ys: Vec::new(), coef: Vec::new() }
+        ForwardModel { gps: Vec::new(), degree, window, xs: Vec::new(), ys: Vec::new(), ctx: Vec::new(), coef: Vec::new() }
     }
 
     /// Ridge least squares (λ = 1e-6 · mean diagonal) of each target on the regressors of the
     /// latest `window` throws.
     fn fit_polynomial(&mut self) {
+        if let Some(c) = self.fit_weighted(None) {
+            self.coef = c;
+        }
+    }
+
+    /// The same fit with Gaussian weights exp(−½ (s_i − s)²/h²) on the throws' contexts
+    /// (`local = Some((s, h))`): a model local to the context it will score.
+    fn fit_weighted(&self, local: Option<(f64, f64)>) -> Option<Vec<[f64; 3]>> {
         let n0 = self.xs.len().saturating_sub(self.window);
         let mut phi = Vec::new();
         let rows: Vec<Vec<f64>> = self.xs[n0..]
@@ -290,17 +306,21 @@ impl ForwardModel {
             .collect();
         let f = rows.first().map_or(0, Vec::len);
         if rows.len() < 2 {
-            return;
+            return None;
         }
         let mut g = vec![0.0; f * f];
         let mut b = vec![[0.0; 3]; f];
-        for (r, y) in rows.iter().zip(&self.ys[n0..]) {
+        for ((r, y), si) in rows.iter().zip(&self.ys[n0..]).zip(&self.ctx[n0..]) {
+            let wt = match local {
+                Some((s, h)) => (-0.5 * ((si - s) / h).powi(2)).exp(),
+                None => 1.0,
+            };
             for i in 0..f {
                 for j in 0..f {
-                    g[i * f + j] += r[i] * r[j];
+                    g[i * f + j] += wt * r[i] * r[j];
                 }
                 for t in 0..3 {
-                    b[i][t] += r[i] * y[t];
+                    b[i][t] += wt * r[i] * y[t];
                 }
             }
         }
@@ -311,13 +331,26 @@ impl ForwardModel {
         let m = faer::Mat::<f64>::from_fn(f, f, |i, j| g[i * f + j]);
         let rhs = faer::Mat::<f64>::from_fn(f, 3, |i, t| b[i][t]);
         use faer::linalg::solvers::Solve;
-        let Ok(llt) = m.llt(faer::Side::Lower) else { return };
+        let Ok(llt) = m.llt(faer::Side::Lower) else { return None };
         let x = llt.solve(&rhs);
-        self.coef = (0..f).map(|i| [x[(i, 0)], x[(i, 1)], x[(i, 2)]]).collect();
+        Some((0..f).map(|i| [x[(i, 0)], x[(i, 1)], x[(i, 2)]]).collect())
     }
 
-    fn push(&mut self, omega: &[f64], free: &ContextFreeOutcome) {
+    fn predict_with(&self, coef: &[[f64; 3]], omega: &[f64]) -> ContextFreeOutcome {
+        let mut phi = Vec::new();
+        poly_features(omega, self.degree, &mut phi);
+        let mut m = [0.0; 3];
+        for (x, c) in phi.iter().zip(coef) {
+            for t in 0..3 {
+                m[t] += x * c[t];
+            }
+        }
+        ContextFreeOutcome { p_hit: [m[0], m[1]], v0: m[2].max(0.0) }
+    }
+
+    fn push(&mut self, omega: &[f64], free: &ContextFreeOutcome, s: f64) {
         if self.degree > 0 {
+            self.ctx.push(s);
             self.xs.push(omega.to_vec());
             self.ys.push([free.p_hit[0], free.p_hit[1], free.v0]);
             return;
@@ -353,6 +386,11 @@ impl ForwardModel {
         let m: Vec<f64> = self.gps.iter().map(|gp| gp.predict(omega).mean).collect();
         ContextFreeOutcome { p_hit: [m[0], m[1]], v0: m[2].max(0.0) }
     }
+}
+
+thread_local! {
+    /// Diagnostic: Σ|p̂_hit,x − p_hit,x|, Σ|v̂0 − v0|, count over the last 100 rollouts.
+    static FM_ERR: std::cell::RefCell<(f64, f64, f64)> = const { std::cell::RefCell::new((0.0, 0.0, 0.0)) };
 }
 
 struct RunResult {
@@ -428,7 +466,22 @@ fn run(st: &Settings, seed: u64) -> RunResult {
         }
         if st.virtual_samples > 0 {
             let fit_to = if st.fm_executed { &nt.executed_omega } else { &w6 };
-            models[k].push(&fm_input(&p, st.fm_kin, k, fit_to), &ContextFreeOutcome::of_throw(&nt.throw));
+            // One-step-ahead error of the forward model on this throw (before it is fitted to it).
+            if !initial && t + 100 >= n_initial + st.rollouts && st.fm_degree > 0 && !models[k].coef.is_empty() {
+                let x = fm_input(&p, st.fm_kin, k, fit_to);
+                let pred = match (st.fm_local > 0.0).then(|| models[k].fit_weighted(Some((s, st.fm_local)))).flatten() {
+                    Some(c) => models[k].predict_with(&c, &x),
+                    None => models[k].predict(&x),
+                };
+                let fr = ContextFreeOutcome::of_throw(&nt.throw);
+                FM_ERR.with(|e| {
+                    let mut e = e.borrow_mut();
+                    e.0 += (pred.p_hit[0] - fr.p_hit[0]).abs();
+                    e.1 += (pred.v0 - fr.v0).abs();
+                    e.2 += 1.0;
+                });
+            }
+            models[k].push(&fm_input(&p, st.fm_kin, k, fit_to), &ContextFreeOutcome::of_throw(&nt.throw), s);
             for j in 3..6 {
                 noise_ss += (nt.executed_omega[j] - w6[j]).powi(2);
             }
@@ -523,12 +576,21 @@ fn run(st: &Settings, seed: u64) -> RunResult {
             let real_samples = samples;
             let noise_std = if noise_n > 0 { (noise_ss / noise_n as f64).sqrt() } else { 0.0 };
             let mut updated = Ok(policies[k].clone());
+            // `--fmlocal h`: one model per real context of the option (they are where the
+            // virtual samples are drawn with `--vctx 1`), fitted with weights on context distance.
+            let local_coef: Option<std::collections::HashMap<u64, Vec<[f64; 3]>>> = (st.fm_local > 0.0 && st.vctx_real).then(|| {
+                mine.iter().filter_map(|r| Some((r.s.to_bits(), models[k].fit_weighted(Some((r.s, st.fm_local)))?))).collect()
+            });
             for _ in 0..st.inner {
                 let Ok(pol) = updated.as_ref() else { break };
                 let pol = pol.clone();
                 let mut samples = real_samples.clone();
                 for _ in 0..st.virtual_samples {
-                    let s2 = relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>();
+                    let s2 = if st.vctx_real {
+                        mine[rng.random_range(0..mine.len())].s
+                    } else {
+                        relabel_range.0 + (relabel_range.1 - relabel_range.0) * rng.random::<f64>()
+                    };
                     let mut w = pol.mean(&[s2]).unwrap_or_else(|e| panic!("mean: {e}"));
                     let l = pol.cholesky();
                     let z: Vec<f64> = (0..6).map(|_| StandardNormal.sample(&mut rng)).collect();
@@ -542,7 +604,11 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                             let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
                             prefhrl_ball::throw(&p, option_of(k), &w6, s2).map(|t| ContextFreeOutcome::of_throw(&t)).ok()
                         } else {
-                            Some(models[k].predict(&fm_input(&p, st.fm_kin, k, w)))
+                            let x = fm_input(&p, st.fm_kin, k, w);
+                            Some(match local_coef.as_ref().and_then(|m| m.get(&s2.to_bits())) {
+                                Some(c) => models[k].predict_with(c, &x),
+                                None => models[k].predict(&x),
+                            })
                         };
                         let o = free.and_then(|f| f.outcome_at(&p, s2).ok()).unwrap_or([f64::INFINITY, 0.0]);
                         match st.score {
@@ -592,11 +658,26 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                 prefhrl_ball::throw(&p, BallOption::from_index(k).unwrap_or(BallOption::Left), &w6, s).map(|t| (t.true_reward * 100.0).round() / 100.0).unwrap_or(-10.0)
             };
             eprintln!("  option {k}: std {:?}; mean at 4 {:?}; noise-free R of the mean at 2/4/6/8/10: {} {} {} {} {}", r2(pol.std_devs()), r2(pol.mean(&[4.0]).unwrap_or_default()), at(2.0), at(4.0), at(6.0), at(8.0), at(10.0));
+            if st.fm_degree > 0 {
+                let model_at = |s: f64| {
+                    let mu = pol.mean(&[s]).unwrap_or_default();
+                    let o = models[k].predict(&fm_input(&p, st.fm_kin, k, &mu)).outcome_at(&p, s).unwrap_or([f64::INFINITY, 0.0]);
+                    (true_reward(&p, o) * 100.0).round() / 100.0
+                };
+                eprintln!("  option {k}: the model's R of the mean at 2/4/6/8/10: {} {} {} {} {}", model_at(2.0), model_at(4.0), model_at(6.0), model_at(8.0), model_at(10.0));
+            }
         }
     }
     let n = st.rollouts;
     let mean = |a: usize, b: usize| learning[a..b].iter().map(|x| x.0).sum::<f64>() / (b - a) as f64;
     let correct = learning[4 * n / 5..].iter().filter(|x| x.1).count() as f64 / (n - 4 * n / 5) as f64;
+    FM_ERR.with(|e| {
+        let mut e = e.borrow_mut();
+        if e.2 > 0.0 {
+            eprintln!("  seed {seed}: forward model one-step error over the last 100 rollouts: |p_hit,x| {:.3} m, |v0| {:.3} m/s", e.0 / e.2, e.1 / e.2);
+        }
+        *e = (0.0, 0.0, 0.0);
+    });
     RunResult { mid: mean(2 * n / 5, n / 2), end: mean(4 * n / 5, n), correct, seconds: start.elapsed().as_secs_f64() }
 }
 
@@ -717,6 +798,8 @@ fn main() {
         exact_model: num("--fmexact", 0.0) > 0.5,
         fm_degree: num("--fmdeg", 0.0) as usize,
         fm_window: num("--fmwindow", 80.0) as usize,
+        vctx_real: num("--vctx", 0.0) != 0.0,
+        fm_local: num("--fmlocal", 0.0),
         features: num("--features", 10.0) as usize,
         bw: num("--bw", 1.0),
         fm_executed: num("--fmexec", 0.0) > 0.5,
