@@ -100,6 +100,9 @@ pub struct GatingMachine {
     /// `gating.model_bias_bandwidth` and each option's latest throws (context, measured ω,
     /// outcome) for the model's local bias.
     bias_bandwidth: f64,
+    /// `gating.model_mean_prior_count` and `model_mean_bandwidth`.
+    mean_prior_count: f64,
+    mean_bandwidth: f64,
     recent_throws: Vec<std::collections::VecDeque<(f64, [f64; 6], [f64; 2])>>,
     forward_window: usize,
 }
@@ -158,6 +161,8 @@ impl GatingMachine {
             latest: Dataset::boxed_zeroed(),
             latest_score: None,
             bias_bandwidth: config.gating.model_bias_bandwidth,
+            mean_prior_count: config.gating.model_mean_prior_count,
+            mean_bandwidth: config.gating.model_mean_bandwidth,
             recent_throws: vec![std::collections::VecDeque::new(); dims.options as usize],
             forward_window: config.gating.forward_model_window as usize,
             throw_windows: vec![surrogate::ThrowWindow::local(config.gating.forward_model_window as usize, config.gating.forward_model_bandwidth); dims.options as usize],
@@ -238,7 +243,16 @@ impl GatingMachine {
                         }
                         _ => 0.0,
                     };
-                    (!scores.is_empty()).then(|| scores.iter().sum::<f64>() / scores.len() as f64 - bias)
+                    (!scores.is_empty()).then(|| {
+                        let mu = scores.iter().sum::<f64>() / scores.len() as f64 - bias;
+                        if self.mean_prior_count > 0.0 {
+                            // Shrunk towards the option's pessimistic mean where it has not thrown.
+                            let n = self.throw_windows[k].count_near(s[0], self.mean_bandwidth);
+                            (n * mu + self.mean_prior_count * off) / (n + self.mean_prior_count)
+                        } else {
+                            mu
+                        }
+                    })
                 }
                 _ => None,
             };

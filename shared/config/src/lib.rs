@@ -376,6 +376,15 @@ pub struct GatingConfig {
     /// its predictions for the option's own latest throws (Nadaraya–Watson over the context with
     /// this bandwidth, context units); 0: no correction.
     pub model_bias_bandwidth: f64,
+    /// With `option_mean = "model"`, n₀ > 0 (not the paper): the model's mean of option k at s
+    /// is shrunk towards the option's pessimistic mean (the minimum of its targets) by how few of
+    /// its latest throws are near s: µ = (n µ_model + n₀ µ_min)/(n + n₀), n = Σ_i
+    /// exp(−½ (s_i − s)²/h²) over the forward model's window, h = `model_mean_bandwidth`. Where
+    /// an option has not thrown, its model extrapolates; this keeps it from taking over the other
+    /// option's contexts on that extrapolation alone. 0: off.
+    pub model_mean_prior_count: f64,
+    /// h of `model_mean_prior_count` (context units).
+    pub model_mean_bandwidth: f64,
 }
 
 /// See [`GatingConfig::option_mean`].
@@ -405,6 +414,8 @@ impl Default for GatingConfig {
             forward_model_bandwidth: 0.0,
             option_mean: OptionMean::Gp,
             model_bias_bandwidth: 0.0,
+            model_mean_prior_count: 0.0,
+            model_mean_bandwidth: 0.5,
         }
     }
 }
@@ -699,6 +710,8 @@ impl Config {
             bad("gating.virtual_min_std", format!("entries must be finite numbers ≥ 0, got {v}"))?;
         }
         nonneg("gating.model_bias_bandwidth", c.gating.model_bias_bandwidth)?;
+        nonneg("gating.model_mean_prior_count", c.gating.model_mean_prior_count)?;
+        pos("gating.model_mean_bandwidth", c.gating.model_mean_bandwidth)?;
         if c.gating.option_mean == OptionMean::Model && c.run.task != Task::BallThrow {
             bad("gating.option_mean", "\"model\" needs a task with a context-free outcome (ball_throw); use \"gp\"")?;
         }

@@ -69,6 +69,11 @@ impl ThrowWindow {
         self.throws.len()
     }
 
+    /// The kernel count of throws near context s: Σ_i exp(−½ (s_i − s)²/h²).
+    pub fn count_near(&self, s: f64, h: f64) -> f64 {
+        self.throws.iter().map(|(si, _, _)| exp_nonpositive(-0.5 * ((si - s) / h).powi(2))).sum()
+    }
+
     pub fn is_empty(&self) -> bool {
         self.throws.is_empty()
     }
@@ -487,6 +492,18 @@ mod tests {
         assert!(e_local3 < 0.02 && e_local9 < 0.02, "local errors {e_local3} / {e_local9}");
         assert!(e_global > 1.0, "the global fit should not represent both maps: error {e_global}");
         assert!(model_at(&fm, 30.0).is_some(), "far from the throws: a model all the same");
+    }
+
+    /// The kernel count is the number of throws at s, and falls off with the distance.
+    #[test]
+    fn the_kernel_count_counts_the_throws_near_a_context() {
+        let mut w = ThrowWindow::new(10);
+        for s in [3.0, 3.0, 3.0, 8.0] {
+            w.push(s, [0.0; 4], [0.0; 3]);
+        }
+        assert!((w.count_near(3.0, 0.5) - 3.0).abs() < 1e-12);
+        assert!((w.count_near(8.0, 0.5) - 1.0).abs() < 1e-9);
+        assert!(w.count_near(5.5, 0.5) < 1e-4);
     }
 
     #[test]
