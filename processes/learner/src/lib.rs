@@ -90,6 +90,8 @@ impl LearnerMachine {
                 reps: RepsConfig {
                     epsilon: config.learner.model_epsilon,
                     max_entropy_decrease: config.learner.model_max_entropy_decrease.is_finite().then_some(config.learner.model_max_entropy_decrease),
+                    kl_tolerance: config.learner.model_kl_tolerance,
+                    inner_tolerance: config.learner.model_inner_tolerance,
                     ..reps_config(config)
                 },
                 params: config.ball_params(),

@@ -482,6 +482,13 @@ pub struct LearnerConfig {
     pub model_epsilon: f64,
     /// The entropy bound γ (nats) of each model iteration; inf: none.
     pub model_max_entropy_decrease: f64,
+    /// The model iterations' C-REPS tolerances (the paper's update keeps its own): the KL bound
+    /// is met to ε(1 − `model_kl_tolerance`) ≤ KL ≤ ε, and the inner dual problem is solved to a
+    /// whitened gradient of `model_inner_tolerance`. Each iteration's samples are fresh model draws,
+    /// so looser tolerances than the single real-data step cost little (measured in
+    /// docs/RESULTS.md). Defaults: the paper's update's 1e-3 and 1e-10.
+    pub model_kl_tolerance: f64,
+    pub model_inner_tolerance: f64,
 }
 
 impl LearnerConfig {
@@ -511,6 +518,8 @@ impl Default for LearnerConfig {
             model_samples: 1000,
             model_epsilon: 2.0,
             model_max_entropy_decrease: 0.2,
+            model_kl_tolerance: 1e-3,
+            model_inner_tolerance: 1e-10,
         }
     }
 }
@@ -726,6 +735,12 @@ impl Config {
                 bad("learner.model_samples", format!("must be in 1..=100000, got {}", c.learner.model_samples))?;
             }
             pos("learner.model_epsilon", c.learner.model_epsilon)?;
+            if !(c.learner.model_kl_tolerance > 0.0 && c.learner.model_kl_tolerance < 1.0) {
+                bad("learner.model_kl_tolerance", format!("must be in (0, 1), got {}", c.learner.model_kl_tolerance))?;
+            }
+            if !(c.learner.model_inner_tolerance > 0.0 && c.learner.model_inner_tolerance.is_finite()) {
+                bad("learner.model_inner_tolerance", format!("must be a finite number > 0, got {}", c.learner.model_inner_tolerance))?;
+            }
             if !(c.learner.model_max_entropy_decrease > 0.0) {
                 bad("learner.model_max_entropy_decrease", format!("must be > 0 (inf: no bound), got {}", c.learner.model_max_entropy_decrease))?;
             }

@@ -34,18 +34,7 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
         // H = (1/η)(Σ p_i z_i z_iᵀ − m mᵀ), lower triangle. (Plain loops: a faer GEMM here
         // leaves AVX-512 state dirty and makes the following libm `exp` calls several times
         // slower on this machine.)
-        ws.hess.fill(0.0);
-        for (row, &pi) in ws.phi.chunks_exact(k).zip(&ws.p) {
-            if pi < 1e-300 {
-                continue;
-            }
-            for j in 0..k {
-                let pj = pi * row[j];
-                for (hv, &x) in ws.hess[j * k..j * k + j + 1].iter_mut().zip(&row[..=j]) {
-                    *hv += pj * x;
-                }
-            }
-        }
+        accumulate_hessian(&mut ws.hess[..k * k], &ws.phi, &ws.p, k);
         let h = &mut ws.hess;
         let inv_eta = 1.0 / eta;
         let mut tr = 0.0;
@@ -116,4 +105,93 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
         }
     }
     (ev, iters)
+}
+
+/// H ← Σ_i p_i z_i z_iᵀ over the rows z_i of `phi` (k wide), whole rows (the upper triangle is
+/// computed and not used): the inner loop has a fixed length and vectorises, and every entry is
+/// the same sum in the same order as a scalar triangular loop's (separate multiply and add, no
+/// fused multiply-add), so the result is bit-identical to it on any CPU. Dispatches to an
+/// AVX-512 or AVX2 build of the same code when the CPU has it.
+fn accumulate_hessian(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the feature the function is compiled for.
+            return unsafe { accumulate_hessian_avx512(hess, phi, p, k) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: as above.
+            return unsafe { accumulate_hessian_avx2(hess, phi, p, k) };
+        }
+    }
+    accumulate_hessian_generic(hess, phi, p, k)
+}
+
+#[inline(always)]
+fn accumulate_hessian_generic(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
+    hess.fill(0.0);
+    for (row, &pi) in phi.chunks_exact(k).zip(p) {
+        if pi < 1e-300 {
+            continue;
+        }
+        for (j, hrow) in hess.chunks_exact_mut(k).enumerate() {
+            let pj = pi * row[j];
+            for (hv, &x) in hrow.iter_mut().zip(row) {
+                *hv += pj * x;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn accumulate_hessian_avx512(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
+    accumulate_hessian_generic(hess, phi, p, k)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn accumulate_hessian_avx2(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
+    accumulate_hessian_generic(hess, phi, p, k)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The vectorised accumulation equals the scalar triangular loop bit for bit (lower triangle).
+    #[test]
+    fn the_hessian_accumulation_is_the_triangular_sum_bit_for_bit() {
+        let k = 10;
+        let n = 257;
+        let mut state = 0x9e3779b97f4a7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        let phi: Vec<f64> = (0..n * k).map(|_| next()).collect();
+        let mut p: Vec<f64> = (0..n).map(|_| next().abs()).collect();
+        p[3] = 0.0;
+        let mut fast = vec![0.0; k * k];
+        accumulate_hessian(&mut fast, &phi, &p, k);
+        let mut slow = vec![0.0; k * k];
+        for (row, &pi) in phi.chunks_exact(k).zip(&p) {
+            if pi < 1e-300 {
+                continue;
+            }
+            for j in 0..k {
+                let pj = pi * row[j];
+                for l in 0..=j {
+                    slow[j * k + l] += pj * row[l];
+                }
+            }
+        }
+        for j in 0..k {
+            for l in 0..=j {
+                assert_eq!(fast[j * k + l].to_bits(), slow[j * k + l].to_bits(), "entry ({j}, {l})");
+            }
+        }
+    }
 }
