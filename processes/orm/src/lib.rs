@@ -95,6 +95,8 @@ pub struct OrmMachine {
     pool_spread: usize,
     /// `orm.max_queries` (0: no limit).
     max_queries: usize,
+    /// `orm.pace_queries`.
+    pace_queries: bool,
     /// The option of every added outcome, by episode.
     options: Vec<u32>,
     /// `orm.min_sigma_ratio`: lower bound of the fitted σ_f/σ_h.
@@ -172,6 +174,7 @@ impl OrmMachine {
             pool_recent: config.orm.pool_recent as usize,
             pool_spread: config.orm.pool_spread as usize,
             max_queries: config.orm.max_queries as usize,
+            pace_queries: config.orm.pace_queries,
             options: Vec::new(),
             publish_variance: config.gating.target_noise_from_model > 0.0,
             publish_weights: config.learner.model_iterations > 0 || config.gating.option_mean == prefhrl_config::OptionMean::Model,
@@ -281,7 +284,7 @@ impl OrmMachine {
         v[..self.outcome_len].copy_from_slice(&o.outcome[..self.outcome_len]);
         self.outcomes.push(v);
         self.options.push(o.option);
-        let budget_left = self.max_queries == 0 || self.queried.len() < self.max_queries;
+        let budget_left = self.max_queries == 0 || (self.queried.len() < self.max_queries && self.queried.len() < self.paced_budget(e));
         if let Some(previous) = self.partner(e)
             && budget_left
         {
@@ -337,6 +340,16 @@ impl OrmMachine {
             }
         }
         self.owed.push_back(e);
+    }
+
+    /// The queries allowed up to and including episode e: the whole budget, or with
+    /// `orm.pace_queries` max(bootstrap, ⌈B·(e + 1)/E⌉).
+    fn paced_budget(&self, e: u64) -> usize {
+        if !self.pace_queries || self.max_queries == 0 {
+            return usize::MAX;
+        }
+        let share = (self.max_queries as u64 * (e + 1)).div_ceil(self.total.max(1)) as usize;
+        share.max(self.bootstrap_queries)
     }
 
     /// Answers refused so far (each logged at WARN): a second answer to a query, an answer to
@@ -801,6 +814,25 @@ mod tests {
         let mut c = small_config(0.0, false);
         c.orm.max_queries = 7;
         assert_eq!(queried_episodes(&c, 30).len(), 7);
+    }
+
+    /// A paced budget of B queries over E episodes asks by episode e at most
+    /// max(bootstrap, ⌈B(e + 1)/E⌉): with λ = 0 (every pair wanted) the queries are spread
+    /// evenly, and the whole budget is still asked by the end.
+    #[test]
+    fn a_paced_budget_is_spread_over_the_run() {
+        let mut c = small_config(0.0, false);
+        c.run.rollouts = 22; // E = 8 initial + 22 = 30 episodes
+        c.orm.max_queries = 6;
+        c.orm.pace_queries = true;
+        c.orm.bootstrap_queries = 2;
+        let asked = queried_episodes(&c, 30);
+        assert_eq!(asked.len(), 6, "{asked:?}");
+        for (i, &e) in asked.iter().enumerate() {
+            let allowed = ((6 * (e + 1)).div_ceil(30) as usize).max(2);
+            assert!(i < allowed, "query {i} at episode {e}: only {allowed} allowed by then ({asked:?})");
+        }
+        assert!(asked[5] >= 24, "the last query waits for its share: {asked:?}");
     }
 
     fn test_outcome(e: u64) -> Box<Outcome> {

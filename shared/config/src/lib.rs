@@ -291,6 +291,11 @@ pub struct OrmConfig {
     /// The most queries the run may ask (a person's budget; bootstrap queries count). 0: no
     /// limit.
     pub max_queries: u32,
+    /// With `max_queries` = B > 0 (not the paper): the budget is paced over the run, so that it
+    /// is not spent on the first outcomes: by episode e at most max(`bootstrap_queries`,
+    /// ⌈B·(e + 1)/E⌉) queries (E the run's episodes), the criterion deciding which outcomes get
+    /// them. false: the first outcomes the criterion picks take the whole budget.
+    pub pace_queries: bool,
     /// Lower bound of the fitted σ_f/σ_h, the preference model's prior scale of the reward
     /// against its preference noise (the preference GP's own default: 0.01). A few noisy
     /// answers make the evidence prefer a small σ_f, after which no pair seems informative
@@ -316,6 +321,7 @@ impl Default for OrmConfig {
             pool_recent: 16,
             pool_spread: 8,
             max_queries: 0,
+            pace_queries: false,
             min_sigma_ratio: 0.01,
         }
     }
