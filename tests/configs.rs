@@ -25,6 +25,7 @@ const CASES: &[(&str, &str, &str)] = &[
     ("negative forward-model bandwidth", "[learner]\nmodel_iterations = 5\n[gating]\nforward_model_bandwidth = -1.0\n", "gating.forward_model_bandwidth"),
     ("local forward-model window too large", "[learner]\nmodel_iterations = 5\n[gating]\nforward_model_bandwidth = 0.5\nforward_model_window = 300\n", "gating.forward_model_window"),
     ("model KL tolerance of 1", "[learner]\nmodel_iterations = 5\nmodel_kl_tolerance = 1.0\n", "learner.model_kl_tolerance"),
+    ("zero action spread", "[gating]\naction_spread = 0.0\n", "gating.action_spread"),
     ("zero model-mean bandwidth", "[gating]\nmodel_mean_bandwidth = 0.0\n", "gating.model_mean_bandwidth"),
     ("negative model-mean prior count", "[gating]\nmodel_mean_prior_count = -2.0\n", "gating.model_mean_prior_count"),
     ("unknown option mean", "[gating]\noption_mean = \"oracle\"\n", "gating.option_mean"),

@@ -100,6 +100,8 @@ pub struct GatingMachine {
     /// `gating.model_bias_bandwidth` and each option's latest throws (context, measured ω,
     /// outcome) for the model's local bias.
     bias_bandwidth: f64,
+    /// `gating.action_spread` κ: the executed ω ~ N(µ(s), κ²Σ) (1: the policy itself).
+    action_spread: f64,
     /// `gating.model_mean_prior_count` and `model_mean_bandwidth`.
     mean_prior_count: f64,
     mean_bandwidth: f64,
@@ -161,6 +163,7 @@ impl GatingMachine {
             latest: Dataset::boxed_zeroed(),
             latest_score: None,
             bias_bandwidth: config.gating.model_bias_bandwidth,
+            action_spread: config.gating.action_spread,
             mean_prior_count: config.gating.model_mean_prior_count,
             mean_bandwidth: config.gating.model_mean_bandwidth,
             recent_throws: vec![std::collections::VecDeque::new(); dims.options as usize],
@@ -278,7 +281,12 @@ impl GatingMachine {
         let cand = cands.items[i];
         let k = cand.option as usize;
         let s = &cand.context[..c];
-        if let Err(err) = policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega) {
+        let sampled = if self.action_spread == 1.0 {
+            policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega)
+        } else {
+            broadened_sample(&policies[k], s, self.action_spread, &[], &mut self.rng, &mut psi, &mut z, &mut omega)
+        };
+        if let Err(err) = sampled {
             tracing::warn!(%err, "policy sample failed");
         }
         out.publish::<Action>(e, |a| {

@@ -391,6 +391,12 @@ pub struct GatingConfig {
     pub model_mean_prior_count: f64,
     /// h of `model_mean_prior_count` (context units).
     pub model_mean_bandwidth: f64,
+    /// κ (not the paper, which samples the policy): the executed ω of a learning rollout is
+    /// drawn from N(µ_k(s), κ²Σ_k), the option's policy with its covariance scaled by κ². κ < 1
+    /// explores less on the real robot; the model iterations still search with the policy's
+    /// own Σ_k, and the forward model keeps learning from the spread of the execution noise
+    /// and of the contexts. 1: the policy itself (the paper).
+    pub action_spread: f64,
 }
 
 /// See [`GatingConfig::option_mean`].
@@ -422,6 +428,7 @@ impl Default for GatingConfig {
             model_bias_bandwidth: 0.0,
             model_mean_prior_count: 0.0,
             model_mean_bandwidth: 0.5,
+            action_spread: 1.0,
         }
     }
 }
@@ -727,6 +734,7 @@ impl Config {
         nonneg("gating.model_bias_bandwidth", c.gating.model_bias_bandwidth)?;
         nonneg("gating.model_mean_prior_count", c.gating.model_mean_prior_count)?;
         pos("gating.model_mean_bandwidth", c.gating.model_mean_bandwidth)?;
+        pos("gating.action_spread", c.gating.action_spread)?;
         if c.gating.option_mean == OptionMean::Model && c.run.task != Task::BallThrow {
             bad("gating.option_mean", "\"model\" needs a task with a context-free outcome (ball_throw); use \"gp\"")?;
         }
