@@ -47,6 +47,13 @@
 //!   mean over J draws of the execution noise (its std estimated from executed − commanded);
 //!   `--inner N`: N C-REPS iterations per update, each on fresh virtual samples of the policy
 //!   the previous iteration produced (what the pipeline's `learner.model_iterations` does).
+//! * `--vctx 1`: the virtual samples at the option's real contexts (drawn from all of them, as
+//!   the pipeline's `learner.model_iterations`) instead of s′ ~ U(range); `--fmlocal h` (with
+//!   `--vctx 1` and `--fmdeg`): the polynomial model that scores a virtual sample at s is fitted
+//!   with weights exp(−½ (s_i − s)²/h²) on the throws' contexts (the pipeline's
+//!   `gating.forward_model_bandwidth`). With `--fmdeg`, each seed also prints the forward model's
+//!   one-step-ahead error |p̂_hit,x − p_hit,x| and |v̂0 − v0| over the last 100 rollouts (each
+//!   throw predicted before the model is fitted to it).
 //! * Other flags (defaults = configs/ball_throw_paper.toml where it has one): `--eps 1` (C-REPS KL
 //!   bound), `--ent γ` (entropy bound), `--ridge 1e-2`, `--minstd 0.01`, `--features 10`
 //!   (SE centres evenly over [2, 10]), `--bw 1`, `--parents μ` (C-CMA-ES, default all),
