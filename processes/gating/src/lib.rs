@@ -34,7 +34,7 @@ use std::collections::BTreeMap;
 
 use prefhrl_ball::BallParams;
 use prefhrl_policy::surrogate;
-use prefhrl_config::{BetaConfig, Config, OptionMean};
+use prefhrl_config::{BetaConfig, Config, GpFit, OptionMean};
 use prefhrl_gp::{expected_ucb, BetaSchedule, GpConfig, GpRegression, Hyper, HyperFitOptions, MeanFunction, UcbScratch};
 use prefhrl_protocol::*;
 use prefhrl_reps::LinearGaussianPolicy;
@@ -54,6 +54,8 @@ pub struct GatingMachine {
     ucb_samples: usize,
     gp_hyper_every: u64,
     hyper_restarts: usize,
+    /// `gating.gp_fit`: the ML-II options every refit starts from.
+    hyper_fit: HyperFitOptions,
     icp_gamma: f64,
     update_every: u64,
     virtual_samples: usize,
@@ -129,6 +131,10 @@ impl GatingMachine {
             ucb_samples: config.gating.ucb_samples as usize,
             gp_hyper_every: config.gating.hyper_every,
             hyper_restarts: config.gating.hyper_restarts as usize,
+            hyper_fit: match config.gating.gp_fit {
+                GpFit::Default => HyperFitOptions::default(),
+                GpFit::Legacy => HyperFitOptions::legacy(),
+            },
             icp_gamma: config.gating.icp_gamma,
             update_every: config.learner.update_every,
             virtual_samples: config.gating.virtual_samples as usize,
@@ -353,7 +359,7 @@ impl GatingMachine {
         }
         if self.update_due(e, self.gp_hyper_every) {
             let _span = tracing::info_span!("gp_hyper_fit", episode = e).entered();
-            let opts = HyperFitOptions { restarts: self.hyper_restarts.max(1), ..HyperFitOptions::default() };
+            let opts = HyperFitOptions { restarts: self.hyper_restarts.max(1), ..self.hyper_fit.clone() };
             for (kk, gp) in self.gps.iter_mut().enumerate() {
                 if gp.len() >= 2 {
                     if let Err(err) = gp.fit_hyperparameters(&opts, &mut self.rng) {

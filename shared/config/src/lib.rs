@@ -372,6 +372,21 @@ pub struct GatingConfig {
     /// its predictions for the option's own latest throws (Nadaraya–Watson over the context with
     /// this bandwidth, context units); 0: no correction.
     pub model_bias_bandwidth: f64,
+    /// The ML-II fit of the context-parameter GPs' hyper-parameters: `default`, the fit of
+    /// issue 18 (inverse length-scale variables, `ℓ ≤ 1e5 ×` the input's range, a smooth second
+    /// start; `prefhrl_gp::HyperFitOptions::default`); `legacy`, the fit before it (`log ℓ`
+    /// variables, `ℓ ≤ 1e2 ×` range, random starts in the whole bounds;
+    /// `prefhrl_gp::HyperFitOptions::legacy`), kept to compare the learner with both.
+    pub gp_fit: GpFit,
+}
+
+/// See [`GatingConfig::gp_fit`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GpFit {
+    #[default]
+    Default,
+    Legacy,
 }
 
 /// See [`GatingConfig::option_mean`].
@@ -400,6 +415,7 @@ impl Default for GatingConfig {
             forward_model_window: 80,
             option_mean: OptionMean::Gp,
             model_bias_bandwidth: 0.0,
+            gp_fit: GpFit::Default,
         }
     }
 }

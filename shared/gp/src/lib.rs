@@ -36,7 +36,7 @@ pub mod ucb;
 pub use cholesky::{CholeskyFactor, JitterPolicy};
 pub use error::GpError;
 pub use gp::{
-    GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, MeanFunction, Prediction,
+    GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, MeanFunction, RandomStarts, Prediction,
     PredictScratch, RestartReport,
 };
 pub use kernel::{SeArd, exp_nonpositive};

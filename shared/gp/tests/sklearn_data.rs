@@ -43,6 +43,11 @@ fn f_true(x: &[f64]) -> f64 {
 /// Fits as the `gp_fit` example does (start σ_f = 1, σ_n = 0.1, ℓ = 1; default options, 3 starts)
 /// and returns (log ML, RMSE of the posterior mean against f at the query points, model).
 fn fit(n: usize) -> (f64, f64, GpRegression) {
+    fit_with(n, &HyperFitOptions::default(), true)
+}
+
+/// [`fit`] with `opts`; `check_relevant` asserts that x0…x3 keep moderate length-scales.
+fn fit_with(n: usize, opts: &HyperFitOptions, check_relevant: bool) -> (f64, f64, GpRegression) {
     let train = read_csv(&format!("gp_train_{n}.csv"), D + 1);
     assert_eq!(train.len(), n * (D + 1));
     let (mut x, mut y) = (Vec::with_capacity(n * D), Vec::with_capacity(n));
@@ -52,9 +57,8 @@ fn fit(n: usize) -> (f64, f64, GpRegression) {
     }
     let start = Hyper::isotropic(D, 1.0, 0.1, 1.0).expect("start");
     let mut gp = GpRegression::from_data(D, start, GpConfig::default(), &x, &y).expect("model");
-    let opts = HyperFitOptions::default();
     assert_eq!(opts.restarts, 3, "as many starts as scikit-learn's n_restarts_optimizer = 2");
-    let rep = gp.fit_hyperparameters(&opts, &mut StdRng::seed_from_u64(0)).expect("fit");
+    let rep = gp.fit_hyperparameters(opts, &mut StdRng::seed_from_u64(0)).expect("fit");
     let q = read_csv("gp_query_1000.csv", D);
     let m = q.len() / D;
     let (mut mean, mut var) = (vec![0.0; m], vec![0.0; m]);
@@ -64,7 +68,7 @@ fn fit(n: usize) -> (f64, f64, GpRegression) {
     // The installed model is the reported optimum, and the relevant inputs are switched on.
     assert!((gp.log_marginal_likelihood() - rep.log_marginal_likelihood).abs() < 1e-6 * n as f64);
     for (d, l) in rep.hyper.lengthscales[..4].iter().enumerate() {
-        assert!(*l < 20.0, "N = {n}: relevant input x{d} switched off (ℓ = {l}): {:?}", rep.hyper);
+        assert!(!check_relevant || *l < 20.0, "N = {n}: relevant input x{d} switched off (ℓ = {l}): {:?}", rep.hyper);
     }
     (rep.log_marginal_likelihood, rmse, gp)
 }
@@ -91,4 +95,16 @@ fn n1000_reaches_sklearn_log_ml_and_rmse() {
     let (lml, rmse, _) = fit(1000);
     assert!(lml >= 783.44, "log ML {lml} < scikit-learn's 783.44");
     assert!(rmse <= 1.01 * 0.02813, "RMSE {rmse} > 1.01 × scikit-learn's 0.02813");
+}
+
+/// `HyperFitOptions::legacy()` is the fit before issue 18: on this data it ends where that code
+/// ended (the issue's measurement of the `gp_fit` example with it: log ML −0.74, RMSE 0.227,
+/// x1 pushed to ℓ = 188.8 below the upper bound 1e2 × its range).
+#[test]
+fn n100_legacy_fit_is_the_fit_before_issue_18() {
+    let (lml, rmse, gp) = fit_with(100, &HyperFitOptions::legacy(), false);
+    let l1 = gp.hyper().lengthscales[1];
+    assert!((lml - (-0.74)).abs() < 0.005, "log ML {lml}, not the old fit's −0.74");
+    assert!((rmse - 0.227).abs() < 0.0005, "RMSE {rmse}, not the old fit's 0.227");
+    assert!((l1 - 188.8).abs() < 0.05, "ℓ(x1) = {l1}, not the old fit's 188.8");
 }

@@ -179,11 +179,17 @@ impl HyperBounds {
     /// * `ℓ_d ∈ [1e-2 r_d, 1e5 r_d]` — wide enough above that an irrelevant input costs
     ///   nothing even at a high signal-to-noise ratio (until this change: `1e2 r_d`).
     pub fn from_data(inputs: &[f64], targets: &[f64], dim: usize, mean: f64) -> Self {
+        Self::from_data_with_upper(inputs, targets, dim, mean, 1e5)
+    }
+
+    /// [`HyperBounds::from_data`] with `ℓ_d ∈ [1e-2 r_d, upper · r_d]` (`upper = 1e5` there;
+    /// `1e2` before issue 18, see [`HyperFitOptions::legacy`]).
+    pub fn from_data_with_upper(inputs: &[f64], targets: &[f64], dim: usize, mean: f64, upper: f64) -> Self {
         let (s_y, r) = data_scales(inputs, targets, dim, mean);
         Self {
             sigma_f: (1e-2 * s_y, 1e2 * s_y),
             sigma_n: (1e-4 * s_y, 1e1 * s_y),
-            lengthscales: r.iter().map(|&r| (1e-2 * r, 1e5 * r)).collect(),
+            lengthscales: r.iter().map(|&r| (1e-2 * r, upper * r)).collect(),
         }
     }
 
@@ -237,6 +243,17 @@ impl Hyper {
     }
 }
 
+/// Where the random starts of [`GpRegression::fit_hyperparameters`] are drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum RandomStarts {
+    /// Log-uniform in [`HyperFitOptions::start_box`] (intersected with the bounds).
+    #[default]
+    StartBox,
+    /// Uniform in the optimiser's variable box of the bounds (with [`LengthscaleParam::Log`]:
+    /// log-uniform in the whole bounds), ignoring `start_box`: the draw before issue 18.
+    WholeBounds,
+}
+
 /// Options of [`GpRegression::fit_hyperparameters`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct HyperFitOptions {
@@ -257,6 +274,11 @@ pub struct HyperFitOptions {
     /// (`Some(bounds)` with `smooth_start: false` and [`LengthscaleParam::Log`] gives the
     /// behaviour before these options existed, apart from the wider default bounds.)
     pub start_box: Option<HyperBounds>,
+    /// Where the random starts come from. Default [`RandomStarts::StartBox`].
+    pub random_starts: RandomStarts,
+    /// With `bounds: None`, the upper length-scale bound in units of the input's range
+    /// ([`HyperBounds::from_data_with_upper`]). Default `1e5`.
+    pub lengthscale_upper: f64,
 }
 
 impl Default for HyperFitOptions {
@@ -268,6 +290,25 @@ impl Default for HyperFitOptions {
             lengthscale_param: LengthscaleParam::Inverse,
             smooth_start: true,
             start_box: None,
+            random_starts: RandomStarts::StartBox,
+            lengthscale_upper: 1e5,
+        }
+    }
+}
+
+impl HyperFitOptions {
+    /// The fit before issue 18 (commit d811e46): `log ℓ` variables, `ℓ_d ≤ 1e2 r_d`, start 0
+    /// from the current hyper-parameters and every other start uniform in the log bounds (no
+    /// smooth start). Same optimiser settings as [`HyperFitOptions::default`]. On the 22-D data
+    /// of `tests/data` it stops in the poorer optimum (log ML −0.74 instead of 18.57 at
+    /// N = 100); kept so that the learner can be compared with and without the better fit.
+    pub fn legacy() -> Self {
+        Self {
+            lengthscale_param: LengthscaleParam::Log,
+            smooth_start: false,
+            random_starts: RandomStarts::WholeBounds,
+            lengthscale_upper: 1e2,
+            ..Self::default()
         }
     }
 }
@@ -291,7 +332,7 @@ impl GpRegression {
         let mean = self.compute_mean();
         let bounds = match &opts.bounds {
             Some(b) => b.clone(),
-            None => HyperBounds::from_data(&self.x, &self.y, self.dim, mean),
+            None => HyperBounds::from_data_with_upper(&self.x, &self.y, self.dim, mean, opts.lengthscale_upper),
         };
         let start_box = match &opts.start_box {
             Some(b) => b.clone(),
@@ -314,18 +355,19 @@ impl GpRegression {
         let mut restarts = Vec::with_capacity(opts.restarts);
         let mut best: Option<(usize, Hyper, f64)> = None;
         for r in 0..opts.restarts {
-            let start_hyper = if r == 0 {
-                self.hyper.clone()
+            let theta0 = if r == 0 {
+                clamp(param.encode(&self.hyper))
             } else if r == 1 && opts.smooth_start {
-                Hyper::smooth_start(&self.x, &self.y, self.dim, mean)?
+                clamp(param.encode(&Hyper::smooth_start(&self.x, &self.y, self.dim, mean)?))
+            } else if opts.random_starts == RandomStarts::WholeBounds {
+                lo.iter().zip(&hi).map(|(&a, &b)| if b > a { rng.random_range(a..b) } else { a }).collect()
             } else {
                 let mut log_uniform = |(a, b): (f64, f64)| if b > a { rng.random_range(a.ln()..b.ln()).exp() } else { a };
                 let sigma_f = log_uniform(start_box.sigma_f);
                 let sigma_n = log_uniform(start_box.sigma_n);
                 let ls = start_box.lengthscales.iter().map(|&ab| log_uniform(ab)).collect();
-                Hyper::new(sigma_f, sigma_n, ls)?
+                clamp(param.encode(&Hyper::new(sigma_f, sigma_n, ls)?))
             };
-            let theta0 = clamp(param.encode(&start_hyper));
             let start = param.decode(&theta0)?;
             let this = &*self;
             let objective = |theta: &[f64], g: &mut [f64]| -> f64 {

@@ -44,7 +44,7 @@ use crate::cholesky::{CholeskyFactor, JitterPolicy};
 use crate::kernel::SeArd;
 use crate::GpError;
 
-pub use fit::{HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, RestartReport};
+pub use fit::{HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, RandomStarts, RestartReport};
 pub use hyper::Hyper;
 pub use predict::{PredictScratch, Prediction};
 
