@@ -13,7 +13,8 @@ sides run one after the other (sklearn, ours, sklearn, ours, ...: A B A B), on t
 Quality: the log marginal likelihood at the fitted hyper-parameters and the RMSE of the
 posterior mean against f(x) = sin(3 x0) + 0.5 x1^2 - x2 x3 at the 1000 query points.
 Prediction: mean and std at the 1000 query points from the N = 500 model (sklearn:
-predict(return_std=True), best of 5 calls; ours: one predict_batch call, as the example does).
+predict(return_std=True), best of 5 calls; ours: best of 5 predict_batch calls, each with a
+fresh scratch, as the example does).
 Prints a Markdown table (ranges over rounds).
 """
 

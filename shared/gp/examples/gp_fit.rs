@@ -8,8 +8,9 @@
 //! `TRAIN.csv`: header row, then rows `x_0,…,x_{D−1},y`. `QUERY.csv`: header row, then rows
 //! `x_0,…,x_{D−1}` (an extra last column is ignored). Blank lines and `#` lines are skipped.
 //! Output: the fitted hyper-parameters, the log marginal likelihood and the wall-clock seconds
-//! of the fit (3 starts, [`HyperFitOptions::default`]) and of the batched prediction as `# `
-//! lines, then CSV `x_0,…,x_{D−1},mean,std`. The start is `σ_f = 1`, `σ_n = 0.1`, `ℓ_d = 1`.
+//! of the fit (3 starts, [`HyperFitOptions::default`]) and of the batched prediction (the best
+//! of 5 calls, as the comparison script times scikit-learn's `predict`) as `# ` lines, then CSV
+//! `x_0,…,x_{D−1},mean,std`. The start is `σ_f = 1`, `σ_n = 0.1`, `ℓ_d = 1`.
 
 use std::fmt;
 use std::process::ExitCode;
@@ -134,10 +135,14 @@ fn run(args: &[String]) -> Result<(), String> {
         qx.extend_from_slice(&row[..d]);
     }
     let (mut mean, mut var) = (vec![0.0; m], vec![0.0; m]);
-    let t_predict = Instant::now();
-    gp.predict_batch(&qx, &mut mean, &mut var, &mut PredictScratch::new()).map_err(|e| format!("{query_path}: {e}"))?;
+    let mut predict_seconds = f64::INFINITY;
+    for _ in 0..5 {
+        let t_predict = Instant::now();
+        gp.predict_batch(&qx, &mut mean, &mut var, &mut PredictScratch::new()).map_err(|e| format!("{query_path}: {e}"))?;
+        predict_seconds = predict_seconds.min(t_predict.elapsed().as_secs_f64());
+    }
     let std: Vec<f64> = var.iter().map(|v| v.sqrt()).collect();
-    println!("# predict seconds = {:.6} ({m} points, mean and std)", t_predict.elapsed().as_secs_f64());
+    println!("# predict seconds = {predict_seconds:.6} ({m} points, mean and std, best of 5 calls)");
     let names: Vec<String> = (0..d).map(|i| train.header[i].clone()).collect();
     println!("{},mean,std", names.join(","));
     for j in 0..m {

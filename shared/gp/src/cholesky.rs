@@ -18,7 +18,7 @@
 //! (or non-finite) pivots count as failure, so a numerically singular matrix escalates the jitter
 //! rather than producing a factor with huge entries.
 
-use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::dyn_stack::{MemBuffer, MemStack, StackReq};
 use faer::linalg::cholesky::llt;
 use faer::{Accum, ColMut, Mat, MatMut, MatRef, Par};
 
@@ -77,6 +77,20 @@ impl CholeskyFactor {
         policy: JitterPolicy,
         min_jitter: f64,
     ) -> Result<Self, GpError> {
+        Self::factor_into(a, policy, min_jitter, None, &mut None)
+    }
+
+    /// [`CholeskyFactor::factor_with_min_jitter`] writing the factor into `storage` (an `N × N`
+    /// matrix whose strict upper triangle is zero, e.g. from [`CholeskyFactor::into_storage`];
+    /// anything else is replaced by a fresh one) and taking its scratch from `mem` (grown on
+    /// demand). The arithmetic is the same; only the allocations are saved.
+    pub(crate) fn factor_into(
+        a: MatRef<'_, f64>,
+        policy: JitterPolicy,
+        min_jitter: f64,
+        storage: Option<Mat<f64>>,
+        mem: &mut Option<MemBuffer>,
+    ) -> Result<Self, GpError> {
         let n = a.nrows();
         assert!(a.ncols() == n, "CholeskyFactor::factor: matrix must be square");
         if n == 0 {
@@ -90,12 +104,12 @@ impl CholeskyFactor {
         if !(scale.is_finite() && scale > 0.0) {
             return Err(GpError::NotPositiveDefinite { jitter: 0.0 });
         }
-        let mut mem = MemBuffer::new(llt::factor::cholesky_in_place_scratch::<f64>(
-            n,
-            Par::Seq,
-            Default::default(),
-        ));
-        let mut l = Mat::<f64>::zeros(n, n);
+        let req = llt::factor::cholesky_in_place_scratch::<f64>(n, Par::Seq, Default::default());
+        let buf = scratch(mem, req);
+        let mut l = match storage {
+            Some(l) if l.nrows() == n && l.ncols() == n => l,
+            _ => Mat::<f64>::zeros(n, n),
+        };
         let max_jitter = policy.max * scale;
         let min_piv = policy.min_pivot * scale;
         let mut jitter = min_jitter.max(0.0);
@@ -104,7 +118,7 @@ impl CholeskyFactor {
             for i in 0..n {
                 l[(i, i)] += jitter;
             }
-            let stack = MemStack::new(&mut mem);
+            let stack = MemStack::new(buf);
             let ok = llt::factor::cholesky_in_place(
                 l.as_mut(),
                 Default::default(),
@@ -132,6 +146,12 @@ impl CholeskyFactor {
             }
             jitter = next;
         }
+    }
+
+    /// The factor's `N × N` storage (lower triangle `L`, upper triangle zero), for reuse by
+    /// [`CholeskyFactor::factor_into`].
+    pub(crate) fn into_storage(self) -> Mat<f64> {
+        self.l
     }
 
     /// Order `N` of the factor.
@@ -238,20 +258,38 @@ impl CholeskyFactor {
     }
 
     /// Writes `(A + εI)⁻¹` into `out` (`N × N`); both triangles are filled.
-    pub fn inverse_into(&self, mut out: MatMut<'_, f64>) {
+    pub fn inverse_into(&self, out: MatMut<'_, f64>) {
+        self.inverse_into_with(out, &mut None);
+    }
+
+    /// [`CholeskyFactor::inverse_into`] with its scratch from `mem` (grown on demand); `out`'s
+    /// previous contents are not read.
+    pub(crate) fn inverse_into_with(&self, mut out: MatMut<'_, f64>, mem: &mut Option<MemBuffer>) {
         let n = self.len();
         assert!(out.nrows() == n && out.ncols() == n, "inverse_into: shape");
         if n == 0 {
             return;
         }
-        let mut mem = MemBuffer::new(llt::inverse::inverse_scratch::<f64>(n, Par::Seq));
-        let stack = MemStack::new(&mut mem);
+        let buf = scratch(mem, llt::inverse::inverse_scratch::<f64>(n, Par::Seq));
+        let stack = MemStack::new(buf);
         llt::inverse::inverse(out.as_mut(), self.l.as_ref(), Par::Seq, stack);
         for j in 0..n {
             for i in 0..j {
                 out[(i, j)] = out[(j, i)];
             }
         }
+    }
+}
+
+/// `mem`, replaced by a buffer of `req` if it is missing or too small.
+fn scratch(mem: &mut Option<MemBuffer>, req: StackReq) -> &mut MemBuffer {
+    let fits = mem.as_ref().is_some_and(|m| m.len() >= req.size_bytes() + req.align_bytes());
+    if !fits {
+        *mem = Some(MemBuffer::new(req));
+    }
+    match mem {
+        Some(m) => m,
+        None => unreachable!("set above"),
     }
 }
 

@@ -4,12 +4,14 @@
 //!
 //! Formats are documented in the crate docs (`prefhrl_prefgp`): outcomes and queries have a
 //! header and `D` numeric columns; preferences have the header `winner,loser` and 0-based row
-//! indices into the outcomes.  Output: `#`-prefixed hyper-parameter lines, then CSV
-//! `o_0,…,o_{D−1},mean,std`.
+//! indices into the outcomes.  Output: `#`-prefixed hyper-parameter lines and the wall-clock
+//! seconds of the fit ([`HyperOptions::default`], from `σ_f = σ_h = ℓ_d = 1`; CSV parsing
+//! excluded), then CSV `o_0,…,o_{D−1},mean,std` (mean and std with 10 significant digits).
 
 use std::fmt;
 use std::path::Path;
 use std::process::ExitCode;
+use std::time::Instant;
 
 use prefhrl_prefgp::{HyperOptions, PrefGpError, PreferenceGp, PreferenceHyper};
 
@@ -110,18 +112,21 @@ fn run(args: &[String]) -> Result<(), AppError> {
         gp.add_preference(idx[0], idx[1]).map_err(|source| AppError::Model { file: prefs_path.clone(), line, source })?;
     }
     let queries = read_points(query_path, Some(dim))?;
+    let t_fit = Instant::now();
     let report = gp.fit_hyperparameters(&HyperOptions::default()).map_err(AppError::Fit)?;
+    let fit_seconds = t_fit.elapsed().as_secs_f64();
     let h = &report.hyper;
     println!("# outcomes {} preferences {} dim {dim}", gp.num_outcomes(), gp.num_preferences());
     println!("# sigma_f {:.6} sigma_h {:.6} (held)", h.sigma_f, h.sigma_h);
     println!("# lengthscales {}", h.lengthscales.iter().map(|l| format!("{l:.6}")).collect::<Vec<_>>().join(" "));
     println!("# log_evidence {:.6} evaluations {} starts {}", report.log_evidence, report.evaluations, report.starts);
+    println!("# fit seconds {fit_seconds:.6}");
     let cols: Vec<String> = (0..dim).map(|d| format!("o_{d}")).collect();
     println!("{},mean,std", cols.join(","));
     for (line, q) in &queries {
         let (m, v) = gp.predict(q).map_err(|source| AppError::Model { file: query_path.clone(), line: *line, source })?;
         let xs: Vec<String> = q.iter().map(|x| format!("{x}")).collect();
-        println!("{},{m:.6},{:.6}", xs.join(","), v.sqrt());
+        println!("{},{m:.9e},{:.9e}", xs.join(","), v.sqrt());
     }
     Ok(())
 }

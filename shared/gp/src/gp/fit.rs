@@ -28,6 +28,7 @@
 
 use rand::RngExt;
 
+use super::likelihood::LmlWorkspace;
 use super::{GpRegression, Hyper};
 use crate::optimize::{LbfgsOptions, Termination, minimize};
 use crate::GpError;
@@ -354,6 +355,7 @@ impl GpRegression {
         let scale = 1.0 / n as f64;
         let mut restarts = Vec::with_capacity(opts.restarts);
         let mut best: Option<(usize, Hyper, f64)> = None;
+        let mut ws = LmlWorkspace::default();
         for r in 0..opts.restarts {
             let theta0 = if r == 0 {
                 clamp(param.encode(&self.hyper))
@@ -374,7 +376,7 @@ impl GpRegression {
                 let Ok(h) = param.decode(theta) else {
                     return f64::INFINITY;
                 };
-                match this.lml_at(&h, Some(g)) {
+                match this.lml_at_in(&h, Some(g), &mut ws) {
                     Ok(v) => {
                         param.chain_gradient(&h, g);
                         for gi in g.iter_mut() {

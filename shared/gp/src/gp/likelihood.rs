@@ -10,6 +10,11 @@
 //! `∂/∂log ℓ_d = ℓ_d⁻² [Σ_i x_id² Σ_j P_ij − x_dᵀ P x_d]` (inputs centred per dimension, which
 //! leaves the value unchanged and keeps the cancellation small). Other parametrisations (the
 //! inverse length-scales of [`super::LengthscaleParam::Inverse`]) follow by the chain rule.
+//!
+//! Cost per evaluation with the gradient: the Gram matrix (one `N × N × D` GEMM), the Cholesky
+//! factor (`N³/3`), `K_y⁻¹` (`2N³/3`), one `O(N²)` pass for `P` and one `N × N × D` GEMM for
+//! the length-scale terms. ML-II keeps the `N × N` buffers between evaluations
+//! ([`GpRegression::lml_at_in`]; fresh ones cost a page fault per 4 KiB on every call).
 
 use faer::Mat;
 
@@ -41,6 +46,13 @@ impl GpRegression {
     /// model's data and mean. Jitter is escalated from 0 as needed (then the value is that of
     /// `K + (σ_n² + ε)I`, with `ε` held fixed in the gradient).
     pub fn lml_at(&self, hyper: &Hyper, grad: Option<&mut [f64]>) -> Result<f64, GpError> {
+        self.lml_at_in(hyper, grad, &mut LmlWorkspace::default())
+    }
+
+    /// [`GpRegression::lml_at`] with the `N × N` buffers kept in `ws` between calls (the same
+    /// arithmetic, so bit for bit the same value and gradient): an ML-II fit evaluates this a
+    /// few hundred times, and fresh `N × N` allocations cost page faults on every call.
+    pub(crate) fn lml_at_in(&self, hyper: &Hyper, grad: Option<&mut [f64]>, ws: &mut LmlWorkspace) -> Result<f64, GpError> {
         hyper.validate()?;
         if hyper.dim() != self.dim {
             return Err(GpError::DimensionMismatch { what: "lengthscales", expected: self.dim, got: hyper.dim() });
@@ -59,27 +71,30 @@ impl GpRegression {
             return Ok(0.0);
         }
         let kernel = SeArd::new(hyper.sigma_f, hyper.lengthscales.clone())?;
-        let mut k = Mat::<f64>::zeros(n, n);
+        let k = ws.k.get(n, n);
         kernel.gram_into_fast(&self.x, k.as_mut());
         let s2n = hyper.sigma_n * hyper.sigma_n;
-        let mut ky = k.clone();
+        let ky = ws.ky.get(n, n);
+        ky.copy_from(&*k);
         for i in 0..n {
             ky[(i, i)] += s2n + self.noise[i];
         }
-        let chol = CholeskyFactor::factor(ky.as_ref(), self.config.jitter)?;
-        drop(ky);
+        let chol = CholeskyFactor::factor_into(ky.as_ref(), self.config.jitter, 0.0, ws.l.take(), &mut ws.mem)?;
         let mean = self.compute_mean();
         let mut alpha: Vec<f64> = self.y.iter().map(|y| y - mean).collect();
         chol.solve_lower_in_place(&mut alpha);
         let fit: f64 = alpha.iter().map(|v| v * v).sum();
         let lml = -0.5 * fit - 0.5 * chol.log_det() - 0.5 * n as f64 * LN_2PI;
         let Some(g) = grad else {
+            ws.l = Some(chol.into_storage());
             return Ok(lml);
         };
         chol.solve_upper_in_place(&mut alpha);
         // P = (ααᵀ − K_y⁻¹) ∘ K   (overwrites the inverse in place).
-        let mut p = Mat::<f64>::zeros(n, n);
-        chol.inverse_into(p.as_mut());
+        let p = ws.p.get(n, n);
+        chol.inverse_into_with(p.as_mut(), &mut ws.mem);
+        ws.l = Some(chol.into_storage());
+        let k = &ws.k.0;
         let mut sum_p = 0.0;
         let mut trace_w = 0.0;
         let mut rowsum = vec![0.0; n];
@@ -98,14 +113,14 @@ impl GpRegression {
         g[0] = sum_p;
         g[1] = s2n * trace_w;
         // g_ℓd = (1/ℓ_d²)[Σ_i x_id² Σ_j P_ij − x_dᵀ P x_d] on centred inputs.
-        let mut xc = Mat::<f64>::zeros(n, d);
+        let xc = ws.xc.get(n, d);
         for dd in 0..d {
             let mean = (0..n).map(|i| self.x[i * d + dd]).sum::<f64>() / n as f64;
             for i in 0..n {
                 xc[(i, dd)] = self.x[i * d + dd] - mean;
             }
         }
-        let mut px = Mat::<f64>::zeros(n, d);
+        let px = ws.px.get(n, d);
         faer::linalg::matmul::matmul(px.as_mut(), faer::Accum::Replace, p.as_ref(), xc.as_ref(), 1.0, faer::Par::Seq);
         let inv = kernel.inv_lengthscales_sq();
         for dd in 0..d {
@@ -117,5 +132,79 @@ impl GpRegression {
             g[dd + 2] = acc * inv[dd];
         }
         Ok(lml)
+    }
+}
+
+/// A matrix buffer resized on demand (its entries are overwritten by every user).
+#[derive(Debug)]
+pub(crate) struct Buf(Mat<f64>);
+
+impl Default for Buf {
+    fn default() -> Self {
+        Self(Mat::zeros(0, 0))
+    }
+}
+
+impl Buf {
+    fn get(&mut self, r: usize, c: usize) -> &mut Mat<f64> {
+        if self.0.nrows() != r || self.0.ncols() != c {
+            self.0 = Mat::zeros(r, c);
+        }
+        &mut self.0
+    }
+}
+
+/// The buffers of [`GpRegression::lml_at_in`], reused from one evaluation to the next.
+#[derive(Default)]
+pub(crate) struct LmlWorkspace {
+    k: Buf,
+    ky: Buf,
+    p: Buf,
+    xc: Buf,
+    px: Buf,
+    /// Storage of the last factor, handed to the next one.
+    l: Option<Mat<f64>>,
+    mem: Option<faer::dyn_stack::MemBuffer>,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::gp::GpConfig;
+
+    /// Reusing the workspace gives the values and gradients of fresh buffers bit for bit, across
+    /// hyper-parameters that need no jitter and one that does (a near-duplicate input with tiny
+    /// noise), whatever the previous call left in the buffers.
+    #[test]
+    fn reused_workspace_is_bit_identical_to_fresh_buffers() {
+        let d = 3;
+        let n = 40;
+        let mut x: Vec<f64> = (0..n * d).map(|i| ((i as f64) * 0.61).sin()).collect();
+        let first = x[..d].to_vec();
+        x[d..2 * d].copy_from_slice(&first);
+        x[d] += 1e-9;
+        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + r[1] * r[2]).collect();
+        let h0 = Hyper::new(1.0, 0.1, vec![0.5, 1.0, 2.0]).unwrap();
+        let gp = GpRegression::from_data(d, h0.clone(), GpConfig::default(), &x, &y).unwrap();
+        let hypers = [
+            h0,
+            Hyper::new(2.0, 0.3, vec![0.2, 5.0, 0.9]).unwrap(),
+            Hyper::new(1.5, 1e-8, vec![3.0, 3.0, 3.0]).unwrap(),
+            Hyper::new(0.7, 0.05, vec![1.0, 0.4, 8.0]).unwrap(),
+        ];
+        let jittered = GpRegression::from_data(d, hypers[2].clone(), GpConfig::default(), &x, &y).unwrap();
+        assert!(jittered.factor().jitter() > 0.0, "hyper 2 must need jitter");
+        let mut ws = LmlWorkspace::default();
+        for (i, h) in hypers.iter().enumerate() {
+            let (mut g_fresh, mut g_reused) = (vec![0.0; d + 2], vec![0.0; d + 2]);
+            let fresh = gp.lml_at(h, Some(&mut g_fresh)).unwrap();
+            let reused = gp.lml_at_in(h, Some(&mut g_reused), &mut ws).unwrap();
+            assert_eq!(fresh.to_bits(), reused.to_bits(), "hyper {i}: value");
+            for (a, b) in g_fresh.iter().zip(&g_reused) {
+                assert_eq!(a.to_bits(), b.to_bits(), "hyper {i}: gradient {g_fresh:?} vs {g_reused:?}");
+            }
+            let value_only = gp.lml_at_in(h, None, &mut ws).unwrap();
+            assert_eq!(fresh.to_bits(), value_only.to_bits(), "hyper {i}: value without gradient");
+        }
     }
 }

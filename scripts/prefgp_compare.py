@@ -1,0 +1,111 @@
+"""Preference GP against BoTorch's PairwiseGP on the data of shared/prefgp/tests/data (issue 18).
+
+Run through scripts/prefgp_compare.sh, which makes the virtual environment, builds our
+`prefgp_fit` example in release and pins every library to one thread. Each round runs the two
+sides one after the other (BoTorch, ours, BoTorch, ours, ...: A B A B) on the same files
+(300 outcomes in 3-D, 300 noisy preferences; the README there says how they were made):
+
+* BoTorch: PairwiseGP(X, comparisons) with its default kernel and priors, hyper-parameters by
+  fit_gpytorch_mll(PairwiseLaplaceMarginalLogLikelihood); float64, torch.set_num_threads(1);
+  the fit time is the wall-clock time of model construction + fit_gpytorch_mll (the model's
+  constructor already computes the first Laplace MAP);
+* ours: the `prefgp_fit` example (HyperOptions::default(), 2 starts); the fit time is the one it
+  prints (model construction is not timed: adding 300 outcomes and preferences is O(N)).
+
+Quality: Kendall's tau-a between the posterior mean at the 300 outcomes and the true utility
+(utility_300.csv), the figure the benchmark shared/prefgp/benches/prefgp.rs prints.
+Prints a Markdown table (ranges over rounds).
+"""
+
+import argparse
+import subprocess
+import sys
+import time
+import warnings
+
+import numpy as np
+
+
+def kendall_tau_a(a, b):
+    da = np.sign(a[:, None] - a[None, :])
+    db = np.sign(b[:, None] - b[None, :])
+    n = len(a)
+    return float(np.triu(da * db, 1).sum() / (n * (n - 1) / 2))
+
+
+def botorch_side(outcomes, prefs, utility):
+    import torch
+    from botorch.fit import fit_gpytorch_mll
+    from botorch.models.pairwise_gp import PairwiseGP, PairwiseLaplaceMarginalLogLikelihood
+
+    X = torch.tensor(outcomes, dtype=torch.float64)
+    comps = torch.tensor(prefs, dtype=torch.long)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        t0 = time.perf_counter()
+        model = PairwiseGP(X, comps)
+        mll = PairwiseLaplaceMarginalLogLikelihood(model.likelihood, model)
+        fit_gpytorch_mll(mll)
+        fit_s = time.perf_counter() - t0
+        model.eval()
+        with torch.no_grad():
+            mean = model.posterior(X).mean.squeeze(-1).numpy()
+    return {"fit": fit_s, "tau": kendall_tau_a(mean, utility)}
+
+
+def ours_side(binary, outcomes_path, prefs_path, utility):
+    out = subprocess.run([binary, outcomes_path, prefs_path, outcomes_path], check=True, capture_output=True, text=True).stdout
+    fit_s, rows = None, []
+    for line in out.splitlines():
+        if line.startswith("# fit seconds"):
+            fit_s = float(line.split()[-1])
+        elif rows or line.endswith(",mean,std"):
+            rows.append(line)
+    mean = np.array([float(r.split(",")[-2]) for r in rows[1:]])
+    return {"fit": fit_s, "tau": kendall_tau_a(mean, utility)}
+
+
+def span(values, fmt):
+    lo, hi = min(values), max(values)
+    a, b = fmt(lo), fmt(hi)
+    return a if a == b else f"{a}–{b}"
+
+
+def main():
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--ours", required=True, help="path of the release prefgp_fit example")
+    ap.add_argument("--data", required=True, help="directory with outcomes_300.csv, preferences_300.csv, utility_300.csv")
+    ap.add_argument("--rounds", type=int, default=3)
+    args = ap.parse_args()
+    import botorch
+    import torch
+
+    torch.set_num_threads(1)
+    op, pp = f"{args.data}/outcomes_300.csv", f"{args.data}/preferences_300.csv"
+    outcomes = np.loadtxt(op, delimiter=",", skiprows=1)
+    prefs = np.loadtxt(pp, delimiter=",", skiprows=1, dtype=np.int64)
+    utility = np.loadtxt(f"{args.data}/utility_300.csv", skiprows=1)
+    bo, us = [], []
+    for r in range(args.rounds):
+        b = botorch_side(outcomes, prefs, utility)
+        print(f"# round {r + 1} botorch: {b}", file=sys.stderr, flush=True)
+        o = ours_side(args.ours, op, pp, utility)
+        print(f"# round {r + 1} ours:    {o}", file=sys.stderr, flush=True)
+        bo.append(b)
+        us.append(o)
+    ratios = [a["fit"] / b["fit"] for a, b in zip(bo, us)]
+    print(f"BoTorch {botorch.__version__}, torch {torch.__version__}; {args.rounds} rounds A B A B; one thread\n")
+    print("| problem | BoTorch fit | BoTorch Kendall τ | ours fit | ours Kendall τ | time ratio BoTorch/ours |")
+    print("|---|---|---|---|---|---|")
+    print(
+        f"| preference GP with hyper-parameters, 300 outcomes / 300 preferences "
+        f"| {span([b['fit'] for b in bo], lambda v: f'{v:.2f} s')} "
+        f"| {span([b['tau'] for b in bo], lambda v: f'{v:.3f}')} "
+        f"| {span([o['fit'] * 1e3 for o in us], lambda v: f'{v:.0f} ms')} "
+        f"| {span([o['tau'] for o in us], lambda v: f'{v:.3f}')} "
+        f"| {span(ratios, lambda v: f'{v:.1f}×')} |"
+    )
+
+
+if __name__ == "__main__":
+    main()
