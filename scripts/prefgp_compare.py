@@ -12,12 +12,17 @@ sides one after the other (BoTorch, ours, BoTorch, ours, ...: A B A B) on the sa
 * ours: the `prefgp_fit` example (HyperOptions::default(), 2 starts); the fit time is the one it
   prints (model construction is not timed: adding 300 outcomes and preferences is O(N)).
 
+CPU seconds (less disturbed than wall clock on a loaded machine): BoTorch, time.process_time()
+around the same span; ours, the whole child process (resource.getrusage, so CSV parsing and the
+predictions are included: an overestimate of ours).
+
 Quality: Kendall's tau-a between the posterior mean at the 300 outcomes and the true utility
 (utility_300.csv), the figure the benchmark shared/prefgp/benches/prefgp.rs prints.
 Prints a Markdown table (ranges over rounds).
 """
 
 import argparse
+import resource
 import subprocess
 import sys
 import time
@@ -42,19 +47,26 @@ def botorch_side(outcomes, prefs, utility):
     comps = torch.tensor(prefs, dtype=torch.long)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         model = PairwiseGP(X, comps)
         mll = PairwiseLaplaceMarginalLogLikelihood(model.likelihood, model)
         fit_gpytorch_mll(mll)
-        fit_s = time.perf_counter() - t0
+        fit_s, cpu_s = time.perf_counter() - t0, time.process_time() - c0
         model.eval()
         with torch.no_grad():
             mean = model.posterior(X).mean.squeeze(-1).numpy()
-    return {"fit": fit_s, "tau": kendall_tau_a(mean, utility)}
+    return {"fit": fit_s, "cpu": cpu_s, "tau": kendall_tau_a(mean, utility)}
+
+
+def child_cpu():
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def ours_side(binary, outcomes_path, prefs_path, utility):
+    c0 = child_cpu()
     out = subprocess.run([binary, outcomes_path, prefs_path, outcomes_path], check=True, capture_output=True, text=True).stdout
+    cpu_s = child_cpu() - c0
     fit_s, rows = None, []
     for line in out.splitlines():
         if line.startswith("# fit seconds"):
@@ -62,7 +74,7 @@ def ours_side(binary, outcomes_path, prefs_path, utility):
         elif rows or line.endswith(",mean,std"):
             rows.append(line)
     mean = np.array([float(r.split(",")[-2]) for r in rows[1:]])
-    return {"fit": fit_s, "tau": kendall_tau_a(mean, utility)}
+    return {"fit": fit_s, "cpu": cpu_s, "tau": kendall_tau_a(mean, utility)}
 
 
 def span(values, fmt):
@@ -94,16 +106,17 @@ def main():
         bo.append(b)
         us.append(o)
     ratios = [a["fit"] / b["fit"] for a, b in zip(bo, us)]
+    cpu_ratios = [a["cpu"] / b["cpu"] for a, b in zip(bo, us)]
     print(f"BoTorch {botorch.__version__}, torch {torch.__version__}; {args.rounds} rounds A B A B; one thread\n")
-    print("| problem | BoTorch fit | BoTorch Kendall τ | ours fit | ours Kendall τ | time ratio BoTorch/ours |")
+    print("| problem | BoTorch fit (CPU) | BoTorch Kendall τ | ours fit (CPU) | ours Kendall τ | ratio BoTorch/ours wall (CPU) |")
     print("|---|---|---|---|---|---|")
     print(
         f"| preference GP with hyper-parameters, 300 outcomes / 300 preferences "
-        f"| {span([b['fit'] for b in bo], lambda v: f'{v:.2f} s')} "
+        f"| {span([b['fit'] for b in bo], lambda v: f'{v:.2f} s')} ({span([b['cpu'] for b in bo], lambda v: f'{v:.2f} s')}) "
         f"| {span([b['tau'] for b in bo], lambda v: f'{v:.3f}')} "
-        f"| {span([o['fit'] * 1e3 for o in us], lambda v: f'{v:.0f} ms')} "
+        f"| {span([o['fit'] * 1e3 for o in us], lambda v: f'{v:.0f} ms')} ({span([o['cpu'] * 1e3 for o in us], lambda v: f'{v:.0f} ms')}) "
         f"| {span([o['tau'] for o in us], lambda v: f'{v:.3f}')} "
-        f"| {span(ratios, lambda v: f'{v:.1f}×')} |"
+        f"| {span(ratios, lambda v: f'{v:.1f}×')} ({span(cpu_ratios, lambda v: f'{v:.1f}×')}) |"
     )
 
 
