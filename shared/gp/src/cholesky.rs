@@ -77,15 +77,19 @@ impl CholeskyFactor {
         policy: JitterPolicy,
         min_jitter: f64,
     ) -> Result<Self, GpError> {
-        Self::factor_into(a, policy, min_jitter, None, &mut None)
+        Self::factor_into(a, &[], policy, min_jitter, None, &mut None)
     }
 
     /// [`CholeskyFactor::factor_with_min_jitter`] writing the factor into `storage` (an `N × N`
     /// matrix whose strict upper triangle is zero, e.g. from [`CholeskyFactor::into_storage`];
     /// anything else is replaced by a fresh one) and taking its scratch from `mem` (grown on
-    /// demand). The arithmetic is the same; only the allocations are saved.
+    /// demand). `add_diag` (empty, or one value per row) is added to the diagonal of `a` first:
+    /// the factor of `a + diag(add_diag)` without forming that matrix (the sums are the ones
+    /// forming it would compute). The arithmetic is the same; only copies and allocations are
+    /// saved.
     pub(crate) fn factor_into(
         a: MatRef<'_, f64>,
+        add_diag: &[f64],
         policy: JitterPolicy,
         min_jitter: f64,
         storage: Option<Mat<f64>>,
@@ -93,12 +97,14 @@ impl CholeskyFactor {
     ) -> Result<Self, GpError> {
         let n = a.nrows();
         assert!(a.ncols() == n, "CholeskyFactor::factor: matrix must be square");
+        assert!(add_diag.is_empty() || add_diag.len() == n, "CholeskyFactor::factor_into: add_diag length");
         if n == 0 {
             return Ok(Self::empty(policy));
         }
+        let diag = |i: usize| if add_diag.is_empty() { a[(i, i)] } else { a[(i, i)] + add_diag[i] };
         let mut sum = 0.0;
         for i in 0..n {
-            sum += a[(i, i)];
+            sum += diag(i);
         }
         let scale = sum / n as f64;
         if !(scale.is_finite() && scale > 0.0) {
@@ -116,7 +122,7 @@ impl CholeskyFactor {
         loop {
             l.copy_from_triangular_lower(a);
             for i in 0..n {
-                l[(i, i)] += jitter;
+                l[(i, i)] = diag(i) + jitter;
             }
             let stack = MemStack::new(buf);
             let ok = llt::factor::cholesky_in_place(
@@ -296,4 +302,43 @@ fn scratch(mem: &mut Option<MemBuffer>, req: StackReq) -> &mut MemBuffer {
 /// `C = A Bᵀ` helper used by the GP (dense GEMM through faer, sequential).
 pub(crate) fn matmul_abt(dst: MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
     faer::linalg::matmul::matmul(dst, Accum::Replace, a, b.transpose(), 1.0, Par::Seq);
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `factor_into(a, d)` is the factor of the formed `a + diag(d)` bit for bit, with fresh or
+    /// reused storage, with and without escalated jitter.
+    #[test]
+    fn factor_into_with_added_diagonal_is_bit_identical_to_forming_the_matrix() {
+        let n = 30;
+        let x: Vec<f64> = (0..n).map(|i| (i as f64 * 0.37).sin()).collect();
+        // A Gram matrix with two equal points: singular without the diagonal.
+        let a = Mat::<f64>::from_fn(n, n, |i, j| {
+            let (xi, xj) = (if i == 1 { x[0] } else { x[i] }, if j == 1 { x[0] } else { x[j] });
+            (-0.5 * (xi - xj) * (xi - xj)).exp()
+        });
+        let mut storage = None;
+        let mut mem = None;
+        for s in [0.1, 1e-9, 0.0] {
+            let d: Vec<f64> = (0..n).map(|i| s * s + 1e-3 * (i % 3) as f64 * s).collect();
+            let mut formed = a.clone();
+            for i in 0..n {
+                formed[(i, i)] += d[i];
+            }
+            let want = CholeskyFactor::factor(formed.as_ref(), JitterPolicy::default()).unwrap();
+            let got = CholeskyFactor::factor_into(a.as_ref(), &d, JitterPolicy::default(), 0.0, storage.take(), &mut mem).unwrap();
+            assert_eq!(want.jitter().to_bits(), got.jitter().to_bits(), "s = {s}: jitter");
+            for j in 0..n {
+                for i in 0..n {
+                    assert_eq!(want.l()[(i, j)].to_bits(), got.l()[(i, j)].to_bits(), "s = {s}: L[{i},{j}]");
+                }
+            }
+            if s == 0.0 {
+                assert!(got.jitter() > 0.0, "the singular case must need jitter");
+            }
+            storage = Some(got.into_storage());
+        }
+    }
 }

@@ -182,18 +182,23 @@ impl SeArd {
         let norms: Vec<f64> = (0..n).map(|i| (0..d).map(|k| z[(i, k)] * z[(i, k)]).sum()).collect();
         faer::linalg::matmul::matmul(out.rb_mut(), faer::Accum::Replace, z.as_ref(), z.transpose(), 1.0, faer::Par::Seq);
         let s2 = self.variance();
+        // The lower triangle column by column (contiguous), then the upper one by a tiled
+        // transpose: the same values as writing both at once, without a strided write per entry.
         for j in 0..n {
             for i in (j + 1)..n {
                 let r2 = (norms[i] + norms[j] - 2.0 * out[(i, j)]).max(0.0);
-                out[(i, j)] = -0.5 * r2;
+                out[(i, j)] = s2 * exp_nonpositive(-0.5 * r2);
             }
             out[(j, j)] = s2;
         }
-        for j in 0..n {
-            for i in (j + 1)..n {
-                let v = s2 * exp_nonpositive(out[(i, j)]);
-                out[(i, j)] = v;
-                out[(j, i)] = v;
+        const TILE: usize = 32;
+        for jb in (0..n).step_by(TILE) {
+            for ib in (jb..n).step_by(TILE) {
+                for j in jb..(jb + TILE).min(n) {
+                    for i in ib.max(j + 1)..(ib + TILE).min(n) {
+                        out[(j, i)] = out[(i, j)];
+                    }
+                }
             }
         }
     }

@@ -74,12 +74,10 @@ impl GpRegression {
         let k = ws.k.get(n, n);
         kernel.gram_into_fast(&self.x, k.as_mut());
         let s2n = hyper.sigma_n * hyper.sigma_n;
-        let ky = ws.ky.get(n, n);
-        ky.copy_from(&*k);
-        for i in 0..n {
-            ky[(i, i)] += s2n + self.noise[i];
-        }
-        let chol = CholeskyFactor::factor_into(ky.as_ref(), self.config.jitter, 0.0, ws.l.take(), &mut ws.mem)?;
+        // K_y = K + diag(σ_n² + v_i), formed inside the factorisation.
+        ws.diag.clear();
+        ws.diag.extend(self.noise.iter().map(|v| s2n + v));
+        let chol = CholeskyFactor::factor_into(k.as_ref(), &ws.diag, self.config.jitter, 0.0, ws.l.take(), &mut ws.mem)?;
         let mean = self.compute_mean();
         let mut alpha: Vec<f64> = self.y.iter().map(|y| y - mean).collect();
         chol.solve_lower_in_place(&mut alpha);
@@ -158,7 +156,8 @@ impl Buf {
 #[derive(Default)]
 pub(crate) struct LmlWorkspace {
     k: Buf,
-    ky: Buf,
+    /// `σ_n² + v_i`.
+    diag: Vec<f64>,
     p: Buf,
     xc: Buf,
     px: Buf,
