@@ -10,6 +10,10 @@ sides run one after the other (sklearn, ours, sklearn, ours, ...: A B A B), on t
 * ours: the `gp_fit` example (3 starts, HyperFitOptions::default()); fit and predict times are
   the ones it prints (wall clock inside the process, excluding CSV parsing).
 
+CPU seconds of the fit (less disturbed than wall clock on a loaded machine): sklearn,
+time.process_time() around .fit(); ours, the whole child process (resource.getrusage: CSV
+parsing and the predictions are included, an overestimate of ours).
+
 Quality: the log marginal likelihood at the fitted hyper-parameters and the RMSE of the
 posterior mean against f(x) = sin(3 x0) + 0.5 x1^2 - x2 x3 at the 1000 query points.
 Prediction: mean and std at the 1000 query points from the N = 500 model (sklearn:
@@ -19,6 +23,7 @@ Prints a Markdown table (ranges over rounds).
 """
 
 import argparse
+import resource
 import subprocess
 import sys
 import time
@@ -41,9 +46,9 @@ def sklearn_side(train, query, fq, predict):
     gp = GaussianProcessRegressor(kernel, n_restarts_optimizer=2, normalize_y=False, random_state=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", ConvergenceWarning)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         gp.fit(X, y)
-        fit_s = time.perf_counter() - t0
+        fit_s, fit_cpu = time.perf_counter() - t0, time.process_time() - c0
     mean = gp.predict(query)
     rmse = float(np.sqrt(np.mean((mean - fq) ** 2)))
     pred_s = None
@@ -54,11 +59,18 @@ def sklearn_side(train, query, fq, predict):
             gp.predict(query, return_std=True)
             best = min(best, time.perf_counter() - t0)
         pred_s = best
-    return {"lml": float(gp.log_marginal_likelihood_value_), "rmse": rmse, "fit": fit_s, "predict": pred_s}
+    return {"lml": float(gp.log_marginal_likelihood_value_), "rmse": rmse, "fit": fit_s, "cpu": fit_cpu, "predict": pred_s}
+
+
+def child_cpu():
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def ours_side(binary, train_path, query_path, fq):
+    c0 = child_cpu()
     out = subprocess.run([binary, train_path, query_path], check=True, capture_output=True, text=True).stdout
+    cpu = child_cpu() - c0
     info, rows = {}, []
     for line in out.splitlines():
         if line.startswith("#"):
@@ -73,6 +85,7 @@ def ours_side(binary, train_path, query_path, fq):
         "lml": float(info["log marginal likelihood"]),
         "rmse": rmse,
         "fit": float(info["fit seconds"]),
+        "cpu": cpu,
         "predict": float(info["predict seconds"].split()[0]),
     }
 
@@ -106,19 +119,20 @@ def main():
             results[n]["ours"].append(ours)
 
     print(f"scikit-learn {sklearn.__version__}, numpy {np.__version__}; {args.rounds} rounds A B A B; one thread\n")
-    print("| N | sklearn log ML | sklearn RMSE vs f | sklearn fit | ours log ML | ours RMSE vs f | ours fit | time ratio sklearn/ours |")
+    print("| N | sklearn log ML | sklearn RMSE vs f | sklearn fit (CPU) | ours log ML | ours RMSE vs f | ours fit (CPU) | ratio sklearn/ours wall (CPU) |")
     print("|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         sk, us = results[n]["sk"], results[n]["ours"]
         ratios = [a["fit"] / b["fit"] for a, b in zip(sk, us)]
+        cpu_ratios = [a["cpu"] / b["cpu"] for a, b in zip(sk, us)]
         print(
             f"| {n} | {span([s['lml'] for s in sk], lambda v: f'{v:.3f}')} "
             f"| {span([s['rmse'] for s in sk], lambda v: f'{v:.4f}')} "
-            f"| {span([s['fit'] for s in sk], lambda v: f'{v:.2f} s')} "
+            f"| {span([s['fit'] for s in sk], lambda v: f'{v:.2f} s')} ({span([s['cpu'] for s in sk], lambda v: f'{v:.2f} s')}) "
             f"| {span([s['lml'] for s in us], lambda v: f'{v:.3f}')} "
             f"| {span([s['rmse'] for s in us], lambda v: f'{v:.4f}')} "
-            f"| {span([s['fit'] for s in us], lambda v: f'{v:.3f} s')} "
-            f"| {span(ratios, lambda v: f'{v:.1f}×')} |"
+            f"| {span([s['fit'] for s in us], lambda v: f'{v:.3f} s')} ({span([s['cpu'] for s in us], lambda v: f'{v:.3f} s')}) "
+            f"| {span(ratios, lambda v: f'{v:.1f}×')} ({span(cpu_ratios, lambda v: f'{v:.1f}×')}) |"
         )
     if 500 in results:
         sk, us = results[500]["sk"], results[500]["ours"]

@@ -10,8 +10,8 @@
 # and gets scikit-learn and numpy from PyPI on first use. BUILD=0 skips the cargo build; the
 # binary is $CARGO_TARGET_DIR/release/examples/gp_fit (default target/).
 #
-# Not compared here: BoTorch's PairwiseGP (its torch wheel from PyPI pulls several GB of CUDA
-# libraries) and small_gicp (needs an ICP driver on our side); see docs/RESULTS.md.
+# The preference GP against BoTorch and ICP against small_gicp: scripts/prefgp_compare.sh and
+# scripts/icp_compare.sh (same virtual environment).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROUNDS=${1:-2}
