@@ -272,8 +272,7 @@ pub struct HyperFitOptions {
     /// Whether the second start is [`Hyper::smooth_start`] (else it is random). Default true.
     pub smooth_start: bool,
     /// Box of the random starts; `None` derives it with [`HyperBounds::start_box_from_data`].
-    /// (`Some(bounds)` with `smooth_start: false` and [`LengthscaleParam::Log`] gives the
-    /// behaviour before these options existed, apart from the wider default bounds.)
+    /// (The fit before these options existed is [`HyperFitOptions::legacy`].)
     pub start_box: Option<HyperBounds>,
     /// Where the random starts come from. Default [`RandomStarts::StartBox`].
     pub random_starts: RandomStarts,
