@@ -397,6 +397,21 @@ pub struct GatingConfig {
     /// own Σ_k, and the forward model keeps learning from the spread of the execution noise
     /// and of the contexts. 1: the policy itself (the paper).
     pub action_spread: f64,
+    /// The ML-II fit of the context-parameter GPs' hyper-parameters: `default`, the fit of
+    /// issue 18 (inverse length-scale variables, `ℓ ≤ 1e5 ×` the input's range, a smooth second
+    /// start; `prefhrl_gp::HyperFitOptions::default`); `legacy`, the fit before it (`log ℓ`
+    /// variables, `ℓ ≤ 1e2 ×` range, random starts in the whole bounds;
+    /// `prefhrl_gp::HyperFitOptions::legacy`), kept to compare the learner with both.
+    pub gp_fit: GpFit,
+}
+
+/// See [`GatingConfig::gp_fit`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum GpFit {
+    #[default]
+    Default,
+    Legacy,
 }
 
 /// See [`GatingConfig::option_mean`].
@@ -429,6 +444,7 @@ impl Default for GatingConfig {
             model_mean_prior_count: 0.0,
             model_mean_bandwidth: 0.5,
             action_spread: 1.0,
+            gp_fit: GpFit::Default,
         }
     }
 }
