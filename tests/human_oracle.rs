@@ -26,10 +26,12 @@ fn a_person_answers_queries_in_a_terminal() {
     let mut sup = start_supervisor(&cfg, &run_dir, &[]);
     wait_run_info(&run_dir);
 
+    let token = printed_token(|| supervisor_stderr(&run_dir));
     let (master, slave) = openpty();
     let mut oracle = Command::new(bin_dir().join("oracle"))
         .args(["human", "--run"])
         .arg(&run_dir)
+        .env(prefhrl_runtime::mac::TOKEN_ENV, &token)
         .env("RUST_LOG", "off")
         .stdin(Stdio::from(slave.try_clone().unwrap()))
         .stdout(Stdio::from(slave))

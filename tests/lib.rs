@@ -396,3 +396,16 @@ impl XorShift64 {
         (self.next() % n as u64) as usize
     }
 }
+
+/// The run's attach token from what `supervisor start` printed in attach mode (the line
+/// `  oracle web --run DIR --token TOKEN`), read with `stderr` until it appears.
+pub fn printed_token(mut stderr: impl FnMut() -> String) -> String {
+    let mut token = None;
+    wait_until("the attach token on the supervisor's stderr", || {
+        token = stderr().lines().find_map(|l| l.split_once("--token ").map(|(_, t)| t.trim().to_string()));
+        token.is_some()
+    });
+    let t = token.unwrap();
+    assert!(t.len() == 32 && t.bytes().all(|b| b.is_ascii_hexdigit()), "not a token: {t:?}");
+    t
+}

@@ -58,10 +58,13 @@ struct WebOracle {
 }
 
 impl WebOracle {
+    /// `oracle web --run RUN_DIR --token TOKEN` (the run's token, as `supervisor start` printed it).
     fn start(run_dir: &Path) -> WebOracle {
+        let token = printed_token(|| supervisor_stderr(run_dir));
         let mut child = Command::new(bin_dir().join("oracle"))
             .args(["web", "--run"])
             .arg(run_dir)
+            .args(["--token", &token])
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -74,8 +77,9 @@ impl WebOracle {
         std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
         let url = line.trim().rsplit(' ').next().unwrap_or_default().to_string();
         let rest = url.strip_prefix("http://127.0.0.1:").unwrap_or_else(|| panic!("not a loopback URL: {line:?}"));
-        let (port, token) = rest.split_once("/?token=").unwrap_or_else(|| panic!("no token in {line:?}"));
-        WebOracle { child, base: format!("http://127.0.0.1:{port}"), token: token.to_string(), port: port.parse().unwrap() }
+        let (port, url_token) = rest.split_once("/?token=").unwrap_or_else(|| panic!("no token in {line:?}"));
+        assert_eq!(url_token, token, "the page's token is the run's");
+        WebOracle { child, base: format!("http://127.0.0.1:{port}"), token, port: port.parse().unwrap() }
     }
 
     fn url(&self) -> String {
@@ -421,7 +425,12 @@ fn an_oracle_reattached_after_kill_9_asks_nothing_answered_and_loses_nothing() {
             j.records().any(|r| matches!(r.input(), Some(prefhrl_protocol::Input::Heartbeat(h)) if h.pid == second.child.id()))
         })
     });
-    let third = Command::new(bin_dir().join("oracle")).args(["web", "--run"]).arg(&run_dir).output().expect("a third oracle");
+    let third = Command::new(bin_dir().join("oracle"))
+        .args(["web", "--run"])
+        .arg(&run_dir)
+        .args(["--token", &second.token])
+        .output()
+        .expect("a third oracle");
     let why = String::from_utf8_lossy(&third.stderr);
     assert_eq!(third.status.code(), Some(2), "{why}");
     assert!(why.contains(&format!("another oracle (pid {}) is attached", second.child.id())), "{why}");

@@ -6,9 +6,12 @@
 //! * `oracle human --run DIR`: a person answers in this terminal: both rollouts of each query
 //!   drawn as text, the outcome numbers and which way each is better; a, b, s (skip), q (quit).
 //! * `oracle web --run DIR [--port P]`: the same on a local web page (127.0.0.1 only, a URL
-//!   with a random token printed on start; keys A / B / S or the buttons).
+//!   with the run's token printed on start; keys A / B / S or the buttons).
 //!
-//! A person's oracle attaches to a run whose config says `oracle.mode = "attach"`; it asks only
+//! A person's oracle attaches to a run whose config says `oracle.mode = "attach"`, presenting
+//! the run's token (`--token T` or PREFHRL_ORACLE_TOKEN; `supervisor start` prints it): without
+//! it, or with a wrong one, it is refused with a message (exit 2), and the run counts the
+//! attempt. It asks only
 //! the queries the journal holds no answer for, and several sessions may follow each other
 //! (one at a time). It ends with a plain line saying why it stopped.
 
@@ -58,9 +61,11 @@ enum Mode {
     },
 }
 
-/// Checks that a person may attach to the run in `dir` and reads what the earlier sessions
-/// answered. Err: a message for the person (exit 2).
-fn prepare(dir: &Path) -> Result<(Config, HumanOracle), String> {
+/// Checks that a person may attach to the run in `args.run_dir` (attach mode, the run's token,
+/// no other oracle attached) and reads what the earlier sessions answered. Returns the token
+/// too (the web page's). Err: a message for the person (exit 2).
+fn prepare(args: &RunArgs) -> Result<(Config, HumanOracle, String), String> {
+    let dir = args.run_dir.as_path();
     let config = Config::load(&dir.join("config.toml")).map_err(|e| format!("oracle: {e}"))?;
     if config.oracle.mode != OracleMode::Attach {
         return Err(format!(
@@ -68,6 +73,16 @@ fn prepare(dir: &Path) -> Result<(Config, HumanOracle), String> {
             dir.display()
         ));
     }
+    let presented = args.presented_token();
+    let secret = prefhrl_runtime::mac::RunSecret::load(dir).ok();
+    let token = match prefhrl_runtime::machine::check_attach_token(dir, presented.as_deref(), secret) {
+        Ok(k) => k.to_hex(),
+        Err(m) => {
+            let key = presented.and_then(|t| prefhrl_runtime::mac::RunSecret::from_hex(&t, "").ok());
+            prefhrl_runtime::machine::announce_refused_oracle(dir, key);
+            return Err(m);
+        }
+    };
     let history = oracle_history(&dir.join("journal.bin")).map_err(|e| format!("oracle: reading {}: {e:#}", dir.join("journal.bin").display()))?;
     if let Some(pid) = history.last_pid.filter(|&p| p != std::process::id() && pid_alive(p)) {
         return Err(format!("oracle: another oracle (pid {pid}) is attached to this run; quit it first (one oracle at a time)"));
@@ -76,7 +91,7 @@ fn prepare(dir: &Path) -> Result<(Config, HumanOracle), String> {
         eprintln!("oracle: the journal lacks {} of the earlier answers' records; they are re-sent and refused by the outcome model", history.gaps);
     }
     let human = HumanOracle::resuming(&config, history.answers).map_err(|e| format!("oracle: {e:#}"))?;
-    Ok((config, human))
+    Ok((config, human, token))
 }
 
 /// The plain last line: why the oracle stopped, what this session did, what comes next.
@@ -84,7 +99,7 @@ fn final_line(dir: &Path, tally: &SessionTally, command: &str) {
     let (n, skipped) = (tally.answered.load(Ordering::Relaxed), tally.skipped.load(Ordering::Relaxed));
     let answers = format!("{n} answer{} in this session ({skipped} skipped)", if n == 1 { "" } else { "s" });
     if tally.quit.load(Ordering::Relaxed) {
-        say!("Detached after {answers}; unanswered queries stay queued: attach again with `oracle {command} --run {}`.", dir.display());
+        say!("Detached after {answers}; unanswered queries stay queued: attach again with `oracle {command} --run {} --token TOKEN`.", dir.display());
         return;
     }
     // The supervisor writes the run's final state once its processes have exited.
@@ -96,7 +111,7 @@ fn final_line(dir: &Path, tally: &SessionTally, command: &str) {
     }
     match info {
         Some(i) if i.state == "running" && pid_alive(i.supervisor_pid) => {
-            say!("Oracle stopped after {answers}; the run goes on: attach again with `oracle {command} --run {}`.", dir.display())
+            say!("Oracle stopped after {answers}; the run goes on: attach again with `oracle {command} --run {} --token TOKEN`.", dir.display())
         }
         Some(i) => say!("The run is over ({}): {answers}. Its answers are in {}.", i.state, dir.join("queries.csv").display()),
         None => say!("Oracle stopped after {answers}."),
@@ -114,7 +129,7 @@ fn main() -> ExitCode {
     match cli.mode {
         Mode::Synthetic(args) => prefhrl_runtime::run_process(ProcessId::Oracle, &args, prefhrl_oracle::OracleMachine::new),
         Mode::Human(args) => {
-            let (config, human) = match prepare(&args.run_dir) {
+            let (config, human, _token) = match prepare(&args) {
                 Ok(x) => x,
                 Err(m) => {
                     eprintln!("{m}");
@@ -142,7 +157,7 @@ fn main() -> ExitCode {
             code
         }
         Mode::Web { run, port } => {
-            let (config, human) = match prepare(&run.run_dir) {
+            let (config, human, token) = match prepare(&run) {
                 Ok(x) => x,
                 Err(m) => {
                     eprintln!("{m}");
@@ -154,13 +169,6 @@ fn main() -> ExitCode {
                 Err(e) => {
                     eprintln!("oracle: cannot listen on 127.0.0.1:{port}: {e}");
                     return ExitCode::from(2);
-                }
-            };
-            let token = match prefhrl_oracle::web::random_token() {
-                Ok(t) => t,
-                Err(e) => {
-                    eprintln!("oracle: no random token (/dev/urandom): {e}");
-                    return ExitCode::from(1);
                 }
             };
             let addr = match listener.local_addr() {
@@ -182,7 +190,7 @@ fn main() -> ExitCode {
                 return ExitCode::from(1);
             }
             say!("Answer the queries of this run at: http://{addr}/?token={token}");
-            say!("(listening on 127.0.0.1 only; the token keeps other local users out; Ctrl-C detaches)");
+            say!("(listening on 127.0.0.1 only; the run's token keeps other local users out; Ctrl-C detaches)");
             let code = prefhrl_runtime::run_process(ProcessId::Oracle, &run, move |_, _| Ok(machine));
             final_line(&run.run_dir, &tally, "web");
             code

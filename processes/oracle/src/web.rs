@@ -5,9 +5,9 @@
 //!   as JSON) and the answers the server forwards ([`WebCommand`], taken in `on_tick`, each
 //!   replied to with what was recorded or why it was refused).
 //! * [`serve`] runs the HTTP server (axum on a one-thread tokio runtime, on its own thread). It
-//!   listens on loopback only, and every request must carry the session's random token
-//!   (`?token=…`, printed in the URL on start): without it the answer is 403 Forbidden,
-//!   whatever the path.
+//!   listens on loopback only, and every request must carry the run's attach token (`?token=…`,
+//!   the token `supervisor start` printed and `oracle web` was given, in the URL it prints on
+//!   start): without it the answer is 403 Forbidden, whatever the path.
 //!
 //! Routes: `GET /` the page, `GET /state` the page state (JSON), `POST /answer` with
 //! `{"query_id": N, "answer": "a" | "b" | "s"}`: 200 and the message when recorded, 409 and the
@@ -152,14 +152,6 @@ impl StateMachine for WebOracle {
     }
 }
 
-/// A random token: 128 bits from the kernel, hex.
-pub fn random_token() -> std::io::Result<String> {
-    use std::io::Read;
-    let mut b = [0u8; 16];
-    std::fs::File::open("/dev/urandom")?.read_exact(&mut b)?;
-    Ok(b.iter().map(|x| format!("{x:02x}")).collect())
-}
-
 /// Binds 127.0.0.1:`port` (0: a free port chosen by the kernel).
 pub fn bind_loopback(port: u16) -> std::io::Result<TcpListener> {
     let l = TcpListener::bind(SocketAddr::from((Ipv4Addr::LOCALHOST, port)))?;
@@ -192,7 +184,7 @@ async fn require_token(State(app): State<AppState>, req: Request, next: Next) ->
     if has_token(req.uri().query(), &app.token) {
         next.run(req).await
     } else {
-        (StatusCode::FORBIDDEN, "403 Forbidden: this page needs the token printed by `oracle web`\n").into_response()
+        (StatusCode::FORBIDDEN, "403 Forbidden: this page needs the run's token (the URL `oracle web` printed)\n").into_response()
     }
 }
 
@@ -436,8 +428,5 @@ mod tests {
         assert!(!has_token(Some("token=abd"), "abc"));
         assert!(!has_token(Some("token=ab"), "abc"));
         assert!(!has_token(None, "abc"));
-        let t = random_token().unwrap();
-        assert_eq!(t.len(), 32);
-        assert_ne!(t, random_token().unwrap());
     }
 }

@@ -210,6 +210,7 @@ pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
     std::fs::create_dir_all(run_dir.join("logs")).with_context(|| format!("creating {}", run_dir.display())).map_err(failed)?;
     let run_dir = run_dir.canonicalize().map_err(failed)?;
     init_tracing(&run_dir, opts.verbose);
+    record_give_up_in(&run_dir);
     let mut info = RunInfo {
         run_id,
         run_id_hex: format!("{run_id:016x}"),
@@ -221,6 +222,7 @@ pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
         processes: BTreeMap::new(),
         cause: None,
         resumes: 0,
+        refused_oracle: 0,
     };
     let setup = (|| -> anyhow::Result<JournalWriter> {
         std::fs::write(run_dir.join("config.toml"), config.to_toml()).context("writing config.toml")?;
@@ -229,6 +231,7 @@ pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
         let secret = RunSecret::generate()?;
         secret.save(&run_dir).with_context(|| format!("writing {}", run_dir.join(prefhrl_runtime::mac::SECRET_FILE).display()))?;
         prefhrl_runtime::mac::install(Some(secret));
+        install_oracle_key(&config, secret);
         let (removed, failed_cleanups) = remove_stale_resources();
         if removed + failed_cleanups > 0 {
             tracing::info!(removed, failed = failed_cleanups, "removed stale iceoryx2 resources of dead nodes");
@@ -242,13 +245,38 @@ pub fn start(opts: StartOptions) -> Result<ExitCode, Failure> {
 
 /// SIGINT/SIGTERM handlers from the start of `start` and `resume`. Installing them makes an
 /// iceoryx2 node, and iceoryx2 retries forever to open a file its creator died making: such
-/// files are removed first (`tests/stale_shm.rs` hung here without).
+/// files are removed first (`tests/stale_shm.rs` hung here without), and the node is made
+/// under the watchdog (`prefhrl_runtime::deadline`) like every iceoryx2 open and cleanup.
 fn install_signals() {
     // Logging is not set up yet: say it on stderr.
     for f in prefhrl_runtime::ipc::remove_half_created_files(prefhrl_runtime::ipc::HALF_CREATED_MIN_AGE) {
-        eprintln!("warning: removed a half-created iceoryx2 file {} (0 bytes, not readable): its creator died while making it", f.display());
+        eprintln!("warning: removed a half-created iceoryx2 file {} (0 bytes, no live process holds it open): its creator died while making it", f.display());
     }
     signals::install();
+}
+
+/// In attach mode every process signs and checks the oracle's messages under the run's attach
+/// token (`prefhrl_runtime::mac`), so an oracle without the token is refused.
+fn install_oracle_key(config: &Config, secret: RunSecret) {
+    let attach = config.oracle.mode == OracleMode::Attach;
+    prefhrl_runtime::mac::install_oracle_key(attach.then(|| secret.attach_token()));
+}
+
+/// A guarded iceoryx2 call that outlasts its deadline ends the supervisor (it cannot be
+/// interrupted): run.json then says `failed` with the cause, and the last line on stderr says
+/// it. The children die with the supervisor (PR_SET_PDEATHSIG).
+fn record_give_up_in(run_dir: &Path) {
+    let dir = run_dir.to_path_buf();
+    prefhrl_runtime::deadline::on_give_up(move |cause| {
+        if let Ok(mut info) = RunInfo::load(&dir) {
+            info.state = "failed".into();
+            info.cause = Some(cause.to_string());
+            if let Err(e) = info.save(&dir) {
+                eprintln!("error: cannot record the run's end in run.json: {e:#}");
+            }
+        }
+        eprintln!("run failed: {cause} (logs: {}/logs)", dir.display());
+    });
 }
 
 fn init_tracing(run_dir: &Path, verbose: bool) {
@@ -335,7 +363,9 @@ pub fn resume(run_dir: &Path, salvage: bool, verbose: bool) -> Result<ExitCode, 
     }
     let secret = RunSecret::load(&run_dir).map_err(failed)?;
     prefhrl_runtime::mac::install(Some(secret));
+    install_oracle_key(&config, secret);
     init_tracing(&run_dir, verbose);
+    record_give_up_in(&run_dir);
     if let Some(d) = journal.damage() {
         if d.is_torn_tail() {
             eprintln!("warning: {d}: the record being written when the supervisor died; it is dropped (its sender sends it again)");
@@ -478,24 +508,29 @@ fn supervise(config: &Config, run_dir: &Path, info: &mut RunInfo, beginning: Beg
     let mut error: Option<anyhow::Error> = None;
     let tick = Duration::from_millis(config.supervisor.heartbeat_interval_ms.clamp(10, 100));
     let mut last_info_write = Instant::now();
-    let mut attached_oracle = false;
+    // The pid of the attached oracle (a process a person started, not a child): when it is
+    // gone, even by kill -9, its iceoryx2 node is cleaned up like a dead child's, or its full
+    // subscriber buffers would hold the publishers (RetryUntilDelivered) for ever.
+    let mut attached_oracle: Option<u32> = None;
     if attach {
         // Rollouts start at once; queries wait in the outcome model's bounded queue
-        // (orm.max_pending_queries) until an oracle attaches.
-        eprintln!(
-            "no oracle attached yet: queries wait until one attaches with `oracle human --run {0}` or `oracle synthetic --run {0}`",
-            run_dir.display()
-        );
+        // (orm.max_pending_queries) until an oracle attaches, presenting the run's token.
+        let token = prefhrl_runtime::mac::secret().map(|s| s.attach_token().to_hex()).unwrap_or_default();
+        eprintln!("no oracle attached yet: queries wait until a person attaches one with the run's token:");
+        eprintln!("  oracle web --run {} --token {token}", run_dir.display());
+        eprintln!("  oracle human --run {} --token {token}", run_dir.display());
     }
+    let refused = inbox.counters.clone();
+    let refused_before = info.refused_oracle;
 
     let signalled = inbox.serve(tick, |ev| {
         match ev {
             Event::Input(input) => {
                 if let Input::Heartbeat(h) = input {
                     let from_child = kids.heartbeat(h);
-                    if !from_child && h.header.sender == ProcessId::Oracle as u32 && !attached_oracle {
-                        attached_oracle = true;
-                        tracing::info!("an oracle attached");
+                    if !from_child && h.header.sender == ProcessId::Oracle as u32 && attached_oracle != Some(h.pid) {
+                        attached_oracle = Some(h.pid);
+                        tracing::info!(pid = h.pid, "an oracle attached");
                     }
                 }
                 if let Err(e) = rec.record(input) {
@@ -508,6 +543,13 @@ fn supervise(config: &Config, run_dir: &Path, info: &mut RunInfo, beginning: Beg
                 }
             }
             Event::Tick => {
+                if let Some(pid) = attached_oracle
+                    && !process_is(pid, "oracle")
+                {
+                    attached_oracle = None;
+                    let cleaned = ipc.cleanup_dead_nodes();
+                    tracing::info!(pid, cleaned, "the attached oracle left; its iceoryx2 resources are removed");
+                }
                 match kids.check(&ipc) {
                     Health::Ok => {}
                     Health::Changed => kids.write_info(info, run_dir),
@@ -516,6 +558,14 @@ fn supervise(config: &Config, run_dir: &Path, info: &mut RunInfo, beginning: Beg
                         end = Some(RunEnd::Failed(cause));
                         return Flow::Stop;
                     }
+                }
+                let n = refused_before + refused.refused_oracle.load(std::sync::atomic::Ordering::Relaxed);
+                if n > info.refused_oracle {
+                    if attach {
+                        tracing::warn!(refused = n, "refused {} message(s) from an oracle that did not present the run's token ({n} in all)", n - info.refused_oracle);
+                    }
+                    info.refused_oracle = n;
+                    kids.write_info(info, run_dir);
                 }
                 if last_info_write.elapsed() > Duration::from_secs(2) {
                     last_info_write = Instant::now();
@@ -706,10 +756,13 @@ pub fn status(run_dir: &Path, salvage: bool) -> Result<ExitCode, Failure> {
         match oracle_pid.filter(|&p| signals::pid_alive(p)) {
             Some(pid) => println!("oracle     attached (pid {pid})"),
             None => println!(
-                "oracle     none attached{}: queries wait (attach one with `oracle web --run {1}` or `oracle human --run {1}`)",
+                "oracle     none attached{}: queries wait (attach one with `oracle web --run {1} --token TOKEN` or `oracle human --run {1} --token TOKEN`; `supervisor start` printed the token)",
                 if oracle_pid.is_some() { " (the last one left)" } else { "" },
                 run_dir.display()
             ),
+        }
+        if info.refused_oracle > 0 {
+            println!("           {} message(s) refused from an oracle without the run's token", info.refused_oracle);
         }
     }
     println!("journal    {records} records{}", if damaged { " (intact prefix; damaged after it)" } else { "" });

@@ -24,7 +24,13 @@ configuration errors.
 
 Logging: WARN and above on stderr (-v for INFO); RUST_LOG (e.g. RUST_LOG=debug) wins over both.
 No colours when stderr is not a terminal or NO_COLOR is set. Full plain-text logs of every
-process in RUN_DIR/logs/.";
+process in RUN_DIR/logs/.
+
+Attach mode (oracle.mode = \"attach\"): `start` prints the run's token as the lines to copy,
+`oracle web|human --run RUN_DIR --token TOKEN`; an oracle without it is refused.
+
+Every iceoryx2 open and cleanup runs under a deadline (PREFHRL_IPC_DEADLINE_MS, default 30000):
+a call stuck past it ends the command with a message naming the file it is stuck on.";
 
 #[derive(Debug, Parser)]
 #[command(

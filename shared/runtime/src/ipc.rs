@@ -46,44 +46,8 @@ pub fn iox_config() -> iceoryx2::config::Config {
 /// children create (default `iox2_`): tests that damage shared-memory files use their own.
 pub const IOX_PREFIX_ENV: &str = "PREFHRL_IOX_PREFIX";
 
-/// How old an empty, unreadable file must be before it counts as abandoned (a live creator
-/// sizes and opens its file within microseconds).
-pub const HALF_CREATED_MIN_AGE: std::time::Duration = std::time::Duration::from_secs(2);
-
-/// The folder iceoryx2 keeps its shared-memory files in.
-const SHM_DIR: &str = "/dev/shm";
-
-/// Removes the files a creator killed mid-creation left behind: iceoryx2 creates a shared-memory
-/// file write-only (no read bit), sizes it, then makes it readable; a file of ours (the
-/// configured prefix) that is still empty and unreadable `min_age` after it was made never
-/// will be, and opening it makes iceoryx2 retry forever (it maps a zero-sized file). Returns the
-/// files removed; each is also logged. Called before every cleanup of dead nodes.
-pub fn remove_half_created_files(min_age: std::time::Duration) -> Vec<std::path::PathBuf> {
-    use std::os::unix::fs::PermissionsExt as _;
-    let prefix = iox_config().global.prefix.to_string();
-    let mut removed = Vec::new();
-    let Ok(entries) = std::fs::read_dir(SHM_DIR) else { return removed };
-    for entry in entries.flatten() {
-        let name = entry.file_name().to_string_lossy().into_owned();
-        if !name.starts_with(&prefix) {
-            continue;
-        }
-        let Ok(meta) = entry.metadata() else { continue };
-        let old_enough = meta.modified().ok().and_then(|t| t.elapsed().ok()).is_some_and(|age| age >= min_age);
-        let unreadable_and_empty = meta.is_file() && meta.len() == 0 && meta.permissions().mode() & 0o444 == 0;
-        if unreadable_and_empty && old_enough {
-            let path = entry.path();
-            match std::fs::remove_file(&path) {
-                Ok(()) => {
-                    tracing::warn!(file = %path.display(), "removed a half-created iceoryx2 file (0 bytes, not readable): its creator died while making it");
-                    removed.push(path);
-                }
-                Err(e) => tracing::error!(file = %path.display(), "cannot remove a half-created iceoryx2 file: {e}"),
-            }
-        }
-    }
-    removed
-}
+pub use crate::deadline::{HALF_CREATED_MIN_AGE, remove_half_created_files};
+use crate::deadline::{Hot, guard, guard_hot};
 
 /// Quality of service of one topic.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -135,8 +99,17 @@ pub fn node_name(run_id: u64, process: &str) -> String {
 
 /// One iceoryx2 node of a run.
 pub struct Ipc {
-    pub node: Node<Svc>,
+    /// Dropped under the watchdog (a node's destruction cleans up dead nodes too).
+    pub node: std::mem::ManuallyDrop<Node<Svc>>,
     pub run_id: u64,
+}
+
+impl Drop for Ipc {
+    fn drop(&mut self) {
+        let name = self.node.name().to_string();
+        // SAFETY: the node is dropped once, here, and never used after.
+        guard(format!("removing node {name}"), || unsafe { std::mem::ManuallyDrop::drop(&mut self.node) });
+    }
 }
 
 fn event_name(topic: Topic, run_id: u64) -> String {
@@ -146,13 +119,12 @@ fn event_name(topic: Topic, run_id: u64) -> String {
 impl Ipc {
     pub fn open(run_id: u64, process: &str) -> anyhow::Result<Ipc> {
         let name = NodeName::new(&node_name(run_id, process)).map_err(|e| anyhow!("node name: {e:?}"))?;
-        let node = NodeBuilder::new()
-            .name(&name)
-            .config(&iox_config())
-            .signal_handling_mode(SignalHandlingMode::Disabled)
-            .create::<Svc>()
-            .map_err(|e| anyhow!("creating iceoryx2 node {name}: {e:?}"))?;
-        Ok(Ipc { node, run_id })
+        // Creating a node cleans up dead nodes: it can spin on a half-created file.
+        let node = guard(format!("creating node {name}"), || {
+            NodeBuilder::new().name(&name).config(&iox_config()).signal_handling_mode(SignalHandlingMode::Disabled).create::<Svc>()
+        })
+        .map_err(|e| anyhow!("creating iceoryx2 node {name}: {e:?}"))?;
+        Ok(Ipc { node: std::mem::ManuallyDrop::new(node), run_id })
     }
 
     fn pubsub<T: Message>(&self) -> anyhow::Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>> {
@@ -188,6 +160,10 @@ impl Ipc {
 
     /// A publisher of `T` that never drops (RetryUntilDelivered) plus its wake-up notifier.
     pub fn publisher<T: Message>(&self) -> anyhow::Result<Pub<T>> {
+        guard(format!("opening service {} (publisher)", T::TOPIC.service_name(self.run_id)), || self.publisher_unguarded::<T>())
+    }
+
+    fn publisher_unguarded<T: Message>(&self) -> anyhow::Result<Pub<T>> {
         let service = self.pubsub::<T>()?;
         let publisher = service
             .publisher_builder()
@@ -206,6 +182,10 @@ impl Ipc {
 
     /// A subscriber of `T` (buffer = the service's maximum, history requested) and its listener.
     pub fn subscriber<T: Message>(&self) -> anyhow::Result<Sub<T>> {
+        guard(format!("opening service {} (subscriber)", T::TOPIC.service_name(self.run_id)), || self.subscriber_unguarded::<T>())
+    }
+
+    fn subscriber_unguarded<T: Message>(&self) -> anyhow::Result<Sub<T>> {
         let q = qos(T::TOPIC);
         let service = self.pubsub::<T>()?;
         let subscriber = service
@@ -246,7 +226,7 @@ impl Ipc {
     /// publishers stop counting its subscribers).
     pub fn cleanup_dead_nodes(&self) -> u64 {
         remove_half_created_files(HALF_CREATED_MIN_AGE);
-        self.node.try_cleanup_dead_nodes().cleanups
+        guard("cleaning up dead nodes", || self.node.try_cleanup_dead_nodes().cleanups)
     }
 }
 
@@ -265,6 +245,9 @@ impl<T: Message> Pub<T> {
     /// (run id, episode, sequence, sender, topic, send time), sends and notifies. Returns the
     /// header as sent.
     pub fn publish(&mut self, stamp: Stamp, fill: impl FnOnce(&mut T)) -> anyhow::Result<Header> {
+        // Connecting to new subscribers opens their connection files: under the watchdog
+        // (the send below then finds nothing new to connect).
+        let _ = guard_hot(Hot::Connect, || self.publisher.update_connections());
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -273,8 +256,8 @@ impl<T: Message> Pub<T> {
         fill(msg);
         let mut header = stamp.header(self.run_id, T::TOPIC, now_ns());
         *msg.header_mut() = header;
-        if let Some(secret) = crate::mac::secret() {
-            header.mac = crate::mac::mac(secret, as_bytes(&*msg));
+        if let Some(key) = crate::mac::key_for(stamp.sender as u32) {
+            header.mac = crate::mac::mac(key, as_bytes(&*msg));
             msg.header_mut().mac = header.mac;
         }
         // SAFETY: zero_in_place initialised the whole payload.
@@ -304,7 +287,7 @@ impl<T: Message> Pub<T> {
 
     /// Connects new subscribers and delivers the history to them.
     pub fn update_connections(&self) {
-        let _ = self.publisher.update_connections();
+        let _ = guard_hot(Hot::Connect, || self.publisher.update_connections());
     }
 }
 
@@ -336,7 +319,7 @@ pub struct Sub<T: Message> {
 impl<T: Message> Sub<T> {
     /// Receives one sample and hands it to `f`.
     pub fn receive_with<R>(&self, f: impl FnOnce(&T) -> R) -> anyhow::Result<Option<R>> {
-        match self.subscriber.receive().map_err(|e| anyhow!("receive on {}: {e:?}", T::TOPIC.name()))? {
+        match guard_hot(Hot::Receive, || self.subscriber.receive()).map_err(|e| anyhow!("receive on {}: {e:?}", T::TOPIC.name()))? {
             Some(s) => Ok(Some(f(s.payload()))),
             None => Ok(None),
         }
@@ -371,12 +354,12 @@ impl<T: Message> AnySub for Sub<T> {
         &self.listener
     }
     fn update_connections(&self) {
-        let _ = self.subscriber.update_connections();
+        let _ = guard_hot(Hot::Connect, || self.subscriber.update_connections());
     }
     fn drain(&self, f: &mut dyn FnMut(Input<'_>)) -> anyhow::Result<usize> {
         let mut n = 0;
-        while let Some(sample) =
-            self.subscriber.receive().map_err(|e| anyhow!("receive on {}: {e:?}", T::TOPIC.name()))?
+        while let Some(sample) = guard_hot(Hot::Receive, || self.subscriber.receive())
+            .map_err(|e| anyhow!("receive on {}: {e:?}", T::TOPIC.name()))?
         {
             n += 1;
             match Input::from_bytes(T::TOPIC, as_bytes(sample.payload())) {
@@ -428,6 +411,9 @@ pub struct Counters {
     /// CLOCK_REALTIME ns at which the main thread began handling its current input or tick;
     /// 0 while it waits. The heartbeat thread reports how long that has lasted (`busy_ms`).
     pub busy_since_ns: AtomicU64,
+    /// Of `dropped`: messages that claim the oracle as sender but fail the MAC (in attach mode:
+    /// an oracle that did not present the run's token).
+    pub refused_oracle: AtomicU64,
 }
 
 impl Counters {
@@ -618,8 +604,11 @@ fn admit(
 ) -> bool {
     // The MAC first: a message not from the run's processes must not reach validation's
     // verdicts or the de-duplication set (a forged sequence number would shadow a real one).
-    if !crate::mac::verify(input.as_bytes()) {
+    if !crate::mac::verify(input.as_bytes(), input.header().sender) {
         let n = counters.dropped.fetch_add(1, Ordering::Relaxed);
+        if input.header().sender == ProcessId::Oracle as u32 {
+            counters.refused_oracle.fetch_add(1, Ordering::Relaxed);
+        }
         if log_drop(n) {
             tracing::warn!(topic = input.topic().name(), sender = input.header().sender, dropped = n + 1, "invalid message dropped: bad MAC (not from this run's processes, or altered)");
         }
@@ -658,19 +647,22 @@ pub fn remove_stale_resources() -> (u64, u64) {
     remove_half_created_files(HALF_CREATED_MIN_AGE);
     let cfg = iox_config();
     let mut dead = Vec::new();
-    let _ = Node::<Svc>::list(&cfg, |state| {
-        if let NodeState::Dead(view) = state {
-            dead.push(view);
-        }
-        CallbackProgression::Continue
+    guard("listing nodes", || {
+        let _ = Node::<Svc>::list(&cfg, |state| {
+            if let NodeState::Dead(view) = state {
+                dead.push(view);
+            }
+            CallbackProgression::Continue
+        });
     });
     let (mut ok, mut failed) = (0, 0);
     for view in dead {
-        match view.try_remove_stale_resources() {
+        let id = format!("{:?}", view.id());
+        match guard(format!("removing the stale resources of dead node {id}"), || view.try_remove_stale_resources()) {
             Ok(()) => ok += 1,
             Err(e) => {
                 failed += 1;
-                tracing::warn!("cannot remove stale iceoryx2 node: {e:?}");
+                tracing::warn!(node = id, "cannot remove stale iceoryx2 node: {e:?}");
             }
         }
     }
@@ -681,12 +673,14 @@ pub fn remove_stale_resources() -> (u64, u64) {
 pub fn run_services(run_id: u64) -> Vec<String> {
     let marker = format!("prefhrl/{run_id:016x}/");
     let mut out = Vec::new();
-    let _ = Svc::list(&iox_config(), |d| {
-        let name = d.static_details.name().as_str().to_string();
-        if name.starts_with(&marker) {
-            out.push(name);
-        }
-        CallbackProgression::Continue
+    guard("listing services", || {
+        let _ = Svc::list(&iox_config(), |d| {
+            let name = d.static_details.name().as_str().to_string();
+            if name.starts_with(&marker) {
+                out.push(name);
+            }
+            CallbackProgression::Continue
+        });
     });
     out
 }
@@ -695,7 +689,7 @@ pub fn run_services(run_id: u64) -> Vec<String> {
 pub fn run_nodes(run_id: u64) -> Vec<(String, bool)> {
     let marker = format!("prefhrl-{run_id:016x}-");
     let mut out = Vec::new();
-    let _ = Node::<Svc>::list(&iox_config(), |state| {
+    guard("listing nodes", || Node::<Svc>::list(&iox_config(), |state| {
         let (details, alive) = match &state {
             NodeState::Alive(v) => (v.details().clone(), true),
             NodeState::Dead(v) => (v.details().clone(), false),
@@ -708,6 +702,7 @@ pub fn run_nodes(run_id: u64) -> Vec<(String, bool)> {
             }
         }
         CallbackProgression::Continue
-    });
+    }))
+    .ok();
     out
 }

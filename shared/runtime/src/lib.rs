@@ -1,6 +1,8 @@
 //! The one place that opens iceoryx2 nodes and services, waits, sends heartbeats, installs
 //! tracing, and reads and writes the run's journal.
 //!
+//! * [`deadline`]: the watchdog every iceoryx2 open and cleanup runs under (no call can spin
+//!   forever on a half-created file), and the removal of such files.
 //! * [`ipc`]: nodes, services with settings that never drop, in-place publishing, the
 //!   [`ipc::Inbox`] (WaitSet with timeouts, validation, de-duplication).
 //! * [`journal`]: the append-only journal and its reader.
@@ -10,6 +12,7 @@
 //! * [`signals`]: SIGINT/SIGTERM as a flag, parent-death signal.
 //! * [`trace`]: tracing to stderr and to `runs/<id>/trace/<process>.jsonl`.
 
+pub mod deadline;
 pub mod ipc;
 pub mod journal;
 pub mod mac;

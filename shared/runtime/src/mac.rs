@@ -13,6 +13,13 @@
 //! access to the run directory this is no barrier (that user can read the file, or ptrace);
 //! it keeps out strangers and mistakes, and catches bytes altered in transit.
 //!
+//! The attach token: in attach mode the oracle is a process a person starts, and it must
+//! present the run's token ([`RunSecret::attach_token`], derived from the secret; `supervisor
+//! start` prints it, `oracle … --token T` or [`TOKEN_ENV`] presents it; the web oracle's URL
+//! carries the same token). Messages whose sender is the oracle are signed and checked under the
+//! token ([`install_oracle_key`]) instead of the secret, so an oracle that has read the secret
+//! file but was not given the token is refused by everyone as surely as a stranger.
+//!
 //! The MAC covers the message's bytes up to its last non-zero 8-byte word (messages are built
 //! from zeroed samples; a Dataset's unused rows are not hashed) with the MAC field read as
 //! zero, and the covered length.
@@ -26,6 +33,9 @@ use std::sync::OnceLock;
 pub const SECRET_ENV: &str = "PREFHRL_RUN_SECRET";
 /// The file in the run directory that keeps the secret (mode 0600).
 pub const SECRET_FILE: &str = "secret";
+/// Environment variable an attached oracle may take the run's token from (instead of
+/// `--token`).
+pub const TOKEN_ENV: &str = "PREFHRL_ORACLE_TOKEN";
 
 /// A run's secret: the two 64-bit SipHash keys.
 #[derive(Clone, Copy, PartialEq, Eq)]
@@ -91,6 +101,17 @@ impl RunSecret {
         RunSecret::from_hex(&text, &p.display().to_string())
     }
 
+    /// The run's attach token: the key an attached oracle's messages are signed under (its hex
+    /// form is what a person is given). Derived from the secret, so `resume` prints the same.
+    pub fn attach_token(self) -> RunSecret {
+        let derive = |label: &[u8]| {
+            let mut h = SipHash::new(self.0);
+            h.write(label);
+            h.finish()
+        };
+        RunSecret([derive(b"prefhrl attach token, key 0"), derive(b"prefhrl attach token, key 1")])
+    }
+
     /// From [`SECRET_ENV`], if set.
     pub fn from_env() -> Option<Result<RunSecret, SecretError>> {
         std::env::var(SECRET_ENV).ok().map(|v| RunSecret::from_hex(&v, SECRET_ENV))
@@ -108,6 +129,33 @@ pub fn install(secret: Option<RunSecret>) {
 /// This process's run secret, if any.
 pub fn secret() -> Option<RunSecret> {
     SECRET.get().copied().flatten()
+}
+
+static ORACLE_KEY: OnceLock<Option<RunSecret>> = OnceLock::new();
+
+/// Sets the key of the oracle's messages (once): in attach mode the run's attach token, for
+/// every process of the run; `None` (synthetic mode): the oracle signs with the secret like
+/// everyone else.
+pub fn install_oracle_key(key: Option<RunSecret>) {
+    let _ = ORACLE_KEY.set(key);
+}
+
+/// The key messages from `sender` are signed and checked under: the oracle key for the
+/// oracle's messages when one is installed, the run secret otherwise.
+pub fn key_for(sender: u32) -> Option<RunSecret> {
+    if sender == prefhrl_protocol::ProcessId::Oracle as u32
+        && let Some(k) = ORACLE_KEY.get().copied().flatten()
+    {
+        return Some(k);
+    }
+    secret()
+}
+
+/// The constant-time comparison of a presented token with the run's.
+pub fn token_matches(presented: &str, token: RunSecret) -> bool {
+    let want = token.to_hex();
+    let got = presented.trim().to_ascii_lowercase();
+    got.len() == want.len() && got.bytes().zip(want.bytes()).fold(0u8, |acc, (a, b)| acc | (a ^ b)) == 0
 }
 
 /// SipHash-2-4, streaming.
@@ -222,9 +270,10 @@ pub fn stored_mac(bytes: &[u8]) -> u64 {
     u64::from_le_bytes(b)
 }
 
-/// True if `bytes` carry the right MAC under this process's secret (always true without one).
-pub fn verify(bytes: &[u8]) -> bool {
-    match secret() {
+/// True if `bytes`, a message from `sender`, carry the right MAC under the key of that sender
+/// ([`key_for`]; always true without one).
+pub fn verify(bytes: &[u8], sender: u32) -> bool {
+    match key_for(sender) {
         Some(s) => stored_mac(bytes) == mac(s, bytes),
         None => true,
     }
@@ -292,6 +341,20 @@ mod tests {
                 assert_eq!(used_len(b), slow(b), "start {start}, at {at:?}");
             }
         }
+    }
+
+    #[test]
+    fn the_attach_token_is_derived_and_checked() {
+        let s = RunSecret([7, 8]);
+        let t = s.attach_token();
+        assert_eq!(t, RunSecret([7, 8]).attach_token(), "the same secret gives the same token (resume)");
+        assert_ne!(t, s, "the token is not the secret");
+        assert_ne!(t, RunSecret([7, 9]).attach_token());
+        assert!(token_matches(&t.to_hex(), t));
+        assert!(token_matches(&format!(" {} ", t.to_hex().to_ascii_uppercase()), t), "pasted with spaces, upper case");
+        assert!(!token_matches(&RunSecret([7, 9]).attach_token().to_hex(), t));
+        assert!(!token_matches(&t.to_hex()[..31], t));
+        assert!(!token_matches("", t));
     }
 
     #[test]

@@ -37,6 +37,10 @@ pub struct RunInfo {
     /// How many times `supervisor resume` continued this run.
     #[serde(default)]
     pub resumes: u32,
+    /// Messages refused because they claim the oracle as sender but are not signed under the
+    /// run's key for it (in attach mode: an oracle that did not present the run's token).
+    #[serde(default)]
+    pub refused_oracle: u64,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, Default, PartialEq)]
@@ -79,6 +83,63 @@ pub struct RunArgs {
     /// The run directory (holds config.toml, run.json and the journal).
     #[arg(long = "run", value_name = "DIR")]
     pub run_dir: PathBuf,
+    /// The run's attach token, printed by `supervisor start` (an oracle a person attaches must
+    /// present it; also read from PREFHRL_ORACLE_TOKEN; the run's own processes need none).
+    #[arg(long, value_name = "TOKEN")]
+    pub token: Option<String>,
+}
+
+impl RunArgs {
+    /// The token given on the command line, else in [`crate::mac::TOKEN_ENV`].
+    pub fn presented_token(&self) -> Option<String> {
+        self.token.clone().or_else(|| std::env::var(crate::mac::TOKEN_ENV).ok()).filter(|t| !t.trim().is_empty())
+    }
+}
+
+/// Checks the token an oracle a person attaches to the run in `run_dir` presents: it must be
+/// the run's (compared with the one derived from `secret` when this process can read the
+/// secret; otherwise the run's processes judge it, refusing every message signed under a wrong
+/// one). Returns the key the oracle signs under; Err: the message for the person.
+pub fn check_attach_token(run_dir: &Path, presented: Option<&str>, secret: Option<crate::mac::RunSecret>) -> Result<crate::mac::RunSecret, String> {
+    let dir = run_dir.display();
+    let Some(presented) = presented else {
+        return Err(format!(
+            "oracle: the run in {dir} is in attach mode: an oracle must present the run's token, printed by `supervisor start` (`oracle human --run {dir} --token TOKEN`, or set {})",
+            crate::mac::TOKEN_ENV
+        ));
+    };
+    let key = crate::mac::RunSecret::from_hex(presented, "the token")
+        .map_err(|_| format!("oracle: the token given is not a run token (expected the 32 hex digits `supervisor start` printed for the run in {dir})"))?;
+    if let Some(s) = secret
+        && !crate::mac::token_matches(presented, s.attach_token())
+    {
+        return Err(format!("oracle: wrong token for the run in {dir}: it is not the token `supervisor start` printed for this run; the run refuses this oracle's answers"));
+    }
+    Ok(key)
+}
+
+/// A refused oracle says so to the run before it exits: one heartbeat signed under the key it
+/// was given (`None`: no token), which the run's processes refuse and count (the supervisor
+/// logs it and keeps the count in run.json).
+pub fn announce_refused_oracle(run_dir: &Path, key: Option<crate::mac::RunSecret>) {
+    let Ok(info) = RunInfo::load(run_dir) else { return };
+    crate::mac::install(None);
+    crate::mac::install_oracle_key(Some(key.unwrap_or(crate::mac::RunSecret([0, 0]))));
+    let sent = (|| -> anyhow::Result<()> {
+        let ipc = Ipc::open(info.run_id, &format!("oracle-refused-{}", std::process::id()))?;
+        let mut p = ipc.publisher::<Heartbeat>()?;
+        p.publish(Stamp { sender: ProcessId::Oracle, episode: 0, sequence: 0 }, |h: &mut Heartbeat| h.pid = std::process::id())?;
+        // The receivers connect to a new publisher on their next wake-up (≤ 100 ms): the sample
+        // stays in its buffer until then only while the publisher lives.
+        for _ in 0..10 {
+            std::thread::sleep(Duration::from_millis(50));
+            p.update_connections();
+        }
+        Ok(())
+    })();
+    if let Err(e) = sent {
+        tracing::debug!("telling the run about the refused attach: {e:#}");
+    }
 }
 
 #[derive(Debug, clap::Parser)]
@@ -154,8 +215,27 @@ where
         None if ctx.config.oracle.mode == prefhrl_config::OracleMode::Attach => crate::mac::RunSecret::load(&ctx.run_dir).ok(),
         None => None,
     };
-    let strange = secret.is_none();
+    let attach = ctx.config.oracle.mode == prefhrl_config::OracleMode::Attach;
+    // In attach mode the oracle's messages are signed under the run's token: the run's
+    // processes derive it from the secret, an attached oracle must be given it.
+    let oracle_key = if attach && process == ProcessId::Oracle && parent.is_none() {
+        let presented = args.presented_token();
+        match check_attach_token(&ctx.run_dir, presented.as_deref(), secret) {
+            Ok(k) => Some(k),
+            Err(m) => {
+                eprintln!("{m}");
+                announce_refused_oracle(&ctx.run_dir, presented.and_then(|t| crate::mac::RunSecret::from_hex(&t, "").ok()));
+                return ExitCode::from(2);
+            }
+        }
+    } else if attach {
+        secret.map(|s| s.attach_token())
+    } else {
+        None
+    };
+    let strange = secret.is_none() && oracle_key.is_none();
     crate::mac::install(secret);
+    crate::mac::install_oracle_key(oracle_key);
     // A child of the supervisor logs INFO into its logs/<process>.log (its stderr); a process a
     // person attached in a terminal stays quiet there.
     let stderr_log = if parent.is_some() { crate::trace::StderrLog::Verbose } else { crate::trace::StderrLog::Quiet };
@@ -431,9 +511,10 @@ pub fn replay<M: StateMachine>(
 /// supervisor's death.
 ///
 /// Order: subscribers first (so nothing published from now on is missed), then publishers,
-/// heartbeats, then the replay of the journal (a restarted process rebuilds its state; on a
-/// first start the journal holds nothing for it), then live samples, de-duplicated against
-/// what was replayed.
+/// the journal read (what was journaled before this process announced itself), heartbeats,
+/// then the replay of what was read (a restarted process rebuilds its state; on a first start
+/// the journal holds nothing for it), then live samples, de-duplicated against what was
+/// replayed.
 pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> anyhow::Result<()> {
     let process = machine.process();
     let name = process.name();
@@ -448,11 +529,16 @@ pub fn run_machine<M: StateMachine>(mut machine: M, ctx: &ProcessContext) -> any
     signals::install();
     let counters = inbox.counters.clone();
     let interval = Duration::from_millis(ctx.config.supervisor.heartbeat_interval_ms);
+    // The journal is read before the first heartbeat: the supervisor starts the run (and the
+    // physics its first Scene) once every process has beaten, and what is journaled from then
+    // on reaches this process live, through the subscribers made above. Read after it, a
+    // loaded machine let a fresh perception find Scene 0 in the journal and handle it as a
+    // replay (seen once in tests/grasp.rs: 11 `handle scene` spans of 12).
+    let jpath = ctx.journal_path();
+    let journal = if jpath.exists() { Some(Journal::open(&jpath)?) } else { None };
     let mut heartbeat = HeartbeatThread::start(ctx.run_id, process, interval, counters.clone())?;
 
-    let jpath = ctx.journal_path();
-    if jpath.exists() {
-        let journal = Journal::open(&jpath)?;
+    if let Some(journal) = journal {
         // A growing journal may end in the record being written; any other damage means the
         // journal cannot be trusted to rebuild this process: refuse, naming it.
         if let Some(d) = journal.damage() {

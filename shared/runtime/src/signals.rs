@@ -23,13 +23,16 @@ pub fn install() {
     INSTALL.call_once(|| {
         // Touch iceoryx2's signal singleton so that it registers its handlers now, not later
         // over ours.
-        if let Ok(node) = iceoryx2::prelude::NodeBuilder::new()
-            .config(&crate::ipc::iox_config())
-            .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::HandleTerminationRequests)
-            .create::<iceoryx2::prelude::ipc::Service>()
-        {
-            let _ = node.wait(std::time::Duration::ZERO);
-        }
+        // The node's creation and destruction clean up dead nodes: under the watchdog.
+        crate::deadline::guard("creating the signal-handling node", || {
+            if let Ok(node) = iceoryx2::prelude::NodeBuilder::new()
+                .config(&crate::ipc::iox_config())
+                .signal_handling_mode(iceoryx2::prelude::SignalHandlingMode::HandleTerminationRequests)
+                .create::<iceoryx2::prelude::ipc::Service>()
+            {
+                let _ = node.wait(std::time::Duration::ZERO);
+            }
+        });
         for sig in [libc::SIGINT, libc::SIGTERM] {
             // SAFETY: a plain sigaction with an async-signal-safe handler (atomics only).
             unsafe {

@@ -86,7 +86,7 @@ fn machine_handles_validates_dedupes_and_replays() {
 
     let ctx_dir = dir.clone();
     let worker = std::thread::spawn(move || {
-        let ctx = ProcessContext::load(ProcessId::Gating, &prefhrl_runtime::RunArgs { run_dir: ctx_dir }).unwrap();
+        let ctx = ProcessContext::load(ProcessId::Gating, &prefhrl_runtime::RunArgs { run_dir: ctx_dir, token: None }).unwrap();
         run_machine(EchoMachine, &ctx)
     });
     // Wait for its first heartbeat (it is up: subscribers exist).
