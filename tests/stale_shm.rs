@@ -139,6 +139,27 @@ fn a_stuck_open_fails_within_the_deadline_naming_the_file_and_a_stale_one_is_rem
     assert!(stderr.contains(&format!("held open by pid {} (sleep)", holder.id())), "the holder is not named: {stderr}");
     assert!(held.exists(), "a file a live process holds must not be removed");
 
+    // `resume` of the killed run: the same, and its run.json records the failure and the cause.
+    let t0 = Instant::now();
+    let resumed = Command::new(supervisor_bin())
+        .args(["resume", run.to_str().unwrap()])
+        .env(prefhrl_runtime::ipc::IOX_PREFIX_ENV, &prefix)
+        .env(&deadline_env.0, &deadline_env.1)
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let took = t0.elapsed();
+    let text = String::from_utf8_lossy(&resumed.stderr);
+    assert!(took < limit, "resume took {took:?}: {text}");
+    assert_eq!(resumed.status.code(), Some(1), "resume must fail: {text}");
+    assert!(text.contains("run failed") && text.contains(&held_name), "resume names no file: {text}");
+    let after = prefhrl_runtime::RunInfo::load(&run).unwrap();
+    assert_eq!(after.state, "failed");
+    assert!(after.cause.as_deref().is_some_and(|c| c.contains(&held_name) && c.contains("did not finish")), "cause: {:?}", after.cause);
+    let status = supervisor(&["status", run.to_str().unwrap()]);
+    let shown = String::from_utf8_lossy(&status.stdout);
+    assert!(shown.contains("failed: iceoryx2 did not finish"), "{shown}");
+
     // A process of the run started by hand: the same within the deadline (its node's creation
     // cleans up the dead nodes and hits the file).
     let t0 = Instant::now();

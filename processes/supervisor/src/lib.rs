@@ -268,7 +268,11 @@ fn install_oracle_key(config: &Config, secret: RunSecret) {
 fn record_give_up_in(run_dir: &Path) {
     let dir = run_dir.to_path_buf();
     prefhrl_runtime::deadline::on_give_up(move |cause| {
-        if let Ok(mut info) = RunInfo::load(&dir) {
+        // (Not a run another supervisor is running: a `resume` refused later would give up
+        // before it knows.)
+        if let Ok(mut info) = RunInfo::load(&dir)
+            && (info.supervisor_pid == std::process::id() || !supervisor_alive(&info))
+        {
             info.state = "failed".into();
             info.cause = Some(cause.to_string());
             if let Err(e) = info.save(&dir) {
@@ -345,6 +349,11 @@ pub fn supervisor_alive(info: &RunInfo) -> bool {
 /// afresh: each rebuilds its state from the journal (as after a restart) and the run goes on
 /// exactly as it would have. Exit codes as `start`.
 pub fn resume(run_dir: &Path, salvage: bool, verbose: bool) -> Result<ExitCode, Failure> {
+    // Stuck already in the first iceoryx2 call (it cleans up the dead run's nodes): the run is
+    // recorded as failed with the cause.
+    if RunInfo::load(run_dir).is_ok() {
+        record_give_up_in(run_dir);
+    }
     install_signals();
     let mut info = RunInfo::load(run_dir).map_err(usage)?;
     let run_dir = run_dir.canonicalize().map_err(usage)?;
