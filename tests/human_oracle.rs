@@ -1,4 +1,4 @@
-//! A human oracle session driven through a pseudo-terminal: `oracle human --run DIR` attaches to
+//! A human oracle session driven through a pseudo-terminal: `oracle human --run DIR` (the token in PREFHRL_ORACLE_TOKEN) attaches to
 //! a run, shows each query's two outcomes side by side, and the answers typed at the terminal
 //! (a, b, skip, an invalid line, quit) become the run's preferences.
 

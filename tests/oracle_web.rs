@@ -1,4 +1,5 @@
-//! The web oracle end to end: `oracle web --run DIR` attached to a real run.
+//! The web oracle end to end: `oracle web --run DIR --token T` attached to a real run (the token
+//! as `supervisor start` printed it; the page's URL carries the same).
 //!
 //! * A ball run and a grasp run, each answered by clicking (and one key press) in a real
 //!   headless Chromium driven over WebDriver (chromedriver; both installed by

@@ -1,11 +1,11 @@
 //! The `oracle` process: answers preference queries.
 //!
-//! * `oracle synthetic --run DIR`: true reward + N(0, σ²) noise ([`prefhrl_oracle::OracleMachine`]);
+//! * `oracle synthetic --run DIR [--token T]`: true reward + N(0, σ²) noise ([`prefhrl_oracle::OracleMachine`]);
 //!   the supervisor starts it when `oracle.mode = "synthetic"`, or a user attaches it to a run
 //!   with `oracle.mode = "attach"`.
-//! * `oracle human --run DIR`: a person answers in this terminal: both rollouts of each query
+//! * `oracle human --run DIR --token T`: a person answers in this terminal: both rollouts of each query
 //!   drawn as text, the outcome numbers and which way each is better; a, b, s (skip), q (quit).
-//! * `oracle web --run DIR [--port P]`: the same on a local web page (127.0.0.1 only, a URL
+//! * `oracle web --run DIR --token T [--port P]`: the same on a local web page (127.0.0.1 only, a URL
 //!   with the run's token printed on start; keys A / B / S or the buttons).
 //!
 //! A person's oracle attaches to a run whose config says `oracle.mode = "attach"`, presenting

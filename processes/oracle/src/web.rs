@@ -1,4 +1,4 @@
-//! The web face of the human oracle: `oracle web --run RUN_DIR` serves one page on 127.0.0.1.
+//! The web face of the human oracle: `oracle web --run RUN_DIR --token T` serves one page on 127.0.0.1.
 //!
 //! * [`WebOracle`] is the state machine the runtime runs: the pure [`HumanOracle`] plus the
 //!   page's state ([`PageState`], rebuilt when something shown changes and handed to the server
