@@ -139,6 +139,28 @@ fn a_stuck_open_fails_within_the_deadline_naming_the_file_and_a_stale_one_is_rem
     assert!(stderr.contains(&format!("held open by pid {} (sleep)", holder.id())), "the holder is not named: {stderr}");
     assert!(held.exists(), "a file a live process holds must not be removed");
 
+    // SIGTERM to a `start` stuck there (with a long deadline): it ends soon after, saying why.
+    let mut stuck = Command::new(supervisor_bin())
+        .args(["start", tiny.to_str().unwrap(), "--run-dir", dir.join("signalled").to_str().unwrap()])
+        .env(prefhrl_runtime::ipc::IOX_PREFIX_ENV, &prefix)
+        .env(prefhrl_runtime::deadline::DEADLINE_ENV, "600000")
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("signalled.stderr")).unwrap())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(stuck.try_wait().unwrap().is_none(), "start did not get stuck on the held file");
+    signal(stuck.id(), libc::SIGTERM);
+    let t0 = Instant::now();
+    let status = wait_exit(&mut stuck, "start after SIGTERM");
+    let took = t0.elapsed();
+    let stderr = std::fs::read_to_string(dir.join("signalled.stderr")).unwrap();
+    let after_signal = prefhrl_runtime::deadline::STUCK_AFTER_SIGNAL + Duration::from_secs(30);
+    assert!(took < after_signal, "start ended {took:?} after SIGTERM, beyond {after_signal:?}: {stderr}");
+    assert_eq!(status.code(), Some(1), "{stderr}");
+    assert!(stderr.contains("termination requested while iceoryx2 was stuck") && stderr.contains(&held_name), "{stderr}");
+
     // `resume` of the killed run: the same, and its run.json records the failure and the cause.
     let t0 = Instant::now();
     let resumed = Command::new(supervisor_bin())

@@ -12,8 +12,8 @@
 //!   this process's prefix ([`remove_half_created_files`]: 0 bytes, no live process holds them
 //!   open, older than [`HALF_CREATED_MIN_AGE`]), each named in a WARN; the spinning call then
 //!   finds the file gone and goes on;
-//! * past the deadline ([`DEADLINE_ENV`], default [`DEFAULT_DEADLINE`]), or one second after
-//!   SIGINT/SIGTERM arrived while the call is stuck, it gives up: the message names the call and
+//! * past the deadline ([`DEADLINE_ENV`], default [`DEFAULT_DEADLINE`]), or
+//!   [`STUCK_AFTER_SIGNAL`] after SIGINT/SIGTERM arrived while the call is stuck, it gives up: the message names the call and
 //!   every file that may block it (and who holds it open), the process's give-up hook runs (the
 //!   supervisor records the run as failed with that cause), and the process exits with status 1.
 //!   The call cannot be interrupted, so giving up on it means ending the process.
@@ -36,6 +36,9 @@ pub const DEADLINE_ENV: &str = "PREFHRL_IPC_DEADLINE_MS";
 /// milliseconds; iceoryx2's own retries (a service in creation, another process cleaning up a
 /// dead node) are bounded by its `creation_timeout` of 1 s per try.
 pub const DEFAULT_DEADLINE: Duration = Duration::from_secs(30);
+/// After SIGINT/SIGTERM, a guarded call stuck this long ends the process (the signal cannot
+/// reach the spinning call).
+pub const STUCK_AFTER_SIGNAL: Duration = Duration::from_secs(3);
 /// A guarded call running this long makes the watchdog look for stale files.
 pub const SUSPECT_AFTER: Duration = Duration::from_millis(1000);
 /// How old an empty file must be before it can count as abandoned (a live creator sizes its
@@ -194,7 +197,7 @@ fn watchdog() {
         if signalled && signalled_at.is_none() {
             signalled_at = Some(Instant::now());
         }
-        let stop_wait = signalled_at.is_some_and(|t| t.elapsed() >= Duration::from_secs(1)) && elapsed >= Duration::from_secs(1);
+        let stop_wait = signalled_at.is_some_and(|t| t.elapsed() >= STUCK_AFTER_SIGNAL) && elapsed >= STUCK_AFTER_SIGNAL;
         if elapsed >= limit || stop_wait {
             let why = if elapsed >= limit {
                 format!("iceoryx2 did not finish {what} within {:.1} s", limit.as_secs_f64())

@@ -21,6 +21,9 @@ extern "C" fn on_signal(sig: libc::c_int) {
 /// Installs the SIGINT/SIGTERM handlers (idempotent).
 pub fn install() {
     INSTALL.call_once(|| {
+        // Ours first, so that a signal while the node below is stuck in iceoryx2 is seen (the
+        // watchdog then ends the process), then again after iceoryx2 registered its own.
+        set_handlers();
         // Touch iceoryx2's signal singleton so that it registers its handlers now, not later
         // over ours.
         // The node's creation and destruction clean up dead nodes: under the watchdog.
@@ -33,17 +36,21 @@ pub fn install() {
                 let _ = node.wait(std::time::Duration::ZERO);
             }
         });
-        for sig in [libc::SIGINT, libc::SIGTERM] {
-            // SAFETY: a plain sigaction with an async-signal-safe handler (atomics only).
-            unsafe {
-                let mut sa: libc::sigaction = std::mem::zeroed();
-                sa.sa_sigaction = on_signal as *const () as usize;
-                libc::sigemptyset(&mut sa.sa_mask);
-                sa.sa_flags = 0; // no SA_RESTART: interrupt the epoll wait
-                libc::sigaction(sig, &sa, std::ptr::null_mut());
-            }
-        }
+        set_handlers();
     });
+}
+
+fn set_handlers() {
+    for sig in [libc::SIGINT, libc::SIGTERM] {
+        // SAFETY: a plain sigaction with an async-signal-safe handler (atomics only).
+        unsafe {
+            let mut sa: libc::sigaction = std::mem::zeroed();
+            sa.sa_sigaction = on_signal as *const () as usize;
+            libc::sigemptyset(&mut sa.sa_mask);
+            sa.sa_flags = 0; // no SA_RESTART: interrupt the epoll wait
+            libc::sigaction(sig, &sa, std::ptr::null_mut());
+        }
+    }
 }
 
 /// True once SIGINT or SIGTERM has arrived.
