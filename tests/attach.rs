@@ -109,9 +109,9 @@ fn a_killed_attached_oracle_is_cleaned_up_and_another_finishes_the_run() {
     let oracle_nodes = || {
         prefhrl_runtime::ipc::run_nodes(info.run_id).into_iter().filter(|(n, _)| n.ends_with("-oracle") || n.ends_with("-oracle-hb")).collect::<Vec<_>>()
     };
-    wait_until("the killed oracle's nodes removed", || oracle_nodes().is_empty());
-    let log = std::fs::read_to_string(run_dir.join("logs/supervisor.log")).unwrap_or_default();
-    assert!(log.contains("the attached oracle left"), "the supervisor does not say it cleaned up: {log}");
+    // (The supervisor logs it once the cleanup is done: the nodes may be gone a moment before.)
+    let said = || std::fs::read_to_string(run_dir.join("logs/supervisor.log")).unwrap_or_default().contains("the attached oracle left");
+    wait_until("the killed oracle's nodes removed, and the supervisor saying so", || oracle_nodes().is_empty() && said());
     assert!(sup.try_wait().unwrap().is_none(), "the run goes on without an oracle");
 
     let mut second = attach();
