@@ -82,7 +82,8 @@ fn usage_errors_exit_2() {
 fn shipped_configs_validate() {
     let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs");
     let mut n = 0;
-    for entry in std::fs::read_dir(&dir).unwrap() {
+    let levers = dir.join("levers");
+    for entry in std::fs::read_dir(&dir).unwrap().chain(std::fs::read_dir(&levers).unwrap()) {
         let path = entry.unwrap().path();
         if path.extension().is_some_and(|e| e == "toml") {
             let out = supervisor(&["validate", path.to_str().unwrap()]);
@@ -99,4 +100,42 @@ fn shipped_configs_validate() {
     (fast.grasp.icp_prune_keep, fast.grasp.icp_prune_points, fast.grasp.icp_prune_iterations) =
         (base.grasp.icp_prune_keep, base.grasp.icp_prune_points, base.grasp.icp_prune_iterations);
     assert_eq!(format!("{fast:?}"), format!("{base:?}"), "grasp_fast.toml differs from grasp.toml elsewhere");
+    levers_differ_from_their_base_only_where_they_say(&dir);
+}
+
+/// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
+/// in the settings its header names.
+fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
+    use prefhrl_config::Config;
+    let load = |name: &str| Config::load(&dir.join(name)).unwrap();
+    let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
+    let (default, previous) = (load("ball_throw.toml"), load("levers/previous_default.toml"));
+    let mut c = load("levers/local_model.toml");
+    assert_eq!(c.gating.forward_model_bandwidth, 0.5);
+    c.gating.forward_model_bandwidth = previous.gating.forward_model_bandwidth;
+    same(&c, &previous, "levers/local_model.toml");
+    let mut c = load("levers/prior_count.toml");
+    assert_eq!(c.gating.model_mean_prior_count, 2.0);
+    c.gating.model_mean_prior_count = previous.gating.model_mean_prior_count;
+    same(&c, &previous, "levers/prior_count.toml");
+    let mut c = load("levers/prior_count_fast.toml");
+    assert_eq!((c.gating.model_mean_prior_count, c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance), (2.0, 10, 0.05, 1e-6));
+    c.gating.model_mean_prior_count = previous.gating.model_mean_prior_count;
+    (c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance) =
+        (previous.learner.model_iterations, previous.learner.model_kl_tolerance, previous.learner.model_inner_tolerance);
+    same(&c, &previous, "levers/prior_count_fast.toml");
+    // The new default is prior_count_fast with the action spread 0.5.
+    let mut c = default.clone();
+    assert_eq!(c.gating.action_spread, 0.5);
+    c.gating.action_spread = 1.0;
+    same(&c, &load("levers/prior_count_fast.toml"), "ball_throw.toml against levers/prior_count_fast.toml");
+    let mut c = load("levers/spread_0.25.toml");
+    assert_eq!(c.gating.action_spread, 0.25);
+    c.gating.action_spread = default.gating.action_spread;
+    same(&c, &default, "levers/spread_0.25.toml");
+    let mut c = load("levers/spread_full.toml");
+    assert_eq!((c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance), (20, 1e-3, 1e-10));
+    (c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance) =
+        (default.learner.model_iterations, default.learner.model_kl_tolerance, default.learner.model_inner_tolerance);
+    same(&c, &default, "levers/spread_full.toml");
 }
