@@ -45,7 +45,11 @@
 //! the contacts and the executed ω's palm frame), with the cloud's normal nearest each centre
 //! (within 1.5 cm; otherwise the direction away from the other finger), cut out of `Scene(e)`'s
 //! cloud with radius `part_radius` and voxel edge `part_voxel`. Nothing grows on a failed
-//! grasp. A part needs at least `min_part_points` (100) points: a grasp on the side the camera
+//! grasp. With `grasp.part_keep_margin` = m ≥ 0 a learning rollout's part is kept only if the
+//! type it used matched the scene by ICP within m of the best type (its best d_icp ≥ the best
+//! over the types − m; a type with no ICP match, and every demonstration, keeps it): a grasp of
+//! another type's object that happened to lift it (the wrap of the large cylinder, the power
+//! grasp of the can) adds no part that would make its type match such objects next time. A part needs at least `min_part_points` (100) points: a grasp on the side the camera
 //! does not see adds none, and a part of a handful of points would fit any surface (it made
 //! every grasp type match every object equally well).
 //!
@@ -60,6 +64,19 @@
 //! interleave (the journal replays them in any order) nor on the timing. Every random draw (the
 //! partial clouds' seeds) comes from one RNG seeded from the run's seed, drawn in episode
 //! order.
+//!
+//! # Matching ahead
+//! The physics sends Scene(e) while the robot still executes an earlier episode, before the
+//! outcomes its match must see are in. While the machine waits for them it matches Scene(e)
+//! **ahead** against the database it has (span `candidates_ahead`): it prepares the cloud,
+//! draws the partial clouds (if the database is not empty, as the final match would, in the
+//! same place of the random stream) and registers every selected part
+//! ([`prefhrl_icp::SceneMatcher::candidates_cached`]). When the outcomes are in, the final
+//! match (span `candidates`) registers only the parts they added and redoes a (partial, type)'s
+//! fine pass only where its winner changed. The candidates are those of matching Scene(e) from
+//! scratch against the final database, bit for bit (prefhrl_icp's tests; the seed-1 runs'
+//! episodes are byte-identical), so the order of Algorithm 1 is kept: at F = 1 the candidates
+//! of e + 1 see the part of e. What moves is the work: most of it overlaps the rollout.
 
 
 // NaN-rejecting `!(x > 0)` checks are intended.
@@ -70,7 +87,7 @@ use std::collections::BTreeMap;
 use nalgebra::{Matrix2, Point3, Vector3};
 use prefhrl_config::Config;
 use prefhrl_grasp::ObjectPose;
-use prefhrl_icp::{Contact, ContactPart, ContactPartDb, IcpOptions, MatchOptions, PointCloud, SceneMatcher, icp_prior};
+use prefhrl_icp::{Contact, ContactPart, ContactPartDb, IcpOptions, MatchCache, MatchOptions, Partials, PointCloud, SceneMatcher, icp_prior};
 use prefhrl_protocol::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -123,6 +140,10 @@ pub struct PerceptionSettings {
     pub icp_prune_iterations: usize,
     /// Shape prefilter: parts per grasp type matched per scene, the nearest in shape (0: off).
     pub icp_part_prefilter: usize,
+    /// Which parts a type keeps (module docs, "Database growth"): `None` every successful
+    /// grasp's; `Some(m)` only a learning rollout's whose type's best ICP prior on the scene
+    /// was within m (units of d_scale) of the best type's.
+    pub part_keep_margin: Option<f64>,
 }
 
 impl Default for PerceptionSettings {
@@ -156,6 +177,7 @@ impl PerceptionSettings {
             icp_prune_points: g.icp_prune_points as usize,
             icp_prune_iterations: g.icp_prune_iterations as usize,
             icp_part_prefilter: g.icp_part_prefilter as usize,
+            part_keep_margin: (g.part_keep_margin >= 0.0).then_some(g.part_keep_margin),
         }
     }
 
@@ -197,6 +219,19 @@ pub struct GraspCandidate {
 struct Prepared {
     /// The object-frame cloud with normals and its KD-tree (`None`: empty or invalid cloud).
     matcher: Option<SceneMatcher>,
+    /// The scene's best ICP prior per grasp type (−∞: no ICP candidate of the type).
+    best_prior: [f64; GRASP_TYPES],
+    /// A demonstration's scene (a forced type).
+    forced: bool,
+}
+
+/// A scene matched ahead (module docs, "Matching ahead"): its prepared cloud, its partial
+/// clouds (drawn when the database was not empty) and the registrations made so far.
+struct Ahead {
+    episode: u64,
+    matcher: Option<SceneMatcher>,
+    partials: Option<Partials>,
+    cache: MatchCache,
 }
 
 /// The perception state machine of the grasping task.
@@ -216,6 +251,8 @@ pub struct GraspPerception {
     lag: u64,
     /// (episode, grasp type) of every part added.
     added: Vec<(u64, usize)>,
+    /// The next scene, matched ahead against the database before the outcomes it waits for.
+    ahead: Option<Ahead>,
 }
 
 impl GraspPerception {
@@ -244,6 +281,7 @@ impl GraspPerception {
             applied: 0,
             lag: u64::from(config.run.episodes_in_flight.max(1)) - 1,
             added: Vec::new(),
+            ahead: None,
         })
     }
 
@@ -260,7 +298,7 @@ impl GraspPerception {
     /// The candidates of `scene` against the current database, outside the episode bookkeeping
     /// (for benchmarks and inspection; draws from the machine's RNG).
     pub fn candidates_for(&mut self, scene: &Scene) -> Vec<GraspCandidate> {
-        self.match_scene(scene).0
+        self.match_scene(scene, None).0
     }
 
     /// The object-frame cloud of a scene (`None` if s̃ names no object or the cloud is empty).
@@ -280,20 +318,51 @@ impl GraspPerception {
         PointCloud::new(pts).ok()
     }
 
-    /// Candidates of one scene against the current database (draws from `rng`), and the
-    /// prepared cloud.
-    fn match_scene(&mut self, scene: &Scene) -> (Vec<GraspCandidate>, Prepared) {
+    /// The scene's object-frame cloud, downsampled, prepared for matching.
+    fn prepare(&self, scene: &Scene) -> Option<SceneMatcher> {
         let mut cloud = Self::object_frame_cloud(scene);
         if let (Some(c), true) = (&cloud, self.settings.cloud_voxel > 0.0) {
             cloud = c.voxel_downsample(self.settings.cloud_voxel).ok();
         }
-        let mut matcher = cloud.as_ref().and_then(|c| SceneMatcher::new(c, &self.opts).ok());
+        cloud.as_ref().and_then(|c| SceneMatcher::new(c, &self.opts).ok())
+    }
+
+    /// Matches `scene` ahead against the current database (module docs, "Matching ahead"):
+    /// draws its partial clouds if the database is not empty (as its final match would, in
+    /// the same place of the random stream) and registers every selected part.
+    fn match_ahead(&mut self, scene: &Scene) -> Ahead {
+        let mut matcher = self.prepare(scene);
+        let mut partials = None;
+        let mut cache = MatchCache::default();
+        if let Some(m) = matcher.as_mut()
+            && !self.db.is_empty()
+        {
+            let p = m.draw_partials(self.settings.partial_clouds, &mut self.rng, &self.opts);
+            if let Err(err) = m.candidates_cached(&self.db, &p, &self.opts, &mut cache) {
+                tracing::debug!(episode = scene.header.episode, %err, "ICP matching ahead failed (the final match reports it)");
+            }
+            partials = Some(p);
+        }
+        Ahead { episode: scene.header.episode, matcher, partials, cache }
+    }
+
+    /// Candidates of one scene against the current database (draws from `rng` unless `ahead`
+    /// drew its partial clouds), and the prepared cloud.
+    fn match_scene(&mut self, scene: &Scene, ahead: Option<Ahead>) -> (Vec<GraspCandidate>, Prepared) {
+        let (mut matcher, partials, mut cache) = match ahead {
+            Some(a) => (a.matcher, a.partials, a.cache),
+            None => (self.prepare(scene), None, MatchCache::default()),
+        };
         let mut out = Vec::new();
         if let Some(m) = matcher.as_mut()
             && !self.db.is_empty()
         {
+            let partials = match partials {
+                Some(p) => p,
+                None => m.draw_partials(self.settings.partial_clouds, &mut self.rng, &self.opts),
+            };
             {
-                match m.candidates(&self.db, self.settings.partial_clouds, &mut self.rng, &self.opts) {
+                match m.candidates_cached(&self.db, &partials, &self.opts, &mut cache) {
                     Ok(cands) => {
                         for c in cands {
                             let d = truncated_error(c.d_icp, c.inlier_fraction, self.settings.icp_max_distance);
@@ -320,7 +389,12 @@ impl GraspPerception {
         if out.len() > MAX_CANDIDATES {
             out.truncate(MAX_CANDIDATES);
         }
-        (out, Prepared { matcher })
+        let mut best_prior = [f64::NEG_INFINITY; GRASP_TYPES];
+        for c in out.iter().filter(|c| !c.fallback) {
+            let b = &mut best_prior[c.option as usize % GRASP_TYPES];
+            *b = b.max(c.d_icp);
+        }
+        (out, Prepared { matcher, best_prior, forced: forced.is_some() })
     }
 
     /// Adds the part of a successful grasp (module docs); returns whether one was added.
@@ -330,6 +404,17 @@ impl GraspPerception {
         }
         let e = o.header.episode;
         let k = o.option as usize;
+        if let Some(margin) = self.settings.part_keep_margin
+            && !prepared.forced
+            && k < GRASP_TYPES
+            && prepared.best_prior[k].is_finite()
+        {
+            let best = prepared.best_prior.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            if prepared.best_prior[k] < best - margin {
+                tracing::debug!(episode = e, grasp_type = k, "part not kept: the type's parts matched the scene worse than another type's");
+                return false;
+            }
+        }
         let Some(m) = prepared.matcher.as_ref() else {
             tracing::debug!(episode = e, "successful grasp without a cloud: no part");
             return false;
@@ -380,8 +465,9 @@ impl GraspPerception {
             let e = self.next_match;
             if self.applied >= e.saturating_sub(self.lag) && self.scenes.contains_key(&e) {
                 let Some(scene) = self.scenes.remove(&e) else { return };
-                let _span = tracing::info_span!("candidates", episode = e).entered();
-                let (cands, prepared) = self.match_scene(&scene);
+                let ahead = self.ahead.take().filter(|a| a.episode == e);
+                let _span = tracing::info_span!("candidates", episode = e, ahead = ahead.is_some()).entered();
+                let (cands, prepared) = self.match_scene(&scene, ahead);
                 let forced = scene.forced();
                 out.publish::<Candidates>(e, |m| {
                     m.set_forced(forced);
@@ -396,14 +482,23 @@ impl GraspPerception {
                 self.prepared.insert(e, prepared);
                 self.next_match += 1;
             } else {
-                let e = self.applied;
-                if e + self.lag >= self.next_match || !self.outcomes.contains_key(&e) {
+                let a = self.applied;
+                if a + self.lag < self.next_match && self.outcomes.contains_key(&a) {
+                    let (Some(o), Some(p)) = (self.outcomes.remove(&a), self.prepared.remove(&a)) else { return };
+                    let _span = tracing::info_span!("contact_part_db", episode = a).entered();
+                    self.apply_outcome(&o, &p);
+                    self.applied += 1;
+                } else if self.ahead.as_ref().is_none_or(|h| h.episode != e)
+                    && !self.db.is_empty()
+                    && let Some(scene) = self.scenes.get(&e)
+                {
+                    // Nothing else to do until an outcome arrives: match Scene(e) ahead.
+                    let scene = scene.clone();
+                    let _span = tracing::info_span!("candidates_ahead", episode = e).entered();
+                    self.ahead = Some(self.match_ahead(&scene));
+                } else {
                     return;
                 }
-                let (Some(o), Some(p)) = (self.outcomes.remove(&e), self.prepared.remove(&e)) else { return };
-                let _span = tracing::info_span!("contact_part_db", episode = e).entered();
-                self.apply_outcome(&o, &p);
-                self.applied += 1;
             }
         }
     }

@@ -6,7 +6,8 @@
 //!   partial point cloud of the object (world frame, ≤ [`MAX_CLOUD_POINTS`] points);
 //! - executes `Action(e)`: ω (object frame, [`prefhrl_grasp`]'s layout) with the grasp type of
 //!   the action's option, one [`prefhrl_grasp::rollout`]; the physics alone decides success;
-//! - publishes `Outcome(e)`: o = (Δp_xy, Δp_z, Δq), `lifted` = δ_lift, and the hand–object
+//! - publishes `Outcome(e)`: o = (Δp_xy, Δp_z, Δq) (or with `grasp.outcome = "hand"` the
+//!   object's (slip, tilt) in the hand and Δq: [`prefhrl_grasp::rollout`]), `lifted` = δ_lift, and the hand–object
 //!   contact points (object frame) of a successful grasp; no reward;
 //! - publishes `GroundTruth(e)`: the true reward (Eq. 19), `detail` = (γ_grasp, γ_lift,
 //!   success, the object's grasp type index) and `view` (s̃, the object's pose before the grasp
@@ -37,9 +38,11 @@
 //!
 //! # Episodes in flight
 //! The scenes do not depend on learning, so with `run.episodes_in_flight` = F the scenes of the
-//! next F episodes are out at any time: Scene(e + F) goes out right after the rollout of e
-//! (F = 1: Scene(e + 1), Algorithm 1), and the perception can match them while the robot
-//! works. The random stream draws every scene (object, pose, camera noise) in episode order and
+//! next F episodes are out at any time, and during a rollout one more: Scene(e + F) goes out
+//! when Action(e) arrives, before its rollout (F = 1: Scene(e + 1) while e executes), and the
+//! perception matches it against the database it has while the robot works, finishing the
+//! match once the outcomes it waits for are in (Algorithm 1's order is kept: the candidates of
+//! e + 1 still see the outcome of e; processes/perception's "Matching ahead"). The random stream draws every scene (object, pose, camera noise) in episode order and
 //! the rollouts draw nothing, so the scenes are the same whatever F and the timing.
 
 
@@ -69,6 +72,8 @@ pub struct GraspSettings {
     pub camera_resolution: usize,
     /// Demonstrations per grasp type (1..=12).
     pub demonstrations_per_type: usize,
+    /// The outcome o a rollout reports (`grasp.outcome`).
+    pub outcome: prefhrl_grasp::OutcomeKind,
 }
 
 impl Default for GraspSettings {
@@ -89,6 +94,10 @@ impl GraspSettings {
             camera_noise_std: g.camera_noise_std,
             camera_resolution: g.camera_resolution as usize,
             demonstrations_per_type: g.demonstrations_per_type as usize,
+            outcome: match g.outcome {
+                prefhrl_config::GraspOutcome::Tasks => prefhrl_grasp::OutcomeKind::Tasks,
+                prefhrl_config::GraspOutcome::Hand => prefhrl_grasp::OutcomeKind::Hand,
+            },
         }
     }
 
@@ -97,6 +106,7 @@ impl GraspSettings {
         let mut p = GraspParams::default();
         p.camera.noise_std = self.camera_noise_std;
         p.camera.resolution = self.camera_resolution;
+        p.outcome = self.outcome;
         p
     }
 }
@@ -167,6 +177,16 @@ impl GraspPhysics {
         }
     }
 
+    /// Publishes scenes until F + 1 are out, the one being executed included: called when an
+    /// Action arrives, before its rollout.
+    fn publish_scenes_ahead<O: Outbox>(&mut self, out: &mut O) {
+        while self.next_scene < self.total && (self.pending.len() as u64) < self.in_flight + 1 {
+            let e = self.next_scene;
+            self.publish_scene(e, out);
+            self.next_scene += 1;
+        }
+    }
+
     fn publish_scene<O: Outbox>(&mut self, e: u64, out: &mut O) {
         let demo = self.demos.get(e as usize).copied();
         let (object_id, pose, forced) = match demo {
@@ -207,6 +227,9 @@ impl GraspPhysics {
             tracing::warn!(episode = e, "action for an episode other than the oldest in flight; ignored");
             return;
         };
+        // The next scene goes out before the rollout, so the perception can match it while
+        // the robot works (module docs, "Episodes in flight").
+        self.publish_scenes_ahead(out);
         let _span = tracing::info_span!("rollout", episode = e).entered();
         let (grasp_type, omega) = match cur.demo {
             Some(d) => (d.grasp_type, d.omega),

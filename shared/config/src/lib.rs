@@ -47,6 +47,18 @@ pub enum RewardModelSpace {
     ContextParameter,
 }
 
+/// Which outcome o = φ(τ) the grasping task reports (docs/TASKS.md "Grasping").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GraspOutcome {
+    /// docs/TASKS.md: (Δp_xy, Δp_z, Δq) of the object relative to the table.
+    #[default]
+    Tasks,
+    /// (slip, tilt, Δq): the object's displacement (m) and rotation (rad) relative to the palm
+    /// from the closed fingers to the end of the hold, and Δq relative to the table.
+    Hand,
+}
+
 /// Which two outcomes a query compares.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -209,6 +221,14 @@ pub struct GraspConfig {
     /// the database; 0 (default): off, every part is matched (the exact search). With a value
     /// at or above a type's part count the candidates equal the exact search's.
     pub icp_part_prefilter: u32,
+    /// The outcome o of a grasp rollout: "tasks" (default, docs/TASKS.md: the object's motion
+    /// relative to the table) or "hand" (its slip and tilt relative to the palm during the
+    /// lift and the hold, and Δq). The true reward is the same either way.
+    pub outcome: GraspOutcome,
+    /// Which contact parts a grasp type keeps: < 0 (default −1): every successful grasp's (the
+    /// paper's rule); m ≥ 0: a learning rollout's only if its type's best ICP prior on the
+    /// scene was within m (units of `d_scale`) of the best type's (processes/perception).
+    pub part_keep_margin: f64,
 }
 
 impl Default for GraspConfig {
@@ -239,6 +259,8 @@ impl Default for GraspConfig {
             icp_prune_points: 16,
             icp_prune_iterations: 2,
             icp_part_prefilter: 0,
+            outcome: GraspOutcome::Tasks,
+            part_keep_margin: -1.0,
         }
     }
 }

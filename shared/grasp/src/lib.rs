@@ -23,7 +23,8 @@
 //! * [`objects`]: the object set ([`objects()`]), shapes, surface sampling, poses.
 //! * [`hand`]: hand geometry and the fixed closing motion of every [`GraspType`].
 //! * [`world`]: the rapier world ([`GraspSim`]) with a scripted-motion API.
-//! * [`rollout`]: one grasp ω → outcome o, contact counts, true reward ([`rollout()`]).
+//! * [`rollout`]: one grasp ω → outcome o (docs/TASKS.md's, or the object's slip and tilt in
+//!   the hand: [`OutcomeKind`]), contact counts, true reward ([`rollout()`]).
 //! * [`demo`]: the scripted demonstration planner and object ↔ world maps of ω.
 //! * [`canonical`]: demonstrations in canonical form under the objects' symmetries, and their
 //!   schedule over a run's first episodes.
@@ -82,5 +83,5 @@ pub use objects::{
     object, object_surface_points, objects, objects_of_type, sample_context, ObjectPose, ObjectShape, ObjectSpec,
 };
 pub use params::{GraspParams, MotorGains};
-pub use rollout::{true_reward, rollout, GraspRollout};
+pub use rollout::{hand_motion, true_reward, rollout, GraspRollout, OutcomeKind};
 pub use world::{GraspSim, PalmPose};

@@ -2,6 +2,7 @@
 
 use crate::camera::CameraParams;
 use crate::error::GraspError;
+use crate::rollout::OutcomeKind;
 
 /// Joint-motor gains of the fingers (rapier force-based position motors).
 ///
@@ -84,6 +85,8 @@ pub struct GraspParams {
     pub motors: MotorGains,
     /// Depth camera.
     pub camera: CameraParams,
+    /// Which outcome o a rollout reports (docs/TASKS.md's by default; [`crate::rollout`]).
+    pub outcome: OutcomeKind,
 }
 
 impl Default for GraspParams {
@@ -110,6 +113,7 @@ impl Default for GraspParams {
             table_friction: 0.5,
             motors: MotorGains::default(),
             camera: CameraParams::default(),
+            outcome: OutcomeKind::Tasks,
         }
     }
 }

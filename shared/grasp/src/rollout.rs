@@ -13,16 +13,27 @@
 //! 4. lift the palm by [`GraspParams::lift_height`] along world z ([`GraspParams::lift_time`]),
 //!    hold ([`GraspParams::hold_time`]), count γ_lift and record the object's "after" pose.
 //!
-//! Outcome o = (Δp_xy, Δp_z, Δq): the horizontal distance (m) and the vertical displacement
-//! (m, signed) of the object's centre between "before" and "after", and the angle of the
-//! relative rotation q_after·q_before⁻¹, Δq = 2·atan2(|v|, |w|) ∈ [0, π] (rad).
+//! Outcome ([`OutcomeKind`], `grasp.outcome` of the run configuration):
+//! * [`OutcomeKind::Tasks`] (docs/TASKS.md, the default): o = (Δp_xy, Δp_z, Δq), the horizontal
+//!   distance (m) and the vertical displacement (m, signed) of the object's centre between
+//!   "before" and "after", and the angle of the relative rotation q_after·q_before⁻¹,
+//!   Δq = 2·atan2(|v|, |w|) ∈ [0, π] (rad).
+//! * [`OutcomeKind::Hand`]: o = (slip, tilt, Δq), what a person watching the lift sees of the
+//!   object *in the hand*: with T_c = P_c⁻¹·O_c the object's pose in the palm frame when the
+//!   fingers have closed (step 3, P the palm's and O the object's pose in the world) and T_a
+//!   the same after the hold, slip = ‖t(T_a) − t(T_c)‖ (m: how far the object's centre moved
+//!   relative to the palm during the lift and the hold) and tilt = ∠(R(T_a)·R(T_c)⁻¹) ∈ [0, π]
+//!   (rad: how far it turned in the hand); Δq as above (the true reward's term). A rigid hold
+//!   gives slip = tilt = 0; an object left on the table gives slip = the lift height (0.2 m);
+//!   one that slid 3 cm down the fingers gives 0.03. Both are computed in every rollout
+//!   ([`GraspRollout::hand_motion`]); the true reward does not depend on the choice.
 //!
 //! γ counts hand–object contact points ([`crate::GraspSim::hand_contacts`]); δ_lift = 1 iff
 //! γ_lift > 5; the true reward is Eq. 19, see [`true_reward`].
 
 use std::time::Instant;
 
-use nalgebra::{Quaternion, UnitQuaternion};
+use nalgebra::{Isometry3, Quaternion, UnitQuaternion};
 
 use crate::demo::omega_object_to_world;
 use crate::error::GraspError;
@@ -34,11 +45,28 @@ use crate::world::{GraspSim, PalmPose};
 /// Largest number of contact points reported with a successful grasp.
 pub const MAX_REPORTED_CONTACTS: usize = 64;
 
+/// Which outcome o = φ(τ) a rollout reports (module docs).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum OutcomeKind {
+    /// docs/TASKS.md: (Δp_xy m, Δp_z m, Δq rad) of the object relative to the table.
+    #[default]
+    Tasks,
+    /// (slip m, tilt rad) of the object relative to the palm during the lift and the hold, and
+    /// Δq rad relative to the table.
+    Hand,
+}
+
 /// The result of one rollout.
 #[derive(Debug, Clone, PartialEq)]
 pub struct GraspRollout {
-    /// o = (Δp_xy m, Δp_z m, Δq rad).
+    /// o: (Δp_xy m, Δp_z m, Δq rad) with [`OutcomeKind::Tasks`], (slip m, tilt rad, Δq rad)
+    /// with [`OutcomeKind::Hand`].
     pub outcome: [f64; 3],
+    /// (Δp_xy m, Δp_z m, Δq rad) of the object relative to the table, whatever the outcome kind.
+    pub table_motion: [f64; 3],
+    /// (slip m, tilt rad) of the object relative to the palm from the closed fingers to the
+    /// end of the hold ([`hand_motion`]), whatever the outcome kind.
+    pub hand_motion: [f64; 2],
     /// Hand–object contact points when the fingers have closed.
     pub gamma_grasp: u32,
     /// Hand–object contact points after the hold.
@@ -107,6 +135,20 @@ pub fn outcome_between(before: &([f64; 3], [f64; 4]), after: &([f64; 3], [f64; 4
     [dx.hypot(dy), after.0[2] - before.0[2], rotation_angle(before.1, after.1)]
 }
 
+/// The object's motion relative to the palm between two instants c and a (module docs):
+/// with T = P⁻¹·O the object's pose in the palm frame, slip = ‖t(T_a) − t(T_c)‖ (m) and
+/// tilt = the angle of R(T_a)·R(T_c)⁻¹ (rad, [0, π]). Zero when the object moved rigidly with
+/// the palm; the palm's own travel when the object stayed where it was and the palm only
+/// translated.
+pub fn hand_motion(palm_c: &Isometry3<f64>, object_c: &Isometry3<f64>, palm_a: &Isometry3<f64>, object_a: &Isometry3<f64>) -> [f64; 2] {
+    let tc = palm_c.inverse() * object_c;
+    let ta = palm_a.inverse() * object_a;
+    let slip = (ta.translation.vector - tc.translation.vector).norm();
+    let rel = ta.rotation * tc.rotation.inverse();
+    let q = rel.quaternion();
+    [slip, 2.0 * q.imag().norm().atan2(q.w.abs())]
+}
+
 /// Executes ω with grasp type `grasp_type` on object `object_id` resting at `pose`.
 pub fn rollout(
     params: &GraspParams,
@@ -136,14 +178,20 @@ pub fn rollout(
     sim.wait(params.close_settle_time)?;
     let closed_angles = sim.finger_angles();
     let gamma_grasp = sim.hand_contacts().len() as u32;
+    let (palm_closed, object_closed) = (sim.palm_pose().isometry(), sim.object_isometry());
     sim.translate_palm([0.0, 0.0, params.lift_height], params.lift_time)?;
     sim.wait(params.hold_time)?;
     let lift_contacts = sim.hand_contacts();
     let gamma_lift = lift_contacts.len() as u32;
     let after = sim.object_pose();
-    let outcome = outcome_between(&before, &after);
+    let table_motion = outcome_between(&before, &after);
+    let hand_motion = hand_motion(&palm_closed, &object_closed, &sim.palm_pose().isometry(), &sim.object_isometry());
+    let outcome = match params.outcome {
+        OutcomeKind::Tasks => table_motion,
+        OutcomeKind::Hand => [hand_motion[0], hand_motion[1], table_motion[2]],
+    };
     let lifted = gamma_lift > params.lift_contact_threshold;
-    let true_reward = true_reward(params.c1, params.c2, lifted, outcome[2], gamma_grasp, gamma_lift);
+    let true_reward = true_reward(params.c1, params.c2, lifted, table_motion[2], gamma_grasp, gamma_lift);
     let contacts_object_frame = if lifted {
         let n = lift_contacts.len();
         let take = n.min(MAX_REPORTED_CONTACTS);
@@ -158,6 +206,8 @@ pub fn rollout(
     };
     Ok(GraspRollout {
         outcome,
+        table_motion,
+        hand_motion,
         gamma_grasp,
         gamma_lift,
         lifted,

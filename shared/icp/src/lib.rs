@@ -59,7 +59,7 @@ pub use error::{IcpError, Result};
 pub use icp::{IcpMethod, IcpOptions, IcpResult, IcpScratch, IcpTarget, icp, icp_clouds, pose_error};
 pub use kdtree::KdIndex;
 pub use matching::{
-    Candidate, MatchOptions, SceneMatcher, icp_prior, icp_prior_gaussian, match_candidates,
+    Candidate, MatchCache, MatchOptions, Partials, SceneMatcher, icp_prior, icp_prior_gaussian, match_candidates,
 };
 pub use normals::{NormalOrientation, estimate_cloud_normals, estimate_normals};
 pub use parts::{

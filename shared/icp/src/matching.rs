@@ -52,6 +52,19 @@
 //!   bit-identical for any thread count.
 //! * Options are validated once per call, not per registration.
 //!
+//! ## Matching ahead ([`SceneMatcher::candidates_cached`])
+//! The partial clouds of a scene are drawn once ([`SceneMatcher::draw_partials`]) and every
+//! registration of a (partial, grasp type, part) is kept in a [`MatchCache`], with each unit's
+//! finished candidate (its winning pair (j, m) after the fine pass and refinement). A later
+//! call on the same scene, against a database that has grown since (parts are only appended
+//! and never change), registers only the parts it has not seen, re-runs the selection scan
+//! over the cached results in the same (j, m) order, and redoes the fine pass only where the
+//! winner changed: the candidates are those of one [`SceneMatcher::candidates`] call against
+//! the grown database, bit for bit. The perception uses it to match a scene while the robot
+//! still executes the episode before it, and to finish it when that episode's outcome has
+//! added its part. Under a stage-0 cut that changes which pairs are kept the cache is not used
+//! (the kept pairs depend on every selected part).
+//!
 //! [`icp_prior`] turns d into the prior term of Eq. 18 so that a better (smaller) error gives a
 //! **larger** score.
 
@@ -204,6 +217,53 @@ pub struct Candidate {
     pub seed: usize,
 }
 
+/// The random partial clouds of one scene ([`SceneMatcher::draw_partials`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Partials {
+    /// Seed point (index into the cloud) of each partial, in draw order.
+    seeds: Vec<usize>,
+    /// Sorted cloud indices of each partial.
+    sets: Vec<Vec<usize>>,
+    /// The partials matched: the first of each distinct point set.
+    distinct: Vec<usize>,
+    /// first[i]: the slot in `distinct` of partial i's point set.
+    first: Vec<usize>,
+}
+
+impl Partials {
+    /// The seed points, in draw order.
+    pub fn seeds(&self) -> &[usize] {
+        &self.seeds
+    }
+}
+
+/// The registrations of one (distinct partial, grasp type) of a scene, kept between calls.
+#[derive(Clone, Debug, Default)]
+struct UnitCache {
+    /// Part j → the pass's result of each of its M yaw hypotheses (`None`: the registration
+    /// failed).
+    pass: std::collections::BTreeMap<usize, Vec<Option<IcpResult>>>,
+    /// The winning pair (j, m) of the last call and its candidate after the fine pass and the
+    /// refinement (`None`: rejected there).
+    finished: Option<((usize, usize), Option<Candidate>)>,
+}
+
+/// What [`SceneMatcher::candidates_cached`] keeps of a scene between calls: the registration of
+/// every (distinct partial, grasp type, part) matched so far, and each unit's finished
+/// candidate. Parts of the database never change once added, so a later call needs to register
+/// only the parts added since (module docs, "Matching ahead").
+#[derive(Debug, Default)]
+pub struct MatchCache {
+    units: Vec<std::sync::Mutex<UnitCache>>,
+}
+
+impl MatchCache {
+    /// Number of (partial, grasp type, part) registrations held.
+    pub fn registered(&self) -> usize {
+        self.units.iter().map(|u| u.lock().map_or(0, |u| u.pass.len())).sum()
+    }
+}
+
 /// Buffers of one matching worker (one per thread), reused across partial clouds and scenes.
 #[derive(Clone, Debug, Default)]
 struct Worker {
@@ -307,6 +367,13 @@ impl SceneMatcher {
         opts: &MatchOptions,
     ) -> Result<Vec<Candidate>> {
         opts.validate()?;
+        let partials = self.draw_partials(n_partials, rng, opts);
+        self.candidates_cached(db, &partials, opts, &mut MatchCache::default())
+    }
+
+    /// The N random partial clouds of [`SceneMatcher::candidates`]: N seeds drawn from `rng`
+    /// (one `random_range` each), their point sets, and which are copies of an earlier one.
+    pub fn draw_partials<R: Rng + ?Sized>(&self, n_partials: usize, rng: &mut R, opts: &MatchOptions) -> Partials {
         let seeds: Vec<usize> = (0..n_partials).map(|_| rng.random_range(0..self.cloud.len())).collect();
         let sets: Vec<Vec<usize>> = seeds
             .iter()
@@ -329,37 +396,67 @@ impl SceneMatcher {
                 }
             }
         }
+        Partials { seeds, sets, distinct, first }
+    }
+
+    /// [`SceneMatcher::candidates`] on partial clouds drawn before ([`SceneMatcher::draw_partials`]),
+    /// reusing the registrations `cache` holds from earlier calls on the same scene and
+    /// partials (module docs, "Matching ahead"): the result is that of
+    /// [`SceneMatcher::candidates`] with the same draws against `db`, bit for bit, however
+    /// many parts were added to `db` since the cache was filled (parts are only appended).
+    /// `opts` must be the same in every call with one cache.
+    pub fn candidates_cached(
+        &mut self,
+        db: &ContactPartDb,
+        partials: &Partials,
+        opts: &MatchOptions,
+        cache: &mut MatchCache,
+    ) -> Result<Vec<Candidate>> {
+        opts.validate()?;
+        let Partials { seeds, sets, distinct, first } = partials;
+        let n_partials = seeds.len();
         let n_types = db.num_types();
+        let units = distinct.len() * n_types;
+        if cache.units.len() != units {
+            cache.units = (0..units).map(|_| std::sync::Mutex::new(UnitCache::default())).collect();
+        }
+        let cells = &cache.units;
         let selected = self.selected_parts(db, opts)?;
         let selected = &selected;
         let (cloud, tree) = (&self.cloud, &self.tree);
-        // Serial: one unit per distinct partial (all types). Threaded: one unit per (distinct
-        // partial, grasp type), handed out in that order to whichever worker is free; a unit's
-        // result does not depend on the worker, and they are put back in unit order.
-        let threads = if n_types == 0 { 1 } else { opts.threads.min(distinct.len() * n_types).max(1) };
+        // One unit per (distinct partial, grasp type), handed out in that order to whichever
+        // worker is free; a unit's result does not depend on the worker, and they are put back
+        // in unit order. A unit's cache cell is locked by the one worker matching it.
+        let threads = if n_types == 0 { 1 } else { opts.threads.min(units).max(1) };
         if self.workers.len() < threads {
             self.workers.resize_with(threads, Worker::default);
         }
-        let mut results: Vec<Vec<Candidate>> = Vec::with_capacity(distinct.len());
-        let mut error: Option<(usize, IcpError)> = None;
+        let run_unit = |u: usize, worker: &mut Worker| -> Result<Vec<Candidate>> {
+            let (slot, k) = (u / n_types, u % n_types);
+            let i = distinct[slot];
+            let mut cell = cells[u].lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+            match_set(cloud, tree, db, selected, k..k + 1, &sets[i], seeds[i], opts, worker, Some(&mut cell))
+        };
+        let mut by_unit: Vec<Option<Result<Vec<Candidate>>>> = Vec::with_capacity(units);
         if threads == 1 {
-            for &i in &distinct {
-                match match_set(cloud, tree, db, selected, 0..n_types, &sets[i], seeds[i], opts, &mut self.workers[0]) {
-                    Ok(c) => results.push(c),
-                    Err(e) => {
-                        error = Some((results.len(), e));
-                        break;
-                    }
+            // Serial: in unit order, stopping at the first error (as the threaded results are
+            // read below).
+            for u in 0..units {
+                let r = run_unit(u, &mut self.workers[0]);
+                let failed = r.is_err();
+                by_unit.push(Some(r));
+                if failed {
+                    break;
                 }
             }
+            by_unit.resize_with(units, || None);
         } else {
-            let units = distinct.len() * n_types;
             let next = std::sync::atomic::AtomicUsize::new(0);
             let per_worker: Vec<Vec<(usize, Result<Vec<Candidate>>)>> = std::thread::scope(|scope| {
                 let handles: Vec<_> = self.workers[..threads]
                     .iter_mut()
                     .map(|worker| {
-                        let (distinct, sets, seeds, next) = (&distinct, &sets, &seeds, &next);
+                        let (next, run_unit) = (&next, &run_unit);
                         scope.spawn(move || {
                             let mut done = Vec::new();
                             loop {
@@ -367,9 +464,7 @@ impl SceneMatcher {
                                 if u >= units {
                                     return done;
                                 }
-                                let (slot, k) = (u / n_types, u % n_types);
-                                let i = distinct[slot];
-                                done.push((u, match_set(cloud, tree, db, selected, k..k + 1, &sets[i], seeds[i], opts, worker)));
+                                done.push((u, run_unit(u, worker)));
                             }
                         })
                     })
@@ -379,31 +474,32 @@ impl SceneMatcher {
                     .map(|h| h.join().unwrap_or_else(|panic| std::panic::resume_unwind(panic)))
                     .collect()
             });
-            let mut by_unit: Vec<Option<Result<Vec<Candidate>>>> = vec![None; units];
+            by_unit.resize_with(units, || None);
             for (u, r) in per_worker.into_iter().flatten() {
                 by_unit[u] = Some(r);
             }
-            // Partial by partial, types in order; the first error (in that order) ends it, as
-            // in the serial loop.
-            'partials: for slot in 0..distinct.len() {
-                let mut cands = Vec::new();
-                for unit in &mut by_unit[slot * n_types..(slot + 1) * n_types] {
-                    match unit.take() {
-                        Some(Ok(c)) => cands.extend(c),
-                        Some(Err(e)) => {
-                            error = Some((slot, e));
-                            break 'partials;
-                        }
-                        None => unreachable!("every unit is matched"),
+        }
+        // Partial by partial, types in order; the first error (in that order) ends it.
+        let mut results: Vec<Vec<Candidate>> = Vec::with_capacity(distinct.len());
+        let mut error: Option<(usize, IcpError)> = None;
+        'partials: for slot in 0..distinct.len() {
+            let mut cands = Vec::new();
+            for unit in &mut by_unit[slot * n_types..(slot + 1) * n_types] {
+                match unit.take() {
+                    Some(Ok(c)) => cands.extend(c),
+                    Some(Err(e)) => {
+                        error = Some((slot, e));
+                        break 'partials;
                     }
+                    None => unreachable!("every unit before the first error is matched"),
                 }
-                results.push(cands);
             }
+            results.push(cands);
         }
         let mut out = Vec::with_capacity(n_partials * n_types);
         for (i, &slot) in first.iter().enumerate() {
             // Slots are numbered in order of first appearance, so the first partial at or past
-            // the failed slot is its first occurrence: where the serial loop stops.
+            // the failed slot is its first occurrence: where a serial loop stops.
             if let Some((bad, e)) = &error
                 && slot >= *bad
             {
@@ -432,7 +528,7 @@ impl SceneMatcher {
         self.tree.within_into(&seed_pt, opts.partial_radius, &mut self.idx);
         self.idx.sort_unstable();
         let selected = self.selected_parts(db, opts)?;
-        match_set(&self.cloud, &self.tree, db, &selected, 0..db.num_types(), &self.idx, seed, opts, &mut self.workers[0])
+        match_set(&self.cloud, &self.tree, db, &selected, 0..db.num_types(), &self.idx, seed, opts, &mut self.workers[0], None)
     }
 
     /// s of `part` placed by `h`, each contact refined on the cloud within `radius` (module
@@ -456,7 +552,10 @@ impl SceneMatcher {
 
 /// The candidates of the grasp types `types` on the partial cloud of the (sorted) indices `idx`
 /// into `cloud` (`seed`: its seed point, reported in the candidates), visiting of type k only
-/// the parts `selected[k]` (ascending indices). `opts` are validated by the caller.
+/// the parts `selected[k]` (ascending indices). `opts` are validated by the caller. With
+/// `cache` (one grasp type only: `types` of length 1) the registrations of parts matched in an
+/// earlier call on the same partial are reused and the new ones stored (not under a stage-0
+/// cut, whose kept pairs depend on every selected part).
 #[allow(clippy::too_many_arguments)]
 fn match_set(
     cloud: &PointCloud,
@@ -468,7 +567,9 @@ fn match_set(
     seed: usize,
     opts: &MatchOptions,
     w: &mut Worker,
+    mut cache: Option<&mut UnitCache>,
 ) -> Result<Vec<Candidate>> {
+    debug_assert!(cache.is_none() || types.len() == 1, "a cache holds one grasp type");
     if idx.len() < opts.min_partial_points.max(6) {
         return Ok(Vec::new());
     }
@@ -503,8 +604,10 @@ fn match_set(
         // Stage 0: keep[j·M + m] for the `prune_keep` best pairs of the selected parts (all of
         // their pairs without it).
         w.keep.clear();
+        let mut pruned = false;
         match opts.prune_keep {
             Some(t) if t < sel.len() * n_inits => {
+                pruned = true;
                 w.rank.clear();
                 w.stage0.clear();
                 if resume {
@@ -535,59 +638,82 @@ fn match_set(
                 w.stage0.clear();
             }
         }
-        let mut best: Option<(usize, IcpResult)> = None;
+        let mut cell = if pruned { None } else { cache.as_deref_mut() };
+        // The first pair (in (j, m) order) with the least error wins: ties keep the earlier.
+        let mut best: Option<(usize, usize, IcpResult)> = None;
+        let mut fresh: Vec<Option<IcpResult>> = Vec::with_capacity(n_inits);
         for &j in sel {
             let part = &parts[j];
             if !w.keep[j * n_inits..(j + 1) * n_inits].contains(&true) {
                 continue;
             }
-            let src = strided(part.points(), pass_points, &mut w.sub);
-            for (m, init) in inits.iter().enumerate() {
-                let pair = j * n_inits + m;
-                if !w.keep[pair] {
-                    continue;
+            let have = cell.as_ref().is_some_and(|c| c.pass.contains_key(&j));
+            if !have {
+                {
+                    fresh.clear();
+                    let src = strided(part.points(), pass_points, &mut w.sub);
+                    for (m, init) in inits.iter().enumerate() {
+                        let pair = j * n_inits + m;
+                        let r = if !w.keep[pair] {
+                            None
+                        } else {
+                            match w.stage0.get(pair) {
+                                // Resume: continue stage 0's registration with the rest of the budget.
+                                Some(None) => None,
+                                Some(Some(r0)) if r0.converged || rest.max_iterations == 0 => Some(r0.clone()),
+                                Some(Some(r0)) => icp_prevalidated(src, &target, &r0.transform, &rest, &mut w.scratch).ok(),
+                                None => icp_prevalidated(src, &target, init, pass, &mut w.scratch).ok(),
+                            }
+                        };
+                        fresh.push(r);
+                    }
                 }
-                let r = match w.stage0.get(pair) {
-                    // Resume: continue stage 0's registration with the rest of the budget.
-                    Some(None) => continue,
-                    Some(Some(r0)) if r0.converged || rest.max_iterations == 0 => Ok(r0.clone()),
-                    Some(Some(r0)) => icp_prevalidated(src, &target, &r0.transform, &rest, &mut w.scratch),
-                    None => icp_prevalidated(src, &target, init, pass, &mut w.scratch),
-                };
-                let Ok(r) = r else { continue };
+                if let Some(c) = cell.as_deref_mut() {
+                    c.pass.insert(j, std::mem::take(&mut fresh));
+                }
+            }
+            let results: &[Option<IcpResult>] = match cell.as_deref() {
+                Some(c) => c.pass.get(&j).map_or(&[][..], Vec::as_slice),
+                None => &fresh,
+            };
+            for (m, r) in results.iter().enumerate() {
+                let Some(r) = r else { continue };
                 // In the coarse pass the fraction is checked after refinement only.
                 if coarse.is_none() && r.inlier_fraction < opts.min_inlier_fraction {
                     continue;
                 }
-                if best.as_ref().is_none_or(|(_, b)| r.rmse < b.rmse) {
-                    best = Some((j, r));
+                if best.as_ref().is_none_or(|(_, _, b)| r.rmse < b.rmse) {
+                    best = Some((j, m, r.clone()));
                 }
             }
         }
-        let Some((j, mut r)) = best else { continue };
-        if coarse.is_some() {
-            let Ok(fine) = icp_prevalidated(parts[j].points(), &target, &r.transform, &opts.icp, &mut w.scratch)
-            else {
-                continue;
-            };
-            r = fine;
-            if r.inlier_fraction < opts.min_inlier_fraction {
-                continue;
-            }
+        let Some((j, m, mut r)) = best else { continue };
+        if let Some(c) = cell.as_deref()
+            && let Some(((cj, cm), done)) = &c.finished
+            && (*cj, *cm) == (j, m)
+        {
+            out.extend(done.clone().map(|c| Candidate { seed, ..c }));
+            continue;
         }
-        let s = match opts.refine_radius {
-            Some(rad) => refined_location(cloud, tree, &parts[j], &r.transform, rad, &mut w.idx),
-            None => parts[j].location_vector(&r.transform),
+        let finish = |r: &mut IcpResult, w: &mut Worker| -> Option<Candidate> {
+            if coarse.is_some() {
+                let fine = icp_prevalidated(parts[j].points(), &target, &r.transform, &opts.icp, &mut w.scratch).ok()?;
+                *r = fine;
+                if r.inlier_fraction < opts.min_inlier_fraction {
+                    return None;
+                }
+            }
+            let s = match opts.refine_radius {
+                Some(rad) => refined_location(cloud, tree, &parts[j], &r.transform, rad, &mut w.idx),
+                None => parts[j].location_vector(&r.transform),
+            };
+            Some(Candidate { grasp_type: k, s, d_icp: r.rmse, part: j, transform: r.transform, inlier_fraction: r.inlier_fraction, seed })
         };
-        out.push(Candidate {
-            grasp_type: k,
-            s,
-            d_icp: r.rmse,
-            part: j,
-            transform: r.transform,
-            inlier_fraction: r.inlier_fraction,
-            seed,
-        });
+        let done = finish(&mut r, w);
+        if let Some(c) = cell.as_deref_mut() {
+            c.finished = Some(((j, m), done.clone()));
+        }
+        out.extend(done);
     }
     Ok(out)
 }

@@ -125,3 +125,38 @@ fn prefilter_at_the_database_size_is_the_exact_search_and_below_it_visits_only_k
     let bad = MatchOptions { part_prefilter: Some(0), ..base };
     assert!(matches!(bad.validate(), Err(IcpError::InvalidParameter { name: "part_prefilter", .. })));
 }
+
+/// Matching ahead: a scene matched against a database that then grows part by part (the
+/// registrations kept in one [`MatchCache`]) gives after every addition the candidates of a
+/// fresh [`SceneMatcher::candidates`] call on the grown database with the same draws, bit for
+/// bit — exact search and prefilter, 1 and 2 threads — and registers each part only once.
+#[test]
+fn matching_ahead_on_a_growing_database_equals_matching_from_scratch() {
+    let mut r = rng(5);
+    let full = database(&mut r);
+    let scene = Shape::Box { half: Vector3::new(0.045, 0.016, 0.024) }
+        .sample(1500, &mut r)
+        .unwrap()
+        .transformed(&Isometry3::translation(0.2, 0.1, 0.0));
+    for (threads, prefilter) in [(1, None), (2, None), (1, Some(2)), (2, Some(3))] {
+        let opts = MatchOptions { partial_radius: 0.03, threads, part_prefilter: prefilter, ..MatchOptions::default() };
+        let mut db = ContactPartDb::for_task();
+        let mut ahead = SceneMatcher::new(&scene, &opts).unwrap();
+        let partials = ahead.draw_partials(12, &mut rng(9), &opts);
+        let mut cache = MatchCache::default();
+        let mut added = 0;
+        for k in 0..full.num_types() {
+            for part in full.parts(k).unwrap() {
+                db.add(k, part.clone()).unwrap();
+                added += 1;
+                let cached = ahead.candidates_cached(&db, &partials, &opts, &mut cache).unwrap();
+                let fresh = SceneMatcher::new(&scene, &opts).unwrap().candidates(&db, 12, &mut rng(9), &opts).unwrap();
+                assert_eq!(cached, fresh, "{threads} threads, prefilter {prefilter:?}, {added} parts");
+                assert!(!fresh.is_empty());
+            }
+        }
+        // Each (distinct partial, type, part) registered at most once, whatever the calls.
+        let distinct = partials.seeds().len();
+        assert!(cache.registered() <= distinct * added, "{} > {distinct}·{added}", cache.registered());
+    }
+}
