@@ -42,7 +42,9 @@
 //! when Action(e) arrives, before its rollout (F = 1: Scene(e + 1) while e executes), and the
 //! perception matches it against the database it has while the robot works, finishing the
 //! match once the outcomes it waits for are in (Algorithm 1's order is kept: the candidates of
-//! e + 1 still see the outcome of e; processes/perception's "Matching ahead"). The random stream draws every scene (object, pose, camera noise) in episode order and
+//! e + 1 still see the outcome of e; processes/perception's "Matching ahead").
+//! `PREFHRL_GRASP_NO_SCENE_AHEAD=1` in the environment sends it after the rollout instead (the
+//! timing before matching ahead, for comparisons; the episodes are the same). The random stream draws every scene (object, pose, camera noise) in episode order and
 //! the rollouts draw nothing, so the scenes are the same whatever F and the timing.
 
 
@@ -134,6 +136,9 @@ pub struct GraspPhysics {
     next_scene: u64,
     rng: ChaCha8Rng,
     done: u64,
+    /// Send the next scene before a rollout (false with `PREFHRL_GRASP_NO_SCENE_AHEAD=1` in the
+    /// environment: after it, as before; the episodes are the same, only the timing changes).
+    scenes_ahead: bool,
 }
 
 impl GraspPhysics {
@@ -165,6 +170,7 @@ impl GraspPhysics {
             next_scene: 0,
             rng: ChaCha8Rng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Physics)),
             done: 0,
+            scenes_ahead: std::env::var_os("PREFHRL_GRASP_NO_SCENE_AHEAD").is_none_or(|v| v != "1"),
         })
     }
 
@@ -229,7 +235,9 @@ impl GraspPhysics {
         };
         // The next scene goes out before the rollout, so the perception can match it while
         // the robot works (module docs, "Episodes in flight").
-        self.publish_scenes_ahead(out);
+        if self.scenes_ahead {
+            self.publish_scenes_ahead(out);
+        }
         let _span = tracing::info_span!("rollout", episode = e).entered();
         let (grasp_type, omega) = match cur.demo {
             Some(d) => (d.grasp_type, d.omega),

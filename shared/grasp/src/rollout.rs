@@ -23,10 +23,15 @@
 //!   fingers have closed (step 3, P the palm's and O the object's pose in the world) and T_a
 //!   the same after the hold, slip = ‖t(T_a) − t(T_c)‖ (m: how far the object's centre moved
 //!   relative to the palm during the lift and the hold) and tilt = ∠(R(T_a)·R(T_c)⁻¹) ∈ [0, π]
-//!   (rad: how far it turned in the hand); Δq as above (the true reward's term). A rigid hold
-//!   gives slip = tilt = 0; an object left on the table gives slip = the lift height (0.2 m);
-//!   one that slid 3 cm down the fingers gives 0.03. Both are computed in every rollout
-//!   ([`GraspRollout::hand_motion`]); the true reward does not depend on the choice.
+//!   (rad: how far it turned in the hand); Δq as above (the true reward's term). The outcome's
+//!   slip is capped at the lift height h (0.2 m): the object fully out of the hand, whether it
+//!   stayed on the table or was knocked off it and fell (an uncapped slip, and the TASKS
+//!   outcome's Δp_z, are then tens of metres, and a preference GP whose length-scales follow
+//!   the outcomes' span could no longer resolve the millimetres that tell a firm hold from a
+//!   loose one). A rigid hold gives slip = tilt = 0; an object left on the table gives slip =
+//!   h; one that slid 3 cm down the fingers gives 0.03. (slip, tilt) uncapped are computed in
+//!   every rollout ([`GraspRollout::hand_motion`]); the true reward does not depend on the
+//!   choice.
 //!
 //! γ counts hand–object contact points ([`crate::GraspSim::hand_contacts`]); δ_lift = 1 iff
 //! γ_lift > 5; the true reward is Eq. 19, see [`true_reward`].
@@ -188,7 +193,7 @@ pub fn rollout(
     let hand_motion = hand_motion(&palm_closed, &object_closed, &sim.palm_pose().isometry(), &sim.object_isometry());
     let outcome = match params.outcome {
         OutcomeKind::Tasks => table_motion,
-        OutcomeKind::Hand => [hand_motion[0], hand_motion[1], table_motion[2]],
+        OutcomeKind::Hand => [hand_motion[0].min(params.lift_height), hand_motion[1], table_motion[2]],
     };
     let lifted = gamma_lift > params.lift_contact_threshold;
     let true_reward = true_reward(params.c1, params.c2, lifted, table_motion[2], gamma_grasp, gamma_lift);

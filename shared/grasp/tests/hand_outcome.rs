@@ -38,20 +38,36 @@ fn slip_and_tilt_are_the_motion_relative_to_the_palm() {
     assert!((m[0] - 0.05).abs() < 1e-12 && (m[1] - theta).abs() < 1e-12, "{m:?} θ = {theta}");
 }
 
-/// The planner's grasps, simulated: a grasp that holds carries the object with the palm (slip
-/// of millimetres, tilt of hundredths of a radian), and with the hand's friction cut to a
-/// twentieth the same grasps let the object slide out or down: the physics decides.
+/// The physics decides. The planner's power grasp of the large cylinder holds it: the object
+/// moves with the palm (slip < 1 cm, tilt < 0.1 rad). With the hand's friction cut to a
+/// twentieth the same grasp still lifts it, but it turns in the hand (tilt > 0.5 rad) — the
+/// TASKS outcome sees that only as Δq, the hand outcome as tilt. A grasp 15 cm beside the
+/// object leaves it on the table: slip = the lift height (0.2 m, capped there in o).
 #[test]
-fn rollout_probe() {
+fn the_hand_outcome_is_small_for_a_firm_hold_and_large_for_a_slip() {
     let mut p = GraspParams::default();
     p.outcome = OutcomeKind::Hand;
     let pose = ObjectPose::new(0.03, -0.02, 0.3);
-    for friction in [1.0, 0.05] {
-        p.hand_friction = friction;
-        for spec in objects() {
-            let omega = plan_grasp(spec.id, spec.grasp_type, &PlanVariant::default()).unwrap();
-            let r = rollout(&p, spec.id, &pose, spec.grasp_type, &omega).unwrap();
-            println!("{friction} {} lifted {} γ {} {} o {:?} table {:?}", spec.name, r.lifted, r.gamma_grasp, r.gamma_lift, r.outcome, r.table_motion);
-        }
+    let spec = objects().iter().find(|s| s.name == "large cylinder").expect("large cylinder");
+    let omega = plan_grasp(spec.id, spec.grasp_type, &PlanVariant::default()).unwrap();
+    let firm = rollout(&p, spec.id, &pose, spec.grasp_type, &omega).unwrap();
+    assert!(firm.lifted, "{firm:?}");
+    assert!(firm.outcome[0] < 0.01 && firm.outcome[1] < 0.1, "firm hold: o = {:?}", firm.outcome);
+    assert_eq!(firm.outcome, [firm.hand_motion[0], firm.hand_motion[1], firm.table_motion[2]]);
+    let slippery = GraspParams { hand_friction: 0.05, ..p.clone() };
+    let turned = rollout(&slippery, spec.id, &pose, spec.grasp_type, &omega).unwrap();
+    assert!(turned.outcome[1] > 0.5 && turned.outcome[1] > 5.0 * firm.outcome[1], "slippery hold: o = {:?}", turned.outcome);
+    let mut beside = omega;
+    for i in [1, 4] {
+        beside[i] += 0.15;
     }
+    let missed = rollout(&p, spec.id, &pose, spec.grasp_type, &beside).unwrap();
+    assert!(!missed.lifted && missed.gamma_lift == 0, "{missed:?}");
+    assert!((missed.hand_motion[0] - p.lift_height).abs() < 2e-3, "{missed:?}");
+    assert!((missed.outcome[0] - p.lift_height).abs() < 2e-3 && missed.outcome[0] <= p.lift_height);
+    // The TASKS outcome of the same rollouts: Δp_z ≈ h held, ≈ 0 missed; the true reward is the
+    // same for both outcome kinds.
+    let tasks = rollout(&GraspParams::default(), spec.id, &pose, spec.grasp_type, &omega).unwrap();
+    assert_eq!(tasks.outcome, tasks.table_motion);
+    assert_eq!(tasks.true_reward, firm.true_reward);
 }

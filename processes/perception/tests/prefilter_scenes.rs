@@ -1,0 +1,84 @@
+//! The shape prefilter against the exact search on the test scenes of the `grasp_prior`
+//! example (the database of the 36 demonstrations, executed in rapier; two random poses of each
+//! of the nine objects, camera seed 11): the prefiltered search (configs/grasp.toml's Q = 6)
+//! returns the exact search's best match — the same grasp type, matching error and location —
+//! in every scene. Run with `--release`.
+
+use prefhrl_config::{Config, Task};
+use prefhrl_grasp::{GraspParams, ObjectPose};
+use prefhrl_perception::GraspPerception;
+use prefhrl_perception::grasp::GraspCandidate;
+use prefhrl_protocol::*;
+use rand::{RngExt, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+fn scene(e: u64, id: u32, pose: ObjectPose, forced: u32, rng: &mut ChaCha8Rng) -> Box<Scene> {
+    let cloud = prefhrl_grasp::depth_cloud(&GraspParams::default(), id, &pose, rng).expect("cloud");
+    let mut s = Scene::boxed_zeroed();
+    s.header.episode = e;
+    s.forced_option = forced;
+    s.global_context_len = 4;
+    s.global_context[..4].copy_from_slice(&[id as f64, pose.x, pose.y, pose.yaw]);
+    s.n_points = cloud.len() as u32;
+    s.cloud[..cloud.len()].copy_from_slice(&cloud);
+    s
+}
+
+/// The candidate with the best (highest) ICP prior; ties: the first.
+fn best(cands: &[GraspCandidate]) -> Option<GraspCandidate> {
+    cands.iter().filter(|c| !c.fallback).fold(None, |b: Option<GraspCandidate>, c| match b {
+        Some(b) if b.d_icp >= c.d_icp => Some(b),
+        _ => Some(*c),
+    })
+}
+
+#[test]
+fn the_prefiltered_search_returns_the_exact_searchs_best_match_on_the_test_scenes() {
+    let mut config = Config::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/grasp.toml"))).expect("config");
+    config.run.task = Task::Grasp;
+    let q = config.grasp.icp_part_prefilter;
+    assert!(q > 0, "configs/grasp.toml has the prefilter on");
+    let mut exact_config = config.clone();
+    exact_config.grasp.icp_part_prefilter = 0;
+    let params = GraspParams::default();
+    let mut machines = [GraspPerception::new(&exact_config, 1).expect("exact"), GraspPerception::new(&config, 1).expect("prefilter")];
+    let mut rng = ChaCha8Rng::seed_from_u64(11);
+    let mut out = SentLog::default();
+    for (e, d) in prefhrl_grasp::demonstration_schedule(12).iter().enumerate() {
+        let e = e as u64;
+        let s = scene(e, d.object_id, d.pose, d.grasp_type.index() as u32, &mut rng);
+        let r = prefhrl_grasp::rollout(&params, d.object_id, &d.pose, d.grasp_type, &d.omega).expect("rollout");
+        let mut o = Outcome::boxed_zeroed();
+        o.header.episode = e;
+        o.option = d.grasp_type.index() as u32;
+        o.omega[..10].copy_from_slice(&d.omega);
+        o.lifted = r.lifted as u32;
+        o.n_contacts = r.contacts_object_frame.len() as u32;
+        o.contacts[..r.contacts_object_frame.len()].copy_from_slice(&r.contacts_object_frame);
+        for m in &mut machines {
+            m.handle(Input::Scene(&s), &mut out);
+            m.handle(Input::Outcome(&o), &mut out);
+        }
+    }
+    let sizes: Vec<usize> = (0..3).map(|k| machines[0].db().len_of(k)).collect();
+    assert_eq!(sizes, (0..3).map(|k| machines[1].db().len_of(k)).collect::<Vec<_>>());
+    assert!(sizes.iter().any(|&n| n > q as usize), "some type holds more than Q parts: {sizes:?}");
+    let mut differ = Vec::new();
+    let mut scenes = 0;
+    for id in 0..9u32 {
+        for _ in 0..2 {
+            let pose = ObjectPose::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
+            let s = scene(0, id, pose, u32::MAX, &mut rng);
+            let exact = best(&machines[0].candidates_for(&s));
+            let pre = best(&machines[1].candidates_for(&s));
+            scenes += 1;
+            assert!(exact.is_some(), "object {id}: no ICP match");
+            println!("object {id}: exact {:?} prefilter {:?}", exact.map(|c| (c.option, c.d_icp)), pre.map(|c| (c.option, c.d_icp)));
+            if exact != pre {
+                differ.push((id, exact.map(|c| (c.option, c.d_icp)), pre.map(|c| (c.option, c.d_icp))));
+            }
+        }
+    }
+    assert_eq!(scenes, 18);
+    assert!(differ.is_empty(), "Q = {q}, parts per type {sizes:?}: best match differs in {differ:?}");
+}
