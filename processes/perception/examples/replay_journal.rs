@@ -3,7 +3,7 @@
 //! published Candidates is captured and timed.
 //!
 //! ```text
-//! cargo run --release -p prefhrl-perception --example replay_journal -- RUN_DIR [--csv OUT.csv] [--set key=value ...] [--episodes N]
+//! cargo run --release -p prefhrl-perception --example replay_journal -- RUN_DIR [--csv OUT.csv] [--costs COSTS.csv] [--set key=value ...] [--episodes N]
 //! cargo run --release -p prefhrl-perception --example replay_journal -- --compare A.csv B.csv
 //! ```
 //!
@@ -15,7 +15,9 @@
 //!   contact-part database size, and how many episodes' candidates equal the journal's own
 //!   (bit for bit; they do when the matching code and settings are those of the run). `--set
 //!   grasp.icp_threads=2` overrides a configuration value (TOML syntax for the value) before
-//!   validation; `--episodes N` stops after N episodes.
+//!   validation; `--episodes N` stops after N episodes; `--costs COSTS.csv` writes one row per
+//!   matched scene: `episode, db_parts, wall_ms, cpu_ms` (the database size it was matched
+//!   against).
 //! * The CSV holds one row per candidate: `episode, index, option, d_icp, fallback, s0 … s11`,
 //!   every float in Rust's shortest round-trip form, so two CSVs are identical iff the
 //!   candidates are. `fallback` is 1 for a geometric fallback (its d_icp is exactly
@@ -263,7 +265,7 @@ fn compare(a_path: &Path, b_path: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: Option<u64>) -> anyhow::Result<()> {
+fn replay(run_dir: &Path, csv: Option<PathBuf>, costs: Option<PathBuf>, sets: &[String], max_episodes: Option<u64>) -> anyhow::Result<()> {
     let config = load_config(run_dir, sets)?;
     let journal_path = run_dir.join("journal.bin");
     let journal = Journal::open(&journal_path)?;
@@ -301,6 +303,7 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
     let mut cpu: Vec<Vec<f64>> = vec![Vec::new(); BRACKETS.len()];
     let mut db_range: Vec<(usize, usize)> = vec![(usize::MAX, 0); BRACKETS.len()];
     let mut rows = Vec::new();
+    let mut cost_rows = String::from("episode,db_parts,wall_ms,cpu_ms\n");
     let (mut same, mut compared) = (0usize, 0usize);
     let total = Instant::now();
     for e in 0..end {
@@ -320,6 +323,7 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
         if out.0.len() > before {
             times[b].push(ms);
             cpu[b].push(cpu_ms);
+            cost_rows.push_str(&format!("{e},{db},{ms},{cpu_ms}\n"));
         }
         for c in out.take_of::<Candidates>() {
             let r = rows_of(&c, fallback_prior);
@@ -358,6 +362,10 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
         total.elapsed().as_secs_f64(),
         (0..3).map(|k| p.db().len_of(k)).collect::<Vec<_>>()
     );
+    if let Some(path) = costs {
+        std::fs::write(&path, &cost_rows)?;
+        println!("wrote {} (one row per matched scene)", path.display());
+    }
     if let Some(path) = csv {
         write_csv(&path, &rows)?;
         println!("wrote {} ({} candidates)", path.display(), rows.len());
@@ -367,19 +375,21 @@ fn replay(run_dir: &Path, csv: Option<PathBuf>, sets: &[String], max_episodes: O
 
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: replay_journal RUN_DIR [--csv OUT.csv] [--set key=value ...] [--episodes N]\n       replay_journal --compare A.csv B.csv";
+    let usage = "usage: replay_journal RUN_DIR [--csv OUT.csv] [--costs COSTS.csv] [--set key=value ...] [--episodes N]\n       replay_journal --compare A.csv B.csv";
     if args.first().map(String::as_str) == Some("--compare") {
         let (Some(a), Some(b)) = (args.get(1), args.get(2)) else { bail!("{usage}") };
         return compare(Path::new(a), Path::new(b));
     }
     let mut run_dir = None;
     let mut csv = None;
+    let mut costs = None;
     let mut sets = Vec::new();
     let mut max_episodes = None;
     let mut it = args.into_iter();
     while let Some(a) = it.next() {
         match a.as_str() {
             "--csv" => csv = Some(PathBuf::from(it.next().context(usage)?)),
+            "--costs" => costs = Some(PathBuf::from(it.next().context(usage)?)),
             "--set" => sets.push(it.next().context(usage)?),
             "--episodes" => max_episodes = Some(it.next().context(usage)?.parse().context("--episodes N")?),
             "-h" | "--help" => {
@@ -391,5 +401,5 @@ fn main() -> anyhow::Result<()> {
         }
     }
     let run_dir = run_dir.context(usage)?;
-    replay(&run_dir, csv, &sets, max_episodes)
+    replay(&run_dir, csv, costs, &sets, max_episodes)
 }
