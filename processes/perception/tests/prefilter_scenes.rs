@@ -1,8 +1,11 @@
 //! The shape prefilter against the exact search on the test scenes of the `grasp_prior`
 //! example (the database of the 36 demonstrations, executed in rapier; two random poses of each
-//! of the nine objects, camera seed 11): the prefiltered search (configs/grasp.toml's Q = 6)
-//! returns the exact search's best match — the same grasp type, matching error and location —
-//! in every scene. Run with `--release`.
+//! of the nine objects, camera seed 11), with configs/grasp.toml's Q = 6: the best match has the
+//! exact search's grasp type in every scene (the ICP prior's pick is unchanged), and on the
+//! objects the demonstrations were made on it is the exact search's best match itself (type,
+//! matching error and location, bit for bit): their own parts are the nearest in shape. On other
+//! objects it need not be (measured: the flat block, whose type's 12 parts come from two other
+//! objects, 6 each, and Q = 6 keeps only one object's; docs/RESULTS.md). Run with `--release`.
 
 use prefhrl_config::{Config, Task};
 use prefhrl_grasp::{GraspParams, ObjectPose};
@@ -33,7 +36,7 @@ fn best(cands: &[GraspCandidate]) -> Option<GraspCandidate> {
 }
 
 #[test]
-fn the_prefiltered_search_returns_the_exact_searchs_best_match_on_the_test_scenes() {
+fn the_prefiltered_search_keeps_the_exact_type_and_on_demonstrated_objects_the_exact_best_match() {
     let mut config = Config::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/grasp.toml"))).expect("config");
     config.run.task = Task::Grasp;
     let q = config.grasp.icp_part_prefilter;
@@ -63,7 +66,9 @@ fn the_prefiltered_search_returns_the_exact_searchs_best_match_on_the_test_scene
     let sizes: Vec<usize> = (0..3).map(|k| machines[0].db().len_of(k)).collect();
     assert_eq!(sizes, (0..3).map(|k| machines[1].db().len_of(k)).collect::<Vec<_>>());
     assert!(sizes.iter().any(|&n| n > q as usize), "some type holds more than Q parts: {sizes:?}");
+    let demo_objects: Vec<u32> = prefhrl_grasp::demonstration_schedule(12).iter().map(|d| d.object_id).collect();
     let mut differ = Vec::new();
+    let mut type_differs = Vec::new();
     let mut scenes = 0;
     for id in 0..9u32 {
         for _ in 0..2 {
@@ -74,11 +79,15 @@ fn the_prefiltered_search_returns_the_exact_searchs_best_match_on_the_test_scene
             scenes += 1;
             assert!(exact.is_some(), "object {id}: no ICP match");
             println!("object {id}: exact {:?} prefilter {:?}", exact.map(|c| (c.option, c.d_icp)), pre.map(|c| (c.option, c.d_icp)));
-            if exact != pre {
+            if exact.map(|c| c.option) != pre.map(|c| c.option) {
+                type_differs.push((id, exact.map(|c| (c.option, c.d_icp)), pre.map(|c| (c.option, c.d_icp))));
+            }
+            if demo_objects.contains(&id) && exact != pre {
                 differ.push((id, exact.map(|c| (c.option, c.d_icp)), pre.map(|c| (c.option, c.d_icp))));
             }
         }
     }
     assert_eq!(scenes, 18);
-    assert!(differ.is_empty(), "Q = {q}, parts per type {sizes:?}: best match differs in {differ:?}");
+    assert!(type_differs.is_empty(), "Q = {q}, parts per type {sizes:?}: best type differs in {type_differs:?}");
+    assert!(differ.is_empty(), "Q = {q}, parts per type {sizes:?}: best match on a demonstrated object differs in {differ:?}");
 }
