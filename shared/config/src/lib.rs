@@ -959,6 +959,19 @@ mod tests {
     }
 
     #[test]
+    fn grasp_outcome_and_part_keeping_default_to_the_paper_and_parse() {
+        let d = Config::default().grasp;
+        assert_eq!(d.outcome, GraspOutcome::Tasks, "docs/TASKS.md's outcome by default");
+        assert!(d.part_keep_margin < 0.0, "every part kept by default");
+        let c = Config::from_toml("[grasp]\noutcome = \"hand\"\npart_keep_margin = 0.5\n", "p.toml").expect("valid");
+        assert_eq!((c.grasp.outcome, c.grasp.part_keep_margin), (GraspOutcome::Hand, 0.5));
+        for (text, field) in [("[grasp]\noutcome = \"palm\"\n", "grasp.outcome"), ("[grasp]\npart_keep_margin = \"no\"\n", "grasp.part_keep_margin")] {
+            let e = Config::from_toml(text, "q.toml").unwrap_err().to_string();
+            assert!(e.starts_with("q.toml:2:") && e.contains(&format!("`{field}`")), "{e}");
+        }
+    }
+
+    #[test]
     fn icp_speed_fields_default_off_parse_and_bad_values_are_named() {
         let d = Config::default().grasp;
         assert_eq!((d.icp_threads, d.icp_prune_keep, d.icp_prune_points, d.icp_prune_iterations), (1, 0, 16, 2));
