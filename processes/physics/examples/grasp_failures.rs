@@ -30,9 +30,9 @@ struct Acc {
 impl Acc {
     fn add(&mut self, v: [f64; 5]) {
         self.n += 1;
-        for i in 0..5 {
-            self.sum[i] += v[i];
-            self.sq[i] += v[i] * v[i];
+        for ((sum, sq), x) in self.sum.iter_mut().zip(&mut self.sq).zip(v) {
+            *sum += x;
+            *sq += x * x;
         }
     }
     fn line(&self) -> String {

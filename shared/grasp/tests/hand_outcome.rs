@@ -45,8 +45,7 @@ fn slip_and_tilt_are_the_motion_relative_to_the_palm() {
 /// object leaves it on the table: slip = the lift height (0.2 m, capped there in o).
 #[test]
 fn the_hand_outcome_is_small_for_a_firm_hold_and_large_for_a_slip() {
-    let mut p = GraspParams::default();
-    p.outcome = OutcomeKind::Hand;
+    let p = GraspParams { outcome: OutcomeKind::Hand, ..GraspParams::default() };
     let pose = ObjectPose::new(0.03, -0.02, 0.3);
     let spec = objects().iter().find(|s| s.name == "large cylinder").expect("large cylinder");
     let omega = plan_grasp(spec.id, spec.grasp_type, &PlanVariant::default()).unwrap();

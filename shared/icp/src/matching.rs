@@ -710,7 +710,7 @@ fn match_set(
             Some(Candidate { grasp_type: k, s, d_icp: r.rmse, part: j, transform: r.transform, inlier_fraction: r.inlier_fraction, seed })
         };
         let done = finish(&mut r, w);
-        if let Some(c) = cell.as_deref_mut() {
+        if let Some(c) = cell {
             c.finished = Some(((j, m), done.clone()));
         }
         out.extend(done);
