@@ -12,7 +12,8 @@
 #
 # Writes OUT_DIR/<config>/<seed>/ (one run each; the in-process runner, which gives the
 # episodes of the processes), OUT_DIR/table.md and table.csv (mean ± std over seeds), and
-# OUT_DIR/plots/ (one figure per metric, one curve per config). Run it again after an
+# OUT_DIR/plots/ (one figure per metric, one curve per config). LEVERS=1 adds the lever configs
+# of configs/levers/ (issue 11's rows in docs/RESULTS.md) to the same table. Run it again after an
 # interruption: the runs already done are kept. JOBS=N runs N at a time (default: the cores),
 # BUILD=0 skips the cargo build.
 set -euo pipefail
@@ -23,6 +24,9 @@ if [ "${BUILD:-1}" != 0 ]; then
     cargo build --release -q --workspace --bins
 fi
 CONFIGS="configs/ball_throw.toml configs/ball_throw_true_reward.toml configs/ball_throw_person.toml configs/ball_throw_paper.toml configs/ball_throw_paper_true_reward.toml configs/ball_throw_paper_person.toml configs/ball_throw_k1.toml configs/ball_throw_no_orm.toml configs/ball_throw_paper_entropy_0.3.toml configs/ball_throw_lambda_0.3.toml configs/ball_throw_lambda_0.5.toml configs/ball_throw_lambda_0.9.toml configs/ball_throw_paper_lambda_0.3.toml configs/ball_throw_paper_lambda_0.5.toml configs/ball_throw_paper_lambda_0.9.toml configs/ball_throw_paper_lambda_0.3_informative.toml configs/ball_throw_paper_lambda_0.5_informative.toml configs/ball_throw_paper_lambda_0.9_informative.toml"
+if [ "${LEVERS:-0}" != 0 ]; then
+    CONFIGS="$CONFIGS $(ls configs/levers/*.toml | tr '\n' ' ')"
+fi
 # shellcheck disable=SC2086
 ./target/release/supervisor sweep $CONFIGS --seeds "1-$TRIALS" ${JOBS:+--jobs "$JOBS"} --out "$OUT"
 ./target/release/supervisor report "$OUT/ball_throw" "$OUT/ball_throw_true_reward" "$OUT/ball_throw_person" "$OUT/ball_throw_paper" "$OUT/ball_throw_k1" "$OUT/ball_throw_no_orm" --out "$OUT/plots" > "$OUT/plots.md"
