@@ -405,7 +405,8 @@ pub struct GatingConfig {
     /// this bandwidth, context units); 0: no correction.
     pub model_bias_bandwidth: f64,
     /// With `option_mean = "model"`, n₀ > 0 (not the paper): the model's mean of option k at s
-    /// is shrunk towards the option's pessimistic mean (the minimum of its targets) by how few of
+    /// is shrunk towards the option's pessimistic mean (the minimum of its targets with
+    /// `pessimistic_mean`; 0 without it) by how few of
     /// its latest throws are near s: µ = (n µ_model + n₀ µ_min)/(n + n₀), n = Σ_i
     /// exp(−½ (s_i − s)²/h²) over the forward model's window, h = `model_mean_bandwidth`. Where
     /// an option has not thrown, its model extrapolates; this keeps it from taking over the other
