@@ -23,13 +23,14 @@ Prints a Markdown table (ranges over rounds).
 """
 
 import argparse
-import resource
 import subprocess
 import sys
 import time
 import warnings
 
 import numpy as np
+
+from compare_common import child_cpu, span
 import sklearn
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
@@ -62,11 +63,6 @@ def sklearn_side(train, query, fq, predict):
     return {"lml": float(gp.log_marginal_likelihood_value_), "rmse": rmse, "fit": fit_s, "cpu": fit_cpu, "predict": pred_s}
 
 
-def child_cpu():
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
-
-
 def ours_side(binary, train_path, query_path, fq):
     c0 = child_cpu()
     out = subprocess.run([binary, train_path, query_path], check=True, capture_output=True, text=True).stdout
@@ -88,12 +84,6 @@ def ours_side(binary, train_path, query_path, fq):
         "cpu": cpu,
         "predict": float(info["predict seconds"].split()[0]),
     }
-
-
-def span(values, fmt):
-    lo, hi = min(values), max(values)
-    a, b = fmt(lo), fmt(hi)
-    return a if a == b else f"{a}–{b}"
 
 
 def main():

@@ -28,6 +28,8 @@ import time
 
 import numpy as np
 
+from compare_common import span
+
 
 def rot_angle_deg(r):
     c = (np.trace(r) - 1.0) / 2.0
@@ -68,12 +70,6 @@ def ours_side(binary, src_path, tgt_path, truth_path, stride):
         "s": float(kv["seconds"]), "rot": float(kv["rot_err_deg"]), "trans": float(kv["trans_err_mm"]),
         "iters": int(kv["iterations"]), "converged": kv["converged"] == "true",
     }
-
-
-def span(values, fmt):
-    lo, hi = min(values), max(values)
-    a, b = fmt(lo), fmt(hi)
-    return a if a == b else f"{a}–{b}"
 
 
 def main():

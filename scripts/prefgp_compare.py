@@ -22,13 +22,14 @@ Prints a Markdown table (ranges over rounds).
 """
 
 import argparse
-import resource
 import subprocess
 import sys
 import time
 import warnings
 
 import numpy as np
+
+from compare_common import child_cpu, span
 
 
 def kendall_tau_a(a, b):
@@ -58,11 +59,6 @@ def botorch_side(outcomes, prefs, utility):
     return {"fit": fit_s, "cpu": cpu_s, "tau": kendall_tau_a(mean, utility)}
 
 
-def child_cpu():
-    r = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return r.ru_utime + r.ru_stime
-
-
 def ours_side(binary, outcomes_path, prefs_path, utility):
     c0 = child_cpu()
     out = subprocess.run([binary, outcomes_path, prefs_path, outcomes_path], check=True, capture_output=True, text=True).stdout
@@ -75,12 +71,6 @@ def ours_side(binary, outcomes_path, prefs_path, utility):
             rows.append(line)
     mean = np.array([float(r.split(",")[-2]) for r in rows[1:]])
     return {"fit": fit_s, "cpu": cpu_s, "tau": kendall_tau_a(mean, utility)}
-
-
-def span(values, fmt):
-    lo, hi = min(values), max(values)
-    a, b = fmt(lo), fmt(hi)
-    return a if a == b else f"{a}–{b}"
 
 
 def main():

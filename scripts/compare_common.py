@@ -1,0 +1,18 @@
+"""Helpers shared by the peer-comparison scripts (gp_compare.py, prefgp_compare.py,
+icp_compare.py): the CPU seconds of finished child processes, and a range of measurements as
+one table cell."""
+
+import resource
+
+
+def child_cpu():
+    """User + system CPU seconds of this process's waited-for children so far."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
+def span(values, fmt):
+    """`lo–hi` of the values, formatted by fmt; one value when both ends format alike."""
+    lo, hi = min(values), max(values)
+    a, b = fmt(lo), fmt(hi)
+    return a if a == b else f"{a}–{b}"
