@@ -380,15 +380,7 @@ impl ForwardModel {
 
     fn predict(&self, omega: &[f64]) -> ContextFreeOutcome {
         if self.degree > 0 {
-            let mut phi = Vec::new();
-            poly_features(omega, self.degree, &mut phi);
-            let mut m = [0.0; 3];
-            for (x, c) in phi.iter().zip(&self.coef) {
-                for t in 0..3 {
-                    m[t] += x * c[t];
-                }
-            }
-            return ContextFreeOutcome { p_hit: [m[0], m[1]], v0: m[2].max(0.0) };
+            return self.predict_with(&self.coef, omega);
         }
         let m: Vec<f64> = self.gps.iter().map(|gp| gp.predict(omega).mean).collect();
         ContextFreeOutcome { p_hit: [m[0], m[1]], v0: m[2].max(0.0) }
