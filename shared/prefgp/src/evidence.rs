@@ -29,9 +29,9 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand::RngExt;
 
-use prefhrl_gp::{LbfgsOptions, SeArd, minimize};
+use prefhrl_gp::{LbfgsOptions, minimize};
 
-use crate::kernel::{comparison_gram, gram, se_kernel};
+use crate::kernel::{PrefKernel, comparison_gram, gram};
 use crate::laplace::{Laplace, NewtonOptions, newton};
 use crate::linalg::{Scratch, inverse_b, symv};
 use crate::model::{FitReport, PreferenceGp, PreferenceHyper};
@@ -102,6 +102,8 @@ pub(crate) struct EvidenceEvaluator<'a> {
     pairs: &'a [(usize, usize)],
     newton_options: NewtonOptions,
     kmat: Vec<f64>,
+    /// The SE part of `kmat` (filled only with a linear term; else `kmat` is it).
+    kse: Vec<f64>,
     c: Vec<f64>,
     binv: Vec<f64>,
     gmat: Vec<f64>,
@@ -121,6 +123,7 @@ impl<'a> EvidenceEvaluator<'a> {
             pairs: &gp.pairs,
             newton_options: gp.newton_options.clone(),
             kmat: Vec::new(),
+            kse: Vec::new(),
             c: Vec::new(),
             binv: Vec::new(),
             gmat: Vec::new(),
@@ -129,13 +132,27 @@ impl<'a> EvidenceEvaluator<'a> {
         }
     }
 
-    /// `ln q(D|θ)`; if `grad` is given (length `2 + D`) it receives
-    /// `∂/∂(ln σ_f, ln σ_h, ln ℓ_1, …, ln ℓ_D)`.
+    /// `ln q(D|θ)`; if `grad` is given (length `2 + D`, or `2 + 2D` with a linear term) it
+    /// receives `∂/∂(ln σ_f, ln σ_h, ln ℓ_1, …, ln ℓ_D[, ln w_1, …, ln w_D])`.
     pub(crate) fn eval(&mut self, hyper: &PreferenceHyper, grad: Option<&mut [f64]>) -> Result<f64, PrefGpError> {
         let n = self.x.len() / self.dim;
         let m = self.pairs.len();
-        let kern = se_kernel(hyper)?;
-        gram(self.x, self.dim, &kern, &mut self.kmat);
+        let kern = PrefKernel::new(hyper)?;
+        if kern.linear_sq.is_empty() {
+            gram(self.x, self.dim, &kern, &mut self.kmat);
+        } else {
+            let se_only = PrefKernel { se: kern.se.clone(), linear_sq: Vec::new() };
+            gram(self.x, self.dim, &se_only, &mut self.kse);
+            self.kmat.clear();
+            self.kmat.extend_from_slice(&self.kse);
+            let dim = self.dim;
+            for j in 0..n {
+                let xj = &self.x[j * dim..(j + 1) * dim];
+                for i in 0..n {
+                    self.kmat[j * n + i] += kern.linear(&self.x[i * dim..(i + 1) * dim], xj);
+                }
+            }
+        }
         comparison_gram(&self.kmat, n, self.pairs, &mut self.c);
         let s = std::f64::consts::SQRT_2 * hyper.sigma_h;
         let lap = newton(&self.c, self.pairs, n, s, &self.warm, &self.newton_options, &mut self.scratch)?;
@@ -153,7 +170,7 @@ impl<'a> EvidenceEvaluator<'a> {
         Ok(value)
     }
 
-    fn gradient(&mut self, kern: &SeArd, lap: &Laplace, n: usize, m: usize, grad: &mut [f64]) {
+    fn gradient(&mut self, kern: &PrefKernel, lap: &Laplace, n: usize, m: usize, grad: &mut [f64]) {
         let dim = self.dim;
         grad.iter_mut().for_each(|v| *v = 0.0);
         if m == 0 {
@@ -199,15 +216,17 @@ impl<'a> EvidenceEvaluator<'a> {
                 self.gmat[gu + uj] += x;
             }
         }
-        // Fused pass over K: explicit terms s₁ and h_p = (∂K_p) aβ for p = (ln σ_f, ln ℓ_d).
-        let np = 1 + dim;
-        let inv_ell2 = kern.inv_lengthscales_sq();
+        // Fused pass over K_SE: explicit terms s₁ and h_p = (∂K_p) aβ for p = (ln σ_f, ln ℓ_d).
+        let nl = kern.linear_sq.len();
+        let np = 1 + dim + nl;
+        let inv_ell2 = kern.se.inv_lengthscales_sq();
         let mut s1 = vec![0.0; np];
         let mut h = vec![0.0; np * n];
         let mut e = vec![0.0; dim];
+        let kse = if nl == 0 { &self.kmat } else { &self.kse };
         for j in 0..n {
             let xj = &self.x[j * dim..(j + 1) * dim];
-            let kcol = &self.kmat[j * n..(j + 1) * n];
+            let kcol = &kse[j * n..(j + 1) * n];
             let gcol = &self.gmat[j * n..(j + 1) * n];
             for i in 0..n {
                 let kij = kcol[i];
@@ -227,6 +246,24 @@ impl<'a> EvidenceEvaluator<'a> {
                 }
             }
         }
+        // The linear term's p = ln w_d: ∂K/∂ln w_d = 2 w_d² x_d x_dᵀ, so
+        // s₁ = w_d² ((Σ_i a_i x_id)² − x_dᵀ G x_d) and h_p = 2 w_d² x_d (x_dᵀ aβ).
+        for d in 0..nl {
+            let w2 = kern.linear_sq[d];
+            let xd = |i: usize| self.x[i * dim + d];
+            let ax: f64 = (0..n).map(|i| a[i] * xd(i)).sum();
+            let abx: f64 = (0..n).map(|i| ab[i] * xd(i)).sum();
+            let mut xgx = 0.0;
+            for j in 0..n {
+                let gcol = &self.gmat[j * n..(j + 1) * n];
+                xgx += xd(j) * (0..n).map(|i| gcol[i] * xd(i)).sum::<f64>();
+            }
+            let p = 1 + dim + d;
+            s1[p] = w2 * (ax * ax - xgx);
+            for i in 0..n {
+                h[p * n + i] = 2.0 * w2 * xd(i) * abx;
+            }
+        }
         // Implicit terms: b = A h_p, s₃ = b − C R b.
         let mut b = vec![0.0; m];
         let mut rb = vec![0.0; m];
@@ -242,11 +279,13 @@ impl<'a> EvidenceEvaluator<'a> {
             let total = s1[p] + implicit;
             if p == 0 {
                 grad[0] = total;
-                grad[1] = -total;
             } else {
                 grad[1 + p] = total;
             }
         }
+        // Scaling (σ_f, σ_h, w) together leaves the evidence unchanged (module docs), so
+        // ∂/∂ln σ_h = −(∂/∂ln σ_f + Σ_d ∂/∂ln w_d).
+        grad[1] = -(grad[0] + grad[2 + dim..2 + dim + nl].iter().sum::<f64>());
     }
 }
 
@@ -274,11 +313,12 @@ fn spans(gp: &PreferenceGp) -> Vec<f64> {
 
 impl PreferenceGp {
     /// Laplace `ln q(D|θ)` at `hyper` and its analytic gradient with respect to
-    /// `(ln σ_f, ln σ_h, ln ℓ_1, …, ln ℓ_D)` (the model is not changed).
+    /// `(ln σ_f, ln σ_h, ln ℓ_1, …, ln ℓ_D)`, then `ln w_1, …, ln w_D` if `hyper` has a linear
+    /// term (the model is not changed).
     pub fn log_evidence_with_gradient(&self, hyper: &PreferenceHyper) -> Result<(f64, Vec<f64>), PrefGpError> {
         hyper.validate(self.dim)?;
         let mut ev = EvidenceEvaluator::new(self);
-        let mut g = vec![0.0; 2 + self.dim];
+        let mut g = vec![0.0; 2 + self.dim + hyper.linear.len()];
         let v = ev.eval(hyper, Some(&mut g))?;
         Ok((v, g))
     }
@@ -307,7 +347,12 @@ impl PreferenceGp {
         let base = self.hyper.clone();
         let has_scale = opts.scale != ScaleMode::Fixed;
         let off = usize::from(has_scale);
-        let nv = off + dim;
+        // The linear term's slopes w_d, if the model has one, after the length-scales; bounded
+        // by the scale held fixed over the outcome span: a full-span change in dimension d
+        // moves the utility by 10⁻³ … 10² of it (a prior std; the data decide within).
+        let nl = base.linear.len();
+        let slope_ref = if opts.scale == ScaleMode::FitSigmaH { base.sigma_f } else { base.sigma_h };
+        let nv = off + dim + nl;
         let mut lower = vec![0.0; nv];
         let mut upper = vec![0.0; nv];
         match opts.scale {
@@ -325,6 +370,11 @@ impl PreferenceGp {
             lower[off + d] = lbounds[d].0.ln();
             upper[off + d] = lbounds[d].1.ln();
         }
+        for d in 0..nl {
+            let w0 = (slope_ref / span[d]).ln();
+            lower[off + dim + d] = w0 + 1e-3f64.ln();
+            upper[off + dim + d] = w0 + 1e2f64.ln();
+        }
         let to_hyper = |u: &[f64]| -> PreferenceHyper {
             let mut h = base.clone();
             match opts.scale {
@@ -334,6 +384,9 @@ impl PreferenceGp {
             }
             for d in 0..dim {
                 h.lengthscales[d] = u[off + d].exp();
+            }
+            for d in 0..nl {
+                h.linear[d] = u[off + dim + d].exp();
             }
             h
         };
@@ -346,6 +399,9 @@ impl PreferenceGp {
         }
         for d in 0..dim {
             u0[off + d] = base.lengthscales[d].ln();
+        }
+        for d in 0..nl {
+            u0[off + dim + d] = base.linear[d].ln().clamp(lower[off + dim + d], upper[off + dim + d]);
         }
         starts.push(u0);
         let mut rng = StdRng::seed_from_u64(opts.seed);
@@ -361,6 +417,9 @@ impl PreferenceGp {
             for d in 0..dim {
                 u[off + d] = span[d].ln() + rng.random_range(0.05f64.ln()..0.7f64.ln());
             }
+            for d in 0..nl {
+                u[off + dim + d] = (slope_ref / span[d]).ln() + rng.random_range(0.3f64.ln()..10f64.ln());
+            }
             starts.push(u);
         }
         // A handful of variables; steps of at most 2 in log units (a factor e² ≈ 7.4).
@@ -375,7 +434,7 @@ impl PreferenceGp {
         let mut ev = EvidenceEvaluator::new(self);
         let mut evaluations = 0;
         let mut best: Option<(f64, Vec<f64>)> = None;
-        let mut full = vec![0.0; 2 + dim];
+        let mut full = vec![0.0; 2 + dim + nl];
         let initial_warm = ev.warm.clone();
         for u in &starts {
             ev.warm.copy_from_slice(&initial_warm);
@@ -387,7 +446,7 @@ impl PreferenceGp {
                             if has_scale {
                                 g[0] = -if opts.scale == ScaleMode::FitSigmaF { full[0] } else { full[1] };
                             }
-                            for d in 0..dim {
+                            for d in 0..dim + nl {
                                 g[off + d] = -full[2 + d];
                             }
                             -v

@@ -74,7 +74,7 @@ impl PreferenceGp {
             c1[m * m1 + k] = ck;
             c1[k * m1 + m] = ck;
         }
-        c1[m * m1 + m] = 2.0 * self.kernel.variance() - 2.0 * self.kernel.eval(xw, xl);
+        c1[m * m1 + m] = self.kernel.diag(xw) + self.kernel.diag(xl) - 2.0 * self.kernel.eval(xw, xl);
         let mut pairs1 = Vec::with_capacity(m1);
         pairs1.extend_from_slice(&self.pairs[..m]);
         pairs1.push((w, l));

@@ -10,15 +10,13 @@
 //! * Predictive preference (Eq. 9): `p(r ≻ s | D) = Φ((µ*_r − µ*_s)/σ*)`,
 //!   `σ*² = 2σ_h² + Σ*_rr + Σ*_ss − 2Σ*_rs`.
 
-use prefhrl_gp::SeArd;
-
-use crate::kernel::{comparison_gram, gram, se_kernel};
+use crate::kernel::{PrefKernel, comparison_gram, gram};
 use crate::laplace::{Laplace, NewtonOptions, newton};
 use crate::linalg::{Scratch, solve_l};
 use crate::normal::normal_cdf;
 use crate::PrefGpError;
 
-/// Hyper-parameters `θ = (σ_f, σ_h, ℓ_1..ℓ_D)`.
+/// Hyper-parameters `θ = (σ_f, σ_h, ℓ_1..ℓ_D)` and, optionally, the linear term's `w_1..w_D`.
 ///
 /// Only the ratio `σ_f/σ_h` is identifiable from preferences (scaling `R_o` by `c` together with
 /// `σ_f, σ_h` leaves every likelihood unchanged); see [`crate::ScaleMode`].
@@ -30,12 +28,16 @@ pub struct PreferenceHyper {
     pub sigma_h: f64,
     /// ARD length-scales `ℓ_d`, one per outcome dimension.
     pub lengthscales: Vec<f64>,
+    /// Prior standard deviations `w_d` of the linear term's slopes (the kernel adds
+    /// `Σ_d w_d² x_d x'_d`; see the `kernel` module), one per outcome dimension, or empty for
+    /// the paper's SE kernel alone.
+    pub linear: Vec<f64>,
 }
 
 impl PreferenceHyper {
     /// The same length-scale `ell` in every one of `dim` dimensions.
     pub fn isotropic(dim: usize, sigma_f: f64, sigma_h: f64, ell: f64) -> Self {
-        Self { sigma_f, sigma_h, lengthscales: vec![ell; dim] }
+        Self { sigma_f, sigma_h, lengthscales: vec![ell; dim], linear: Vec::new() }
     }
 
     pub(crate) fn validate(&self, dim: usize) -> Result<(), PrefGpError> {
@@ -51,6 +53,12 @@ impl PreferenceHyper {
         }
         if let Some(&l) = self.lengthscales.iter().find(|&&l| !ok(l)) {
             return Err(PrefGpError::InvalidHyper { name: "lengthscale", value: l });
+        }
+        if !self.linear.is_empty() && self.linear.len() != dim {
+            return Err(PrefGpError::LengthscaleCount { expected: dim, got: self.linear.len() });
+        }
+        if let Some(&w) = self.linear.iter().find(|&&w| !ok(w)) {
+            return Err(PrefGpError::InvalidHyper { name: "linear slope std", value: w });
         }
         Ok(())
     }
@@ -90,7 +98,7 @@ pub(crate) struct FitState {
 pub struct PreferenceGp {
     pub(crate) dim: usize,
     pub(crate) hyper: PreferenceHyper,
-    pub(crate) kernel: SeArd,
+    pub(crate) kernel: PrefKernel,
     /// Outcomes, row-major `N × D`.
     pub(crate) x: Vec<f64>,
     /// Preferences `(winner, loser)`.
@@ -110,7 +118,7 @@ impl PreferenceGp {
         hyper.validate(dim)?;
         Ok(Self {
             dim,
-            kernel: se_kernel(&hyper)?,
+            kernel: PrefKernel::new(&hyper)?,
             hyper,
             x: Vec::new(),
             pairs: Vec::new(),
@@ -163,7 +171,7 @@ impl PreferenceGp {
     /// hyper-parameters and posterior are kept.
     pub fn set_hyper(&mut self, hyper: PreferenceHyper) -> Result<FitReport, PrefGpError> {
         hyper.validate(self.dim)?;
-        let kernel = se_kernel(&hyper)?;
+        let kernel = PrefKernel::new(&hyper)?;
         let old_hyper = std::mem::replace(&mut self.hyper, hyper);
         let old_kernel = std::mem::replace(&mut self.kernel, kernel);
         match self.fit() {
@@ -294,6 +302,18 @@ impl PreferenceGp {
         beta
     }
 
+    /// The linear term's part of R̄ as slopes: `R̄(o) = Σ_i β_i k_SE(o, o_i) + Σ_d c_d o_d` with
+    /// `c_d = w_d² Σ_i β_i o_i,d` ([`Self::outcome_weights`]' β). Empty without a linear term.
+    pub fn linear_coefficients(&self) -> Vec<f64> {
+        if self.kernel.linear_sq.is_empty() {
+            return Vec::new();
+        }
+        let beta = self.outcome_weights();
+        (0..self.dim)
+            .map(|d| self.kernel.linear_sq[d] * beta.iter().enumerate().map(|(i, b)| b * self.x[i * self.dim + d]).sum::<f64>())
+            .collect()
+    }
+
     /// `∇_r ln p(r | D)` at `r_MAP` (length `N`), i.e. `Aᵀ(∇_g ln p(D|g) − α)`; zero at the MAP.
     pub fn map_gradient(&self) -> Vec<f64> {
         let mut out = vec![0.0; self.num_outcomes()];
@@ -338,14 +358,14 @@ impl PreferenceGp {
     }
 
     /// Predictive mean and variance of the latent reward at any outcome `o` (Eqs. 7, 8 for a
-    /// single point): `µ = K*ᵀ Aᵀ α`, `σ² = σ_f² − ‖L⁻¹ Λ^½ A K*‖²` (clamped at 0).
+    /// single point): `µ = K*ᵀ Aᵀ α`, `σ² = k(o, o) − ‖L⁻¹ Λ^½ A K*‖²` (clamped at 0).
     pub fn predict(&self, o: &[f64]) -> Result<(f64, f64), PrefGpError> {
         self.check_point(o)?;
         let mut q = Vec::new();
         self.comparison_kernel(o, &mut q);
         let mu = q.iter().zip(&self.state.lap.alpha).map(|(q, a)| q * a).sum();
         self.whiten(&mut q);
-        let var = (self.kernel.variance() - q.iter().map(|v| v * v).sum::<f64>()).max(0.0);
+        let var = (self.kernel.diag(o) - q.iter().map(|v| v * v).sum::<f64>()).max(0.0);
         Ok((mu, var))
     }
 
@@ -358,7 +378,7 @@ impl PreferenceGp {
                 let o = &self.x[i * self.dim..(i + 1) * self.dim];
                 self.comparison_kernel(o, &mut q);
                 self.whiten(&mut q);
-                (self.kernel.variance() - q.iter().map(|v| v * v).sum::<f64>()).max(0.0)
+                (self.kernel.diag(o) - q.iter().map(|v| v * v).sum::<f64>()).max(0.0)
             })
             .collect()
     }
@@ -376,8 +396,8 @@ impl PreferenceGp {
         self.whiten(&mut qr);
         self.whiten(&mut qs);
         let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-        let srr = (self.kernel.variance() - dot(&qr, &qr)).max(0.0);
-        let sss = (self.kernel.variance() - dot(&qs, &qs)).max(0.0);
+        let srr = (self.kernel.diag(r) - dot(&qr, &qr)).max(0.0);
+        let sss = (self.kernel.diag(s) - dot(&qs, &qs)).max(0.0);
         let srs = self.kernel.eval(r, s) - dot(&qr, &qs);
         // Keep the 2 × 2 matrix positive semi-definite under rounding.
         let bound = (srr * sss).sqrt();

@@ -123,8 +123,69 @@ fn warm_start_needs_few_newton_steps() {
 #[test]
 fn evidence_gradient_matches_finite_differences() {
     // M > N (singular C) in 2-D; M < N in 3-D with a large σ_f/σ_h (very confident comparisons).
-    check_evidence_gradient(2, 30, 45, PreferenceHyper { sigma_f: 1.7, sigma_h: 0.8, lengthscales: vec![0.35, 0.6] });
-    check_evidence_gradient(3, 60, 40, PreferenceHyper { sigma_f: 9.0, sigma_h: 0.5, lengthscales: vec![0.2, 0.5, 1.3] });
+    check_evidence_gradient(2, 30, 45, PreferenceHyper { sigma_f: 1.7, sigma_h: 0.8, lengthscales: vec![0.35, 0.6], linear: Vec::new() });
+    check_evidence_gradient(3, 60, 40, PreferenceHyper { sigma_f: 9.0, sigma_h: 0.5, lengthscales: vec![0.2, 0.5, 1.3], linear: Vec::new() });
+}
+
+#[test]
+fn evidence_gradient_with_a_linear_term_matches_finite_differences() {
+    check_evidence_gradient(2, 30, 45, PreferenceHyper { sigma_f: 1.7, sigma_h: 0.8, lengthscales: vec![0.35, 0.6], linear: vec![0.7, 2.1] });
+    check_evidence_gradient(3, 60, 40, PreferenceHyper { sigma_f: 2.0, sigma_h: 0.5, lengthscales: vec![0.2, 0.5, 1.3], linear: vec![3.0, 0.4, 1.1] });
+}
+
+/// With slopes w → 0 the linear term vanishes: every prediction is the SE kernel's.
+#[test]
+fn a_vanishing_linear_term_is_the_se_kernel() {
+    let (mut se, _, _) = synthetic(2, 40, 60, &utility_3d_2, 5);
+    let mut lin = se.clone();
+    let h = se.hyper().clone();
+    se.fit().unwrap();
+    lin.set_hyper(PreferenceHyper { linear: vec![1e-9, 1e-9], ..h }).unwrap();
+    for (a, b) in se.mean_at_outcomes().iter().zip(lin.mean_at_outcomes()) {
+        assert!((a - b).abs() < 1e-9 * (1.0 + a.abs()), "{a} vs {b}");
+    }
+    let (mu_se, var_se) = se.predict(&[0.3, 0.8]).unwrap();
+    let (mu_lin, var_lin) = lin.predict(&[0.3, 0.8]).unwrap();
+    assert!((mu_se - mu_lin).abs() < 1e-9 && (var_se - var_lin).abs() < 1e-9);
+}
+
+/// R̄ from the published weights and slopes, `Σ_i β_i k_SE(o, o_i) + Σ_d c_d o_d`, equals the
+/// model's own prediction at any outcome.
+#[test]
+fn the_linear_coefficients_reproduce_the_posterior_mean() {
+    let (mut gp, _, _) = synthetic(2, 50, 80, &utility_3d_2, 6);
+    let h = gp.hyper().clone();
+    gp.set_hyper(PreferenceHyper { linear: vec![0.8, 1.5], ..h.clone() }).unwrap();
+    let beta = gp.outcome_weights();
+    let c = gp.linear_coefficients();
+    assert_eq!(c.len(), 2);
+    let se = prefhrl_gp::SeArd::new(h.sigma_f, h.lengthscales.clone()).unwrap();
+    for o in [[0.1, 0.9], [0.5, 0.5], [1.7, -0.4]] {
+        let (mu, _) = gp.predict(&o).unwrap();
+        let mut r: f64 = (0..gp.num_outcomes()).map(|i| beta[i] * se.eval(&o, gp.outcome(i).unwrap())).sum();
+        r += c[0] * o[0] + c[1] * o[1];
+        assert!((mu - r).abs() < 1e-9 * (1.0 + mu.abs()), "{mu} vs {r}");
+    }
+    assert!(gp.clone().set_hyper(PreferenceHyper { linear: vec![1.0], ..h }).is_err(), "one slope per dimension");
+}
+
+/// A utility that is linear in the outcome, far outside the compared outcomes: the SE kernel
+/// reverts to its prior there, the linear term extrapolates the trend the answers showed
+/// (same σ_f, ℓ, σ_h; the evidence prefers the kernel with the trend).
+#[test]
+fn a_linear_term_extrapolates_a_linear_utility() {
+    let lin_utility = |x: &[f64]| 3.0 * x[0] - 2.0 * x[1];
+    let (mut se, _, _) = synthetic(2, 60, 150, &lin_utility, 7);
+    let h = PreferenceHyper::isotropic(2, 1.0, 1.0, 0.2);
+    let mut lin = se.clone();
+    se.set_hyper(h.clone()).unwrap();
+    lin.set_hyper(PreferenceHyper { linear: vec![2.0, 2.0], ..h }).unwrap();
+    assert!(lin.log_evidence() > se.log_evidence() + 1.0, "{} vs {}", lin.log_evidence(), se.log_evidence());
+    // Two outcomes 3 spans away from the data, 1 apart in the first coordinate.
+    let (far_hi, far_lo) = ([4.0, 3.0], [3.0, 3.0]);
+    let p_lin = lin.preference_probability(&far_hi, &far_lo).unwrap();
+    let p_se = se.preference_probability(&far_hi, &far_lo).unwrap();
+    assert!(p_lin > 0.8 && (p_se - 0.5).abs() < 0.01, "linear {p_lin}, SE {p_se}");
 }
 
 fn check_evidence_gradient(dim: usize, n: usize, m: usize, h: PreferenceHyper) {
@@ -137,16 +198,18 @@ fn check_evidence_gradient(dim: usize, n: usize, m: usize, h: PreferenceHyper) {
         match j {
             0 => p.sigma_f *= e.exp(),
             1 => p.sigma_h *= e.exp(),
-            d => p.lengthscales[d - 2] *= e.exp(),
+            d if d < 2 + dim => p.lengthscales[d - 2] *= e.exp(),
+            d => p.linear[d - 2 - dim] *= e.exp(),
         }
         gp.log_evidence_with_gradient(&p).unwrap().0
     };
-    for j in 0..2 + dim {
+    for j in 0..g.len() {
         let fd = (perturb(j, eps) - perturb(j, -eps)) / (2.0 * eps);
         assert!((fd - g[j]).abs() < 1e-5 * (1.0 + fd.abs()), "θ_{j}: analytic {} vs FD {}", g[j], fd);
     }
-    // Only σ_f/σ_h is identifiable.
-    assert!((g[0] + g[1]).abs() < 1e-9 * (1.0 + g[0].abs()));
+    // Only the ratios of σ_f and the slopes w_d to σ_h are identifiable.
+    let sum: f64 = g[0] + g[1] + g[2 + dim..].iter().sum::<f64>();
+    assert!(sum.abs() < 1e-9 * (1.0 + g[0].abs()));
 }
 
 #[test]
@@ -236,7 +299,7 @@ fn single_outcome_and_no_preferences() {
 #[test]
 fn invalid_inputs_are_typed_errors() {
     assert_eq!(PreferenceGp::new(0, PreferenceHyper::isotropic(0, 1.0, 1.0, 1.0)).err(), Some(PrefGpError::ZeroDimension));
-    let bad = PreferenceHyper { sigma_f: -1.0, sigma_h: 1.0, lengthscales: vec![1.0] };
+    let bad = PreferenceHyper { sigma_f: -1.0, sigma_h: 1.0, lengthscales: vec![1.0], linear: Vec::new() };
     assert!(matches!(PreferenceGp::new(1, bad), Err(PrefGpError::InvalidHyper { name: "sigma_f", .. })));
     let mut gp = PreferenceGp::new(2, PreferenceHyper::isotropic(2, 1.0, 1.0, 1.0)).unwrap();
     assert_eq!(gp.add_outcome(&[1.0]), Err(PrefGpError::DimensionMismatch { expected: 2, got: 1 }));
@@ -320,7 +383,7 @@ fn outcomes_of_scale_1e6() {
     let tau = kendall_tau(gp.mean_at_outcomes(), &truth);
     assert!(tau > 0.6, "τ = {tau}, θ = {:?}", gp.hyper());
     // Huge σ_f / σ_h as well.
-    gp.set_hyper(PreferenceHyper { sigma_f: 1e6, sigma_h: 1e-3, lengthscales: vec![1e5, 1e5] }).unwrap();
+    gp.set_hyper(PreferenceHyper { sigma_f: 1e6, sigma_h: 1e-3, lengthscales: vec![1e5, 1e5], linear: Vec::new() }).unwrap();
     assert_all_finite(&gp);
 }
 
@@ -381,7 +444,7 @@ proptest! {
 #[test]
 fn outcome_weights_reproduce_the_posterior_mean() {
     let (mut gp, _, mut rng) = synthetic(2, 40, 80, &utility_3d_2, 7);
-    gp.set_hyper(PreferenceHyper { sigma_f: 1.7, sigma_h: 0.8, lengthscales: vec![0.2, 0.45] }).unwrap();
+    gp.set_hyper(PreferenceHyper { sigma_f: 1.7, sigma_h: 0.8, lengthscales: vec![0.2, 0.45], linear: Vec::new() }).unwrap();
     gp.fit().unwrap();
     let beta = gp.outcome_weights();
     let h = gp.hyper().clone();

@@ -178,7 +178,7 @@ struct Orm {
 
 impl Orm {
     fn new(seed: u64) -> Self {
-        let hyper = PreferenceHyper { sigma_f: 1.0, sigma_h: std::f64::consts::FRAC_1_SQRT_2, lengthscales: vec![1.0; 2] };
+        let hyper = PreferenceHyper { sigma_f: 1.0, sigma_h: std::f64::consts::FRAC_1_SQRT_2, lengthscales: vec![1.0; 2], linear: Vec::new() };
         let gp = PreferenceGp::new(2, hyper).unwrap_or_else(|e| panic!("preference GP: {e}"));
         Orm { gp, rng: ChaCha8Rng::seed_from_u64(seed ^ 0x0ac1e), last: None, fitted: false, clamp: None }
     }
