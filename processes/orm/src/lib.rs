@@ -38,7 +38,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
-use prefhrl_config::{Config, QueryPair, RewardModelSpace};
+use prefhrl_config::{Config, QueryInformation, QueryPair, RewardModelSpace};
 use prefhrl_prefgp::{HyperOptions, PreferenceGp, PreferenceHyper};
 use prefhrl_protocol::*;
 
@@ -50,6 +50,8 @@ pub struct OrmMachine {
     space: RewardModelSpace,
     lambda: f64,
     pair: QueryPair,
+    /// `orm.information`: the expected KL (paper) or its predictive closed form.
+    information: QueryInformation,
     query_initial: bool,
     bootstrap_queries: usize,
     hyper_every: u64,
@@ -136,11 +138,18 @@ impl OrmMachine {
             RewardModelSpace::Outcome => dims.outcome as usize,
             RewardModelSpace::ContextParameter => 1 + (dims.context + dims.omega) as usize,
         };
-        let hyper = PreferenceHyper { sigma_f: config.orm.initial_sigma_f, sigma_h: 1.0 / std::f64::consts::SQRT_2, lengthscales: vec![1.0; dim] };
+        let hyper = PreferenceHyper {
+            sigma_f: config.orm.initial_sigma_f,
+            sigma_h: 1.0 / std::f64::consts::SQRT_2,
+            lengthscales: vec![1.0; dim],
+            // `orm.linear_kernel`: slopes' prior std 1 until the first fit starts them at σ_h/span.
+            linear: if config.orm.linear_kernel { vec![1.0; dim] } else { Vec::new() },
+        };
         Ok(OrmMachine {
             space: config.orm.space,
             lambda: config.orm.lambda * config.orm.lambda_unit,
             pair: config.orm.pair,
+            information: config.orm.information,
             query_initial: config.orm.query_initial_rollouts,
             bootstrap_queries: config.orm.bootstrap_queries as usize,
             hyper_every: config.orm.hyper_every,
@@ -298,7 +307,10 @@ impl OrmMachine {
                 (true, previous, 0.0)
             } else {
                 self.apply_span_lengthscales();
-                if let Err(err) = self.model.fit() {
+                // The predictive criterion reads the last fit; it needs a refit only if answers
+                // arrived since.
+                let needs_fit = self.information == QueryInformation::ExpectedKl || self.model.pending_preferences() > 0;
+                if needs_fit && let Err(err) = self.model.fit() {
                     tracing::warn!(%err, "preference model fit failed before the query decision");
                 }
                 let pool = if informative {
@@ -308,7 +320,11 @@ impl OrmMachine {
                 };
                 let mut best: Option<(u64, f64)> = None;
                 for &q in &pool {
-                    match self.model.expected_information_gain(e as usize, q as usize) {
+                    let gain = match self.information {
+                        QueryInformation::ExpectedKl => self.model.expected_information_gain(e as usize, q as usize),
+                        QueryInformation::Predictive => self.model.answer_information(e as usize, q as usize),
+                    };
+                    match gain {
                         Ok(g) if best.is_none_or(|(_, b)| g > b) => best = Some((q, g)),
                         Ok(_) => {}
                         Err(err) => tracing::warn!(%err, partner = q, "information gain failed"),
@@ -468,6 +484,7 @@ impl OrmMachine {
         // R̄ as a function of the outcome (`RewardTable::weights`), for whoever scores outcomes
         // that were never observed; only a model on the outcome space has one.
         let weights = if self.publish_weights && self.space == RewardModelSpace::Outcome { self.model.outcome_weights() } else { Vec::new() };
+        let slopes = if weights.is_empty() { Vec::new() } else { self.model.linear_coefficients() };
         let hyper = self.model.hyper().clone();
         let support: Vec<&[f64]> = (0..weights.len()).filter_map(|i| self.model.outcome(i)).collect();
         let (version, n_prefs) = (self.model_version, self.n_preferences);
@@ -491,7 +508,8 @@ impl OrmMachine {
                     && weights.len() <= MAX_OUTCOMES
                     && weights.iter().all(|b| b.is_finite())
                     && hyper.sigma_f > 0.0
-                    && hyper.lengthscales.iter().all(|l| *l > 0.0 && l.is_finite());
+                    && hyper.lengthscales.iter().all(|l| *l > 0.0 && l.is_finite())
+                    && slopes.iter().all(|c| c.is_finite());
                 if usable {
                     t.outcome_len = d as u32;
                     t.n_support = weights.len() as u32;
@@ -501,6 +519,9 @@ impl OrmMachine {
                     }
                     t.kernel_sigma_f = hyper.sigma_f;
                     t.kernel_lengthscales[..d].copy_from_slice(&hyper.lengthscales[..d]);
+                    for (slot, c) in t.linear_slopes[..d].iter_mut().zip(&slopes) {
+                        *slot = *c;
+                    }
                 }
             });
         }
@@ -523,6 +544,15 @@ impl OrmMachine {
     /// evidence; on failure the old ones are kept.
     fn fit_hyperparameters(&mut self, episode: u64) {
         self.apply_span_lengthscales();
+        if !self.hyper_fitted && !self.model.hyper().linear.is_empty() {
+            // The first fit starts the linear term's slopes at σ_h per outcome span: a change
+            // across the span moves the utility by one noise unit.
+            let mut hyper = self.model.hyper().clone();
+            hyper.linear = self.input_spans().iter().map(|s| hyper.sigma_h / s).collect();
+            if let Err(err) = self.model.set_hyper(hyper) {
+                tracing::warn!(%err, "initial linear slopes rejected; kept the old ones");
+            }
+        }
         let [blo, bhi] = self.lengthscale_span_bounds;
         let opts = HyperOptions {
             // The default bounds are the preference GP's own (spans of the compared outcomes).
@@ -669,8 +699,17 @@ mod tests {
     /// preference model's predictive mean.
     #[test]
     fn the_table_weights_reproduce_the_posterior_mean() {
+        for linear in [false, true] {
+            table_weights_reproduce_the_posterior_mean(linear);
+        }
+    }
+
+    /// The same with and without the kernel's linear term (`orm.linear_kernel`: its slopes
+    /// travel in `RewardTable::linear_slopes`).
+    fn table_weights_reproduce_the_posterior_mean(linear: bool) {
         let mut c = small_config(0.0, false);
         c.learner.model_iterations = 1;
+        c.orm.linear_kernel = linear;
         let mut m = OrmMachine::new(&c, 1).unwrap();
         let mut out = SentLog::default();
         let mut last: Option<RewardTable> = None;
@@ -699,6 +738,8 @@ mod tests {
         g.kind = SurrogateKind::PreferenceMean as u32;
         (g.outcome_len, g.n_support, g.sigma_f) = (t.outcome_len, t.n_support, t.kernel_sigma_f);
         g.lengthscales = t.kernel_lengthscales;
+        g.linear_slopes = t.linear_slopes;
+        assert_eq!(t.linear_slopes[..2].iter().any(|c| *c != 0.0), linear, "{:?}", t.linear_slopes);
         g.support = t.support;
         g.weights = t.weights;
         for i in 0..t.n as usize {
@@ -757,10 +798,18 @@ mod tests {
     /// With `pair = "most_informative"` every query compares the new outcome with the pool
     /// member of the largest expected information gain: checked against the gain of every
     /// earlier outcome computed one by one on the same fitted model (the pool holds them all).
+    /// The same with `orm.information = "predictive"` (the answer's mutual information from the
+    /// pair's predictive distribution).
     #[test]
     fn the_most_informative_partner_is_the_brute_force_argmax() {
+        most_informative_partner_is_the_brute_force_argmax(QueryInformation::ExpectedKl);
+        most_informative_partner_is_the_brute_force_argmax(QueryInformation::Predictive);
+    }
+
+    fn most_informative_partner_is_the_brute_force_argmax(information: QueryInformation) {
         let mut c = small_config(1e-6, false);
         c.orm.pair = QueryPair::MostInformative;
+        c.orm.information = information;
         c.orm.pool_recent = 1000;
         c.orm.bootstrap_queries = 4;
         let mut m = OrmMachine::new(&c, 1).unwrap();
@@ -771,7 +820,11 @@ mod tests {
             for (_, _, b) in out.take() {
                 let Some(q) = b.downcast_ref::<Query>() else { continue };
                 if m.queried.len() > c.orm.bootstrap_queries as usize {
-                    let gains: Vec<f64> = (0..e).map(|p| m.model().expected_information_gain(e as usize, p as usize).unwrap()).collect();
+                    let gain = |p: u64| match information {
+                        QueryInformation::ExpectedKl => m.model().expected_information_gain(e as usize, p as usize).unwrap(),
+                        QueryInformation::Predictive => m.model().answer_information(e as usize, p as usize).unwrap(),
+                    };
+                    let gains: Vec<f64> = (0..e).map(gain).collect();
                     let (argmax, max) = gains.iter().enumerate().fold((0, f64::NEG_INFINITY), |a, (i, &g)| if g > a.1 { (i, g) } else { a });
                     assert_eq!(q.second, argmax as u64, "episode {e}: gains {gains:?}");
                     assert_eq!(q.expected_information_gain, max);

@@ -74,6 +74,20 @@ pub enum QueryPair {
     MostInformative,
 }
 
+/// How the information of a query about a pair is computed (for λ and for the pool).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QueryInformation {
+    /// The paper's expected KL between the Laplace posteriors before and after the answer, each
+    /// refitted (two Newton fits of M + 1 preferences per pair).
+    #[default]
+    ExpectedKl,
+    /// The same mutual information between the answer and the latent rewards, from the pair's
+    /// predictive difference alone (closed form, Houlsby et al. 2011; O(M²) per pair): cheap
+    /// enough to search a pool for every outcome.
+    Predictive,
+}
+
 /// The exploration weight β of CGP-UCB (Eq. 10).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
@@ -273,6 +287,8 @@ pub struct OrmConfig {
     /// λ: ask only if p(r≻s)KL⁺ + p(s≻r)KL⁻ > λ. 0 asks about every pair with any gain.
     pub lambda: f64,
     pub pair: QueryPair,
+    /// How the information of a pair is computed (not the paper: `predictive`).
+    pub information: QueryInformation,
     /// Refit the preference GP's hyper-parameters every this many rollouts.
     pub hyper_every: u64,
     /// Unanswered queries allowed while rollouts go on (a bounded queue: when it is full, the
@@ -323,6 +339,12 @@ pub struct OrmConfig {
     /// answers make the evidence prefer a small σ_f, after which no pair seems informative
     /// and the criterion never asks again; a higher floor keeps the model humble.
     pub min_sigma_ratio: f64,
+    /// Not the paper: add a linear term to the preference GP's SE kernel,
+    /// k(o, o′) = k_SE(o, o′) + Σ_d w_d² o_d o′_d, its slopes' prior std w_d fitted with the
+    /// other hyper-parameters. Every answer then informs one shared trend per outcome dimension
+    /// (farther is worse, faster is worse) instead of only the outcomes near the compared ones.
+    /// false: the paper's SE kernel.
+    pub linear_kernel: bool,
 }
 
 impl Default for OrmConfig {
@@ -331,6 +353,7 @@ impl Default for OrmConfig {
             space: RewardModelSpace::Outcome,
             lambda: 0.0,
             pair: QueryPair::Previous,
+            information: QueryInformation::ExpectedKl,
             hyper_every: 50,
             max_pending_queries: 0,
             query_initial_rollouts: false,
@@ -345,6 +368,7 @@ impl Default for OrmConfig {
             max_queries: 0,
             pace_queries: false,
             min_sigma_ratio: 0.01,
+            linear_kernel: false,
         }
     }
 }

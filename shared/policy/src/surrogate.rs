@@ -204,7 +204,8 @@ pub fn model_at(fm: &ForwardModel, s: f64) -> Option<FittedModel> {
     Some(global)
 }
 
-/// R̄(o) = offset + Σ_i β_i σ_f² exp(−½ Σ_d (o_d − o_i,d)² / ℓ_d²) laid out for speed: the
+/// R̄(o) = offset + Σ_i β_i σ_f² exp(−½ Σ_d (o_d − o_i,d)² / ℓ_d²) [+ Σ_d c_d o_d, the
+/// preference kernel's linear term when it has one] laid out for speed: the
 /// support scaled by 1/ℓ per dimension, one slice per dimension, β_i σ_f² in one slice, and
 /// the branch-free [`exp_nonpositive`] so the loop vectorises. Same value as
 /// [`Surrogate::preference_mean`] (the definition) to round-off.
@@ -215,6 +216,8 @@ pub struct RewardFunction {
     scaled: Vec<Vec<f64>>,
     weights: Vec<f64>,
     offset: f64,
+    /// The linear term's slopes c_d; empty when they are all 0 (the SE kernel alone).
+    slopes: Vec<f64>,
 }
 
 impl RewardFunction {
@@ -229,10 +232,17 @@ impl RewardFunction {
         let scaled = (0..d).map(|j| s.support[..n].iter().map(|x| x[j] * inv[j]).collect()).collect();
         let s2 = s.sigma_f * s.sigma_f;
         let weights = s.weights[..n].iter().map(|b| b * s2).collect();
-        Some(RewardFunction { inv_lengthscales: inv, scaled, weights, offset: s.offset })
+        let slopes = if s.linear_slopes[..d].iter().all(|c| *c == 0.0) { Vec::new() } else { s.linear_slopes[..d].to_vec() };
+        Some(RewardFunction { inv_lengthscales: inv, scaled, weights, offset: s.offset, slopes })
     }
 
     pub fn eval(&self, o: &[f64]) -> f64 {
+        let bump = self.eval_se(o);
+        if self.slopes.is_empty() { bump } else { bump + self.slopes.iter().zip(o).map(|(c, x)| c * x).sum::<f64>() }
+    }
+
+    /// The SE part (with the offset).
+    fn eval_se(&self, o: &[f64]) -> f64 {
         let mut acc = 0.0;
         match self.scaled.as_slice() {
             [x0, x1] => {
@@ -383,6 +393,7 @@ pub fn fill_surrogate(s: &mut Surrogate, table: &RewardTable, true_reward: bool,
         s.n_support = n as u32;
         s.sigma_f = table.kernel_sigma_f;
         s.lengthscales = table.kernel_lengthscales;
+        s.linear_slopes = table.linear_slopes;
         s.offset = 0.0;
         s.support[..n].copy_from_slice(&table.support[..n]);
         s.weights[..n].copy_from_slice(&table.weights[..n]);
@@ -437,6 +448,15 @@ mod tests {
             let o = [rng.random::<f64>() * 8.0 - 1.0, rng.random::<f64>() * 12.0];
             let (a, b) = (f.eval(&o), s.preference_mean(&o));
             assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+        }
+        // With the linear term's slopes: both add Σ_d c_d o_d.
+        s.linear_slopes[..2].copy_from_slice(&[-0.7, 0.05]);
+        let g = RewardFunction::from_surrogate(s).unwrap();
+        for _ in 0..100 {
+            let o = [rng.random::<f64>() * 8.0 - 1.0, rng.random::<f64>() * 12.0];
+            let (a, b, se) = (g.eval(&o), s.preference_mean(&o), f.eval(&o));
+            assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
+            assert!((a - se - (-0.7 * o[0] + 0.05 * o[1])).abs() < 1e-12 * (1.0 + a.abs()));
         }
     }
 

@@ -13,7 +13,9 @@
 //!   [`PreferenceGp::preference_probability`].
 //! * Hyper-parameters by the Laplace evidence with an analytic gradient:
 //!   [`PreferenceGp::fit_hyperparameters`] (only `σ_f/σ_h` is identifiable; see [`ScaleMode`]).
-//! * The paper's query criterion: [`PreferenceGp::expected_information_gain`].
+//! * The paper's query criterion: [`PreferenceGp::expected_information_gain`]; the same mutual
+//!   information from the pair's predictive distribution alone (closed form, `O(M²)`):
+//!   [`PreferenceGp::answer_information`].
 //! * The SE kernel (`prefhrl_gp::SeArd`) and the bounded L-BFGS (`prefhrl_gp::minimize`) are
 //!   the regression GP's; this crate adds the comparison-space matrices and the Laplace steps.
 //!
@@ -45,6 +47,7 @@
 //! and field, and a non-zero exit status.  The program fits the hyper-parameters, prints them
 //! (lines starting with `#`), then CSV `o_0,…,o_{D−1},mean,std` for every query row.
 
+mod answer_information;
 mod error;
 mod evidence;
 mod kernel;
@@ -54,6 +57,7 @@ mod linalg;
 mod model;
 pub mod normal;
 
+pub use answer_information::{answer_information_of, binary_entropy};
 pub use error::PrefGpError;
 pub use evidence::{HyperOptions, HyperReport, ScaleMode};
 pub use laplace::NewtonOptions;

@@ -468,3 +468,22 @@ fn outcome_weights_reproduce_the_posterior_mean() {
         assert!((mean_at(&o) - r).abs() < 1e-6 * (1.0 + r.abs()), "outcome {i}: {} vs {r}", mean_at(&o));
     }
 }
+
+/// The answer's mutual information from the pair's predictive distribution and the paper's
+/// expected KL (two Laplace refits) estimate the same quantity: over random pairs of a fitted
+/// model they agree to a few hundredths of a nat and rank the pairs alike.
+#[test]
+fn answer_information_agrees_with_the_expected_kl() {
+    let (mut gp, _, mut rng) = synthetic(2, 60, 40, &utility_3d_2, 8);
+    gp.fit().unwrap();
+    let (mut fast, mut exact) = (Vec::new(), Vec::new());
+    for _ in 0..40 {
+        let (a, b) = random_pair(&mut rng, 60);
+        fast.push(gp.answer_information(a, b).unwrap());
+        exact.push(gp.expected_information_gain(a, b).unwrap());
+    }
+    let worst = fast.iter().zip(&exact).map(|(f, e)| (f - e).abs()).fold(0.0, f64::max);
+    let tau = kendall_tau(&fast, &exact);
+    eprintln!("largest difference {worst:.4} nats, Kendall τ {tau:.3}");
+    assert!(worst < 0.05 && tau > 0.8, "largest difference {worst}, τ {tau}");
+}

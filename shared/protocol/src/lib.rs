@@ -356,6 +356,9 @@ pub struct RewardTable {
     pub kernel_sigma_f: f64,
     /// ℓ_d of the preference model's SE kernel (first `outcome_len` entries).
     pub kernel_lengthscales: [f64; MAX_OUTCOME_DIM],
+    /// Slopes c_d of the preference kernel's linear term, if it has one (`orm.linear_kernel`):
+    /// R̄(o) above plus Σ_d c_d o_d. All 0 without one.
+    pub linear_slopes: [f64; MAX_OUTCOME_DIM],
     /// Number of entries of [`RewardTable::kernel_lengthscales`]; 0 if `weights` is not filled
     /// (the true-reward reference, a model without preferences).
     pub outcome_len: u32,
@@ -511,6 +514,8 @@ pub struct Surrogate {
     pub lengthscales: [f64; MAX_OUTCOME_DIM],
     /// Offset added to R̄ (the same for every outcome; keeps scores comparable with the rows).
     pub offset: f64,
+    /// Slopes c_d of the linear term (`RewardTable::linear_slopes`): R̄ adds Σ_d c_d o_d.
+    pub linear_slopes: [f64; MAX_OUTCOME_DIM],
     pub support: [[f64; MAX_OUTCOME_DIM]; MAX_OUTCOMES],
     pub weights: [f64; MAX_OUTCOMES],
     pub forward: [ForwardModel; MAX_OPTIONS],
@@ -525,7 +530,8 @@ impl Surrogate {
         }
     }
 
-    /// R̄(o) = offset + Σ_i β_i σ_f² exp(−½ Σ_d (o_d − o_i,d)² / ℓ_d²) (PreferenceMean only).
+    /// R̄(o) = offset + Σ_i β_i σ_f² exp(−½ Σ_d (o_d − o_i,d)² / ℓ_d²) + Σ_d c_d o_d
+    /// (PreferenceMean only).
     pub fn preference_mean(&self, o: &[f64]) -> f64 {
         let d = (self.outcome_len as usize).min(MAX_OUTCOME_DIM).min(o.len());
         let n = (self.n_support as usize).min(MAX_OUTCOMES);
@@ -539,7 +545,8 @@ impl Surrogate {
             }
             acc += b * (-0.5 * q).exp();
         }
-        self.offset + s2 * acc
+        let trend: f64 = self.linear_slopes[..d].iter().zip(o).map(|(c, x)| c * x).sum();
+        self.offset + s2 * acc + trend
     }
 }
 

@@ -234,6 +234,7 @@ impl Validator {
             }
             positive(T, "kernel_sigma_f", &[m.kernel_sigma_f])?;
             positive(T, "kernel_lengthscales", &m.kernel_lengthscales[..d])?;
+            finite(T, "linear_slopes", &m.linear_slopes[..d])?;
         }
         Ok(())
     }
@@ -268,6 +269,7 @@ impl Validator {
                 finite(T, "surrogate.support", &x[..d])?;
             }
             finite(T, "surrogate.weights", &g.weights[..ns])?;
+            finite(T, "surrogate.linear_slopes", &g.linear_slopes[..d])?;
         }
         for f in &g.forward {
             let nf = len_le(T, "surrogate.forward.n_features", f.n_features as u64, MAX_FORWARD_FEATURES)?;
