@@ -106,7 +106,7 @@ fn shipped_configs_validate() {
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
 /// in the settings its header names.
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::Config;
+    use prefhrl_config::{Config, QueryInformation, QueryPair};
     let load = |name: &str| Config::load(&dir.join(name)).unwrap();
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
     let (default, previous) = (load("ball_throw.toml"), load("levers/previous_default.toml"));
@@ -124,18 +124,37 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     (c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance) =
         (previous.learner.model_iterations, previous.learner.model_kl_tolerance, previous.learner.model_inner_tolerance);
     same(&c, &previous, "levers/prior_count_fast.toml");
-    // The new default is prior_count_fast with the action spread 0.5.
-    let mut c = default.clone();
+    // The default of stop 11 is prior_count_fast with the action spread 0.5.
+    let stop11 = load("levers/stop11_default.toml");
+    let mut c = stop11.clone();
     assert_eq!(c.gating.action_spread, 0.5);
     c.gating.action_spread = 1.0;
-    same(&c, &load("levers/prior_count_fast.toml"), "ball_throw.toml against levers/prior_count_fast.toml");
+    same(&c, &load("levers/prior_count_fast.toml"), "levers/stop11_default.toml against levers/prior_count_fast.toml");
     let mut c = load("levers/spread_0.25.toml");
     assert_eq!(c.gating.action_spread, 0.25);
-    c.gating.action_spread = default.gating.action_spread;
-    same(&c, &default, "levers/spread_0.25.toml");
+    c.gating.action_spread = stop11.gating.action_spread;
+    same(&c, &stop11, "levers/spread_0.25.toml");
     let mut c = load("levers/spread_full.toml");
     assert_eq!((c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance), (20, 1e-3, 1e-10));
     (c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance) =
-        (default.learner.model_iterations, default.learner.model_kl_tolerance, default.learner.model_inner_tolerance);
-    same(&c, &default, "levers/spread_full.toml");
+        (stop11.learner.model_iterations, stop11.learner.model_kl_tolerance, stop11.learner.model_inner_tolerance);
+    same(&c, &stop11, "levers/spread_full.toml");
+    // Stop 12: the linear kernel, then the informative pairs, then 20 tight model iterations.
+    let mut c = load("levers/linear_kernel.toml");
+    assert_eq!((c.orm.linear_kernel, c.orm.lengthscale_span_bounds), (true, [0.01, 1.0]));
+    (c.orm.linear_kernel, c.orm.lengthscale_span_bounds) = (stop11.orm.linear_kernel, stop11.orm.lengthscale_span_bounds);
+    same(&c, &stop11, "levers/linear_kernel.toml");
+    let linear = load("levers/linear_kernel.toml");
+    let mut c = load("levers/informative_pairs.toml");
+    assert_eq!((c.orm.pair, c.orm.information), (QueryPair::MostInformative, QueryInformation::Predictive));
+    (c.orm.pair, c.orm.information) = (linear.orm.pair, linear.orm.information);
+    same(&c, &linear, "levers/informative_pairs.toml");
+    let mut c = load("levers/informative_pairs_se.toml");
+    assert_eq!((c.orm.pair, c.orm.information), (QueryPair::MostInformative, QueryInformation::Predictive));
+    (c.orm.pair, c.orm.information) = (stop11.orm.pair, stop11.orm.information);
+    same(&c, &stop11, "levers/informative_pairs_se.toml");
+    let mut c = default.clone();
+    assert_eq!((c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance), (20, 1e-3, 1e-10));
+    (c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance) = (10, 0.05, 1e-6);
+    same(&c, &load("levers/informative_pairs.toml"), "ball_throw.toml against levers/informative_pairs.toml");
 }
