@@ -38,7 +38,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
-use prefhrl_config::{Config, QueryInformation, QueryPair, RewardModelSpace};
+use prefhrl_config::{Config, LinearSlopePrior, QueryInformation, QueryPair, RewardModelSpace};
 use prefhrl_prefgp::{HyperOptions, PreferenceGp, PreferenceHyper};
 use prefhrl_protocol::*;
 
@@ -52,6 +52,8 @@ pub struct OrmMachine {
     pair: QueryPair,
     /// `orm.information`: the expected KL (paper) or its predictive closed form.
     information: QueryInformation,
+    /// `orm.linear_slope_prior`.
+    linear_slope_prior: LinearSlopePrior,
     query_initial: bool,
     bootstrap_queries: usize,
     hyper_every: u64,
@@ -150,6 +152,7 @@ impl OrmMachine {
             lambda: config.orm.lambda * config.orm.lambda_unit,
             pair: config.orm.pair,
             information: config.orm.information,
+            linear_slope_prior: config.orm.linear_slope_prior,
             query_initial: config.orm.query_initial_rollouts,
             bootstrap_queries: config.orm.bootstrap_queries as usize,
             hyper_every: config.orm.hyper_every,
@@ -558,6 +561,7 @@ impl OrmMachine {
             // The default bounds are the preference GP's own (spans of the compared outcomes).
             lengthscale_bounds: ([blo, bhi] != [0.01, 100.0]).then(|| self.input_spans().iter().map(|&sp| (blo * sp, bhi * sp)).collect()),
             ratio_bounds: (self.min_sigma_ratio, HyperOptions::default().ratio_bounds.1),
+            tie_linear: self.linear_slope_prior == LinearSlopePrior::Shared,
             ..HyperOptions::default()
         };
         match self.model.fit_hyperparameters(&opts) {

@@ -345,6 +345,21 @@ pub struct OrmConfig {
     /// (farther is worse, faster is worse) instead of only the outcomes near the compared ones.
     /// false: the paper's SE kernel.
     pub linear_kernel: bool,
+    /// With `linear_kernel`: the slopes' prior std fitted one per outcome dimension (`ard`),
+    /// or one shared scale over the outcome spans, w_d = w / span_d (`shared`), so that a
+    /// dimension whose effect on the answers is weak is not pruned.
+    pub linear_slope_prior: LinearSlopePrior,
+}
+
+/// How the linear term's slope scales are fitted (`orm.linear_slope_prior`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LinearSlopePrior {
+    /// One w_d per dimension (relevance determination).
+    #[default]
+    Ard,
+    /// w_d = w / span_d with one fitted w.
+    Shared,
 }
 
 impl Default for OrmConfig {
@@ -369,6 +384,7 @@ impl Default for OrmConfig {
             pace_queries: false,
             min_sigma_ratio: 0.01,
             linear_kernel: false,
+            linear_slope_prior: LinearSlopePrior::Ard,
         }
     }
 }

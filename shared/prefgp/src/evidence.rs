@@ -65,6 +65,11 @@ pub struct HyperOptions {
     pub lengthscale_bounds: Option<Vec<(f64, f64)>>,
     /// Bounds on `ρ = σ_f/σ_h`.
     pub ratio_bounds: (f64, f64),
+    /// With a linear term: one prior scale for every dimension's slope, `w_d = w / span_d`
+    /// (one fitted `w`), instead of one `w_d` per dimension. Per-dimension scales are
+    /// relevance determination: a dimension whose effect on the answers is weak (release speed
+    /// beside miss distance) can be pruned to `w_d → 0`, after which no answer moves its slope.
+    pub tie_linear: bool,
 }
 
 impl Default for HyperOptions {
@@ -76,6 +81,7 @@ impl Default for HyperOptions {
             max_iterations: 40,
             lengthscale_bounds: None,
             ratio_bounds: (1e-2, 1e2),
+            tie_linear: false,
         }
     }
 }
@@ -352,7 +358,10 @@ impl PreferenceGp {
         // moves the utility by 10⁻³ … 10² of it (a prior std; the data decide within).
         let nl = base.linear.len();
         let slope_ref = if opts.scale == ScaleMode::FitSigmaH { base.sigma_f } else { base.sigma_h };
-        let nv = off + dim + nl;
+        // Variables of the linear term: one per dimension, or one shared (`tie_linear`).
+        let tied = nl > 0 && opts.tie_linear;
+        let nlv = if tied { 1 } else { nl };
+        let nv = off + dim + nlv;
         let mut lower = vec![0.0; nv];
         let mut upper = vec![0.0; nv];
         match opts.scale {
@@ -370,8 +379,9 @@ impl PreferenceGp {
             lower[off + d] = lbounds[d].0.ln();
             upper[off + d] = lbounds[d].1.ln();
         }
-        for d in 0..nl {
-            let w0 = (slope_ref / span[d]).ln();
+        for d in 0..nlv {
+            // Tied: the variable is ln w with w_d = w / span_d.
+            let w0 = if tied { slope_ref.ln() } else { (slope_ref / span[d]).ln() };
             lower[off + dim + d] = w0 + 1e-3f64.ln();
             upper[off + dim + d] = w0 + 1e2f64.ln();
         }
@@ -386,7 +396,7 @@ impl PreferenceGp {
                 h.lengthscales[d] = u[off + d].exp();
             }
             for d in 0..nl {
-                h.linear[d] = u[off + dim + d].exp();
+                h.linear[d] = if tied { u[off + dim].exp() / span[d] } else { u[off + dim + d].exp() };
             }
             h
         };
@@ -400,8 +410,14 @@ impl PreferenceGp {
         for d in 0..dim {
             u0[off + d] = base.lengthscales[d].ln();
         }
-        for d in 0..nl {
-            u0[off + dim + d] = base.linear[d].ln().clamp(lower[off + dim + d], upper[off + dim + d]);
+        if tied {
+            // The geometric mean of the current w_d · span_d.
+            let u: f64 = (0..nl).map(|d| (base.linear[d] * span[d]).ln()).sum::<f64>() / nl as f64;
+            u0[off + dim] = u.clamp(lower[off + dim], upper[off + dim]);
+        } else {
+            for d in 0..nl {
+                u0[off + dim + d] = base.linear[d].ln().clamp(lower[off + dim + d], upper[off + dim + d]);
+            }
         }
         starts.push(u0);
         let mut rng = StdRng::seed_from_u64(opts.seed);
@@ -417,8 +433,9 @@ impl PreferenceGp {
             for d in 0..dim {
                 u[off + d] = span[d].ln() + rng.random_range(0.05f64.ln()..0.7f64.ln());
             }
-            for d in 0..nl {
-                u[off + dim + d] = (slope_ref / span[d]).ln() + rng.random_range(0.3f64.ln()..10f64.ln());
+            for d in 0..nlv {
+                let w0 = if tied { slope_ref.ln() } else { (slope_ref / span[d]).ln() };
+                u[off + dim + d] = w0 + rng.random_range(0.3f64.ln()..10f64.ln());
             }
             starts.push(u);
         }
@@ -446,8 +463,16 @@ impl PreferenceGp {
                             if has_scale {
                                 g[0] = -if opts.scale == ScaleMode::FitSigmaF { full[0] } else { full[1] };
                             }
-                            for d in 0..dim + nl {
+                            for d in 0..dim {
                                 g[off + d] = -full[2 + d];
+                            }
+                            if tied {
+                                // ∂ln w_d/∂ln w = 1 for every d.
+                                g[off + dim] = -full[2 + dim..2 + dim + nl].iter().sum::<f64>();
+                            } else {
+                                for d in 0..nl {
+                                    g[off + dim + d] = -full[2 + dim + d];
+                                }
                             }
                             -v
                         }

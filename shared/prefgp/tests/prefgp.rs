@@ -487,3 +487,31 @@ fn answer_information_agrees_with_the_expected_kl() {
     eprintln!("largest difference {worst:.4} nats, Kendall τ {tau:.3}");
     assert!(worst < 0.05 && tau > 0.8, "largest difference {worst}, τ {tau}");
 }
+
+/// `HyperOptions::tie_linear`: one fitted scale w for every slope, w_d = w / span_d; the fit
+/// raises the evidence from its start, and a dimension with a weak effect keeps the shared
+/// scale instead of being pruned.
+#[test]
+fn tied_linear_slopes_share_one_scale() {
+    let weak = |x: &[f64]| 3.0 * x[0] - 0.3 * x[1];
+    let (mut gp, _, _) = synthetic(2, 60, 150, &weak, 9);
+    let h = gp.hyper().clone();
+    gp.set_hyper(PreferenceHyper { linear: vec![1.0, 1.0], ..h }).unwrap();
+    let start = gp.log_evidence();
+    let rep = gp.fit_hyperparameters(&HyperOptions { tie_linear: true, ..HyperOptions::default() }).unwrap();
+    assert!(rep.log_evidence >= start, "{} < {start}", rep.log_evidence);
+    // The spans of the compared outcomes (uniform in [0, 1]²: both close to 1).
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for &(v, u) in gp.preferences() {
+        for i in [v, u] {
+            let x = gp.outcome(i).unwrap();
+            for d in 0..2 {
+                lo[d] = lo[d].min(x[d]);
+                hi[d] = hi[d].max(x[d]);
+            }
+        }
+    }
+    let w = &rep.hyper.linear;
+    let (a, b) = (w[0] * (hi[0] - lo[0]), w[1] * (hi[1] - lo[1]));
+    assert!((a - b).abs() < 1e-12 * a, "w_d · span_d differ: {a} vs {b}");
+}
