@@ -152,29 +152,206 @@ impl GpRegression {
                 let kt = MatMut::from_column_major_slice_mut(&mut scratch.kt[..n * mc], n, mc);
                 matmul_abt(kt, ztrain, zq);
             }
-            for j in 0..mc {
-                let col = &mut scratch.kt[j * n..(j + 1) * n];
-                let qn = scratch.qn[j];
-                for (v, &zn) in col.iter_mut().zip(&self.znorm) {
-                    let r2 = (zn + qn - 2.0 * *v).max(0.0);
-                    *v = s2 * exp_nonpositive(-0.5 * r2);
-                }
-                let w = self.weights();
-                let mu: f64 = col.iter().zip(&w.alpha).map(|(v, a)| v * a).sum();
-                means[start + j] = w.mean + mu;
-            }
+            let w = self.weights();
+            kernel_and_means(
+                &mut scratch.kt[..n * mc],
+                &scratch.qn[..mc],
+                &self.znorm,
+                s2,
+                &w.alpha,
+                w.mean,
+                &mut means[start..start + mc],
+            );
             {
                 let kt = MatMut::from_column_major_slice_mut(&mut scratch.kt[..n * mc], n, mc);
                 self.chol.solve_lower_mat_in_place(kt);
             }
-            for j in 0..mc {
-                let col = &scratch.kt[j * n..(j + 1) * n];
-                let v: f64 = col.iter().map(|a| a * a).sum();
-                variances[start + j] = (s2 - v).max(0.0);
-            }
+            variances_from_solve(&scratch.kt[..n * mc], s2, &mut variances[start..start + mc]);
             start += mc;
         }
         Ok(())
     }
+}
 
+/// Column blocks of this many queries share the loads of `α` (or of nothing, for the squares) in
+/// the column sums: eight independent running sums instead of one, each over `i = 0, 1, …` in
+/// order, so every sum is the one a single loop would form, bit for bit.
+const LANES: usize = 8;
+
+/// `out_j = Σ_i term(i, c_j[i])` for the length-`n` columns `c_j` of `cols` (column-major),
+/// each sum formed left to right from `−0.0` exactly as `Iterator::sum` does, [`LANES`] columns
+/// at a time (independent dependency chains, so the additions' latency overlaps).
+#[inline(always)]
+fn column_sums(cols: &[f64], n: usize, term: impl Fn(usize, f64) -> f64, out: &mut [f64]) {
+    let m = out.len();
+    debug_assert_eq!(cols.len(), n * m);
+    let mut j = 0;
+    while j + LANES <= m {
+        let c: [&[f64]; LANES] = std::array::from_fn(|k| &cols[(j + k) * n..(j + k + 1) * n]);
+        let mut acc = [-0.0f64; LANES];
+        for i in 0..n {
+            for k in 0..LANES {
+                acc[k] += term(i, c[k][i]);
+            }
+        }
+        out[j..j + LANES].copy_from_slice(&acc);
+        j += LANES;
+    }
+    for (jj, o) in out.iter_mut().enumerate().skip(j) {
+        let mut s = -0.0;
+        for (i, &v) in cols[jj * n..(jj + 1) * n].iter().enumerate() {
+            s += term(i, v);
+        }
+        *o = s;
+    }
+}
+
+/// In place on the `N × m` block `kt` of inner products `z_iᵀ z_*j`:
+/// `k_ij = σ_f² exp(−½ max(‖z_i‖² + ‖z_*j‖² − 2 z_iᵀ z_*j, 0))`, then
+/// `µ_j = m + Σ_i k_ij α_i`. The element-wise pass is branch-free ([`exp_nonpositive`]) and
+/// vectorises; the sums are [`column_sums`]. Same operations in the same order as one scalar
+/// loop per query (no fused multiply-add is formed), so the result does not depend on the CPU
+/// features [`simd`] finds.
+#[inline(always)]
+fn kernel_and_means_generic(
+    kt: &mut [f64],
+    qn: &[f64],
+    znorm: &[f64],
+    s2: f64,
+    alpha: &[f64],
+    mean: f64,
+    means: &mut [f64],
+) {
+    let n = znorm.len();
+    for (col, &q) in kt.chunks_exact_mut(n).zip(qn) {
+        for (v, &zn) in col.iter_mut().zip(znorm) {
+            let r2 = (zn + q - 2.0 * *v).max(0.0);
+            *v = s2 * exp_nonpositive(-0.5 * r2);
+        }
+    }
+    column_sums(kt, n, |i, v| v * alpha[i], means);
+    for mu in means.iter_mut() {
+        *mu += mean;
+    }
+}
+
+/// `σ²_j = max(σ_f² − Σ_i V_ij², 0)` from the block `V = L⁻¹ K_*ᵀ` (column-major, `N × m`).
+#[inline(always)]
+fn variances_from_solve_generic(v: &[f64], s2: f64, variances: &mut [f64]) {
+    let n = v.len() / variances.len().max(1);
+    column_sums(v, n, |_, a| a * a, variances);
+    for var in variances.iter_mut() {
+        *var = (s2 - *var).max(0.0);
+    }
+}
+
+/// Runs `$generic(args…)` in a build for AVX-512 or AVX2 when the CPU has it (the same code,
+/// wider vectors; results are bit-identical, see [`kernel_and_means_generic`]).
+macro_rules! simd {
+    ($name:ident, $generic:ident, ($($arg:ident: $ty:ty),*)) => {
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f")]
+                unsafe fn avx512($($arg: $ty),*) {
+                    $generic($($arg),*)
+                }
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    $generic($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has the feature the function is compiled for.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: as above.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $generic($($arg),*)
+        }
+    };
+}
+
+simd!(kernel_and_means, kernel_and_means_generic,
+    (kt: &mut [f64], qn: &[f64], znorm: &[f64], s2: f64, alpha: &[f64], mean: f64, means: &mut [f64]));
+simd!(variances_from_solve, variances_from_solve_generic, (v: &[f64], s2: f64, variances: &mut [f64]));
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{GpConfig, Hyper};
+
+    /// The block loop before the vectorised passes: one scalar loop per query for the kernel
+    /// values and the mean, one per query for the variance.
+    fn predict_batch_scalar(gp: &GpRegression, xs: &[f64], means: &mut [f64], variances: &mut [f64]) {
+        let (n, d) = (gp.len(), gp.dim);
+        let s2 = gp.kernel.variance();
+        let m = xs.len() / d;
+        let mut kt = vec![0.0; n * m];
+        let mut zq = vec![0.0; m * d];
+        let mut qn = vec![0.0; m];
+        for j in 0..m {
+            qn[j] = gp.scaled_row(&xs[j * d..(j + 1) * d], &mut zq[j * d..(j + 1) * d]);
+        }
+        let ztrain = MatRef::from_row_major_slice(&gp.z, n, d);
+        matmul_abt(
+            MatMut::from_column_major_slice_mut(&mut kt, n, m),
+            ztrain,
+            MatRef::from_row_major_slice(&zq, m, d),
+        );
+        let w = gp.weights();
+        for j in 0..m {
+            let col = &mut kt[j * n..(j + 1) * n];
+            for (v, &zn) in col.iter_mut().zip(&gp.znorm) {
+                let r2 = (zn + qn[j] - 2.0 * *v).max(0.0);
+                *v = s2 * exp_nonpositive(-0.5 * r2);
+            }
+            let mu: f64 = col.iter().zip(&w.alpha).map(|(v, a)| v * a).sum();
+            means[j] = w.mean + mu;
+        }
+        gp.chol.solve_lower_mat_in_place(MatMut::from_column_major_slice_mut(&mut kt, n, m));
+        for j in 0..m {
+            let v: f64 = kt[j * n..(j + 1) * n].iter().map(|a| a * a).sum();
+            variances[j] = (s2 - v).max(0.0);
+        }
+    }
+
+    /// `predict_batch` (eight-column sums, SIMD builds of the element-wise pass) returns the
+    /// scalar loops' means and variances bit for bit, for block sizes that leave a remainder
+    /// of columns, with queries on a training point and far from all data (kernel values 0:
+    /// the sums of signed zeros).
+    #[test]
+    fn predict_batch_is_bit_identical_to_the_scalar_loops() {
+        let (n, d, m) = (61, 4, 29);
+        let mut state = 0x2545f4914f6cdd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 2.0
+        };
+        let x: Vec<f64> = (0..n * d).map(|_| next()).collect();
+        let y: Vec<f64> = (0..n).map(|_| next()).collect();
+        let mut q: Vec<f64> = (0..m * d).map(|_| next()).collect();
+        q[..d].copy_from_slice(&x[..d]);
+        q[d..2 * d].fill(1e3);
+        let h = Hyper::new(1.3, 0.07, vec![0.9, 1.7, 0.5, 2.2]).unwrap();
+        let gp = GpRegression::from_data(d, h, GpConfig::default(), &x, &y).unwrap();
+        for chunk in [29, 8, 5, 1] {
+            let (mut mu0, mut var0) = (vec![0.0; m], vec![0.0; m]);
+            let (mut mu, mut var) = (vec![0.0; m], vec![0.0; m]);
+            let mut scratch = PredictScratch::with_chunk(chunk);
+            gp.predict_batch(&q, &mut mu, &mut var, &mut scratch).unwrap();
+            for start in (0..m).step_by(chunk) {
+                let e = (start + chunk).min(m);
+                predict_batch_scalar(&gp, &q[start * d..e * d], &mut mu0[start..e], &mut var0[start..e]);
+            }
+            for j in 0..m {
+                assert_eq!(mu[j].to_bits(), mu0[j].to_bits(), "chunk {chunk}, mean {j}");
+                assert_eq!(var[j].to_bits(), var0[j].to_bits(), "chunk {chunk}, variance {j}");
+            }
+        }
+    }
 }
