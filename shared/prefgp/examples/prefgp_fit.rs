@@ -1,12 +1,15 @@
 //! Fit a preference GP from CSV files and print predictions.
 //!
-//! `cargo run -p prefhrl-prefgp --example prefgp_fit -- OUTCOMES.csv PREFERENCES.csv QUERY.csv`
+//! `cargo run -p prefhrl-prefgp --example prefgp_fit -- [--fast] [--restarts K] OUTCOMES.csv PREFERENCES.csv QUERY.csv`
+//!
+//! `--fast`: [`HyperOptions::fast`] instead of [`HyperOptions::default`]; `--restarts K`: `K`
+//! random starts after the first (default 1, i.e. 2 starts).
 //!
 //! Formats are documented in the crate docs (`prefhrl_prefgp`): outcomes and queries have a
 //! header and `D` numeric columns; preferences have the header `winner,loser` and 0-based row
 //! indices into the outcomes.  Output: `#`-prefixed hyper-parameter lines and the wall-clock
 //! seconds of the fit ([`HyperOptions::default`], from `σ_f = σ_h = ℓ_d = 1`; CSV parsing
-//! excluded), then CSV `o_0,…,o_{D−1},mean,std` (mean and std with 10 significant digits).
+//! excluded; and its CPU seconds, on Linux), then CSV `o_0,…,o_{D−1},mean,std` (mean and std with 10 significant digits).
 
 use std::fmt;
 use std::path::Path;
@@ -27,7 +30,7 @@ enum AppError {
 impl fmt::Display for AppError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            AppError::Usage => write!(f, "usage: prefgp_fit OUTCOMES.csv PREFERENCES.csv QUERY.csv"),
+            AppError::Usage => write!(f, "usage: prefgp_fit [--fast] [--restarts K] OUTCOMES.csv PREFERENCES.csv QUERY.csv"),
             AppError::Io { file, source } => write!(f, "{file}: {source}"),
             AppError::Parse { file, line, field, msg } => write!(f, "{file}:{line}: field {field}: {msg}"),
             AppError::Model { file, line, source } => write!(f, "{file}:{line}: {source}"),
@@ -80,7 +83,17 @@ fn read_points(path: &str, dim: Option<usize>) -> Result<Vec<(usize, Vec<f64>)>,
 }
 
 fn run(args: &[String]) -> Result<(), AppError> {
-    let [outcomes_path, prefs_path, query_path] = args else {
+    let mut opts = HyperOptions::default();
+    let mut files = Vec::new();
+    let mut it = args.iter();
+    while let Some(a) = it.next() {
+        match a.as_str() {
+            "--fast" => opts = HyperOptions { restarts: opts.restarts, ..HyperOptions::fast() },
+            "--restarts" => opts.restarts = it.next().and_then(|k| k.parse().ok()).ok_or(AppError::Usage)?,
+            _ => files.push(a.clone()),
+        }
+    }
+    let [outcomes_path, prefs_path, query_path] = files.as_slice() else {
         return Err(AppError::Usage);
     };
     let outcomes = read_points(outcomes_path, None)?;
@@ -113,14 +126,23 @@ fn run(args: &[String]) -> Result<(), AppError> {
     }
     let queries = read_points(query_path, Some(dim))?;
     let t_fit = Instant::now();
-    let report = gp.fit_hyperparameters(&HyperOptions::default()).map_err(AppError::Fit)?;
+    let cpu_fit = thread_cpu_seconds();
+    let report = gp.fit_hyperparameters(&opts).map_err(AppError::Fit)?;
     let fit_seconds = t_fit.elapsed().as_secs_f64();
+    let fit_cpu = thread_cpu_seconds().zip(cpu_fit).map(|(b, a)| b - a);
     let h = &report.hyper;
     println!("# outcomes {} preferences {} dim {dim}", gp.num_outcomes(), gp.num_preferences());
     println!("# sigma_f {:.6} sigma_h {:.6} (held)", h.sigma_f, h.sigma_h);
     println!("# lengthscales {}", h.lengthscales.iter().map(|l| format!("{l:.6}")).collect::<Vec<_>>().join(" "));
-    println!("# log_evidence {:.6} evaluations {} starts {}", report.log_evidence, report.evaluations, report.starts);
+    println!(
+        "# log_evidence {:.6} evaluations {} starts {} newton_iterations {}",
+        report.log_evidence, report.evaluations, report.starts, report.newton_iterations
+    );
+    println!("# options {}", if opts.search_newton_tolerance.is_some() { "fast" } else { "default" });
     println!("# fit seconds {fit_seconds:.6}");
+    if let Some(cpu) = fit_cpu {
+        println!("# fit cpu seconds {cpu:.6}");
+    }
     let cols: Vec<String> = (0..dim).map(|d| format!("o_{d}")).collect();
     println!("{},mean,std", cols.join(","));
     for (line, q) in &queries {
@@ -129,6 +151,13 @@ fn run(args: &[String]) -> Result<(), AppError> {
         println!("{},{m:.9e},{:.9e}", xs.join(","), v.sqrt());
     }
     Ok(())
+}
+
+/// CPU time of this thread (Linux: the first field of `/proc/thread-self/schedstat`, in ns);
+/// `None` where that file does not exist.
+fn thread_cpu_seconds() -> Option<f64> {
+    let s = std::fs::read_to_string("/proc/thread-self/schedstat").ok()?;
+    Some(s.split_whitespace().next()?.parse::<u64>().ok()? as f64 * 1e-9)
 }
 
 fn main() -> ExitCode {

@@ -34,6 +34,7 @@ use prefhrl_gp::{LbfgsOptions, SeArd, minimize};
 use crate::kernel::{comparison_gram, gram, se_kernel};
 use crate::laplace::{Laplace, NewtonOptions, newton};
 use crate::linalg::{Scratch, inverse_b, symv};
+use faer::MatMut;
 use crate::model::{FitReport, PreferenceGp, PreferenceHyper};
 use crate::PrefGpError;
 
@@ -65,6 +66,41 @@ pub struct HyperOptions {
     pub lengthscale_bounds: Option<Vec<(f64, f64)>>,
     /// Bounds on `ρ = σ_f/σ_h`.
     pub ratio_bounds: (f64, f64),
+    /// The L-BFGS stopping rule: projected gradient `‖·‖_∞ ≤ pgtol` (in `ln θ`), or relative
+    /// evidence change `≤ ftol` per iteration. Default `(1e-5, 1e-9)`.
+    pub stopping: (f64, f64),
+    /// Newton's gradient tolerance `‖∇_r ln p(r|D)‖₂` for the MAP fits inside the search;
+    /// `None` (default) uses the model's [`NewtonOptions`]. The final MAP at the selected `θ`
+    /// always uses the model's. See [`HyperOptions::fast`].
+    pub search_newton_tolerance: Option<f64>,
+    /// Cheaper evidence evaluations inside the search, at different rounding (default
+    /// `false`: the outcome model's results stay bit-identical):
+    /// * each MAP fit starts from the first-order prediction of the MAP at the new `θ`
+    ///   (implicit differentiation of the MAP condition, with the evidence gradient's own
+    ///   products; `EvidenceEvaluator::predicted_start`) instead of the previous MAP;
+    /// * the Gram matrix by `SeArd::gram_into` (vectorised exponential, ~2 ulp) instead of
+    ///   `SeArd::eval` per entry;
+    /// * the gradient's explicit terms by one pass over the lower triangle of `K` (both
+    ///   matrices are symmetric) with vectorisable inner loops (`explicit_terms_symmetric`).
+    ///
+    /// The final MAP at the selected `θ` is the model's own fit either way.
+    pub fast_evaluations: bool,
+}
+
+impl HyperOptions {
+    /// Opt-in cheaper search (the default stays what the outcome model has always used):
+    /// L-BFGS stops at a relative evidence change of `1e-6` per iteration (`≈ 10⁻⁴` nats at
+    /// `|ln q| ≈ 100`, far below the Laplace approximation's own error) or a projected gradient
+    /// of `1e-3`, and the MAP fits inside the search stop at `‖∇‖ ≤ 1e-8`: with Newton's
+    /// quadratic convergence the remaining error of `r̂` moves `ln q` and its gradient by
+    /// `O(‖∇‖²)`, and iterations that the default's `1e-10` spends at the rounding floor
+    /// (three stalled steps before it gives up) are saved; each MAP fit starts from the
+    /// first-order prediction of the MAP, with a vectorised Gram matrix and gradient pass
+    /// ([`HyperOptions::fast_evaluations`]). Same starts and
+    /// bounds.
+    pub fn fast() -> Self {
+        Self { stopping: (1e-3, 1e-6), search_newton_tolerance: Some(1e-8), fast_evaluations: true, ..Self::default() }
+    }
 }
 
 impl Default for HyperOptions {
@@ -76,6 +112,9 @@ impl Default for HyperOptions {
             max_iterations: 40,
             lengthscale_bounds: None,
             ratio_bounds: (1e-2, 1e2),
+            stopping: (1e-5, 1e-9),
+            search_newton_tolerance: None,
+            fast_evaluations: false,
         }
     }
 }
@@ -91,6 +130,9 @@ pub struct HyperReport {
     pub evaluations: usize,
     /// Number of starts run.
     pub starts: usize,
+    /// Newton steps of the MAP fits over all evaluations (each step one `M × M` factorisation;
+    /// every fit factors once more to test convergence).
+    pub newton_iterations: usize,
     /// The final MAP fit at `hyper`.
     pub fit: FitReport,
 }
@@ -107,6 +149,14 @@ pub(crate) struct EvidenceEvaluator<'a> {
     gmat: Vec<f64>,
     scratch: Scratch,
     pub(crate) warm: Vec<f64>,
+    /// [`HyperOptions::fast_evaluations`].
+    fast: bool,
+    /// `R Ċ_p β` for `p = (ln σ_f, ln ℓ_1, …)`, row `p` of a `(1 + D) × M` row-major array.
+    tangent: Vec<f64>,
+    /// `(σ_h, ln σ_f, ln ℓ_1, …)` at which `tangent` and `warm` were computed.
+    tangent_at: Option<Vec<f64>>,
+    /// Newton steps taken so far.
+    newton_iterations: usize,
 }
 
 impl<'a> EvidenceEvaluator<'a> {
@@ -126,6 +176,40 @@ impl<'a> EvidenceEvaluator<'a> {
             gmat: Vec::new(),
             scratch: Scratch::default(),
             warm,
+            fast: false,
+            tangent: Vec::new(),
+            tangent_at: None,
+            newton_iterations: 0,
+        }
+    }
+
+    /// Restarts the warm start from `alpha` (no predictor until the next gradient).
+    fn reset_warm(&mut self, alpha: &[f64]) {
+        self.warm.copy_from_slice(alpha);
+        self.tangent_at = None;
+    }
+
+    /// The warm start for the MAP at `hyper`. By default the previous MAP's `α`. With the
+    /// predictor, its first-order continuation: differentiating the MAP condition
+    /// `α = ∇_g ln p(D | Cα)` gives `(I + ΛC) dα = −Λ dC α`, and
+    /// `(I + ΛC)⁻¹Λ = Λ^½ B⁻¹ Λ^½ = R`, so
+    /// `α(θ + Δ) ≈ α − Σ_p Δ_p R Ċ_p α` — the vectors `R Ċ_p β` (`β = α` at the MAP) are the
+    /// gradient's own `R b_p`, kept from the last evaluation. Only for a change of the kernel's
+    /// parameters (σ_h held); `newton` still discards a start worse than `α = 0`.
+    fn predicted_start(&self, hyper: &PreferenceHyper, out: &mut [f64]) {
+        out.copy_from_slice(&self.warm);
+        let Some(at) = self.tangent_at.as_deref().filter(|at| self.fast && at[0] == hyper.sigma_h) else {
+            return;
+        };
+        let m = out.len();
+        let now = std::iter::once(hyper.sigma_f).chain(hyper.lengthscales.iter().copied());
+        for (p, (theta, &was)) in now.zip(&at[1..]).enumerate() {
+            let delta = theta.ln() - was;
+            if delta != 0.0 {
+                for (o, t) in out.iter_mut().zip(&self.tangent[p * m..(p + 1) * m]) {
+                    *o -= delta * t;
+                }
+            }
         }
     }
 
@@ -135,17 +219,36 @@ impl<'a> EvidenceEvaluator<'a> {
         let n = self.x.len() / self.dim;
         let m = self.pairs.len();
         let kern = se_kernel(hyper)?;
-        gram(self.x, self.dim, &kern, &mut self.kmat);
+        if self.fast {
+            self.kmat.resize(n * n, 0.0);
+            kern.gram_into(self.x, MatMut::from_column_major_slice_mut(&mut self.kmat, n, n));
+        } else {
+            gram(self.x, self.dim, &kern, &mut self.kmat);
+        }
         comparison_gram(&self.kmat, n, self.pairs, &mut self.c);
         let s = std::f64::consts::SQRT_2 * hyper.sigma_h;
-        let lap = newton(&self.c, self.pairs, n, s, &self.warm, &self.newton_options, &mut self.scratch)?;
+        let lap = if self.fast && self.tangent_at.is_some() {
+            let mut start = vec![0.0; m];
+            self.predicted_start(hyper, &mut start);
+            newton(&self.c, self.pairs, n, s, &start, &self.newton_options, &mut self.scratch)?
+        } else {
+            newton(&self.c, self.pairs, n, s, &self.warm, &self.newton_options, &mut self.scratch)?
+        };
+        self.newton_iterations += lap.iterations;
         let value = lap.log_evidence();
         if !value.is_finite() {
             return Err(PrefGpError::NonFinite("log evidence"));
         }
         self.warm.copy_from_slice(&lap.alpha);
+        self.tangent_at = None;
         if let Some(grad) = grad {
             self.gradient(&kern, &lap, n, m, grad);
+            if self.fast {
+                let at = std::iter::once(hyper.sigma_h)
+                    .chain(std::iter::once(hyper.sigma_f.ln()))
+                    .chain(hyper.lengthscales.iter().map(|l| l.ln()));
+                self.tangent_at = Some(at.collect());
+            }
             if grad.iter().any(|v| !v.is_finite()) {
                 return Err(PrefGpError::NonFinite("evidence gradient"));
             }
@@ -205,25 +308,29 @@ impl<'a> EvidenceEvaluator<'a> {
         let mut s1 = vec![0.0; np];
         let mut h = vec![0.0; np * n];
         let mut e = vec![0.0; dim];
-        for j in 0..n {
-            let xj = &self.x[j * dim..(j + 1) * dim];
-            let kcol = &self.kmat[j * n..(j + 1) * n];
-            let gcol = &self.gmat[j * n..(j + 1) * n];
-            for i in 0..n {
-                let kij = kcol[i];
-                if kij == 0.0 {
-                    continue;
-                }
-                let w = 0.5 * (a[i] * a[j] - gcol[i]);
-                let xi = &self.x[i * dim..(i + 1) * dim];
-                // p = 0: ∂K/∂ln σ_f = 2K.
-                s1[0] += w * 2.0 * kij;
-                h[i] += 2.0 * kij * ab[j];
-                for d in 0..dim {
-                    let dx = xi[d] - xj[d];
-                    e[d] = kij * dx * dx * inv_ell2[d];
-                    s1[1 + d] += w * e[d];
-                    h[(1 + d) * n + i] += e[d] * ab[j];
+        if self.fast {
+            explicit_terms_symmetric(self.x, dim, &self.kmat, &self.gmat, &a, &ab, inv_ell2, &mut s1, &mut h);
+        } else {
+            for j in 0..n {
+                let xj = &self.x[j * dim..(j + 1) * dim];
+                let kcol = &self.kmat[j * n..(j + 1) * n];
+                let gcol = &self.gmat[j * n..(j + 1) * n];
+                for i in 0..n {
+                    let kij = kcol[i];
+                    if kij == 0.0 {
+                        continue;
+                    }
+                    let w = 0.5 * (a[i] * a[j] - gcol[i]);
+                    let xi = &self.x[i * dim..(i + 1) * dim];
+                    // p = 0: ∂K/∂ln σ_f = 2K.
+                    s1[0] += w * 2.0 * kij;
+                    h[i] += 2.0 * kij * ab[j];
+                    for d in 0..dim {
+                        let dx = xi[d] - xj[d];
+                        e[d] = kij * dx * dx * inv_ell2[d];
+                        s1[1 + d] += w * e[d];
+                        h[(1 + d) * n + i] += e[d] * ab[j];
+                    }
                 }
             }
         }
@@ -237,6 +344,10 @@ impl<'a> EvidenceEvaluator<'a> {
                 b[k] = hp[v] - hp[u];
             }
             symv(r, m, &b, &mut rb);
+            if self.fast {
+                self.tangent.resize(np * m, 0.0);
+                self.tangent[p * m..(p + 1) * m].copy_from_slice(&rb);
+            }
             symv(&self.c, m, &rb, &mut crb);
             let implicit: f64 = (0..m).map(|k| s2[k] * (b[k] - crb[k])).sum();
             let total = s1[p] + implicit;
@@ -245,6 +356,86 @@ impl<'a> EvidenceEvaluator<'a> {
                 grad[1] = -total;
             } else {
                 grad[1 + p] = total;
+            }
+        }
+    }
+}
+
+/// `Σ_i a_i b_i` in eight interleaved partial sums (the loop vectorises).
+fn dot8(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let (ra, rb) = (ca.remainder(), cb.remainder());
+    for (x, y) in ca.zip(cb) {
+        for k in 0..8 {
+            acc[k] += x[k] * y[k];
+        }
+    }
+    let tail: f64 = ra.iter().zip(rb).map(|(x, y)| x * y).sum();
+    acc.iter().sum::<f64>() + tail
+}
+
+/// The gradient's explicit terms over the lower triangle only ([`HyperOptions::fast_evaluations`]):
+/// with `W = ½(a aᵀ − G)` (`a = Aᵀα`, `G = AᵀRA`) and `∂K_0 = 2K`,
+/// `∂K_d = K ∘ (x_{·d} − x_{·d}ᵀ)²/ℓ_d²` (derivatives in `ln σ_f`, `ln ℓ_d`):
+/// `s₁[p] += Σ_ij W_ij (∂K_p)_ij` and `h_p += (∂K_p) aβ` (`aβ = Aᵀβ`). `W`, `K` and `∂K_p` are
+/// symmetric, so an entry below the diagonal stands for two (`2 W_ij (∂K_p)_ij`, and
+/// `h_p[i] += (∂K_p)_ij aβ_j`, `h_p[j] += (∂K_p)_ij aβ_i`); on the diagonal only `p = 0` is
+/// non-zero. Column `j`'s rows `i > j` are contiguous in the column-major `K` and `G`, and
+/// the sums over them run in eight lanes ([`dot8`]): the same terms as the full double loop,
+/// summed in another order.
+#[allow(clippy::too_many_arguments)]
+fn explicit_terms_symmetric(
+    x: &[f64],
+    dim: usize,
+    kmat: &[f64],
+    gmat: &[f64],
+    a: &[f64],
+    ab: &[f64],
+    inv_ell2: &[f64],
+    s1: &mut [f64],
+    h: &mut [f64],
+) {
+    let n = a.len();
+    // x by dimension (contiguous over outcomes).
+    let xcol: Vec<f64> = (0..dim).flat_map(|d| (0..n).map(move |i| x[i * dim + d])).collect();
+    let mut w = vec![0.0; n];
+    let mut e = vec![0.0; n];
+    for j in 0..n {
+        let kjj = kmat[j * n + j];
+        s1[0] += 0.5 * (a[j] * a[j] - gmat[j * n + j]) * 2.0 * kjj;
+        h[j] += 2.0 * kjj * ab[j];
+        let lo = j + 1;
+        let len = n - lo;
+        if len == 0 {
+            continue;
+        }
+        let kc = &kmat[j * n + lo..(j + 1) * n];
+        let gc = &gmat[j * n + lo..(j + 1) * n];
+        let (aj, abj) = (a[j], ab[j]);
+        let (ai, abi) = (&a[lo..], &ab[lo..]);
+        let w = &mut w[..len];
+        for ((wi, &g), &av) in w.iter_mut().zip(gc).zip(ai) {
+            *wi = 0.5 * (av * aj - g);
+        }
+        s1[0] += 4.0 * dot8(w, kc);
+        h[j] += 2.0 * dot8(kc, abi);
+        for (hi, &k) in h[lo..n].iter_mut().zip(kc) {
+            *hi += 2.0 * k * abj;
+        }
+        for d in 0..dim {
+            let xd = &xcol[d * n..(d + 1) * n];
+            let (xj, xi) = (xd[j], &xd[lo..]);
+            let e = &mut e[..len];
+            for ((ev, &k), &xv) in e.iter_mut().zip(kc).zip(xi) {
+                let dx = xv - xj;
+                *ev = k * dx * dx * inv_ell2[d];
+            }
+            s1[1 + d] += 2.0 * dot8(w, e);
+            let hd = &mut h[(1 + d) * n..(2 + d) * n];
+            hd[j] += dot8(e, abi);
+            for (hi, &ev) in hd[lo..].iter_mut().zip(e.iter()) {
+                *hi += ev * abj;
             }
         }
     }
@@ -292,6 +483,10 @@ impl PreferenceGp {
         let (rlo, rhi) = opts.ratio_bounds;
         if !(rlo > 0.0 && rhi >= rlo && rhi.is_finite()) || opts.max_iterations == 0 {
             return Err(PrefGpError::InvalidOption("ratio_bounds must satisfy 0 < lo ≤ hi < ∞, max_iterations ≥ 1"));
+        }
+        let (pgtol, ftol) = opts.stopping;
+        if !(pgtol >= 0.0 && ftol >= 0.0) || opts.search_newton_tolerance.is_some_and(|t| !(t > 0.0)) {
+            return Err(PrefGpError::InvalidOption("stopping tolerances must be ≥ 0 and the search's Newton tolerance > 0"));
         }
         let span = spans(self);
         let lbounds: Vec<(f64, f64)> = match &opts.lengthscale_bounds {
@@ -367,18 +562,22 @@ impl PreferenceGp {
         let lopts = LbfgsOptions {
             max_iter: opts.max_iterations,
             memory: 6,
-            pgtol: 1e-5,
-            ftol: 1e-9,
+            pgtol,
+            ftol,
             max_step: 2.0,
             ..LbfgsOptions::default()
         };
         let mut ev = EvidenceEvaluator::new(self);
+        if let Some(tol) = opts.search_newton_tolerance {
+            ev.newton_options.gradient_tolerance = tol;
+        }
+        ev.fast = opts.fast_evaluations;
         let mut evaluations = 0;
         let mut best: Option<(f64, Vec<f64>)> = None;
         let mut full = vec![0.0; 2 + dim];
         let initial_warm = ev.warm.clone();
         for u in &starts {
-            ev.warm.copy_from_slice(&initial_warm);
+            ev.reset_warm(&initial_warm);
             let res = minimize(
                 |u: &[f64], g: &mut [f64]| {
                     let h = to_hyper(u);
@@ -414,7 +613,116 @@ impl PreferenceGp {
             return Err(PrefGpError::NonFinite("evidence at every start"));
         };
         let hyper = to_hyper(&ubest);
+        let newton_iterations = ev.newton_iterations;
         let fit = self.set_hyper(hyper.clone())?;
-        Ok(HyperReport { hyper, log_evidence: fit.log_evidence, evaluations, starts: starts.len(), fit })
+        Ok(HyperReport { hyper, log_evidence: fit.log_evidence, evaluations, starts: starts.len(), newton_iterations, fit })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `n` outcomes in `[0,1)³` (xorshift), `m` random preferences by the sign of a smooth
+    /// utility plus noise; hyper-parameters away from the start.
+    fn problem(n: usize, m: usize, seed: u64) -> (PreferenceGp, PreferenceHyper) {
+        let mut state = seed | 1;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let mut gp = PreferenceGp::new(3, PreferenceHyper::isotropic(3, 1.0, 1.0, 0.5)).unwrap();
+        let mut u = Vec::new();
+        for _ in 0..n {
+            let o = [next(), next(), next()];
+            u.push((3.0 * o[0]).sin() + o[1] * o[2]);
+            gp.add_outcome(&o).unwrap();
+        }
+        for _ in 0..m {
+            let (a, b) = ((next() * n as f64) as usize, (next() * n as f64) as usize);
+            if a == b {
+                continue;
+            }
+            let (w, l) = if u[a] + 0.3 * (next() - 0.5) > u[b] { (a, b) } else { (b, a) };
+            gp.add_preference(w, l).unwrap();
+        }
+        gp.fit().unwrap();
+        (gp, PreferenceHyper { sigma_f: 2.3, sigma_h: 1.0, lengthscales: vec![0.4, 0.9, 0.25] })
+    }
+
+    fn evaluate(gp: &PreferenceGp, hyper: &PreferenceHyper, fast: bool) -> (f64, Vec<f64>) {
+        let mut ev = EvidenceEvaluator::new(gp);
+        ev.fast = fast;
+        let mut g = vec![0.0; 2 + gp.dim];
+        let v = ev.eval(hyper, Some(&mut g)).unwrap();
+        (v, g)
+    }
+
+    /// The fast evaluation (vectorised Gram matrix, lower-triangle gradient pass) gives the
+    /// default's evidence and gradient up to rounding.
+    #[test]
+    fn fast_evaluation_equals_the_default_one() {
+        for (n, m, seed) in [(40, 70, 3), (90, 120, 11)] {
+            let (gp, hyper) = problem(n, m, seed);
+            let (v0, g0) = evaluate(&gp, &hyper, false);
+            let (v1, g1) = evaluate(&gp, &hyper, true);
+            assert!((v0 - v1).abs() <= 1e-10 * v0.abs(), "evidence {v0} vs {v1}");
+            let scale = g0.iter().fold(1.0f64, |s, g| s.max(g.abs()));
+            for (p, (a, b)) in g0.iter().zip(&g1).enumerate() {
+                assert!((a - b).abs() <= 1e-9 * scale, "n {n}: ∂_{p} {a} vs {b}");
+            }
+        }
+    }
+
+    /// The predicted start is a first-order continuation of the MAP: halving the step `Δ` in
+    /// `ln θ` divides its distance to the new MAP by about 4 (`O(Δ²)`), while the previous MAP
+    /// as the start is `O(Δ)` away (halving divides by about 2).
+    #[test]
+    fn predicted_start_is_second_order_accurate() {
+        let (gp, hyper) = problem(60, 90, 7);
+        let m = gp.pairs.len();
+        let mut ev = EvidenceEvaluator::new(&gp);
+        ev.fast = true;
+        ev.newton_options.gradient_tolerance = 1e-12;
+        let mut g = vec![0.0; 5];
+        ev.eval(&hyper, Some(&mut g)).unwrap();
+        let dir = [0.7, -0.4, 0.5, 0.9];
+        let (mut pred_err, mut prev_err) = (Vec::new(), Vec::new());
+        for step in [0.04, 0.02, 0.01] {
+            let mut h = hyper.clone();
+            h.sigma_f *= (dir[0] * step as f64).exp();
+            for d in 0..3 {
+                h.lengthscales[d] *= (dir[1 + d] * step).exp();
+            }
+            let mut start = vec![0.0; m];
+            ev.predicted_start(&h, &mut start);
+            let mut exact = EvidenceEvaluator::new(&gp);
+            exact.newton_options.gradient_tolerance = 1e-12;
+            exact.reset_warm(&ev.warm);
+            exact.eval(&h, None).unwrap();
+            let dist = |x: &[f64]| x.iter().zip(&exact.warm).map(|(a, b)| (a - b) * (a - b)).sum::<f64>().sqrt();
+            pred_err.push(dist(&start));
+            prev_err.push(dist(&ev.warm));
+        }
+        for k in 0..2 {
+            let (rp, rw) = (pred_err[k] / pred_err[k + 1], prev_err[k] / prev_err[k + 1]);
+            assert!((3.3..4.7).contains(&rp), "predicted start: error ratio {rp} ({pred_err:?})");
+            assert!((1.7..2.3).contains(&rw), "previous MAP: error ratio {rw} ({prev_err:?})");
+            assert!(pred_err[k] < 0.2 * prev_err[k]);
+        }
+    }
+
+    /// `HyperOptions::fast` reaches the default's optimum of the evidence (same starts) to
+    /// within its looser stopping rule, in fewer Newton steps.
+    #[test]
+    fn fast_search_reaches_the_default_optimum() {
+        let (gp, _) = problem(80, 120, 5);
+        let (mut a, mut b) = (gp.clone(), gp);
+        let ra = a.fit_hyperparameters(&HyperOptions::default()).unwrap();
+        let rb = b.fit_hyperparameters(&HyperOptions::fast()).unwrap();
+        assert!((ra.log_evidence - rb.log_evidence).abs() < 1e-3, "{} vs {}", ra.log_evidence, rb.log_evidence);
+        assert!(rb.newton_iterations < ra.newton_iterations, "{} vs {}", rb.newton_iterations, ra.newton_iterations);
     }
 }
