@@ -9,12 +9,16 @@ sides one after the other (BoTorch, ours, BoTorch, ours, ...: A B A B) on the sa
   fit_gpytorch_mll(PairwiseLaplaceMarginalLogLikelihood); float64, torch.set_num_threads(1);
   the fit time is the wall-clock time of model construction + fit_gpytorch_mll (the model's
   constructor already computes the first Laplace MAP);
-* ours: the `prefgp_fit` example (HyperOptions::default(), 2 starts); the fit time is the one it
-  prints (model construction is not timed: adding 300 outcomes and preferences is O(N)).
+* ours: the `prefgp_fit` example in three settings, each run once per round right after
+  BoTorch's run: `default` (HyperOptions::default(), 2 starts: what the outcome model uses),
+  `fast` (--fast: HyperOptions::fast(), same 2 starts) and `fast, 1 start` (--fast
+  --restarts 0: one start, as fit_gpytorch_mll runs one); the fit time is the one it prints
+  (model construction is not timed: adding 300 outcomes and preferences is O(N)).
 
 CPU seconds (less disturbed than wall clock on a loaded machine): BoTorch, time.process_time()
-around the same span; ours, the whole child process (resource.getrusage, so CSV parsing and the
-predictions are included: an overestimate of ours).
+around the same span; ours, the CPU time of the fitting thread over the same span as the wall
+clock (the example prints it; the whole child process's CPU, which adds CSV parsing and the
+300 predictions, goes to stderr).
 
 Quality: Kendall's tau-a between the posterior mean at the 300 outcomes and the true utility
 (utility_300.csv), the figure the benchmark shared/prefgp/benches/prefgp.rs prints.
@@ -59,18 +63,28 @@ def botorch_side(outcomes, prefs, utility):
     return {"fit": fit_s, "cpu": cpu_s, "tau": kendall_tau_a(mean, utility)}
 
 
-def ours_side(binary, outcomes_path, prefs_path, utility):
+VARIANTS = [("default, 2 starts", []), ("fast, 2 starts", ["--fast"]), ("fast, 1 start", ["--fast", "--restarts", "0"])]
+
+
+def ours_side(binary, flags, outcomes_path, prefs_path, utility):
     c0 = child_cpu()
-    out = subprocess.run([binary, outcomes_path, prefs_path, outcomes_path], check=True, capture_output=True, text=True).stdout
-    cpu_s = child_cpu() - c0
-    fit_s, rows = None, []
+    out = subprocess.run([binary, *flags, outcomes_path, prefs_path, outcomes_path], check=True, capture_output=True, text=True).stdout
+    process_cpu = child_cpu() - c0
+    info, rows = {}, []
     for line in out.splitlines():
         if line.startswith("# fit seconds"):
-            fit_s = float(line.split()[-1])
+            info["fit"] = float(line.split()[-1])
+        elif line.startswith("# fit cpu seconds"):
+            info["cpu"] = float(line.split()[-1])
+        elif line.startswith("# log_evidence"):
+            w = line.split()
+            info["log_evidence"] = float(w[2])
+            info["evaluations"] = int(w[4])
         elif rows or line.endswith(",mean,std"):
             rows.append(line)
+    info.setdefault("cpu", process_cpu)
     mean = np.array([float(r.split(",")[-2]) for r in rows[1:]])
-    return {"fit": fit_s, "cpu": cpu_s, "tau": kendall_tau_a(mean, utility)}
+    return {**info, "process_cpu": process_cpu, "tau": kendall_tau_a(mean, utility)}
 
 
 def main():
@@ -87,27 +101,34 @@ def main():
     outcomes = np.loadtxt(op, delimiter=",", skiprows=1)
     prefs = np.loadtxt(pp, delimiter=",", skiprows=1, dtype=np.int64)
     utility = np.loadtxt(f"{args.data}/utility_300.csv", skiprows=1)
-    bo, us = [], []
+    bo, us = [], {name: [] for name, _ in VARIANTS}
     for r in range(args.rounds):
         b = botorch_side(outcomes, prefs, utility)
         print(f"# round {r + 1} botorch: {b}", file=sys.stderr, flush=True)
-        o = ours_side(args.ours, op, pp, utility)
-        print(f"# round {r + 1} ours:    {o}", file=sys.stderr, flush=True)
         bo.append(b)
-        us.append(o)
-    ratios = [a["fit"] / b["fit"] for a, b in zip(bo, us)]
-    cpu_ratios = [a["cpu"] / b["cpu"] for a, b in zip(bo, us)]
-    print(f"BoTorch {botorch.__version__}, torch {torch.__version__}; {args.rounds} rounds A B A B; one thread\n")
-    print("| problem | BoTorch fit (CPU) | BoTorch Kendall τ | ours fit (CPU) | ours Kendall τ | ratio BoTorch/ours wall (CPU) |")
-    print("|---|---|---|---|---|---|")
+        for name, flags in VARIANTS:
+            o = ours_side(args.ours, flags, op, pp, utility)
+            print(f"# round {r + 1} ours ({name}): {o}", file=sys.stderr, flush=True)
+            us[name].append(o)
+    print(f"BoTorch {botorch.__version__}, torch {torch.__version__}; {args.rounds} rounds A B A B; one thread; 300 outcomes / 300 preferences\n")
     print(
-        f"| preference GP with hyper-parameters, 300 outcomes / 300 preferences "
-        f"| {span([b['fit'] for b in bo], lambda v: f'{v:.2f} s')} ({span([b['cpu'] for b in bo], lambda v: f'{v:.2f} s')}) "
-        f"| {span([b['tau'] for b in bo], lambda v: f'{v:.3f}')} "
-        f"| {span([o['fit'] * 1e3 for o in us], lambda v: f'{v:.0f} ms')} ({span([o['cpu'] * 1e3 for o in us], lambda v: f'{v:.0f} ms')}) "
-        f"| {span([o['tau'] for o in us], lambda v: f'{v:.3f}')} "
-        f"| {span(ratios, lambda v: f'{v:.1f}×')} ({span(cpu_ratios, lambda v: f'{v:.1f}×')}) |"
+        f"BoTorch PairwiseGP: fit {span([b['fit'] for b in bo], lambda v: f'{v:.2f} s')} "
+        f"(CPU {span([b['cpu'] for b in bo], lambda v: f'{v:.2f} s')}), Kendall τ {span([b['tau'] for b in bo], lambda v: f'{v:.3f}')}\n"
     )
+    print("| ours | fit (CPU) | evaluations | log evidence | Kendall τ | ratio BoTorch/ours wall (CPU) |")
+    print("|---|---|---|---|---|---|")
+    for name, _ in VARIANTS:
+        runs = us[name]
+        ratios = [a["fit"] / o["fit"] for a, o in zip(bo, runs)]
+        cpu_ratios = [a["cpu"] / o["cpu"] for a, o in zip(bo, runs)]
+        print(
+            f"| {name} "
+            f"| {span([o['fit'] * 1e3 for o in runs], lambda v: f'{v:.0f} ms')} ({span([o['cpu'] * 1e3 for o in runs], lambda v: f'{v:.0f} ms')}) "
+            f"| {span([o['evaluations'] for o in runs], str)} "
+            f"| {span([o['log_evidence'] for o in runs], lambda v: f'{v:.4f}')} "
+            f"| {span([o['tau'] for o in runs], lambda v: f'{v:.3f}')} "
+            f"| {span(ratios, lambda v: f'{v:.1f}×')} ({span(cpu_ratios, lambda v: f'{v:.1f}×')}) |"
+        )
 
 
 if __name__ == "__main__":

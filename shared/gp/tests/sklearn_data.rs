@@ -7,11 +7,15 @@
 //! 0.0802 / 0.0281 at N = 100 / 1000. At N = 500 ML-II's best optimum (log ML 352.2, above
 //! scikit-learn's 348.12) gives x6 a length-scale of about 170 and predicts worse
 //! (RMSE 0.041 against 0.0345); the test holds the RMSE to 1.25 × scikit-learn's there and says
-//! so rather than hide it.
+//! so rather than hide it. ML-II's best optimum also gives x12, x20 and x21 finite length-scales
+//! (≈ 630, 180, 140); with those four inputs held at the upper bound the same fit lands on
+//! scikit-learn's optimum (log ML 348.12, RMSE 0.0345): scikit-learn's is the lower local
+//! maximum with all irrelevant inputs off, and the better predictor of the two
+//! (`n500_with_four_irrelevant_inputs_off_is_sklearns_optimum`).
 
 use std::path::PathBuf;
 
-use prefhrl_gp::{GpConfig, GpRegression, Hyper, HyperFitOptions, PredictScratch};
+use prefhrl_gp::{GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, PredictScratch};
 use rand::SeedableRng;
 use rand::rngs::StdRng;
 
@@ -46,8 +50,8 @@ fn fit(n: usize) -> (f64, f64, GpRegression) {
     fit_with(n, &HyperFitOptions::default(), true)
 }
 
-/// [`fit`] with `opts`; `check_relevant` asserts that x0…x3 keep moderate length-scales.
-fn fit_with(n: usize, opts: &HyperFitOptions, check_relevant: bool) -> (f64, f64, GpRegression) {
+/// The `N` training inputs (row-major) and targets.
+fn train(n: usize) -> (Vec<f64>, Vec<f64>) {
     let train = read_csv(&format!("gp_train_{n}.csv"), D + 1);
     assert_eq!(train.len(), n * (D + 1));
     let (mut x, mut y) = (Vec::with_capacity(n * D), Vec::with_capacity(n));
@@ -55,6 +59,12 @@ fn fit_with(n: usize, opts: &HyperFitOptions, check_relevant: bool) -> (f64, f64
         x.extend_from_slice(&row[..D]);
         y.push(row[D]);
     }
+    (x, y)
+}
+
+/// [`fit`] with `opts`; `check_relevant` asserts that x0…x3 keep moderate length-scales.
+fn fit_with(n: usize, opts: &HyperFitOptions, check_relevant: bool) -> (f64, f64, GpRegression) {
+    let (x, y) = train(n);
     let start = Hyper::isotropic(D, 1.0, 0.1, 1.0).expect("start");
     let mut gp = GpRegression::from_data(D, start, GpConfig::default(), &x, &y).expect("model");
     assert_eq!(opts.restarts, 3, "as many starts as scikit-learn's n_restarts_optimizer = 2");
@@ -88,6 +98,26 @@ fn n500_reaches_sklearn_log_ml() {
     // The optimum is stationary in log σ_n (which is not at a bound here).
     let g = gp.log_marginal_likelihood_gradient().expect("gradient");
     assert!(g[1].abs() < 1e-2 * 500.0, "∂/∂log σ_n = {}", g[1]);
+}
+
+/// Why the N = 500 RMSE is worse than scikit-learn's: with x6, x12, x20 and x21 (irrelevant
+/// inputs that ML-II's best optimum gives finite length-scales) held at the upper bound, the
+/// same fit from the same starts ends at scikit-learn's optimum — its log ML and its RMSE — and
+/// that optimum's marginal likelihood is more than 3 nats below the free fit's.
+#[test]
+fn n500_with_four_irrelevant_inputs_off_is_sklearns_optimum() {
+    let (x, y) = train(500);
+    let mut bounds = HyperBounds::from_data(&x, &y, D, 0.0);
+    for d in [6, 12, 20, 21] {
+        bounds.lengthscales[d].0 = bounds.lengthscales[d].1;
+    }
+    let opts = HyperFitOptions { bounds: Some(bounds), ..HyperFitOptions::default() };
+    let (lml_off, rmse_off, _) = fit_with(500, &opts, true);
+    assert!((lml_off - 348.12).abs() < 0.01, "log ML {lml_off}, not scikit-learn's 348.12");
+    assert!(rmse_off <= 1.01 * 0.0345, "RMSE {rmse_off} > 1.01 × scikit-learn's 0.0345");
+    let (lml_free, rmse_free, _) = fit(500);
+    assert!(lml_free > lml_off + 3.0, "free fit {lml_free} vs {lml_off}");
+    assert!(rmse_free > rmse_off, "free fit RMSE {rmse_free} vs {rmse_off}");
 }
 
 #[test]
