@@ -135,8 +135,8 @@ fn run(args: &[String]) -> Result<(), AppError> {
     println!("# sigma_f {:.6} sigma_h {:.6} (held)", h.sigma_f, h.sigma_h);
     println!("# lengthscales {}", h.lengthscales.iter().map(|l| format!("{l:.6}")).collect::<Vec<_>>().join(" "));
     println!(
-        "# log_evidence {:.6} evaluations {} starts {} newton_iterations {}",
-        report.log_evidence, report.evaluations, report.starts, report.newton_iterations
+        "# log_evidence {:.6} evaluations {} starts {} newton_iterations {} (final MAP {})",
+        report.log_evidence, report.evaluations, report.starts, report.newton_iterations, report.fit.newton_iterations
     );
     println!("# options {}", if opts.search_newton_tolerance.is_some() { "fast" } else { "default" });
     println!("# fit seconds {fit_seconds:.6}");

@@ -81,9 +81,11 @@ pub struct HyperOptions {
     /// * the Gram matrix by `SeArd::gram_into` (vectorised exponential, ~2 ulp) instead of
     ///   `SeArd::eval` per entry;
     /// * the gradient's explicit terms by one pass over the lower triangle of `K` (both
-    ///   matrices are symmetric) with vectorisable inner loops (`explicit_terms_symmetric`).
-    ///
-    /// The final MAP at the selected `θ` is the model's own fit either way.
+    ///   matrices are symmetric) with vectorisable inner loops (`explicit_terms_symmetric`);
+    /// * Newton takes full steps where its line search cannot resolve the gain
+    ///   ([`NewtonOptions::full_steps_at_rounding`]);
+    /// * the final MAP (the model's own fit, its own Newton options) starts from the search's
+    ///   MAP at the selected `θ` instead of the model's previous MAP.
     pub fast_evaluations: bool,
 }
 
@@ -157,6 +159,8 @@ pub(crate) struct EvidenceEvaluator<'a> {
     tangent_at: Option<Vec<f64>>,
     /// Newton steps taken so far.
     newton_iterations: usize,
+    /// With `fast`: the highest evidence evaluated so far and its MAP's `α`.
+    best_map: Option<(f64, Vec<f64>)>,
 }
 
 impl<'a> EvidenceEvaluator<'a> {
@@ -180,6 +184,7 @@ impl<'a> EvidenceEvaluator<'a> {
             tangent: Vec::new(),
             tangent_at: None,
             newton_iterations: 0,
+            best_map: None,
         }
     }
 
@@ -241,6 +246,9 @@ impl<'a> EvidenceEvaluator<'a> {
         }
         self.warm.copy_from_slice(&lap.alpha);
         self.tangent_at = None;
+        if self.fast && self.best_map.as_ref().is_none_or(|(best, _)| value > *best) {
+            self.best_map = Some((value, lap.alpha.clone()));
+        }
         if let Some(grad) = grad {
             self.gradient(&kern, &lap, n, m, grad);
             if self.fast {
@@ -571,6 +579,7 @@ impl PreferenceGp {
         if let Some(tol) = opts.search_newton_tolerance {
             ev.newton_options.gradient_tolerance = tol;
         }
+        ev.newton_options.full_steps_at_rounding |= opts.fast_evaluations;
         ev.fast = opts.fast_evaluations;
         let mut evaluations = 0;
         let mut best: Option<(f64, Vec<f64>)> = None;
@@ -614,7 +623,16 @@ impl PreferenceGp {
         };
         let hyper = to_hyper(&ubest);
         let newton_iterations = ev.newton_iterations;
-        let fit = self.set_hyper(hyper.clone())?;
+        // With `fast_evaluations` the final MAP starts from the search's MAP at the best θ
+        // (the best point L-BFGS returns is its best evaluation) instead of the model's
+        // previous one.
+        let fit = match ev.best_map.take().filter(|_| opts.fast_evaluations) {
+            Some((_, alpha)) => {
+                let previous = std::mem::replace(&mut self.state.lap.alpha, alpha);
+                self.set_hyper(hyper.clone()).inspect_err(|_| self.state.lap.alpha = previous)?
+            }
+            None => self.set_hyper(hyper.clone())?,
+        };
         Ok(HyperReport { hyper, log_evidence: fit.log_evidence, evaluations, starts: starts.len(), newton_iterations, fit })
     }
 }

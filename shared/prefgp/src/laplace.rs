@@ -36,11 +36,19 @@ pub struct NewtonOptions {
     pub max_iterations: usize,
     /// Stop when `‖∇_r ln p(r | D)‖₂` is below this.
     pub gradient_tolerance: f64,
+    /// Take the full Newton step without the Armijo test when the step's predicted gain
+    /// `slope = (β − α)ᵀ C dα` is below the rounding of `Ψ` itself
+    /// (`slope ≤ 64 ε max(|Ψ|, 1)`): there the test compares rounding noise, so it halves the
+    /// step until it passes by chance, and the iteration stalls a few steps short of the
+    /// tolerance (at `‖∇‖ ≈ 1e-8` on 300 preferences) where the full step would converge.
+    /// Default `false` (the steps the outcome model has always taken); the hyper-parameter
+    /// search's [`crate::HyperOptions::fast`] turns it on.
+    pub full_steps_at_rounding: bool,
 }
 
 impl Default for NewtonOptions {
     fn default() -> Self {
-        Self { max_iterations: 100, gradient_tolerance: 1e-10 }
+        Self { max_iterations: 100, gradient_tolerance: 1e-10, full_steps_at_rounding: false }
     }
 }
 
@@ -207,12 +215,17 @@ pub(crate) fn newton(
             lp.converged = lp.gradient_norm <= opts.gradient_tolerance.max(1e-8);
             break;
         }
+        let flat = opts.full_steps_at_rounding && slope <= 64.0 * f64::EPSILON * psi.abs().max(1.0);
         let mut step = 1.0;
         let mut accepted = false;
         for _ in 0..40 {
             for k in 0..m {
                 a_try[k] = lp.alpha[k] + step * d_alpha[k];
                 g_try[k] = lp.g[k] + step * d_g[k];
+            }
+            if flat {
+                accepted = true;
+                break;
             }
             let q: f64 = a_try.iter().zip(&g_try).map(|(a, g)| a * g).sum();
             let psi_try = log_lik_only(&g_try, s) - 0.5 * q;

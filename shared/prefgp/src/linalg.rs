@@ -45,7 +45,9 @@ pub(crate) fn factor_b(
     b: &mut Vec<f64>,
     scratch: &mut Scratch,
 ) -> Result<f64, PrefGpError> {
-    b.clear();
+    // Only the lower triangle is written, factored and read afterwards (`solve_l`, `solve_b`,
+    // `inverse_b`, `log_det` and faer's factorisation touch nothing above the diagonal), so the
+    // buffer is not cleared between the Newton iterations that reuse it.
     b.resize(m * m, 0.0);
     if m == 0 {
         return Ok(0.0);
@@ -66,7 +68,7 @@ pub(crate) fn factor_b(
             }
             bj[j] += 1.0 + jitter;
         }
-        if b.iter().any(|v| !v.is_finite()) {
+        if (0..m).any(|j| b[j * m + j..(j + 1) * m].iter().any(|v| !v.is_finite())) {
             return Err(PrefGpError::NonFinite("B = I + Λ^½ C Λ^½"));
         }
         let mat = MatMut::from_column_major_slice_mut(b.as_mut_slice(), m, m);

@@ -2,7 +2,7 @@
 //! calibration, the KL criterion and robustness.
 
 use prefhrl_prefgp::normal::probit_terms;
-use prefhrl_prefgp::{HyperOptions, PrefGpError, PreferenceGp, PreferenceHyper, ScaleMode};
+use prefhrl_prefgp::{HyperOptions, NewtonOptions, PrefGpError, PreferenceGp, PreferenceHyper, ScaleMode};
 use proptest::prelude::*;
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -404,4 +404,56 @@ fn outcome_weights_reproduce_the_posterior_mean() {
         let r = gp.mean_at_outcomes()[i];
         assert!((mean_at(&o) - r).abs() < 1e-6 * (1.0 + r.abs()), "outcome {i}: {} vs {r}", mean_at(&o));
     }
+}
+
+/// The 300 outcomes / 300 preferences of `tests/data` (its README says how they were made).
+fn shared_data() -> PreferenceGp {
+    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data");
+    let rows = |name: &str| -> Vec<Vec<f64>> {
+        let text = std::fs::read_to_string(dir.join(name)).unwrap();
+        text.lines().skip(1).map(|l| l.split(',').map(|v| v.trim().parse::<f64>().unwrap()).collect()).collect()
+    };
+    let mut gp = PreferenceGp::new(3, PreferenceHyper::isotropic(3, 1.0, 1.0, 1.0)).unwrap();
+    for o in rows("outcomes_300.csv") {
+        gp.add_outcome(&o).unwrap();
+    }
+    for p in rows("preferences_300.csv") {
+        gp.add_preference(p[0] as usize, p[1] as usize).unwrap();
+    }
+    gp
+}
+
+/// Near the MAP the Armijo test compares gains below `Ψ`'s rounding; with
+/// `full_steps_at_rounding` Newton takes the full step there. From warm starts close to the MAP
+/// (the MAP at nearby hyper-parameters) it converges to the default's MAP, never in more steps
+/// and in fewer over the set (the default halves its steps at `‖∇‖ ≈ 1e-8` on this data).
+#[test]
+fn full_newton_steps_at_rounding_reach_the_same_map() {
+    let fitted = PreferenceHyper { sigma_f: 11.99, sigma_h: 1.0, lengthscales: vec![3.02, 2.64, 1.57] };
+    let (mut total_default, mut total_full) = (0, 0);
+    for eps in [1e-4, 3e-4, 1e-3, 3e-3, 1e-2, 3e-2] {
+        let near = PreferenceHyper {
+            sigma_f: fitted.sigma_f * (1.0 - eps),
+            lengthscales: fitted.lengthscales.iter().map(|l| l * (1.0 + eps)).collect(),
+            ..fitted.clone()
+        };
+        let mut runs = Vec::new();
+        for full in [false, true] {
+            let mut gp = shared_data();
+            gp.set_newton_options(NewtonOptions { full_steps_at_rounding: full, ..NewtonOptions::default() }).unwrap();
+            gp.set_hyper(fitted.clone()).unwrap();
+            let rep = gp.set_hyper(near.clone()).unwrap();
+            runs.push((rep, gp.mean_at_outcomes().to_vec()));
+        }
+        let ((def, mean_def), (full, mean_full)) = (&runs[0], &runs[1]);
+        assert!(full.converged && full.gradient_norm <= 1e-10, "ε {eps}: {full:?}");
+        assert!(full.newton_iterations <= def.newton_iterations, "ε {eps}: {} vs {}", full.newton_iterations, def.newton_iterations);
+        let scale = mean_def.iter().fold(0.0f64, |s, v| s.max(v.abs()));
+        for (a, b) in mean_def.iter().zip(mean_full) {
+            assert!((a - b).abs() <= 1e-8 * scale, "ε {eps}: {a} vs {b}");
+        }
+        total_default += def.newton_iterations;
+        total_full += full.newton_iterations;
+    }
+    assert!(total_full < total_default, "full steps {total_full} vs default {total_default}");
 }
