@@ -47,6 +47,8 @@
 //!   mean over J draws of the execution noise (its std estimated from executed − commanded);
 //!   `--inner N`: N C-REPS iterations per update, each on fresh virtual samples of the policy
 //!   the previous iteration produced (what the pipeline's `learner.model_iterations` does).
+//!   `--gpfit legacy`: the GP forward model's hyper-parameters by `HyperFitOptions::legacy()`
+//!   (the ML-II fit before issue 18) instead of the default.
 //! * `--vctx 1`: the virtual samples at the option's real contexts (drawn from all of them, as
 //!   the pipeline's `learner.model_iterations`) instead of s′ ~ U(range); `--fmlocal h` (with
 //!   `--vctx 1` and `--fmdeg`): the polynomial model that scores a virtual sample at s is fitted
@@ -62,6 +64,8 @@
 //! Printed per seed and as mean ± std over seeds 1..=`--seeds`: the mean true reward of the
 //! learning rollouts in [0.4 R, 0.5 R) and [0.8 R, R) (R = `--rollouts`; for 500: 200–250 and
 //! 400–500), the correct-option rate over [0.8 R, R) (K = 2), and the wall time of one run.
+//! `STUDY_DIAG=1` adds diagnostics to stderr — among them, for seed 1 (every seed with
+//! `STUDY_DIAG=all`), the within-context (s = 4) Spearman correlations every 100 rollouts.
 
 use std::time::Instant;
 
@@ -149,6 +153,9 @@ struct Settings {
     /// `--fmkin 1`: the forward model's input is the release state (p, ṗ) = FK(ω) of the arm
     /// (the robot's own kinematics) instead of ω; it still knows nothing of the ball's flight.
     fm_kin: bool,
+    /// `--gpfit legacy`: the forward model's GPs fit with `HyperFitOptions::legacy()` (the fit
+    /// before issue 18) instead of the default.
+    gp_legacy: bool,
     /// `--vctx 1`: virtual samples at the option's real contexts (drawn from all of them, as
     /// the pipeline's model iterations do) instead of s′ ~ U(range).
     vctx_real: bool,
@@ -369,9 +376,10 @@ impl ForwardModel {
         }
     }
 
-    fn fit(&mut self, rng: &mut ChaCha8Rng) {
+    fn fit(&mut self, rng: &mut ChaCha8Rng, legacy: bool) {
         for gp in &mut self.gps {
-            let opts = HyperFitOptions { restarts: 2, ..HyperFitOptions::default() };
+            let base = if legacy { HyperFitOptions::legacy() } else { HyperFitOptions::default() };
+            let opts = HyperFitOptions { restarts: 2, ..base };
             if let Err(e) = gp.fit_hyperparameters(&opts, rng) {
                 eprintln!("forward model hyper-parameters: {e} (kept)");
             }
@@ -427,7 +435,7 @@ fn run(st: &Settings, seed: u64) -> RunResult {
     // Latest scored samples per option, for the upper level.
     let mut scored: Vec<Vec<Sample>> = vec![Vec::new(); k_opts];
     let n_initial = st.initial * k_opts;
-    let diag = std::env::var_os("STUDY_DIAG").is_some() && seed == 1;
+    let diag = std::env::var("STUDY_DIAG").is_ok_and(|v| v == "all" || seed == 1);
     // The diagnostics draw from their own generator, so they change no result.
     let mut diag_rng = ChaCha8Rng::seed_from_u64(seed ^ 0xd1a9);
     for t in 0..n_initial + st.rollouts {
@@ -489,7 +497,7 @@ fn run(st: &Settings, seed: u64) -> RunResult {
                 models[k].fit_polynomial();
             } else if hyper_due {
                 for m in &mut models {
-                    m.fit(&mut rng);
+                    m.fit(&mut rng, st.gp_legacy);
                 }
             }
         }
@@ -805,6 +813,7 @@ fn main() {
         fm_noise_draws: num("--fmnoise", 0.0) as usize,
         inner: num("--inner", 1.0).max(1.0) as usize,
         fm_kin: num("--fmkin", 0.0) > 0.5,
+        gp_legacy: word("--gpfit", "default") == "legacy",
     };
     let seeds = num("--seeds", 8.0) as u64;
     let (mut mids, mut ends, mut corrects, mut secs) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
