@@ -710,7 +710,7 @@ mod tests {
         let (mut pred_err, mut prev_err) = (Vec::new(), Vec::new());
         for step in [0.04, 0.02, 0.01] {
             let mut h = hyper.clone();
-            h.sigma_f *= (dir[0] * step as f64).exp();
+            h.sigma_f *= (dir[0] * step).exp();
             for d in 0..3 {
                 h.lengthscales[d] *= (dir[1 + d] * step).exp();
             }

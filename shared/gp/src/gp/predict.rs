@@ -182,6 +182,7 @@ const LANES: usize = 8;
 /// each sum formed left to right from `−0.0` exactly as `Iterator::sum` does, [`LANES`] columns
 /// at a time (independent dependency chains, so the additions' latency overlaps).
 #[inline(always)]
+#[allow(clippy::needless_range_loop)] // `i` indexes eight columns and `term` at once
 fn column_sums(cols: &[f64], n: usize, term: impl Fn(usize, f64) -> f64, out: &mut [f64]) {
     let m = out.len();
     debug_assert_eq!(cols.len(), n * m);
