@@ -29,9 +29,9 @@ use rand::SeedableRng;
 use rand::rngs::StdRng;
 use rand::RngExt;
 
-use prefhrl_gp::{LbfgsOptions, SeArd, minimize};
+use prefhrl_gp::{LbfgsOptions, minimize};
 
-use crate::kernel::{comparison_gram, gram, se_kernel};
+use crate::kernel::{PrefKernel, comparison_gram, gram};
 use crate::laplace::{Laplace, NewtonOptions, newton};
 use crate::linalg::{Scratch, inverse_b, symv};
 use faer::MatMut;
@@ -146,6 +146,8 @@ pub(crate) struct EvidenceEvaluator<'a> {
     pairs: &'a [(usize, usize)],
     newton_options: NewtonOptions,
     kmat: Vec<f64>,
+    /// The SE part of `kmat` (filled only with a linear term; else `kmat` is it).
+    kse: Vec<f64>,
     c: Vec<f64>,
     binv: Vec<f64>,
     gmat: Vec<f64>,
@@ -153,9 +155,9 @@ pub(crate) struct EvidenceEvaluator<'a> {
     pub(crate) warm: Vec<f64>,
     /// [`HyperOptions::fast_evaluations`].
     fast: bool,
-    /// `R Ċ_p β` for `p = (ln σ_f, ln ℓ_1, …)`, row `p` of a `(1 + D) × M` row-major array.
+    /// `R Ċ_p β` for `p = (ln σ_f, ln ℓ_1, …, ln ℓ_D[, ln w_1, …])`, row `p` of a row-major array.
     tangent: Vec<f64>,
-    /// `(σ_h, ln σ_f, ln ℓ_1, …)` at which `tangent` and `warm` were computed.
+    /// `(σ_h, ln σ_f, ln ℓ_1, …[, ln w_1, …])` at which `tangent` and `warm` were computed.
     tangent_at: Option<Vec<f64>>,
     /// Newton steps taken so far.
     newton_iterations: usize,
@@ -175,6 +177,7 @@ impl<'a> EvidenceEvaluator<'a> {
             pairs: &gp.pairs,
             newton_options: gp.newton_options.clone(),
             kmat: Vec::new(),
+            kse: Vec::new(),
             c: Vec::new(),
             binv: Vec::new(),
             gmat: Vec::new(),
@@ -207,7 +210,7 @@ impl<'a> EvidenceEvaluator<'a> {
             return;
         };
         let m = out.len();
-        let now = std::iter::once(hyper.sigma_f).chain(hyper.lengthscales.iter().copied());
+        let now = std::iter::once(hyper.sigma_f).chain(hyper.lengthscales.iter().copied()).chain(hyper.linear.iter().copied());
         for (p, (theta, &was)) in now.zip(&at[1..]).enumerate() {
             let delta = theta.ln() - was;
             if delta != 0.0 {
@@ -218,17 +221,29 @@ impl<'a> EvidenceEvaluator<'a> {
         }
     }
 
-    /// `ln q(D|θ)`; if `grad` is given (length `2 + D`) it receives
-    /// `∂/∂(ln σ_f, ln σ_h, ln ℓ_1, …, ln ℓ_D)`.
+    /// `ln q(D|θ)`; if `grad` is given (length `2 + D`, or `2 + 2D` with a linear term) it
+    /// receives `∂/∂(ln σ_f, ln σ_h, ln ℓ_1, …, ln ℓ_D[, ln w_1, …, ln w_D])`.
     pub(crate) fn eval(&mut self, hyper: &PreferenceHyper, grad: Option<&mut [f64]>) -> Result<f64, PrefGpError> {
         let n = self.x.len() / self.dim;
         let m = self.pairs.len();
-        let kern = se_kernel(hyper)?;
-        if self.fast {
+        let kern = PrefKernel::new(hyper)?;
+        if kern.linear_sq.is_empty() && self.fast {
             self.kmat.resize(n * n, 0.0);
-            kern.gram_into(self.x, MatMut::from_column_major_slice_mut(&mut self.kmat, n, n));
-        } else {
+            kern.se.gram_into(self.x, MatMut::from_column_major_slice_mut(&mut self.kmat, n, n));
+        } else if kern.linear_sq.is_empty() {
             gram(self.x, self.dim, &kern, &mut self.kmat);
+        } else {
+            let se_only = PrefKernel { se: kern.se.clone(), linear_sq: Vec::new() };
+            gram(self.x, self.dim, &se_only, &mut self.kse);
+            self.kmat.clear();
+            self.kmat.extend_from_slice(&self.kse);
+            let dim = self.dim;
+            for j in 0..n {
+                let xj = &self.x[j * dim..(j + 1) * dim];
+                for i in 0..n {
+                    self.kmat[j * n + i] += kern.linear(&self.x[i * dim..(i + 1) * dim], xj);
+                }
+            }
         }
         comparison_gram(&self.kmat, n, self.pairs, &mut self.c);
         let s = std::f64::consts::SQRT_2 * hyper.sigma_h;
@@ -254,7 +269,8 @@ impl<'a> EvidenceEvaluator<'a> {
             if self.fast {
                 let at = std::iter::once(hyper.sigma_h)
                     .chain(std::iter::once(hyper.sigma_f.ln()))
-                    .chain(hyper.lengthscales.iter().map(|l| l.ln()));
+                    .chain(hyper.lengthscales.iter().map(|l| l.ln()))
+                    .chain(hyper.linear.iter().map(|w| w.ln()));
                 self.tangent_at = Some(at.collect());
             }
             if grad.iter().any(|v| !v.is_finite()) {
@@ -264,7 +280,7 @@ impl<'a> EvidenceEvaluator<'a> {
         Ok(value)
     }
 
-    fn gradient(&mut self, kern: &SeArd, lap: &Laplace, n: usize, m: usize, grad: &mut [f64]) {
+    fn gradient(&mut self, kern: &PrefKernel, lap: &Laplace, n: usize, m: usize, grad: &mut [f64]) {
         let dim = self.dim;
         grad.iter_mut().for_each(|v| *v = 0.0);
         if m == 0 {
@@ -310,18 +326,20 @@ impl<'a> EvidenceEvaluator<'a> {
                 self.gmat[gu + uj] += x;
             }
         }
-        // Fused pass over K: explicit terms s₁ and h_p = (∂K_p) aβ for p = (ln σ_f, ln ℓ_d).
-        let np = 1 + dim;
-        let inv_ell2 = kern.inv_lengthscales_sq();
+        // Fused pass over K_SE: explicit terms s₁ and h_p = (∂K_p) aβ for p = (ln σ_f, ln ℓ_d).
+        let nl = kern.linear_sq.len();
+        let np = 1 + dim + nl;
+        let inv_ell2 = kern.se.inv_lengthscales_sq();
         let mut s1 = vec![0.0; np];
         let mut h = vec![0.0; np * n];
         let mut e = vec![0.0; dim];
+        let kse = if nl == 0 { &self.kmat } else { &self.kse };
         if self.fast {
-            explicit_terms_symmetric(self.x, dim, &self.kmat, &self.gmat, &a, &ab, inv_ell2, &mut s1, &mut h);
+            explicit_terms_symmetric(self.x, dim, kse, &self.gmat, &a, &ab, inv_ell2, &mut s1, &mut h);
         } else {
             for j in 0..n {
                 let xj = &self.x[j * dim..(j + 1) * dim];
-                let kcol = &self.kmat[j * n..(j + 1) * n];
+                let kcol = &kse[j * n..(j + 1) * n];
                 let gcol = &self.gmat[j * n..(j + 1) * n];
                 for i in 0..n {
                     let kij = kcol[i];
@@ -340,6 +358,24 @@ impl<'a> EvidenceEvaluator<'a> {
                         h[(1 + d) * n + i] += e[d] * ab[j];
                     }
                 }
+            }
+        }
+        // The linear term's p = ln w_d: ∂K/∂ln w_d = 2 w_d² x_d x_dᵀ, so
+        // s₁ = w_d² ((Σ_i a_i x_id)² − x_dᵀ G x_d) and h_p = 2 w_d² x_d (x_dᵀ aβ).
+        for d in 0..nl {
+            let w2 = kern.linear_sq[d];
+            let xd = |i: usize| self.x[i * dim + d];
+            let ax: f64 = (0..n).map(|i| a[i] * xd(i)).sum();
+            let abx: f64 = (0..n).map(|i| ab[i] * xd(i)).sum();
+            let mut xgx = 0.0;
+            for j in 0..n {
+                let gcol = &self.gmat[j * n..(j + 1) * n];
+                xgx += xd(j) * (0..n).map(|i| gcol[i] * xd(i)).sum::<f64>();
+            }
+            let p = 1 + dim + d;
+            s1[p] = w2 * (ax * ax - xgx);
+            for i in 0..n {
+                h[p * n + i] = 2.0 * w2 * xd(i) * abx;
             }
         }
         // Implicit terms: b = A h_p, s₃ = b − C R b.
@@ -361,11 +397,13 @@ impl<'a> EvidenceEvaluator<'a> {
             let total = s1[p] + implicit;
             if p == 0 {
                 grad[0] = total;
-                grad[1] = -total;
             } else {
                 grad[1 + p] = total;
             }
         }
+        // Scaling (σ_f, σ_h, w) together leaves the evidence unchanged (module docs), so
+        // ∂/∂ln σ_h = −(∂/∂ln σ_f + Σ_d ∂/∂ln w_d).
+        grad[1] = -(grad[0] + grad[2 + dim..2 + dim + nl].iter().sum::<f64>());
     }
 }
 
@@ -473,11 +511,12 @@ fn spans(gp: &PreferenceGp) -> Vec<f64> {
 
 impl PreferenceGp {
     /// Laplace `ln q(D|θ)` at `hyper` and its analytic gradient with respect to
-    /// `(ln σ_f, ln σ_h, ln ℓ_1, …, ln ℓ_D)` (the model is not changed).
+    /// `(ln σ_f, ln σ_h, ln ℓ_1, …, ln ℓ_D)`, then `ln w_1, …, ln w_D` if `hyper` has a linear
+    /// term (the model is not changed).
     pub fn log_evidence_with_gradient(&self, hyper: &PreferenceHyper) -> Result<(f64, Vec<f64>), PrefGpError> {
         hyper.validate(self.dim)?;
         let mut ev = EvidenceEvaluator::new(self);
-        let mut g = vec![0.0; 2 + self.dim];
+        let mut g = vec![0.0; 2 + self.dim + hyper.linear.len()];
         let v = ev.eval(hyper, Some(&mut g))?;
         Ok((v, g))
     }
@@ -510,7 +549,12 @@ impl PreferenceGp {
         let base = self.hyper.clone();
         let has_scale = opts.scale != ScaleMode::Fixed;
         let off = usize::from(has_scale);
-        let nv = off + dim;
+        // The linear term's slopes w_d, if the model has one, after the length-scales; bounded
+        // by the scale held fixed over the outcome span: a full-span change in dimension d
+        // moves the utility by 10⁻³ … 10² of it (a prior std; the data decide within).
+        let nl = base.linear.len();
+        let slope_ref = if opts.scale == ScaleMode::FitSigmaH { base.sigma_f } else { base.sigma_h };
+        let nv = off + dim + nl;
         let mut lower = vec![0.0; nv];
         let mut upper = vec![0.0; nv];
         match opts.scale {
@@ -528,6 +572,11 @@ impl PreferenceGp {
             lower[off + d] = lbounds[d].0.ln();
             upper[off + d] = lbounds[d].1.ln();
         }
+        for d in 0..nl {
+            let w0 = (slope_ref / span[d]).ln();
+            lower[off + dim + d] = w0 + 1e-3f64.ln();
+            upper[off + dim + d] = w0 + 1e2f64.ln();
+        }
         let to_hyper = |u: &[f64]| -> PreferenceHyper {
             let mut h = base.clone();
             match opts.scale {
@@ -537,6 +586,9 @@ impl PreferenceGp {
             }
             for d in 0..dim {
                 h.lengthscales[d] = u[off + d].exp();
+            }
+            for d in 0..nl {
+                h.linear[d] = u[off + dim + d].exp();
             }
             h
         };
@@ -549,6 +601,9 @@ impl PreferenceGp {
         }
         for d in 0..dim {
             u0[off + d] = base.lengthscales[d].ln();
+        }
+        for d in 0..nl {
+            u0[off + dim + d] = base.linear[d].ln().clamp(lower[off + dim + d], upper[off + dim + d]);
         }
         starts.push(u0);
         let mut rng = StdRng::seed_from_u64(opts.seed);
@@ -563,6 +618,9 @@ impl PreferenceGp {
             }
             for d in 0..dim {
                 u[off + d] = span[d].ln() + rng.random_range(0.05f64.ln()..0.7f64.ln());
+            }
+            for d in 0..nl {
+                u[off + dim + d] = (slope_ref / span[d]).ln() + rng.random_range(0.3f64.ln()..10f64.ln());
             }
             starts.push(u);
         }
@@ -583,7 +641,7 @@ impl PreferenceGp {
         ev.fast = opts.fast_evaluations;
         let mut evaluations = 0;
         let mut best: Option<(f64, Vec<f64>)> = None;
-        let mut full = vec![0.0; 2 + dim];
+        let mut full = vec![0.0; 2 + dim + nl];
         let initial_warm = ev.warm.clone();
         for u in &starts {
             ev.reset_warm(&initial_warm);
@@ -595,7 +653,7 @@ impl PreferenceGp {
                             if has_scale {
                                 g[0] = -if opts.scale == ScaleMode::FitSigmaF { full[0] } else { full[1] };
                             }
-                            for d in 0..dim {
+                            for d in 0..dim + nl {
                                 g[off + d] = -full[2 + d];
                             }
                             -v
@@ -667,23 +725,26 @@ mod tests {
             gp.add_preference(w, l).unwrap();
         }
         gp.fit().unwrap();
-        (gp, PreferenceHyper { sigma_f: 2.3, sigma_h: 1.0, lengthscales: vec![0.4, 0.9, 0.25] })
+        (gp, PreferenceHyper { sigma_f: 2.3, sigma_h: 1.0, lengthscales: vec![0.4, 0.9, 0.25], linear: Vec::new() })
     }
 
     fn evaluate(gp: &PreferenceGp, hyper: &PreferenceHyper, fast: bool) -> (f64, Vec<f64>) {
         let mut ev = EvidenceEvaluator::new(gp);
         ev.fast = fast;
-        let mut g = vec![0.0; 2 + gp.dim];
+        let mut g = vec![0.0; 2 + gp.dim + hyper.linear.len()];
         let v = ev.eval(hyper, Some(&mut g)).unwrap();
         (v, g)
     }
 
     /// The fast evaluation (vectorised Gram matrix, lower-triangle gradient pass) gives the
-    /// default's evidence and gradient up to rounding.
+    /// default's evidence and gradient up to rounding, also with a linear kernel term.
     #[test]
     fn fast_evaluation_equals_the_default_one() {
-        for (n, m, seed) in [(40, 70, 3), (90, 120, 11)] {
-            let (gp, hyper) = problem(n, m, seed);
+        for (n, m, seed, linear) in [(40, 70, 3, false), (90, 120, 11, false), (50, 80, 4, true)] {
+            let (gp, mut hyper) = problem(n, m, seed);
+            if linear {
+                hyper.linear = vec![0.5, 0.3, 0.8];
+            }
             let (v0, g0) = evaluate(&gp, &hyper, false);
             let (v1, g1) = evaluate(&gp, &hyper, true);
             assert!((v0 - v1).abs() <= 1e-10 * v0.abs(), "evidence {v0} vs {v1}");
@@ -706,7 +767,7 @@ mod tests {
         ev.newton_options.gradient_tolerance = 1e-12;
         let mut g = vec![0.0; 5];
         ev.eval(&hyper, Some(&mut g)).unwrap();
-        let dir = [0.7, -0.4, 0.5, 0.9];
+        let dir: [f64; 4] = [0.7, -0.4, 0.5, 0.9];
         let (mut pred_err, mut prev_err) = (Vec::new(), Vec::new());
         for step in [0.04, 0.02, 0.01] {
             let mut h = hyper.clone();
