@@ -30,7 +30,7 @@ import warnings
 
 import numpy as np
 
-from compare_common import child_cpu, span
+from compare_common import child_cpu, ratio_cell, span
 import sklearn
 from sklearn.exceptions import ConvergenceWarning
 from sklearn.gaussian_process import GaussianProcessRegressor
@@ -113,8 +113,6 @@ def main():
     print("|---|---|---|---|---|---|---|---|")
     for n in args.sizes:
         sk, us = results[n]["sk"], results[n]["ours"]
-        ratios = [a["fit"] / b["fit"] for a, b in zip(sk, us)]
-        cpu_ratios = [a["cpu"] / b["cpu"] for a, b in zip(sk, us)]
         print(
             f"| {n} | {span([s['lml'] for s in sk], lambda v: f'{v:.3f}')} "
             f"| {span([s['rmse'] for s in sk], lambda v: f'{v:.4f}')} "
@@ -122,7 +120,7 @@ def main():
             f"| {span([s['lml'] for s in us], lambda v: f'{v:.3f}')} "
             f"| {span([s['rmse'] for s in us], lambda v: f'{v:.4f}')} "
             f"| {span([s['fit'] for s in us], lambda v: f'{v:.3f} s')} ({span([s['cpu'] for s in us], lambda v: f'{v:.3f} s')}) "
-            f"| {span(ratios, lambda v: f'{v:.1f}×')} ({span(cpu_ratios, lambda v: f'{v:.1f}×')}) |"
+            f"| {ratio_cell(sk, us)} |"
         )
     if 500 in results:
         sk, us = results[500]["sk"], results[500]["ours"]

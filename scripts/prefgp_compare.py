@@ -33,7 +33,7 @@ import warnings
 
 import numpy as np
 
-from compare_common import child_cpu, span
+from compare_common import child_cpu, ratio_cell, span
 
 
 def kendall_tau_a(a, b):
@@ -119,15 +119,13 @@ def main():
     print("|---|---|---|---|---|---|")
     for name, _ in VARIANTS:
         runs = us[name]
-        ratios = [a["fit"] / o["fit"] for a, o in zip(bo, runs)]
-        cpu_ratios = [a["cpu"] / o["cpu"] for a, o in zip(bo, runs)]
         print(
             f"| {name} "
             f"| {span([o['fit'] * 1e3 for o in runs], lambda v: f'{v:.0f} ms')} ({span([o['cpu'] * 1e3 for o in runs], lambda v: f'{v:.0f} ms')}) "
             f"| {span([o['evaluations'] for o in runs], str)} "
             f"| {span([o['log_evidence'] for o in runs], lambda v: f'{v:.4f}')} "
             f"| {span([o['tau'] for o in runs], lambda v: f'{v:.3f}')} "
-            f"| {span(ratios, lambda v: f'{v:.1f}×')} ({span(cpu_ratios, lambda v: f'{v:.1f}×')}) |"
+            f"| {ratio_cell(bo, runs)} |"
         )
 
 
