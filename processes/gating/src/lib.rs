@@ -28,6 +28,7 @@
 //! context-free outcome and R̄ as a function of the outcome for the learner
 //! ([`prefhrl_policy::surrogate`]).
 
+pub mod grasp;
 pub mod targets;
 
 use std::collections::BTreeMap;
@@ -57,6 +58,8 @@ pub struct GatingMachine {
     /// `gating.gp_fit`: the ML-II options every refit starts from.
     hyper_fit: HyperFitOptions,
     icp_gamma: f64,
+    /// `gating.icp_type_margin` (< 0: off; [`grasp::icp_gate`]).
+    icp_type_margin: f64,
     update_every: u64,
     virtual_samples: usize,
     /// `gating.virtual_spread` κ and `gating.virtual_min_std` σ_v (per ω dimension; empty: none).
@@ -141,6 +144,7 @@ impl GatingMachine {
                 GpFit::Legacy => HyperFitOptions::legacy(),
             },
             icp_gamma: config.gating.icp_gamma,
+            icp_type_margin: config.gating.icp_type_margin,
             update_every: config.learner.update_every,
             virtual_samples: config.gating.virtual_samples as usize,
             virtual_spread: config.gating.virtual_spread,
@@ -218,9 +222,10 @@ impl GatingMachine {
         let mut omega = vec![0.0; w];
         let (mut psi, mut z) = (vec![0.0; MAX_FEATURES], vec![0.0; w]);
         let mut phi = Vec::with_capacity(MAX_FORWARD_FEATURES);
+        let gate = grasp::icp_gate(cands, self.n_options, self.icp_gamma, self.icp_type_margin);
         for (i, cand) in cands.items[..cands.n as usize].iter().enumerate() {
             let k = cand.option as usize;
-            if k >= self.n_options || cands.forced().is_some_and(|f| cand.option != f) {
+            if k >= self.n_options || cands.forced().is_some_and(|f| cand.option != f) || gate.as_ref().is_some_and(|g| !g[i]) {
                 continue;
             }
             let s = &cand.context[..c];

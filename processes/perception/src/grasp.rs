@@ -140,6 +140,10 @@ pub struct PerceptionSettings {
     pub icp_prune_iterations: usize,
     /// Shape prefilter: parts per grasp type matched per scene, the nearest in shape (0: off).
     pub icp_part_prefilter: usize,
+    /// With the prefilter: the radius (m) that groups a type's parts into source objects by
+    /// their source shape, the Q parts then chosen per source (0: off, the Q nearest parts;
+    /// `prefhrl_icp::ContactPartDb::nearest_by_shape_per_source`).
+    pub icp_prefilter_source_radius: f64,
     /// Which parts a type keeps (module docs, "Database growth"): `None` every successful
     /// grasp's; `Some(m)` only a learning rollout's whose type's best ICP prior on the scene
     /// was within m (units of d_scale) of the best type's.
@@ -177,6 +181,7 @@ impl PerceptionSettings {
             icp_prune_points: g.icp_prune_points as usize,
             icp_prune_iterations: g.icp_prune_iterations as usize,
             icp_part_prefilter: g.icp_part_prefilter as usize,
+            icp_prefilter_source_radius: g.icp_prefilter_source_radius,
             part_keep_margin: (g.part_keep_margin >= 0.0).then_some(g.part_keep_margin),
         }
     }
@@ -199,6 +204,7 @@ impl PerceptionSettings {
             prune_points: self.icp_prune_points,
             prune_iterations: self.icp_prune_iterations,
             part_prefilter: (self.icp_part_prefilter > 0).then_some(self.icp_part_prefilter),
+            prefilter_source_radius: (self.icp_prefilter_source_radius > 0.0).then_some(self.icp_prefilter_source_radius),
             ..MatchOptions::default()
         }
     }

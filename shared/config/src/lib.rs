@@ -221,6 +221,11 @@ pub struct GraspConfig {
     /// the database; 0 (default): off, every part is matched (the exact search). With a value
     /// at or above a type's part count the candidates equal the exact search's.
     pub icp_part_prefilter: u32,
+    /// With the shape prefilter: r > 0 (m) chooses the Q parts per source object, a type's
+    /// parts grouped by source shape within r and the nearest of each source taken first, so
+    /// the Q parts do not all come from one object of similar shape (`prefhrl_icp`, "Per source
+    /// object"); 0 (default): the Q nearest parts.
+    pub icp_prefilter_source_radius: f64,
     /// The outcome o of a grasp rollout: "tasks" (default, docs/TASKS.md: the object's motion
     /// relative to the table) or "hand" (its slip and tilt relative to the palm during the
     /// lift and the hold, and Δq). The true reward is the same either way.
@@ -259,6 +264,7 @@ impl Default for GraspConfig {
             icp_prune_points: 16,
             icp_prune_iterations: 2,
             icp_part_prefilter: 0,
+            icp_prefilter_source_radius: 0.0,
             outcome: GraspOutcome::Tasks,
             part_keep_margin: -1.0,
         }
@@ -361,6 +367,12 @@ pub struct GatingConfig {
     pub hyper_restarts: u32,
     /// γ of Eq. 18 (grasping).
     pub icp_gamma: f64,
+    /// Grasping, not the paper: m ≥ 0 makes the ICP prior a gate as well as a term of the score:
+    /// only candidates within m of the best prior, γ·(max_i d_ICP,i − d_ICP) ≤ m (score units),
+    /// compete on Eq. 18's score, so the GP term can choose among the grasp types the
+    /// perception finds about as likely but cannot outvote a clearly better match (m = 0: the
+    /// prior's best type always). < 0 (default −1): off, Eq. 18 alone (the paper).
+    pub icp_type_margin: f64,
     /// Use the sample mean of the targets as the GP's constant mean (paper: zero mean).
     pub constant_mean: bool,
     /// Use the minimum of an option's targets as its GP's constant prior mean (overrides
@@ -453,6 +465,7 @@ impl Default for GatingConfig {
             hyper_every: 50,
             hyper_restarts: 2,
             icp_gamma: 0.0,
+            icp_type_margin: -1.0,
             constant_mean: false,
             pessimistic_mean: false,
             virtual_samples: 0,
@@ -759,6 +772,9 @@ impl Config {
             bad("gating.hyper_every", "must be ≥ 1")?;
         }
         nonneg("gating.icp_gamma", c.gating.icp_gamma)?;
+        if !c.gating.icp_type_margin.is_finite() {
+            bad("gating.icp_type_margin", format!("must be finite (< 0: off), got {}", c.gating.icp_type_margin))?;
+        }
         if c.gating.virtual_samples > 1024 {
             bad("gating.virtual_samples", format!("must be ≤ 1024, got {}", c.gating.virtual_samples))?;
         }
@@ -878,6 +894,7 @@ impl Config {
         }
         pos("grasp.d_scale", g.d_scale)?;
         nonneg("grasp.fallback_error", g.fallback_error)?;
+        nonneg("grasp.icp_prefilter_source_radius", g.icp_prefilter_source_radius)?;
         if !(1..=64).contains(&g.icp_threads) {
             bad("grasp.icp_threads", format!("must be in 1..=64, got {}", g.icp_threads))?;
         }
@@ -1062,6 +1079,8 @@ mod tests {
             ("[grasp]\nicp_threads = 65\n", "grasp.icp_threads"),
             ("[grasp]\nicp_prune_points = 5\n", "grasp.icp_prune_points"),
             ("[grasp]\nicp_prune_iterations = 0\n", "grasp.icp_prune_iterations"),
+            ("[grasp]\nicp_prefilter_source_radius = -0.001\n", "grasp.icp_prefilter_source_radius"),
+            ("[gating]\nicp_type_margin = nan\n", "gating.icp_type_margin"),
             ("[grasp]\nicp_part_prefilter = -1\n", "grasp.icp_part_prefilter"),
             ("[grasp]\nicp_part_prefilter = 2.5\n", "grasp.icp_part_prefilter"),
         ] {

@@ -42,7 +42,10 @@
 //! their database order, so with Q ≥ a type's part count the result is bit-identical to no
 //! prefilter. It costs one 3×3 covariance per scene and one distance per stored part, so the ICP
 //! work of a scene is bounded by Q·K parts whatever the database size; it changes the candidates
-//! where the exact search's best part is not among the Q nearest shapes.
+//! where the exact search's best part is not among the Q nearest shapes. With
+//! `prefilter_source_radius = Some(r)` the Q parts are chosen per source object instead
+//! ([`ContactPartDb::nearest_by_shape_per_source`]: parts grouped by source shape within r,
+//! the nearest of each source first).
 //!
 //! ## Cost and exactness of [`SceneMatcher::candidates`]
 //! * Partial clouds with identical point sets (on an object smaller than `partial_radius`
@@ -121,6 +124,10 @@ pub struct MatchOptions {
     /// Shape prefilter (module docs): per grasp type only the Q parts whose source shape is
     /// nearest the scene's are matched (≥ 1). `None` (the default): every part.
     pub part_prefilter: Option<usize>,
+    /// With `part_prefilter`: `Some(r)` chooses the Q parts per source object (module docs; r >
+    /// 0, m, the radius that groups parts by source shape). `None` (the default): the Q nearest
+    /// parts.
+    pub prefilter_source_radius: Option<f64>,
 }
 
 impl Default for MatchOptions {
@@ -149,6 +156,7 @@ impl Default for MatchOptions {
             prune_points: 16,
             prune_iterations: 2,
             part_prefilter: None,
+            prefilter_source_radius: None,
         }
     }
 }
@@ -193,6 +201,9 @@ impl MatchOptions {
         }
         if self.part_prefilter == Some(0) {
             return Err(IcpError::InvalidParameter { name: "part_prefilter", reason: "must be ≥ 1".into() });
+        }
+        if let Some(r) = self.prefilter_source_radius {
+            check_positive("prefilter_source_radius", r, false)?;
         }
         Ok(())
     }
@@ -331,9 +342,10 @@ impl SceneMatcher {
     /// docs).
     pub fn selected_parts(&self, db: &ContactPartDb, opts: &MatchOptions) -> Result<Vec<Vec<usize>>> {
         (0..db.num_types())
-            .map(|k| match opts.part_prefilter {
-                Some(q) => db.nearest_by_shape(k, &self.shape, q),
-                None => Ok((0..db.len_of(k)).collect()),
+            .map(|k| match (opts.part_prefilter, opts.prefilter_source_radius) {
+                (Some(q), Some(r)) => db.nearest_by_shape_per_source(k, &self.shape, q, r),
+                (Some(q), None) => db.nearest_by_shape(k, &self.shape, q),
+                (None, _) => Ok((0..db.len_of(k)).collect()),
             })
             .collect()
     }

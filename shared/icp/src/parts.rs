@@ -23,6 +23,18 @@
 //! camera sees). [`ContactPartDb::nearest_by_shape`] ranks a type's parts by the Euclidean
 //! distance of their descriptors to a scene's: the cheap index behind
 //! [`crate::MatchOptions::part_prefilter`].
+//!
+//! ## Per source object ([`ContactPartDb::nearest_by_shape_per_source`])
+//! Parts cut from one object carry nearly the same descriptor whatever its pose, so the Q
+//! nearest parts can all come from one object while the best ICP match lies on another of
+//! similar shape (measured: a flat block, whose type's parts come from a small box and a small
+//! cylinder). The per-source rule groups a type's parts into **sources**: in index order each
+//! part joins the first group whose first member's descriptor lies within a radius r of its own
+//! (m), else it starts a group; the groups, a property of the database alone, stand for the
+//! objects the parts were cut from, without the objects' identities. The sources are ranked by
+//! their nearest member's distance to the scene's descriptor, and the Q parts are taken round
+//! by round: in round t the t-th nearest member of every source in rank order, until Q are
+//! taken. With one source this is the per-part rule; with Q ≥ the type's part count every part.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 
@@ -292,5 +304,56 @@ impl ContactPartDb {
         let mut kept: Vec<usize> = ranked[..q].iter().map(|&(_, j)| j).collect();
         kept.sort_unstable();
         Ok(kept)
+    }
+
+    /// The sources of `grasp_type`'s parts (module docs, "Per source object"): groups of part
+    /// indices (ascending within a group; groups in the order of their first member), each part
+    /// in the first group whose first member's source shape is within `radius` (m) of its own.
+    pub fn sources(&self, grasp_type: usize, radius: f64) -> Result<Vec<Vec<usize>>> {
+        let parts = self.parts(grasp_type)?;
+        let mut groups: Vec<Vec<usize>> = Vec::new();
+        for (j, p) in parts.iter().enumerate() {
+            match groups.iter_mut().find(|g| shape_distance(parts[g[0]].source_shape(), p.source_shape()) <= radius) {
+                Some(g) => g.push(j),
+                None => groups.push(vec![j]),
+            }
+        }
+        Ok(groups)
+    }
+
+    /// The (at most) `q` parts of `grasp_type` the per-source rule keeps for a scene of
+    /// descriptor `shape` (module docs, "Per source object"; sources of [`Self::sources`] with
+    /// `radius`, m; distance ties: the lower index), in ascending index order. With `q` ≥ the
+    /// type's part count: every index.
+    pub fn nearest_by_shape_per_source(&self, grasp_type: usize, shape: &[f64; 3], q: usize, radius: f64) -> Result<Vec<usize>> {
+        let parts = self.parts(grasp_type)?;
+        if q >= parts.len() {
+            return Ok((0..parts.len()).collect());
+        }
+        let dist = |j: usize| shape_distance(parts[j].source_shape(), shape);
+        let by_distance = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
+        let mut sources: Vec<Vec<(f64, usize)>> = self
+            .sources(grasp_type, radius)?
+            .into_iter()
+            .map(|g| {
+                let mut m: Vec<(f64, usize)> = g.into_iter().map(|j| (dist(j), j)).collect();
+                m.sort_by(by_distance);
+                m
+            })
+            .collect();
+        sources.sort_by(|a, b| by_distance(&a[0], &b[0]));
+        let mut kept = Vec::with_capacity(q);
+        for round in 0.. {
+            for m in &sources {
+                if kept.len() == q {
+                    kept.sort_unstable();
+                    return Ok(kept);
+                }
+                if let Some(&(_, j)) = m.get(round) {
+                    kept.push(j);
+                }
+            }
+        }
+        unreachable!("q < the part count, so the rounds take q parts")
     }
 }

@@ -160,3 +160,65 @@ fn matching_ahead_on_a_growing_database_equals_matching_from_scratch() {
         assert!(cache.registered() <= distinct * added, "{} > {distinct}·{added}", cache.registered());
     }
 }
+
+/// A part whose source shape is `shape` (a small fixed patch; only the descriptor matters to the
+/// prefilter).
+fn part_with_shape(shape: [f64; 3]) -> ContactPart {
+    let points: Vec<Point3<f64>> = (0..16).map(|i| Point3::new(0.001 * (i % 4) as f64, 0.001 * (i / 4) as f64, 0.0)).collect();
+    let thumb = Contact::new(Point3::new(0.0, 0.0, 0.0), Vector3::z()).unwrap();
+    let index = Contact::new(Point3::new(0.003, 0.003, 0.0), -Vector3::z()).unwrap();
+    ContactPart::from_points(points, thumb, index, 3).unwrap().with_source_shape(shape)
+}
+
+/// Sources: parts within r of a group's first member's shape share its group (in index order);
+/// the per-source rule takes the nearest member of every source in rank order, round by round.
+/// Two sources of six (A, nearest the scene, and B, 1 cm further): the per-part rule keeps A's
+/// six; the per-source rule A's and B's three nearest each. One source: the per-part rule.
+#[test]
+fn the_per_source_rule_takes_the_nearest_parts_of_every_source_in_turn() {
+    let mut db = ContactPartDb::for_task();
+    // Type 0, interleaved: A members at 0, 2, …, 10 (distance 0.1 mm·i from the scene), B at 1, 3, ….
+    let scene = [0.05, 0.02, 0.01];
+    for i in 0..6 {
+        db.add(0, part_with_shape([0.05 + 1e-4 * i as f64, 0.02, 0.01])).unwrap();
+        db.add(0, part_with_shape([0.05, 0.02 + 0.01 + 1e-4 * i as f64, 0.01])).unwrap();
+    }
+    let r = 0.002;
+    let sources = db.sources(0, r).unwrap();
+    assert_eq!(sources, vec![vec![0, 2, 4, 6, 8, 10], vec![1, 3, 5, 7, 9, 11]]);
+    assert_eq!(db.nearest_by_shape(0, &scene, 6).unwrap(), vec![0, 2, 4, 6, 8, 10]);
+    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 6, r).unwrap(), vec![0, 1, 2, 3, 4, 5]);
+    // An odd Q: the nearer source gets the extra part.
+    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 5, r).unwrap(), vec![0, 1, 2, 3, 4]);
+    // A radius that joins both sources: one source, the per-part rule.
+    assert_eq!(db.sources(0, 0.05).unwrap().len(), 1);
+    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 6, 0.05).unwrap(), db.nearest_by_shape(0, &scene, 6).unwrap());
+    // Q at or above the type's part count: every part.
+    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 12, r).unwrap(), (0..12).collect::<Vec<_>>());
+    // A source with fewer members than its share: the others fill the remaining places.
+    db.add(1, part_with_shape([0.05, 0.02, 0.01])).unwrap();
+    for i in 0..5 {
+        db.add(1, part_with_shape([0.08 + 1e-4 * i as f64, 0.02, 0.01])).unwrap();
+    }
+    assert_eq!(db.sources(1, r).unwrap().len(), 2);
+    assert_eq!(db.nearest_by_shape_per_source(1, &scene, 4, r).unwrap(), vec![0, 1, 2, 3]);
+    assert!(db.nearest_by_shape_per_source(7, &scene, 2, r).is_err());
+}
+
+/// The matcher follows the per-source rule: with `prefilter_source_radius` the parts it visits
+/// are [`ContactPartDb::nearest_by_shape_per_source`]'s, and a non-positive radius is rejected.
+#[test]
+fn the_matcher_selects_parts_per_source_when_asked() {
+    let mut r = rng(4);
+    let db = database(&mut r);
+    let scene = Shape::Box { half: Vector3::new(0.04, 0.014, 0.025) }.sample(1200, &mut r).unwrap();
+    let m = SceneMatcher::new(&scene, &MatchOptions::default()).unwrap();
+    let opts = MatchOptions { part_prefilter: Some(2), prefilter_source_radius: Some(0.003), ..MatchOptions::default() };
+    let sel = m.selected_parts(&db, &opts).unwrap();
+    for (k, ks) in sel.iter().enumerate() {
+        assert_eq!(ks, &db.nearest_by_shape_per_source(k, m.shape(), 2, 0.003).unwrap());
+    }
+    for bad in [0.0, -1.0, f64::NAN] {
+        assert!(MatchOptions { prefilter_source_radius: Some(bad), ..opts.clone() }.validate().is_err(), "radius {bad}");
+    }
+}

@@ -12,4 +12,4 @@
 pub mod recorder;
 pub mod report;
 
-pub use recorder::{Recorder, Summary};
+pub use recorder::{Recorder, ScoreSplit, Summary};

@@ -15,7 +15,13 @@
 //!
 //! Grasping: there is no ceiling (NaN); `correct_option` is 1 when the chosen grasp type is the
 //! object's own type (GroundTruth `detail[3]`), and episodes.csv ends with `success` (δ_lift,
-//! `detail[2]`), `gamma_grasp`, `gamma_lift` and `object` (the scene's object id); summary.json adds the success rate per window
+//! `detail[2]`), `gamma_grasp`, `gamma_lift` and `object` (the scene's object id), then the split
+//! of the winning upper-level score (Eq. 18, score = E[CGP-UCB] + γ·d_ICP; [`ScoreSplit`]):
+//! `score`, `gp_term` = E_ω[µ_R] + √β·E_ω[σ_R] (its mean part is `predicted_mean`, its σ part
+//! `gp_term − predicted_mean`), `icp_term` = γ·d_ICP of the chosen candidate, `icp_option` (the
+//! type whose candidate has the highest d_ICP: the ICP prior's own pick), `icp_margin` =
+//! γ·(max d_ICP − d_ICP chosen) ≥ 0 (what the GP term had to make up for the choice) and
+//! `icp_term_correct` (γ·d_ICP of the object's own type's best candidate); summary.json adds the success rate per window
 //! (`success_rate` in each checkpoint, `final_success_rate`, and `initial_success_rate` of the
 //! demonstrations).
 
@@ -48,6 +54,40 @@ struct EpisodeRow {
     detail: Option<[f64; 4]>,
     /// Grasp: the object id of the scene's global context.
     object: Option<f64>,
+    /// Candidates(e): (option, d_ICP) of every candidate.
+    candidates: Vec<(u32, f64)>,
+    /// Action(e): the chosen candidate's index and the winning score.
+    chosen: Option<(u32, f64)>,
+}
+
+/// The split of the winning upper-level score of one grasp episode (module docs), from its
+/// Candidates and Action: score = `gp_term` + `icp_term`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ScoreSplit {
+    pub score: f64,
+    /// E_ω[µ_R] + √β·E_ω[σ_R] (the GP-UCB term).
+    pub gp_term: f64,
+    /// γ·d_ICP of the chosen candidate.
+    pub icp_term: f64,
+    /// The option of the candidate with the highest d_ICP (the first on ties).
+    pub icp_option: u32,
+    /// γ·(max d_ICP − d_ICP of the chosen candidate) ≥ 0.
+    pub icp_margin: f64,
+    /// γ·max d_ICP over the candidates of option `correct` (NaN: none).
+    pub icp_term_correct: f64,
+}
+
+impl ScoreSplit {
+    /// The split for the candidates `(option, d_ICP)`, the chosen index and its score, with γ =
+    /// `gamma`; `correct` is the object's own type. None if `chosen` is out of range.
+    pub fn of(candidates: &[(u32, f64)], chosen: usize, score: f64, gamma: f64, correct: Option<u32>) -> Option<ScoreSplit> {
+        let &(_, d) = candidates.get(chosen)?;
+        let (icp_option, best) = candidates.iter().fold((candidates[chosen].0, f64::NEG_INFINITY), |b, &(k, d)| if d > b.1 { (k, d) } else { b });
+        let icp_term_correct = correct
+            .and_then(|c| candidates.iter().filter(|(k, _)| *k == c).map(|&(_, d)| d).reduce(f64::max))
+            .map_or(f64::NAN, |d| gamma * d);
+        Some(ScoreSplit { score, gp_term: score - gamma * d, icp_term: gamma * d, icp_option, icp_margin: gamma * (best - d), icp_term_correct })
+    }
 }
 
 #[derive(Debug, Clone, Default)]
@@ -127,8 +167,13 @@ impl Recorder {
             Input::Scene(s) if s.global_context_len >= 1 && self.config.run.task == Task::Grasp => {
                 self.episodes.entry(e).or_default().object = Some(s.global_context[0]);
             }
+            Input::Candidates(c) if self.config.run.task == Task::Grasp => {
+                let n = (c.n as usize).min(c.items.len());
+                self.episodes.entry(e).or_default().candidates = c.items[..n].iter().map(|i| (i.option, i.d_icp)).collect();
+            }
             Input::Action(a) => {
                 let row = self.episodes.entry(e).or_default();
+                row.chosen = Some((a.candidate, a.score));
                 row.option = Some(a.option);
                 row.context = a.context[..a.context_len as usize].to_vec();
                 row.omega = a.omega[..a.omega_len as usize].to_vec();
@@ -215,7 +260,7 @@ impl Recorder {
         }
         let grasp = self.config.run.task == Task::Grasp;
         csv.push_str(",estimated_reward,predicted_mean,predicted_std,true_reward,ceiling,ceiling_fraction,correct_option,queried");
-        csv.push_str(if grasp { ",success,gamma_grasp,gamma_lift,object\n" } else { "\n" });
+        csv.push_str(if grasp { ",success,gamma_grasp,gamma_lift,object,score,gp_term,icp_term,icp_option,icp_margin,icp_term_correct\n" } else { "\n" });
         let mut learning: Vec<(f64, f64, bool, f64)> = Vec::new(); // (reward, fraction, correct, success)
         let mut initial_success: Vec<f64> = Vec::new();
         let mut queries_before: Vec<u64> = Vec::new();
@@ -245,6 +290,14 @@ impl Recorder {
             if grasp {
                 let (gg, gl) = row.detail.map_or((f64::NAN, f64::NAN), |d| (d[0], d[1]));
                 let _ = write!(csv, ",{success},{gg},{gl},{}", row.object.unwrap_or(f64::NAN));
+                let correct = row.detail.map(|d| d[3] as u32);
+                let split = row.chosen.and_then(|(i, score)| ScoreSplit::of(&row.candidates, i as usize, score, self.config.gating.icp_gamma, correct));
+                match split {
+                    Some(p) => {
+                        let _ = write!(csv, ",{},{},{},{},{},{}", p.score, p.gp_term, p.icp_term, p.icp_option, p.icp_margin, p.icp_term_correct);
+                    }
+                    None => csv.push_str(",NaN,NaN,NaN,,NaN,NaN"),
+                }
             }
             csv.push('\n');
             queries_so_far += row.queried as u64;
@@ -382,5 +435,19 @@ mod tests {
         assert!(in_order.lines().skip(1).all(|l| !l.ends_with(",,,")), "every query answered: {in_order}");
         assert_eq!(csv(true), (in_order, n));
         let _ = std::fs::remove_dir_all(&base);
+    }
+
+    /// The split adds back up to the score, the margin is the chosen candidate's gap to the best
+    /// prior (0 when the prior's pick wins), the correct type's term is its best candidate's.
+    #[test]
+    fn the_score_split_adds_up_and_measures_the_gap_to_the_best_prior() {
+        let cands = [(0, -2.0), (1, -1.25), (1, -3.0), (2, -4.5)];
+        let p = ScoreSplit::of(&cands, 3, 7.0, 10.0, Some(1)).unwrap();
+        assert_eq!((p.icp_term, p.gp_term, p.icp_option, p.icp_margin, p.icp_term_correct), (-45.0, 52.0, 1, 32.5, -12.5));
+        assert_eq!(p.gp_term + p.icp_term, p.score);
+        let p = ScoreSplit::of(&cands, 1, 0.5, 10.0, Some(2)).unwrap();
+        assert_eq!((p.icp_option, p.icp_margin, p.icp_term_correct), (1, 0.0, -45.0));
+        assert!(ScoreSplit::of(&cands, 0, 0.0, 10.0, None).unwrap().icp_term_correct.is_nan());
+        assert_eq!(ScoreSplit::of(&cands, 4, 0.0, 10.0, None), None);
     }
 }
