@@ -51,7 +51,8 @@
 //! another type's object that happened to lift it (the wrap of the large cylinder, the power
 //! grasp of the can) adds no part that would make its type match such objects next time. A part needs at least `min_part_points` (100) points: a grasp on the side the camera
 //! does not see adds none, and a part of a handful of points would fit any surface (it made
-//! every grasp type match every object equally well).
+//! every grasp type match every object equally well). With `grasp.learning_parts = false` only
+//! the demonstrations add parts: the database, and so the ICP prior, is the demonstrations'.
 //!
 //! # Order and episodes in flight
 //! With F = `run.episodes_in_flight` the candidates of `Scene(e)` are computed against the
@@ -148,6 +149,8 @@ pub struct PerceptionSettings {
     /// grasp's; `Some(m)` only a learning rollout's whose type's best ICP prior on the scene
     /// was within m (units of d_scale) of the best type's.
     pub part_keep_margin: Option<f64>,
+    /// `grasp.learning_parts`: false, only the demonstrations (forced scenes) add parts.
+    pub learning_parts: bool,
 }
 
 impl Default for PerceptionSettings {
@@ -183,6 +186,7 @@ impl PerceptionSettings {
             icp_part_prefilter: g.icp_part_prefilter as usize,
             icp_prefilter_source_radius: g.icp_prefilter_source_radius,
             part_keep_margin: (g.part_keep_margin >= 0.0).then_some(g.part_keep_margin),
+            learning_parts: g.learning_parts,
         }
     }
 
@@ -410,6 +414,10 @@ impl GraspPerception {
         }
         let e = o.header.episode;
         let k = o.option as usize;
+        if !self.settings.learning_parts && !prepared.forced {
+            tracing::debug!(episode = e, "part not kept: only the demonstrations add parts (grasp.learning_parts = false)");
+            return false;
+        }
         if let Some(margin) = self.settings.part_keep_margin
             && !prepared.forced
             && k < GRASP_TYPES
@@ -700,6 +708,27 @@ mod tests {
             for n in [&i.context[3..6], &i.context[9..12]] {
                 assert!((n.iter().map(|v| v * v).sum::<f64>().sqrt() - 1.0).abs() < 1e-6);
             }
+        }
+    }
+
+    /// `grasp.learning_parts = false`: a demonstration (forced scene) adds its part, a learning
+    /// rollout's lifted grasp (the same grasp on an unforced scene) adds none; with the default
+    /// (true) it adds one.
+    #[test]
+    fn without_learning_parts_only_the_demonstrations_grow_the_database() {
+        let d = demos(1)[0];
+        for learning_parts in [false, true] {
+            let settings = PerceptionSettings { min_part_points: 10, learning_parts, ..PerceptionSettings::default() };
+            let mut p = GraspPerception::with_settings(&config(), settings).unwrap();
+            let mut out = SentLog::default();
+            p.handle(Input::Scene(&scene(0, d.object_id, d.pose, d.grasp_type.index() as u32)), &mut out);
+            p.handle(Input::Outcome(&outcome(0, &d, false)), &mut out);
+            assert_eq!(p.db().len(), 1, "the demonstration's part");
+            p.handle(Input::Scene(&scene(1, d.object_id, d.pose, u32::MAX)), &mut out);
+            let o = outcome(1, &d, false);
+            assert_eq!(o.lifted, 1);
+            p.handle(Input::Outcome(&o), &mut out);
+            assert_eq!(p.db().len(), 1 + learning_parts as usize, "learning_parts = {learning_parts}");
         }
     }
 

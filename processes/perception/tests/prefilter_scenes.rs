@@ -35,16 +35,18 @@ fn best(cands: &[GraspCandidate]) -> Option<GraspCandidate> {
     })
 }
 
-#[test]
-fn the_prefiltered_search_keeps_the_exact_type_and_on_demonstrated_objects_the_exact_best_match() {
+/// configs/grasp.toml (task grasp).
+fn grasp_config() -> Config {
     let mut config = Config::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/grasp.toml"))).expect("config");
     config.run.task = Task::Grasp;
-    let q = config.grasp.icp_part_prefilter;
-    assert!(q > 0, "configs/grasp.toml has the prefilter on");
-    let mut exact_config = config.clone();
-    exact_config.grasp.icp_part_prefilter = 0;
+    config
+}
+
+/// The perception machines of `configs`, each fed the 36 demonstrations (scene and outcome, as
+/// in a run), and the random generator of the test scenes after them.
+fn after_demonstrations(configs: &[Config]) -> (Vec<GraspPerception>, ChaCha8Rng) {
     let params = GraspParams::default();
-    let mut machines = [GraspPerception::new(&exact_config, 1).expect("exact"), GraspPerception::new(&config, 1).expect("prefilter")];
+    let mut machines: Vec<GraspPerception> = configs.iter().map(|c| GraspPerception::new(c, 1).expect("perception")).collect();
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let mut out = SentLog::default();
     for (e, d) in prefhrl_grasp::demonstration_schedule(12).iter().enumerate() {
@@ -63,6 +65,32 @@ fn the_prefiltered_search_keeps_the_exact_type_and_on_demonstrated_objects_the_e
             m.handle(Input::Outcome(&o), &mut out);
         }
     }
+    (machines, rng)
+}
+
+/// The 18 test scenes: two random poses of each of the nine objects (object id, scene).
+fn test_scenes(rng: &mut ChaCha8Rng) -> Vec<(u32, Box<Scene>)> {
+    let mut scenes = Vec::new();
+    for id in 0..9u32 {
+        for _ in 0..2 {
+            let pose = ObjectPose::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
+            scenes.push((id, scene(0, id, pose, u32::MAX, rng)));
+        }
+    }
+    scenes
+}
+
+#[test]
+fn the_prefiltered_search_keeps_the_exact_type_and_on_demonstrated_objects_the_exact_best_match() {
+    let config = grasp_config();
+    let q = config.grasp.icp_part_prefilter;
+    assert!(q > 0, "configs/grasp.toml has the prefilter on");
+    let mut exact_config = config.clone();
+    exact_config.grasp.icp_part_prefilter = 0;
+    // The per-part rule (this test's subject), whatever configs/grasp.toml chooses.
+    let mut config = config;
+    config.grasp.icp_prefilter_source_radius = 0.0;
+    let (machines, mut rng) = after_demonstrations(&[exact_config, config]);
     let sizes: Vec<usize> = (0..3).map(|k| machines[0].db().len_of(k)).collect();
     assert_eq!(sizes, (0..3).map(|k| machines[1].db().len_of(k)).collect::<Vec<_>>());
     assert!(sizes.iter().any(|&n| n > q as usize), "some type holds more than Q parts: {sizes:?}");
@@ -70,10 +98,8 @@ fn the_prefiltered_search_keeps_the_exact_type_and_on_demonstrated_objects_the_e
     let mut differ = Vec::new();
     let mut type_differs = Vec::new();
     let mut scenes = 0;
-    for id in 0..9u32 {
-        for _ in 0..2 {
-            let pose = ObjectPose::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-std::f64::consts::PI..std::f64::consts::PI));
-            let s = scene(0, id, pose, u32::MAX, &mut rng);
+    for (id, s) in test_scenes(&mut rng) {
+        {
             let exact = best(&machines[0].candidates_for(&s));
             let pre = best(&machines[1].candidates_for(&s));
             scenes += 1;
@@ -90,4 +116,41 @@ fn the_prefiltered_search_keeps_the_exact_type_and_on_demonstrated_objects_the_e
     assert_eq!(scenes, 18);
     assert!(type_differs.is_empty(), "Q = {q}, parts per type {sizes:?}: best type differs in {type_differs:?}");
     assert!(differ.is_empty(), "Q = {q}, parts per type {sizes:?}: best match on a demonstrated object differs in {differ:?}");
+}
+
+/// The per-source rule (`grasp.icp_prefilter_source_radius` = r): with configs/grasp.toml's Q the
+/// prefiltered best match is the exact search's, bit for bit (type, matching error, location),
+/// in every one of the 18 test scenes, the flat block's included (the per-part rule misses it
+/// in both of its scenes, the test above).
+#[test]
+fn the_per_source_prefilter_returns_the_exact_best_match_on_every_stored_scene() {
+    let config = grasp_config();
+    let q = config.grasp.icp_part_prefilter;
+    let mut exact_config = config.clone();
+    exact_config.grasp.icp_part_prefilter = 0;
+    let radii = [0.002, 0.005, 0.01];
+    let mut configs = vec![exact_config];
+    for r in radii {
+        let mut c = config.clone();
+        c.grasp.icp_prefilter_source_radius = r;
+        configs.push(c);
+    }
+    let (machines, mut rng) = after_demonstrations(&configs);
+    let sources: Vec<usize> = radii.iter().map(|&r| (0..3).map(|k| machines[0].db().sources(k, r).expect("sources").len()).sum()).collect();
+    println!("sources over the three types for r = {radii:?}: {sources:?}");
+    let mut differ = vec![Vec::new(); radii.len()];
+    for (id, s) in test_scenes(&mut rng) {
+        let exact = best(&machines[0].candidates_for(&s));
+        for (i, m) in machines[1..].iter().enumerate() {
+            let pre = best(&m.candidates_for(&s));
+            println!("r = {}: object {id}: exact {:?} per source {:?}", radii[i], exact.map(|c| (c.option, c.d_icp)), pre.map(|c| (c.option, c.d_icp)));
+            if exact != pre {
+                differ[i].push((id, exact.map(|c| (c.option, c.d_icp)), pre.map(|c| (c.option, c.d_icp))));
+            }
+        }
+    }
+    for (r, d) in radii.iter().zip(&differ) {
+        println!("r = {r}: {} of 18 scenes differ: {d:?}", d.len());
+    }
+    assert!(differ[1].is_empty(), "Q = {q}, r = {}: the best match differs in {:?}", radii[1], differ[1]);
 }

@@ -234,6 +234,11 @@ pub struct GraspConfig {
     /// paper's rule); m ≥ 0: a learning rollout's only if its type's best ICP prior on the
     /// scene was within m (units of `d_scale`) of the best type's (processes/perception).
     pub part_keep_margin: f64,
+    /// false (not the paper): only the demonstrations add contact parts, so the ICP prior stays
+    /// the one the demonstrations give (a learning rollout's successful grasp of another type's
+    /// object cannot make its type match such objects). true (default): every kept part of a
+    /// successful grasp (the paper; `part_keep_margin` decides which).
+    pub learning_parts: bool,
 }
 
 impl Default for GraspConfig {
@@ -267,6 +272,7 @@ impl Default for GraspConfig {
             icp_prefilter_source_radius: 0.0,
             outcome: GraspOutcome::Tasks,
             part_keep_margin: -1.0,
+            learning_parts: true,
         }
     }
 }
