@@ -92,15 +92,58 @@ fn shipped_configs_validate() {
         }
     }
     assert!(n >= 10, "{n} configs found in {}", dir.display());
-    // configs/grasp_fast.toml: grasp.toml with 4 episodes in flight and the ICP cascade.
-    let base = prefhrl_config::Config::load(&dir.join("grasp.toml")).unwrap();
+    // configs/grasp_fast.toml: grasp_paper.toml with 4 episodes in flight and the ICP cascade.
+    let base = prefhrl_config::Config::load(&dir.join("grasp_paper.toml")).unwrap();
     let mut fast = prefhrl_config::Config::load(&dir.join("grasp_fast.toml")).unwrap();
     assert_eq!((fast.run.episodes_in_flight, fast.grasp.icp_prune_keep), (4, 16));
     fast.run.episodes_in_flight = base.run.episodes_in_flight;
     (fast.grasp.icp_prune_keep, fast.grasp.icp_prune_points, fast.grasp.icp_prune_iterations) =
         (base.grasp.icp_prune_keep, base.grasp.icp_prune_points, base.grasp.icp_prune_iterations);
-    assert_eq!(format!("{fast:?}"), format!("{base:?}"), "grasp_fast.toml differs from grasp.toml elsewhere");
+    assert_eq!(format!("{fast:?}"), format!("{base:?}"), "grasp_fast.toml differs from grasp_paper.toml elsewhere");
     levers_differ_from_their_base_only_where_they_say(&dir);
+    grasp_configs_differ_from_the_paper_only_where_they_say(&dir);
+}
+
+/// configs/grasp_paper.toml is the paper's method (Eq. 18's score alone, every successful
+/// grasp's contact part kept, the outcome of docs/TASKS.md); configs/grasp.toml and the grasp
+/// levers differ from it only in the settings their headers name, and configs/grasp_person.toml
+/// from grasp.toml only in the query settings.
+fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path) {
+    use prefhrl_config::{Config, GraspOutcome, Task};
+    let load = |name: &str| Config::load(&dir.join(name)).unwrap();
+    let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
+    let paper = load("grasp_paper.toml");
+    assert_eq!(paper.run.task, Task::Grasp);
+    assert!(paper.gating.icp_gamma > 0.0, "Eq. 18's ICP term");
+    assert!(paper.gating.icp_type_margin < 0.0, "no ICP gate: Eq. 18 alone");
+    assert!(paper.grasp.learning_parts && paper.grasp.part_keep_margin < 0.0, "every successful grasp's part (the paper's rule)");
+    assert_eq!(paper.grasp.outcome, GraspOutcome::Tasks, "the outcome of docs/TASKS.md");
+    assert_eq!(paper.grasp.icp_prefilter_source_radius, 0.0);
+    assert_eq!(paper.orm.lambda, 0.0, "every pair of subsequent outcomes queried");
+    let default = load("grasp.toml");
+    let mut c = default.clone();
+    assert_eq!((c.gating.icp_type_margin, c.grasp.learning_parts, c.grasp.icp_part_prefilter), (0.0, false, 0));
+    (c.gating.icp_type_margin, c.grasp.learning_parts, c.grasp.icp_part_prefilter) = (paper.gating.icp_type_margin, true, paper.grasp.icp_part_prefilter);
+    same(&c, &paper, "grasp.toml against grasp_paper.toml");
+    let mut c = load("grasp_person.toml");
+    assert_eq!(c.orm.max_queries, 40);
+    c.orm = default.orm.clone();
+    same(&c, &default, "grasp_person.toml against grasp.toml");
+    let levers: [(&str, fn(&mut Config)); 7] = [
+        ("grasp_gate.toml", |c| c.gating.icp_type_margin = 0.0),
+        ("grasp_frozen.toml", |c| c.grasp.learning_parts = false),
+        ("grasp_gate_frozen.toml", |c| (c.gating.icp_type_margin, c.grasp.learning_parts) = (0.0, false)),
+        ("grasp_gate_frozen_hand.toml", |c| (c.gating.icp_type_margin, c.grasp.learning_parts, c.grasp.outcome) = (0.0, false, GraspOutcome::Hand)),
+        ("grasp_hand.toml", |c| c.grasp.outcome = GraspOutcome::Hand),
+        ("grasp_keep.toml", |c| c.grasp.part_keep_margin = 0.0),
+        ("grasp_hand_keep.toml", |c| (c.grasp.outcome, c.grasp.part_keep_margin) = (GraspOutcome::Hand, 0.0)),
+    ];
+    for (name, lever) in levers {
+        let mut expected = paper.clone();
+        lever(&mut expected);
+        assert_ne!(format!("{expected:?}"), format!("{paper:?}"), "{name}: the lever changes something");
+        same(&load(name), &expected, name);
+    }
 }
 
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only

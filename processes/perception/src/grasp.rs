@@ -142,7 +142,7 @@ pub struct PerceptionSettings {
     /// Shape prefilter: parts per grasp type matched per scene, the nearest in shape (0: off).
     pub icp_part_prefilter: usize,
     /// With the prefilter: the radius (m) that groups a type's parts into source objects by
-    /// their source shape, the Q parts then chosen per source (0: off, the Q nearest parts;
+    /// their source shape, each source then giving its Q nearest (0: off, the Q nearest parts;
     /// `prefhrl_icp::ContactPartDb::nearest_by_shape_per_source`).
     pub icp_prefilter_source_radius: f64,
     /// Which parts a type keeps (module docs, "Database growth"): `None` every successful

@@ -90,7 +90,7 @@ fn the_prefiltered_search_keeps_the_exact_type_and_on_demonstrated_objects_the_e
     // The per-part rule (this test's subject), whatever configs/grasp.toml chooses.
     let mut config = config;
     config.grasp.icp_prefilter_source_radius = 0.0;
-    let (machines, mut rng) = after_demonstrations(&[exact_config, config]);
+    let (mut machines, mut rng) = after_demonstrations(&[exact_config, config]);
     let sizes: Vec<usize> = (0..3).map(|k| machines[0].db().len_of(k)).collect();
     assert_eq!(sizes, (0..3).map(|k| machines[1].db().len_of(k)).collect::<Vec<_>>());
     assert!(sizes.iter().any(|&n| n > q as usize), "some type holds more than Q parts: {sizes:?}");
@@ -128,20 +128,20 @@ fn the_per_source_prefilter_returns_the_exact_best_match_on_every_stored_scene()
     let q = config.grasp.icp_part_prefilter;
     let mut exact_config = config.clone();
     exact_config.grasp.icp_part_prefilter = 0;
-    let radii = [0.002, 0.005, 0.01];
+    let radii = [0.001, 0.002, 0.005];
     let mut configs = vec![exact_config];
     for r in radii {
         let mut c = config.clone();
         c.grasp.icp_prefilter_source_radius = r;
         configs.push(c);
     }
-    let (machines, mut rng) = after_demonstrations(&configs);
+    let (mut machines, mut rng) = after_demonstrations(&configs);
     let sources: Vec<usize> = radii.iter().map(|&r| (0..3).map(|k| machines[0].db().sources(k, r).expect("sources").len()).sum()).collect();
     println!("sources over the three types for r = {radii:?}: {sources:?}");
     let mut differ = vec![Vec::new(); radii.len()];
     for (id, s) in test_scenes(&mut rng) {
         let exact = best(&machines[0].candidates_for(&s));
-        for (i, m) in machines[1..].iter().enumerate() {
+        for (i, m) in machines[1..].iter_mut().enumerate() {
             let pre = best(&m.candidates_for(&s));
             println!("r = {}: object {id}: exact {:?} per source {:?}", radii[i], exact.map(|c| (c.option, c.d_icp)), pre.map(|c| (c.option, c.d_icp)));
             if exact != pre {
@@ -152,5 +152,7 @@ fn the_per_source_prefilter_returns_the_exact_best_match_on_every_stored_scene()
     for (r, d) in radii.iter().zip(&differ) {
         println!("r = {r}: {} of 18 scenes differ: {d:?}", d.len());
     }
+    let visited: Vec<Vec<usize>> = radii.iter().map(|&r| (0..3).map(|k| machines[0].db().sources(k, r).expect("sources").len().min(machines[0].db().len_of(k))).collect()).collect();
+    println!("sources per type: {visited:?}, parts per type {:?}", (0..3).map(|k| machines[0].db().len_of(k)).collect::<Vec<_>>());
     assert!(differ[1].is_empty(), "Q = {q}, r = {}: the best match differs in {:?}", radii[1], differ[1]);
 }

@@ -221,10 +221,10 @@ pub struct GraspConfig {
     /// the database; 0 (default): off, every part is matched (the exact search). With a value
     /// at or above a type's part count the candidates equal the exact search's.
     pub icp_part_prefilter: u32,
-    /// With the shape prefilter: r > 0 (m) chooses the Q parts per source object, a type's
-    /// parts grouped by source shape within r and the nearest of each source taken first, so
-    /// the Q parts do not all come from one object of similar shape (`prefhrl_icp`, "Per source
-    /// object"); 0 (default): the Q nearest parts.
+    /// With the shape prefilter: r > 0 (m) keeps the Q nearest parts of every source object (a
+    /// type's parts grouped by source shape within r), so the kept parts do not all come from
+    /// one object of similar shape (`prefhrl_icp`, "Per source object"); 0 (default): the Q
+    /// nearest parts.
     pub icp_prefilter_source_radius: f64,
     /// The outcome o of a grasp rollout: "tasks" (default, docs/TASKS.md: the object's motion
     /// relative to the table) or "hand" (its slip and tilt relative to the palm during the

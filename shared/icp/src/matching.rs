@@ -43,9 +43,9 @@
 //! prefilter. It costs one 3×3 covariance per scene and one distance per stored part, so the ICP
 //! work of a scene is bounded by Q·K parts whatever the database size; it changes the candidates
 //! where the exact search's best part is not among the Q nearest shapes. With
-//! `prefilter_source_radius = Some(r)` the Q parts are chosen per source object instead
+//! `prefilter_source_radius = Some(r)` the parts are chosen per source object instead
 //! ([`ContactPartDb::nearest_by_shape_per_source`]: parts grouped by source shape within r,
-//! the nearest of each source first).
+//! the Q nearest of every source; at most Q times the number of sources per type).
 //!
 //! ## Cost and exactness of [`SceneMatcher::candidates`]
 //! * Partial clouds with identical point sets (on an object smaller than `partial_radius`
@@ -124,8 +124,8 @@ pub struct MatchOptions {
     /// Shape prefilter (module docs): per grasp type only the Q parts whose source shape is
     /// nearest the scene's are matched (≥ 1). `None` (the default): every part.
     pub part_prefilter: Option<usize>,
-    /// With `part_prefilter`: `Some(r)` chooses the Q parts per source object (module docs; r >
-    /// 0, m, the radius that groups parts by source shape). `None` (the default): the Q nearest
+    /// With `part_prefilter`: `Some(r)` keeps the Q nearest parts of every source object (module
+    /// docs; r > 0, m, the radius that groups parts by source shape). `None` (the default): the Q nearest
     /// parts.
     pub prefilter_source_radius: Option<f64>,
 }

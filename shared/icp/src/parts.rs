@@ -31,10 +31,12 @@
 //! cylinder). The per-source rule groups a type's parts into **sources**: in index order each
 //! part joins the first group whose first member's descriptor lies within a radius r of its own
 //! (m), else it starts a group; the groups, a property of the database alone, stand for the
-//! objects the parts were cut from, without the objects' identities. The sources are ranked by
-//! their nearest member's distance to the scene's descriptor, and the Q parts are taken round
-//! by round: in round t the t-th nearest member of every source in rank order, until Q are
-//! taken. With one source this is the per-part rule; with Q ≥ the type's part count every part.
+//! objects the parts were cut from, without the objects' identities. Every source then gives
+//! its own Q nearest members (the union over the sources). The kept set contains the per-part
+//! rule's Q nearest (the nearest Q overall lie among their sources' Q nearest), so wherever the
+//! per-part rule finds the exact search's best match the per-source rule does too; its size is
+//! at most Q times the number of sources, which grows with the objects seen, not with the parts
+//! stored. With Q ≥ the type's part count: every part.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 
@@ -321,39 +323,22 @@ impl ContactPartDb {
         Ok(groups)
     }
 
-    /// The (at most) `q` parts of `grasp_type` the per-source rule keeps for a scene of
-    /// descriptor `shape` (module docs, "Per source object"; sources of [`Self::sources`] with
-    /// `radius`, m; distance ties: the lower index), in ascending index order. With `q` ≥ the
-    /// type's part count: every index.
+    /// The parts of `grasp_type` the per-source rule keeps for a scene of descriptor `shape`
+    /// (module docs, "Per source object"): the union over the sources of [`Self::sources`]
+    /// (with `radius`, m) of each source's `q` nearest members (distance ties: the lower index),
+    /// in ascending index order. With `q` ≥ the type's part count: every index.
     pub fn nearest_by_shape_per_source(&self, grasp_type: usize, shape: &[f64; 3], q: usize, radius: f64) -> Result<Vec<usize>> {
         let parts = self.parts(grasp_type)?;
         if q >= parts.len() {
             return Ok((0..parts.len()).collect());
         }
-        let dist = |j: usize| shape_distance(parts[j].source_shape(), shape);
-        let by_distance = |a: &(f64, usize), b: &(f64, usize)| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1));
-        let mut sources: Vec<Vec<(f64, usize)>> = self
-            .sources(grasp_type, radius)?
-            .into_iter()
-            .map(|g| {
-                let mut m: Vec<(f64, usize)> = g.into_iter().map(|j| (dist(j), j)).collect();
-                m.sort_by(by_distance);
-                m
-            })
-            .collect();
-        sources.sort_by(|a, b| by_distance(&a[0], &b[0]));
-        let mut kept = Vec::with_capacity(q);
-        for round in 0.. {
-            for m in &sources {
-                if kept.len() == q {
-                    kept.sort_unstable();
-                    return Ok(kept);
-                }
-                if let Some(&(_, j)) = m.get(round) {
-                    kept.push(j);
-                }
-            }
+        let mut kept = Vec::new();
+        for source in self.sources(grasp_type, radius)? {
+            let mut ranked: Vec<(f64, usize)> = source.into_iter().map(|j| (shape_distance(parts[j].source_shape(), shape), j)).collect();
+            ranked.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            kept.extend(ranked.into_iter().take(q).map(|(_, j)| j));
         }
-        unreachable!("q < the part count, so the rounds take q parts")
+        kept.sort_unstable();
+        Ok(kept)
     }
 }

@@ -171,38 +171,52 @@ fn part_with_shape(shape: [f64; 3]) -> ContactPart {
 }
 
 /// Sources: parts within r of a group's first member's shape share its group (in index order);
-/// the per-source rule takes the nearest member of every source in rank order, round by round.
-/// Two sources of six (A, nearest the scene, and B, 1 cm further): the per-part rule keeps A's
-/// six; the per-source rule A's and B's three nearest each. One source: the per-part rule.
+/// the per-source rule keeps every source's Q nearest members. Two sources of six (A, nearest
+/// the scene, and B, 1 cm further): the per-part rule keeps A's six, the per-source rule A's
+/// and B's nearest Q each; it always contains the per-part rule's set (checked on random
+/// databases); one source: the per-part rule.
 #[test]
-fn the_per_source_rule_takes_the_nearest_parts_of_every_source_in_turn() {
+fn the_per_source_rule_keeps_the_nearest_parts_of_every_source() {
     let mut db = ContactPartDb::for_task();
-    // Type 0, interleaved: A members at 0, 2, …, 10 (distance 0.1 mm·i from the scene), B at 1, 3, ….
+    // Type 0, interleaved: A members at 0, 2, …, 10 (0.1 mm·i from the scene), B at 1, 3, ….
     let scene = [0.05, 0.02, 0.01];
     for i in 0..6 {
         db.add(0, part_with_shape([0.05 + 1e-4 * i as f64, 0.02, 0.01])).unwrap();
-        db.add(0, part_with_shape([0.05, 0.02 + 0.01 + 1e-4 * i as f64, 0.01])).unwrap();
+        db.add(0, part_with_shape([0.05, 0.02 + 0.01 + 1e-4 * (5 - i) as f64, 0.01])).unwrap();
     }
     let r = 0.002;
-    let sources = db.sources(0, r).unwrap();
-    assert_eq!(sources, vec![vec![0, 2, 4, 6, 8, 10], vec![1, 3, 5, 7, 9, 11]]);
-    assert_eq!(db.nearest_by_shape(0, &scene, 6).unwrap(), vec![0, 2, 4, 6, 8, 10]);
-    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 6, r).unwrap(), vec![0, 1, 2, 3, 4, 5]);
-    // An odd Q: the nearer source gets the extra part.
-    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 5, r).unwrap(), vec![0, 1, 2, 3, 4]);
+    assert_eq!(db.sources(0, r).unwrap(), vec![vec![0, 2, 4, 6, 8, 10], vec![1, 3, 5, 7, 9, 11]]);
+    assert_eq!(db.nearest_by_shape(0, &scene, 3).unwrap(), vec![0, 2, 4]);
+    // B's nearest are its last members (their shapes approach the scene's with the index).
+    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 3, r).unwrap(), vec![0, 2, 4, 7, 9, 11]);
     // A radius that joins both sources: one source, the per-part rule.
     assert_eq!(db.sources(0, 0.05).unwrap().len(), 1);
-    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 6, 0.05).unwrap(), db.nearest_by_shape(0, &scene, 6).unwrap());
+    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 3, 0.05).unwrap(), db.nearest_by_shape(0, &scene, 3).unwrap());
     // Q at or above the type's part count: every part.
     assert_eq!(db.nearest_by_shape_per_source(0, &scene, 12, r).unwrap(), (0..12).collect::<Vec<_>>());
-    // A source with fewer members than its share: the others fill the remaining places.
-    db.add(1, part_with_shape([0.05, 0.02, 0.01])).unwrap();
-    for i in 0..5 {
-        db.add(1, part_with_shape([0.08 + 1e-4 * i as f64, 0.02, 0.01])).unwrap();
-    }
-    assert_eq!(db.sources(1, r).unwrap().len(), 2);
-    assert_eq!(db.nearest_by_shape_per_source(1, &scene, 4, r).unwrap(), vec![0, 1, 2, 3]);
     assert!(db.nearest_by_shape_per_source(7, &scene, 2, r).is_err());
+    // Random databases: a superset of the per-part set, at most Q per source.
+    let mut rr = rng(5);
+    for _ in 0..50 {
+        let mut db = ContactPartDb::new(1);
+        let n = rand::RngExt::random_range(&mut rr, 1..30);
+        for _ in 0..n {
+            let centre = [0.02, 0.04, 0.06][rand::RngExt::random_range(&mut rr, 0..3)];
+            db.add(0, part_with_shape([centre + rand::RngExt::random_range(&mut rr, 0.0..0.003), 0.02, 0.01])).unwrap();
+        }
+        let scene = [rand::RngExt::random_range(&mut rr, 0.0..0.08), 0.02, 0.01];
+        for q in 1..8 {
+            let per_part = db.nearest_by_shape(0, &scene, q).unwrap();
+            let per_source = db.nearest_by_shape_per_source(0, &scene, q, 0.005).unwrap();
+            assert!(per_part.iter().all(|j| per_source.contains(j)), "q {q}: {per_part:?} ⊄ {per_source:?}");
+            let sources = db.sources(0, 0.005).unwrap();
+            assert!(per_source.len() <= (q * sources.len()).min(n), "q {q}: {} parts", per_source.len());
+            for s in &sources {
+                let expected = if q >= n { s.len() } else { s.len().min(q) };
+                assert_eq!(s.iter().filter(|j| per_source.contains(j)).count(), expected, "q {q}: every source gives its q nearest");
+            }
+        }
+    }
 }
 
 /// The matcher follows the per-source rule: with `prefilter_source_radius` the parts it visits
