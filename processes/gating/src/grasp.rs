@@ -52,10 +52,13 @@ mod tests {
         assert_eq!(icp_gate(&c, 3, 10.0, 0.0).map(|g| g[0]), Some(true));
     }
 
+    /// In a forced scene the best prior is the forced option's: its best candidate passes the
+    /// gate though another option matches better (the other option is excluded by the forcing).
     #[test]
     fn a_forced_scene_gates_among_its_own_option() {
-        let mut c = cands(&[(0, -4.0), (1, -1.0)]);
+        let mut c = cands(&[(0, -4.0), (0, -5.0), (1, -1.0)]);
         c.forced_option = 0;
-        assert_eq!(icp_gate(&c, 3, 10.0, 0.0), Some(vec![true, false]));
+        let g = icp_gate(&c, 3, 10.0, 0.0).unwrap();
+        assert_eq!((g[0], g[1]), (true, false));
     }
 }

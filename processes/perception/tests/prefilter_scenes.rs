@@ -1,6 +1,6 @@
 //! The shape prefilter against the exact search on the test scenes of the `grasp_prior`
 //! example (the database of the 36 demonstrations, executed in rapier; two random poses of each
-//! of the nine objects, camera seed 11), with configs/grasp.toml's Q = 6: the best match has the
+//! of the nine objects, camera seed 11), with configs/grasp_paper.toml's Q = 6: the best match has the
 //! exact search's grasp type in every scene (the ICP prior's pick is unchanged), and on the
 //! objects the demonstrations were made on it is the exact search's best match itself (type,
 //! matching error and location, bit for bit): their own parts are the nearest in shape. On other
@@ -35,9 +35,10 @@ fn best(cands: &[GraspCandidate]) -> Option<GraspCandidate> {
     })
 }
 
-/// configs/grasp.toml (task grasp).
+/// configs/grasp_paper.toml (task grasp), whose shape prefilter is on (Q = 6; configs/grasp.toml
+/// has the exact search since its database stays at the demonstrations' parts).
 fn grasp_config() -> Config {
-    let mut config = Config::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/grasp.toml"))).expect("config");
+    let mut config = Config::load(std::path::Path::new(concat!(env!("CARGO_MANIFEST_DIR"), "/../../configs/grasp_paper.toml"))).expect("config");
     config.run.task = Task::Grasp;
     config
 }
@@ -84,7 +85,7 @@ fn test_scenes(rng: &mut ChaCha8Rng) -> Vec<(u32, Box<Scene>)> {
 fn the_prefiltered_search_keeps_the_exact_type_and_on_demonstrated_objects_the_exact_best_match() {
     let config = grasp_config();
     let q = config.grasp.icp_part_prefilter;
-    assert!(q > 0, "configs/grasp.toml has the prefilter on");
+    assert!(q > 0, "configs/grasp_paper.toml has the prefilter on");
     let mut exact_config = config.clone();
     exact_config.grasp.icp_part_prefilter = 0;
     // The per-part rule (this test's subject), whatever configs/grasp.toml chooses.
@@ -118,7 +119,7 @@ fn the_prefiltered_search_keeps_the_exact_type_and_on_demonstrated_objects_the_e
     assert!(differ.is_empty(), "Q = {q}, parts per type {sizes:?}: best match on a demonstrated object differs in {differ:?}");
 }
 
-/// The per-source rule (`grasp.icp_prefilter_source_radius` = r): with configs/grasp.toml's Q the
+/// The per-source rule (`grasp.icp_prefilter_source_radius` = r): with configs/grasp_paper.toml's Q the
 /// prefiltered best match is the exact search's, bit for bit (type, matching error, location),
 /// in every one of the 18 test scenes, the flat block's included (the per-part rule misses it
 /// in both of its scenes, the test above).
@@ -154,5 +155,6 @@ fn the_per_source_prefilter_returns_the_exact_best_match_on_every_stored_scene()
     }
     let visited: Vec<Vec<usize>> = radii.iter().map(|&r| (0..3).map(|k| machines[0].db().sources(k, r).expect("sources").len().min(machines[0].db().len_of(k))).collect()).collect();
     println!("sources per type: {visited:?}, parts per type {:?}", (0..3).map(|k| machines[0].db().len_of(k)).collect::<Vec<_>>());
+    // r = 2 mm: every scene's best match is the exact search's.
     assert!(differ[1].is_empty(), "Q = {q}, r = {}: the best match differs in {:?}", radii[1], differ[1]);
 }
