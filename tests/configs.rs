@@ -129,9 +129,14 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     assert_eq!(c.orm.max_queries, 40);
     c.orm = default.orm.clone();
     same(&c, &default, "grasp_person.toml against grasp.toml");
-    let levers: [(&str, fn(&mut Config)); 7] = [
+    let mut c = load("grasp_std3.toml");
+    assert_eq!(c.learner.min_std, 0.003);
+    c.learner.min_std = default.learner.min_std;
+    same(&c, &default, "grasp_std3.toml against grasp.toml");
+    let levers: [(&str, fn(&mut Config)); 8] = [
         ("grasp_gate.toml", |c| c.gating.icp_type_margin = 0.0),
         ("grasp_frozen.toml", |c| c.grasp.learning_parts = false),
+        ("grasp_frozen_exact.toml", |c| (c.grasp.learning_parts, c.grasp.icp_part_prefilter) = (false, 0)),
         ("grasp_gate_frozen.toml", |c| (c.gating.icp_type_margin, c.grasp.learning_parts) = (0.0, false)),
         ("grasp_gate_frozen_hand.toml", |c| (c.gating.icp_type_margin, c.grasp.learning_parts, c.grasp.outcome) = (0.0, false, GraspOutcome::Hand)),
         ("grasp_hand.toml", |c| c.grasp.outcome = GraspOutcome::Hand),
