@@ -105,7 +105,8 @@ fn shipped_configs_validate() {
 }
 
 /// configs/grasp_paper.toml is the paper's method (Eq. 18's score alone, every successful
-/// grasp's contact part kept, the outcome of docs/TASKS.md); configs/grasp.toml and the grasp
+/// grasp's contact part kept, the outcome of docs/TASKS.md); configs/grasp.toml (only the
+/// demonstrations' parts, the exact search) and the grasp
 /// levers differ from it only in the settings their headers name, and configs/grasp_person.toml
 /// from grasp.toml only in the query settings.
 fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path) {
@@ -122,8 +123,8 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     assert_eq!(paper.orm.lambda, 0.0, "every pair of subsequent outcomes queried");
     let default = load("grasp.toml");
     let mut c = default.clone();
-    assert_eq!((c.gating.icp_type_margin, c.grasp.learning_parts, c.grasp.icp_part_prefilter), (0.0, false, 0));
-    (c.gating.icp_type_margin, c.grasp.learning_parts, c.grasp.icp_part_prefilter) = (paper.gating.icp_type_margin, true, paper.grasp.icp_part_prefilter);
+    assert_eq!((c.grasp.learning_parts, c.grasp.icp_part_prefilter), (false, 0));
+    (c.grasp.learning_parts, c.grasp.icp_part_prefilter) = (true, paper.grasp.icp_part_prefilter);
     same(&c, &paper, "grasp.toml against grasp_paper.toml");
     let mut c = load("grasp_person.toml");
     assert_eq!(c.orm.max_queries, 40);
@@ -132,11 +133,11 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     let mut c = load("grasp_std3.toml");
     assert_eq!(c.learner.min_std, 0.003);
     c.learner.min_std = default.learner.min_std;
-    same(&c, &default, "grasp_std3.toml against grasp.toml");
+    same(&c, &load("grasp_gate_frozen_exact.toml"), "grasp_std3.toml against grasp_gate_frozen_exact.toml");
     let levers: [(&str, fn(&mut Config)); 8] = [
         ("grasp_gate.toml", |c| c.gating.icp_type_margin = 0.0),
         ("grasp_frozen.toml", |c| c.grasp.learning_parts = false),
-        ("grasp_frozen_exact.toml", |c| (c.grasp.learning_parts, c.grasp.icp_part_prefilter) = (false, 0)),
+        ("grasp_gate_frozen_exact.toml", |c| (c.gating.icp_type_margin, c.grasp.learning_parts, c.grasp.icp_part_prefilter) = (0.0, false, 0)),
         ("grasp_gate_frozen.toml", |c| (c.gating.icp_type_margin, c.grasp.learning_parts) = (0.0, false)),
         ("grasp_gate_frozen_hand.toml", |c| (c.gating.icp_type_margin, c.grasp.learning_parts, c.grasp.outcome) = (0.0, false, GraspOutcome::Hand)),
         ("grasp_hand.toml", |c| c.grasp.outcome = GraspOutcome::Hand),
