@@ -23,6 +23,20 @@
 //! camera sees). [`ContactPartDb::nearest_by_shape`] ranks a type's parts by the Euclidean
 //! distance of their descriptors to a scene's: the cheap index behind
 //! [`crate::MatchOptions::part_prefilter`].
+//!
+//! ## Per source object ([`ContactPartDb::nearest_by_shape_per_source`])
+//! Parts cut from one object carry nearly the same descriptor whatever its pose, so the Q
+//! nearest parts can all come from one object while the best ICP match lies on another of
+//! similar shape (measured: a flat block, whose type's parts come from a small box and a small
+//! cylinder). The per-source rule groups a type's parts into **sources**: in index order each
+//! part joins the first group whose first member's descriptor lies within a radius r of its own
+//! (m), else it starts a group; the groups, a property of the database alone, stand for the
+//! objects the parts were cut from, without the objects' identities. Every source then gives
+//! its own Q nearest members (the union over the sources). The kept set contains the per-part
+//! rule's Q nearest (the nearest Q overall lie among their sources' Q nearest), so wherever the
+//! per-part rule finds the exact search's best match the per-source rule does too; its size is
+//! at most Q times the number of sources, which grows with the objects seen, not with the parts
+//! stored. With Q ≥ the type's part count: every part.
 
 use nalgebra::{Isometry3, Matrix3, Point3, Translation3, UnitQuaternion, Vector3};
 
@@ -290,6 +304,40 @@ impl ContactPartDb {
             ranked.select_nth_unstable_by(q - 1, |a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
         }
         let mut kept: Vec<usize> = ranked[..q].iter().map(|&(_, j)| j).collect();
+        kept.sort_unstable();
+        Ok(kept)
+    }
+
+    /// The sources of `grasp_type`'s parts (module docs, "Per source object"): groups of part
+    /// indices (ascending within a group; groups in the order of their first member), each part
+    /// in the first group whose first member's source shape is within `radius` (m) of its own.
+    pub fn sources(&self, grasp_type: usize, radius: f64) -> Result<Vec<Vec<usize>>> {
+        let parts = self.parts(grasp_type)?;
+        let mut groups: Vec<Vec<usize>> = Vec::new();
+        for (j, p) in parts.iter().enumerate() {
+            match groups.iter_mut().find(|g| shape_distance(parts[g[0]].source_shape(), p.source_shape()) <= radius) {
+                Some(g) => g.push(j),
+                None => groups.push(vec![j]),
+            }
+        }
+        Ok(groups)
+    }
+
+    /// The parts of `grasp_type` the per-source rule keeps for a scene of descriptor `shape`
+    /// (module docs, "Per source object"): the union over the sources of [`Self::sources`]
+    /// (with `radius`, m) of each source's `q` nearest members (distance ties: the lower index),
+    /// in ascending index order. With `q` ≥ the type's part count: every index.
+    pub fn nearest_by_shape_per_source(&self, grasp_type: usize, shape: &[f64; 3], q: usize, radius: f64) -> Result<Vec<usize>> {
+        let parts = self.parts(grasp_type)?;
+        if q >= parts.len() {
+            return Ok((0..parts.len()).collect());
+        }
+        let mut kept = Vec::new();
+        for source in self.sources(grasp_type, radius)? {
+            let mut ranked: Vec<(f64, usize)> = source.into_iter().map(|j| (shape_distance(parts[j].source_shape(), shape), j)).collect();
+            ranked.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+            kept.extend(ranked.into_iter().take(q).map(|(_, j)| j));
+        }
         kept.sort_unstable();
         Ok(kept)
     }

@@ -160,3 +160,79 @@ fn matching_ahead_on_a_growing_database_equals_matching_from_scratch() {
         assert!(cache.registered() <= distinct * added, "{} > {distinct}·{added}", cache.registered());
     }
 }
+
+/// A part whose source shape is `shape` (a small fixed patch; only the descriptor matters to the
+/// prefilter).
+fn part_with_shape(shape: [f64; 3]) -> ContactPart {
+    let points: Vec<Point3<f64>> = (0..16).map(|i| Point3::new(0.001 * (i % 4) as f64, 0.001 * (i / 4) as f64, 0.0)).collect();
+    let thumb = Contact::new(Point3::new(0.0, 0.0, 0.0), Vector3::z()).unwrap();
+    let index = Contact::new(Point3::new(0.003, 0.003, 0.0), -Vector3::z()).unwrap();
+    ContactPart::from_points(points, thumb, index, 3).unwrap().with_source_shape(shape)
+}
+
+/// Sources: parts within r of a group's first member's shape share its group (in index order);
+/// the per-source rule keeps every source's Q nearest members. Two sources of six (A, nearest
+/// the scene, and B, 1 cm further): the per-part rule keeps A's six, the per-source rule A's
+/// and B's nearest Q each; it always contains the per-part rule's set (checked on random
+/// databases); one source: the per-part rule.
+#[test]
+fn the_per_source_rule_keeps_the_nearest_parts_of_every_source() {
+    let mut db = ContactPartDb::for_task();
+    // Type 0, interleaved: A members at 0, 2, …, 10 (0.1 mm·i from the scene), B at 1, 3, ….
+    let scene = [0.05, 0.02, 0.01];
+    for i in 0..6 {
+        db.add(0, part_with_shape([0.05 + 1e-4 * i as f64, 0.02, 0.01])).unwrap();
+        db.add(0, part_with_shape([0.05, 0.02 + 0.01 + 1e-4 * (5 - i) as f64, 0.01])).unwrap();
+    }
+    let r = 0.002;
+    assert_eq!(db.sources(0, r).unwrap(), vec![vec![0, 2, 4, 6, 8, 10], vec![1, 3, 5, 7, 9, 11]]);
+    assert_eq!(db.nearest_by_shape(0, &scene, 3).unwrap(), vec![0, 2, 4]);
+    // B's nearest are its last members (their shapes approach the scene's with the index).
+    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 3, r).unwrap(), vec![0, 2, 4, 7, 9, 11]);
+    // A radius that joins both sources: one source, the per-part rule.
+    assert_eq!(db.sources(0, 0.05).unwrap().len(), 1);
+    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 3, 0.05).unwrap(), db.nearest_by_shape(0, &scene, 3).unwrap());
+    // Q at or above the type's part count: every part.
+    assert_eq!(db.nearest_by_shape_per_source(0, &scene, 12, r).unwrap(), (0..12).collect::<Vec<_>>());
+    assert!(db.nearest_by_shape_per_source(7, &scene, 2, r).is_err());
+    // Random databases: a superset of the per-part set, at most Q per source.
+    let mut rr = rng(5);
+    for _ in 0..50 {
+        let mut db = ContactPartDb::new(1);
+        let n = rand::RngExt::random_range(&mut rr, 1..30);
+        for _ in 0..n {
+            let centre = [0.02, 0.04, 0.06][rand::RngExt::random_range(&mut rr, 0..3)];
+            db.add(0, part_with_shape([centre + rand::RngExt::random_range(&mut rr, 0.0..0.003), 0.02, 0.01])).unwrap();
+        }
+        let scene = [rand::RngExt::random_range(&mut rr, 0.0..0.08), 0.02, 0.01];
+        for q in 1..8 {
+            let per_part = db.nearest_by_shape(0, &scene, q).unwrap();
+            let per_source = db.nearest_by_shape_per_source(0, &scene, q, 0.005).unwrap();
+            assert!(per_part.iter().all(|j| per_source.contains(j)), "q {q}: {per_part:?} ⊄ {per_source:?}");
+            let sources = db.sources(0, 0.005).unwrap();
+            assert!(per_source.len() <= (q * sources.len()).min(n), "q {q}: {} parts", per_source.len());
+            for s in &sources {
+                let expected = if q >= n { s.len() } else { s.len().min(q) };
+                assert_eq!(s.iter().filter(|j| per_source.contains(j)).count(), expected, "q {q}: every source gives its q nearest");
+            }
+        }
+    }
+}
+
+/// The matcher follows the per-source rule: with `prefilter_source_radius` the parts it visits
+/// are [`ContactPartDb::nearest_by_shape_per_source`]'s, and a non-positive radius is rejected.
+#[test]
+fn the_matcher_selects_parts_per_source_when_asked() {
+    let mut r = rng(4);
+    let db = database(&mut r);
+    let scene = Shape::Box { half: Vector3::new(0.04, 0.014, 0.025) }.sample(1200, &mut r).unwrap();
+    let m = SceneMatcher::new(&scene, &MatchOptions::default()).unwrap();
+    let opts = MatchOptions { part_prefilter: Some(2), prefilter_source_radius: Some(0.003), ..MatchOptions::default() };
+    let sel = m.selected_parts(&db, &opts).unwrap();
+    for (k, ks) in sel.iter().enumerate() {
+        assert_eq!(ks, &db.nearest_by_shape_per_source(k, m.shape(), 2, 0.003).unwrap());
+    }
+    for bad in [0.0, -1.0, f64::NAN] {
+        assert!(MatchOptions { prefilter_source_radius: Some(bad), ..opts.clone() }.validate().is_err(), "radius {bad}");
+    }
+}
