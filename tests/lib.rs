@@ -402,7 +402,10 @@ impl XorShift64 {
 pub fn printed_token(mut stderr: impl FnMut() -> String) -> String {
     let mut token = None;
     wait_until("the attach token on the supervisor's stderr", || {
-        token = stderr().lines().find_map(|l| l.split_once("--token ").map(|(_, t)| t.trim().to_string()));
+        // Complete lines only: the file may end in a line that is still being written.
+        let text = stderr();
+        let complete = text.rfind('\n').map_or("", |end| &text[..end]);
+        token = complete.lines().find_map(|l| l.split_once("--token ").map(|(_, t)| t.trim().to_string()));
         token.is_some()
     });
     let t = token.unwrap();

@@ -38,7 +38,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
-use prefhrl_config::{Config, LinearSlopePrior, QueryInformation, QueryPair, RewardModelSpace};
+use prefhrl_config::{Config, LinearSlopePrior, PreferenceHyperFit, QueryInformation, QueryPair, RewardModelSpace};
 use prefhrl_prefgp::{HyperOptions, PreferenceGp, PreferenceHyper};
 use prefhrl_protocol::*;
 
@@ -54,6 +54,10 @@ pub struct OrmMachine {
     information: QueryInformation,
     /// `orm.linear_slope_prior`.
     linear_slope_prior: LinearSlopePrior,
+    /// `orm.linear_slope_floor`.
+    linear_slope_floor: f64,
+    /// `orm.hyper_fit`.
+    hyper_fit: PreferenceHyperFit,
     query_initial: bool,
     bootstrap_queries: usize,
     hyper_every: u64,
@@ -153,6 +157,8 @@ impl OrmMachine {
             pair: config.orm.pair,
             information: config.orm.information,
             linear_slope_prior: config.orm.linear_slope_prior,
+            linear_slope_floor: config.orm.linear_slope_floor,
+            hyper_fit: config.orm.hyper_fit,
             query_initial: config.orm.query_initial_rollouts,
             bootstrap_queries: config.orm.bootstrap_queries as usize,
             hyper_every: config.orm.hyper_every,
@@ -562,7 +568,11 @@ impl OrmMachine {
             lengthscale_bounds: ([blo, bhi] != [0.01, 100.0]).then(|| self.input_spans().iter().map(|&sp| (blo * sp, bhi * sp)).collect()),
             ratio_bounds: (self.min_sigma_ratio, HyperOptions::default().ratio_bounds.1),
             tie_linear: self.linear_slope_prior == LinearSlopePrior::Shared,
-            ..HyperOptions::default()
+            linear_floor: self.linear_slope_floor,
+            ..match self.hyper_fit {
+                PreferenceHyperFit::Default => HyperOptions::default(),
+                PreferenceHyperFit::Fast => HyperOptions::fast(),
+            }
         };
         match self.model.fit_hyperparameters(&opts) {
             Ok(r) => tracing::debug!(episode, sigma_f = r.hyper.sigma_f, lengthscales = ?r.hyper.lengthscales, "preference hyper-parameters fitted"),

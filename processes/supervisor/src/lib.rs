@@ -525,9 +525,13 @@ fn supervise(config: &Config, run_dir: &Path, info: &mut RunInfo, beginning: Beg
         // Rollouts start at once; queries wait in the outcome model's bounded queue
         // (orm.max_pending_queries) until an oracle attaches, presenting the run's token.
         let token = prefhrl_runtime::mac::secret().map(|s| s.attach_token().to_hex()).unwrap_or_default();
-        eprintln!("no oracle attached yet: queries wait until a person attaches one with the run's token:");
-        eprintln!("  oracle web --run {} --token {token}", run_dir.display());
-        eprintln!("  oracle human --run {} --token {token}", run_dir.display());
+        // One write: unbuffered stderr would write the pieces of a formatted line one by one,
+        // and whoever reads the log file meanwhile could see "--token " without the token.
+        let lines = format!(
+            "no oracle attached yet: queries wait until a person attaches one with the run's token:\n  oracle web --run {dir} --token {token}\n  oracle human --run {dir} --token {token}\n",
+            dir = run_dir.display()
+        );
+        let _ = std::io::Write::write_all(&mut std::io::stderr().lock(), lines.as_bytes());
     }
     let refused = inbox.counters.clone();
     let refused_before = info.refused_oracle;

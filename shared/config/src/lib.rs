@@ -361,6 +361,22 @@ pub struct OrmConfig {
     /// or one shared scale over the outcome spans, w_d = w / span_d (`shared`), so that a
     /// dimension whose effect on the answers is weak is not pruned.
     pub linear_slope_prior: LinearSlopePrior,
+    /// With `linear_kernel`: the lower bound of a slope's fitted prior std, as a multiple of
+    /// σ_h per outcome span (1e-3: a dimension's trend can be pruned; e.g. 0.3 keeps it).
+    pub linear_slope_floor: f64,
+    /// The preference GP's hyper-parameter search: `default` (bit-identical to every earlier
+    /// run) or `fast` (`HyperOptions::fast`: looser stopping, predicted warm starts; different
+    /// rounding).
+    pub hyper_fit: PreferenceHyperFit,
+}
+
+/// `orm.hyper_fit`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum PreferenceHyperFit {
+    #[default]
+    Default,
+    Fast,
 }
 
 /// How the linear term's slope scales are fitted (`orm.linear_slope_prior`).
@@ -397,6 +413,8 @@ impl Default for OrmConfig {
             min_sigma_ratio: 0.01,
             linear_kernel: false,
             linear_slope_prior: LinearSlopePrior::Ard,
+            linear_slope_floor: 1e-3,
+            hyper_fit: PreferenceHyperFit::Default,
         }
     }
 }
@@ -784,6 +802,9 @@ impl Config {
         }
         nonneg("orm.lambda", c.orm.lambda)?;
         nonneg("gating.target_noise_from_model", c.gating.target_noise_from_model)?;
+        if !(c.orm.linear_slope_floor > 0.0 && c.orm.linear_slope_floor < 100.0) {
+            bad("orm.linear_slope_floor", format!("must be in (0, 100), got {}", c.orm.linear_slope_floor))?;
+        }
         if !(c.orm.min_sigma_ratio > 0.0 && c.orm.min_sigma_ratio < 100.0) {
             bad("orm.min_sigma_ratio", format!("must be in (0, 100), got {}", c.orm.min_sigma_ratio))?;
         }

@@ -71,6 +71,11 @@ pub struct HyperOptions {
     /// relevance determination: a dimension whose effect on the answers is weak (release speed
     /// beside miss distance) can be pruned to `w_d → 0`, after which no answer moves its slope.
     pub tie_linear: bool,
+    /// With a linear term: the lower bound of each slope's prior std, as a multiple of the held
+    /// scale over the outcome span (`w_d ≥ floor · σ_h / span_d`; the upper bound is `10²`
+    /// times it). Default `10⁻³`: a slope can be switched off; a higher floor keeps every
+    /// dimension's trend learnable.
+    pub linear_floor: f64,
     /// The L-BFGS stopping rule: projected gradient `‖·‖_∞ ≤ pgtol` (in `ln θ`), or relative
     /// evidence change `≤ ftol` per iteration. Default `(1e-5, 1e-9)`.
     pub stopping: (f64, f64),
@@ -120,6 +125,7 @@ impl Default for HyperOptions {
             lengthscale_bounds: None,
             ratio_bounds: (1e-2, 1e2),
             tie_linear: false,
+            linear_floor: 1e-3,
             stopping: (1e-5, 1e-9),
             search_newton_tolerance: None,
             fast_evaluations: false,
@@ -534,6 +540,9 @@ impl PreferenceGp {
     pub fn fit_hyperparameters(&mut self, opts: &HyperOptions) -> Result<HyperReport, PrefGpError> {
         let dim = self.dim;
         let (rlo, rhi) = opts.ratio_bounds;
+        if !(opts.linear_floor > 0.0 && opts.linear_floor < 1e2) {
+            return Err(PrefGpError::InvalidOption("linear_floor must be in (0, 100)"));
+        }
         if !(rlo > 0.0 && rhi >= rlo && rhi.is_finite()) || opts.max_iterations == 0 {
             return Err(PrefGpError::InvalidOption("ratio_bounds must satisfy 0 < lo ≤ hi < ∞, max_iterations ≥ 1"));
         }
@@ -584,7 +593,7 @@ impl PreferenceGp {
         for d in 0..nlv {
             // Tied: the variable is ln w with w_d = w / span_d.
             let w0 = if tied { slope_ref.ln() } else { (slope_ref / span[d]).ln() };
-            lower[off + dim + d] = w0 + 1e-3f64.ln();
+            lower[off + dim + d] = w0 + opts.linear_floor.ln();
             upper[off + dim + d] = w0 + 1e2f64.ln();
         }
         let to_hyper = |u: &[f64]| -> PreferenceHyper {

@@ -567,3 +567,34 @@ fn tied_linear_slopes_share_one_scale() {
     let (a, b) = (w[0] * (hi[0] - lo[0]), w[1] * (hi[1] - lo[1]));
     assert!((a - b).abs() < 1e-12 * a, "w_d · span_d differ: {a} vs {b}");
 }
+
+/// `HyperOptions::linear_floor`: no fitted slope scale falls below floor · σ_h / span_d (the
+/// weak dimension of a nearly one-dimensional utility is pruned with the default floor), and a
+/// floor outside (0, 100) is a typed error.
+#[test]
+fn the_linear_floor_bounds_every_slope_scale() {
+    let weak = |x: &[f64]| 3.0 * x[0] - 0.05 * x[1];
+    let (mut gp, _, _) = synthetic(2, 60, 150, &weak, 10);
+    let h = gp.hyper().clone();
+    gp.set_hyper(PreferenceHyper { linear: vec![1.0, 1.0], ..h }).unwrap();
+    let floor = 0.3;
+    let rep = gp.clone().fit_hyperparameters(&HyperOptions { linear_floor: floor, ..HyperOptions::default() }).unwrap();
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for &(v, u) in gp.preferences() {
+        for i in [v, u] {
+            let x = gp.outcome(i).unwrap();
+            for d in 0..2 {
+                lo[d] = lo[d].min(x[d]);
+                hi[d] = hi[d].max(x[d]);
+            }
+        }
+    }
+    for d in 0..2 {
+        let bound = floor * rep.hyper.sigma_h / (hi[d] - lo[d]);
+        assert!(rep.hyper.linear[d] >= bound * (1.0 - 1e-9), "w_{d} = {} below {bound}", rep.hyper.linear[d]);
+    }
+    assert!(matches!(
+        gp.fit_hyperparameters(&HyperOptions { linear_floor: 0.0, ..HyperOptions::default() }),
+        Err(prefhrl_prefgp::PrefGpError::InvalidOption(_))
+    ));
+}
