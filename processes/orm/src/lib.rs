@@ -327,12 +327,15 @@ impl OrmMachine {
                 } else {
                     vec![previous]
                 };
+                let gains: Vec<_> = match self.information {
+                    QueryInformation::ExpectedKl => pool.iter().map(|&q| self.model.expected_information_gain(e as usize, q as usize)).collect(),
+                    QueryInformation::Predictive => {
+                        let partners: Vec<usize> = pool.iter().map(|&q| q as usize).collect();
+                        self.model.answer_information_against(e as usize, &partners)
+                    }
+                };
                 let mut best: Option<(u64, f64)> = None;
-                for &q in &pool {
-                    let gain = match self.information {
-                        QueryInformation::ExpectedKl => self.model.expected_information_gain(e as usize, q as usize),
-                        QueryInformation::Predictive => self.model.answer_information(e as usize, q as usize),
-                    };
+                for (&q, gain) in pool.iter().zip(gains) {
                     match gain {
                         Ok(g) if best.is_none_or(|(_, b)| g > b) => best = Some((q, g)),
                         Ok(_) => {}

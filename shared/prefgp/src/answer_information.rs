@@ -44,15 +44,30 @@ impl PreferenceGp {
     /// latent rewards (the module docs): what the paper's expected information gain estimates,
     /// from the pair's predictive distribution under the last fit.
     pub fn answer_information(&self, r: usize, s: usize) -> Result<f64, PrefGpError> {
-        self.check_index(r)?;
-        self.check_index(s)?;
-        if r == s {
-            return Err(PrefGpError::SelfPair { index: r });
+        self.answer_information_against(r, &[s]).pop().unwrap_or(Err(PrefGpError::SelfPair { index: r }))
+    }
+
+    /// [`Self::answer_information`] of `r` paired with each of `partners`, in order (each
+    /// value bit-identical to the single call; r's predictive column is computed once).
+    pub fn answer_information_against(&self, r: usize, partners: &[usize]) -> Vec<Result<f64, PrefGpError>> {
+        if let Err(e) = self.check_index(r) {
+            return partners.iter().map(|_| Err(e.clone())).collect();
         }
-        let (or, os) = (self.x[r * self.dim..(r + 1) * self.dim].to_vec(), &self.x[s * self.dim..(s + 1) * self.dim]);
-        let (mu, cov) = self.predict_pair(&or, os)?;
-        let var = cov[0][0] + cov[1][1] - 2.0 * cov[0][1];
-        Ok(answer_information_of(mu[0] - mu[1], var, self.noise_scale()))
+        let or = &self.x[r * self.dim..(r + 1) * self.dim];
+        let cr = self.predictive_column(or);
+        let t = self.noise_scale();
+        partners
+            .iter()
+            .map(|&s| {
+                self.check_index(s)?;
+                if r == s {
+                    return Err(PrefGpError::SelfPair { index: r });
+                }
+                let os = &self.x[s * self.dim..(s + 1) * self.dim];
+                let (mu, cov) = self.pair_from_columns(or, &cr, os, &self.predictive_column(os));
+                Ok(answer_information_of(mu[0] - mu[1], cov[0][0] + cov[1][1] - 2.0 * cov[0][1], t))
+            })
+            .collect()
     }
 }
 

@@ -93,6 +93,17 @@ pub(crate) struct FitState {
     pub lap: Laplace,
 }
 
+/// One outcome's part of a joint predictive ([`PreferenceGp::predictive_column`]).
+pub(crate) struct PredictiveColumn {
+    pub(crate) mean: f64,
+    pub(crate) whitened: Vec<f64>,
+    pub(crate) variance: f64,
+}
+
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>()
+}
+
 /// Gaussian-process preference model with a Laplace posterior (see the module docs).
 #[derive(Clone, Debug)]
 pub struct PreferenceGp {
@@ -387,22 +398,28 @@ impl PreferenceGp {
     pub fn predict_pair(&self, r: &[f64], s: &[f64]) -> Result<([f64; 2], [[f64; 2]; 2]), PrefGpError> {
         self.check_point(r)?;
         self.check_point(s)?;
-        let (mut qr, mut qs) = (Vec::new(), Vec::new());
-        self.comparison_kernel(r, &mut qr);
-        self.comparison_kernel(s, &mut qs);
-        let alpha = &self.state.lap.alpha;
-        let mr: f64 = qr.iter().zip(alpha).map(|(q, a)| q * a).sum();
-        let ms: f64 = qs.iter().zip(alpha).map(|(q, a)| q * a).sum();
-        self.whiten(&mut qr);
-        self.whiten(&mut qs);
-        let dot = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| x * y).sum::<f64>();
-        let srr = (self.kernel.diag(r) - dot(&qr, &qr)).max(0.0);
-        let sss = (self.kernel.diag(s) - dot(&qs, &qs)).max(0.0);
-        let srs = self.kernel.eval(r, s) - dot(&qr, &qs);
+        Ok(self.pair_from_columns(r, &self.predictive_column(r), s, &self.predictive_column(s)))
+    }
+
+    /// The predictive mean, the whitened column `v = L⁻¹ Λ^½ A K*` and the variance at `o`
+    /// (what [`Self::predict_pair`] needs of one outcome; computed once for an outcome paired
+    /// with many).
+    pub(crate) fn predictive_column(&self, o: &[f64]) -> PredictiveColumn {
+        let mut q = Vec::new();
+        self.comparison_kernel(o, &mut q);
+        let mean = q.iter().zip(&self.state.lap.alpha).map(|(q, a)| q * a).sum();
+        self.whiten(&mut q);
+        let variance = (self.kernel.diag(o) - dot(&q, &q)).max(0.0);
+        PredictiveColumn { mean, whitened: q, variance }
+    }
+
+    /// The joint predictive of `r` and `s` from their columns.
+    pub(crate) fn pair_from_columns(&self, r: &[f64], cr: &PredictiveColumn, s: &[f64], cs: &PredictiveColumn) -> ([f64; 2], [[f64; 2]; 2]) {
+        let srs = self.kernel.eval(r, s) - dot(&cr.whitened, &cs.whitened);
         // Keep the 2 × 2 matrix positive semi-definite under rounding.
-        let bound = (srr * sss).sqrt();
+        let bound = (cr.variance * cs.variance).sqrt();
         let srs = srs.clamp(-bound, bound);
-        Ok(([mr, ms], [[srr, srs], [srs, sss]]))
+        ([cr.mean, cs.mean], [[cr.variance, srs], [srs, cs.variance]])
     }
 
     /// Predictive preference `p(r ≻ s | D) = Φ((µ*_r − µ*_s)/σ*)`,

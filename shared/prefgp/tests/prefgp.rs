@@ -540,6 +540,22 @@ fn answer_information_agrees_with_the_expected_kl() {
     assert!(worst < 0.05 && tau > 0.8, "largest difference {worst}, τ {tau}");
 }
 
+/// The range in each of two dimensions of the outcomes that appear in preferences (what the
+/// hyper-parameter bounds are relative to).
+fn compared_spans(gp: &PreferenceGp) -> [f64; 2] {
+    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
+    for &(v, u) in gp.preferences() {
+        for i in [v, u] {
+            let x = gp.outcome(i).unwrap();
+            for d in 0..2 {
+                lo[d] = lo[d].min(x[d]);
+                hi[d] = hi[d].max(x[d]);
+            }
+        }
+    }
+    [hi[0] - lo[0], hi[1] - lo[1]]
+}
+
 /// `HyperOptions::tie_linear`: one fitted scale w for every slope, w_d = w / span_d; the fit
 /// raises the evidence from its start, and a dimension with a weak effect keeps the shared
 /// scale instead of being pruned.
@@ -553,18 +569,9 @@ fn tied_linear_slopes_share_one_scale() {
     let rep = gp.fit_hyperparameters(&HyperOptions { tie_linear: true, ..HyperOptions::default() }).unwrap();
     assert!(rep.log_evidence >= start, "{} < {start}", rep.log_evidence);
     // The spans of the compared outcomes (uniform in [0, 1]²: both close to 1).
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for &(v, u) in gp.preferences() {
-        for i in [v, u] {
-            let x = gp.outcome(i).unwrap();
-            for d in 0..2 {
-                lo[d] = lo[d].min(x[d]);
-                hi[d] = hi[d].max(x[d]);
-            }
-        }
-    }
+    let span = compared_spans(&gp);
     let w = &rep.hyper.linear;
-    let (a, b) = (w[0] * (hi[0] - lo[0]), w[1] * (hi[1] - lo[1]));
+    let (a, b) = (w[0] * span[0], w[1] * span[1]);
     assert!((a - b).abs() < 1e-12 * a, "w_d · span_d differ: {a} vs {b}");
 }
 
@@ -579,18 +586,9 @@ fn the_linear_floor_bounds_every_slope_scale() {
     gp.set_hyper(PreferenceHyper { linear: vec![1.0, 1.0], ..h }).unwrap();
     let floor = 0.3;
     let rep = gp.clone().fit_hyperparameters(&HyperOptions { linear_floor: floor, ..HyperOptions::default() }).unwrap();
-    let (mut lo, mut hi) = ([f64::INFINITY; 2], [f64::NEG_INFINITY; 2]);
-    for &(v, u) in gp.preferences() {
-        for i in [v, u] {
-            let x = gp.outcome(i).unwrap();
-            for d in 0..2 {
-                lo[d] = lo[d].min(x[d]);
-                hi[d] = hi[d].max(x[d]);
-            }
-        }
-    }
+    let span = compared_spans(&gp);
     for d in 0..2 {
-        let bound = floor * rep.hyper.sigma_h / (hi[d] - lo[d]);
+        let bound = floor * rep.hyper.sigma_h / span[d];
         assert!(rep.hyper.linear[d] >= bound * (1.0 - 1e-9), "w_{d} = {} below {bound}", rep.hyper.linear[d]);
     }
     assert!(matches!(
