@@ -52,12 +52,10 @@ pub struct OrmMachine {
     pair: QueryPair,
     /// `orm.information`: the expected KL (paper) or its predictive closed form.
     information: QueryInformation,
-    /// `orm.linear_slope_prior`.
-    linear_slope_prior: LinearSlopePrior,
-    /// `orm.linear_slope_floor`.
-    linear_slope_floor: f64,
-    /// `orm.hyper_fit`.
-    hyper_fit: PreferenceHyperFit,
+    /// The hyper-parameter search's options from `orm.hyper_fit`, `orm.min_sigma_ratio`,
+    /// `orm.linear_slope_prior` and `orm.linear_slope_floor` (the length-scale bounds are set
+    /// per fit, from the outcomes' spans).
+    hyper_options: HyperOptions,
     query_initial: bool,
     bootstrap_queries: usize,
     hyper_every: u64,
@@ -107,8 +105,6 @@ pub struct OrmMachine {
     pace_queries: bool,
     /// The option of every added outcome, by episode.
     options: Vec<u32>,
-    /// `orm.min_sigma_ratio`: lower bound of the fitted σ_f/σ_h.
-    min_sigma_ratio: f64,
     /// Whether the tables carry R̄'s posterior variance (`gating.target_noise_from_model` > 0).
     publish_variance: bool,
     /// Whether the tables carry R̄ as a function of the outcome (`RewardTable::weights`): only
@@ -156,9 +152,18 @@ impl OrmMachine {
             lambda: config.orm.lambda * config.orm.lambda_unit,
             pair: config.orm.pair,
             information: config.orm.information,
-            linear_slope_prior: config.orm.linear_slope_prior,
-            linear_slope_floor: config.orm.linear_slope_floor,
-            hyper_fit: config.orm.hyper_fit,
+            hyper_options: {
+                let base = match config.orm.hyper_fit {
+                    PreferenceHyperFit::Default => HyperOptions::default(),
+                    PreferenceHyperFit::Fast => HyperOptions::fast(),
+                };
+                HyperOptions {
+                    ratio_bounds: (config.orm.min_sigma_ratio, base.ratio_bounds.1),
+                    tie_linear: config.orm.linear_slope_prior == LinearSlopePrior::Shared,
+                    linear_floor: config.orm.linear_slope_floor,
+                    ..base
+                }
+            },
             query_initial: config.orm.query_initial_rollouts,
             bootstrap_queries: config.orm.bootstrap_queries as usize,
             hyper_every: config.orm.hyper_every,
@@ -196,7 +201,6 @@ impl OrmMachine {
             options: Vec::new(),
             publish_variance: config.gating.target_noise_from_model > 0.0,
             publish_weights: config.learner.model_iterations > 0 || config.gating.option_mean == prefhrl_config::OptionMean::Model,
-            min_sigma_ratio: config.orm.min_sigma_ratio,
         })
     }
 
@@ -569,13 +573,7 @@ impl OrmMachine {
         let opts = HyperOptions {
             // The default bounds are the preference GP's own (spans of the compared outcomes).
             lengthscale_bounds: ([blo, bhi] != [0.01, 100.0]).then(|| self.input_spans().iter().map(|&sp| (blo * sp, bhi * sp)).collect()),
-            ratio_bounds: (self.min_sigma_ratio, HyperOptions::default().ratio_bounds.1),
-            tie_linear: self.linear_slope_prior == LinearSlopePrior::Shared,
-            linear_floor: self.linear_slope_floor,
-            ..match self.hyper_fit {
-                PreferenceHyperFit::Default => HyperOptions::default(),
-                PreferenceHyperFit::Fast => HyperOptions::fast(),
-            }
+            ..self.hyper_options.clone()
         };
         match self.model.fit_hyperparameters(&opts) {
             Ok(r) => tracing::debug!(episode, sigma_f = r.hyper.sigma_f, lengthscales = ?r.hyper.lengthscales, "preference hyper-parameters fitted"),
