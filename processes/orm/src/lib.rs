@@ -99,6 +99,8 @@ pub struct OrmMachine {
     /// `orm.pool_recent`, `orm.pool_spread` (pair = "most_informative").
     pool_recent: usize,
     pool_spread: usize,
+    /// `orm.question_trend_std`.
+    question_trend_std: f64,
     /// `orm.max_queries` (0: no limit).
     max_queries: usize,
     /// `orm.pace_queries`.
@@ -196,6 +198,7 @@ impl OrmMachine {
             published: 0,
             pool_recent: config.orm.pool_recent as usize,
             pool_spread: config.orm.pool_spread as usize,
+            question_trend_std: config.orm.question_trend_std,
             max_queries: config.orm.max_queries as usize,
             pace_queries: config.orm.pace_queries,
             options: Vec::new(),
@@ -235,6 +238,16 @@ impl OrmMachine {
                 tracing::warn!(%err, "span length-scales rejected; kept the old ones");
             }
         }
+    }
+
+    /// `orm.question_trend_std` = a as the pair difference's extra variance per outcome unit²,
+    /// (a σ_h / span_d)² per model input dimension (empty when a = 0).
+    fn question_trend_variance(&self) -> Vec<f64> {
+        if self.question_trend_std <= 0.0 {
+            return Vec::new();
+        }
+        let scale = self.question_trend_std * self.model.hyper().sigma_h;
+        self.input_spans().iter().map(|span| (scale / span).powi(2)).collect()
     }
 
     /// The span (max − min, at least 1e-3; 1.0 without data) of the stored model inputs in
@@ -335,7 +348,7 @@ impl OrmMachine {
                     QueryInformation::ExpectedKl => pool.iter().map(|&q| self.model.expected_information_gain(e as usize, q as usize)).collect(),
                     QueryInformation::Predictive => {
                         let partners: Vec<usize> = pool.iter().map(|&q| q as usize).collect();
-                        self.model.answer_information_against(e as usize, &partners)
+                        self.model.answer_information_with_trend(e as usize, &partners, &self.question_trend_variance())
                     }
                 };
                 let mut best: Option<(u64, f64)> = None;

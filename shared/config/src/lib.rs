@@ -368,6 +368,12 @@ pub struct OrmConfig {
     /// run) or `fast` (`HyperOptions::fast`: looser stopping, predicted warm starts; different
     /// rounding).
     pub hyper_fit: PreferenceHyperFit,
+    /// Not the paper (`information = "predictive"` only): when a question is chosen (λ and the
+    /// pool partner), the utility's trend is taken as uncertain by at least this std per
+    /// outcome span, in units of σ_h, on top of the posterior: var(g) + Σ_d (a σ_h Δo_d / span_d)². A trend the fit has pruned (a weak
+    /// effect, such as the ball's release speed) then still draws questions that contrast it,
+    /// which is what the fit needs to find it. 0: off (the posterior alone).
+    pub question_trend_std: f64,
 }
 
 /// `orm.hyper_fit`.
@@ -414,6 +420,7 @@ impl Default for OrmConfig {
             linear_kernel: false,
             linear_slope_prior: LinearSlopePrior::Ard,
             linear_slope_floor: 1e-3,
+            question_trend_std: 0.0,
             hyper_fit: PreferenceHyperFit::Default,
         }
     }
@@ -802,6 +809,12 @@ impl Config {
         }
         nonneg("orm.lambda", c.orm.lambda)?;
         nonneg("gating.target_noise_from_model", c.gating.target_noise_from_model)?;
+        if !(c.orm.question_trend_std >= 0.0 && c.orm.question_trend_std.is_finite()) {
+            bad("orm.question_trend_std", format!("must be a finite number ≥ 0 (0: off), got {}", c.orm.question_trend_std))?;
+        }
+        if c.orm.question_trend_std > 0.0 && c.orm.information != QueryInformation::Predictive {
+            bad("orm.question_trend_std", format!("needs orm.information = \"predictive\", got {} with {:?}", c.orm.question_trend_std, c.orm.information))?;
+        }
         if !(c.orm.linear_slope_floor > 0.0 && c.orm.linear_slope_floor < 100.0) {
             bad("orm.linear_slope_floor", format!("must be in (0, 100), got {}", c.orm.linear_slope_floor))?;
         }

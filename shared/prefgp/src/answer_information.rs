@@ -50,6 +50,14 @@ impl PreferenceGp {
     /// [`Self::answer_information`] of `r` paired with each of `partners`, in order (each
     /// value bit-identical to the single call; r's predictive column is computed once).
     pub fn answer_information_against(&self, r: usize, partners: &[usize]) -> Vec<Result<f64, PrefGpError>> {
+        self.answer_information_with_trend(r, partners, &[])
+    }
+
+    /// [`Self::answer_information_against`] with the difference's variance widened by a trend
+    /// the posterior is not sure of: `var(g) + Σ_d trend_variance[d] · (o_r,d − o_s,d)²`
+    /// (`trend_variance[d]` in utility² per outcome unit², one per outcome dimension; empty:
+    /// none, bit-identical to [`Self::answer_information_against`]).
+    pub fn answer_information_with_trend(&self, r: usize, partners: &[usize], trend_variance: &[f64]) -> Vec<Result<f64, PrefGpError>> {
         if let Err(e) = self.check_index(r) {
             return partners.iter().map(|_| Err(e.clone())).collect();
         }
@@ -65,7 +73,11 @@ impl PreferenceGp {
                 }
                 let os = &self.x[s * self.dim..(s + 1) * self.dim];
                 let (mu, cov) = self.pair_from_columns(or, &cr, os, &self.predictive_column(os));
-                Ok(answer_information_of(mu[0] - mu[1], cov[0][0] + cov[1][1] - 2.0 * cov[0][1], t))
+                let mut var = cov[0][0] + cov[1][1] - 2.0 * cov[0][1];
+                if !trend_variance.is_empty() {
+                    var += trend_variance.iter().zip(or.iter().zip(os)).map(|(w, (a, b))| w * (a - b) * (a - b)).sum::<f64>();
+                }
+                Ok(answer_information_of(mu[0] - mu[1], var, t))
             })
             .collect()
     }

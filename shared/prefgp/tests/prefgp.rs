@@ -596,3 +596,44 @@ fn the_linear_floor_bounds_every_slope_scale() {
         Err(prefhrl_prefgp::PrefGpError::InvalidOption(_))
     ));
 }
+
+/// `answer_information_with_trend`: with no trend it is bit-identical to
+/// `answer_information_against`; with one it is the closed form at the widened variance; and
+/// after a fit that prunes a weak dimension's slope, the trend makes a pair that contrasts only
+/// that dimension more informative than it was, while the untouched dimension's pair keeps
+/// (almost) its information.
+#[test]
+fn a_question_trend_widens_the_pruned_dimension() {
+    let weak = |x: &[f64]| 3.0 * x[0] - 0.05 * x[1];
+    let (mut gp, _, _) = synthetic(2, 60, 150, &weak, 10);
+    let h = gp.hyper().clone();
+    gp.set_hyper(PreferenceHyper { linear: vec![1.0, 1.0], ..h }).unwrap();
+    gp.fit_hyperparameters(&HyperOptions::default()).unwrap();
+    let pruned = gp.hyper().linear.clone();
+    let span = compared_spans(&gp);
+    assert!(pruned[1] * span[1] < 0.1 * pruned[0] * span[0], "weak slope not pruned: {pruned:?}");
+    // Outcome r and two partners: one differs from r only in x1 (the pruned dimension), one
+    // only in x0 by an amount of the same estimated utility change's order.
+    let r = gp.add_outcome(&[0.5, 0.2]).unwrap();
+    let along_weak = gp.add_outcome(&[0.5, 0.9]).unwrap();
+    let along_strong = gp.add_outcome(&[0.7, 0.2]).unwrap();
+    gp.fit().unwrap();
+    let partners = [along_weak, along_strong];
+    let plain: Vec<f64> = gp.answer_information_against(r, &partners).into_iter().map(Result::unwrap).collect();
+    let none: Vec<f64> = gp.answer_information_with_trend(r, &partners, &[]).into_iter().map(Result::unwrap).collect();
+    assert_eq!(plain, none);
+    let sigma_h = gp.hyper().sigma_h;
+    let trend: Vec<f64> = span.iter().map(|s| (sigma_h / s).powi(2)).collect();
+    let widened: Vec<f64> = gp.answer_information_with_trend(r, &partners, &trend).into_iter().map(Result::unwrap).collect();
+    // The closed form at var + Σ_d trend_d Δ_d², from the pair's own predictive distribution.
+    let t = 2f64.sqrt() * sigma_h;
+    for (k, &s) in partners.iter().enumerate() {
+        let (a, b) = (gp.outcome(r).unwrap().to_vec(), gp.outcome(s).unwrap().to_vec());
+        let (mu, cov) = gp.predict_pair(&a, &b).unwrap();
+        let extra: f64 = (0..2).map(|d| trend[d] * (a[d] - b[d]).powi(2)).sum();
+        let expect = prefhrl_prefgp::answer_information_of(mu[0] - mu[1], cov[0][0] + cov[1][1] - 2.0 * cov[0][1] + extra, t);
+        assert!((widened[k] - expect).abs() < 1e-12, "partner {k}: {} vs {expect}", widened[k]);
+    }
+    assert!(widened[0] > 2.0 * plain[0], "pruned dimension's pair: {} → {}", plain[0], widened[0]);
+    assert!(widened[0] > widened[1], "the pruned dimension's contrast should be the question: {widened:?}");
+}
