@@ -38,7 +38,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 
-use prefhrl_config::{Config, LinearSlopePrior, PreferenceHyperFit, QueryInformation, QueryPair, RewardModelSpace};
+use prefhrl_config::{Config, LinearSlopePrior, PreferenceHyperFit, QueryInformation, QueryPair, QuestionTrend, RewardModelSpace};
 use prefhrl_prefgp::{HyperOptions, PreferenceGp, PreferenceHyper};
 use prefhrl_protocol::*;
 
@@ -99,8 +99,9 @@ pub struct OrmMachine {
     /// `orm.pool_recent`, `orm.pool_spread` (pair = "most_informative").
     pool_recent: usize,
     pool_spread: usize,
-    /// `orm.question_trend_std`.
+    /// `orm.question_trend_std`, `orm.question_trend`.
     question_trend_std: f64,
+    question_trend: QuestionTrend,
     /// `orm.max_queries` (0: no limit).
     max_queries: usize,
     /// `orm.pace_queries`.
@@ -199,6 +200,7 @@ impl OrmMachine {
             pool_recent: config.orm.pool_recent as usize,
             pool_spread: config.orm.pool_spread as usize,
             question_trend_std: config.orm.question_trend_std,
+            question_trend: config.orm.question_trend,
             max_queries: config.orm.max_queries as usize,
             pace_queries: config.orm.pace_queries,
             options: Vec::new(),
@@ -240,14 +242,32 @@ impl OrmMachine {
         }
     }
 
-    /// `orm.question_trend_std` = a as the pair difference's extra variance per outcome unit²,
-    /// (a σ_h / span_d)² per model input dimension (empty when a = 0).
+    /// `orm.question_trend_std` = a as the pair difference's extra variance per outcome unit²
+    /// in each model input dimension d: with `question_trend = "floor"` what the trend's prior
+    /// variance lacks of (a σ_h / span_d)², max(0, (a σ_h / span_d)² − w_d²) with w_d the
+    /// fitted slope std of the linear term (0 without one): a dimension whose slope the fit
+    /// kept is left as the posterior has it, a pruned one is as uncertain as the floor says;
+    /// with `"added"` (a σ_h / span_d)² in every dimension. Empty when a = 0.
     fn question_trend_variance(&self) -> Vec<f64> {
         if self.question_trend_std <= 0.0 {
             return Vec::new();
         }
-        let scale = self.question_trend_std * self.model.hyper().sigma_h;
-        self.input_spans().iter().map(|span| (scale / span).powi(2)).collect()
+        let hyper = self.model.hyper();
+        let scale = self.question_trend_std * hyper.sigma_h;
+        self.input_spans()
+            .iter()
+            .enumerate()
+            .map(|(d, span)| {
+                let floor = (scale / span).powi(2);
+                match self.question_trend {
+                    QuestionTrend::Added => floor,
+                    QuestionTrend::Floor => {
+                        let w = hyper.linear.get(d).copied().unwrap_or(0.0);
+                        (floor - w * w).max(0.0)
+                    }
+                }
+            })
+            .collect()
     }
 
     /// The span (max − min, at least 1e-3; 1.0 without data) of the stored model inputs in
@@ -830,14 +850,30 @@ mod tests {
     /// pair's predictive distribution).
     #[test]
     fn the_most_informative_partner_is_the_brute_force_argmax() {
-        most_informative_partner_is_the_brute_force_argmax(QueryInformation::ExpectedKl);
-        most_informative_partner_is_the_brute_force_argmax(QueryInformation::Predictive);
+        most_informative_partner_is_the_brute_force_argmax(QueryInformation::ExpectedKl, None);
+        most_informative_partner_is_the_brute_force_argmax(QueryInformation::Predictive, None);
     }
 
-    fn most_informative_partner_is_the_brute_force_argmax(information: QueryInformation) {
+    /// The same with `orm.question_trend_std` (a linear kernel; both ways of widening): the
+    /// brute force widens each pair's predictive variance by Σ_d v_d Δo_d², v_d = (a σ_h /
+    /// span_d)² (`added`) or max(0, (a σ_h / span_d)² − w_d²) (`floor`), from the stored
+    /// outcomes' spans and the fitted slope stds.
+    #[test]
+    fn the_question_trend_pick_is_the_brute_force_argmax() {
+        for trend in [QuestionTrend::Added, QuestionTrend::Floor] {
+            most_informative_partner_is_the_brute_force_argmax(QueryInformation::Predictive, Some((1.5, trend)));
+        }
+    }
+
+    fn most_informative_partner_is_the_brute_force_argmax(information: QueryInformation, trend: Option<(f64, QuestionTrend)>) {
         let mut c = small_config(1e-6, false);
         c.orm.pair = QueryPair::MostInformative;
         c.orm.information = information;
+        if let Some((a, mode)) = trend {
+            c.orm.linear_kernel = true;
+            c.orm.question_trend_std = a;
+            c.orm.question_trend = mode;
+        }
         c.orm.pool_recent = 1000;
         c.orm.bootstrap_queries = 4;
         let mut m = OrmMachine::new(&c, 1).unwrap();
@@ -850,12 +886,31 @@ mod tests {
                 if m.queried.len() > c.orm.bootstrap_queries as usize {
                     let gain = |p: u64| match information {
                         QueryInformation::ExpectedKl => m.model().expected_information_gain(e as usize, p as usize).unwrap(),
-                        QueryInformation::Predictive => m.model().answer_information(e as usize, p as usize).unwrap(),
+                        QueryInformation::Predictive => match trend {
+                            None => m.model().answer_information(e as usize, p as usize).unwrap(),
+                            Some((a, mode)) => {
+                                let gp = m.model();
+                                let (r, s) = (gp.outcome(e as usize).unwrap(), gp.outcome(p as usize).unwrap());
+                                let dim = r.len();
+                                let (mu, cov) = gp.predict_pair(r, s).unwrap();
+                                let mut var = cov[0][0] + cov[1][1] - 2.0 * cov[0][1];
+                                for d in 0..dim {
+                                    let xs: Vec<f64> = (0..gp.num_outcomes()).map(|i| gp.outcome(i).unwrap()[d]).collect();
+                                    let span = (xs.iter().cloned().fold(f64::NEG_INFINITY, f64::max) - xs.iter().cloned().fold(f64::INFINITY, f64::min)).max(1e-3);
+                                    let floor = (a * gp.hyper().sigma_h / span).powi(2);
+                                    let w = gp.hyper().linear[d];
+                                    let v = if mode == QuestionTrend::Added { floor } else { (floor - w * w).max(0.0) };
+                                    var += v * (r[d] - s[d]).powi(2);
+                                }
+                                prefhrl_prefgp::answer_information_of(mu[0] - mu[1], var, 2f64.sqrt() * gp.hyper().sigma_h)
+                            }
+                        },
                     };
                     let gains: Vec<f64> = (0..e).map(gain).collect();
                     let (argmax, max) = gains.iter().enumerate().fold((0, f64::NEG_INFINITY), |a, (i, &g)| if g > a.1 { (i, g) } else { a });
                     assert_eq!(q.second, argmax as u64, "episode {e}: gains {gains:?}");
-                    assert_eq!(q.expected_information_gain, max);
+                    // Exact for the model's own calls; the widened sum is summed in another order.
+                    assert!((q.expected_information_gain - max).abs() <= 1e-12 * max.abs().max(1e-300), "{} vs {max}", q.expected_information_gain);
                     checked += 1;
                 }
                 m.handle(Input::Preference(&answer(q)), &mut out);

@@ -370,10 +370,26 @@ pub struct OrmConfig {
     pub hyper_fit: PreferenceHyperFit,
     /// Not the paper (`information = "predictive"` only): when a question is chosen (λ and the
     /// pool partner), the utility's trend is taken as uncertain by at least this std per
-    /// outcome span, in units of σ_h, on top of the posterior: var(g) + Σ_d (a σ_h Δo_d / span_d)². A trend the fit has pruned (a weak
+    /// outcome span, in units of σ_h: with `question_trend = "floor"` a dimension d whose
+    /// fitted slope std w_d is below a σ_h / span_d gets the missing prior variance,
+    /// var(g) + Σ_d max(0, (a σ_h / span_d)² − w_d²) Δo_d²; with `"added"` every dimension gets
+    /// (a σ_h Δo_d / span_d)² on top of the posterior. A trend the fit has pruned (a weak
     /// effect, such as the ball's release speed) then still draws questions that contrast it,
     /// which is what the fit needs to find it. 0: off (the posterior alone).
     pub question_trend_std: f64,
+    /// How `question_trend_std` widens the question's variance (see there).
+    pub question_trend: QuestionTrend,
+}
+
+/// `orm.question_trend`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum QuestionTrend {
+    /// Only what a dimension's fitted slope std lacks of the floor.
+    #[default]
+    Floor,
+    /// The floor's variance on top of the posterior in every dimension.
+    Added,
 }
 
 /// `orm.hyper_fit`.
@@ -421,6 +437,7 @@ impl Default for OrmConfig {
             linear_slope_prior: LinearSlopePrior::Ard,
             linear_slope_floor: 1e-3,
             question_trend_std: 0.0,
+            question_trend: QuestionTrend::Floor,
             hyper_fit: PreferenceHyperFit::Default,
         }
     }
