@@ -155,7 +155,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
 /// in the settings its header names.
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::{Config, QueryInformation, QueryPair};
+    use prefhrl_config::{Config, QueryInformation, QueryPair, QuestionTrend};
     let load = |name: &str| Config::load(&dir.join(name)).unwrap();
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
     let (default, previous) = (load("ball_throw.toml"), load("levers/previous_default.toml"));
@@ -202,8 +202,16 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!((c.orm.pair, c.orm.information), (QueryPair::MostInformative, QueryInformation::Predictive));
     (c.orm.pair, c.orm.information) = (stop11.orm.pair, stop11.orm.information);
     same(&c, &stop11, "levers/informative_pairs_se.toml");
-    let mut c = default.clone();
+    let mut c = load("levers/stop12_default.toml");
     assert_eq!((c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance), (20, 1e-3, 1e-10));
     (c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance) = (10, 0.05, 1e-6);
-    same(&c, &load("levers/informative_pairs.toml"), "ball_throw.toml against levers/informative_pairs.toml");
+    same(&c, &load("levers/informative_pairs.toml"), "levers/stop12_default.toml against levers/informative_pairs.toml");
+    let mut c = default.clone();
+    assert_eq!((c.orm.question_trend_std, c.orm.question_trend), (4.0, QuestionTrend::Floor));
+    c.orm.question_trend_std = 0.0;
+    same(&c, &load("levers/stop12_default.toml"), "ball_throw.toml against levers/stop12_default.toml");
+    let mut c = load("ball_throw_true_reward.toml");
+    assert!(c.gating.true_reward_targets);
+    c.gating.true_reward_targets = false;
+    same(&c, &default, "ball_throw_true_reward.toml against ball_throw.toml");
 }
