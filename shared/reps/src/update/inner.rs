@@ -107,17 +107,19 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
     (ev, iters)
 }
 
-/// H ← Σ_i p_i z_i z_iᵀ over the rows z_i of `phi` (k wide), whole rows (the upper triangle is
-/// computed and not used): the inner loop has a fixed length and vectorises, and every entry is
-/// the same sum in the same order as a scalar triangular loop's (separate multiply and add, no
-/// fused multiply-add), so the result is bit-identical to it on any CPU. Dispatches to an
-/// AVX-512 or AVX2 build of the same code when the CPU has it.
+/// H ← Σ_i p_i z_i z_iᵀ over the rows z_i of `phi` (k wide), lower triangle (the upper
+/// triangle is not used by the caller). Every entry is the same sum in the same order as a
+/// scalar triangular loop's (`h_jl += (p_i z_ij) z_il` over i, separate multiply and add, no
+/// fused multiply-add, samples with p_i < 1e-300 skipped), so the result is bit-identical to it
+/// on any CPU. With AVX-512 and k ≤ 16 the k(k+1)/2 entries are packed into ⌈k(k+1)/16⌉ vector
+/// accumulators held in registers across all samples ([`accumulate_hessian_packed`]); otherwise
+/// whole rows, dispatched to an AVX2 build when the CPU has it.
 fn accumulate_hessian(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512f") {
-            // SAFETY: the CPU has the feature the function is compiled for.
-            return unsafe { accumulate_hessian_avx512(hess, phi, p, k) };
+        if (1..=16).contains(&k) && std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has the feature the function is compiled for; k ≤ 16.
+            return unsafe { packed::accumulate_hessian_packed(hess, phi, p, k) };
         }
         if std::arch::is_x86_feature_detected!("avx2") {
             // SAFETY: as above.
@@ -144,15 +146,91 @@ fn accumulate_hessian_generic(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
-unsafe fn accumulate_hessian_avx512(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
-    accumulate_hessian_generic(hess, phi, p, k)
-}
-
-#[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn accumulate_hessian_avx2(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
     accumulate_hessian_generic(hess, phi, p, k)
+}
+
+/// The AVX-512 kernel: entry e of the packed lower triangle is (j_e, l_e) in row order; per
+/// sample the row z_i (two registers, lanes 0–15) and p_i z_i are permuted into lanes
+/// (`vpermt2pd`) so that one multiply and one add update eight entries at once.
+#[cfg(target_arch = "x86_64")]
+mod packed {
+    use std::arch::x86_64::*;
+
+    /// Most accumulators: k = 16 has 136 entries.
+    const MAX_VECTORS: usize = 17;
+
+    /// (j_e, l_e) lane indices of the packed lower triangle (padding lanes 0), `nv` vectors.
+    fn lane_indices(k: usize) -> ([[i64; 8]; MAX_VECTORS], [[i64; 8]; MAX_VECTORS], usize) {
+        let (mut js, mut ls) = ([[0i64; 8]; MAX_VECTORS], [[0i64; 8]; MAX_VECTORS]);
+        let mut e = 0;
+        for j in 0..k {
+            for l in 0..=j {
+                js[e / 8][e % 8] = j as i64;
+                ls[e / 8][e % 8] = l as i64;
+                e += 1;
+            }
+        }
+        (js, ls, e.div_ceil(8))
+    }
+
+    /// # Safety
+    /// The CPU must have AVX-512F; 1 ≤ k ≤ 16.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn accumulate_hessian_packed(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
+        let (js, ls, nv) = lane_indices(k);
+        let mut acc = [0.0f64; 8 * MAX_VECTORS];
+        macro_rules! run {
+            ($($n:literal)*) => {
+                match nv {
+                    $($n => kernel::<$n>(phi, p, k, &js, &ls, &mut acc),)*
+                    _ => unreachable!("k ≤ 16 gives at most 17 vectors"),
+                }
+            };
+        }
+        run!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16 17);
+        let mut e = 0;
+        for j in 0..k {
+            for l in 0..=j {
+                hess[j * k + l] = acc[e];
+                e += 1;
+            }
+        }
+    }
+
+    #[target_feature(enable = "avx512f")]
+    fn kernel<const NV: usize>(phi: &[f64], p: &[f64], k: usize, js: &[[i64; 8]; MAX_VECTORS], ls: &[[i64; 8]; MAX_VECTORS], out: &mut [f64; 8 * MAX_VECTORS]) {
+        // Lanes 0–7 from the first register, 8–15 from the second.
+        let (lo_mask, hi_mask): (__mmask8, __mmask8) = if k >= 8 { (0xff, ((1u32 << (k - 8)) - 1) as u8) } else { (((1u32 << k) - 1) as u8, 0) };
+        let jv: [__m512i; NV] = std::array::from_fn(|v| {
+            // SAFETY: 8 i64 read from an [i64; 8].
+            unsafe { _mm512_loadu_si512(js[v].as_ptr().cast()) }
+        });
+        let lv: [__m512i; NV] = std::array::from_fn(|v| {
+            // SAFETY: as above.
+            unsafe { _mm512_loadu_si512(ls[v].as_ptr().cast()) }
+        });
+        let mut acc: [__m512d; NV] = [_mm512_setzero_pd(); NV];
+        for (row, &pi) in phi.chunks_exact(k).zip(p) {
+            if pi < 1e-300 {
+                continue;
+            }
+            // SAFETY: the masks cover row[..k] only (lanes 0..min(k, 8) and 8..k).
+            let (z_lo, z_hi) = unsafe { (_mm512_maskz_loadu_pd(lo_mask, row.as_ptr()), _mm512_maskz_loadu_pd(hi_mask, row.as_ptr().wrapping_add(8))) };
+            let pv = _mm512_set1_pd(pi);
+            let (pz_lo, pz_hi) = (_mm512_mul_pd(pv, z_lo), _mm512_mul_pd(pv, z_hi));
+            for v in 0..NV {
+                let a = _mm512_permutex2var_pd(pz_lo, jv[v], pz_hi);
+                let b = _mm512_permutex2var_pd(z_lo, lv[v], z_hi);
+                acc[v] = _mm512_add_pd(acc[v], _mm512_mul_pd(a, b));
+            }
+        }
+        for v in 0..NV {
+            // SAFETY: 8 f64 written into out[8v..8v + 8], v < NV ≤ MAX_VECTORS.
+            unsafe { _mm512_storeu_pd(out.as_mut_ptr().add(8 * v), acc[v]) };
+        }
+    }
 }
 
 #[cfg(test)]
@@ -162,7 +240,12 @@ mod tests {
     /// The vectorised accumulation equals the scalar triangular loop bit for bit (lower triangle).
     #[test]
     fn the_hessian_accumulation_is_the_triangular_sum_bit_for_bit() {
-        let k = 10;
+        for k in 1..=18 {
+            hessian_bits_for(k);
+        }
+    }
+
+    fn hessian_bits_for(k: usize) {
         let n = 257;
         let mut state = 0x9e3779b97f4a7c15u64;
         let mut next = || {
@@ -174,6 +257,7 @@ mod tests {
         let phi: Vec<f64> = (0..n * k).map(|_| next()).collect();
         let mut p: Vec<f64> = (0..n).map(|_| next().abs()).collect();
         p[3] = 0.0;
+        p[7] = 1e-301;
         let mut fast = vec![0.0; k * k];
         accumulate_hessian(&mut fast, &phi, &p, k);
         let mut slow = vec![0.0; k * k];
@@ -190,7 +274,7 @@ mod tests {
         }
         for j in 0..k {
             for l in 0..=j {
-                assert_eq!(fast[j * k + l].to_bits(), slow[j * k + l].to_bits(), "entry ({j}, {l})");
+                assert_eq!(fast[j * k + l].to_bits(), slow[j * k + l].to_bits(), "k = {k}, entry ({j}, {l})");
             }
         }
     }
