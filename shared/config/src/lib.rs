@@ -618,6 +618,11 @@ pub struct LearnerConfig {
     /// docs/RESULTS.md). Defaults: the paper's update's 1e-3 and 1e-10.
     pub model_kl_tolerance: f64,
     pub model_inner_tolerance: f64,
+    /// Each model iteration after an update's first starts its search for the temperature η
+    /// at the previous iteration's η (a warm start), and every model iteration's search aims
+    /// its secant steps inside the KL tolerance band: fewer dual evaluations, a slightly
+    /// different η within the same tolerance. Default false: the paper update's search.
+    pub model_warm_eta: bool,
 }
 
 impl LearnerConfig {
@@ -649,6 +654,7 @@ impl Default for LearnerConfig {
             model_max_entropy_decrease: 0.2,
             model_kl_tolerance: 1e-3,
             model_inner_tolerance: 1e-10,
+            model_warm_eta: false,
         }
     }
 }
