@@ -14,6 +14,10 @@ use prefhrl_config::{Config, CovarianceCorrectionConfig, Task};
 use prefhrl_protocol::*;
 use prefhrl_reps::{CovarianceCorrection, LinearGaussianPolicy, RepsConfig, Sample};
 
+/// The first bracketing step (a factor on η) of a warm-started temperature search
+/// (`learner.model_warm_eta`): consecutive model iterations' η differ by tens of percent.
+pub const WARM_ETA_FACTOR: f64 = 1.25;
+
 /// The REPS settings of a run.
 pub fn reps_config(config: &Config) -> RepsConfig {
     RepsConfig {
@@ -95,6 +99,7 @@ impl LearnerMachine {
                     ..reps_config(config)
                 },
                 params: config.ball_params(),
+                warm_eta_factor: config.learner.model_warm_eta.then_some(WARM_ETA_FACTOR),
             }),
         })
     }

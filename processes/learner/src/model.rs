@@ -37,6 +37,11 @@ pub struct ModelSearch {
     pub samples: usize,
     pub reps: RepsConfig,
     pub params: BallParams,
+    /// `learner.model_warm_eta`: each iteration after the first starts its temperature search
+    /// at the previous iteration's η (normalised rewards) with first steps of this factor
+    /// ([`RepsConfig::initial_eta`]), and every iteration's search aims its secant inside the
+    /// KL band ([`RepsConfig::secant_in_band`]); `None`: the default search.
+    pub warm_eta_factor: Option<f64>,
 }
 
 /// Why an update fell back to the paper's single step.
@@ -81,6 +86,8 @@ impl ModelSearch {
         // context, once per update: the models do not change between the iterations).
         let forward = &surrogate.forward[k];
         let mut models: Vec<Option<Option<FittedModel>>> = vec![None; contexts.len()];
+        let mut reps = self.reps.clone();
+        reps.secant_in_band |= self.warm_eta_factor.is_some();
         for _ in 0..self.iterations {
             samples.clear();
             samples.extend_from_slice(real);
@@ -93,7 +100,11 @@ impl ModelSearch {
                     samples.push(Sample { context: vec![s], omega, reward: r });
                 }
             }
-            let report = reps_update_with(&current, &samples, &self.reps, ws)?;
+            let report = reps_update_with(&current, &samples, &reps, ws)?;
+            if let Some(factor) = self.warm_eta_factor {
+                reps.initial_eta = Some(report.eta_normalized);
+                reps.initial_eta_factor = factor;
+            }
             kl = report.kl;
             current = report.policy;
         }
@@ -146,7 +157,7 @@ mod tests {
         let table = RewardTable::boxed_zeroed();
         fill_surrogate(&mut d.surrogate, &table, true, &[window.clone(), window]);
         let reps = RepsConfig { epsilon: 1.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
-        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone() };
+        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None };
         let mut ws = RepsWorkspace::new();
         let (improved, kl) = search.improve(&policy, 0, &[], &contexts, &d.surrogate, &mut rng, &mut ws).unwrap();
         assert!(kl <= 1.0 + 1e-3, "the last step's KL {kl} exceeds ε = 1");
@@ -159,7 +170,7 @@ mod tests {
     fn without_a_surrogate_the_iterations_refuse() {
         let config = Config::default();
         let policy = prefhrl_policy::initial_policies(&config).unwrap().remove(0);
-        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params() };
+        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None };
         let d = Dataset::boxed_zeroed();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let r = search.improve(&policy, 0, &[], &[3.0], &d.surrogate, &mut rng, &mut RepsWorkspace::new());

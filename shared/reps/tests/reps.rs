@@ -105,6 +105,31 @@ fn kl_bound_holds_and_is_nearly_active_across_scales() {
     }
 }
 
+/// A temperature search started at (or near) the η of an update on the same samples meets the
+/// same KL bound to its tolerance, with fewer dual evaluations than the default start; started
+/// far away in either direction it still brackets and meets it.
+#[test]
+fn a_warm_started_temperature_meets_the_bound_in_fewer_evaluations() {
+    for &eps in &[0.2, 1.0, 2.0] {
+        let (policy, samples) = problem(11, 400, 2, 10, 3, 1.0);
+        let cold_cfg = RepsConfig { epsilon: eps, ..RepsConfig::default() };
+        let cold = reps_update(&policy, &samples, &cold_cfg).unwrap();
+        for (start, factor) in [(cold.eta_normalized, 1.25), (cold.eta_normalized * 1.3, 1.25), (cold.eta_normalized / 1.3, 1.25), (cold.eta_normalized * 1e3, 1.25), (cold.eta_normalized * 1e-3, 2.0)] {
+            let cfg = RepsConfig { initial_eta: Some(start), initial_eta_factor: factor, secant_in_band: true, ..cold_cfg.clone() };
+            let warm = reps_update(&policy, &samples, &cfg).unwrap();
+            assert!(warm.kl <= eps * (1.0 + 1e-12) && warm.kl >= eps * (1.0 - cfg.kl_tolerance), "ε {eps}, start {start}: KL {}", warm.kl);
+            assert!(warm.feature_residual < 1e-7, "feature residual {}", warm.feature_residual);
+            assert!((warm.eta_normalized / cold.eta_normalized - 1.0).abs() < 0.01, "η {} vs {}", warm.eta_normalized, cold.eta_normalized);
+            if (start / cold.eta_normalized - 1.0).abs() < 0.5 {
+                assert!(warm.outer_iterations < cold.outer_iterations, "ε {eps}, start {start}: {} evaluations, cold {}", warm.outer_iterations, cold.outer_iterations);
+            }
+        }
+    }
+    let bad = RepsConfig { initial_eta_factor: 1.0, ..RepsConfig::default() };
+    let (policy, samples) = problem(11, 50, 2, 10, 3, 1.0);
+    assert!(matches!(reps_update(&policy, &samples, &bad), Err(RepsError::InvalidParameter { what: "initial_eta_factor", .. })));
+}
+
 #[test]
 fn solution_is_a_stationary_point_of_the_dual() {
     let (policy, samples) = problem(3, 200, 1, 10, 6, 5.0);

@@ -65,6 +65,19 @@ pub struct RepsConfig {
     /// Inner convergence: max_k |Σ p_i z_k(s_i)| ≤ tol in the whitened value features z (unit
     /// variance under q), or the Newton decrement reaches round-off. Default 1e-10.
     pub inner_tolerance: f64,
+    /// Where the temperature search starts, η in normalised-reward units (within
+    /// `eta_bounds`), e.g. the η of a previous update on similar samples (a warm start).
+    /// Default `None`: η₀ = 1/√(2ε).
+    pub initial_eta: Option<f64>,
+    /// The first step of the temperature search's bracketing, a factor on η (> 1; the step
+    /// doubles in log η after each evaluation). Default 2; a warm start wants a smaller one.
+    pub initial_eta_factor: f64,
+    /// The regula falsi aims at the middle of the accepted band, KL = ε (1 − `kl_tolerance`/2),
+    /// instead of KL = ε (from which it approaches the band from one side only, often with
+    /// several evaluations just above ε), and the bracketing steps after the first follow the
+    /// secant of the last two evaluations (1.5× its predicted distance to the root, at most
+    /// doubled) instead of doubling. Default false.
+    pub secant_in_band: bool,
 }
 
 impl Default for RepsConfig {
@@ -83,6 +96,9 @@ impl Default for RepsConfig {
             max_outer_iterations: 100,
             max_inner_iterations: 50,
             inner_tolerance: 1e-10,
+            initial_eta: None,
+            initial_eta_factor: 2.0,
+            secant_in_band: false,
         }
     }
 }
@@ -125,6 +141,14 @@ impl RepsConfig {
         }
         if !(self.inner_tolerance > 0.0) {
             return bad("inner_tolerance", format!("{} must be > 0", self.inner_tolerance));
+        }
+        if let Some(e) = self.initial_eta
+            && !(e > 0.0 && e.is_finite())
+        {
+            return bad("initial_eta", format!("{e} must be finite and > 0"));
+        }
+        if !(self.initial_eta_factor > 1.0 && self.initial_eta_factor.is_finite()) {
+            return bad("initial_eta_factor", format!("{} must be finite and > 1", self.initial_eta_factor));
         }
         Ok(())
     }

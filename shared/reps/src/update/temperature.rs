@@ -2,10 +2,11 @@
 //!
 //! g is jointly convex in (η, ν), so the profile g*(η) = min_ν g(η, ν) is convex in η and
 //! (envelope theorem) dg*/dη = ε − KL(p_η‖q): KL(η) is non-increasing. The root KL(η) = ε is
-//! found in t = log η: h(t) = ln KL(e^t) − ln ε, starting at η₀ = 1/√(2ε) (normalised rewards),
-//! bracketing by doubling steps, then Illinois regula falsi. The returned η is always the
-//! bracket end with KL ≤ ε, so **KL ≤ ε holds exactly** for the weights used, and the bound is
-//! active to ε (1 − `kl_tolerance`) ≤ KL ≤ ε unless it cannot be: KL ≤ log N for any p, and the
+//! found in t = log η: h(t) = ln KL(e^t) − ln ε, starting at η₀ = 1/√(2ε) (normalised rewards;
+//! or `initial_eta`), bracketing by steps doubling from ln 2 (or ln `initial_eta_factor`),
+//! then Illinois regula falsi. The returned η is always the bracket end with KL ≤ ε, so
+//! **KL ≤ ε holds exactly** for the weights used, and the bound is active to
+//! ε (1 − `kl_tolerance`) ≤ KL ≤ ε unless it cannot be: KL ≤ log N for any p, and the
 //! feature constraint can bound it further (the η → 0 limit is a vertex of the feasible
 //! polytope). Then η stops near `eta_bounds.0` (or where the inner problem stops converging)
 //! and KL < ε.
@@ -41,7 +42,10 @@ pub(super) fn solve_temperature(cfg: &RepsConfig, kw: usize, ws: &mut RepsWorksp
     let mut bracketed = false;
     // h(t) = ln KL(e^t) − ln ε, non-increasing in t.
     let ln_eps = eps.ln();
-    let h_of = |kl: f64| kl.max(1e-300).ln() - ln_eps;
+    // With `secant_in_band` the secant aims at the middle of the accepted band,
+    // KL = ε(1 − tol/2), instead of its end KL = ε (where Illinois converges from one side).
+    let ln_target = if cfg.secant_in_band { ln_eps + (1.0 - 0.5 * cfg.kl_tolerance).ln() } else { ln_eps };
+    let h_of = |kl: f64| kl.max(1e-300).ln() - ln_target;
     let eval_at = |t: f64, ws: &mut RepsWorkspace, outer: &mut usize, inner: &mut usize| {
         *outer += 1;
         let (ev, it) = solve_inner(t.exp(), kw, tol_inner, cfg.max_inner_iterations, ws);
@@ -52,11 +56,22 @@ pub(super) fn solve_temperature(cfg: &RepsConfig, kw: usize, ws: &mut RepsWorksp
         ws.best_nu.copy_from_slice(&ws.nu);
         ws.best_p.copy_from_slice(&ws.p);
     };
-    let t0 = (1.0 / (2.0 * eps).sqrt()).ln().clamp(t_min, t_max);
+    // The next bracketing step: doubled; with `secant_in_band` 1.5× the distance to the root the
+    // secant through the last two points predicts (h decreasing in t), at most doubled.
+    let next_step = |step: f64, dt: f64, h_prev: f64, h_new: f64| {
+        let doubled = 2.0 * step;
+        let slope = (h_prev - h_new).abs() / dt;
+        if cfg.secant_in_band && slope > 0.0 && slope.is_finite() {
+            (1.5 * h_new.abs() / slope).clamp(1e-6, doubled)
+        } else {
+            doubled
+        }
+    };
+    let t0 = cfg.initial_eta.unwrap_or(1.0 / (2.0 * eps).sqrt()).ln().clamp(t_min, t_max);
     let ev0 = eval_at(t0, ws, &mut outer, &mut inner_total);
     // Bracket [tl, th]: KL(tl) > ε ≥ KL(th).
     let (mut tl, mut hl, mut th, mut hh, mut best_ev);
-    let mut step = 2.0f64.ln();
+    let mut step = cfg.initial_eta_factor.ln();
     if ev0.kl > eps {
         tl = t0;
         hl = h_of(ev0.kl);
@@ -76,9 +91,10 @@ pub(super) fn solve_temperature(cfg: &RepsConfig, kw: usize, ws: &mut RepsWorksp
                     reason: format!("KL = {} > ε at the upper η bound", ev.kl),
                 });
             }
+            let h = h_of(ev.kl);
+            step = next_step(step, t - tl, hl, h);
             tl = t;
-            hl = h_of(ev.kl);
-            step *= 2.0;
+            hl = h;
         }
         bracketed = true;
     } else {
@@ -100,11 +116,12 @@ pub(super) fn solve_temperature(cfg: &RepsConfig, kw: usize, ws: &mut RepsWorksp
                 bracketed = true;
                 break;
             }
+            let h = h_of(ev.kl);
+            step = next_step(step, th - t, hh, h);
             th = t;
-            hh = h_of(ev.kl);
+            hh = h;
             best_ev = ev;
             save(ws);
-            step *= 2.0;
         }
         if best_ev.kl >= eps * (1.0 - cfg.kl_tolerance) {
             bracketed = true;
