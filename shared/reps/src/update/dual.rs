@@ -93,23 +93,41 @@ pub(super) struct Eval {
     pub(super) kl: f64,
 }
 
-/// a_i = r_i − νᵀφ̃_i, weights p, f and KL (centred form).
-pub(super) fn eval_weights(eta: f64, nu: &[f64], r: &[f64], phi: &[f64], a: &mut [f64], p: &mut [f64]) -> Eval {
+/// a_i = r_i − νᵀφ̃_i, weights p, f and KL (centred form). `phi_t` holds the features
+/// column-major (K × N: feature j of sample i at j N + i), so the sums run across samples in
+/// vector lanes, each a_i still r_i − φ̃_i1 ν_1 − φ̃_i2 ν_2 − … in that order (bit-identical
+/// to the row loop). `a` is scratch: it ends holding (a_i − max a)/η.
+pub(super) fn eval_weights(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut [f64], p: &mut [f64]) -> Eval {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has the feature the function is compiled for.
+        return unsafe { eval_weights_avx512(eta, nu, r, phi_t, a, p) };
+    }
+    eval_weights_generic(eta, nu, r, phi_t, a, p)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn eval_weights_avx512(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut [f64], p: &mut [f64]) -> Eval {
+    eval_weights_generic(eta, nu, r, phi_t, a, p)
+}
+
+#[inline(always)]
+fn eval_weights_generic(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut [f64], p: &mut [f64]) -> Eval {
     let n = r.len();
-    let k = nu.len();
-    for i in 0..n {
-        let mut v = r[i];
-        if k > 0 {
-            for (x, y) in phi[i * k..(i + 1) * k].iter().zip(nu) {
-                v -= x * y;
-            }
+    let (a, p) = (&mut a[..n], &mut p[..n]);
+    a.copy_from_slice(r);
+    for (col, y) in phi_t.chunks_exact(n.max(1)).zip(nu) {
+        for (ai, x) in a.iter_mut().zip(col) {
+            *ai -= x * y;
         }
-        a[i] = v;
     }
     let amax = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let mut z = 0.0;
-    for (pi, ai) in p.iter_mut().zip(a.iter()) {
-        let e = ((ai - amax) / eta).exp();
+    for (pi, ai) in p.iter_mut().zip(a.iter_mut()) {
+        let x = (*ai - amax) / eta;
+        *ai = x;
+        let e = x.exp();
         *pi = e;
         z += e;
     }
@@ -117,9 +135,9 @@ pub(super) fn eval_weights(eta: f64, nu: &[f64], r: &[f64], phi: &[f64], a: &mut
     let ln_z = z.ln();
     let ln_n = (n as f64).ln();
     let mut kl = 0.0;
-    for (pi, ai) in p.iter_mut().zip(a.iter()) {
+    for (pi, x) in p.iter_mut().zip(a.iter()) {
         *pi *= inv;
-        kl += *pi * ((ai - amax) / eta);
+        kl += *pi * x;
     }
     kl += ln_n - ln_z;
     Eval { f: amax + eta * (ln_z - ln_n), kl: kl.max(0.0) }
@@ -166,4 +184,58 @@ pub(super) fn normalize_rewards(samples: &[Sample], r: &mut [f64]) -> (f64, f64,
         *ri = (s.reward / amax - mean_s) / std_s;
     }
     (mean, std_s * amax, false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The column-major evaluation equals the row loop it replaced bit for bit (a_i summed
+    /// feature by feature in order, then the weights, f and KL).
+    #[test]
+    fn the_column_evaluation_is_the_row_loop_bit_for_bit() {
+        let mut state = 0x2545f4914f6cdd1du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for (n, k) in [(1usize, 0usize), (7, 3), (1037, 9), (64, 16)] {
+            let r: Vec<f64> = (0..n).map(|_| 3.0 * next()).collect();
+            let phi: Vec<f64> = (0..n * k).map(|_| next()).collect();
+            let nu: Vec<f64> = (0..k).map(|_| next()).collect();
+            let mut phi_t = vec![0.0; n * k];
+            for i in 0..n {
+                for j in 0..k {
+                    phi_t[j * n + i] = phi[i * k + j];
+                }
+            }
+            let eta = 0.37;
+            let (mut a, mut p) = (vec![0.0; n], vec![0.0; n]);
+            let ev = eval_weights(eta, &nu, &r, &phi_t, &mut a, &mut p);
+            // The row loop.
+            let mut ra = vec![0.0; n];
+            for i in 0..n {
+                let mut v = r[i];
+                for (x, y) in phi[i * k..(i + 1) * k].iter().zip(&nu) {
+                    v -= x * y;
+                }
+                ra[i] = v;
+            }
+            let amax = ra.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+            let e: Vec<f64> = ra.iter().map(|ai| ((ai - amax) / eta).exp()).collect();
+            let z: f64 = e.iter().fold(0.0, |s, x| s + x);
+            let (inv, ln_z, ln_n) = (1.0 / z, z.ln(), (n as f64).ln());
+            let mut kl = 0.0;
+            for i in 0..n {
+                let pi = e[i] * inv;
+                assert_eq!(pi.to_bits(), p[i].to_bits(), "n {n} k {k}: p_{i}");
+                kl += pi * ((ra[i] - amax) / eta);
+            }
+            kl += ln_n - ln_z;
+            assert_eq!(ev.kl.to_bits(), kl.max(0.0).to_bits());
+            assert_eq!(ev.f.to_bits(), (amax + eta * (ln_z - ln_n)).to_bits());
+        }
+    }
 }

@@ -18,7 +18,7 @@ use super::workspace::RepsWorkspace;
 /// Hessian, Armijo line search), starting from `ws.nu`. Leaves u, a, p of the minimiser in the
 /// workspace.
 pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
-    let mut ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
+    let mut ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi_t, &mut ws.a, &mut ws.p);
     if k == 0 {
         return (ev, 0);
     }
@@ -79,7 +79,7 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
             for j in 0..k {
                 ws.nu[j] += ws.dir[j];
             }
-            ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
+            ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi_t, &mut ws.a, &mut ws.p);
             continue;
         }
         let mut alpha = 1.0;
@@ -88,7 +88,7 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
             for j in 0..k {
                 ws.nu_trial[j] = ws.nu[j] + alpha * ws.dir[j];
             }
-            let tev = eval_weights(eta, &ws.nu_trial, &ws.r, &ws.phi, &mut ws.a, &mut ws.p_trial);
+            let tev = eval_weights(eta, &ws.nu_trial, &ws.r, &ws.phi_t, &mut ws.a, &mut ws.p_trial);
             if tev.f <= ev.f + 1e-4 * alpha * dir_deriv {
                 ev = tev;
                 std::mem::swap(&mut ws.nu, &mut ws.nu_trial);
@@ -100,7 +100,7 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
         }
         if !accepted {
             // No decrease beyond round-off: restore a/p consistent with ν and stop.
-            ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
+            ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi_t, &mut ws.a, &mut ws.p);
             break;
         }
     }

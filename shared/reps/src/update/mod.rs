@@ -117,6 +117,13 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
     centre_value_features(n, f, k, ws);
     // Whitened value features z_i = Tᵀ φ̃_i (N × kw); the dual is solved in u with ν = T u.
     let kw = whiten_value_features(n, k, ws)?;
+    // Their columns (kw × N), for the dual's evaluations.
+    ws.phi_t.resize(n * kw, 0.0);
+    for (i, row) in ws.phi.chunks_exact(kw.max(1)).enumerate() {
+        for (j, x) in row.iter().enumerate() {
+            ws.phi_t[j * n + i] = *x;
+        }
+    }
     for v in [&mut ws.a, &mut ws.p, &mut ws.p_trial, &mut ws.best_p] {
         v.resize(n, 0.0);
     }
@@ -129,7 +136,7 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
 
     let eps = cfg.epsilon;
     let (eta_n, best, outer, inner_total) = if all_equal {
-        let ev = eval_weights(1.0, &ws.nu, &ws.r, &ws.phi, &mut ws.a, &mut ws.p);
+        let ev = eval_weights(1.0, &ws.nu, &ws.r, &ws.phi_t, &mut ws.a, &mut ws.p);
         ws.best_p.copy_from_slice(&ws.p);
         (cfg.eta_bounds.0, ev, 0, 0)
     } else {

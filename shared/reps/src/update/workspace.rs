@@ -12,6 +12,8 @@ pub struct RepsWorkspace {
     pub(super) phi_c: Vec<f64>,
     /// Whitened value features z, N × kw.
     pub(super) phi: Vec<f64>,
+    /// The same, column-major (kw × N).
+    pub(super) phi_t: Vec<f64>,
     /// Whitening map T, K × kw.
     pub(super) transform: Vec<f64>,
     pub(super) a: Vec<f64>,
