@@ -88,19 +88,31 @@ impl ModelSearch {
         let mut models: Vec<Option<Option<FittedModel>>> = vec![None; contexts.len()];
         let mut reps = self.reps.clone();
         reps.secant_in_band |= self.warm_eta_factor.is_some();
+        // The real samples first, then the model samples' slots, reused across the iterations
+        // (no allocation per draw): `used` slots hold this iteration's samples.
+        samples.extend_from_slice(real);
+        let dw = current.omega_dim();
+        let (mut psi, mut z) = (vec![0.0; current.n_features()], vec![0.0; dw]);
         for _ in 0..self.iterations {
-            samples.clear();
-            samples.extend_from_slice(real);
+            let mut used = real.len();
             for _ in 0..self.samples {
                 let i = rng.random_range(0..contexts.len());
                 let s = contexts[i];
-                let Ok(omega) = current.sample(&[s], rng) else { continue };
+                if used == samples.len() {
+                    samples.push(Sample { context: vec![0.0], omega: vec![0.0; dw], reward: 0.0 });
+                }
+                let slot = &mut samples[used];
+                slot.context[0] = s;
+                if current.sample_into(&[s], rng, &mut psi, &mut z, &mut slot.omega).is_err() {
+                    continue;
+                }
                 let Some(model) = models[i].get_or_insert_with(|| model_at(forward, s)) else { continue };
-                if let Some(r) = ball_score_with(model, &score, &self.params, k, &omega, s, &mut phi) {
-                    samples.push(Sample { context: vec![s], omega, reward: r });
+                if let Some(r) = ball_score_with(model, &score, &self.params, k, &slot.omega, s, &mut phi) {
+                    slot.reward = r;
+                    used += 1;
                 }
             }
-            let report = reps_update_with(&current, &samples, &reps, ws)?;
+            let report = reps_update_with(&current, &samples[..used], &reps, ws)?;
             if let Some(factor) = self.warm_eta_factor {
                 reps.initial_eta = Some(report.eta_normalized);
                 reps.initial_eta_factor = factor;

@@ -284,9 +284,17 @@ fn sum_2d(a: f64, b: f64, u: &[f64], v: &[f64], w: &[f64]) -> f64 {
             x[i] = -0.5 * ((a - uu[i]) * (a - uu[i]) + (b - vv[i]) * (b - vv[i]));
         }
         exp_block(&mut x[..m]);
+        // acc[i % 8] += e_i w_i, written on whole lanes so it vectorises.
         let mut acc = [0.0f64; 8];
-        for (i, (e, wi)) in x[..m].iter().zip(ww).enumerate() {
-            acc[i % 8] += e * wi;
+        let (xe, we) = (x[..m].chunks_exact(8), ww.chunks_exact(8));
+        let (xr, wr) = (xe.remainder(), we.remainder());
+        for (ec, wc) in xe.zip(we) {
+            for l in 0..8 {
+                acc[l] += ec[l] * wc[l];
+            }
+        }
+        for (l, (e, wi)) in xr.iter().zip(wr).enumerate() {
+            acc[l] += e * wi;
         }
         total += acc.iter().sum::<f64>();
         start += m;
@@ -457,6 +465,29 @@ mod tests {
             let (a, b, se) = (g.eval(&o), s.preference_mean(&o), f.eval(&o));
             assert!((a - b).abs() < 1e-12 * (1.0 + b.abs()), "{a} vs {b}");
             assert!((a - se - (-0.7 * o[0] + 0.05 * o[1])).abs() < 1e-12 * (1.0 + a.abs()));
+        }
+    }
+
+    /// The blocked sum equals, bit for bit, its definition with eight partial sums per block of
+    /// 64 (acc[i % 8] += e_i w_i, then the lanes in order), for lengths with remainders.
+    #[test]
+    fn the_blocked_kernel_sum_is_its_lane_definition_bit_for_bit() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        for n in [1usize, 7, 8, 63, 64, 65, 130, 551] {
+            let u: Vec<f64> = (0..n).map(|_| rng.random::<f64>() * 6.0).collect();
+            let v: Vec<f64> = (0..n).map(|_| rng.random::<f64>() * 6.0).collect();
+            let w: Vec<f64> = (0..n).map(|_| rng.random::<f64>() - 0.5).collect();
+            let (a, b) = (rng.random::<f64>() * 6.0, rng.random::<f64>() * 6.0);
+            let mut expect = 0.0;
+            for start in (0..n).step_by(64) {
+                let mut acc = [0.0f64; 8];
+                for i in start..n.min(start + 64) {
+                    let e = exp_nonpositive(-0.5 * ((a - u[i]) * (a - u[i]) + (b - v[i]) * (b - v[i])));
+                    acc[(i - start) % 8] += e * w[i];
+                }
+                expect += acc.iter().sum::<f64>();
+            }
+            assert_eq!(sum_2d(a, b, &u, &v, &w).to_bits(), expect.to_bits(), "n = {n}");
         }
     }
 

@@ -143,8 +143,42 @@ fn eval_weights_generic(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut 
     Eval { f: amax + eta * (ln_z - ln_n), kl: kl.max(0.0) }
 }
 
-/// m = Σ p_i φ̃_i (= −∂g/∂ν).
+/// m = Σ p_i φ̃_i (= −∂g/∂ν), rows of `phi` k wide. With AVX-512 and 1 ≤ k ≤ 16 the k sums are
+/// held in two registers across the samples; each is the same sum in the same order as the
+/// scalar loop's (bit-identical).
 pub(super) fn feature_mean(p: &[f64], phi: &[f64], k: usize, m: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if (1..=16).contains(&k) && std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: the CPU has the feature the function is compiled for; 1 ≤ k ≤ 16.
+        return unsafe { feature_mean_avx512(p, phi, k, m) };
+    }
+    feature_mean_generic(p, phi, k, m)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+unsafe fn feature_mean_avx512(p: &[f64], phi: &[f64], k: usize, m: &mut [f64]) {
+    use std::arch::x86_64::*;
+    let (lo_mask, hi_mask): (__mmask8, __mmask8) = if k >= 8 { (0xff, ((1u32 << (k - 8)) - 1) as u8) } else { (((1u32 << k) - 1) as u8, 0) };
+    let (mut lo, mut hi) = (_mm512_setzero_pd(), _mm512_setzero_pd());
+    for (row, &pi) in phi.chunks_exact(k).zip(p) {
+        // SAFETY: the masks cover row[..k] only.
+        let (z_lo, z_hi) = unsafe { (_mm512_maskz_loadu_pd(lo_mask, row.as_ptr()), _mm512_maskz_loadu_pd(hi_mask, row.as_ptr().wrapping_add(8))) };
+        let pv = _mm512_set1_pd(pi);
+        lo = _mm512_add_pd(lo, _mm512_mul_pd(pv, z_lo));
+        hi = _mm512_add_pd(hi, _mm512_mul_pd(pv, z_hi));
+    }
+    let mut out = [0.0f64; 16];
+    // SAFETY: 16 f64 written into a [f64; 16].
+    unsafe {
+        _mm512_storeu_pd(out.as_mut_ptr(), lo);
+        _mm512_storeu_pd(out.as_mut_ptr().add(8), hi);
+    }
+    m.fill(0.0);
+    m[..k].copy_from_slice(&out[..k]);
+}
+
+fn feature_mean_generic(p: &[f64], phi: &[f64], k: usize, m: &mut [f64]) {
     m.fill(0.0);
     for (i, &pi) in p.iter().enumerate() {
         for (mj, x) in m.iter_mut().zip(&phi[i * k..(i + 1) * k]) {
@@ -236,6 +270,14 @@ mod tests {
             kl += ln_n - ln_z;
             assert_eq!(ev.kl.to_bits(), kl.max(0.0).to_bits());
             assert_eq!(ev.f.to_bits(), (amax + eta * (ln_z - ln_n)).to_bits());
+            // The feature mean against its scalar loop.
+            let mut fast = vec![0.0; k];
+            feature_mean(&p, &phi, k, &mut fast);
+            let mut slow = vec![0.0; k];
+            feature_mean_generic(&p, &phi, k, &mut slow);
+            for (a, b) in fast.iter().zip(&slow) {
+                assert_eq!(a.to_bits(), b.to_bits(), "n {n} k {k}: feature mean");
+            }
         }
     }
 }
