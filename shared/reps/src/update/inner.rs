@@ -226,9 +226,9 @@ mod packed {
                 acc[v] = _mm512_add_pd(acc[v], _mm512_mul_pd(a, b));
             }
         }
-        for v in 0..NV {
-            // SAFETY: 8 f64 written into out[8v..8v + 8], v < NV ≤ MAX_VECTORS.
-            unsafe { _mm512_storeu_pd(out.as_mut_ptr().add(8 * v), acc[v]) };
+        for (chunk, a) in out.chunks_exact_mut(8).zip(acc) {
+            // SAFETY: 8 f64 written into a chunk of 8.
+            unsafe { _mm512_storeu_pd(chunk.as_mut_ptr(), a) };
         }
     }
 }
