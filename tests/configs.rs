@@ -210,6 +210,10 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!((c.orm.question_trend_std, c.orm.question_trend), (4.0, QuestionTrend::Floor));
     c.orm.question_trend_std = 0.0;
     same(&c, &load("levers/stop12_default.toml"), "ball_throw.toml against levers/stop12_default.toml");
+    let mut c = load("levers/warm_eta.toml");
+    assert!(c.learner.model_warm_eta);
+    c.learner.model_warm_eta = false;
+    same(&c, &load("levers/stop12_default.toml"), "levers/warm_eta.toml against levers/stop12_default.toml");
     let mut c = load("ball_throw_true_reward.toml");
     assert!(c.gating.true_reward_targets);
     c.gating.true_reward_targets = false;
