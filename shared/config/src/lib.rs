@@ -253,6 +253,11 @@ pub struct GraspConfig {
     /// object cannot make its type match such objects). true (default): every kept part of a
     /// successful grasp (the paper; `part_keep_margin` decides which).
     pub learning_parts: bool,
+    /// How much deeper (m, ≥ 0) the scripted planner's pinch demonstrations place the palm
+    /// than its default (prefhrl_grasp::plan_grasp: pad tips 5 mm below the top of a tall
+    /// part): the demonstrations' ω, hence D_k and the lower-level policy fitted to it, start
+    /// that much lower. 0 (default): the planner's pinch.
+    pub pinch_demo_depth: f64,
 }
 
 impl Default for GraspConfig {
@@ -287,6 +292,7 @@ impl Default for GraspConfig {
             outcome: GraspOutcome::Tasks,
             part_keep_margin: -1.0,
             learning_parts: true,
+            pinch_demo_depth: 0.0,
         }
     }
 }
@@ -962,6 +968,10 @@ impl Config {
         pos("grasp.d_scale", g.d_scale)?;
         nonneg("grasp.fallback_error", g.fallback_error)?;
         nonneg("grasp.icp_prefilter_source_radius", g.icp_prefilter_source_radius)?;
+        nonneg("grasp.pinch_demo_depth", g.pinch_demo_depth)?;
+        if g.pinch_demo_depth > 0.02 {
+            bad("grasp.pinch_demo_depth", format!("{} m would put the pads into the table", g.pinch_demo_depth))?;
+        }
         if !(1..=64).contains(&g.icp_threads) {
             bad("grasp.icp_threads", format!("must be in 1..=64, got {}", g.icp_threads))?;
         }
@@ -1147,6 +1157,8 @@ mod tests {
             ("[grasp]\nicp_prune_points = 5\n", "grasp.icp_prune_points"),
             ("[grasp]\nicp_prune_iterations = 0\n", "grasp.icp_prune_iterations"),
             ("[grasp]\nicp_prefilter_source_radius = -0.001\n", "grasp.icp_prefilter_source_radius"),
+            ("[grasp]\npinch_demo_depth = -0.001\n", "grasp.pinch_demo_depth"),
+            ("[grasp]\npinch_demo_depth = 0.05\n", "grasp.pinch_demo_depth"),
             ("[gating]\nicp_type_margin = nan\n", "gating.icp_type_margin"),
             ("[grasp]\nicp_part_prefilter = -1\n", "grasp.icp_part_prefilter"),
             ("[grasp]\nicp_part_prefilter = 2.5\n", "grasp.icp_part_prefilter"),
