@@ -14,7 +14,7 @@ use std::collections::BTreeMap;
 
 use anyhow::{Context, bail};
 use prefhrl_config::Config;
-use prefhrl_grasp::{ObjectPose, demonstration_schedule, depth_cloud, rollout, GraspType};
+use prefhrl_grasp::{ObjectPose, depth_cloud, rollout, GraspType};
 use prefhrl_physics::grasp::GraspSettings;
 use prefhrl_protocol::{ProcessId, stream_seed};
 use rand::{RngExt, SeedableRng};
@@ -53,7 +53,7 @@ fn main() -> anyhow::Result<()> {
     let config = Config::load(std::path::Path::new(&args[0]))?;
     let settings = GraspSettings::from_config(&config);
     let params = settings.grasp_params();
-    let demos = demonstration_schedule(settings.demonstrations_per_type);
+    let demos = settings.demonstrations();
     let mut classes: BTreeMap<String, Acc> = BTreeMap::new();
     let mut per_object: BTreeMap<(u32, String), Acc> = BTreeMap::new();
     let (mut checked, mut mismatched) = (0usize, 0usize);

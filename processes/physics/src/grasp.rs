@@ -54,7 +54,7 @@
 use std::collections::VecDeque;
 
 use prefhrl_config::Config;
-use prefhrl_grasp::{Demonstration, GraspParams, GraspType, ObjectPose, demonstration_location, demonstration_schedule};
+use prefhrl_grasp::{Demonstration, GraspParams, GraspType, ObjectPose, demonstration_location, demonstration_schedule_with};
 use prefhrl_protocol::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -76,6 +76,9 @@ pub struct GraspSettings {
     pub demonstrations_per_type: usize,
     /// The outcome o a rollout reports (`grasp.outcome`).
     pub outcome: prefhrl_grasp::OutcomeKind,
+    /// The pinch demonstrations' extra palm depth, m (`grasp.pinch_demo_depth`;
+    /// [`prefhrl_grasp::demonstrations_with`]).
+    pub pinch_demo_depth: f64,
 }
 
 impl Default for GraspSettings {
@@ -100,7 +103,13 @@ impl GraspSettings {
                 prefhrl_config::GraspOutcome::Tasks => prefhrl_grasp::OutcomeKind::Tasks,
                 prefhrl_config::GraspOutcome::Hand => prefhrl_grasp::OutcomeKind::Hand,
             },
+            pinch_demo_depth: g.pinch_demo_depth,
         }
+    }
+
+    /// The run's demonstrations in episode order ([`prefhrl_grasp::demonstration_schedule_with`]).
+    pub fn demonstrations(&self) -> Vec<Demonstration> {
+        demonstration_schedule_with(self.demonstrations_per_type, self.pinch_demo_depth)
     }
 
     /// The simulator's parameters for these settings.
@@ -153,7 +162,7 @@ impl GraspPhysics {
         for &id in &settings.objects {
             prefhrl_grasp::object(id)?;
         }
-        let demos = demonstration_schedule(settings.demonstrations_per_type);
+        let demos = settings.demonstrations();
         anyhow::ensure!(
             demos.len() as u64 == config.initial_episodes(),
             "physics: {} demonstrations available, the configuration expects {}",

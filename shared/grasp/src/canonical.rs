@@ -59,7 +59,12 @@ fn omega_distance(a: &[f64; 10], b: &[f64; 10]) -> f64 {
 /// pose is turned by −θ so that the grasp keeps its place in the world frame (and its contacts
 /// stay on the side of the object the camera sees).
 pub fn demonstrations_of(grasp_type: GraspType, per_type: usize) -> Vec<Demonstration> {
-    let mut ds: Vec<Demonstration> = crate::demonstrations(grasp_type).into_iter().take(per_type).collect();
+    demonstrations_of_with(grasp_type, per_type, 0.0)
+}
+
+/// [`demonstrations_of`] on [`crate::demonstrations_with`]`(grasp_type, pinch_depth)`.
+pub fn demonstrations_of_with(grasp_type: GraspType, per_type: usize, pinch_depth: f64) -> Vec<Demonstration> {
+    let mut ds: Vec<Demonstration> = crate::demonstrations_with(grasp_type, pinch_depth).into_iter().take(per_type).collect();
     let Some(first) = ds.first().map(|d| d.omega) else { return ds };
     for d in &mut ds {
         let mut best = d.omega;
@@ -90,7 +95,12 @@ pub fn demonstrations_of(grasp_type: GraspType, per_type: usize) -> Vec<Demonstr
 /// The demonstrations of a run in episode order (round-robin over the grasp types, module
 /// docs), with [`demonstrations_of`]'s quaternion signs.
 pub fn demonstration_schedule(per_type: usize) -> Vec<Demonstration> {
-    let per: Vec<Vec<Demonstration>> = GraspType::ALL.iter().map(|&t| demonstrations_of(t, per_type)).collect();
+    demonstration_schedule_with(per_type, 0.0)
+}
+
+/// [`demonstration_schedule`] of [`demonstrations_of_with`]`(·, per_type, pinch_depth)`.
+pub fn demonstration_schedule_with(per_type: usize, pinch_depth: f64) -> Vec<Demonstration> {
+    let per: Vec<Vec<Demonstration>> = GraspType::ALL.iter().map(|&t| demonstrations_of_with(t, per_type, pinch_depth)).collect();
     let n = per.iter().map(Vec::len).min().unwrap_or(0).min(per_type);
     let mut out = Vec::with_capacity(3 * n);
     for i in 0..n {

@@ -168,6 +168,16 @@ fn variants(spec: &ObjectSpec, grasp_type: GraspType) -> [PlanVariant; 6] {
 /// The 12 demonstrations of a grasp type: six variants on each of the first two objects of
 /// the type, at fixed poses spread over the table.
 pub fn demonstrations(grasp_type: GraspType) -> Vec<Demonstration> {
+    demonstrations_with(grasp_type, 0.0)
+}
+
+/// [`demonstrations`] with the pinch demonstrations' palm placed `pinch_depth` m deeper (every
+/// variant's height lowered by it; other grasp types unchanged). The planner's pinch puts the
+/// pad tips 5 mm below the top of a tall part; the policy fitted to those demonstrations then
+/// holds the 2 cm flat block, which is not demonstrated, near the pad tips' lower edge, where
+/// the hold keeps more than 5 contacts in only about half the lifts (docs/RESULTS.md "Issue 13,
+/// session 13").
+pub fn demonstrations_with(grasp_type: GraspType, pinch_depth: f64) -> Vec<Demonstration> {
     let ids = objects_of_type(grasp_type);
     let mut out = Vec::with_capacity(DEMOS_PER_TYPE);
     for (j, &id) in ids.iter().take(2).enumerate() {
@@ -179,7 +189,8 @@ pub fn demonstrations(grasp_type: GraspType) -> Vec<Demonstration> {
                 y: 0.08 * (1.3 * n + 0.1).cos(),
                 yaw: (2.1 * n).sin() * std::f64::consts::PI,
             };
-            if let Ok(omega) = plan_grasp(id, grasp_type, v) {
+            let v = if grasp_type == GraspType::Pinch { PlanVariant { height: v.height - pinch_depth, ..*v } } else { *v };
+            if let Ok(omega) = plan_grasp(id, grasp_type, &v) {
                 out.push(Demonstration { object_id: id, pose, grasp_type, omega });
             }
         }

@@ -70,11 +70,11 @@ mod params;
 pub mod rollout;
 pub mod world;
 
-pub use canonical::{demonstration_schedule, demonstrations_of, rotate_omega_about_z, z_symmetries};
+pub use canonical::{demonstration_schedule, demonstration_schedule_with, demonstrations_of, demonstrations_of_with, rotate_omega_about_z, z_symmetries};
 pub use contacts::{demonstration_location, finger_contact_centres, surface_normal};
 pub use camera::{depth_cloud, depth_cloud_with_normals, CameraParams, CloudPoint};
 pub use demo::{
-    demonstrations, omega_object_to_world, omega_world_to_object, plan_grasp, Demonstration,
+    demonstrations, demonstrations_with, omega_object_to_world, omega_world_to_object, plan_grasp, Demonstration,
     PlanVariant,
 };
 pub use error::GraspError;
