@@ -138,6 +138,31 @@ mod tests {
     }
 
     #[test]
+    fn deeper_pinch_demonstrations_are_the_planner_s_lowered_and_still_lift() {
+        let depth = 0.004;
+        let params = GraspParams::default();
+        let (base, deep) = (demonstration_schedule(12), demonstration_schedule_with(12, depth));
+        assert_eq!(base.len(), deep.len());
+        for (b, d) in base.iter().zip(&deep) {
+            assert_eq!((b.object_id, b.grasp_type), (d.object_id, d.grasp_type));
+            if b.grasp_type != GraspType::Pinch {
+                assert_eq!(b, d, "only the pinch demonstrations change");
+                continue;
+            }
+            // Palm from above: p_pre and p_grasp lowered by the depth, all else the same.
+            for i in [2, 5] {
+                assert!((b.omega[i] - d.omega[i] - depth).abs() < 1e-12, "object {}: z[{i}] {} -> {}", b.object_id, b.omega[i], d.omega[i]);
+            }
+            for i in [0, 1, 3, 4, 6, 7, 8, 9] {
+                assert!((b.omega[i] - d.omega[i]).abs() < 1e-12, "object {}: omega[{i}] changed", b.object_id);
+            }
+            let r = crate::rollout(&params, d.object_id, &d.pose, d.grasp_type, &d.omega).unwrap();
+            assert!(r.lifted, "deeper pinch demonstration on object {} does not lift", d.object_id);
+        }
+        assert_eq!(demonstration_schedule_with(12, 0.0), base);
+    }
+
+    #[test]
     fn canonical_demonstrations_keep_the_grasp_in_the_world_frame() {
         // World position of an object-frame point: R_z(yaw)·p + (x, y).
         let world = |pose: &ObjectPose, p: [f64; 3]| {
