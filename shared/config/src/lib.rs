@@ -258,6 +258,10 @@ pub struct GraspConfig {
     /// part): the demonstrations' ω, hence D_k and the lower-level policy fitted to it, start
     /// that much lower. 0 (default): the planner's pinch.
     pub pinch_demo_depth: f64,
+    /// The pinch objects the pinch demonstrations are made on (six each, in this order; the
+    /// physics checks they are pinch objects). Empty (default): the type's first two, the small
+    /// box and the small cylinder.
+    pub pinch_demo_objects: Vec<u32>,
 }
 
 impl Default for GraspConfig {
@@ -293,6 +297,7 @@ impl Default for GraspConfig {
             part_keep_margin: -1.0,
             learning_parts: true,
             pinch_demo_depth: 0.0,
+            pinch_demo_objects: Vec::new(),
         }
     }
 }
@@ -972,6 +977,12 @@ impl Config {
         if g.pinch_demo_depth > 0.02 {
             bad("grasp.pinch_demo_depth", format!("{} m would put the pads into the table", g.pinch_demo_depth))?;
         }
+        if !g.pinch_demo_objects.is_empty() && 6 * g.pinch_demo_objects.len() < g.demonstrations_per_type as usize {
+            bad(
+                "grasp.pinch_demo_objects",
+                format!("{} objects give {} demonstrations, fewer than demonstrations_per_type = {}", g.pinch_demo_objects.len(), 6 * g.pinch_demo_objects.len(), g.demonstrations_per_type),
+            )?;
+        }
         if !(1..=64).contains(&g.icp_threads) {
             bad("grasp.icp_threads", format!("must be in 1..=64, got {}", g.icp_threads))?;
         }
@@ -1159,6 +1170,7 @@ mod tests {
             ("[grasp]\nicp_prefilter_source_radius = -0.001\n", "grasp.icp_prefilter_source_radius"),
             ("[grasp]\npinch_demo_depth = -0.001\n", "grasp.pinch_demo_depth"),
             ("[grasp]\npinch_demo_depth = 0.05\n", "grasp.pinch_demo_depth"),
+            ("[grasp]\npinch_demo_objects = [2]\n", "grasp.pinch_demo_objects"),
             ("[gating]\nicp_type_margin = nan\n", "gating.icp_type_margin"),
             ("[grasp]\nicp_part_prefilter = -1\n", "grasp.icp_part_prefilter"),
             ("[grasp]\nicp_part_prefilter = 2.5\n", "grasp.icp_part_prefilter"),
