@@ -135,11 +135,13 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     c.learner.min_std = default.learner.min_std;
     same(&c, &load("grasp_gate_frozen_exact.toml"), "grasp_std3.toml against grasp_gate_frozen_exact.toml");
     // Session 13's levers on grasp.toml: the lower level's noise floor and deeper pinch demonstrations.
-    let levers13: [(&str, fn(&mut Config)); 4] = [
+    let levers13: [(&str, fn(&mut Config)); 6] = [
         ("grasp_std1.toml", |c| c.learner.min_std = 0.001),
         ("grasp_std1_5.toml", |c| c.learner.min_std = 0.0015),
         ("grasp_deep4.toml", |c| c.grasp.pinch_demo_depth = 0.004),
         ("grasp_deep4_std1_5.toml", |c| (c.grasp.pinch_demo_depth, c.learner.min_std) = (0.004, 0.0015)),
+        ("grasp_demo02.toml", |c| c.grasp.pinch_demo_objects = vec![0, 2]),
+        ("grasp_demo02_std1_5.toml", |c| (c.grasp.pinch_demo_objects, c.learner.min_std) = (vec![0, 2], 0.0015)),
     ];
     for (name, lever) in levers13 {
         let mut expected = default.clone();
@@ -147,7 +149,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
         assert_ne!(format!("{expected:?}"), format!("{default:?}"), "{name}: the lever changes something");
         same(&load(name), &expected, name);
     }
-    assert_eq!(paper.grasp.pinch_demo_depth, 0.0, "the planner's own pinch demonstrations");
+    assert_eq!((paper.grasp.pinch_demo_depth, paper.grasp.pinch_demo_objects.len()), (0.0, 0), "the planner's own pinch demonstrations");
     let levers: [(&str, fn(&mut Config)); 8] = [
         ("grasp_gate.toml", |c| c.gating.icp_type_margin = 0.0),
         ("grasp_frozen.toml", |c| c.grasp.learning_parts = false),

@@ -76,9 +76,9 @@ pub struct GraspSettings {
     pub demonstrations_per_type: usize,
     /// The outcome o a rollout reports (`grasp.outcome`).
     pub outcome: prefhrl_grasp::OutcomeKind,
-    /// The pinch demonstrations' extra palm depth, m (`grasp.pinch_demo_depth`;
-    /// [`prefhrl_grasp::demonstrations_with`]).
-    pub pinch_demo_depth: f64,
+    /// How the demonstrations differ from the planner's own (`grasp.pinch_demo_depth`,
+    /// `grasp.pinch_demo_objects`; [`prefhrl_grasp::DemoPlan`]).
+    pub demo_plan: prefhrl_grasp::DemoPlan,
 }
 
 impl Default for GraspSettings {
@@ -103,13 +103,13 @@ impl GraspSettings {
                 prefhrl_config::GraspOutcome::Tasks => prefhrl_grasp::OutcomeKind::Tasks,
                 prefhrl_config::GraspOutcome::Hand => prefhrl_grasp::OutcomeKind::Hand,
             },
-            pinch_demo_depth: g.pinch_demo_depth,
+            demo_plan: prefhrl_grasp::DemoPlan { pinch_depth: g.pinch_demo_depth, pinch_objects: g.pinch_demo_objects.clone() },
         }
     }
 
     /// The run's demonstrations in episode order ([`prefhrl_grasp::demonstration_schedule_with`]).
     pub fn demonstrations(&self) -> Vec<Demonstration> {
-        demonstration_schedule_with(self.demonstrations_per_type, self.pinch_demo_depth)
+        demonstration_schedule_with(self.demonstrations_per_type, &self.demo_plan)
     }
 
     /// The simulator's parameters for these settings.
@@ -161,6 +161,9 @@ impl GraspPhysics {
         anyhow::ensure!(!settings.objects.is_empty(), "grasp.objects is empty");
         for &id in &settings.objects {
             prefhrl_grasp::object(id)?;
+        }
+        for &id in &settings.demo_plan.pinch_objects {
+            anyhow::ensure!(prefhrl_grasp::object(id)?.grasp_type == GraspType::Pinch, "grasp.pinch_demo_objects: object {id} is not a pinch object");
         }
         let demos = settings.demonstrations();
         anyhow::ensure!(

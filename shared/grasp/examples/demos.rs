@@ -1,13 +1,19 @@
-//! Runs every demonstration and prints its outcome.
+//! Runs every demonstration (canonical form) and prints its outcome:
+//! `demos [PINCH_DEPTH [PINCH_OBJECT…]]` (grasp.pinch_demo_depth, grasp.pinch_demo_objects).
 use prefhrl_grasp::*;
 
 fn main() {
     let params = GraspParams::default();
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let plan = DemoPlan {
+        pinch_depth: args.first().and_then(|s| s.parse().ok()).unwrap_or(0.0),
+        pinch_objects: args.iter().skip(1).filter_map(|s| s.parse().ok()).collect(),
+    };
     let mut total = 0.0;
     let mut n = 0;
     for gt in GraspType::ALL {
         let mut lifted = 0;
-        let demos = demonstrations(gt);
+        let demos = demonstrations_of_with(gt, 12, &plan);
         for d in &demos {
             let r = rollout(&params, d.object_id, &d.pose, gt, &d.omega).unwrap();
             total += r.wall_time;

@@ -59,12 +59,12 @@ fn omega_distance(a: &[f64; 10], b: &[f64; 10]) -> f64 {
 /// pose is turned by −θ so that the grasp keeps its place in the world frame (and its contacts
 /// stay on the side of the object the camera sees).
 pub fn demonstrations_of(grasp_type: GraspType, per_type: usize) -> Vec<Demonstration> {
-    demonstrations_of_with(grasp_type, per_type, 0.0)
+    demonstrations_of_with(grasp_type, per_type, &crate::DemoPlan::default())
 }
 
-/// [`demonstrations_of`] on [`crate::demonstrations_with`]`(grasp_type, pinch_depth)`.
-pub fn demonstrations_of_with(grasp_type: GraspType, per_type: usize, pinch_depth: f64) -> Vec<Demonstration> {
-    let mut ds: Vec<Demonstration> = crate::demonstrations_with(grasp_type, pinch_depth).into_iter().take(per_type).collect();
+/// [`demonstrations_of`] on [`crate::demonstrations_with`]`(grasp_type, plan)`.
+pub fn demonstrations_of_with(grasp_type: GraspType, per_type: usize, plan: &crate::DemoPlan) -> Vec<Demonstration> {
+    let mut ds: Vec<Demonstration> = crate::demonstrations_with(grasp_type, plan).into_iter().take(per_type).collect();
     let Some(first) = ds.first().map(|d| d.omega) else { return ds };
     for d in &mut ds {
         let mut best = d.omega;
@@ -95,12 +95,12 @@ pub fn demonstrations_of_with(grasp_type: GraspType, per_type: usize, pinch_dept
 /// The demonstrations of a run in episode order (round-robin over the grasp types, module
 /// docs), with [`demonstrations_of`]'s quaternion signs.
 pub fn demonstration_schedule(per_type: usize) -> Vec<Demonstration> {
-    demonstration_schedule_with(per_type, 0.0)
+    demonstration_schedule_with(per_type, &crate::DemoPlan::default())
 }
 
-/// [`demonstration_schedule`] of [`demonstrations_of_with`]`(·, per_type, pinch_depth)`.
-pub fn demonstration_schedule_with(per_type: usize, pinch_depth: f64) -> Vec<Demonstration> {
-    let per: Vec<Vec<Demonstration>> = GraspType::ALL.iter().map(|&t| demonstrations_of_with(t, per_type, pinch_depth)).collect();
+/// [`demonstration_schedule`] of [`demonstrations_of_with`]`(·, per_type, plan)`.
+pub fn demonstration_schedule_with(per_type: usize, plan: &crate::DemoPlan) -> Vec<Demonstration> {
+    let per: Vec<Vec<Demonstration>> = GraspType::ALL.iter().map(|&t| demonstrations_of_with(t, per_type, plan)).collect();
     let n = per.iter().map(Vec::len).min().unwrap_or(0).min(per_type);
     let mut out = Vec::with_capacity(3 * n);
     for i in 0..n {
@@ -141,7 +141,8 @@ mod tests {
     fn deeper_pinch_demonstrations_are_the_planner_s_lowered_and_still_lift() {
         let depth = 0.004;
         let params = GraspParams::default();
-        let (base, deep) = (demonstration_schedule(12), demonstration_schedule_with(12, depth));
+        let plan = crate::DemoPlan { pinch_depth: depth, ..Default::default() };
+        let (base, deep) = (demonstration_schedule(12), demonstration_schedule_with(12, &plan));
         assert_eq!(base.len(), deep.len());
         for (b, d) in base.iter().zip(&deep) {
             assert_eq!((b.object_id, b.grasp_type), (d.object_id, d.grasp_type));
@@ -159,7 +160,7 @@ mod tests {
             let r = crate::rollout(&params, d.object_id, &d.pose, d.grasp_type, &d.omega).unwrap();
             assert!(r.lifted, "deeper pinch demonstration on object {} does not lift", d.object_id);
         }
-        assert_eq!(demonstration_schedule_with(12, 0.0), base);
+        assert_eq!(demonstration_schedule_with(12, &crate::DemoPlan::default()), base);
     }
 
     #[test]

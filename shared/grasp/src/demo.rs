@@ -168,19 +168,35 @@ fn variants(spec: &ObjectSpec, grasp_type: GraspType) -> [PlanVariant; 6] {
 /// The 12 demonstrations of a grasp type: six variants on each of the first two objects of
 /// the type, at fixed poses spread over the table.
 pub fn demonstrations(grasp_type: GraspType) -> Vec<Demonstration> {
-    demonstrations_with(grasp_type, 0.0)
+    demonstrations_with(grasp_type, &DemoPlan::default())
 }
 
-/// [`demonstrations`] with the pinch demonstrations' palm placed `pinch_depth` m deeper (every
-/// variant's height lowered by it; other grasp types unchanged). The planner's pinch puts the
-/// pad tips 5 mm below the top of a tall part; the policy fitted to those demonstrations then
-/// holds the 2 cm flat block, which is not demonstrated, near the pad tips' lower edge, where
-/// the hold keeps more than 5 contacts in only about half the lifts (docs/RESULTS.md "Issue 13,
-/// session 13").
-pub fn demonstrations_with(grasp_type: GraspType, pinch_depth: f64) -> Vec<Demonstration> {
-    let ids = objects_of_type(grasp_type);
+/// How the scripted planner's demonstrations differ from its defaults (grasp.pinch_demo_depth,
+/// grasp.pinch_demo_objects of the run configuration). `Default`: the planner's own.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct DemoPlan {
+    /// The pinch demonstrations' palm placed this much deeper, m (every variant's height
+    /// lowered by it; other grasp types unchanged). The planner's pinch puts the pad tips 5 mm
+    /// below the top of a tall part.
+    pub pinch_depth: f64,
+    /// The objects the pinch demonstrations are made on (six variants each, in this order);
+    /// empty: the type's first two (the small box and the small cylinder). The policy fitted to
+    /// the default demonstrations holds the 2 cm flat block, which they never show, at the tall
+    /// parts' palm height, near the pad tips' lower edge, where the hold keeps more than 5
+    /// contacts in only about half the lifts (docs/RESULTS.md "Issue 13, session 13").
+    pub pinch_objects: Vec<u32>,
+}
+
+/// [`demonstrations`] under `plan` ([`DemoPlan`]).
+pub fn demonstrations_with(grasp_type: GraspType, plan: &DemoPlan) -> Vec<Demonstration> {
+    let ids = if grasp_type == GraspType::Pinch && !plan.pinch_objects.is_empty() {
+        plan.pinch_objects.clone()
+    } else {
+        objects_of_type(grasp_type).into_iter().take(2).collect()
+    };
+    let pinch_depth = if grasp_type == GraspType::Pinch { plan.pinch_depth } else { 0.0 };
     let mut out = Vec::with_capacity(DEMOS_PER_TYPE);
-    for (j, &id) in ids.iter().take(2).enumerate() {
+    for (j, &id) in ids.iter().enumerate() {
         let Ok(spec) = object(id) else { continue };
         for (k, v) in variants(spec, grasp_type).iter().enumerate() {
             let n = (j * 6 + k) as f64;
@@ -189,7 +205,7 @@ pub fn demonstrations_with(grasp_type: GraspType, pinch_depth: f64) -> Vec<Demon
                 y: 0.08 * (1.3 * n + 0.1).cos(),
                 yaw: (2.1 * n).sin() * std::f64::consts::PI,
             };
-            let v = if grasp_type == GraspType::Pinch { PlanVariant { height: v.height - pinch_depth, ..*v } } else { *v };
+            let v = PlanVariant { height: v.height - pinch_depth, ..*v };
             if let Ok(omega) = plan_grasp(id, grasp_type, &v) {
                 out.push(Demonstration { object_id: id, pose, grasp_type, omega });
             }

@@ -74,7 +74,7 @@ pub use canonical::{demonstration_schedule, demonstration_schedule_with, demonst
 pub use contacts::{demonstration_location, finger_contact_centres, surface_normal};
 pub use camera::{depth_cloud, depth_cloud_with_normals, CameraParams, CloudPoint};
 pub use demo::{
-    demonstrations, demonstrations_with, omega_object_to_world, omega_world_to_object, plan_grasp, Demonstration,
+    demonstrations, demonstrations_with, DemoPlan, omega_object_to_world, omega_world_to_object, plan_grasp, Demonstration,
     PlanVariant,
 };
 pub use error::GraspError;
