@@ -406,6 +406,24 @@ mod tests {
     }
 
     #[test]
+    fn the_pinch_demonstrations_are_made_on_the_configured_pinch_objects() {
+        let mut c = Config::default();
+        c.run.task = prefhrl_config::Task::Grasp;
+        let pinch_objects = |c: &Config| -> Vec<u32> {
+            GraspSettings::from_config(c).demonstrations().iter().filter(|d| d.grasp_type == GraspType::Pinch).map(|d| d.object_id).collect()
+        };
+        assert_eq!(pinch_objects(&c), [0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1], "default: the small box and the small cylinder");
+        c.grasp.pinch_demo_objects = vec![0, 2];
+        assert_eq!(pinch_objects(&c), [0, 0, 0, 0, 0, 0, 2, 2, 2, 2, 2, 2]);
+        assert!(GraspPhysics::new(&c, 1).is_ok());
+        // The other types' demonstrations do not change.
+        let others = |c: &Config| -> Vec<Demonstration> { GraspSettings::from_config(c).demonstrations().into_iter().filter(|d| d.grasp_type != GraspType::Pinch).collect() };
+        assert_eq!(others(&c), others(&Config::default()));
+        c.grasp.pinch_demo_objects = vec![0, 4];
+        assert!(GraspPhysics::new(&c, 1).is_err(), "the large cylinder is no pinch object");
+    }
+
+    #[test]
     fn scenes_of_the_next_f_episodes_are_out_ahead_and_the_same_for_every_f() {
         let one = run_with_in_flight(1, 4);
         let three = run_with_in_flight(3, 4);
