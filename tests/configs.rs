@@ -138,7 +138,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     same(&c, &s12, "grasp_person.toml against grasp_s12.toml");
     let mut c = load("grasp_std3.toml");
     assert_eq!(c.learner.min_std, 0.003);
-    c.learner.min_std = default.learner.min_std;
+    c.learner.min_std = s12.learner.min_std;
     same(&c, &load("grasp_gate_frozen_exact.toml"), "grasp_std3.toml against grasp_gate_frozen_exact.toml");
     // Session 13's levers on grasp.toml: the lower level's noise floor and deeper pinch demonstrations.
     let levers13: [(&str, fn(&mut Config)); 4] = [
