@@ -105,10 +105,10 @@ fn shipped_configs_validate() {
 }
 
 /// configs/grasp_paper.toml is the paper's method (Eq. 18's score alone, every successful
-/// grasp's contact part kept, the outcome of docs/TASKS.md); configs/grasp_s12.toml (only the
-/// demonstrations' parts, the exact search), configs/grasp.toml (grasp_s12 with min_std 1.5 mm)
-/// and the grasp levers differ from them only in the settings their headers name, and
-/// configs/grasp_person.toml from grasp_s12.toml only in the query settings.
+/// grasp's contact part kept, the outcome of docs/TASKS.md); configs/grasp.toml (only the
+/// demonstrations' parts, the exact search) and the grasp
+/// levers differ from them only in the settings their headers name, and configs/grasp_person.toml
+/// from grasp.toml only in the query settings.
 fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path) {
     use prefhrl_config::{Config, GraspOutcome, Task};
     let load = |name: &str| Config::load(&dir.join(name)).unwrap();
@@ -121,34 +121,29 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     assert_eq!(paper.grasp.outcome, GraspOutcome::Tasks, "the outcome of docs/TASKS.md");
     assert_eq!(paper.grasp.icp_prefilter_source_radius, 0.0);
     assert_eq!(paper.orm.lambda, 0.0, "every pair of subsequent outcomes queried");
-    let s12 = load("grasp_s12.toml");
-    let mut c = s12.clone();
-    assert_eq!((c.grasp.learning_parts, c.grasp.icp_part_prefilter), (false, 0));
-    (c.grasp.learning_parts, c.grasp.icp_part_prefilter) = (true, paper.grasp.icp_part_prefilter);
-    same(&c, &paper, "grasp_s12.toml against grasp_paper.toml");
-    // The default since session 13: session 12's with the lower level's floor at 1.5 mm.
     let default = load("grasp.toml");
     let mut c = default.clone();
-    assert_eq!(c.learner.min_std, 0.0015);
-    c.learner.min_std = s12.learner.min_std;
-    same(&c, &s12, "grasp.toml against grasp_s12.toml");
+    assert_eq!((c.grasp.learning_parts, c.grasp.icp_part_prefilter), (false, 0));
+    (c.grasp.learning_parts, c.grasp.icp_part_prefilter) = (true, paper.grasp.icp_part_prefilter);
+    same(&c, &paper, "grasp.toml against grasp_paper.toml");
     let mut c = load("grasp_person.toml");
     assert_eq!(c.orm.max_queries, 40);
-    c.orm = s12.orm.clone();
-    same(&c, &s12, "grasp_person.toml against grasp_s12.toml");
+    c.orm = default.orm.clone();
+    same(&c, &default, "grasp_person.toml against grasp.toml");
     let mut c = load("grasp_std3.toml");
     assert_eq!(c.learner.min_std, 0.003);
-    c.learner.min_std = s12.learner.min_std;
+    c.learner.min_std = default.learner.min_std;
     same(&c, &load("grasp_gate_frozen_exact.toml"), "grasp_std3.toml against grasp_gate_frozen_exact.toml");
     // Session 13's levers on grasp.toml: the lower level's noise floor and deeper pinch demonstrations.
-    let levers13: [(&str, fn(&mut Config)); 4] = [
+    let levers13: [(&str, fn(&mut Config)); 5] = [
         ("grasp_std1.toml", |c| c.learner.min_std = 0.001),
+        ("grasp_std1_5.toml", |c| c.learner.min_std = 0.0015),
         ("grasp_deep4.toml", |c| c.grasp.pinch_demo_depth = 0.004),
         ("grasp_demo02.toml", |c| c.grasp.pinch_demo_objects = vec![0, 2]),
         ("grasp_deep4_std1_5.toml", |c| (c.grasp.pinch_demo_depth, c.learner.min_std) = (0.004, 0.0015)),
     ];
     for (name, lever) in levers13 {
-        let mut expected = s12.clone();
+        let mut expected = default.clone();
         lever(&mut expected);
         assert_ne!(format!("{expected:?}"), format!("{default:?}"), "{name}: the lever changes something");
         same(&load(name), &expected, name);
