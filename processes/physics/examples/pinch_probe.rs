@@ -42,7 +42,7 @@ fn main() -> anyhow::Result<()> {
         let mut lines = text.lines();
         let header: Vec<&str> = lines.next().context("empty episodes.csv")?.split(',').collect();
         let col = |name: &str| header.iter().position(|h| *h == name).with_context(|| format!("no column {name}"));
-        let (c_opt, c_exec, c_obj) = (col("option")?, col("executed_0")?, col("object")?);
+        let (c_opt, c_exec) = (col("option")?, col("executed_0")?);
         let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(seed, ProcessId::Physics));
         for (e, line) in lines.enumerate() {
             let f: Vec<&str> = line.split(',').collect();
