@@ -1,7 +1,9 @@
 //! How sensitive the pinches of a grasp run are to ω: re-executes every learning pinch of the
 //! small box (0) and the flat block (2) of the runs (as `grasp_failures` does) and, for each,
 //! K copies with the palm (p_pre and p_grasp together) shifted by N(0, σ²) per axis (m), and the
-//! variants with the palm lowered by 1, 2, 3 mm or the palm turned about world z by ±2°.
+//! variants with the palm lowered by 1, 2, 3 mm or raised by 2 mm, or turned about world z by +2°,
+//! −2° or +4° about the pinch line (which stays where it was). Prints, per object and recorded
+//! outcome, how many of each variant lift.
 //!
 //!     cargo run --release -p prefhrl-physics --example pinch_probe -- CONFIG SIGMA K RUN_DIR [RUN_DIR…]
 use anyhow::{Context, bail};
