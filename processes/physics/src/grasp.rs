@@ -54,7 +54,7 @@
 use std::collections::VecDeque;
 
 use prefhrl_config::Config;
-use prefhrl_grasp::{Demonstration, GraspParams, GraspType, ObjectPose, demonstration_location, demonstration_schedule};
+use prefhrl_grasp::{Demonstration, GraspParams, GraspType, ObjectPose, demonstration_location, demonstration_schedule_with};
 use prefhrl_protocol::*;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -76,6 +76,9 @@ pub struct GraspSettings {
     pub demonstrations_per_type: usize,
     /// The outcome o a rollout reports (`grasp.outcome`).
     pub outcome: prefhrl_grasp::OutcomeKind,
+    /// How the demonstrations differ from the planner's own (`grasp.pinch_demo_depth`,
+    /// `grasp.pinch_demo_objects`; [`prefhrl_grasp::DemoPlan`]).
+    pub demo_plan: prefhrl_grasp::DemoPlan,
 }
 
 impl Default for GraspSettings {
@@ -100,7 +103,13 @@ impl GraspSettings {
                 prefhrl_config::GraspOutcome::Tasks => prefhrl_grasp::OutcomeKind::Tasks,
                 prefhrl_config::GraspOutcome::Hand => prefhrl_grasp::OutcomeKind::Hand,
             },
+            demo_plan: prefhrl_grasp::DemoPlan { pinch_depth: g.pinch_demo_depth, pinch_objects: g.pinch_demo_objects.clone() },
         }
+    }
+
+    /// The run's demonstrations in episode order ([`prefhrl_grasp::demonstration_schedule_with`]).
+    pub fn demonstrations(&self) -> Vec<Demonstration> {
+        demonstration_schedule_with(self.demonstrations_per_type, &self.demo_plan)
     }
 
     /// The simulator's parameters for these settings.
@@ -153,7 +162,10 @@ impl GraspPhysics {
         for &id in &settings.objects {
             prefhrl_grasp::object(id)?;
         }
-        let demos = demonstration_schedule(settings.demonstrations_per_type);
+        for &id in &settings.demo_plan.pinch_objects {
+            anyhow::ensure!(prefhrl_grasp::object(id)?.grasp_type == GraspType::Pinch, "grasp.pinch_demo_objects: object {id} is not a pinch object");
+        }
+        let demos = settings.demonstrations();
         anyhow::ensure!(
             demos.len() as u64 == config.initial_episodes(),
             "physics: {} demonstrations available, the configuration expects {}",
@@ -391,6 +403,24 @@ mod tests {
         }
         assert!(m.finished());
         sent(&out)
+    }
+
+    #[test]
+    fn the_pinch_demonstrations_are_made_on_the_configured_pinch_objects() {
+        let mut c = Config::default();
+        c.run.task = prefhrl_config::Task::Grasp;
+        let pinch_objects = |c: &Config| -> Vec<u32> {
+            GraspSettings::from_config(c).demonstrations().iter().filter(|d| d.grasp_type == GraspType::Pinch).map(|d| d.object_id).collect()
+        };
+        assert_eq!(pinch_objects(&c), [0, 0, 0, 0, 0, 0, 1, 1, 1, 1, 1, 1], "default: the small box and the small cylinder");
+        c.grasp.pinch_demo_objects = vec![0, 2];
+        assert_eq!(pinch_objects(&c), [0, 0, 0, 0, 0, 0, 2, 2, 2, 2, 2, 2]);
+        assert!(GraspPhysics::new(&c, 1).is_ok());
+        // The other types' demonstrations do not change.
+        let others = |c: &Config| -> Vec<Demonstration> { GraspSettings::from_config(c).demonstrations().into_iter().filter(|d| d.grasp_type != GraspType::Pinch).collect() };
+        assert_eq!(others(&c), others(&Config::default()));
+        c.grasp.pinch_demo_objects = vec![0, 4];
+        assert!(GraspPhysics::new(&c, 1).is_err(), "the large cylinder is no pinch object");
     }
 
     #[test]

@@ -59,7 +59,12 @@ fn omega_distance(a: &[f64; 10], b: &[f64; 10]) -> f64 {
 /// pose is turned by −θ so that the grasp keeps its place in the world frame (and its contacts
 /// stay on the side of the object the camera sees).
 pub fn demonstrations_of(grasp_type: GraspType, per_type: usize) -> Vec<Demonstration> {
-    let mut ds: Vec<Demonstration> = crate::demonstrations(grasp_type).into_iter().take(per_type).collect();
+    demonstrations_of_with(grasp_type, per_type, &crate::DemoPlan::default())
+}
+
+/// [`demonstrations_of`] on [`crate::demonstrations_with`]`(grasp_type, plan)`.
+pub fn demonstrations_of_with(grasp_type: GraspType, per_type: usize, plan: &crate::DemoPlan) -> Vec<Demonstration> {
+    let mut ds: Vec<Demonstration> = crate::demonstrations_with(grasp_type, plan).into_iter().take(per_type).collect();
     let Some(first) = ds.first().map(|d| d.omega) else { return ds };
     for d in &mut ds {
         let mut best = d.omega;
@@ -90,7 +95,12 @@ pub fn demonstrations_of(grasp_type: GraspType, per_type: usize) -> Vec<Demonstr
 /// The demonstrations of a run in episode order (round-robin over the grasp types, module
 /// docs), with [`demonstrations_of`]'s quaternion signs.
 pub fn demonstration_schedule(per_type: usize) -> Vec<Demonstration> {
-    let per: Vec<Vec<Demonstration>> = GraspType::ALL.iter().map(|&t| demonstrations_of(t, per_type)).collect();
+    demonstration_schedule_with(per_type, &crate::DemoPlan::default())
+}
+
+/// [`demonstration_schedule`] of [`demonstrations_of_with`]`(·, per_type, plan)`.
+pub fn demonstration_schedule_with(per_type: usize, plan: &crate::DemoPlan) -> Vec<Demonstration> {
+    let per: Vec<Vec<Demonstration>> = GraspType::ALL.iter().map(|&t| demonstrations_of_with(t, per_type, plan)).collect();
     let n = per.iter().map(Vec::len).min().unwrap_or(0).min(per_type);
     let mut out = Vec::with_capacity(3 * n);
     for i in 0..n {
@@ -125,6 +135,32 @@ mod tests {
                 assert!(r.lifted, "{t:?} on object {}: canonical demonstration does not lift", d.object_id);
             }
         }
+    }
+
+    #[test]
+    fn deeper_pinch_demonstrations_are_the_planner_s_lowered_and_still_lift() {
+        let depth = 0.004;
+        let params = GraspParams::default();
+        let plan = crate::DemoPlan { pinch_depth: depth, ..Default::default() };
+        let (base, deep) = (demonstration_schedule(12), demonstration_schedule_with(12, &plan));
+        assert_eq!(base.len(), deep.len());
+        for (b, d) in base.iter().zip(&deep) {
+            assert_eq!((b.object_id, b.grasp_type), (d.object_id, d.grasp_type));
+            if b.grasp_type != GraspType::Pinch {
+                assert_eq!(b, d, "only the pinch demonstrations change");
+                continue;
+            }
+            // Palm from above: p_pre and p_grasp lowered by the depth, all else the same.
+            for i in [2, 5] {
+                assert!((b.omega[i] - d.omega[i] - depth).abs() < 1e-12, "object {}: z[{i}] {} -> {}", b.object_id, b.omega[i], d.omega[i]);
+            }
+            for i in [0, 1, 3, 4, 6, 7, 8, 9] {
+                assert!((b.omega[i] - d.omega[i]).abs() < 1e-12, "object {}: omega[{i}] changed", b.object_id);
+            }
+            let r = crate::rollout(&params, d.object_id, &d.pose, d.grasp_type, &d.omega).unwrap();
+            assert!(r.lifted, "deeper pinch demonstration on object {} does not lift", d.object_id);
+        }
+        assert_eq!(demonstration_schedule_with(12, &crate::DemoPlan::default()), base);
     }
 
     #[test]
