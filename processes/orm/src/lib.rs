@@ -27,7 +27,11 @@
 //! regardless of λ; `orm.initial_sigma_f` and `orm.initial_lengthscales_from_span` set the prior
 //! before the first hyper-parameter fit (σ_f, and ℓ_d = span of the outcomes so far);
 //! `orm.hyper_at_preferences` adds fits when the preference count reaches given values;
-//! `orm.lengthscale_span_bounds` bounds the fitted ℓ_d by multiples of the outcome span.
+//! `orm.lengthscale_span_bounds` bounds the fitted ℓ_d by multiples of the outcome span;
+//! `orm.pair = "most_informative"` with `orm.information = "predictive"` picks the partner from
+//! a pool by the answer's mutual information, and `orm.question_trend_std` widens that
+//! information's variance where the fit pruned a slope (docs/ARCHITECTURE.md, "The reward
+//! model's trend and its questions").
 //! Scale of the criterion: the Laplace expected KL of one probit preference is 0.3 nats only
 //! when the prior std of the utility difference is ≳ 2.2 × the preference noise, 0.9 nats only
 //! at ≈ 100 × (exactly: ≤ ln 2), so λ ∈ {0.3, 0.5, 0.9} in nats asks few queries once the
