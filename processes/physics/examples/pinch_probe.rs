@@ -9,7 +9,7 @@
 use anyhow::{Context, bail};
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use prefhrl_config::Config;
-use prefhrl_grasp::{ObjectPose, depth_cloud, rollout, GraspType};
+use prefhrl_grasp::{depth_cloud, rollout, GraspType};
 use prefhrl_physics::grasp::GraspSettings;
 use prefhrl_protocol::{ProcessId, stream_seed};
 use rand::{RngExt, SeedableRng};
@@ -51,16 +51,7 @@ fn main() -> anyhow::Result<()> {
             let demo = demos.get(e).copied();
             let (object_id, pose) = match demo {
                 Some(d) => (d.object_id, d.pose),
-                None => {
-                    let s = &settings;
-                    let id = s.objects[rng.random_range(0..s.objects.len())];
-                    let [xl, xh] = s.position_range;
-                    let [yl, yh] = s.yaw_range;
-                    let x = if xh > xl { rng.random_range(xl..xh) } else { xl };
-                    let y = if xh > xl { rng.random_range(xl..xh) } else { xl };
-                    let yaw = if yh > yl { rng.random_range(yl..yh) } else { yl };
-                    (id, ObjectPose::new(x, y, yaw))
-                }
+                None => settings.draw_learning_scene(&mut rng),
             };
             let _ = depth_cloud(&params, object_id, &pose, &mut rng)?;
             let option: usize = f[c_opt].parse()?;

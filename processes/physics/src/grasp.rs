@@ -107,6 +107,19 @@ impl GraspSettings {
         }
     }
 
+    /// The object and pose of a learning rollout's scene, drawn from `rng` in the order physics
+    /// draws them (object id from `objects`, x and y from `position_range`, yaw from
+    /// `yaw_range`); the examples that replay a run's scenes call the same draw.
+    pub fn draw_learning_scene(&self, rng: &mut impl RngExt) -> (u32, ObjectPose) {
+        let id = self.objects[rng.random_range(0..self.objects.len())];
+        let [xl, xh] = self.position_range;
+        let [yl, yh] = self.yaw_range;
+        let x = if xh > xl { rng.random_range(xl..xh) } else { xl };
+        let y = if xh > xl { rng.random_range(xl..xh) } else { xl };
+        let yaw = if yh > yl { rng.random_range(yl..yh) } else { yl };
+        (id, ObjectPose::new(x, y, yaw))
+    }
+
     /// The run's demonstrations in episode order ([`prefhrl_grasp::demonstration_schedule_with`]).
     pub fn demonstrations(&self) -> Vec<Demonstration> {
         demonstration_schedule_with(self.demonstrations_per_type, &self.demo_plan)
@@ -210,14 +223,8 @@ impl GraspPhysics {
         let (object_id, pose, forced) = match demo {
             Some(d) => (d.object_id, d.pose, Some(d.grasp_type.index() as u32)),
             None => {
-                let s = &self.settings;
-                let id = s.objects[self.rng.random_range(0..s.objects.len())];
-                let [xl, xh] = s.position_range;
-                let [yl, yh] = s.yaw_range;
-                let x = if xh > xl { self.rng.random_range(xl..xh) } else { xl };
-                let y = if xh > xl { self.rng.random_range(xl..xh) } else { xl };
-                let yaw = if yh > yl { self.rng.random_range(yl..yh) } else { yl };
-                (id, ObjectPose::new(x, y, yaw), None)
+                let (id, pose) = self.settings.draw_learning_scene(&mut self.rng);
+                (id, pose, None)
             }
         };
         let cloud = match prefhrl_grasp::depth_cloud(&self.params, object_id, &pose, &mut self.rng) {
