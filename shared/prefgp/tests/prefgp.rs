@@ -556,15 +556,22 @@ fn compared_spans(gp: &PreferenceGp) -> [f64; 2] {
     [hi[0] - lo[0], hi[1] - lo[1]]
 }
 
+/// 150 preferences over 60 outcomes in [0, 1]² from `utility` (seed `seed`), the linear kernel
+/// switched on with unit slope stds (the set-up of the linear-slope tests below).
+fn with_unit_slopes(utility: &dyn Fn(&[f64]) -> f64, seed: u64) -> PreferenceGp {
+    let (mut gp, _, _) = synthetic(2, 60, 150, utility, seed);
+    let h = gp.hyper().clone();
+    gp.set_hyper(PreferenceHyper { linear: vec![1.0, 1.0], ..h }).unwrap();
+    gp
+}
+
 /// `HyperOptions::tie_linear`: one fitted scale w for every slope, w_d = w / span_d; the fit
 /// raises the evidence from its start, and a dimension with a weak effect keeps the shared
 /// scale instead of being pruned.
 #[test]
 fn tied_linear_slopes_share_one_scale() {
     let weak = |x: &[f64]| 3.0 * x[0] - 0.3 * x[1];
-    let (mut gp, _, _) = synthetic(2, 60, 150, &weak, 9);
-    let h = gp.hyper().clone();
-    gp.set_hyper(PreferenceHyper { linear: vec![1.0, 1.0], ..h }).unwrap();
+    let mut gp = with_unit_slopes(&weak, 9);
     let start = gp.log_evidence();
     let rep = gp.fit_hyperparameters(&HyperOptions { tie_linear: true, ..HyperOptions::default() }).unwrap();
     assert!(rep.log_evidence >= start, "{} < {start}", rep.log_evidence);
@@ -581,9 +588,7 @@ fn tied_linear_slopes_share_one_scale() {
 #[test]
 fn the_linear_floor_bounds_every_slope_scale() {
     let weak = |x: &[f64]| 3.0 * x[0] - 0.05 * x[1];
-    let (mut gp, _, _) = synthetic(2, 60, 150, &weak, 10);
-    let h = gp.hyper().clone();
-    gp.set_hyper(PreferenceHyper { linear: vec![1.0, 1.0], ..h }).unwrap();
+    let mut gp = with_unit_slopes(&weak, 10);
     let floor = 0.3;
     let rep = gp.clone().fit_hyperparameters(&HyperOptions { linear_floor: floor, ..HyperOptions::default() }).unwrap();
     let span = compared_spans(&gp);
@@ -605,9 +610,7 @@ fn the_linear_floor_bounds_every_slope_scale() {
 #[test]
 fn a_question_trend_widens_the_pruned_dimension() {
     let weak = |x: &[f64]| 3.0 * x[0] - 0.05 * x[1];
-    let (mut gp, _, _) = synthetic(2, 60, 150, &weak, 10);
-    let h = gp.hyper().clone();
-    gp.set_hyper(PreferenceHyper { linear: vec![1.0, 1.0], ..h }).unwrap();
+    let mut gp = with_unit_slopes(&weak, 10);
     gp.fit_hyperparameters(&HyperOptions::default()).unwrap();
     let pruned = gp.hyper().linear.clone();
     let span = compared_spans(&gp);
