@@ -228,13 +228,7 @@ mod tests {
     /// feature by feature in order, then the weights, f and KL).
     #[test]
     fn the_column_evaluation_is_the_row_loop_bit_for_bit() {
-        let mut state = 0x2545f4914f6cdd1du64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = crate::update::xorshift_values(0x2545f4914f6cdd1du64);
         for (n, k) in [(1usize, 0usize), (7, 3), (1037, 9), (64, 16)] {
             let r: Vec<f64> = (0..n).map(|_| 3.0 * next()).collect();
             let phi: Vec<f64> = (0..n * k).map(|_| next()).collect();

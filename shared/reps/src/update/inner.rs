@@ -247,13 +247,7 @@ mod tests {
 
     fn hessian_bits_for(k: usize) {
         let n = 257;
-        let mut state = 0x9e3779b97f4a7c15u64;
-        let mut next = || {
-            state ^= state << 13;
-            state ^= state >> 7;
-            state ^= state << 17;
-            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
-        };
+        let mut next = crate::update::xorshift_values(0x9e3779b97f4a7c15u64);
         let phi: Vec<f64> = (0..n * k).map(|_| next()).collect();
         let mut p: Vec<f64> = (0..n).map(|_| next().abs()).collect();
         p[3] = 0.0;

@@ -50,6 +50,18 @@ mod weighted_ml;
 mod whiten;
 mod workspace;
 
+/// Test data for the bit-equality tests of the vectorised loops: a xorshift64 stream of values
+/// in [−0.5, 0.5) (no RNG crate, so the data never change with a dependency's version).
+#[cfg(test)]
+pub(crate) fn xorshift_values(mut state: u64) -> impl FnMut() -> f64 {
+    move || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+    }
+}
+
 pub use config::{CovarianceCorrection, RepsConfig, ValueFeatures};
 pub use dual::{kl_to_uniform, reps_dual};
 pub use report::RepsReport;
