@@ -35,7 +35,8 @@ use std::collections::BTreeMap;
 
 use prefhrl_ball::BallParams;
 use prefhrl_policy::surrogate;
-use prefhrl_config::{BetaConfig, Config, GpFit, OptionMean};
+use prefhrl_config::{BetaConfig, Config, ForwardModelKind, GpFit, OptionMean};
+use prefhrl_policy::ballistic::LandscapeSamples;
 use prefhrl_gp::{expected_ucb, BetaSchedule, GpConfig, GpRegression, Hyper, HyperFitOptions, MeanFunction, UcbScratch};
 use prefhrl_protocol::*;
 use prefhrl_reps::LinearGaussianPolicy;
@@ -96,6 +97,9 @@ pub struct GatingMachine {
     /// ball task's parameters for the forward model's input, each option's latest throws).
     model_based: Option<BallParams>,
     throw_windows: Vec<surrogate::ThrowWindow>,
+    /// `gating.forward_model = "ballistic"`: the observed ground, every option's hit points
+    /// (one ground for all); `None`: the quadratic models alone.
+    ground: Option<LandscapeSamples>,
     /// `gating.option_mean = "model"`: the upper level's mean term from the surrogate, which
     /// `latest` (its `surrogate` field) holds as of the last integrated episode.
     option_mean_model: bool,
@@ -179,6 +183,7 @@ impl GatingMachine {
             recent_throws: vec![std::collections::VecDeque::new(); dims.options as usize],
             forward_window: config.gating.forward_model_window as usize,
             throw_windows: vec![surrogate::ThrowWindow::local(config.gating.forward_model_window as usize, config.gating.forward_model_bandwidth); dims.options as usize],
+            ground: (config.gating.forward_model == ForwardModelKind::Ballistic).then(LandscapeSamples::new),
         })
     }
 
@@ -239,7 +244,7 @@ impl GatingMachine {
             let model_mean = match (&self.model_based, self.option_mean_model) {
                 (Some(params), true) if surrogate::can_score(&self.latest.surrogate, k) => {
                     let score = self.latest_score.get_or_insert_with(|| surrogate::OutcomeScore::of(&self.latest.surrogate));
-                    let model = surrogate::model_at(&self.latest.surrogate.forward[k], s[0]);
+                    let model = surrogate::model_at(&self.latest.surrogate.forward[k], s[0], params);
                     let scores: Vec<f64> = match (&*score, model) {
                         (Some(score), Some(model)) => omegas.chunks(w).filter_map(|om| surrogate::ball_score_with(&model, score, params, k, om, s[0], &mut phi)).collect(),
                         _ => Vec::new(),
@@ -355,6 +360,16 @@ impl GatingMachine {
                 Some(xm) if cf >= surrogate::BALL_CONTEXT_FREE_LEN => {
                     let c3: [f64; surrogate::BALL_CONTEXT_FREE_LEN] = std::array::from_fn(|j| o.context_free[j]);
                     self.throw_windows[k].push(o.context[0], xm, c3);
+                    if let Some(ground) = &mut self.ground {
+                        // A landing is a point of the ground, unless the ball was released at
+                        // or below it (then p_hit is the release point) or left the
+                        // landscape's range (then p_hit is its last point in the air).
+                        let (land, hit) = (&params.landscape, [c3[0], c3[1]]);
+                        let released_below = (hit[0] - xm[0]).abs() < 1e-12 && (hit[1] - xm[1]).abs() < 1e-12;
+                        if !released_below && hit[0] > land.x_min && hit[0] < land.x_max {
+                            ground.push(hit);
+                        }
+                    }
                     if self.bias_bandwidth > 0.0 {
                         let q = &mut self.recent_throws[k];
                         q.push_back((o.context[0], std::array::from_fn(|j| o.measured_omega[j]), [o.outcome[0], o.outcome[1]]));
@@ -366,7 +381,7 @@ impl GatingMachine {
                 _ => tracing::warn!(episode = e, context_free_len = cf, "outcome without a context-free part; the forward model skips it"),
             }
             if self.option_mean_model {
-                surrogate::fill_surrogate(&mut self.latest.surrogate, table, self.target_source.reads_ground_truth(), &self.throw_windows);
+                surrogate::fill_surrogate(&mut self.latest.surrogate, table, self.target_source.reads_ground_truth(), &self.throw_windows, self.ground.as_ref());
                 self.latest_score = None;
             }
         }
@@ -400,14 +415,14 @@ impl GatingMachine {
         let rows = if update { self.dataset_rows(table) } else { Vec::new() };
         let surrogate = update && self.model_based.is_some();
         let true_reward = self.target_source.reads_ground_truth();
-        let windows = &self.throw_windows;
+        let (windows, ground) = (&self.throw_windows, self.ground.as_ref());
         // With the model's option mean, `latest` already holds this episode's surrogate.
         let latest = self.option_mean_model.then_some(&self.latest.surrogate);
         out.publish::<Dataset>(e, |d| {
             if surrogate {
                 match latest {
                     Some(s) => d.surrogate = *s,
-                    None => surrogate::fill_surrogate(&mut d.surrogate, table, true_reward, windows),
+                    None => surrogate::fill_surrogate(&mut d.surrogate, table, true_reward, windows, ground),
                 }
             }
             d.update = update as u32;

@@ -47,7 +47,7 @@ fn main() -> anyhow::Result<()> {
         window.push(s, x, [c.p_hit[0], c.p_hit[1], c.v0]);
     }
     let mut d = Dataset::boxed_zeroed();
-    fill_surrogate(&mut d.surrogate, &RewardTable::boxed_zeroed(), true, &[window.clone(), window]);
+    fill_surrogate(&mut d.surrogate, &RewardTable::boxed_zeroed(), true, &[window.clone(), window], None);
     let base = RepsConfig { epsilon: 2.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
     let loose = RepsConfig { kl_tolerance: 0.05, inner_tolerance: 1e-6, ..base.clone() };
     let searches = [("tight (paper's tolerances)", base), ("loose (kl_tolerance 0.05, inner 1e-6)", loose)];

@@ -94,6 +94,10 @@ impl LearnerMachine {
                 reps: RepsConfig {
                     epsilon: config.learner.model_epsilon,
                     max_entropy_decrease: config.learner.model_max_entropy_decrease.is_finite().then_some(config.learner.model_max_entropy_decrease),
+                    entropy_bound_shape: match config.learner.model_entropy_bound {
+                        prefhrl_config::EntropyBound::Uniform => prefhrl_reps::EntropyBoundShape::Uniform,
+                        prefhrl_config::EntropyBound::TowardsPrevious => prefhrl_reps::EntropyBoundShape::TowardsPrevious,
+                    },
                     kl_tolerance: config.learner.model_kl_tolerance,
                     inner_tolerance: config.learner.model_inner_tolerance,
                     ..reps_config(config)

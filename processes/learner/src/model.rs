@@ -106,7 +106,7 @@ impl ModelSearch {
                 if current.sample_into(&[s], rng, &mut psi, &mut z, &mut slot.omega).is_err() {
                     continue;
                 }
-                let Some(model) = models[i].get_or_insert_with(|| model_at(forward, s)) else { continue };
+                let Some(model) = models[i].get_or_insert_with(|| model_at(forward, s, &self.params)) else { continue };
                 if let Some(r) = ball_score_with(model, &score, &self.params, k, &slot.omega, s, &mut phi) {
                     slot.reward = r;
                     used += 1;
@@ -167,7 +167,7 @@ mod tests {
         }
         let mut d = Dataset::boxed_zeroed();
         let table = RewardTable::boxed_zeroed();
-        fill_surrogate(&mut d.surrogate, &table, true, &[window.clone(), window]);
+        fill_surrogate(&mut d.surrogate, &table, true, &[window.clone(), window], None);
         let reps = RepsConfig { epsilon: 1.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
         let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None };
         let mut ws = RepsWorkspace::new();

@@ -506,6 +506,13 @@ pub struct GatingConfig {
     /// model that scores ω at context s is refitted with weights exp(−½ (s_i − s)²/h²) on the
     /// option's throws (window at most 256). 0: one global fit per option.
     pub forward_model_bandwidth: f64,
+    /// What predicts the context-free outcome (p_hit, v0) of an ω (not the paper; ball_throw
+    /// only): `quadratic`, a least-squares quadratic map of the arm's release state fitted to
+    /// the option's latest throws (it knows the arm, not the ball); `ballistic`, free flight
+    /// under gravity from the release state over the ground as the hit points seen so far show
+    /// it (piecewise linear through them; it knows the arm and free flight, learns the ground,
+    /// never the landscape's formula).
+    pub forward_model: ForwardModelKind,
     /// The mean term of the upper level's score E_ω[CGP-UCB(s, ω)] (Eq. 12): `gp`, the
     /// context-parameter GP's µ_R(s, ω) (the paper); `model`, R̄ of the outcome the forward
     /// model of `learner.model_iterations` predicts for ω at s (ball_throw only), which follows
@@ -548,6 +555,22 @@ pub enum GpFit {
     Legacy,
 }
 
+/// See [`LearnerConfig::model_entropy_bound`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EntropyBound {
+    Uniform,
+    TowardsPrevious,
+}
+
+/// See [`GatingConfig::forward_model`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ForwardModelKind {
+    Quadratic,
+    Ballistic,
+}
+
 /// See [`GatingConfig::option_mean`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -574,6 +597,7 @@ impl Default for GatingConfig {
             target_noise_from_model: 0.0,
             forward_model_window: 80,
             forward_model_bandwidth: 0.0,
+            forward_model: ForwardModelKind::Quadratic,
             option_mean: OptionMean::Gp,
             model_bias_bandwidth: 0.0,
             model_mean_prior_count: 0.0,
@@ -646,6 +670,11 @@ pub struct LearnerConfig {
     pub model_epsilon: f64,
     /// The entropy bound γ (nats) of each model iteration; inf: none.
     pub model_max_entropy_decrease: f64,
+    /// How the model iterations' entropy bound restores entropy (not the paper): `uniform`
+    /// scales the fitted Σ_ω by one factor, inflating the directions the reward does not select
+    /// (the arm's null space) each time it acts; `towards_previous` moves Σ_ω from the fit
+    /// towards the previous Σ_ω, so no direction grows beyond its previous spread.
+    pub model_entropy_bound: EntropyBound,
     /// The model iterations' C-REPS tolerances (the paper's update keeps its own): the KL bound
     /// is met to ε(1 − `model_kl_tolerance`) ≤ KL ≤ ε, and the inner dual problem is solved to a
     /// whitened gradient of `model_inner_tolerance`. Each iteration's samples are fresh model draws,
@@ -687,6 +716,7 @@ impl Default for LearnerConfig {
             model_samples: 1000,
             model_epsilon: 2.0,
             model_max_entropy_decrease: 0.2,
+            model_entropy_bound: EntropyBound::Uniform,
             model_kl_tolerance: 1e-3,
             model_inner_tolerance: 1e-10,
             model_warm_eta: false,
@@ -904,6 +934,9 @@ impl Config {
         nonneg("gating.model_mean_prior_count", c.gating.model_mean_prior_count)?;
         pos("gating.model_mean_bandwidth", c.gating.model_mean_bandwidth)?;
         pos("gating.action_spread", c.gating.action_spread)?;
+        if c.gating.forward_model == ForwardModelKind::Ballistic && c.run.task != Task::BallThrow {
+            bad("gating.forward_model", "\"ballistic\" needs a task with a context-free outcome (ball_throw); use \"quadratic\"")?;
+        }
         if c.gating.option_mean == OptionMean::Model && c.run.task != Task::BallThrow {
             bad("gating.option_mean", "\"model\" needs a task with a context-free outcome (ball_throw); use \"gp\"")?;
         }
@@ -935,6 +968,9 @@ impl Config {
             }
             if c.gating.forward_model_bandwidth > 0.0 && c.gating.forward_model_window as usize > PROTOCOL_MAX_FORWARD_THROWS {
                 bad("gating.forward_model_window", format!("must be ≤ {} with a local model (gating.forward_model_bandwidth > 0), got {}", PROTOCOL_MAX_FORWARD_THROWS, c.gating.forward_model_window))?;
+            }
+            if c.gating.forward_model == ForwardModelKind::Ballistic && c.gating.forward_model_bandwidth > 0.0 {
+                bad("gating.forward_model", format!("\"ballistic\" is one model for every context; it cannot be local (gating.forward_model_bandwidth = {}, use 0)", c.gating.forward_model_bandwidth))?;
             }
         }
         if c.learner.update_every == 0 {

@@ -5,6 +5,7 @@
 //! The learner publishes policies, gating reads them: both use this crate, so neither process
 //! crate depends on the other.
 
+pub mod ballistic;
 pub mod initial;
 pub mod surrogate;
 pub mod wire;

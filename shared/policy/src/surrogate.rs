@@ -23,6 +23,8 @@ use prefhrl_ball::{BallOption, BallParams, ContextFreeOutcome, release_state, tr
 use prefhrl_gp::exp_nonpositive;
 use prefhrl_protocol::*;
 
+use crate::ballistic::{BallisticModel, KIND_BALLISTIC, LandscapeSamples};
+
 /// Outputs of the ball's context-free outcome: p_hit,x, p_hit,z, v0.
 pub const BALL_CONTEXT_FREE_LEN: usize = 3;
 
@@ -85,7 +87,7 @@ impl ThrowWindow {
             n_features: 0,
             output_len: BALL_CONTEXT_FREE_LEN as u32,
             n_throws: 0,
-            _pad: 0,
+            kind: crate::ballistic::KIND_QUADRATIC,
             local_bandwidth: 0.0,
             coefficients: [[0.0; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES],
             throws: [ForwardThrow { context: 0.0, input: [0.0; 4], output: [0.0; MAX_CONTEXT_FREE_DIM] }; MAX_FORWARD_THROWS],
@@ -106,16 +108,23 @@ impl ThrowWindow {
     }
 }
 
-/// The coefficients B of one fitted forward model (what scores ω at one context).
-#[derive(Debug, Clone, Copy)]
+/// One fitted forward model (what scores ω at one context): the coefficients B of the
+/// least-squares model, or the ballistic model over the observed ground
+/// ([`crate::ballistic`]), which then predicts instead.
+#[derive(Debug, Clone)]
 pub struct FittedModel {
     pub n_features: usize,
     pub coefficients: [[f64; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES],
+    pub ballistic: Option<std::sync::Arc<BallisticModel>>,
 }
 
 impl FittedModel {
-    /// ĉ = Bᵀ φ(x) (p̂_hit,x, p̂_hit,z, v̂0) into `out`.
+    /// ĉ = (p̂_hit,x, p̂_hit,z, v̂0) into `out`: Bᵀ φ(x), or the ballistic model's prediction.
     pub fn predict(&self, x: &[f64; 4], phi: &mut Vec<f64>, out: &mut [f64; BALL_CONTEXT_FREE_LEN]) -> Option<()> {
+        if let Some(b) = &self.ballistic {
+            *out = b.predict(x)?;
+            return Some(());
+        }
         ForwardModel::regressors(x, phi);
         if phi.len() != self.n_features {
             return None;
@@ -160,7 +169,7 @@ pub fn weighted_fit<'a>(throws: impl Iterator<Item = (&'a [f64; 4], &'a [f64; BA
     }
     let llt = g.llt(faer::Side::Lower).ok()?;
     let coef = llt.solve(&b);
-    let mut out = FittedModel { n_features: f, coefficients: [[0.0; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES] };
+    let mut out = FittedModel { n_features: f, coefficients: [[0.0; MAX_CONTEXT_FREE_DIM]; MAX_FORWARD_FEATURES], ballistic: None };
     for i in 0..f {
         for t in 0..BALL_CONTEXT_FREE_LEN {
             if !coef[(i, t)].is_finite() {
@@ -175,14 +184,18 @@ pub fn weighted_fit<'a>(throws: impl Iterator<Item = (&'a [f64; 4], &'a [f64; BA
 /// The model that scores ω at context s: the global fit, or for a local model
 /// (`local_bandwidth` h > 0) the fit with weights w_i = exp(−½ (s_i − s)²/h²) on the option's
 /// throws. Where few throws are near s (effective count (Σw)²/Σw² below twice the number of
-/// regressors) h is widened by 1.5× up to four times, then the global fit is used. `None`
-/// without a model.
-pub fn model_at(fm: &ForwardModel, s: f64) -> Option<FittedModel> {
+/// regressors) h is widened by 1.5× up to four times, then the global fit is used. A ballistic
+/// model ([`crate::ballistic`], kind 1) is the same at every s. `None` without a model.
+pub fn model_at(fm: &ForwardModel, s: f64, params: &BallParams) -> Option<FittedModel> {
     let f = fm.n_features as usize;
     if f == 0 || f > MAX_FORWARD_FEATURES {
         return None;
     }
-    let global = FittedModel { n_features: f, coefficients: fm.coefficients };
+    let mut global = FittedModel { n_features: f, coefficients: fm.coefficients, ballistic: None };
+    if fm.kind == KIND_BALLISTIC {
+        global.ballistic = Some(std::sync::Arc::new(BallisticModel::from_message(params.gravity, fm)?));
+        return Some(global);
+    }
     let n = (fm.n_throws as usize).min(MAX_FORWARD_THROWS);
     if !(fm.local_bandwidth > 0.0) || n == 0 {
         return Some(global);
@@ -197,7 +210,7 @@ pub fn model_at(fm: &ForwardModel, s: f64) -> Option<FittedModel> {
                 let c: &[f64; BALL_CONTEXT_FREE_LEN] = t.output[..BALL_CONTEXT_FREE_LEN].try_into().unwrap_or(&[0.0; BALL_CONTEXT_FREE_LEN]);
                 (&t.input, c, weight(t))
             });
-            return Some(weighted_fit(items).unwrap_or(global));
+            return Some(weighted_fit(items).unwrap_or_else(|| global.clone()));
         }
         h *= 1.5;
     }
@@ -340,7 +353,7 @@ impl OutcomeScore {
 /// local model at s on every call: a caller scoring many ω at one context takes
 /// [`model_at`] once and [`ball_score_with`].
 pub fn ball_score(surrogate: &Surrogate, score: &OutcomeScore, params: &BallParams, k: usize, omega: &[f64], s: f64, phi: &mut Vec<f64>) -> Option<f64> {
-    let model = model_at(surrogate.forward.get(k)?, s)?;
+    let model = model_at(surrogate.forward.get(k)?, s, params)?;
     ball_score_with(&model, score, params, k, omega, s, phi)
 }
 
@@ -389,8 +402,10 @@ pub fn can_score(surrogate: &Surrogate, k: usize) -> bool {
 
 /// Fills `s` with R̄ of the table (kind [`SurrogateKind::PreferenceMean`]) or the true-reward
 /// kind, and the forward models. A table without weights (a model without preferences yet)
-/// gives kind None: the learner then takes the paper's single step.
-pub fn fill_surrogate(s: &mut Surrogate, table: &RewardTable, true_reward: bool, windows: &[ThrowWindow]) {
+/// gives kind None: the learner then takes the paper's single step. With `ground`
+/// (`gating.forward_model = "ballistic"`) every option's model is the ballistic one over those
+/// hit points, wherever the option's quadratic fit exists.
+pub fn fill_surrogate(s: &mut Surrogate, table: &RewardTable, true_reward: bool, windows: &[ThrowWindow], ground: Option<&LandscapeSamples>) {
     s.kind = SurrogateKind::None as u32;
     if true_reward {
         s.kind = SurrogateKind::TrueReward as u32;
@@ -408,6 +423,9 @@ pub fn fill_surrogate(s: &mut Surrogate, table: &RewardTable, true_reward: bool,
     }
     for (slot, w) in s.forward.iter_mut().zip(windows) {
         *slot = w.fit();
+        if let Some(g) = ground.filter(|g| !g.is_empty()) {
+            g.write_into(slot);
+        }
     }
 }
 
@@ -504,7 +522,7 @@ mod tests {
         }
         let fm = w.fit();
         assert_eq!(fm.n_throws, 100);
-        let (local, global) = (model_at(&fm, 4.0).unwrap(), model_at(&ThrowWindow::new(100).fit(), 4.0));
+        let (local, global) = (model_at(&fm, 4.0, &BallParams::default()).unwrap(), model_at(&ThrowWindow::new(100).fit(), 4.0, &BallParams::default()));
         assert!(global.is_none(), "an empty window has no model");
         for (a, b) in local.coefficients.iter().flatten().zip(fm.coefficients.iter().flatten()) {
             assert!((a - b).abs() < 1e-9 * (1.0 + b.abs()), "{a} vs {b}");
@@ -527,7 +545,7 @@ mod tests {
             window.push(s, x, if s < 6.0 { a(&x) } else { b(&x) });
         }
         let fm = window.fit();
-        let global = model_at(&ForwardModel { local_bandwidth: 0.0, ..fm }, 3.0).unwrap();
+        let global = model_at(&ForwardModel { local_bandwidth: 0.0, ..fm }, 3.0, &BallParams::default()).unwrap();
         let (mut phi, mut out) = (Vec::new(), [0.0; 3]);
         let mut err = |m: &FittedModel, truth: &dyn Fn(&[f64; 4]) -> [f64; 3], rng: &mut rand_chacha::ChaCha8Rng| {
             let mut e = 0.0;
@@ -538,11 +556,11 @@ mod tests {
             }
             e / 50.0
         };
-        let (at3, at9) = (model_at(&fm, 3.0).unwrap(), model_at(&fm, 9.0).unwrap());
+        let (at3, at9) = (model_at(&fm, 3.0, &BallParams::default()).unwrap(), model_at(&fm, 9.0, &BallParams::default()).unwrap());
         let (e_local3, e_local9, e_global) = (err(&at3, &a, &mut rng), err(&at9, &b, &mut rng), err(&global, &a, &mut rng));
         assert!(e_local3 < 0.02 && e_local9 < 0.02, "local errors {e_local3} / {e_local9}");
         assert!(e_global > 1.0, "the global fit should not represent both maps: error {e_global}");
-        assert!(model_at(&fm, 30.0).is_some(), "far from the throws: a model all the same");
+        assert!(model_at(&fm, 30.0, &BallParams::default()).is_some(), "far from the throws: a model all the same");
     }
 
     /// The kernel count is the number of throws at s, and falls off with the distance.

@@ -479,9 +479,13 @@ pub struct ForwardModel {
     /// 0: no model for this option (too few throws).
     pub n_features: u32,
     pub output_len: u32,
-    /// Throws in `throws` (0 for a global model).
+    /// Throws in `throws` (0 for a global model; for a ballistic model the ground points).
     pub n_throws: u32,
-    pub _pad: u32,
+    /// 0: the least-squares model `coefficients` (quadratic, global or local); 1: ballistic —
+    /// free flight over the piecewise-linear ground through the hit points held in `throws`
+    /// (`output[0..2]` = p_hit, sorted by x; see `prefhrl_policy::ballistic`), `n_features`
+    /// still telling whether the option has a model.
+    pub kind: u32,
     /// h (context units); 0: the global fit `coefficients` everywhere.
     pub local_bandwidth: f64,
     /// B, row j for regressor j, column for output.

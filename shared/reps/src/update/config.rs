@@ -27,6 +27,20 @@ pub enum CovarianceCorrection {
     Leverage,
 }
 
+/// How the entropy bound (`max_entropy_decrease`) restores the entropy a fit lost.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EntropyBoundShape {
+    /// Σ_new ← c Σ_fit, one factor c for every direction (the fitted shape kept). Directions
+    /// the reward does not select (e.g. the arm's null space) are inflated by c each time the
+    /// bound is active. Default.
+    #[default]
+    Uniform,
+    /// Σ_new ← (1 − t) Σ_fit + t Σ_old, the least t ∈ [0, 1] with ΔH ≥ −γ: each direction
+    /// stays between its fitted and its previous spread, so a direction the fit left alone is
+    /// not inflated.
+    TowardsPrevious,
+}
+
 /// Settings of [`super::reps_update`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct RepsConfig {
@@ -46,6 +60,8 @@ pub struct RepsConfig {
     /// H(π_new) ≥ H(π_old) − γ, by scaling the fitted Σ_ω uniformly (module docs). Default
     /// `None` (unbounded, the paper).
     pub max_entropy_decrease: Option<f64>,
+    /// How the entropy bound restores entropy. Default [`EntropyBoundShape::Uniform`].
+    pub entropy_bound_shape: EntropyBoundShape,
     /// Optional n: Σ_ω is the weighted residual covariance of the first n samples only (their
     /// weights renormalised; W still uses every sample). For model-scored virtual samples drawn
     /// from a broader distribution than the policy, which may move the mean but must not widen
@@ -89,6 +105,7 @@ impl Default for RepsConfig {
             min_variance: vec![1e-10],
             min_covariance_fraction: None,
             max_entropy_decrease: None,
+            entropy_bound_shape: EntropyBoundShape::Uniform,
             covariance_samples: None,
             value_features: ValueFeatures::PolicyFeatures,
             covariance_correction: CovarianceCorrection::Leverage,

@@ -169,7 +169,7 @@ pub(super) fn weighted_ml_core<F: FeatureMap + Clone>(
         *v /= c;
     }
 
-    let entropy_active = bound_entropy_decrease(cfg.max_entropy_decrease, previous, &mut cov, dw);
+    let entropy_active = bound_entropy_decrease(cfg.max_entropy_decrease, cfg.entropy_bound_shape, previous, &mut cov, dw);
 
     let floor_active = apply_floors(cfg, previous, &mut cov, dw)?;
 
