@@ -28,6 +28,7 @@ pub fn reps_config(config: &Config) -> RepsConfig {
         } else {
             config.learner.min_std_per_dim.iter().map(|v| v * v).collect()
         },
+        max_variance: (!config.learner.max_std_per_dim.is_empty()).then(|| config.learner.max_std_per_dim.iter().map(|v| v * v).collect()),
         min_covariance_fraction: (config.learner.min_shrink > 0.0).then_some(config.learner.min_shrink),
         max_entropy_decrease: config.learner.max_entropy_decrease.is_finite().then_some(config.learner.max_entropy_decrease),
         covariance_correction: match config.learner.covariance_correction {

@@ -644,6 +644,11 @@ pub struct LearnerConfig {
     /// Per-ω-dimension minimum standard deviations, overriding `min_std` when not empty (the
     /// grasp's ω mixes palm positions in m with quaternion entries: one floor cannot suit both).
     pub min_std_per_dim: Vec<f64>,
+    /// Per-ω-dimension maximum standard deviations u (not the paper; empty: none): every
+    /// update's Σ_ω ⪯ diag(u²) in the Loewner order (eigenvalues lowered in that metric), so no
+    /// direction explores more than u — the entropy bound's uniform scaling otherwise inflates
+    /// the directions the reward does not select (the arm's null space) update after update.
+    pub max_std_per_dim: Vec<f64>,
     /// Σ_new ⪰ this fraction of Σ_old per dimension (guards against premature collapse).
     pub min_shrink: f64,
     /// Bias correction of the weighted residual covariance.
@@ -708,6 +713,7 @@ impl Default for LearnerConfig {
             regularization: 1e-6,
             min_std: 0.01,
             min_std_per_dim: Vec::new(),
+            max_std_per_dim: Vec::new(),
             min_shrink: 0.0,
             covariance_correction: CovarianceCorrectionConfig::Leverage,
             max_entropy_decrease: f64::INFINITY,
@@ -988,6 +994,13 @@ impl Config {
         }
         if let Some(v) = c.learner.min_std_per_dim.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
             bad("learner.min_std_per_dim", format!("entries must be finite numbers > 0, got {v}"))?;
+        }
+        if !(c.learner.max_std_per_dim.is_empty() || c.learner.max_std_per_dim.len() == dw) {
+            bad("learner.max_std_per_dim", format!("must have 0 or {dw} (the ω dimension) entries, got {}", c.learner.max_std_per_dim.len()))?;
+        }
+        let floors = c.learner.std_floors(dw);
+        if let Some((j, v)) = c.learner.max_std_per_dim.iter().enumerate().find(|(j, v)| !(v.is_finite() && **v >= floors[*j])) {
+            bad("learner.max_std_per_dim", format!("entry {j} must be a finite number ≥ that dimension's minimum std {}, got {v}", floors[j]))?;
         }
         if !(c.learner.min_shrink >= 0.0 && c.learner.min_shrink <= 1.0) {
             bad("learner.min_shrink", format!("must be in [0, 1], got {}", c.learner.min_shrink))?;

@@ -104,6 +104,8 @@ pub struct BallisticModel {
     pub gravity: f64,
     /// Ground points (x, z) (m), strictly increasing in x.
     points: Vec<[f64; 2]>,
+    /// The highest ground point's z (m).
+    z_max: f64,
 }
 
 impl BallisticModel {
@@ -113,7 +115,8 @@ impl BallisticModel {
         points.retain(|p| p[0].is_finite() && p[1].is_finite());
         points.sort_by(|a, b| a[0].total_cmp(&b[0]));
         points.dedup_by(|b, a| b[0] == a[0]);
-        (!points.is_empty() && gravity > 0.0 && gravity.is_finite()).then_some(Self { gravity, points })
+        let z_max = points.iter().map(|p| p[1]).fold(f64::NEG_INFINITY, f64::max);
+        (!points.is_empty() && gravity > 0.0 && gravity.is_finite()).then_some(Self { gravity, points, z_max })
     }
 
     /// The ground points of a [`KIND_BALLISTIC`] model message.
@@ -159,7 +162,6 @@ impl BallisticModel {
         // unbounded and flat.
         let p = &self.points;
         let n = p.len();
-        let i = p.partition_point(|q| q[0] <= px); // px in [p[i−1], p[i])
         // Root of −½ g t² + b t + c = 0 at or after t0 (the larger one), if it is ≤ t1.
         let crossing = |t0: f64, t1: f64, x_a: f64, z_a: f64, m: f64| -> Option<f64> {
             let b = vz - m * vx;
@@ -177,36 +179,62 @@ impl BallisticModel {
             return land(crossing(0.0, f64::INFINITY, px, z, 0.0)?);
         }
         let time_at = |xb: f64| (xb - px) / vx;
-        let mut t0 = 0.0;
-        if vx > 0.0 {
-            for j in i..=n {
-                // Segment [p[j−1], p[j]] (j = 0: flat before p[0]; j = n: flat after p[n−1]).
-                let (x_a, z_a, m, x_b) = match (j, j == n) {
-                    (0, _) => (p[0][0], p[0][1], 0.0, p[0][0]),
-                    (_, true) => (p[n - 1][0], p[n - 1][1], 0.0, f64::INFINITY),
-                    _ => (p[j - 1][0], p[j - 1][1], (p[j][1] - p[j - 1][1]) / (p[j][0] - p[j - 1][0]), p[j][0]),
-                };
-                let t1 = time_at(x_b);
-                if let Some(t) = crossing(t0, t1, x_a, z_a, m) {
-                    return land(t);
+        // The first crossing at or after t_start, scanning segment by segment from the one
+        // under x(t_start); `None` once a segment is left after t_stop without one.
+        let scan = |t_start: f64, t_stop: f64| -> Option<f64> {
+            let xs = px + vx * t_start;
+            let mut t0 = t_start;
+            if vx > 0.0 {
+                for j in p.partition_point(|q| q[0] <= xs)..=n {
+                    // Segment [p[j−1], p[j]] (j = 0: flat before p[0]; j = n: flat after p[n−1]).
+                    let (x_a, z_a, m, x_b) = match (j, j == n) {
+                        (0, _) => (p[0][0], p[0][1], 0.0, p[0][0]),
+                        (_, true) => (p[n - 1][0], p[n - 1][1], 0.0, f64::INFINITY),
+                        _ => (p[j - 1][0], p[j - 1][1], (p[j][1] - p[j - 1][1]) / (p[j][0] - p[j - 1][0]), p[j][0]),
+                    };
+                    let t1 = time_at(x_b);
+                    if let Some(t) = crossing(t0, t1, x_a, z_a, m) {
+                        return Some(t);
+                    }
+                    t0 = t1.max(t0);
+                    if t0 > t_stop {
+                        return None;
+                    }
                 }
-                t0 = t1.max(t0);
+            } else {
+                for j in (0..=p.partition_point(|q| q[0] <= xs)).rev() {
+                    let (x_a, z_a, m, x_b) = match (j, j == n) {
+                        (0, _) => (p[0][0], p[0][1], 0.0, f64::NEG_INFINITY),
+                        (_, true) => (p[n - 1][0], p[n - 1][1], 0.0, p[n - 1][0]),
+                        _ => (p[j - 1][0], p[j - 1][1], (p[j][1] - p[j - 1][1]) / (p[j][0] - p[j - 1][0]), p[j - 1][0]),
+                    };
+                    let t1 = time_at(x_b);
+                    if let Some(t) = crossing(t0, t1, x_a, z_a, m) {
+                        return Some(t);
+                    }
+                    t0 = t1.max(t0);
+                    if t0 > t_stop {
+                        return None;
+                    }
+                }
             }
-        } else {
-            for j in (0..=i).rev() {
-                let (x_a, z_a, m, x_b) = match (j, j == n) {
-                    (0, _) => (p[0][0], p[0][1], 0.0, f64::NEG_INFINITY),
-                    (_, true) => (p[n - 1][0], p[n - 1][1], 0.0, p[n - 1][0]),
-                    _ => (p[j - 1][0], p[j - 1][1], (p[j][1] - p[j - 1][1]) / (p[j][0] - p[j - 1][0]), p[j - 1][0]),
-                };
-                let t1 = time_at(x_b);
-                if let Some(t) = crossing(t0, t1, x_a, z_a, m) {
-                    return land(t);
+            None
+        };
+        // While the ball is above the highest ground point (t in (t_a, t_b)) it cannot land:
+        // the scan skips those segments (most of a throw's flight).
+        let disc = vz * vz + 2.0 * g * (pz - self.z_max);
+        if disc > 0.0 {
+            let (ta, tb) = ((vz - disc.sqrt()) / g, (vz + disc.sqrt()) / g);
+            if tb > 0.0 {
+                if ta > 0.0 {
+                    if let Some(t) = scan(0.0, ta) {
+                        return land(t);
+                    }
                 }
-                t0 = t1.max(t0);
+                return land(scan(tb, f64::INFINITY)?);
             }
         }
-        None
+        land(scan(0.0, f64::INFINITY)?)
     }
 }
 
@@ -263,6 +291,28 @@ mod tests {
             worst = worst.max((c[0] - f.hit[0]).hypot(c[1] - f.hit[1]));
         }
         assert!(worst < 0.01, "worst hit error {worst} m");
+    }
+
+    /// Skipping the segments the ball flies above the highest ground point changes nothing:
+    /// the prediction equals the full scan's (z_max = ∞ disables the skip), bit for bit.
+    #[test]
+    fn skipping_the_flight_above_the_ground_is_exact() {
+        let params = BallParams::default();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        let points: Vec<[f64; 2]> = (0..200).map(|_| {
+            let x = rng.random::<f64>() * 28.0 - 8.0;
+            [x, params.landscape.height(x)]
+        }).collect();
+        let m = BallisticModel::new(params.gravity, points).unwrap();
+        let full = BallisticModel { z_max: f64::INFINITY, ..m.clone() };
+        let mut hits = 0;
+        for _ in 0..2000 {
+            let x = [rng.random::<f64>() * 24.0 - 6.0, rng.random::<f64>() * 3.0 - 0.5, rng.random::<f64>() * 16.0 - 8.0, rng.random::<f64>() * 12.0 - 3.0];
+            let (a, b) = (m.predict(&x), full.predict(&x));
+            assert_eq!(a.map(|c| c.map(f64::to_bits)), b.map(|c| c.map(f64::to_bits)), "release {x:?}");
+            hits += a.is_some() as usize;
+        }
+        assert_eq!(hits, 2000, "every finite release lands somewhere");
     }
 
     /// The samples keep one point per bin, the latest, sorted by x, and at most

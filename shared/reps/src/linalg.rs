@@ -105,6 +105,23 @@ pub(crate) fn symmetrize_from_lower(a: &mut [f64], n: usize) {
 /// `sigma` is row-major n × n (symmetric), `floor_chol` the lower Cholesky factor of F.
 /// Returns whether any eigenvalue was raised.
 pub(crate) fn floor_covariance(sigma: &mut [f64], floor_chol: &[f64], n: usize) -> Result<bool> {
+    clamp_covariance(sigma, floor_chol, n, Bound::Floor)
+}
+
+/// Lowers Σ so that Σ ⪯ C = L_C L_Cᵀ in the Loewner order, the mirror of [`floor_covariance`]:
+/// every eigenvalue λ_k > 1 of M = L_C⁻¹ Σ L_C⁻ᵀ is replaced by 1, directions below the ceiling
+/// untouched. Returns whether any eigenvalue was lowered.
+pub(crate) fn ceil_covariance(sigma: &mut [f64], ceiling_chol: &[f64], n: usize) -> Result<bool> {
+    clamp_covariance(sigma, ceiling_chol, n, Bound::Ceiling)
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum Bound {
+    Floor,
+    Ceiling,
+}
+
+fn clamp_covariance(sigma: &mut [f64], floor_chol: &[f64], n: usize, bound: Bound) -> Result<bool> {
     // M = L⁻¹ Σ L⁻ᵀ: solve column by column, then rows.
     let mut m = sigma.to_vec();
     // Left: L⁻¹ Σ (apply forward solve to each column).
@@ -125,14 +142,18 @@ pub(crate) fn floor_covariance(sigma: &mut [f64], floor_chol: &[f64], n: usize) 
     let mat = faer::Mat::<f64>::from_fn(n, n, |i, j| 0.5 * (m[i * n + j] + m[j * n + i]));
     let evd = mat
         .self_adjoint_eigen(faer::Side::Lower)
-        .map_err(|_| RepsError::Eigen { what: "covariance floor" })?;
+        .map_err(|_| RepsError::Eigen { what: match bound { Bound::Floor => "covariance floor", Bound::Ceiling => "covariance ceiling" } })?;
     let u = evd.U();
     let s = evd.S().column_vector();
     let mut raised = false;
     let lam: Vec<f64> = (0..n)
         .map(|k| {
             let v = s[k];
-            if v < 1.0 || !v.is_finite() {
+            let outside = match bound {
+                Bound::Floor => v < 1.0,
+                Bound::Ceiling => v > 1.0,
+            };
+            if outside || !v.is_finite() {
                 raised = true;
                 1.0
             } else {

@@ -2,7 +2,7 @@
 //! bandit, robustness of the weights, and the policy's sampling moments.
 
 use prefhrl_reps::{
-    ContextFeatures, CovarianceCorrection, FeatureMap, LinearFeatures, LinearGaussianPolicy, RepsConfig,
+    ContextFeatures, CovarianceCorrection, EntropyBoundShape, FeatureMap, LinearFeatures, LinearGaussianPolicy, RepsConfig,
     RepsError, Sample, ValueFeatures, fit_weighted_ml, kl_to_uniform, reps_dual, reps_update,
 };
 use rand::{RngExt, SeedableRng};
@@ -402,6 +402,62 @@ fn entropy_bound_scales_the_fitted_covariance_to_the_bound() {
     assert!(zero.entropy >= policy.entropy() - 1e-9);
     assert!(RepsConfig { max_entropy_decrease: Some(-1.0), ..cfg.clone() }.validate().is_err());
     assert!(RepsConfig { max_entropy_decrease: Some(f64::NAN), ..cfg }.validate().is_err());
+}
+
+/// The bound towards the previous Σ: ΔH = −γ (to the bisection's tolerance), Σ on the segment
+/// between the fit and the previous Σ, and no direction wider than the wider of the two.
+#[test]
+fn entropy_bound_towards_the_previous_covariance_stays_between_fit_and_previous() {
+    let (policy, samples) = problem(13, 100, 1, 5, 3, 1.0);
+    let cfg = RepsConfig { epsilon: 2.5, ..RepsConfig::default() };
+    let free = reps_update(&policy, &samples, &cfg).unwrap();
+    let drop = policy.entropy() - free.entropy;
+    let gamma = 0.25 * drop;
+    let bounded = reps_update(&policy, &samples, &RepsConfig { max_entropy_decrease: Some(gamma), entropy_bound_shape: EntropyBoundShape::TowardsPrevious, ..cfg.clone() }).unwrap();
+    assert!(bounded.entropy_bound_active);
+    assert!((bounded.entropy - (policy.entropy() - gamma)).abs() < 1e-9, "{} vs {}", bounded.entropy, policy.entropy() - gamma);
+    assert!(bounded.entropy >= policy.entropy() - gamma - 1e-12, "the bound holds from the feasible side");
+    let (new, fit, old) = (bounded.policy.covariance(), free.policy.covariance(), policy.covariance());
+    // On the segment: new = (1 − t) fit + t old with one t ∈ (0, 1) for every entry.
+    let (i, _) = fit.iter().zip(old).enumerate().map(|(i, (f, o))| (i, (f - o).abs())).fold((0, 0.0), |a, b| if b.1 > a.1 { b } else { a });
+    let t = (new[i] - fit[i]) / (old[i] - fit[i]);
+    assert!(t > 0.0 && t < 1.0, "t = {t}");
+    for ((n, f), o) in new.iter().zip(fit).zip(old) {
+        assert!((n - ((1.0 - t) * f + t * o)).abs() < 1e-9 * (1.0 + n.abs()));
+    }
+    let mut r = rng(3);
+    for _ in 0..500 {
+        let x: Vec<f64> = (0..3).map(|_| StandardNormal.sample(&mut r)).collect();
+        let q = |m: &[f64]| -> f64 { (0..3).map(|i| (0..3).map(|j| x[i] * m[i * 3 + j] * x[j]).sum::<f64>()).sum() };
+        assert!(q(new) <= q(fit).max(q(old)) * (1.0 + 1e-9));
+    }
+    assert_eq!(bounded.policy.weights(), free.policy.weights());
+}
+
+/// The variance ceiling: Σ ⪯ diag(u) after the update, and an update already under it is
+/// unchanged; a ceiling below the floor is refused.
+#[test]
+fn covariance_ceiling_holds() {
+    let (policy, samples) = problem(13, 100, 1, 5, 3, 1.0);
+    let cfg = RepsConfig { epsilon: 0.5, ..RepsConfig::default() };
+    let free = reps_update(&policy, &samples, &cfg).unwrap();
+    let fv: Vec<f64> = (0..3).map(|j| free.policy.covariance()[j * 3 + j]).collect();
+    let u: Vec<f64> = fv.iter().map(|v| 0.5 * v).collect();
+    let capped = reps_update(&policy, &samples, &RepsConfig { max_variance: Some(u.clone()), ..cfg.clone() }).unwrap();
+    assert!(capped.covariance_floor_active);
+    let new = capped.policy.covariance();
+    let mut r = rng(4);
+    for _ in 0..500 {
+        let x: Vec<f64> = (0..3).map(|_| StandardNormal.sample(&mut r)).collect();
+        let q: f64 = (0..3).map(|i| (0..3).map(|j| x[i] * new[i * 3 + j] * x[j]).sum::<f64>()).sum();
+        let du: f64 = (0..3).map(|i| u[i] * x[i] * x[i]).sum();
+        assert!(q <= du * (1.0 + 1e-9), "{q} > {du}");
+    }
+    let high: Vec<f64> = fv.iter().map(|v| 1e3 * v).collect();
+    let loose = reps_update(&policy, &samples, &RepsConfig { max_variance: Some(high), ..cfg.clone() }).unwrap();
+    assert_eq!(loose.policy, free.policy);
+    assert!(RepsConfig { max_variance: Some(vec![1e-12]), min_variance: vec![1e-10], ..cfg.clone() }.validate().is_err());
+    assert!(RepsConfig { max_variance: Some(vec![]), ..cfg }.validate().is_err());
 }
 
 #[test]

@@ -54,6 +54,9 @@ pub struct RepsConfig {
     /// Minimum variance per ω dimension (length 1: used for every dimension; else length D_ω);
     /// entries > 0. Default `[1e-10]`.
     pub min_variance: Vec<f64>,
+    /// Optional maximum variance per ω dimension (length 1 or D_ω; each entry ≥ the
+    /// `min_variance` entry): Σ_new ⪯ diag(u) in the Loewner order. Default `None`.
+    pub max_variance: Option<Vec<f64>>,
     /// Optional α ∈ (0, 1]: enforce Σ_new ⪰ α Σ_old. Default `None`.
     pub min_covariance_fraction: Option<f64>,
     /// Optional γ ≥ 0 (nats): bound the entropy decrease of one update,
@@ -103,6 +106,7 @@ impl Default for RepsConfig {
             kl_tolerance: 1e-3,
             ridge: 1e-6,
             min_variance: vec![1e-10],
+            max_variance: None,
             min_covariance_fraction: None,
             max_entropy_decrease: None,
             entropy_bound_shape: EntropyBoundShape::Uniform,
@@ -138,6 +142,18 @@ impl RepsConfig {
         }
         if let Some(v) = self.min_variance.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
             return bad("min_variance", format!("entry {v} must be finite and > 0"));
+        }
+        if let Some(u) = &self.max_variance {
+            if u.is_empty() {
+                return bad("max_variance", "must have length 1 or D_ω".into());
+            }
+            if let Some(v) = u.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+                return bad("max_variance", format!("entry {v} must be finite and > 0"));
+            }
+            let lo = |j: usize| self.min_variance[if self.min_variance.len() == 1 { 0 } else { j.min(self.min_variance.len() - 1) }];
+            if let Some((j, v)) = u.iter().enumerate().find(|(j, v)| **v < lo(*j)) {
+                return bad("max_variance", format!("entry {j} ({v}) is below the minimum variance {}", lo(j)));
+            }
         }
         if let Some(a) = self.min_covariance_fraction
             && !(a > 0.0 && a <= 1.0)
@@ -175,6 +191,16 @@ impl RepsConfig {
             1 => Ok(vec![self.min_variance[0]; d]),
             n if n == d => Ok(self.min_variance.clone()),
             n => Err(RepsError::DimensionMismatch { what: "min_variance", expected: d, got: n }),
+        }
+    }
+
+    /// `max_variance` for D_ω = d (`None` without a ceiling).
+    pub(super) fn max_variance_for(&self, d: usize) -> Result<Option<Vec<f64>>> {
+        match self.max_variance.as_deref() {
+            None => Ok(None),
+            Some([u]) => Ok(Some(vec![*u; d])),
+            Some(u) if u.len() == d => Ok(Some(u.to_vec())),
+            Some(u) => Err(RepsError::DimensionMismatch { what: "max_variance", expected: d, got: u.len() }),
         }
     }
 }

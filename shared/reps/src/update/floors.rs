@@ -4,11 +4,13 @@
 //! 1. optional `min_covariance_fraction` α: Σ_new ⪰ α Σ_old, i.e. no direction's variance
 //!    shrinks by more than the factor α in one update (guards against collapse of the spread
 //!    when the reward model is noisy or the effective sample size small);
-//! 2. `min_variance` v: Σ_new ⪰ diag(v).
+//! 2. `min_variance` v: Σ_new ⪰ diag(v);
+//! 3. optional `max_variance` u (a ceiling, applied last): Σ_new ⪯ diag(u), eigenvalues
+//!    lowered in the metric of diag(u) — no direction explores more than u allows.
 
 use crate::error::Result;
 use crate::features::FeatureMap;
-use crate::linalg::floor_covariance;
+use crate::linalg::{ceil_covariance, floor_covariance};
 use crate::policy::LinearGaussianPolicy;
 
 use super::config::RepsConfig;
@@ -33,5 +35,11 @@ pub(super) fn apply_floors<F: FeatureMap>(
         l[j * dw + j] = minv[j].sqrt();
     }
     floor_active |= floor_covariance(cov, &l, dw)?;
+    if let Some(maxv) = cfg.max_variance_for(dw)? {
+        for j in 0..dw {
+            l[j * dw + j] = maxv[j].sqrt();
+        }
+        floor_active |= ceil_covariance(cov, &l, dw)?;
+    }
     Ok(floor_active)
 }
