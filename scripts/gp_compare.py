@@ -18,7 +18,9 @@ Quality: the log marginal likelihood at the fitted hyper-parameters and the RMSE
 posterior mean against f(x) = sin(3 x0) + 0.5 x1^2 - x2 x3 at the 1000 query points.
 Prediction: mean and std at the 1000 query points from the N = 500 model (sklearn:
 predict(return_std=True), best of 5 calls; ours: best of 5 predict_batch calls, each with a
-fresh scratch, as the example does).
+fresh scratch, as the example does, once with the default PredictScratch::new() and once
+with the opt-in fast path PredictScratch::fast(); the example prints the fast path's largest
+differences from the default's).
 Prints a Markdown table (ranges over rounds).
 """
 
@@ -83,6 +85,8 @@ def ours_side(binary, train_path, query_path, fq):
         "fit": float(info["fit seconds"]),
         "cpu": cpu,
         "predict": float(info["predict seconds"].split()[0]),
+        "predict_fast": float(info["predict fast seconds"].split()[0]),
+        "fast_diff": info["predict fast max abs difference"],
     }
 
 
@@ -129,6 +133,13 @@ def main():
             f"| predict mean + std, 1000 points, N = 500 | | | "
             f"{span([s['predict'] * 1e3 for s in sk], lambda v: f'{v:.1f} ms')} | | | "
             f"{span([s['predict'] * 1e3 for s in us], lambda v: f'{v:.1f} ms')} "
+            f"| {span(ratios, lambda v: f'{v:.1f}×')} |"
+        )
+        ratios = [a["predict"] / b["predict_fast"] for a, b in zip(sk, us)]
+        print(
+            f"| predict, ours with PredictScratch::fast() (opt-in; max abs difference from the default: {us[-1]['fast_diff']}) | | | "
+            f"{span([s['predict'] * 1e3 for s in sk], lambda v: f'{v:.1f} ms')} | | | "
+            f"{span([s['predict_fast'] * 1e3 for s in us], lambda v: f'{v:.1f} ms')} "
             f"| {span(ratios, lambda v: f'{v:.1f}×')} |"
         )
 

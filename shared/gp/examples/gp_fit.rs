@@ -9,7 +9,8 @@
 //! `x_0,…,x_{D−1}` (an extra last column is ignored). Blank lines and `#` lines are skipped.
 //! Output: the fitted hyper-parameters, the log marginal likelihood and the wall-clock seconds
 //! of the fit (3 starts, [`HyperFitOptions::default`]) and of the batched prediction (the best
-//! of 5 calls, as the comparison script times scikit-learn's `predict`) as `# ` lines, then CSV
+//! of 5 calls, as the comparison script times scikit-learn's `predict`; then the same for the
+//! opt-in fast path, `PredictScratch::fast`, with its largest differences) as `# ` lines, then CSV
 //! `x_0,…,x_{D−1},mean,std`. The start is `σ_f = 1`, `σ_n = 0.1`, `ℓ_d = 1`.
 
 use std::fmt;
@@ -143,6 +144,19 @@ fn run(args: &[String]) -> Result<(), String> {
     }
     let std: Vec<f64> = var.iter().map(|v| v.sqrt()).collect();
     println!("# predict seconds = {predict_seconds:.6} ({m} points, mean and std, best of 5 calls)");
+    // The opt-in fast path (PredictScratch::fast), timed the same way; the CSV below is the
+    // default path's.
+    let (mut mean_f, mut var_f) = (vec![0.0; m], vec![0.0; m]);
+    let mut fast_seconds = f64::INFINITY;
+    for _ in 0..5 {
+        let t_predict = Instant::now();
+        gp.predict_batch(&qx, &mut mean_f, &mut var_f, &mut PredictScratch::fast()).map_err(|e| format!("{query_path}: {e}"))?;
+        fast_seconds = fast_seconds.min(t_predict.elapsed().as_secs_f64());
+    }
+    let max_diff = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0f64, f64::max);
+    let std_f: Vec<f64> = var_f.iter().map(|v| v.sqrt()).collect();
+    println!("# predict fast seconds = {fast_seconds:.6} ({m} points, PredictScratch::fast, best of 5 calls)");
+    println!("# predict fast max abs difference = {:.3e} (mean), {:.3e} (std)", max_diff(&mean_f, &mean), max_diff(&std_f, &std));
     let names: Vec<String> = (0..d).map(|i| train.header[i].clone()).collect();
     println!("{},mean,std", names.join(","));
     for j in 0..m {

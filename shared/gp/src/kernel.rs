@@ -60,6 +60,42 @@ pub fn exp_nonpositive(x: f64) -> f64 {
     if underflow { 0.0 } else { p * scale }
 }
 
+/// [`exp_nonpositive`] with every multiply-add of the reduction and of the polynomial as one
+/// fused multiply-add (`f64::mul_add`, rounded once): 14 instead of 28 operations in the
+/// polynomial, the same reduction, coefficients and scaling, within 2 ulp of `exp` as well.
+/// The result is the same on every CPU (a fused multiply-add is exactly specified); it is
+/// fast only where the caller is compiled with the `fma` feature (without it `mul_add` is a
+/// library call). Used by the opt-in fast prediction path ([`crate::PredictScratch::fast`]).
+#[inline(always)]
+pub fn exp_nonpositive_fma(x: f64) -> f64 {
+    const LOG2E: f64 = std::f64::consts::LOG2_E;
+    const LN2_HI: f64 = 6.931_471_803_691_238_2e-1;
+    const LN2_LO: f64 = 1.908_214_929_270_587_7e-10;
+    const MAGIC: f64 = 6_755_399_441_055_744.0;
+    let underflow = x < -708.0;
+    let xc = x.clamp(-708.0, 0.0);
+    let shifted = xc.mul_add(LOG2E, MAGIC);
+    let n = shifted - MAGIC;
+    let r = (-n).mul_add(LN2_LO, (-n).mul_add(LN2_HI, xc));
+    let mut p: f64 = 1.0 / 6_227_020_800.0;
+    p = p.mul_add(r, 1.0 / 479_001_600.0);
+    p = p.mul_add(r, 1.0 / 39_916_800.0);
+    p = p.mul_add(r, 1.0 / 3_628_800.0);
+    p = p.mul_add(r, 1.0 / 362_880.0);
+    p = p.mul_add(r, 1.0 / 40_320.0);
+    p = p.mul_add(r, 1.0 / 5_040.0);
+    p = p.mul_add(r, 1.0 / 720.0);
+    p = p.mul_add(r, 1.0 / 120.0);
+    p = p.mul_add(r, 1.0 / 24.0);
+    p = p.mul_add(r, 1.0 / 6.0);
+    p = p.mul_add(r, 0.5);
+    p = p.mul_add(r, 1.0);
+    p = p.mul_add(r, 1.0);
+    let nbits = shifted.to_bits().wrapping_sub(MAGIC.to_bits());
+    let scale = f64::from_bits(nbits.wrapping_add(1023) << 52);
+    if underflow { 0.0 } else { p * scale }
+}
+
 /// ARD squared-exponential kernel with signal deviation `σ_f` and one length-scale `ℓ_d` per
 /// input dimension.
 #[derive(Debug, Clone, PartialEq)]
@@ -250,20 +286,22 @@ impl SeArd {
 
 #[cfg(test)]
 mod tests {
-    use super::exp_nonpositive;
+    use super::{exp_nonpositive, exp_nonpositive_fma};
 
     #[test]
     fn fast_exp_is_accurate() {
-        let mut worst: f64 = 0.0;
-        let mut x = 0.0;
-        while x > -700.0 {
-            let (a, b) = (exp_nonpositive(x), x.exp());
-            worst = worst.max(((a - b) / b).abs());
-            x -= 0.0137;
+        for f in [exp_nonpositive as fn(f64) -> f64, exp_nonpositive_fma] {
+            let mut worst: f64 = 0.0;
+            let mut x = 0.0;
+            while x > -700.0 {
+                let (a, b) = (f(x), x.exp());
+                worst = worst.max(((a - b) / b).abs());
+                x -= 0.0137;
+            }
+            assert!(worst < 5e-16, "worst relative error {worst}");
+            assert_eq!(f(0.0), 1.0);
+            assert_eq!(f(-800.0), 0.0);
+            assert_eq!(f(f64::NEG_INFINITY), 0.0);
         }
-        assert!(worst < 5e-16, "worst relative error {worst}");
-        assert_eq!(exp_nonpositive(0.0), 1.0);
-        assert_eq!(exp_nonpositive(-800.0), 0.0);
-        assert_eq!(exp_nonpositive(f64::NEG_INFINITY), 0.0);
     }
 }

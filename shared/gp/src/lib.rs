@@ -39,6 +39,6 @@ pub use gp::{
     GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, MeanFunction, RandomStarts, Prediction,
     PredictScratch, RestartReport,
 };
-pub use kernel::{SeArd, exp_nonpositive};
+pub use kernel::{SeArd, exp_nonpositive, exp_nonpositive_fma};
 pub use optimize::{LbfgsOptions, LbfgsReport, OptimizeError, Termination, minimize};
 pub use ucb::{BetaSchedule, ExpectedUcb, UcbScratch, cgp_ucb, expected_ucb};

@@ -1,9 +1,10 @@
 //! Fit a preference GP from CSV files and print predictions.
 //!
-//! `cargo run -p prefhrl-prefgp --example prefgp_fit -- [--fast] [--restarts K] OUTCOMES.csv PREFERENCES.csv QUERY.csv`
+//! `cargo run -p prefhrl-prefgp --example prefgp_fit -- [--fast] [--botorch-prior] [--restarts K] OUTCOMES.csv PREFERENCES.csv QUERY.csv`
 //!
-//! `--fast`: [`HyperOptions::fast`] instead of [`HyperOptions::default`]; `--restarts K`: `K`
-//! random starts after the first (default 1, i.e. 2 starts).
+//! `--fast`: [`HyperOptions::fast`] instead of [`HyperOptions::default`]; `--botorch-prior`:
+//! BoTorch PairwiseGP's length-scale prior ([`GammaPrior::BOTORCH_LENGTHSCALE`], MAP-II);
+//! `--restarts K`: `K` random starts after the first (default 1, i.e. 2 starts).
 //!
 //! Formats are documented in the crate docs (`prefhrl_prefgp`): outcomes and queries have a
 //! header and `D` numeric columns; preferences have the header `winner,loser` and 0-based row
@@ -16,7 +17,7 @@ use std::path::Path;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use prefhrl_prefgp::{HyperOptions, PrefGpError, PreferenceGp, PreferenceHyper};
+use prefhrl_prefgp::{GammaPrior, HyperOptions, PrefGpError, PreferenceGp, PreferenceHyper};
 
 #[derive(Debug)]
 enum AppError {
@@ -30,7 +31,7 @@ enum AppError {
 impl fmt::Display for AppError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            AppError::Usage => write!(f, "usage: prefgp_fit [--fast] [--restarts K] OUTCOMES.csv PREFERENCES.csv QUERY.csv"),
+            AppError::Usage => write!(f, "usage: prefgp_fit [--fast] [--botorch-prior] [--restarts K] OUTCOMES.csv PREFERENCES.csv QUERY.csv"),
             AppError::Io { file, source } => write!(f, "{file}: {source}"),
             AppError::Parse { file, line, field, msg } => write!(f, "{file}:{line}: field {field}: {msg}"),
             AppError::Model { file, line, source } => write!(f, "{file}:{line}: {source}"),
@@ -88,7 +89,10 @@ fn run(args: &[String]) -> Result<(), AppError> {
     let mut it = args.iter();
     while let Some(a) = it.next() {
         match a.as_str() {
-            "--fast" => opts = HyperOptions { restarts: opts.restarts, ..HyperOptions::fast() },
+            "--fast" => {
+                opts = HyperOptions { restarts: opts.restarts, lengthscale_prior: opts.lengthscale_prior, ..HyperOptions::fast() }
+            }
+            "--botorch-prior" => opts.lengthscale_prior = Some(GammaPrior::BOTORCH_LENGTHSCALE),
             "--restarts" => opts.restarts = it.next().and_then(|k| k.parse().ok()).ok_or(AppError::Usage)?,
             _ => files.push(a.clone()),
         }
@@ -139,6 +143,10 @@ fn run(args: &[String]) -> Result<(), AppError> {
         report.log_evidence, report.evaluations, report.starts, report.newton_iterations, report.fit.newton_iterations
     );
     println!("# options {}", if opts.search_newton_tolerance.is_some() { "fast" } else { "default" });
+    if let Some(p) = opts.lengthscale_prior {
+        // Only with the prior, so that the default output stays what it was.
+        println!("# lengthscale prior Gamma({}, {}): log_prior {:.6} (without its constant)", p.concentration, p.rate, report.log_prior);
+    }
     println!("# fit seconds {fit_seconds:.6}");
     if let Some(cpu) = fit_cpu {
         println!("# fit cpu seconds {cpu:.6}");

@@ -24,6 +24,13 @@
 //! is held at its given value — `σ_h = 1` matches the paper's synthetic oracle, which adds
 //! `N(0, 1)` noise to each utility — and σ_f is fitted with `ρ` bounded (default
 //! `[10⁻², 10²]`: perfectly separable preferences would otherwise drive `ρ → ∞`).
+//!
+//! **Hyper-prior (MAP-II, opt-in).** With [`HyperOptions::lengthscale_prior`] a Gamma prior on
+//! every length-scale, `p(ℓ) ∝ ℓ^{a−1} e^{−bℓ}` (a density in `ℓ`, as BoTorch's PairwiseGP adds
+//! it to its objective), the search maximises `ln q(D|θ) + Σ_d ln p(ℓ_d)` instead; in the
+//! search's variables `u_d = ln ℓ_d` the added gradient is `∂ ln p(ℓ_d)/∂ ln ℓ_d = (a − 1) − b ℓ_d`
+//! ([`PreferenceGp::log_evidence_with_prior_and_gradient`], checked against finite differences
+//! in the tests).
 
 use rand::SeedableRng;
 use rand::rngs::StdRng;
@@ -48,6 +55,33 @@ pub enum ScaleMode {
     FitSigmaH,
     /// Hold both; fit only the length-scales.
     Fixed,
+}
+
+/// A Gamma prior `p(ℓ) = bᵃ ℓ^{a−1} e^{−bℓ} / Γ(a)` (shape `a`, rate `b`) on a positive
+/// hyper-parameter, as a density in `ℓ` itself (no Jacobian of the search's `ln ℓ`: the
+/// objective BoTorch/GPyTorch maximise). Mode `(a − 1)/b` for `a ≥ 1`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct GammaPrior {
+    /// Shape `a > 0`.
+    pub concentration: f64,
+    /// Rate `b > 0`.
+    pub rate: f64,
+}
+
+impl GammaPrior {
+    /// BoTorch PairwiseGP's default length-scale prior, `Gamma(2.4, 2.7)` (mode 0.52).
+    pub const BOTORCH_LENGTHSCALE: Self = Self { concentration: 2.4, rate: 2.7 };
+
+    /// `ln p(ℓ) − (a ln b − ln Γ(a))`, i.e. `(a − 1) ln ℓ − b ℓ`: the log density without its
+    /// constant (which moves no optimum), and `∂/∂ ln ℓ` of it, `(a − 1) − b ℓ`.
+    pub fn log_density_ln_gradient(&self, l: f64) -> (f64, f64) {
+        let a1 = self.concentration - 1.0;
+        (a1 * l.ln() - self.rate * l, a1 - self.rate * l)
+    }
+
+    fn is_valid(&self) -> bool {
+        self.concentration > 0.0 && self.rate > 0.0 && self.concentration.is_finite() && self.rate.is_finite()
+    }
 }
 
 /// Options of [`PreferenceGp::fit_hyperparameters`].
@@ -97,6 +131,9 @@ pub struct HyperOptions {
     /// * the final MAP (the model's own fit, its own Newton options) starts from the search's
     ///   MAP at the selected `θ` instead of the model's previous MAP.
     pub fast_evaluations: bool,
+    /// A prior on every length-scale: the search maximises `ln q(D|θ) + Σ_d ln p(ℓ_d)` (MAP-II,
+    /// see the module docs) instead of the evidence alone. Default `None` (ML-II).
+    pub lengthscale_prior: Option<GammaPrior>,
 }
 
 impl HyperOptions {
@@ -112,6 +149,14 @@ impl HyperOptions {
     /// bounds.
     pub fn fast() -> Self {
         Self { stopping: (1e-3, 1e-6), search_newton_tolerance: Some(1e-8), fast_evaluations: true, ..Self::default() }
+    }
+
+    /// [`HyperOptions::fast`] with BoTorch PairwiseGP's length-scale prior
+    /// ([`GammaPrior::BOTORCH_LENGTHSCALE`]): MAP-II on the objective `fit_gpytorch_mll`
+    /// maximises (its output-scale prior, a box over `σ_f² ∈ [10⁻², 10²]`, is flat there and
+    /// not modelled; our `ρ` bounds stay).
+    pub fn fast_botorch_prior() -> Self {
+        Self { lengthscale_prior: Some(GammaPrior::BOTORCH_LENGTHSCALE), ..Self::fast() }
     }
 }
 
@@ -129,6 +174,7 @@ impl Default for HyperOptions {
             stopping: (1e-5, 1e-9),
             search_newton_tolerance: None,
             fast_evaluations: false,
+            lengthscale_prior: None,
         }
     }
 }
@@ -140,6 +186,9 @@ pub struct HyperReport {
     pub hyper: PreferenceHyper,
     /// Laplace `ln q(D|θ)` at `hyper`.
     pub log_evidence: f64,
+    /// `Σ_d ln p(ℓ_d)` at `hyper` without the prior's constant
+    /// ([`GammaPrior::log_density_ln_gradient`]); 0 without [`HyperOptions::lengthscale_prior`].
+    pub log_prior: f64,
     /// Evidence evaluations (each one MAP fit + gradient) over all starts.
     pub evaluations: usize,
     /// Number of starts run.
@@ -173,8 +222,12 @@ pub(crate) struct EvidenceEvaluator<'a> {
     tangent_at: Option<Vec<f64>>,
     /// Newton steps taken so far.
     newton_iterations: usize,
-    /// With `fast`: the highest evidence evaluated so far and its MAP's `α`.
+    /// With `fast`: the highest objective (evidence plus `prior`'s term) evaluated so far and
+    /// its MAP's `α`.
     best_map: Option<(f64, Vec<f64>)>,
+    /// [`HyperOptions::lengthscale_prior`], for ranking evaluations in `best_map` by the search's
+    /// objective ([`EvidenceEvaluator::eval`] itself returns the evidence).
+    prior: Option<GammaPrior>,
 }
 
 impl<'a> EvidenceEvaluator<'a> {
@@ -200,6 +253,7 @@ impl<'a> EvidenceEvaluator<'a> {
             tangent_at: None,
             newton_iterations: 0,
             best_map: None,
+            prior: None,
         }
     }
 
@@ -273,8 +327,11 @@ impl<'a> EvidenceEvaluator<'a> {
         }
         self.warm.copy_from_slice(&lap.alpha);
         self.tangent_at = None;
-        if self.fast && self.best_map.as_ref().is_none_or(|(best, _)| value > *best) {
-            self.best_map = Some((value, lap.alpha.clone()));
+        if self.fast {
+            let objective = value + add_lengthscale_prior(self.prior.as_ref(), hyper, None);
+            if self.best_map.as_ref().is_none_or(|(best, _)| objective > *best) {
+                self.best_map = Some((objective, lap.alpha.clone()));
+            }
         }
         if let Some(grad) = grad {
             self.gradient(&kern, &lap, n, m, grad);
@@ -499,6 +556,23 @@ fn explicit_terms_symmetric(
     }
 }
 
+/// `Σ_d ln p(ℓ_d)` (without the constant) for `prior`, 0 for `None`; with `grad` (the layout of
+/// [`EvidenceEvaluator::eval`]: `ln ℓ_d` at index `2 + d`) adds `∂/∂ ln ℓ_d` to it.
+fn add_lengthscale_prior(prior: Option<&GammaPrior>, hyper: &PreferenceHyper, mut grad: Option<&mut [f64]>) -> f64 {
+    let Some(prior) = prior else {
+        return 0.0;
+    };
+    let mut total = 0.0;
+    for (d, &l) in hyper.lengthscales.iter().enumerate() {
+        let (v, g) = prior.log_density_ln_gradient(l);
+        total += v;
+        if let Some(grad) = grad.as_deref_mut() {
+            grad[2 + d] += g;
+        }
+    }
+    total
+}
+
 /// Per-dimension range of the outcomes that appear in preferences (1 if degenerate).
 fn spans(gp: &PreferenceGp) -> Vec<f64> {
     let dim = gp.dim;
@@ -533,6 +607,19 @@ impl PreferenceGp {
         Ok((v, g))
     }
 
+    /// `ln q(D|θ) + Σ_d ln p(ℓ_d)` (the MAP-II objective of [`HyperOptions::lengthscale_prior`],
+    /// the prior without its constant) and its gradient in the coordinates of
+    /// [`PreferenceGp::log_evidence_with_gradient`]; `prior = None` is that function.
+    pub fn log_evidence_with_prior_and_gradient(
+        &self,
+        hyper: &PreferenceHyper,
+        prior: Option<&GammaPrior>,
+    ) -> Result<(f64, Vec<f64>), PrefGpError> {
+        let (v, mut g) = self.log_evidence_with_gradient(hyper)?;
+        let lp = add_lengthscale_prior(prior, hyper, Some(&mut g));
+        Ok((v + lp, g))
+    }
+
     /// Fits `θ` by maximising the Laplace evidence with the bounded L-BFGS of
     /// `prefhrl_gp::minimize` in log space, from the
     /// current hyper-parameters and `opts.restarts` random starts, then refits the MAP at the
@@ -549,6 +636,9 @@ impl PreferenceGp {
         let (pgtol, ftol) = opts.stopping;
         if !(pgtol >= 0.0 && ftol >= 0.0) || opts.search_newton_tolerance.is_some_and(|t| !(t > 0.0)) {
             return Err(PrefGpError::InvalidOption("stopping tolerances must be ≥ 0 and the search's Newton tolerance > 0"));
+        }
+        if opts.lengthscale_prior.is_some_and(|p| !p.is_valid()) {
+            return Err(PrefGpError::InvalidOption("the length-scale prior's shape and rate must be finite and > 0"));
         }
         let span = spans(self);
         let lbounds: Vec<(f64, f64)> = match &opts.lengthscale_bounds {
@@ -665,6 +755,7 @@ impl PreferenceGp {
         }
         ev.newton_options.full_steps_at_rounding |= opts.fast_evaluations;
         ev.fast = opts.fast_evaluations;
+        ev.prior = opts.lengthscale_prior;
         let mut evaluations = 0;
         let mut best: Option<(f64, Vec<f64>)> = None;
         let mut full = vec![0.0; 2 + dim + nl];
@@ -676,6 +767,7 @@ impl PreferenceGp {
                     let h = to_hyper(u);
                     match ev.eval(&h, Some(&mut full)) {
                         Ok(v) => {
+                            let v = v + add_lengthscale_prior(opts.lengthscale_prior.as_ref(), &h, Some(&mut full));
                             if has_scale {
                                 g[0] = -if opts.scale == ScaleMode::FitSigmaF { full[0] } else { full[1] };
                             }
@@ -725,7 +817,8 @@ impl PreferenceGp {
             }
             None => self.set_hyper(hyper.clone())?,
         };
-        Ok(HyperReport { hyper, log_evidence: fit.log_evidence, evaluations, starts: starts.len(), newton_iterations, fit })
+        let log_prior = add_lengthscale_prior(opts.lengthscale_prior.as_ref(), &hyper, None);
+        Ok(HyperReport { hyper, log_evidence: fit.log_evidence, log_prior, evaluations, starts: starts.len(), newton_iterations, fit })
     }
 }
 

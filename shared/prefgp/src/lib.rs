@@ -59,6 +59,6 @@ pub mod normal;
 
 pub use answer_information::{answer_information_of, binary_entropy};
 pub use error::PrefGpError;
-pub use evidence::{HyperOptions, HyperReport, ScaleMode};
+pub use evidence::{GammaPrior, HyperOptions, HyperReport, ScaleMode};
 pub use laplace::NewtonOptions;
 pub use model::{FitReport, PreferenceGp, PreferenceHyper};

@@ -2,7 +2,7 @@
 //! calibration, the KL criterion and robustness.
 
 use prefhrl_prefgp::normal::probit_terms;
-use prefhrl_prefgp::{HyperOptions, NewtonOptions, PrefGpError, PreferenceGp, PreferenceHyper, ScaleMode};
+use prefhrl_prefgp::{GammaPrior, HyperOptions, NewtonOptions, PrefGpError, PreferenceGp, PreferenceHyper, ScaleMode};
 use proptest::prelude::*;
 use rand::rngs::StdRng;
 use rand::{RngExt, SeedableRng};
@@ -484,6 +484,73 @@ fn shared_data() -> PreferenceGp {
         gp.add_preference(p[0] as usize, p[1] as usize).unwrap();
     }
     gp
+}
+
+/// The MAP-II objective `ln q + Σ_d ln p(ℓ_d)` with a Gamma length-scale prior: its gradient
+/// matches central differences of its value (in `ln θ`), and its prior part is exactly
+/// `(a − 1) ln ℓ − b ℓ` summed (the evidence's gradient is checked above).
+#[test]
+fn evidence_with_a_lengthscale_prior_matches_finite_differences() {
+    let (gp, _, _) = synthetic(3, 60, 40, &utility_3d_2, 4);
+    let prior = GammaPrior { concentration: 2.4, rate: 2.7 };
+    for h in [
+        PreferenceHyper { sigma_f: 9.0, sigma_h: 0.5, lengthscales: vec![0.2, 0.5, 1.3], linear: Vec::new() },
+        PreferenceHyper { sigma_f: 2.0, sigma_h: 1.0, lengthscales: vec![0.9, 3.0, 0.4], linear: vec![0.3, 0.4, 1.1] },
+    ] {
+        let (v, g) = gp.log_evidence_with_prior_and_gradient(&h, Some(&prior)).unwrap();
+        let (v0, g0) = gp.log_evidence_with_gradient(&h).unwrap();
+        let lp: f64 = h.lengthscales.iter().map(|l| 1.4 * l.ln() - 2.7 * l).sum();
+        assert!((v - v0 - lp).abs() <= 1e-12 * (1.0 + v.abs()), "{v} vs {v0} + {lp}");
+        for (d, l) in h.lengthscales.iter().enumerate() {
+            assert!((g[2 + d] - g0[2 + d] - (1.4 - 2.7 * l)).abs() <= 1e-12 * (1.0 + g[2 + d].abs()));
+        }
+        let eps = 1e-5;
+        let dim = h.lengthscales.len();
+        let value = |j: usize, e: f64| {
+            let mut p = h.clone();
+            match j {
+                0 => p.sigma_f *= e.exp(),
+                1 => p.sigma_h *= e.exp(),
+                d if d < 2 + dim => p.lengthscales[d - 2] *= e.exp(),
+                d => p.linear[d - 2 - dim] *= e.exp(),
+            }
+            gp.log_evidence_with_prior_and_gradient(&p, Some(&prior)).unwrap().0
+        };
+        for j in 0..g.len() {
+            let fd = (value(j, eps) - value(j, -eps)) / (2.0 * eps);
+            assert!((fd - g[j]).abs() < 1e-5 * (1.0 + fd.abs()), "θ_{j}: analytic {} vs FD {}", g[j], fd);
+        }
+    }
+}
+
+/// With BoTorch's length-scale prior the fit (fast, one start) ends at a stationary point of
+/// the MAP-II objective (projected gradient ≈ 0 in the fitted `ln σ_f`, `ln ℓ_d`), whose
+/// objective is above the ML-II optimum's, with shorter length-scales than ML-II's on the
+/// shared data; the default search reaches the same point.
+#[test]
+fn lengthscale_prior_fit_is_a_stationary_point_of_the_map_ii_objective() {
+    let prior = GammaPrior::BOTORCH_LENGTHSCALE;
+    let mut ml = shared_data();
+    let rml = ml.fit_hyperparameters(&HyperOptions { restarts: 0, ..HyperOptions::fast() }).unwrap();
+    let mut map = shared_data();
+    let rmap = map.fit_hyperparameters(&HyperOptions { restarts: 0, ..HyperOptions::fast_botorch_prior() }).unwrap();
+    let mut map_default = shared_data();
+    let rdef = map_default
+        .fit_hyperparameters(&HyperOptions { restarts: 0, lengthscale_prior: Some(prior), ..HyperOptions::default() })
+        .unwrap();
+    let (v, g) = map.log_evidence_with_prior_and_gradient(&rmap.hyper, Some(&prior)).unwrap();
+    assert!((v - rmap.log_evidence - rmap.log_prior).abs() < 1e-6, "{v} vs {} + {}", rmap.log_evidence, rmap.log_prior);
+    for (j, gj) in g.iter().enumerate().filter(|&(j, _)| j != 1) {
+        assert!(gj.abs() < 1e-2, "∂_{j} = {gj} at {:?}", rmap.hyper);
+    }
+    let ml_objective = map.log_evidence_with_prior_and_gradient(&rml.hyper, Some(&prior)).unwrap().0;
+    assert!(v > ml_objective, "MAP-II {v} vs ML-II θ {ml_objective}");
+    for d in 0..3 {
+        assert!(rmap.hyper.lengthscales[d] < rml.hyper.lengthscales[d], "{:?} vs {:?}", rmap.hyper, rml.hyper);
+    }
+    let vdef = rdef.log_evidence + rdef.log_prior;
+    assert!((vdef - v).abs() < 1e-3, "default search {vdef} vs fast {v}");
+    eprintln!("ML-II {:?} (ln q {:.4}); MAP-II {:?} (ln q {:.4}, ln p {:.4})", rml.hyper, rml.log_evidence, rmap.hyper, rmap.log_evidence, rmap.log_prior);
 }
 
 /// Near the MAP the Armijo test compares gains below `Ψ`'s rounding; with

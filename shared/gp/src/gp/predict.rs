@@ -7,12 +7,34 @@
 //!
 //! one point at a time ([`GpRegression::predict`]) or in blocks with one GEMM and one blocked
 //! triangular solve per block ([`GpRegression::predict_batch`]).
+//!
+//! **Fast path** (opt-in, [`PredictScratch::fast`]): the kernel values by
+//! [`exp_nonpositive_fma`] with the `r²` and mean sums as fused multiply-adds (≈ half the
+//! element-wise pass's operations; the values differ from the default's in the last bits),
+//! the variance sums down each contiguous column, and the triangular solve below.
+//!
+//! **Solve by inverted diagonal blocks** (in the fast path). With `L`
+//! partitioned into `b × b` diagonal blocks `L_ii` (`b = SOLVE_BLOCK = 32`), `V = L⁻¹ K_*ᵀ` is
+//!
+//! ```text
+//! V_i = L_ii⁻¹ (K_i − Σ_{j<i} L_ij V_j)
+//! ```
+//!
+//! evaluated by the same halving recursion as faer's triangular solve (top half, one GEMM
+//! `K_bot −= L_21 V_top`, bottom half), but stopping at one diagonal block, where
+//! `V_i = L_ii⁻¹ T_i` is a dense `b × b` product with the inverse formed once per call
+//! (`N b²/3` flops) instead of faer's recursion down to `4 × 4` blocks of small GEMMs. Every
+//! flop then runs in a GEMM kernel; `N b m` flops of the products with `L_ii⁻¹` are extra (a
+//! dense product with a triangular matrix). `K_*ᵀ` and `V` live in two buffers, so no block
+//! is copied. The rounding differs from the substitution's by `O(κ(L_ii) ε)` relative per
+//! block; the test `fast_path_matches_the_default_one` bounds the differences of the means
+//! and variances.
 
-use faer::{MatMut, MatRef};
+use faer::{Accum, MatMut, MatRef, Par};
 
 use super::GpRegression;
 use crate::cholesky::matmul_abt;
-use crate::kernel::exp_nonpositive;
+use crate::kernel::{exp_nonpositive, exp_nonpositive_fma};
 use crate::GpError;
 
 
@@ -40,7 +62,17 @@ pub struct PredictScratch {
     kt: Vec<f64>,
     zq: Vec<f64>,
     qn: Vec<f64>,
+    /// [`PredictScratch::fast`]: `V` (`N × chunk`) beside `kt`, and the inverted diagonal
+    /// blocks `L_ii⁻¹` (each `w × w` column-major at `(i·b²)..`).
+    fast: bool,
+    v: Vec<f64>,
+    dinv: Vec<f64>,
 }
+
+/// Size `b` of the diagonal blocks the blocked solve inverts (module docs): large enough that
+/// the products with `L_ii⁻¹` run in GEMM kernels, small enough that their extra `N b m` flops
+/// stay ≈ 6 % of the solve's `N² m` at `N = 500` (16–48 measured within 1 % of each other).
+const SOLVE_BLOCK: usize = 32;
 
 impl Default for PredictScratch {
     fn default() -> Self {
@@ -57,7 +89,22 @@ impl PredictScratch {
     /// Empty scratch processing queries in blocks of `chunk` (≥ 1); memory is
     /// `8·chunk·(N + D + 1)` bytes.
     pub fn with_chunk(chunk: usize) -> Self {
-        Self { chunk: chunk.max(1), kt: Vec::new(), zq: Vec::new(), qn: Vec::new() }
+        Self { chunk: chunk.max(1), kt: Vec::new(), zq: Vec::new(), qn: Vec::new(), fast: false, v: Vec::new(), dinv: Vec::new() }
+    }
+
+    /// Opt-in fast path (module docs): fused multiply-adds in the kernel pass and the solve
+    /// by inverted diagonal blocks, blocks of 256 queries (two `N × 256` buffers stay in L2
+    /// at `N = 500`; 128–256 measured alike, 512 slower); memory
+    /// `8·(256·(2N + D + 1) + N b)` bytes. The same model at different rounding (the test
+    /// `fast_path_matches_the_default_one` states the tolerance); the default keeps the bits
+    /// the gating's GP-UCB has always had.
+    pub fn fast() -> Self {
+        Self::fast_with_chunk(256)
+    }
+
+    /// [`PredictScratch::fast`] with blocks of `chunk` (≥ 1) queries.
+    pub fn fast_with_chunk(chunk: usize) -> Self {
+        Self { fast: true, ..Self::with_chunk(chunk) }
     }
 }
 
@@ -131,6 +178,12 @@ impl GpRegression {
         if scratch.qn.len() < chunk {
             scratch.qn.resize(chunk, 0.0);
         }
+        if scratch.fast {
+            if scratch.v.len() < n * chunk {
+                scratch.v.resize(n * chunk, 0.0);
+            }
+            invert_diagonal_blocks(self.chol.l(), &mut scratch.dinv);
+        }
         let ztrain = MatRef::from_row_major_slice(&self.z, n, d);
         let mut start = 0;
         while start < m {
@@ -153,23 +206,77 @@ impl GpRegression {
                 matmul_abt(kt, ztrain, zq);
             }
             let w = self.weights();
-            kernel_and_means(
-                &mut scratch.kt[..n * mc],
-                &scratch.qn[..mc],
-                &self.znorm,
-                s2,
-                &w.alpha,
-                w.mean,
-                &mut means[start..start + mc],
-            );
-            {
+            let (kt, qn, mu) = (&mut scratch.kt[..n * mc], &scratch.qn[..mc], &mut means[start..start + mc]);
+            if scratch.fast {
+                kernel_and_means_fma(kt, qn, &self.znorm, s2, &w.alpha, w.mean, mu);
+            } else {
+                kernel_and_means(kt, qn, &self.znorm, s2, &w.alpha, w.mean, mu);
+            }
+            if scratch.fast {
+                let kt = MatMut::from_column_major_slice_mut(&mut scratch.kt[..n * mc], n, mc);
+                let v = MatMut::from_column_major_slice_mut(&mut scratch.v[..n * mc], n, mc);
+                solve_by_inverted_blocks(self.chol.l(), &scratch.dinv, 0, kt, v);
+                variances_by_columns(&scratch.v[..n * mc], s2, &mut variances[start..start + mc]);
+            } else {
                 let kt = MatMut::from_column_major_slice_mut(&mut scratch.kt[..n * mc], n, mc);
                 self.chol.solve_lower_mat_in_place(kt);
+                variances_from_solve(&scratch.kt[..n * mc], s2, &mut variances[start..start + mc]);
             }
-            variances_from_solve(&scratch.kt[..n * mc], s2, &mut variances[start..start + mc]);
             start += mc;
         }
         Ok(())
+    }
+}
+
+/// `L_ii⁻¹` of every diagonal block (rows `i·b .. min((i+1)·b, N)`, `b = SOLVE_BLOCK`) of the
+/// lower-triangular `l` into `out` (resized to `⌈N/b⌉ b²`; block `i` column-major with leading
+/// dimension `w_i` at `i·b²`, its strict upper triangle zero), each by faer's triangular
+/// solve against the identity: `N b²/3` flops.
+fn invert_diagonal_blocks(l: MatRef<'_, f64>, out: &mut Vec<f64>) {
+    let (n, b) = (l.nrows(), SOLVE_BLOCK);
+    let blocks = n.div_ceil(b);
+    out.resize(blocks * b * b, 0.0);
+    for i in 0..blocks {
+        let (r0, w) = (i * b, b.min(n - i * b));
+        let mut inv = MatMut::from_column_major_slice_mut(&mut out[i * b * b..i * b * b + w * w], w, w);
+        inv.fill(0.0);
+        for k in 0..w {
+            inv[(k, k)] = 1.0;
+        }
+        faer::linalg::triangular_solve::solve_lower_triangular_in_place(l.submatrix(r0, r0, w, w), inv, Par::Seq);
+    }
+}
+
+/// `V = L⁻¹ K` for the rows `row0 ..` of the factor `l` (a diagonal block of the whole factor,
+/// `row0` a multiple of `SOLVE_BLOCK`): the recursion of the module docs. `k` is overwritten
+/// by the partially updated right-hand sides; `dinv` is [`invert_diagonal_blocks`] of the
+/// whole factor.
+fn solve_by_inverted_blocks(l: MatRef<'_, f64>, dinv: &[f64], row0: usize, mut k: MatMut<'_, f64>, mut v: MatMut<'_, f64>) {
+    let (n, b) = (l.nrows(), SOLVE_BLOCK);
+    if n <= b {
+        let at = (row0 / b) * b * b;
+        let inv = MatRef::from_column_major_slice(&dinv[at..at + n * n], n, n);
+        faer::linalg::matmul::matmul(v, Accum::Replace, inv, k.as_ref(), 1.0, Par::Seq);
+        return;
+    }
+    // Split at a multiple of b near the middle, so that the leaves are the inverted blocks.
+    let h = n.div_ceil(b) / 2 * b;
+    let (l11, _, l21, l22) = l.split_at(h, h);
+    let (k_top, mut k_bot) = k.as_mut().split_at_row_mut(h);
+    let (mut v_top, v_bot) = v.as_mut().split_at_row_mut(h);
+    solve_by_inverted_blocks(l11, dinv, row0, k_top, v_top.as_mut());
+    faer::linalg::matmul::matmul(k_bot.as_mut(), Accum::Add, l21, v_top.as_ref(), -1.0, Par::Seq);
+    solve_by_inverted_blocks(l22, dinv, row0 + h, k_bot, v_bot);
+}
+
+/// `σ²_j = max(σ_f² − ‖V_j‖², 0)` with each column's sum of squares in eight interleaved partial
+/// fused sums down the contiguous column (the fast path; another summation order than
+/// [`variances_from_solve_generic`]).
+#[inline(always)]
+fn variances_by_columns_generic(v: &[f64], s2: f64, variances: &mut [f64]) {
+    let n = v.len() / variances.len().max(1);
+    for (col, var) in v.chunks_exact(n.max(1)).zip(variances.iter_mut()) {
+        *var = (s2 - dot_fma(col, col)).max(0.0);
     }
 }
 
@@ -236,6 +343,44 @@ fn kernel_and_means_generic(
     }
 }
 
+/// [`kernel_and_means_generic`] with fused multiply-adds: `r² = max(fma(−2, v, ‖z_i‖² + ‖z_*j‖²), 0)`,
+/// `k = σ_f² · exp_nonpositive_fma(−½ r²)`, and `µ_j` summed down each column in eight
+/// interleaved fused partial sums ([`dot_fma`]; the fast path).
+#[inline(always)]
+fn kernel_and_means_fma_generic(
+    kt: &mut [f64],
+    qn: &[f64],
+    znorm: &[f64],
+    s2: f64,
+    alpha: &[f64],
+    mean: f64,
+    means: &mut [f64],
+) {
+    let n = znorm.len();
+    for ((col, &q), mu) in kt.chunks_exact_mut(n).zip(qn).zip(means.iter_mut()) {
+        for (v, &zn) in col.iter_mut().zip(znorm) {
+            let r2 = (-2.0f64).mul_add(*v, zn + q).max(0.0);
+            *v = s2 * exp_nonpositive_fma(-0.5 * r2);
+        }
+        *mu = mean + dot_fma(col, alpha);
+    }
+}
+
+/// `Σ_i a_i b_i` in [`LANES`] interleaved fused partial sums (the loop vectorises), then the
+/// remainder.
+#[inline(always)]
+fn dot_fma(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; LANES];
+    let (ca, cb) = (a.chunks_exact(LANES), b.chunks_exact(LANES));
+    let tail = ca.remainder().iter().zip(cb.remainder()).fold(0.0, |s, (x, y)| x.mul_add(*y, s));
+    for (x, y) in ca.zip(cb) {
+        for k in 0..LANES {
+            acc[k] = x[k].mul_add(y[k], acc[k]);
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
 /// `σ²_j = max(σ_f² − Σ_i V_ij², 0)` from the block `V = L⁻¹ K_*ᵀ` (column-major, `N × m`).
 #[inline(always)]
 fn variances_from_solve_generic(v: &[f64], s2: f64, variances: &mut [f64]) {
@@ -275,9 +420,42 @@ macro_rules! simd {
     };
 }
 
+/// [`simd!`] for code with `f64::mul_add`: builds for AVX-512 and for AVX2 with FMA (where
+/// `mul_add` is one instruction), else the generic build, whose `mul_add` is the C library's
+/// `fma` (slow, the same results).
+macro_rules! simd_fma {
+    ($name:ident, $generic:ident, ($($arg:ident: $ty:ty),*)) => {
+        fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx512f,fma")]
+                unsafe fn avx512($($arg: $ty),*) {
+                    $generic($($arg),*)
+                }
+                #[target_feature(enable = "avx2,fma")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    $generic($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: the CPU has the features the function is compiled for.
+                    return unsafe { avx512($($arg),*) };
+                }
+                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                    // SAFETY: as above.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $generic($($arg),*)
+        }
+    };
+}
+
+simd_fma!(kernel_and_means_fma, kernel_and_means_fma_generic,
+    (kt: &mut [f64], qn: &[f64], znorm: &[f64], s2: f64, alpha: &[f64], mean: f64, means: &mut [f64]));
 simd!(kernel_and_means, kernel_and_means_generic,
     (kt: &mut [f64], qn: &[f64], znorm: &[f64], s2: f64, alpha: &[f64], mean: f64, means: &mut [f64]));
 simd!(variances_from_solve, variances_from_solve_generic, (v: &[f64], s2: f64, variances: &mut [f64]));
+simd_fma!(variances_by_columns, variances_by_columns_generic, (v: &[f64], s2: f64, variances: &mut [f64]));
 
 #[cfg(test)]
 mod tests {
@@ -352,6 +530,46 @@ mod tests {
             for j in 0..m {
                 assert_eq!(mu[j].to_bits(), mu0[j].to_bits(), "chunk {chunk}, mean {j}");
                 assert_eq!(var[j].to_bits(), var0[j].to_bits(), "chunk {chunk}, variance {j}");
+            }
+        }
+    }
+
+    /// The fast path ([`PredictScratch::fast`]) against the default path: the means agree to
+    /// `1e-14 (|m| + σ_f² ‖α‖₁)` (the bound of the sum's rounding), the latent variances to
+    /// `2e-14 σ_f²` absolute with a well-conditioned `K_y` (σ_n = 0.1) and to `1e-12 σ_f²` with a
+    /// nearly singular one (σ_n = 1e-4; seen: ≤ 1.7e-15 and 5.6e-15), for `N` below, at and above multiples of the block
+    /// size and query blocks with remainders; `N` within one block is the product with one
+    /// inverse. The largest differences seen are printed.
+    #[test]
+    fn fast_path_matches_the_default_one() {
+        let (d, m) = (3, 37);
+        let mut state = 0x9e3779b97f4a7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 * 4.0 - 2.0
+        };
+        for (n, sigma_n, tol) in [(20, 0.1, 2e-14), (64, 0.1, 2e-14), (97, 0.1, 2e-14), (203, 0.1, 2e-14), (203, 1e-4, 1e-12)] {
+            let x: Vec<f64> = (0..n * d).map(|_| next()).collect();
+            let y: Vec<f64> = (0..n).map(|_| next()).collect();
+            let mut q: Vec<f64> = (0..m * d).map(|_| next()).collect();
+            q[..d].copy_from_slice(&x[..d]);
+            let h = Hyper::new(1.3, sigma_n, vec![0.9, 1.7, 0.5]).unwrap();
+            let gp = GpRegression::from_data(d, h, GpConfig::default(), &x, &y).unwrap();
+            let s2 = gp.kernel.variance();
+            for chunk in [37, 8, 5] {
+                let (mut mu0, mut var0) = (vec![0.0; m], vec![0.0; m]);
+                let (mut mu, mut var) = (vec![0.0; m], vec![0.0; m]);
+                gp.predict_batch(&q, &mut mu0, &mut var0, &mut PredictScratch::with_chunk(chunk)).unwrap();
+                gp.predict_batch(&q, &mut mu, &mut var, &mut PredictScratch::fast_with_chunk(chunk)).unwrap();
+                let worst = var.iter().zip(&var0).map(|(a, b)| (a - b).abs()).fold(0.0f64, f64::max);
+                assert!(worst <= tol * s2, "N {n}, σ_n {sigma_n}, chunk {chunk}: |Δσ²| = {worst:e}");
+                let w = gp.weights();
+                let scale = w.mean.abs() + s2 * w.alpha.iter().map(|a| a.abs()).sum::<f64>();
+                let worst_mu = mu.iter().zip(&mu0).map(|(a, b)| (a - b).abs()).fold(0.0f64, f64::max);
+                assert!(worst_mu <= 1e-14 * scale, "N {n}, σ_n {sigma_n}, chunk {chunk}: |Δµ| = {worst_mu:e} of {scale:e}");
+                eprintln!("N {n}, σ_n {sigma_n}, chunk {chunk}: |Δσ²| {:.1e} σ_f², |Δµ| {:.1e} of {scale:.1e}", worst / s2, worst_mu);
             }
         }
     }
