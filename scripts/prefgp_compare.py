@@ -12,7 +12,10 @@ sides one after the other (BoTorch, ours, BoTorch, ours, ...: A B A B) on the sa
 * ours: the `prefgp_fit` example in three settings, each run once per round right after
   BoTorch's run: `default` (HyperOptions::default(), 2 starts: what the outcome model uses),
   `fast` (--fast: HyperOptions::fast(), same 2 starts) and `fast, 1 start` (--fast
-  --restarts 0: one start, as fit_gpytorch_mll runs one); the fit time is the one it prints
+  --restarts 0: one start, as fit_gpytorch_mll runs one), and two with BoTorch's own
+  length-scale prior (--botorch-prior: Gamma(2.4, 2.7) on every length-scale, MAP-II as
+  fit_gpytorch_mll; `fast, BoTorch's prior, 1 start` and `default, BoTorch's prior, 2
+  starts`); the fit time is the one it prints
   (model construction is not timed: adding 300 outcomes and preferences is O(N)).
 
 CPU seconds (less disturbed than wall clock on a loaded machine): BoTorch, time.process_time()
@@ -60,10 +63,18 @@ def botorch_side(outcomes, prefs, utility):
         model.eval()
         with torch.no_grad():
             mean = model.posterior(X).mean.squeeze(-1).numpy()
-    return {"fit": fit_s, "cpu": cpu_s, "tau": kendall_tau_a(mean, utility)}
+        ls = model.covar_module.base_kernel.lengthscale.detach().numpy().ravel()
+        os_ = float(model.covar_module.outputscale.detach())
+    return {"fit": fit_s, "cpu": cpu_s, "tau": kendall_tau_a(mean, utility), "lengthscales": [round(float(v), 4) for v in ls], "outputscale": round(os_, 3)}
 
 
-VARIANTS = [("default, 2 starts", []), ("fast, 2 starts", ["--fast"]), ("fast, 1 start", ["--fast", "--restarts", "0"])]
+VARIANTS = [
+    ("default, 2 starts", []),
+    ("fast, 2 starts", ["--fast"]),
+    ("fast, 1 start", ["--fast", "--restarts", "0"]),
+    ("fast, BoTorch's prior, 1 start", ["--fast", "--botorch-prior", "--restarts", "0"]),
+    ("default, BoTorch's prior, 2 starts", ["--botorch-prior"]),
+]
 
 
 def ours_side(binary, flags, outcomes_path, prefs_path, utility):
@@ -113,7 +124,7 @@ def main():
     print(f"BoTorch {botorch.__version__}, torch {torch.__version__}; {args.rounds} rounds A B A B; one thread; 300 outcomes / 300 preferences\n")
     print(
         f"BoTorch PairwiseGP: fit {span([b['fit'] for b in bo], lambda v: f'{v:.2f} s')} "
-        f"(CPU {span([b['cpu'] for b in bo], lambda v: f'{v:.2f} s')}), Kendall τ {span([b['tau'] for b in bo], lambda v: f'{v:.3f}')}\n"
+        f"(CPU {span([b['cpu'] for b in bo], lambda v: f'{v:.2f} s')}), Kendall τ {span([b['tau'] for b in bo], lambda v: f'{v:.4f}')}\n"
     )
     print("| ours | fit (CPU) | evaluations | log evidence | Kendall τ | ratio BoTorch/ours wall (CPU) |")
     print("|---|---|---|---|---|---|")
@@ -124,7 +135,7 @@ def main():
             f"| {span([o['fit'] * 1e3 for o in runs], lambda v: f'{v:.0f} ms')} ({span([o['cpu'] * 1e3 for o in runs], lambda v: f'{v:.0f} ms')}) "
             f"| {span([o['evaluations'] for o in runs], str)} "
             f"| {span([o['log_evidence'] for o in runs], lambda v: f'{v:.4f}')} "
-            f"| {span([o['tau'] for o in runs], lambda v: f'{v:.3f}')} "
+            f"| {span([o['tau'] for o in runs], lambda v: f'{v:.4f}')} "
             f"| {ratio_cell(bo, runs)} |"
         )
 
