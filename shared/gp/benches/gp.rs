@@ -68,14 +68,16 @@ fn bench_predict(c: &mut Criterion) {
     for n in [100usize, 500, 1000] {
         let (x, y) = data(n, n as u64);
         let gp = GpRegression::from_data(D, hyper(), GpConfig::default(), &x, &y).expect("gp");
-        let mut scratch = PredictScratch::new();
-        let (mut mu, mut var) = (vec![0.0; 1000], vec![0.0; 1000]);
-        g.bench_function(format!("N={n}"), |b| {
-            b.iter(|| {
-                gp.predict_batch(black_box(&q), &mut mu, &mut var, &mut scratch).expect("predict");
-                black_box((&mu, &var));
-            })
-        });
+        // The default path and the opt-in fast one (`PredictScratch::fast`), scratch reused.
+        for (name, mut scratch) in [("", PredictScratch::new()), ("/fast", PredictScratch::fast())] {
+            let (mut mu, mut var) = (vec![0.0; 1000], vec![0.0; 1000]);
+            g.bench_function(format!("N={n}{name}"), |b| {
+                b.iter(|| {
+                    gp.predict_batch(black_box(&q), &mut mu, &mut var, &mut scratch).expect("predict");
+                    black_box((&mu, &var));
+                })
+            });
+        }
     }
     g.finish();
 }
