@@ -209,15 +209,12 @@ impl GpRegression {
             let (kt, qn, mu) = (&mut scratch.kt[..n * mc], &scratch.qn[..mc], &mut means[start..start + mc]);
             if scratch.fast {
                 kernel_and_means_fma(kt, qn, &self.znorm, s2, &w.alpha, w.mean, mu);
-            } else {
-                kernel_and_means(kt, qn, &self.znorm, s2, &w.alpha, w.mean, mu);
-            }
-            if scratch.fast {
                 let kt = MatMut::from_column_major_slice_mut(&mut scratch.kt[..n * mc], n, mc);
                 let v = MatMut::from_column_major_slice_mut(&mut scratch.v[..n * mc], n, mc);
                 solve_by_inverted_blocks(self.chol.l(), &scratch.dinv, 0, kt, v);
                 variances_by_columns(&scratch.v[..n * mc], s2, &mut variances[start..start + mc]);
             } else {
+                kernel_and_means(kt, qn, &self.znorm, s2, &w.alpha, w.mean, mu);
                 let kt = MatMut::from_column_major_slice_mut(&mut scratch.kt[..n * mc], n, mc);
                 self.chol.solve_lower_mat_in_place(kt);
                 variances_from_solve(&scratch.kt[..n * mc], s2, &mut variances[start..start + mc]);
