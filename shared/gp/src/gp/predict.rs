@@ -20,12 +20,14 @@
 //! V_i = L_ii⁻¹ (K_i − Σ_{j<i} L_ij V_j)
 //! ```
 //!
-//! evaluated by the same halving recursion as faer's triangular solve (top half, one GEMM
-//! `K_bot −= L_21 V_top`, bottom half), but stopping at one diagonal block, where
-//! `V_i = L_ii⁻¹ T_i` is a dense `b × b` product with the inverse formed once per call
-//! (`N b²/3` flops) instead of faer's recursion down to `4 × 4` blocks of small GEMMs. Every
-//! flop then runs in a GEMM kernel; `N b m` flops of the products with `L_ii⁻¹` are extra (a
-//! dense product with a triangular matrix). `K_*ᵀ` and `V` live in two buffers, so no block
+//! evaluated block row by block row (left-looking): one GEMM `T_i = K_i − L_{i,<i} V_{<i}` with
+//! all rows of `V` already solved, then `V_i = L_ii⁻¹ T_i`, a dense `b × b` product with the
+//! block's inverse (formed once per call, `N b²/3` flops), instead of faer's halving recursion
+//! down to `4 × 4` blocks of small GEMMs. Every flop then runs in a GEMM kernel; `N b m` flops
+//! of the products with `L_ii⁻¹` are extra (a dense product with a triangular matrix).
+//! (Measured at N = 500 over 256 columns: this order 3.98–4.05 ms, the same blocks in faer's
+//! halving order 4.18–4.36 ms, faer's solve 4.36 ms; 48 as the block size alike, 64–128
+//! slower.) `K_*ᵀ` and `V` live in two buffers, so no block
 //! is copied. The rounding differs from the substitution's by `O(κ(L_ii) ε)` relative per
 //! block; the test `fast_path_matches_the_default_one` bounds the differences of the means
 //! and variances.
@@ -211,7 +213,7 @@ impl GpRegression {
                 kernel_and_means_fma(kt, qn, &self.znorm, s2, &w.alpha, w.mean, mu);
                 let kt = MatMut::from_column_major_slice_mut(&mut scratch.kt[..n * mc], n, mc);
                 let v = MatMut::from_column_major_slice_mut(&mut scratch.v[..n * mc], n, mc);
-                solve_by_inverted_blocks(self.chol.l(), &scratch.dinv, 0, kt, v);
+                solve_by_inverted_blocks(self.chol.l(), &scratch.dinv, kt, v);
                 variances_by_columns(&scratch.v[..n * mc], s2, &mut variances[start..start + mc]);
             } else {
                 kernel_and_means(kt, qn, &self.znorm, s2, &w.alpha, w.mean, mu);
@@ -244,26 +246,21 @@ fn invert_diagonal_blocks(l: MatRef<'_, f64>, out: &mut Vec<f64>) {
     }
 }
 
-/// `V = L⁻¹ K` for the rows `row0 ..` of the factor `l` (a diagonal block of the whole factor,
-/// `row0` a multiple of `SOLVE_BLOCK`): the recursion of the module docs. `k` is overwritten
-/// by the partially updated right-hand sides; `dinv` is [`invert_diagonal_blocks`] of the
-/// whole factor.
-fn solve_by_inverted_blocks(l: MatRef<'_, f64>, dinv: &[f64], row0: usize, mut k: MatMut<'_, f64>, mut v: MatMut<'_, f64>) {
+/// `V = L⁻¹ K` block row by block row (left-looking; module docs): for each diagonal block `i`
+/// (rows `r_i .. r_i + w_i`), one GEMM `K_i −= L_{i,<i} V_{<i}` with every row of `V` above it,
+/// then `V_i = L_ii⁻¹ K_i`. `k` is overwritten by the updated right-hand sides; `dinv` is
+/// [`invert_diagonal_blocks`] of `l`.
+fn solve_by_inverted_blocks(l: MatRef<'_, f64>, dinv: &[f64], mut k: MatMut<'_, f64>, mut v: MatMut<'_, f64>) {
     let (n, b) = (l.nrows(), SOLVE_BLOCK);
-    if n <= b {
-        let at = (row0 / b) * b * b;
-        let inv = MatRef::from_column_major_slice(&dinv[at..at + n * n], n, n);
-        faer::linalg::matmul::matmul(v, Accum::Replace, inv, k.as_ref(), 1.0, Par::Seq);
-        return;
+    for i in 0..n.div_ceil(b) {
+        let (r0, w) = (i * b, b.min(n - i * b));
+        if r0 > 0 {
+            let (v_done, _) = v.as_mut().split_at_row_mut(r0);
+            faer::linalg::matmul::matmul(k.as_mut().subrows_mut(r0, w), Accum::Add, l.submatrix(r0, 0, w, r0), v_done.as_ref(), -1.0, Par::Seq);
+        }
+        let inv = MatRef::from_column_major_slice(&dinv[i * b * b..i * b * b + w * w], w, w);
+        faer::linalg::matmul::matmul(v.as_mut().subrows_mut(r0, w), Accum::Replace, inv, k.as_ref().subrows(r0, w), 1.0, Par::Seq);
     }
-    // Split at a multiple of b near the middle, so that the leaves are the inverted blocks.
-    let h = n.div_ceil(b) / 2 * b;
-    let (l11, _, l21, l22) = l.split_at(h, h);
-    let (k_top, mut k_bot) = k.as_mut().split_at_row_mut(h);
-    let (mut v_top, v_bot) = v.as_mut().split_at_row_mut(h);
-    solve_by_inverted_blocks(l11, dinv, row0, k_top, v_top.as_mut());
-    faer::linalg::matmul::matmul(k_bot.as_mut(), Accum::Add, l21, v_top.as_ref(), -1.0, Par::Seq);
-    solve_by_inverted_blocks(l22, dinv, row0 + h, k_bot, v_bot);
 }
 
 /// `σ²_j = max(σ_f² − ‖V_j‖², 0)` with each column's sum of squares in eight interleaved partial
