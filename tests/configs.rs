@@ -30,6 +30,12 @@ const CASES: &[(&str, &str, &str)] = &[
     ("negative model-mean prior count", "[gating]\nmodel_mean_prior_count = -2.0\n", "gating.model_mean_prior_count"),
     ("unknown option mean", "[gating]\noption_mean = \"oracle\"\n", "gating.option_mean"),
     ("model option mean on grasp", "[run]\ntask = \"grasp\"\n[gating]\noption_mean = \"model\"\n", "gating.option_mean"),
+    ("unknown forward model", "[gating]\nforward_model = \"cubic\"\n", "gating.forward_model"),
+    ("ballistic forward model on grasp", "[run]\ntask = \"grasp\"\n[gating]\nforward_model = \"ballistic\"\n", "gating.forward_model"),
+    ("local ballistic forward model", "[learner]\nmodel_iterations = 5\n[gating]\nforward_model = \"ballistic\"\nforward_model_bandwidth = 0.5\n", "gating.forward_model"),
+    ("max std of the wrong length", "[learner]\nmax_std_per_dim = [0.2, 0.5]\n", "learner.max_std_per_dim"),
+    ("max std below the floor", "[learner]\nmin_std = 0.1\nmax_std_per_dim = [0.2, 0.2, 0.2, 0.05, 0.5, 0.5]\n", "learner.max_std_per_dim"),
+    ("unknown entropy bound", "[learner]\nmodel_entropy_bound = \"sideways\"\n", "learner.model_entropy_bound"),
 ];
 
 #[test]
@@ -170,7 +176,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
 /// in the settings its header names.
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::{Config, QueryInformation, QueryPair, QuestionTrend};
+    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, QueryInformation, QueryPair, QuestionTrend};
     let load = |name: &str| Config::load(&dir.join(name)).unwrap();
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
     let (default, previous) = (load("ball_throw.toml"), load("levers/previous_default.toml"));
@@ -221,10 +227,56 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!((c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance), (20, 1e-3, 1e-10));
     (c.learner.model_iterations, c.learner.model_kl_tolerance, c.learner.model_inner_tolerance) = (10, 0.05, 1e-6);
     same(&c, &load("levers/informative_pairs.toml"), "levers/stop12_default.toml against levers/informative_pairs.toml");
-    let mut c = default.clone();
+    let stop13 = load("levers/stop13_default.toml");
+    let mut c = stop13.clone();
     assert_eq!((c.orm.question_trend_std, c.orm.question_trend), (4.0, QuestionTrend::Floor));
     c.orm.question_trend_std = 0.0;
-    same(&c, &load("levers/stop12_default.toml"), "ball_throw.toml against levers/stop12_default.toml");
+    same(&c, &load("levers/stop12_default.toml"), "levers/stop13_default.toml against levers/stop12_default.toml");
+    // Stop 14: the default is stop 13's with the ballistic forward model and the variance
+    // ceiling; each lever differs from its base in what its header names.
+    let cap = vec![0.2, 0.2, 0.2, 0.5, 0.5, 0.5];
+    let mut c = default.clone();
+    assert_eq!((c.gating.forward_model, &c.learner.max_std_per_dim), (ForwardModelKind::Ballistic, &cap));
+    (c.gating.forward_model, c.learner.max_std_per_dim) = (ForwardModelKind::Quadratic, Vec::new());
+    same(&c, &stop13, "ball_throw.toml against levers/stop13_default.toml");
+    let mut c = load("levers/ballistic.toml");
+    assert_eq!(c.gating.forward_model, ForwardModelKind::Ballistic);
+    c.gating.forward_model = ForwardModelKind::Quadratic;
+    same(&c, &stop13, "levers/ballistic.toml against levers/stop13_default.toml");
+    let mut c = load("levers/cap.toml");
+    assert_eq!(c.learner.max_std_per_dim, cap);
+    c.learner.max_std_per_dim = Vec::new();
+    same(&c, &stop13, "levers/cap.toml against levers/stop13_default.toml");
+    let mut c = load("levers/ballistic_cap_sp0.toml");
+    assert_eq!(c.orm.pool_spread, 0);
+    c.orm.pool_spread = default.orm.pool_spread;
+    same(&c, &default, "levers/ballistic_cap_sp0.toml against ball_throw.toml");
+    for (lever, base) in [("levers/ballistic_tp.toml", "levers/ballistic.toml"), ("levers/ballistic_true_reward_tp.toml", "levers/ballistic_true_reward.toml")] {
+        let mut c = load(lever);
+        assert_eq!(c.learner.model_entropy_bound, EntropyBound::TowardsPrevious);
+        c.learner.model_entropy_bound = EntropyBound::Uniform;
+        same(&c, &load(base), &format!("{lever} against {base}"));
+    }
+    for g in ["0.5", "1.0"] {
+        for base in ["levers/ballistic_tp", "levers/ballistic_true_reward_tp"] {
+            let lever = format!("{base}_g{g}.toml");
+            let mut c = load(&lever);
+            assert_eq!(c.learner.model_max_entropy_decrease, g.parse::<f64>().unwrap());
+            c.learner.model_max_entropy_decrease = 0.2;
+            same(&c, &load(&format!("{base}.toml")), &lever);
+        }
+    }
+    let mut c = load("levers/ballistic_true_reward.toml");
+    assert!(c.gating.true_reward_targets);
+    c.gating.true_reward_targets = false;
+    same(&c, &load("levers/ballistic.toml"), "levers/ballistic_true_reward.toml against levers/ballistic.toml");
+    for base in ["ball_throw_lambda_0.3", "ball_throw_lambda_0.5", "ball_throw_lambda_0.9", "ball_throw_person"] {
+        let lever = format!("levers/ballistic_cap_{}.toml", base.trim_start_matches("ball_throw_"));
+        let mut c = load(&lever);
+        assert_eq!((c.gating.forward_model, &c.learner.max_std_per_dim), (ForwardModelKind::Ballistic, &cap));
+        (c.gating.forward_model, c.learner.max_std_per_dim) = (ForwardModelKind::Quadratic, Vec::new());
+        same(&c, &load(&format!("{base}.toml")), &lever);
+    }
     let mut c = load("levers/warm_eta.toml");
     assert!(c.learner.model_warm_eta);
     c.learner.model_warm_eta = false;
