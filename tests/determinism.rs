@@ -5,11 +5,12 @@
 
 use prefhrl_tests::*;
 
-/// Runs the small ball config with `run.episodes_in_flight = in_flight` through the supervisor
-/// and in-process with seed 11, and compares episodes.csv and queries.csv line by line.
-fn assert_multi_process_equals_in_process(name: &str, in_flight: u32) {
+/// Runs the small ball config (plus `extra` TOML) with `run.episodes_in_flight = in_flight`
+/// through the supervisor and in-process with seed 11, and compares episodes.csv and
+/// queries.csv line by line.
+fn assert_multi_process_equals_in_process(name: &str, in_flight: u32, extra: &str) {
     let dir = temp_dir(name);
-    let cfg = small_config(&dir, 60, "");
+    let cfg = small_config(&dir, 60, extra);
     let text = std::fs::read_to_string(&cfg).unwrap().replacen("[run]\n", &format!("[run]\nepisodes_in_flight = {in_flight}\n"), 1);
     std::fs::write(&cfg, text).unwrap();
     let run_dir = dir.join("run");
@@ -38,10 +39,19 @@ fn assert_multi_process_equals_in_process(name: &str, in_flight: u32) {
 
 #[test]
 fn multi_process_run_equals_in_process_run() {
-    assert_multi_process_equals_in_process("determinism", 1);
+    assert_multi_process_equals_in_process("determinism", 1, "");
+}
+
+/// The default's model path: model iterations on the ballistic forward model (the ground from
+/// the throws' landings, gating → learner in the Dataset), the model's option mean and the
+/// variance ceiling, also equal through the processes.
+#[test]
+fn with_the_ballistic_model_multi_process_run_equals_in_process_run() {
+    let extra = "\n[gating]\nforward_model = \"ballistic\"\noption_mean = \"model\"\nforward_model_window = 20\n\n[learner]\nmodel_iterations = 3\nmodel_samples = 100\nmax_std_per_dim = [0.2, 0.2, 0.2, 0.5, 0.5, 0.5]\n";
+    assert_multi_process_equals_in_process("determinism-ballistic", 1, extra);
 }
 
 #[test]
 fn with_episodes_in_flight_multi_process_run_equals_in_process_run() {
-    assert_multi_process_equals_in_process("determinism-in-flight", 3);
+    assert_multi_process_equals_in_process("determinism-in-flight", 3, "");
 }

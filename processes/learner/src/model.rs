@@ -72,7 +72,7 @@ impl ModelSearch {
         ws: &mut RepsWorkspace,
     ) -> Result<(LinearGaussianPolicy, f64), ModelError> {
         let Some(score) = OutcomeScore::of(surrogate) else { return Err(ModelError::NoSurrogate) };
-        if surrogate.forward.get(k).is_none_or(|f| f.n_features == 0) {
+        if surrogate.forward.get(k).is_none_or(|f| !f.has_model()) {
             return Err(ModelError::NoForwardModel(k));
         }
         if contexts.is_empty() {

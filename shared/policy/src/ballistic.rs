@@ -81,8 +81,7 @@ impl LandscapeSamples {
     }
 
     /// Makes `model` a ballistic model over these points (its `throws` hold them, sorted by
-    /// x; `kind` [`KIND_BALLISTIC`]). `n_features` is left as the quadratic fit set it: it
-    /// says whether the option has a model at all.
+    /// x; `kind` [`KIND_BALLISTIC`]; the quadratic fit's coefficients stay, unused).
     pub fn write_into(&self, model: &mut ForwardModel) {
         model.kind = KIND_BALLISTIC;
         model.local_bandwidth = 0.0;

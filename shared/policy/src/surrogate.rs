@@ -188,14 +188,14 @@ pub fn weighted_fit<'a>(throws: impl Iterator<Item = (&'a [f64; 4], &'a [f64; BA
 /// model ([`crate::ballistic`], kind 1) is the same at every s. `None` without a model.
 pub fn model_at(fm: &ForwardModel, s: f64, params: &BallParams) -> Option<FittedModel> {
     let f = fm.n_features as usize;
+    if fm.kind == KIND_BALLISTIC {
+        let ballistic = Some(std::sync::Arc::new(BallisticModel::from_message(params.gravity, fm)?));
+        return Some(FittedModel { n_features: f.min(MAX_FORWARD_FEATURES), coefficients: fm.coefficients, ballistic });
+    }
     if f == 0 || f > MAX_FORWARD_FEATURES {
         return None;
     }
-    let mut global = FittedModel { n_features: f, coefficients: fm.coefficients, ballistic: None };
-    if fm.kind == KIND_BALLISTIC {
-        global.ballistic = Some(std::sync::Arc::new(BallisticModel::from_message(params.gravity, fm)?));
-        return Some(global);
-    }
+    let global = FittedModel { n_features: f, coefficients: fm.coefficients, ballistic: None };
     let n = (fm.n_throws as usize).min(MAX_FORWARD_THROWS);
     if !(fm.local_bandwidth > 0.0) || n == 0 {
         return Some(global);
@@ -397,14 +397,14 @@ pub fn local_bias(residuals: &[(f64, f64)], s: f64, h: f64) -> f64 {
 
 /// Whether option k can be scored: a reward model and a fitted forward model.
 pub fn can_score(surrogate: &Surrogate, k: usize) -> bool {
-    surrogate.kind() != SurrogateKind::None && surrogate.forward.get(k).is_some_and(|f| f.n_features > 0)
+    surrogate.kind() != SurrogateKind::None && surrogate.forward.get(k).is_some_and(|f| f.has_model())
 }
 
 /// Fills `s` with R̄ of the table (kind [`SurrogateKind::PreferenceMean`]) or the true-reward
 /// kind, and the forward models. A table without weights (a model without preferences yet)
 /// gives kind None: the learner then takes the paper's single step. With `ground`
 /// (`gating.forward_model = "ballistic"`) every option's model is the ballistic one over those
-/// hit points, wherever the option's quadratic fit exists.
+/// hit points once there is one (one ground for all options; an option need not have thrown).
 pub fn fill_surrogate(s: &mut Surrogate, table: &RewardTable, true_reward: bool, windows: &[ThrowWindow], ground: Option<&LandscapeSamples>) {
     s.kind = SurrogateKind::None as u32;
     if true_reward {
@@ -455,6 +455,31 @@ mod tests {
                 assert!((a - b).abs() < 1e-4, "{a} vs {b}");
             }
         }
+    }
+
+    /// With a ground, every option has the ballistic model — also one without enough throws
+    /// for a quadratic fit — and it predicts the ballistic flight; without a ground, the
+    /// quadratic fit decides.
+    #[test]
+    fn the_ground_gives_every_option_the_ballistic_model() {
+        let params = BallParams::default();
+        let mut d = Dataset::boxed_zeroed();
+        let table = RewardTable::boxed_zeroed();
+        let mut ground = LandscapeSamples::new();
+        for i in 0..40 {
+            let x = -6.0 + 0.6 * i as f64;
+            ground.push([x, params.landscape.height(x)]);
+        }
+        let windows = [ThrowWindow::new(80), ThrowWindow::new(80)];
+        fill_surrogate(&mut d.surrogate, &table, true, &windows, None);
+        assert!(!can_score(&d.surrogate, 0), "no throws, no ground: no model");
+        fill_surrogate(&mut d.surrogate, &table, true, &windows, Some(&ground));
+        assert!(can_score(&d.surrogate, 0) && can_score(&d.surrogate, 1));
+        let m = model_at(&d.surrogate.forward[1], 5.0, &params).expect("a ballistic model");
+        let b = BallisticModel::new(params.gravity, ground.points().collect()).unwrap();
+        let (x, mut phi, mut out) = ([16.5, 2.0, -5.0, 3.0], Vec::new(), [0.0; 3]);
+        m.predict(&x, &mut phi, &mut out).unwrap();
+        assert_eq!(out, b.predict(&x).unwrap());
     }
 
     /// The fast R̄ equals the definition ([`Surrogate::preference_mean`]).

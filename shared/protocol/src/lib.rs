@@ -555,6 +555,12 @@ impl Surrogate {
 }
 
 impl ForwardModel {
+    /// Whether this is a model at all: a least-squares fit (`n_features` > 0) or a ballistic
+    /// model with at least one ground point (`kind` 1).
+    pub fn has_model(&self) -> bool {
+        self.n_features > 0 || (self.kind == 1 && self.n_throws > 0)
+    }
+
     /// φ(x) = (1, x, x_i x_j for i ≤ j) into `out` (its length: 1 + n + n(n+1)/2).
     pub fn regressors(x: &[f64], out: &mut Vec<f64>) {
         out.clear();
