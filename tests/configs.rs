@@ -247,6 +247,10 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!(c.learner.max_std_per_dim, cap);
     c.learner.max_std_per_dim = Vec::new();
     same(&c, &stop13, "levers/cap.toml against levers/stop13_default.toml");
+    let mut c = load("levers/cap_half.toml");
+    assert_eq!(c.learner.max_std_per_dim, vec![0.1, 0.1, 0.1, 0.25, 0.25, 0.25]);
+    c.learner.max_std_per_dim = cap.clone();
+    same(&c, &default, "levers/cap_half.toml against ball_throw.toml");
     let mut c = load("levers/ballistic_cap_sp0.toml");
     assert_eq!(c.orm.pool_spread, 0);
     c.orm.pool_spread = default.orm.pool_spread;
