@@ -110,7 +110,7 @@ fn shipped_configs_validate() {
 /// levers differ from them only in the settings their headers name, and configs/grasp_person.toml
 /// from grasp.toml only in the query settings.
 fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::{Config, GraspOutcome, Task};
+    use prefhrl_config::{Config, GraspFeatures, GraspOutcome, Task};
     let load = |name: &str| Config::load(&dir.join(name)).unwrap();
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
     let paper = load("grasp_paper.toml");
@@ -148,6 +148,26 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
         assert_ne!(format!("{expected:?}"), format!("{default:?}"), "{name}: the lever changes something");
         same(&load(name), &expected, name);
     }
+    // Session 14's lever on grasp.toml: the perceived height in s, and the lower level's
+    // features on it.
+    let levers14: [(&str, fn(&mut Config)); 3] = [
+        ("grasp_height.toml", |c| {
+            c.grasp.context_height = true;
+            (c.learner.grasp_features, c.learner.height_range, c.learner.height_bandwidth) = (GraspFeatures::Height, [0.02, 0.2], 0.01);
+        }),
+        ("grasp_height_s.toml", |c| c.grasp.context_height = true),
+        ("grasp_height_deep4.toml", |c| {
+            (c.grasp.context_height, c.grasp.pinch_demo_depth) = (true, 0.004);
+            (c.learner.grasp_features, c.learner.height_range, c.learner.height_bandwidth) = (GraspFeatures::Height, [0.02, 0.2], 0.01);
+        }),
+    ];
+    for (name, lever) in levers14 {
+        let mut expected = default.clone();
+        lever(&mut expected);
+        assert_ne!(format!("{expected:?}"), format!("{default:?}"), "{name}: the lever changes something");
+        same(&load(name), &expected, name);
+    }
+    assert!(!paper.grasp.context_height && paper.learner.grasp_features == GraspFeatures::Location, "the paper's s: the grasp location alone");
     assert_eq!((paper.grasp.pinch_demo_depth, paper.grasp.pinch_demo_objects.len()), (0.0, 0), "the planner's own pinch demonstrations");
     let levers: [(&str, fn(&mut Config)); 8] = [
         ("grasp_gate.toml", |c| c.gating.icp_type_margin = 0.0),

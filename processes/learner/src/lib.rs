@@ -65,8 +65,7 @@ pub struct LearnerMachine {
     total: u64,
     /// Grasping: features are re-centred on the first update's contexts ([`grasp`]).
     refeature: bool,
-    features: usize,
-    bandwidth_scale: f64,
+    features: grasp::Features,
     rng: rand_chacha::ChaCha8Rng,
     /// `learner.model_iterations` > 0: the model iterations ([`model`]).
     model: Option<model::ModelSearch>,
@@ -85,8 +84,7 @@ impl LearnerMachine {
             incorporated: 0,
             total: config.total_episodes(),
             refeature: config.run.task == Task::Grasp,
-            features: config.learner.features as usize,
-            bandwidth_scale: config.learner.feature_bandwidth,
+            features: grasp::Features::from_config(config),
             rng: rand::SeedableRng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Learner)),
             model: (config.learner.model_iterations > 0).then(|| model::ModelSearch {
                 iterations: config.learner.model_iterations as usize,
@@ -129,7 +127,7 @@ impl LearnerMachine {
         if self.refeature {
             self.refeature = false;
             for (k, policy) in self.policies.iter_mut().enumerate() {
-                match grasp::refeature(policy, rows, k, self.features, self.bandwidth_scale, &mut self.rng) {
+                match grasp::refeature(policy, rows, k, &self.features, &mut self.rng) {
                     Some(Ok(p)) => *policy = p,
                     Some(Err(err)) => tracing::warn!(option = k, %err, "features not re-centred"),
                     None => {}

@@ -151,6 +151,9 @@ pub struct PerceptionSettings {
     pub part_keep_margin: Option<f64>,
     /// `grasp.learning_parts`: false, only the demonstrations (forced scenes) add parts.
     pub learning_parts: bool,
+    /// `grasp.context_height`: every candidate's s gets the scene's [`perceived_height`] as
+    /// its 13th entry.
+    pub context_height: bool,
 }
 
 impl Default for PerceptionSettings {
@@ -187,6 +190,7 @@ impl PerceptionSettings {
             icp_prefilter_source_radius: g.icp_prefilter_source_radius,
             part_keep_margin: (g.part_keep_margin >= 0.0).then_some(g.part_keep_margin),
             learning_parts: g.learning_parts,
+            context_height: g.context_height,
         }
     }
 
@@ -483,6 +487,7 @@ impl GraspPerception {
                 let _span = tracing::info_span!("candidates", episode = e, ahead = ahead.is_some()).entered();
                 let (cands, prepared) = self.match_scene(&scene, ahead);
                 let forced = scene.forced();
+                let height = self.settings.context_height.then(|| perceived_height(&scene));
                 out.publish::<Candidates>(e, |m| {
                     m.set_forced(forced);
                     m.n = cands.len() as u32;
@@ -490,6 +495,10 @@ impl GraspPerception {
                         slot.option = c.option;
                         slot.context_len = 12;
                         slot.context[..12].copy_from_slice(&c.s);
+                        if let Some(h) = height {
+                            slot.context_len = 13;
+                            slot.context[12] = h;
+                        }
                         slot.d_icp = c.d_icp;
                     }
                 });
@@ -516,6 +525,27 @@ impl GraspPerception {
             }
         }
     }
+}
+
+/// The quantile of the scene cloud's heights that [`perceived_height`] reports.
+pub const HEIGHT_QUANTILE: f64 = 0.95;
+
+/// The object's height above the table as the depth camera sees it (m): the
+/// [`HEIGHT_QUANTILE`] quantile (nearest rank) of the world-frame z of the scene's cloud (the
+/// table's top is z = 0 and the camera ray-casts the object alone), so neither the object's
+/// identity nor its pose enters, and the camera's noise (`grasp.camera_noise_std`, 1.5 mm) moves
+/// it by about that much rather than by the maximum's few σ. A cloud seen from above has its top
+/// face among its highest points, so for a box or cylinder this is close to its full height, for
+/// the ball a little below its top. An empty cloud or a non-finite point gives 0.
+pub fn perceived_height(scene: &Scene) -> f64 {
+    let n = (scene.n_points as usize).min(MAX_CLOUD_POINTS);
+    let mut z: Vec<f64> = scene.cloud[..n].iter().map(|p| f64::from(p[2])).collect();
+    if z.is_empty() || z.iter().any(|v| !v.is_finite()) {
+        return 0.0;
+    }
+    z.sort_by(f64::total_cmp);
+    let rank = ((HEIGHT_QUANTILE * z.len() as f64).ceil() as usize).clamp(1, z.len());
+    z[rank - 1].max(0.0)
 }
 
 /// The matching error of a candidate: the RMSE of the part's points against the partial cloud
@@ -649,6 +679,46 @@ mod tests {
         let mut bad = s.clone();
         bad.global_context[0] = 42.0;
         assert!(GraspPerception::object_frame_cloud(&bad).is_none());
+    }
+
+    /// The perceived height is each object's height on the table to a few mm at random poses, and
+    /// tells the flat block (2 cm) from the other pinch objects (5 and 6 cm); with
+    /// `grasp.context_height` it is every candidate's 13th entry, without it s stays 12-D.
+    #[test]
+    fn the_perceived_height_is_the_object_s_height_and_the_13th_entry_of_s() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for id in 0..9u32 {
+            let spec = prefhrl_grasp::object(id).unwrap();
+            let top = 2.0 * spec.rest_height();
+            for _ in 0..4 {
+                let (_, pose) = prefhrl_grasp::sample_context(&mut rng);
+                let h = perceived_height(&scene(0, id, pose, u32::MAX));
+                // Within 6 mm below the top (the ball's hull is round up there) and 3 mm above (noise).
+                assert!(h > top - 0.006 && h < top + 0.003, "object {id}: perceived {h} m, height {top} m");
+            }
+        }
+        let pose = ObjectPose::new(0.02, 0.01, 0.4);
+        let flat = perceived_height(&scene(0, 2, pose, u32::MAX));
+        for id in [0, 1] {
+            assert!(perceived_height(&scene(0, id, pose, u32::MAX)) > flat + 0.025, "object {id} against the flat block");
+        }
+        let mut empty = scene(0, 2, pose, u32::MAX);
+        empty.n_points = 0;
+        assert_eq!(perceived_height(&empty), 0.0);
+
+        let mut c = config();
+        c.grasp.context_height = true;
+        for (settings, len) in [(PerceptionSettings::from_config(&c), 13), (PerceptionSettings::default(), 12)] {
+            let mut p = GraspPerception::with_settings(&c, settings).unwrap();
+            let mut out = SentLog::default();
+            let sc = scene(0, 2, pose, 0);
+            p.handle(Input::Scene(&sc), &mut out);
+            let cs = out.of::<Candidates>().next().unwrap();
+            for item in &cs.items[..cs.n as usize] {
+                assert_eq!(item.context_len, len);
+                assert_eq!(item.context[12], if len == 13 { perceived_height(&sc) } else { 0.0 });
+            }
+        }
     }
 
     #[test]

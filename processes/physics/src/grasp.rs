@@ -310,7 +310,9 @@ impl GraspPhysics {
         let option = grasp_type.index() as u32;
         out.publish::<Outcome>(e, |m| {
             m.option = option;
-            m.context_len = 12;
+            // The grasp location, and with grasp.context_height the perceived height the
+            // action carried as s's 13th entry.
+            m.context_len = c.max(12) as u32;
             m.context = context;
             m.omega_len = 10;
             m.omega[..10].copy_from_slice(&omega);

@@ -262,6 +262,11 @@ pub struct GraspConfig {
     /// physics checks they are pinch objects). Empty (default): the type's first two, the small
     /// box and the small cylinder.
     pub pinch_demo_objects: Vec<u32>,
+    /// Not the paper: perception appends to every candidate's grasp location s ∈ R¹² a 13th
+    /// entry h, the object's height above the table as the depth camera sees it (m; a high
+    /// quantile of the scene cloud's world z, processes/perception), so the lower level and
+    /// the context-parameter GPs can tell a flat object from a tall one. false (default): s ∈ R¹².
+    pub context_height: bool,
 }
 
 impl Default for GraspConfig {
@@ -298,6 +303,7 @@ impl Default for GraspConfig {
             learning_parts: true,
             pinch_demo_depth: 0.0,
             pinch_demo_objects: Vec::new(),
+            context_height: false,
         }
     }
 }
@@ -658,6 +664,28 @@ pub struct LearnerConfig {
     /// its secant steps inside the KL tolerance band: fewer dual evaluations, a slightly
     /// different η within the same tolerance. Default false: the paper update's search.
     pub model_warm_eta: bool,
+    /// Grasping: the features ψ(s) of the lower-level policies. "location" (default): M
+    /// squared-exponential centres on the demonstrations' grasp locations (processes/learner,
+    /// `grasp::refeature`). "height" (needs `grasp.context_height`): M centres on the perceived
+    /// object height alone, evenly spaced over `height_range`, bandwidth `height_bandwidth`, so
+    /// each object height has its own ω and its own REPS baseline, also for objects the
+    /// demonstrations do not show.
+    pub grasp_features: GraspFeatures,
+    /// With `grasp_features = "height"`: [lowest, highest] centre, m (0 < lowest < highest).
+    pub height_range: [f64; 2],
+    /// With `grasp_features = "height"`: the centres' bandwidth along the height, m (> 0).
+    pub height_bandwidth: f64,
+}
+
+/// The lower-level context features of the grasping task (`learner.grasp_features`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum GraspFeatures {
+    /// Centres on the demonstrations' grasp locations (all entries of s).
+    #[default]
+    Location,
+    /// Centres on a grid of perceived object heights (s₁₃ only).
+    Height,
 }
 
 impl LearnerConfig {
@@ -690,6 +718,9 @@ impl Default for LearnerConfig {
             model_kl_tolerance: 1e-3,
             model_inner_tolerance: 1e-10,
             model_warm_eta: false,
+            grasp_features: GraspFeatures::Location,
+            height_range: [0.02, 0.2],
+            height_bandwidth: 0.01,
         }
     }
 }
@@ -786,7 +817,7 @@ impl Config {
     pub fn dims(&self) -> Dims {
         match self.run.task {
             Task::BallThrow => Dims { options: self.ball.options, context: 1, omega: 6, outcome: 2 },
-            Task::Grasp => Dims { options: 3, context: 12, omega: 10, outcome: 3 },
+            Task::Grasp => Dims { options: 3, context: if self.grasp.context_height { 13 } else { 12 }, omega: 10, outcome: 3 },
         }
     }
 
@@ -945,6 +976,16 @@ impl Config {
             bad("learner.features", format!("must be in 1..=31, got {}", c.learner.features))?;
         }
         pos("learner.feature_bandwidth", c.learner.feature_bandwidth)?;
+        if c.learner.grasp_features == GraspFeatures::Height {
+            if !(c.run.task == Task::Grasp && c.grasp.context_height) {
+                bad("learner.grasp_features", "\"height\" needs run.task = \"grasp\" and grasp.context_height = true (the height is s's 13th entry)")?;
+            }
+            let [lo, hi] = c.learner.height_range;
+            if !(lo.is_finite() && hi.is_finite() && lo > 0.0 && lo < hi) {
+                bad("learner.height_range", format!("must be [lowest, highest] with 0 < lowest < highest (m), got [{lo}, {hi}]"))?;
+            }
+            pos("learner.height_bandwidth", c.learner.height_bandwidth)?;
+        }
         nonneg("learner.regularization", c.learner.regularization)?;
         pos("learner.min_std", c.learner.min_std)?;
         if !(c.learner.min_std_per_dim.is_empty() || c.learner.min_std_per_dim.len() == dw) {
@@ -1207,6 +1248,7 @@ mod tests {
             ("[grasp]\npinch_demo_depth = -0.001\n", "grasp.pinch_demo_depth"),
             ("[grasp]\npinch_demo_depth = 0.05\n", "grasp.pinch_demo_depth"),
             ("[grasp]\npinch_demo_objects = [2]\n", "grasp.pinch_demo_objects"),
+            ("[learner]\ngrasp_features = \"height\"\n", "learner.grasp_features"),
             ("[gating]\nicp_type_margin = nan\n", "gating.icp_type_margin"),
             ("[grasp]\nicp_part_prefilter = -1\n", "grasp.icp_part_prefilter"),
             ("[grasp]\nicp_part_prefilter = 2.5\n", "grasp.icp_part_prefilter"),
@@ -1214,5 +1256,28 @@ mod tests {
             let e = Config::from_toml(text, "q.toml").unwrap_err().to_string();
             assert!(e.starts_with("q.toml:2:") && e.contains(&format!("`{field}`")), "{e}");
         }
+    }
+
+    #[test]
+    fn the_height_context_and_its_features_are_validated() {
+        let d = Config::default();
+        assert!(!d.grasp.context_height && d.learner.grasp_features == GraspFeatures::Location, "off by default");
+        let grasp = "[run]\ntask = \"grasp\"\n[grasp]\ncontext_height = true\n[learner]\ngrasp_features = \"height\"\n";
+        let c = Config::from_toml(grasp, "h.toml").expect("valid");
+        assert_eq!(c.dims().context, 13, "s gets the height as its 13th entry");
+        let mut off = c.clone();
+        off.grasp.context_height = false;
+        assert_eq!(off.dims().context, 12);
+        for (extra, field, line) in [
+            ("height_range = [0.1, 0.05]\n", "learner.height_range", 7),
+            ("height_range = [0.0, 0.05]\n", "learner.height_range", 7),
+            ("height_bandwidth = 0.0\n", "learner.height_bandwidth", 7),
+        ] {
+            let e = Config::from_toml(&format!("{grasp}{extra}"), "q.toml").unwrap_err().to_string();
+            assert!(e.starts_with(&format!("q.toml:{line}:")) && e.contains(&format!("`{field}`")), "{e}");
+        }
+        // Height features without the height in s.
+        let e = Config::from_toml("[run]\ntask = \"grasp\"\n[learner]\ngrasp_features = \"height\"\n", "q.toml").unwrap_err().to_string();
+        assert!(e.starts_with("q.toml:4:") && e.contains("`learner.grasp_features`"), "{e}");
     }
 }

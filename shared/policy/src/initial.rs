@@ -41,7 +41,8 @@ pub fn initial_policies(config: &Config) -> Result<Vec<LinearGaussianPolicy>, Po
         .collect()
 }
 
-/// Dimension of the grasp location s.
+/// Dimension of the grasp location s (the run's context has one more entry, the perceived
+/// object height, with `grasp.context_height`: `Config::dims`).
 pub const GRASP_CONTEXT_DIM: usize = 12;
 /// Dimension of the grasp ω.
 pub const GRASP_OMEGA_DIM: usize = 10;
@@ -63,7 +64,8 @@ pub fn demo_statistics(omegas: &[[f64; GRASP_OMEGA_DIM]], floor: &[f64]) -> ([f6
 /// The initial policies of a grasping run (module docs, "Grasping").
 pub fn grasp_initial_policies(config: &Config) -> Result<Vec<LinearGaussianPolicy>, PolicyError> {
     let m = config.learner.features as usize;
-    let features = ContextFeatures::new(GRASP_CONTEXT_DIM, vec![0.0; m * GRASP_CONTEXT_DIM], vec![1.0; GRASP_CONTEXT_DIM])?;
+    let c = config.dims().context as usize;
+    let features = ContextFeatures::new(c, vec![0.0; m * c], vec![1.0; c])?;
     let per_type = config.grasp.demonstrations_per_type as usize;
     GraspType::ALL
         .iter()

@@ -34,8 +34,9 @@ pub use validate::{ProtocolError, Validator};
 
 /// Largest number of options (lower-level policies, grasp types) K.
 pub const MAX_OPTIONS: usize = 4;
-/// Largest dimension of a local context s (grasp location vector: R¹²).
-pub const MAX_CONTEXT_DIM: usize = 12;
+/// Largest dimension of a local context s (grasp location vector: R¹², and R¹³ with
+/// `grasp.context_height`, whose 13th entry is the object's perceived height above the table).
+pub const MAX_CONTEXT_DIM: usize = 13;
 /// Largest dimension of the global context s̃ (object id, x, y, yaw, ...).
 pub const MAX_GLOBAL_CONTEXT_DIM: usize = 8;
 /// Largest dimension of the motion parameters ω (grasp: R¹⁰).

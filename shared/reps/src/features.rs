@@ -16,8 +16,9 @@ use rand::{Rng, RngExt};
 
 use crate::error::{RepsError, Result, check_finite, check_len};
 
-/// Largest context dimension the pipeline's messages carry.
-pub const MAX_CONTEXT_DIM: usize = 12;
+/// Largest context dimension the pipeline's messages carry (the grasp location R¹², plus the
+/// perceived object height with `grasp.context_height`).
+pub const MAX_CONTEXT_DIM: usize = 13;
 /// Largest number M of squared-exponential centres (the message holds 32 features incl. bias).
 pub const MAX_CENTRES: usize = 31;
 /// Largest number of features including the bias.
