@@ -167,8 +167,9 @@ mod tests {
     /// Height features: the policy keeps its density, its features depend on the height
     /// entry alone, and REPS then gives an object height the demonstrations never showed its
     /// own ω: with the demonstrations' contexts at 5–6 cm and rollouts at 2 cm whose best ω
-    /// lies 8 mm higher than the demonstrations', a weighted fit moves the mean at 2 cm there
-    /// and keeps it at 5–6 cm; location features, whose centres all lie at 5–6 cm, cannot.
+    /// lies 8 mm higher than the demonstrations', at the same grasp locations, a weighted fit
+    /// moves the mean at 2 cm there and keeps it at 5–6 cm; the default location features on the
+    /// 12-D s cannot tell the heights apart.
     #[test]
     fn height_features_give_an_undemonstrated_height_its_own_omega() {
         let mut c = Config::default();
@@ -205,13 +206,17 @@ mod tests {
 
         // Weighted ML on the demonstrations (ω₀ = 0.10 at 5–6 cm) and on rollouts at 2 cm
         // (ω₀ = 0.108), equal weights: the means at each height follow their own rollouts.
+        // The rollouts' grasp locations are the same at every height (a flat block matched by
+        // the demonstrations' parts lies where they do).
         let fit = |policy: &LinearGaussianPolicy| {
             let mut samples = Vec::new();
             for h in [0.06, 0.05, 0.02] {
                 for j in 0..6 {
-                    let mut s = vec![0.0; 13];
-                    s[0] = 0.003 * j as f64;
-                    s[12] = h;
+                    let mut s = vec![0.0; policy.context_dim()];
+                    s[0] = 0.01 * (2 * j) as f64;
+                    if let Some(x) = s.get_mut(12) {
+                        *x = h;
+                    }
                     let mut w = policy.mean(&s).unwrap();
                     w[0] = if h == 0.02 { 0.108 } else { 0.10 };
                     samples.push(prefhrl_reps::Sample { context: s, omega: w, reward: 0.0 });
@@ -221,17 +226,20 @@ mod tests {
             prefhrl_reps::fit_weighted_ml(policy.features(), &samples, &vec![1.0; samples.len()], &cfg, None).unwrap()
         };
         let at = |policy: &LinearGaussianPolicy, h: f64| {
-            let mut s = [0.0; 13];
-            s[12] = h;
+            let mut s = vec![0.0; policy.context_dim()];
+            if let Some(x) = s.get_mut(12) {
+                *x = h;
+            }
             policy.mean(&s).unwrap()[0]
         };
         let fitted = fit(&q);
         assert!((at(&fitted, 0.02) - 0.108).abs() < 1e-3, "2 cm: {}", at(&fitted, 0.02));
         assert!((at(&fitted, 0.055) - 0.10).abs() < 1e-3, "5.5 cm: {}", at(&fitted, 0.055));
-        // Location features centred on the demonstrations (the default) give 2 cm only the bias.
+        // The default, location features on the 12-D s: the three heights share their locations,
+        // so 2 cm gets the mixture of the heights' ω, not its own.
         let mut loc_c = c.clone();
-        loc_c.learner.grasp_features = GraspFeatures::Location;
-        let loc = refeature(&p, &rows, 0, &Features::from_config(&loc_c), &mut rng).unwrap().unwrap();
+        (loc_c.grasp.context_height, loc_c.learner.grasp_features) = (false, GraspFeatures::Location);
+        let loc = refeature(&p12, &rows, 0, &Features::from_config(&loc_c), &mut rng).unwrap().unwrap();
         let loc_fit = fit(&loc);
         assert!((at(&loc_fit, 0.02) - 0.108).abs() > 2e-3, "location features: {}", at(&loc_fit, 0.02));
     }
