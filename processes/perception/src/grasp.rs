@@ -693,8 +693,9 @@ mod tests {
             for _ in 0..4 {
                 let (_, pose) = prefhrl_grasp::sample_context(&mut rng);
                 let h = perceived_height(&scene(0, id, pose, u32::MAX));
-                // Within 6 mm below the top (the ball's hull is round up there) and 3 mm above (noise).
-                assert!(h > top - 0.006 && h < top + 0.003, "object {id}: perceived {h} m, height {top} m");
+                // Within 6 mm below the top (the ball's hull is round up there) and 5 mm above (the
+                // camera's noise, σ = 1.5 mm, on a large top face).
+                assert!(h > top - 0.006 && h < top + 0.005, "object {id}: perceived {h} m, height {top} m");
             }
         }
         let pose = ObjectPose::new(0.02, 0.01, 0.4);

@@ -331,7 +331,8 @@ fn features_and_policy_construction() {
     assert!((psi[2] - (-0.5f64 * 1.0).exp()).abs() < 1e-15); // (0/1)² + (−2/2)²
     assert!(ContextFeatures::new(2, vec![0.0; 3], vec![1.0, 1.0]).is_err());
     assert!(ContextFeatures::new(1, vec![0.0; 32], vec![1.0]).is_err()); // M > 31
-    assert!(ContextFeatures::new(13, vec![], vec![1.0; 13]).is_err());
+    let too_many = prefhrl_reps::MAX_CONTEXT_DIM + 1; // more context dimensions than a message carries
+    assert!(ContextFeatures::new(too_many, vec![], vec![1.0; too_many]).is_err());
     assert!(ContextFeatures::new(1, vec![0.0], vec![0.0]).is_err());
     let ctx: Vec<Vec<f64>> = (0..10).map(|i| vec![i as f64]).collect();
     let f = ContextFeatures::from_context_samples(&ctx, 10, vec![1.0], &mut rng(1)).unwrap();
