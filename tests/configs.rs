@@ -148,9 +148,9 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
         assert_ne!(format!("{expected:?}"), format!("{default:?}"), "{name}: the lever changes something");
         same(&load(name), &expected, name);
     }
-    // Session 14's lever on grasp.toml: the perceived height in s, and the lower level's
-    // features on it.
-    let levers14: [(&str, fn(&mut Config)); 3] = [
+    // Session 14's levers on grasp.toml: the perceived height in s, the lower level's features on
+    // it, and fewer partial clouds per scene.
+    let levers14: [(&str, fn(&mut Config)); 4] = [
         ("grasp_height.toml", |c| {
             c.grasp.context_height = true;
             (c.learner.grasp_features, c.learner.height_range, c.learner.height_bandwidth) = (GraspFeatures::Height, [0.02, 0.2], 0.01);
@@ -160,6 +160,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
             (c.grasp.context_height, c.grasp.pinch_demo_depth) = (true, 0.004);
             (c.learner.grasp_features, c.learner.height_range, c.learner.height_bandwidth) = (GraspFeatures::Height, [0.02, 0.2], 0.01);
         }),
+        ("grasp_p6.toml", |c| c.grasp.partial_clouds = 6),
     ];
     for (name, lever) in levers14 {
         let mut expected = default.clone();
