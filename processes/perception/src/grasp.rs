@@ -23,7 +23,9 @@
 //! bounded by Q·K parts however large the database grows (off by default = the exact search;
 //! Q at or above a type's part count gives its exact candidates). Each accepted match gives a
 //! candidate (k, s, d_icp): s ∈ R¹² = (thumb centre, thumb normal, index centre, index normal)
-//! of the best part moved onto the partial and refined on the cloud, and
+//! of the best part moved onto the partial and refined on the cloud (with `grasp.context_height`
+//! every candidate's s has a 13th entry, the scene's [`perceived_height`], the same for all of
+//! them), and
 //!
 //! **d_icp = [`prefhrl_icp::icp_prior`](d, d_scale) = −d / d_scale**, d the match's
 //! [`truncated_error`] in metres (the inlier RMSE with the outliers counted at the ICP's

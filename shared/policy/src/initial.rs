@@ -7,7 +7,8 @@
 //! `initial_policy_stds`).
 //!
 //! # Grasping
-//! One per grasp type, on the 12-D grasp location s: context-independent, the mean of the
+//! One per grasp type, on the 12-D grasp location s (13-D with `grasp.context_height`, whose last
+//! entry is the perceived object height): context-independent, the mean of the
 //! type's demonstrations' ω (the run's demonstrations, [`prefhrl_grasp::demonstrations_of`],
 //! quaternion signs aligned) and per ω dimension the standard deviation of the demonstrations
 //! plus a floor, √(σ_demo² + σ_min²) (σ_min: `learner.min_std_per_dim`, or `learner.min_std` for
