@@ -150,7 +150,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     }
     // Session 14's levers on grasp.toml: the perceived height in s, the lower level's features on
     // it, and fewer partial clouds per scene.
-    let levers14: [(&str, fn(&mut Config)); 4] = [
+    let levers14: [(&str, fn(&mut Config)); 5] = [
         ("grasp_height.toml", |c| {
             c.grasp.context_height = true;
             (c.learner.grasp_features, c.learner.height_range, c.learner.height_bandwidth) = (GraspFeatures::Height, [0.02, 0.2], 0.01);
@@ -161,6 +161,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
             (c.learner.grasp_features, c.learner.height_range, c.learner.height_bandwidth) = (GraspFeatures::Height, [0.02, 0.2], 0.01);
         }),
         ("grasp_p6.toml", |c| c.grasp.partial_clouds = 6),
+        ("grasp_p7.toml", |c| c.grasp.partial_clouds = 7),
     ];
     for (name, lever) in levers14 {
         let mut expected = default.clone();
