@@ -273,6 +273,14 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!(c.learner.max_std_per_dim, vec![0.1, 0.1, 0.1, 0.25, 0.25, 0.25]);
     c.learner.max_std_per_dim = cap.clone();
     same(&c, &default, "levers/cap_half.toml against ball_throw.toml");
+    let mut c = load("levers/trend8.toml");
+    assert_eq!(c.orm.question_trend_std, 8.0);
+    c.orm.question_trend_std = default.orm.question_trend_std;
+    same(&c, &default, "levers/trend8.toml against ball_throw.toml");
+    let mut c = load("levers/slope_floor.toml");
+    assert_eq!(c.orm.linear_slope_floor, 0.3);
+    c.orm.linear_slope_floor = default.orm.linear_slope_floor;
+    same(&c, &default, "levers/slope_floor.toml against ball_throw.toml");
     let mut c = load("levers/ballistic_cap_sp0.toml");
     assert_eq!(c.orm.pool_spread, 0);
     c.orm.pool_spread = default.orm.pool_spread;
