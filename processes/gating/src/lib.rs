@@ -361,14 +361,7 @@ impl GatingMachine {
                     let c3: [f64; surrogate::BALL_CONTEXT_FREE_LEN] = std::array::from_fn(|j| o.context_free[j]);
                     self.throw_windows[k].push(o.context[0], xm, c3);
                     if let Some(ground) = &mut self.ground {
-                        // A landing is a point of the ground, unless the ball was released at
-                        // or below it (then p_hit is the release point) or left the
-                        // landscape's range (then p_hit is its last point in the air).
-                        let (land, hit) = (&params.landscape, [c3[0], c3[1]]);
-                        let released_below = (hit[0] - xm[0]).abs() < 1e-12 && (hit[1] - xm[1]).abs() < 1e-12;
-                        if !released_below && hit[0] > land.x_min && hit[0] < land.x_max {
-                            ground.push(hit);
-                        }
+                        ground.push_landing([c3[0], c3[1]], [xm[0], xm[1]], (params.landscape.x_min, params.landscape.x_max));
                     }
                     if self.bias_bandwidth > 0.0 {
                         let q = &mut self.recent_throws[k];

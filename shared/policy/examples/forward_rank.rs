@@ -102,10 +102,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             let c = ContextFreeOutcome::of_throw(&t);
             if let Some(x) = ball_model_input(&params, option_index as u32, &executed) {
                 windows[option_index].push(s, x, [c.p_hit[0], c.p_hit[1], c.v0]);
-                let released_below = (c.p_hit[0] - x[0]).abs() < 1e-12 && (c.p_hit[1] - x[1]).abs() < 1e-12;
-                if !released_below && c.p_hit[0] > params.landscape.x_min && c.p_hit[0] < params.landscape.x_max {
-                    ground.push(c.p_hit);
-                }
+                ground.push_landing(c.p_hit, [x[0], x[1]], (params.landscape.x_min, params.landscape.x_max));
             }
         }
         learning += is_learning as usize;

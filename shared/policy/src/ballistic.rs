@@ -34,9 +34,9 @@ use prefhrl_protocol::{ForwardModel, MAX_FORWARD_THROWS};
 pub const LANDSCAPE_BIN: f64 = 0.1;
 
 /// [`ForwardModel::kind`] of the quadratic least-squares model.
-pub const KIND_QUADRATIC: u32 = 0;
+pub const KIND_QUADRATIC: u32 = ForwardModel::KIND_QUADRATIC;
 /// [`ForwardModel::kind`] of the ballistic model over the observed ground.
-pub const KIND_BALLISTIC: u32 = 1;
+pub const KIND_BALLISTIC: u32 = ForwardModel::KIND_BALLISTIC;
 
 /// The observed ground: the latest hit point in each [`LANDSCAPE_BIN`]-wide bin of x, at most
 /// [`MAX_FORWARD_THROWS`] bins (the bin updated longest ago goes first).
@@ -52,7 +52,20 @@ impl LandscapeSamples {
         Self::default()
     }
 
-    /// Records a landing at `hit` (m). Non-finite points are ignored.
+    /// Records the landing `hit` (m) of a ball released at `release` (m), if it is a point of
+    /// the ground: not when the ball was released at or below the ground (then p_hit is the
+    /// release point) nor when it left the landscape's range `(x_min, x_max)` (then p_hit is its
+    /// last point in the air). Returns whether it was recorded.
+    pub fn push_landing(&mut self, hit: [f64; 2], release: [f64; 2], x_range: (f64, f64)) -> bool {
+        let released_below = (hit[0] - release[0]).abs() < 1e-12 && (hit[1] - release[1]).abs() < 1e-12;
+        let on_ground = !released_below && hit[0] > x_range.0 && hit[0] < x_range.1;
+        if on_ground {
+            self.push(hit);
+        }
+        on_ground
+    }
+
+    /// Records a ground point `hit` (m). Non-finite points are ignored.
     pub fn push(&mut self, hit: [f64; 2]) {
         if !(hit[0].is_finite() && hit[1].is_finite()) {
             return;
@@ -157,8 +170,6 @@ impl BallisticModel {
             return Some([px, pz, v0]);
         }
         let g = self.gravity;
-        // The segments in the direction of travel: (x_a, x_b, z_a, slope), the outer two
-        // unbounded and flat.
         let p = &self.points;
         let n = p.len();
         // Root of −½ g t² + b t + c = 0 at or after t0 (the larger one), if it is ≤ t1.
@@ -178,44 +189,45 @@ impl BallisticModel {
             return land(crossing(0.0, f64::INFINITY, px, z, 0.0)?);
         }
         let time_at = |xb: f64| (xb - px) / vx;
+        // Segment j ∈ 0..=n: [p[j−1], p[j]] as (x_a, z_a, slope); j = 0 the flat ground before
+        // p[0], j = n the flat ground after p[n−1].
+        let segment = |j: usize| -> (f64, f64, f64) {
+            if j == 0 {
+                (p[0][0], p[0][1], 0.0)
+            } else if j == n {
+                (p[n - 1][0], p[n - 1][1], 0.0)
+            } else {
+                (p[j - 1][0], p[j - 1][1], (p[j][1] - p[j - 1][1]) / (p[j][0] - p[j - 1][0]))
+            }
+        };
+        // Where the ball leaves segment j in its direction of travel.
+        let exit = |j: usize| -> f64 {
+            match (vx > 0.0, j) {
+                (true, j) if j == n => f64::INFINITY,
+                (true, j) => p[j][0],
+                (false, 0) => f64::NEG_INFINITY,
+                (false, j) => p[j - 1][0],
+            }
+        };
         // The first crossing at or after t_start, scanning segment by segment from the one
-        // under x(t_start); `None` once a segment is left after t_stop without one.
+        // under x(t_start) in the direction of travel; `None` once a segment is left after
+        // t_stop without one.
         let scan = |t_start: f64, t_stop: f64| -> Option<f64> {
             let xs = px + vx * t_start;
+            let step: isize = if vx > 0.0 { 1 } else { -1 };
+            let mut j = p.partition_point(|q| q[0] <= xs) as isize;
             let mut t0 = t_start;
-            if vx > 0.0 {
-                for j in p.partition_point(|q| q[0] <= xs)..=n {
-                    // Segment [p[j−1], p[j]] (j = 0: flat before p[0]; j = n: flat after p[n−1]).
-                    let (x_a, z_a, m, x_b) = match (j, j == n) {
-                        (0, _) => (p[0][0], p[0][1], 0.0, p[0][0]),
-                        (_, true) => (p[n - 1][0], p[n - 1][1], 0.0, f64::INFINITY),
-                        _ => (p[j - 1][0], p[j - 1][1], (p[j][1] - p[j - 1][1]) / (p[j][0] - p[j - 1][0]), p[j][0]),
-                    };
-                    let t1 = time_at(x_b);
-                    if let Some(t) = crossing(t0, t1, x_a, z_a, m) {
-                        return Some(t);
-                    }
-                    t0 = t1.max(t0);
-                    if t0 > t_stop {
-                        return None;
-                    }
+            while (0..=n as isize).contains(&j) {
+                let (x_a, z_a, m) = segment(j as usize);
+                let t1 = time_at(exit(j as usize));
+                if let Some(t) = crossing(t0, t1, x_a, z_a, m) {
+                    return Some(t);
                 }
-            } else {
-                for j in (0..=p.partition_point(|q| q[0] <= xs)).rev() {
-                    let (x_a, z_a, m, x_b) = match (j, j == n) {
-                        (0, _) => (p[0][0], p[0][1], 0.0, f64::NEG_INFINITY),
-                        (_, true) => (p[n - 1][0], p[n - 1][1], 0.0, p[n - 1][0]),
-                        _ => (p[j - 1][0], p[j - 1][1], (p[j][1] - p[j - 1][1]) / (p[j][0] - p[j - 1][0]), p[j - 1][0]),
-                    };
-                    let t1 = time_at(x_b);
-                    if let Some(t) = crossing(t0, t1, x_a, z_a, m) {
-                        return Some(t);
-                    }
-                    t0 = t1.max(t0);
-                    if t0 > t_stop {
-                        return None;
-                    }
+                t0 = t1.max(t0);
+                if t0 > t_stop {
+                    return None;
                 }
+                j += step;
             }
             None
         };
@@ -312,6 +324,16 @@ mod tests {
             hits += a.is_some() as usize;
         }
         assert_eq!(hits, 2000, "every finite release lands somewhere");
+    }
+
+    /// A release at or below the ground and a ball that left the range are no ground points.
+    #[test]
+    fn only_landings_on_the_ground_are_recorded() {
+        let mut s = LandscapeSamples::new();
+        assert!(!s.push_landing([1.0, 0.2], [1.0, 0.2], (-8.0, 20.0)), "released below the ground");
+        assert!(!s.push_landing([20.0, 1.5], [16.0, 1.0], (-8.0, 20.0)), "left the range");
+        assert!(s.push_landing([5.0, 0.3], [-3.0, 1.2], (-8.0, 20.0)));
+        assert_eq!(s.points().collect::<Vec<_>>(), vec![[5.0, 0.3]]);
     }
 
     /// The samples keep one point per bin, the latest, sorted by x, and at most

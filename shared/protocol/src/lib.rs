@@ -556,10 +556,15 @@ impl Surrogate {
 }
 
 impl ForwardModel {
+    /// [`ForwardModel::kind`] of the least-squares model.
+    pub const KIND_QUADRATIC: u32 = 0;
+    /// [`ForwardModel::kind`] of the ballistic model over the observed ground.
+    pub const KIND_BALLISTIC: u32 = 1;
+
     /// Whether this is a model at all: a least-squares fit (`n_features` > 0) or a ballistic
-    /// model with at least one ground point (`kind` 1).
+    /// model with at least one ground point.
     pub fn has_model(&self) -> bool {
-        self.n_features > 0 || (self.kind == 1 && self.n_throws > 0)
+        self.n_features > 0 || (self.kind == Self::KIND_BALLISTIC && self.n_throws > 0)
     }
 
     /// φ(x) = (1, x, x_i x_j for i ≤ j) into `out` (its length: 1 + n + n(n+1)/2).
