@@ -387,54 +387,34 @@ fn variances_from_solve_generic(v: &[f64], s2: f64, variances: &mut [f64]) {
 
 /// Runs `$generic(args…)` in a build for AVX-512 or AVX2 when the CPU has it (the same code,
 /// wider vectors; results are bit-identical, see [`kernel_and_means_generic`]).
+///
+/// `simd!(fma name, …)` is the same for code with `f64::mul_add`: builds for AVX-512 and for
+/// AVX2 with FMA (where `mul_add` is one instruction), else the generic build, whose `mul_add`
+/// is the C library's `fma` (slow, the same results).
 macro_rules! simd {
-    ($name:ident, $generic:ident, ($($arg:ident: $ty:ty),*)) => {
-        fn $name($($arg: $ty),*) {
-            #[cfg(target_arch = "x86_64")]
-            {
-                #[target_feature(enable = "avx512f")]
-                unsafe fn avx512($($arg: $ty),*) {
-                    $generic($($arg),*)
-                }
-                #[target_feature(enable = "avx2")]
-                unsafe fn avx2($($arg: $ty),*) {
-                    $generic($($arg),*)
-                }
-                if std::arch::is_x86_feature_detected!("avx512f") {
-                    // SAFETY: the CPU has the feature the function is compiled for.
-                    return unsafe { avx512($($arg),*) };
-                }
-                if std::arch::is_x86_feature_detected!("avx2") {
-                    // SAFETY: as above.
-                    return unsafe { avx2($($arg),*) };
-                }
-            }
-            $generic($($arg),*)
-        }
+    ($name:ident, $generic:ident, $args:tt) => {
+        simd!(@build $name, $generic, "avx512f", "avx2", [], $args);
     };
-}
-
-/// [`simd!`] for code with `f64::mul_add`: builds for AVX-512 and for AVX2 with FMA (where
-/// `mul_add` is one instruction), else the generic build, whose `mul_add` is the C library's
-/// `fma` (slow, the same results).
-macro_rules! simd_fma {
-    ($name:ident, $generic:ident, ($($arg:ident: $ty:ty),*)) => {
+    (fma $name:ident, $generic:ident, $args:tt) => {
+        simd!(@build $name, $generic, "avx512f,fma", "avx2,fma", ["fma"], $args);
+    };
+    (@build $name:ident, $generic:ident, $f512:literal, $f2:literal, [$($extra:tt),*], ($($arg:ident: $ty:ty),*)) => {
         fn $name($($arg: $ty),*) {
             #[cfg(target_arch = "x86_64")]
             {
-                #[target_feature(enable = "avx512f,fma")]
+                #[target_feature(enable = $f512)]
                 unsafe fn avx512($($arg: $ty),*) {
                     $generic($($arg),*)
                 }
-                #[target_feature(enable = "avx2,fma")]
+                #[target_feature(enable = $f2)]
                 unsafe fn avx2($($arg: $ty),*) {
                     $generic($($arg),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+                if std::arch::is_x86_feature_detected!("avx512f") $(&& std::arch::is_x86_feature_detected!($extra))* {
                     // SAFETY: the CPU has the features the function is compiled for.
                     return unsafe { avx512($($arg),*) };
                 }
-                if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+                if std::arch::is_x86_feature_detected!("avx2") $(&& std::arch::is_x86_feature_detected!($extra))* {
                     // SAFETY: as above.
                     return unsafe { avx2($($arg),*) };
                 }
@@ -444,12 +424,12 @@ macro_rules! simd_fma {
     };
 }
 
-simd_fma!(kernel_and_means_fma, kernel_and_means_fma_generic,
+simd!(fma kernel_and_means_fma, kernel_and_means_fma_generic,
     (kt: &mut [f64], qn: &[f64], znorm: &[f64], s2: f64, alpha: &[f64], mean: f64, means: &mut [f64]));
 simd!(kernel_and_means, kernel_and_means_generic,
     (kt: &mut [f64], qn: &[f64], znorm: &[f64], s2: f64, alpha: &[f64], mean: f64, means: &mut [f64]));
 simd!(variances_from_solve, variances_from_solve_generic, (v: &[f64], s2: f64, variances: &mut [f64]));
-simd_fma!(variances_by_columns, variances_by_columns_generic, (v: &[f64], s2: f64, variances: &mut [f64]));
+simd!(fma variances_by_columns, variances_by_columns_generic, (v: &[f64], s2: f64, variances: &mut [f64]));
 
 #[cfg(test)]
 mod tests {
