@@ -188,21 +188,24 @@ fn a_linear_term_extrapolates_a_linear_utility() {
     assert!(p_lin > 0.8 && (p_se - 0.5).abs() < 0.01, "linear {p_lin}, SE {p_se}");
 }
 
+/// `h` with its j-th log hyper-parameter (ln σ_f, ln σ_h, ln ℓ_d…, ln w_d…) moved by `e`.
+fn perturbed(h: &PreferenceHyper, j: usize, e: f64) -> PreferenceHyper {
+    let (mut p, dim) = (h.clone(), h.lengthscales.len());
+    match j {
+        0 => p.sigma_f *= e.exp(),
+        1 => p.sigma_h *= e.exp(),
+        d if d < 2 + dim => p.lengthscales[d - 2] *= e.exp(),
+        d => p.linear[d - 2 - dim] *= e.exp(),
+    }
+    p
+}
+
 fn check_evidence_gradient(dim: usize, n: usize, m: usize, h: PreferenceHyper) {
     let (gp, _, _) = synthetic(dim, n, m, &utility_3d_2, 4);
     let (v, g) = gp.log_evidence_with_gradient(&h).unwrap();
     assert!(v.is_finite());
     let eps = 1e-5;
-    let perturb = |j: usize, e: f64| {
-        let mut p = h.clone();
-        match j {
-            0 => p.sigma_f *= e.exp(),
-            1 => p.sigma_h *= e.exp(),
-            d if d < 2 + dim => p.lengthscales[d - 2] *= e.exp(),
-            d => p.linear[d - 2 - dim] *= e.exp(),
-        }
-        gp.log_evidence_with_gradient(&p).unwrap().0
-    };
+    let perturb = |j: usize, e: f64| gp.log_evidence_with_gradient(&perturbed(&h, j, e)).unwrap().0;
     for j in 0..g.len() {
         let fd = (perturb(j, eps) - perturb(j, -eps)) / (2.0 * eps);
         assert!((fd - g[j]).abs() < 1e-5 * (1.0 + fd.abs()), "θ_{j}: analytic {} vs FD {}", g[j], fd);
@@ -505,17 +508,7 @@ fn evidence_with_a_lengthscale_prior_matches_finite_differences() {
             assert!((g[2 + d] - g0[2 + d] - (1.4 - 2.7 * l)).abs() <= 1e-12 * (1.0 + g[2 + d].abs()));
         }
         let eps = 1e-5;
-        let dim = h.lengthscales.len();
-        let value = |j: usize, e: f64| {
-            let mut p = h.clone();
-            match j {
-                0 => p.sigma_f *= e.exp(),
-                1 => p.sigma_h *= e.exp(),
-                d if d < 2 + dim => p.lengthscales[d - 2] *= e.exp(),
-                d => p.linear[d - 2 - dim] *= e.exp(),
-            }
-            gp.log_evidence_with_prior_and_gradient(&p, Some(&prior)).unwrap().0
-        };
+        let value = |j: usize, e: f64| gp.log_evidence_with_prior_and_gradient(&perturbed(&h, j, e), Some(&prior)).unwrap().0;
         for j in 0..g.len() {
             let fd = (value(j, eps) - value(j, -eps)) / (2.0 * eps);
             assert!((fd - g[j]).abs() < 1e-5 * (1.0 + fd.abs()), "θ_{j}: analytic {} vs FD {}", g[j], fd);
