@@ -254,13 +254,35 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!((c.orm.question_trend_std, c.orm.question_trend), (4.0, QuestionTrend::Floor));
     c.orm.question_trend_std = 0.0;
     same(&c, &load("levers/stop12_default.toml"), "levers/stop13_default.toml against levers/stop12_default.toml");
-    // Stop 14: the default is stop 13's with the ballistic forward model and the variance
+    // Stop 15: the default is stop 14's with the SE length-scales at least 0.2 × the outcome span
+    // and the linear slopes' prior std at least 3 σ_h per span; each lever is stop 14's default
+    // with what its header names.
+    let stop14 = load("levers/stop14_default.toml");
+    let mut c = default.clone();
+    assert_eq!((c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor), ([0.2, 1.0], 3.0));
+    (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = (stop14.orm.lengthscale_span_bounds, stop14.orm.linear_slope_floor);
+    same(&c, &stop14, "ball_throw.toml against levers/stop14_default.toml");
+    for (lever, bounds, floor) in [
+        ("levers/smooth_se.toml", [0.2, 1.0], None),
+        ("levers/smooth_se_0.1.toml", [0.1, 1.0], None),
+        ("levers/smooth_se_0.4.toml", [0.4, 1.0], None),
+        ("levers/slope_floor3.toml", [0.01, 1.0], Some(3.0)),
+        ("levers/smooth_se_slope_floor.toml", [0.2, 1.0], Some(0.3)),
+        ("levers/smooth_se_slope_floor10.toml", [0.2, 1.0], Some(10.0)),
+        ("levers/smooth_se1_slope_floor3.toml", [1.0, 1.0], Some(3.0)),
+    ] {
+        let mut c = load(lever);
+        assert_eq!((c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor), (bounds, floor.unwrap_or(stop14.orm.linear_slope_floor)), "{lever}");
+        (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = (stop14.orm.lengthscale_span_bounds, stop14.orm.linear_slope_floor);
+        same(&c, &stop14, &format!("{lever} against levers/stop14_default.toml"));
+    }
+    // Stop 14: its default was stop 13's with the ballistic forward model and the variance
     // ceiling; each lever differs from its base in what its header names.
     let cap = vec![0.2, 0.2, 0.2, 0.5, 0.5, 0.5];
-    let mut c = default.clone();
+    let mut c = stop14.clone();
     assert_eq!((c.gating.forward_model, &c.learner.max_std_per_dim), (ForwardModelKind::Ballistic, &cap));
     (c.gating.forward_model, c.learner.max_std_per_dim) = (ForwardModelKind::Quadratic, Vec::new());
-    same(&c, &stop13, "ball_throw.toml against levers/stop13_default.toml");
+    same(&c, &stop13, "levers/stop14_default.toml against levers/stop13_default.toml");
     let mut c = load("levers/ballistic.toml");
     assert_eq!(c.gating.forward_model, ForwardModelKind::Ballistic);
     c.gating.forward_model = ForwardModelKind::Quadratic;
@@ -272,19 +294,19 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     let mut c = load("levers/cap_half.toml");
     assert_eq!(c.learner.max_std_per_dim, vec![0.1, 0.1, 0.1, 0.25, 0.25, 0.25]);
     c.learner.max_std_per_dim = cap.clone();
-    same(&c, &default, "levers/cap_half.toml against ball_throw.toml");
+    same(&c, &stop14, "levers/cap_half.toml against levers/stop14_default.toml");
     let mut c = load("levers/trend8.toml");
     assert_eq!(c.orm.question_trend_std, 8.0);
-    c.orm.question_trend_std = default.orm.question_trend_std;
-    same(&c, &default, "levers/trend8.toml against ball_throw.toml");
+    c.orm.question_trend_std = stop14.orm.question_trend_std;
+    same(&c, &stop14, "levers/trend8.toml against levers/stop14_default.toml");
     let mut c = load("levers/slope_floor.toml");
     assert_eq!(c.orm.linear_slope_floor, 0.3);
-    c.orm.linear_slope_floor = default.orm.linear_slope_floor;
-    same(&c, &default, "levers/slope_floor.toml against ball_throw.toml");
+    c.orm.linear_slope_floor = stop14.orm.linear_slope_floor;
+    same(&c, &stop14, "levers/slope_floor.toml against levers/stop14_default.toml");
     let mut c = load("levers/ballistic_cap_sp0.toml");
     assert_eq!(c.orm.pool_spread, 0);
-    c.orm.pool_spread = default.orm.pool_spread;
-    same(&c, &default, "levers/ballistic_cap_sp0.toml against ball_throw.toml");
+    c.orm.pool_spread = stop14.orm.pool_spread;
+    same(&c, &stop14, "levers/ballistic_cap_sp0.toml against levers/stop14_default.toml");
     for (lever, base) in [("levers/ballistic_tp.toml", "levers/ballistic.toml"), ("levers/ballistic_true_reward_tp.toml", "levers/ballistic_true_reward.toml")] {
         let mut c = load(lever);
         assert_eq!(c.learner.model_entropy_bound, EntropyBound::TowardsPrevious);

@@ -2,21 +2,27 @@
 //! and prints the outcome reward model R̄(o) there, on a grid of outcomes o = (Δp, v0), beside
 //! the true reward in the model's units.
 //!
-//! `cargo run --release -p prefhrl-orm --example reward_probe -- CONFIG RUN_DIR EPISODE`
+//! `cargo run --release -p prefhrl-orm --example reward_probe -- CONFIG RUN_DIR EPISODE [LO:HI:FLOOR ...]`
 //!
 //! RUN_DIR holds the run's episodes.csv and queries.csv (from `inproc` or `supervisor start`);
 //! the machine asks the run's own queries again (it is deterministic) and each gets the run's
 //! recorded answer. Printed: the hyper-parameters, then per v0 row R̄(Δp, v0) − R̄(0.1, 7) and
 //! (R(Δp, v0) − R(0.1, 7))/√2 (the synthetic oracle's noise N(0, 1) per outcome is the model's
 //! preference noise σ_h = 1/√2 per outcome after that scaling), and the outcomes' v0 range.
+//!
+//! Then the ranking R̄ gives the latest 200 outcomes (those near the learner's optimum): Kendall's
+//! τ against the true reward over their pairs, and the same after refitting the hyper-parameters
+//! on the same answers with each LO:HI:FLOOR variant (`orm.lengthscale_span_bounds = [LO, HI]`,
+//! `orm.linear_slope_floor = FLOOR`; the config's other hyper-parameter options).
 
 use std::collections::HashMap;
 use std::path::Path;
 use std::process::ExitCode;
 
 use anyhow::{Context, bail};
-use prefhrl_config::Config;
+use prefhrl_config::{Config, LinearSlopePrior};
 use prefhrl_orm::OrmMachine;
+use prefhrl_prefgp::{HyperOptions, PreferenceGp};
 use prefhrl_protocol::*;
 
 fn main() -> ExitCode {
@@ -44,10 +50,11 @@ fn field<T: std::str::FromStr>(row: &HashMap<String, String>, name: &str, file: 
 
 fn run() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let [config, dir, episode] = args.as_slice() else {
-        bail!("usage: reward_probe CONFIG RUN_DIR EPISODE");
+    let [config, dir, episode, variants @ ..] = args.as_slice() else {
+        bail!("usage: reward_probe CONFIG RUN_DIR EPISODE [LO:HI:FLOOR ...]");
     };
-    let config = Config::load(Path::new(config))?;
+    let config_path = config;
+    let config = Config::load(Path::new(config_path))?;
     let until: u64 = episode.parse().with_context(|| format!("EPISODE: not a number: {episode:?}"))?;
     let dir = Path::new(dir);
     let episodes = read_csv(&dir.join("episodes.csv"))?;
@@ -102,5 +109,58 @@ fn run() -> anyhow::Result<()> {
         }
         println!();
     }
+    let first = (until as usize + 1).saturating_sub(200);
+    let tau = |m: &PreferenceGp| -> f64 {
+        let means = m.mean_at_outcomes();
+        let truth: Vec<f64> = (first..=until as usize).map(|i| m.outcome(i).map_or(f64::NAN, |o| true_reward(o[0], o[1]))).collect();
+        kendall_tau(&means[first..=until as usize], &truth)
+    };
+    println!("# Kendall tau of R̄ with the true reward over outcomes {first}..={until}: {:.4} ({config_path})", tau(model));
+    let spans: Vec<f64> = (0..model.dim())
+        .map(|d| {
+            let xs = (0..model.num_outcomes()).filter_map(|i| model.outcome(i).map(|o| o[d]));
+            let (lo, hi) = xs.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+            (hi - lo).max(1e-3)
+        })
+        .collect();
+    for variant in variants {
+        let parts: Vec<f64> = variant.split(':').map(str::parse).collect::<Result<_, _>>().with_context(|| format!("variant {variant:?}: not LO:HI:FLOOR"))?;
+        let [lo, hi, floor] = parts[..] else { bail!("variant {variant:?}: not LO:HI:FLOOR") };
+        let mut refit = model.clone();
+        let opts = HyperOptions {
+            ratio_bounds: (config.orm.min_sigma_ratio, HyperOptions::default().ratio_bounds.1),
+            tie_linear: config.orm.linear_slope_prior == LinearSlopePrior::Shared,
+            linear_floor: floor,
+            lengthscale_bounds: Some(spans.iter().map(|&sp| (lo * sp, hi * sp)).collect()),
+            ..HyperOptions::default()
+        };
+        refit.fit_hyperparameters(&opts)?;
+        refit.fit()?;
+        let (r0, _) = refit.predict(&[0.1, 7.0])?;
+        let row: Vec<String> = [6.0, 7.0, 8.0, 9.0, 10.0].iter().map(|&v0| refit.predict(&[0.1, v0]).map(|(m, _)| format!("{:+.2}", m - r0))).collect::<Result<_, _>>()?;
+        println!("# refit {variant}: tau {:.4}; R̄(0.1, v0) − R̄(0.1, 7) at v0 = 6..10: {} (true {}); {:?}", tau(&refit), row.join(" "), [6.0f64, 7.0, 8.0, 9.0, 10.0].iter().map(|&v0| format!("{:+.2}", (true_reward(0.1, v0) - true_reward(0.1, 7.0)) / std::f64::consts::SQRT_2)).collect::<Vec<_>>().join(" "), refit.hyper());
+    }
     Ok(())
+}
+
+/// Kendall's τ_b of two equally long sequences (ties in either count neither way).
+fn kendall_tau(a: &[f64], b: &[f64]) -> f64 {
+    let (mut concordant, mut discordant, mut ties_a, mut ties_b) = (0.0f64, 0.0f64, 0.0f64, 0.0f64);
+    for i in 0..a.len() {
+        for j in i + 1..a.len() {
+            let (da, db) = (a[i] - a[j], b[i] - b[j]);
+            if da == 0.0 && db == 0.0 {
+                continue;
+            } else if da == 0.0 {
+                ties_a += 1.0;
+            } else if db == 0.0 {
+                ties_b += 1.0;
+            } else if da * db > 0.0 {
+                concordant += 1.0;
+            } else {
+                discordant += 1.0;
+            }
+        }
+    }
+    (concordant - discordant) / ((concordant + discordant + ties_a) * (concordant + discordant + ties_b)).sqrt()
 }
