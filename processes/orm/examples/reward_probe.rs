@@ -10,6 +10,10 @@
 //! (R(Δp, v0) − R(0.1, 7))/√2 (the synthetic oracle's noise N(0, 1) per outcome is the model's
 //! preference noise σ_h = 1/√2 per outcome after that scaling), and the outcomes' v0 range.
 //!
+//! Then a two-feature probit fitted to the same answers, P(a ≻ b) = Φ(w·(o_a − o_b)) with
+//! o = (Δp, v0) (maximum likelihood by Newton's method, standard errors from the observed
+//! information): how much the answers themselves say about each trend, whatever the GP does.
+//!
 //! Then the ranking R̄ gives the latest 200 outcomes (those near the learner's optimum): Kendall's
 //! τ against the true reward over their pairs, and the same after refitting the hyper-parameters
 //! on the same answers with each LO:HI:FLOOR variant (`orm.lengthscale_span_bounds = [LO, HI]`,
@@ -59,8 +63,12 @@ fn run() -> anyhow::Result<()> {
     let dir = Path::new(dir);
     let episodes = read_csv(&dir.join("episodes.csv"))?;
     let mut answers = HashMap::new();
+    let mut answered = Vec::new();
     for row in read_csv(&dir.join("queries.csv"))? {
         let id: u64 = field(&row, "query_id", "queries.csv")?;
+        if id <= until && field::<u32>(&row, "skipped", "queries.csv")? == 0 {
+            answered.push((field::<usize>(&row, "winner", "queries.csv")?, field::<usize>(&row, "loser", "queries.csv")?));
+        }
         answers.insert(id, (field::<u64>(&row, "winner", "queries.csv")?, field::<u64>(&row, "loser", "queries.csv")?, field::<u32>(&row, "skipped", "queries.csv")?));
     }
     let mut machine = OrmMachine::new(&config, 1)?;
@@ -109,6 +117,18 @@ fn run() -> anyhow::Result<()> {
         }
         println!();
     }
+    let mut differences = Vec::with_capacity(answered.len());
+    for &(winner, loser) in &answered {
+        let (Some(a), Some(b)) = (model.outcome(winner), model.outcome(loser)) else { bail!("queries.csv names outcome {winner} or {loser}, not replayed") };
+        differences.push([a[0] - b[0], a[1] - b[1]]);
+    }
+    let ([w_dp, w_v0], [se_dp, se_v0]) = probit_fit(&differences);
+    println!(
+        "# probit on the {} answers: w_dp {w_dp:+.3} ± {se_dp:.3}, w_v0 {w_v0:+.3} ± {se_v0:.3} (truth at v0 = 8 m/s: {:+.3}, {:+.3})",
+        differences.len(),
+        -1.0 / std::f64::consts::SQRT_2,
+        -0.16 / std::f64::consts::SQRT_2
+    );
     let first = (until as usize + 1).saturating_sub(200);
     let tau = |m: &PreferenceGp| -> f64 {
         let means = m.mean_at_outcomes();
@@ -141,6 +161,34 @@ fn run() -> anyhow::Result<()> {
         println!("# refit {variant}: tau {:.4}; R̄(0.1, v0) − R̄(0.1, 7) at v0 = 6..10: {} (true {}); {:?}", tau(&refit), row.join(" "), [6.0f64, 7.0, 8.0, 9.0, 10.0].iter().map(|&v0| format!("{:+.2}", (true_reward(0.1, v0) - true_reward(0.1, 7.0)) / std::f64::consts::SQRT_2)).collect::<Vec<_>>().join(" "), refit.hyper());
     }
     Ok(())
+}
+
+/// Maximum-likelihood w of P(winner ≻ loser) = Φ(w·d) over the differences d = o_winner − o_loser,
+/// by Newton's method on Σ ln Φ(w·d); returns w and the standard errors √diag((−H)⁻¹).
+fn probit_fit(differences: &[[f64; 2]]) -> ([f64; 2], [f64; 2]) {
+    let mut w = [0.0f64; 2];
+    let mut covariance = [[f64::NAN; 2]; 2];
+    for _ in 0..50 {
+        let (mut g, mut h) = ([0.0; 2], [[0.0; 2]; 2]);
+        for d in differences {
+            let t = prefhrl_prefgp::normal::probit_terms(w[0] * d[0] + w[1] * d[1]);
+            for i in 0..2 {
+                g[i] += t.d1 * d[i];
+                for j in 0..2 {
+                    h[i][j] += t.d2 * d[i] * d[j];
+                }
+            }
+        }
+        let det = h[0][0] * h[1][1] - h[0][1] * h[1][0];
+        if !(det.abs() > 0.0) {
+            break;
+        }
+        let inverse = [[h[1][1] / det, -h[0][1] / det], [-h[1][0] / det, h[0][0] / det]];
+        w[0] -= inverse[0][0] * g[0] + inverse[0][1] * g[1];
+        w[1] -= inverse[1][0] * g[0] + inverse[1][1] * g[1];
+        covariance = [[-inverse[0][0], -inverse[0][1]], [-inverse[1][0], -inverse[1][1]]];
+    }
+    (w, [covariance[0][0].sqrt(), covariance[1][1].sqrt()])
 }
 
 /// Kendall's τ_b of two equally long sequences (ties in either count neither way).
