@@ -36,6 +36,8 @@ const CASES: &[(&str, &str, &str)] = &[
     ("max std of the wrong length", "[learner]\nmax_std_per_dim = [0.2, 0.5]\n", "learner.max_std_per_dim"),
     ("max std below the floor", "[learner]\nmin_std = 0.1\nmax_std_per_dim = [0.2, 0.2, 0.2, 0.05, 0.5, 0.5]\n", "learner.max_std_per_dim"),
     ("unknown entropy bound", "[learner]\nmodel_entropy_bound = \"sideways\"\n", "learner.model_entropy_bound"),
+    ("unknown model contexts", "[learner]\nmodel_iterations = 5\nmodel_contexts = \"nearby\"\n", "learner.model_contexts"),
+    ("all model contexts without model iterations", "[learner]\nmodel_iterations = 0\nmodel_contexts = \"all\"\n", "learner.model_contexts"),
 ];
 
 #[test]
@@ -198,7 +200,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
 /// in the settings its header names.
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, QueryInformation, QueryPair, QuestionTrend};
+    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, ModelContexts, QueryInformation, QueryPair, QuestionTrend};
     let load = |name: &str| Config::load(&dir.join(name)).unwrap();
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
     let (default, previous) = (load("ball_throw.toml"), load("levers/previous_default.toml"));
@@ -276,6 +278,10 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = (stop14.orm.lengthscale_span_bounds, stop14.orm.linear_slope_floor);
         same(&c, &stop14, &format!("{lever} against levers/stop14_default.toml"));
     }
+    let mut c = load("levers/all_contexts.toml");
+    assert_eq!(c.learner.model_contexts, ModelContexts::All);
+    c.learner.model_contexts = ModelContexts::Own;
+    same(&c, &default, "levers/all_contexts.toml against ball_throw.toml");
     // Stop 14: its default was stop 13's with the ballistic forward model and the variance
     // ceiling; each lever differs from its base in what its header names.
     let cap = vec![0.2, 0.2, 0.2, 0.5, 0.5, 0.5];
@@ -326,12 +332,21 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert!(c.gating.true_reward_targets);
     c.gating.true_reward_targets = false;
     same(&c, &load("levers/ballistic.toml"), "levers/ballistic_true_reward.toml against levers/ballistic.toml");
-    for base in ["ball_throw_lambda_0.3", "ball_throw_lambda_0.5", "ball_throw_lambda_0.9", "ball_throw_person"] {
-        let lever = format!("levers/ballistic_cap_{}.toml", base.trim_start_matches("ball_throw_"));
+    // Stop 14's λ configs are kept as levers/stop14_lambda_*; stop 15's are those with the
+    // ballistic model, the ceiling and the default's reward-model bounds.
+    for base in ["levers/stop14_lambda_0.3", "levers/stop14_lambda_0.5", "levers/stop14_lambda_0.9", "ball_throw_person"] {
+        let name = base.trim_start_matches("levers/stop14_").trim_start_matches("ball_throw_");
+        let lever = format!("levers/ballistic_cap_{name}.toml");
         let mut c = load(&lever);
         assert_eq!((c.gating.forward_model, &c.learner.max_std_per_dim), (ForwardModelKind::Ballistic, &cap));
         (c.gating.forward_model, c.learner.max_std_per_dim) = (ForwardModelKind::Quadratic, Vec::new());
         same(&c, &load(&format!("{base}.toml")), &lever);
+        if name.starts_with("lambda") {
+            let mut c = load(&format!("ball_throw_{name}.toml"));
+            assert_eq!((c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor), ([0.2, 1.0], 3.0));
+            (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = ([0.05, 1.0], stop14.orm.linear_slope_floor);
+            same(&c, &load(&lever), &format!("ball_throw_{name}.toml against {lever}"));
+        }
     }
     let mut c = load("levers/warm_eta.toml");
     assert!(c.learner.model_warm_eta);

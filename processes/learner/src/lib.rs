@@ -70,6 +70,9 @@ pub struct LearnerMachine {
     rng: rand_chacha::ChaCha8Rng,
     /// `learner.model_iterations` > 0: the model iterations ([`model`]).
     model: Option<model::ModelSearch>,
+    /// `learner.model_contexts = "all"`: the model iterations of every option draw from every
+    /// real context, not only the option's own.
+    model_all_contexts: bool,
 }
 
 impl LearnerMachine {
@@ -104,6 +107,7 @@ impl LearnerMachine {
                 params: config.ball_params(),
                 warm_eta_factor: config.learner.model_warm_eta.then_some(WARM_ETA_FACTOR),
             }),
+            model_all_contexts: config.learner.model_contexts == prefhrl_config::ModelContexts::All,
         })
     }
 
@@ -188,6 +192,7 @@ impl LearnerMachine {
         let Some(search) = &self.model else { return (0..n).map(|_| None).collect() };
         let seeds: Vec<u64> = (0..n).map(|_| rand::RngExt::random(&mut self.rng)).collect();
         let window = self.sample_window;
+        let all_contexts = self.model_all_contexts;
         let episode = d.header.episode;
         std::thread::scope(|scope| {
             let handles: Vec<_> = self
@@ -202,7 +207,7 @@ impl LearnerMachine {
                             return None;
                         }
                         let _span = tracing::info_span!("model_iterations", episode, option = k).entered();
-                        let contexts: Vec<f64> = rows.iter().filter(|r| r.option as usize == k && r.is_real()).map(|r| r.context[0]).collect();
+                        let contexts: Vec<f64> = rows.iter().filter(|r| (all_contexts || r.option as usize == k) && r.is_real()).map(|r| r.context[0]).collect();
                         let mut rng: rand_chacha::ChaCha8Rng = rand::SeedableRng::seed_from_u64(seed);
                         let mut ws = prefhrl_reps::RepsWorkspace::new();
                         Some(search.improve(policy, k, &samples, &contexts, &d.surrogate, &mut rng, &mut ws))

@@ -569,6 +569,14 @@ pub enum EntropyBound {
     TowardsPrevious,
 }
 
+/// See [`LearnerConfig::model_contexts`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelContexts {
+    Own,
+    All,
+}
+
 /// See [`GatingConfig::forward_model`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -698,6 +706,13 @@ pub struct LearnerConfig {
     /// its secant steps inside the KL tolerance band: fewer dual evaluations, a slightly
     /// different η within the same tolerance. Default false: the paper update's search.
     pub model_warm_eta: bool,
+    /// Where the model iterations draw their contexts (not the paper): `own` (default) the
+    /// option's real contexts, where the upper level has used it; `all` every real context of
+    /// the run, whichever option threw there. The ball's forward model is context-free (the hit
+    /// point does not depend on the goal), so with `all` each option's policy is improved over
+    /// the whole context range, and near the options' boundary the upper level compares two
+    /// policies trained there instead of the one it happened to use.
+    pub model_contexts: ModelContexts,
     /// Grasping: the features ψ(s) of the lower-level policies. "location" (default): M
     /// squared-exponential centres on the demonstrations' grasp locations (processes/learner,
     /// `grasp::refeature`). "height" (needs `grasp.context_height`): M centres on the perceived
@@ -754,6 +769,7 @@ impl Default for LearnerConfig {
             model_kl_tolerance: 1e-3,
             model_inner_tolerance: 1e-10,
             model_warm_eta: false,
+            model_contexts: ModelContexts::Own,
             grasp_features: GraspFeatures::Location,
             height_range: [0.02, 0.2],
             height_bandwidth: 0.01,
@@ -1009,6 +1025,9 @@ impl Config {
             if c.gating.forward_model == ForwardModelKind::Ballistic && c.gating.forward_model_bandwidth > 0.0 {
                 bad("gating.forward_model", format!("\"ballistic\" is one model for every context; it cannot be local (gating.forward_model_bandwidth = {}, use 0)", c.gating.forward_model_bandwidth))?;
             }
+        }
+        if c.learner.model_contexts == ModelContexts::All && c.learner.model_iterations == 0 {
+            bad("learner.model_contexts", "\"all\" chooses the contexts of the model iterations, and learner.model_iterations is 0; set it > 0 or use \"own\"")?;
         }
         if c.learner.update_every == 0 {
             bad("learner.update_every", "must be ≥ 1")?;
