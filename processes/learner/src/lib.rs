@@ -40,6 +40,12 @@ pub fn reps_config(config: &Config) -> RepsConfig {
     }
 }
 
+/// The contexts the model iterations of option `k` draw from: the real rollouts' contexts of
+/// option `k`, or with `all` (`learner.model_contexts = "all"`) of every option, in dataset order.
+pub fn model_contexts(rows: &[DatasetRow], k: usize, all: bool) -> Vec<f64> {
+    rows.iter().filter(|r| (all || r.option as usize == k) && r.is_real()).map(|r| r.context[0]).collect()
+}
+
 /// The REPS samples of option `k` in a dataset: its real rollouts (`kind` 0), the latest
 /// `sample_window` of them if `sample_window` > 0, followed by all its virtual samples (`kind`
 /// 1), which the window does not count.
@@ -207,7 +213,7 @@ impl LearnerMachine {
                             return None;
                         }
                         let _span = tracing::info_span!("model_iterations", episode, option = k).entered();
-                        let contexts: Vec<f64> = rows.iter().filter(|r| (all_contexts || r.option as usize == k) && r.is_real()).map(|r| r.context[0]).collect();
+                        let contexts = model_contexts(rows, k, all_contexts);
                         let mut rng: rand_chacha::ChaCha8Rng = rand::SeedableRng::seed_from_u64(seed);
                         let mut ws = prefhrl_reps::RepsWorkspace::new();
                         Some(search.improve(policy, k, &samples, &contexts, &d.surrogate, &mut rng, &mut ws))
@@ -290,6 +296,20 @@ mod tests {
         assert_eq!(r(option_samples(&rows, 0, 1, 6, 2)), vec![4.0, 5.0, 50.0, 51.0, 52.0]);
         assert_eq!(r(option_samples(&rows, 0, 1, 6, 0)), vec![0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 50.0, 51.0, 52.0]);
         assert_eq!(r(option_samples(&rows, 1, 1, 6, 5)), vec![100.0, 101.0, 200.0]);
+    }
+
+    #[test]
+    fn model_contexts_are_the_option_s_real_contexts_or_every_option_s() {
+        let mut rows = Vec::new();
+        for (option, kind, s) in [(0, 0, 2.5), (1, 0, 8.0), (0, 1, 3.0), (1, 0, 9.0), (0, 0, 4.5), (1, 1, 7.0)] {
+            let mut r = row(option, kind, 0.0);
+            r.context[0] = s;
+            rows.push(r);
+        }
+        assert_eq!(model_contexts(&rows, 0, false), vec![2.5, 4.5]);
+        assert_eq!(model_contexts(&rows, 1, false), vec![8.0, 9.0]);
+        assert_eq!(model_contexts(&rows, 0, true), vec![2.5, 8.0, 9.0, 4.5]);
+        assert_eq!(model_contexts(&rows, 1, true), model_contexts(&rows, 0, true));
     }
 
     #[test]
