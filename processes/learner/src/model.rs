@@ -27,7 +27,7 @@
 use prefhrl_ball::BallParams;
 use prefhrl_policy::surrogate::{FittedModel, OutcomeScore, ball_score_with, model_at};
 use prefhrl_protocol::*;
-use prefhrl_reps::{LinearGaussianPolicy, RepsConfig, RepsError, RepsWorkspace, Sample, reps_update_with};
+use prefhrl_reps::{FeatureMap, LinearGaussianPolicy, RepsConfig, RepsError, RepsWorkspace, Sample, reps_update_with_features};
 use rand::{Rng, RngExt};
 
 /// The settings of the model iterations of one run.
@@ -92,7 +92,22 @@ impl ModelSearch {
         // (no allocation per draw): `used` slots hold this iteration's samples.
         samples.extend_from_slice(real);
         let dw = current.omega_dim();
-        let (mut psi, mut z) = (vec![0.0; current.n_features()], vec![0.0; dw]);
+        let mut z = vec![0.0; dw];
+        // ψ(s) of every real context and of every sample, evaluated once per update (the
+        // iterations keep the policy's features): `context_psi` row i is ψ(contexts[i]);
+        // `design` holds the rows of `samples`, the real ones first, for the REPS update.
+        let features = current.features().clone();
+        let f = features.n_features();
+        let mut context_psi = vec![0.0; contexts.len() * f];
+        for (row, &s) in context_psi.chunks_exact_mut(f).zip(contexts) {
+            features.eval_into(&[s], row);
+        }
+        let mut design = vec![0.0; (real.len() + self.samples) * f];
+        for (row, sample) in design.chunks_exact_mut(f).zip(real) {
+            if sample.context.len() == features.context_dim() {
+                features.eval_into(&sample.context, row);
+            }
+        }
         for _ in 0..self.iterations {
             let mut used = real.len();
             for _ in 0..self.samples {
@@ -103,16 +118,18 @@ impl ModelSearch {
                 }
                 let slot = &mut samples[used];
                 slot.context[0] = s;
-                if current.sample_into(&[s], rng, &mut psi, &mut z, &mut slot.omega).is_err() {
+                let psi = &context_psi[i * f..(i + 1) * f];
+                if current.sample_with_features(psi, rng, &mut z, &mut slot.omega).is_err() {
                     continue;
                 }
                 let Some(model) = models[i].get_or_insert_with(|| model_at(forward, s, &self.params)) else { continue };
                 if let Some(r) = ball_score_with(model, &score, &self.params, k, &slot.omega, s, &mut phi) {
                     slot.reward = r;
+                    design[used * f..(used + 1) * f].copy_from_slice(psi);
                     used += 1;
                 }
             }
-            let report = reps_update_with(&current, &samples[..used], &reps, ws)?;
+            let report = reps_update_with_features(&current, &samples[..used], &design[..used * f], &reps, ws)?;
             if let Some(factor) = self.warm_eta_factor {
                 reps.initial_eta = Some(report.eta_normalized);
                 reps.initial_eta_factor = factor;

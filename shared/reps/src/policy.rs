@@ -181,6 +181,22 @@ impl<F: FeatureMap> LinearGaussianPolicy<F> {
         out: &mut [f64],
     ) -> Result<()> {
         self.mean_into(s, psi, out)?;
+        self.sample_around_mean(rng, z, out)
+    }
+
+    /// Draws ω ~ π(·|s) into `out` given ψ(s) already evaluated (`psi`, length F; e.g. cached
+    /// per context by a caller drawing many ω at a few contexts): μ = Wᵀψ, then ω = μ + L z.
+    /// The same draw, bit for bit, as [`sample_into`](Self::sample_into) at the s with ψ(s) =
+    /// `psi` and the same random stream.
+    pub fn sample_with_features<R: Rng + ?Sized>(&self, psi: &[f64], rng: &mut R, z: &mut [f64], out: &mut [f64]) -> Result<()> {
+        check_len("features", self.n_features(), psi.len())?;
+        check_len("mean output", self.omega_dim, out.len())?;
+        self.mean_from_features(psi, out);
+        self.sample_around_mean(rng, z, out)
+    }
+
+    /// `out` ← `out` + L z with z ~ N(0, I) drawn into `z` (`out` holds μ on entry).
+    fn sample_around_mean<R: Rng + ?Sized>(&self, rng: &mut R, z: &mut [f64], out: &mut [f64]) -> Result<()> {
         check_len("normal scratch", self.omega_dim, z.len())?;
         let d = self.omega_dim;
         for zi in z.iter_mut() {

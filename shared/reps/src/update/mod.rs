@@ -73,7 +73,7 @@ use crate::features::FeatureMap;
 use crate::policy::LinearGaussianPolicy;
 
 use dual::{eval_weights, feature_mean, kl_of, normalize_rewards};
-use samples::{fill_design, validate_samples};
+use samples::{fill_design, fill_design_given, validate_samples};
 use temperature::solve_temperature;
 use weighted_ml::weighted_ml_core;
 use whiten::{centre_value_features, whiten_value_features};
@@ -108,6 +108,31 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
     cfg: &RepsConfig,
     ws: &mut RepsWorkspace,
 ) -> Result<RepsReport<F>> {
+    reps_update_design(policy, samples, None, cfg, ws)
+}
+
+/// [`reps_update_with`] with the design Ψ given: `psi` holds ψ(s_i) of the policy's features
+/// for every sample, row-major N × F (a caller drawing many samples at a few contexts
+/// evaluates ψ once per context). The same update, bit for bit, as [`reps_update_with`] when
+/// `psi` is that design; an error if its length is not N · F.
+pub fn reps_update_with_features<F: FeatureMap + Clone>(
+    policy: &LinearGaussianPolicy<F>,
+    samples: &[Sample],
+    psi: &[f64],
+    cfg: &RepsConfig,
+    ws: &mut RepsWorkspace,
+) -> Result<RepsReport<F>> {
+    crate::error::check_len("design ψ (N × F)", samples.len() * policy.n_features(), psi.len())?;
+    reps_update_design(policy, samples, Some(psi), cfg, ws)
+}
+
+fn reps_update_design<F: FeatureMap + Clone>(
+    policy: &LinearGaussianPolicy<F>,
+    samples: &[Sample],
+    psi: Option<&[f64]>,
+    cfg: &RepsConfig,
+    ws: &mut RepsWorkspace,
+) -> Result<RepsReport<F>> {
     cfg.validate()?;
     let features = policy.features();
     let ds = features.context_dim();
@@ -115,7 +140,10 @@ pub fn reps_update_with<F: FeatureMap + Clone>(
     let f = features.n_features();
     validate_samples(samples, ds, dw)?;
     let n = samples.len();
-    fill_design(features, samples, dw, ws);
+    match psi {
+        Some(psi) => fill_design_given(psi, samples, dw, ws),
+        None => fill_design(features, samples, dw, ws),
+    }
 
     // Normalised rewards.
     ws.r.resize(n, 0.0);

@@ -39,3 +39,15 @@ pub(crate) fn fill_design<F: FeatureMap>(features: &F, samples: &[Sample], dw: u
         ws.omega[i * dw..(i + 1) * dw].copy_from_slice(&s.omega);
     }
 }
+
+/// Fills ws.psi from a given design `psi` (N × F, row-major, ψ(s_i) per row) and ws.omega
+/// (N × D_ω); the caller checked `psi`'s length.
+pub(crate) fn fill_design_given(psi: &[f64], samples: &[Sample], dw: usize, ws: &mut RepsWorkspace) {
+    let n = samples.len();
+    ws.psi.clear();
+    ws.psi.extend_from_slice(psi);
+    ws.omega.resize(n * dw, 0.0);
+    for (i, s) in samples.iter().enumerate() {
+        ws.omega[i * dw..(i + 1) * dw].copy_from_slice(&s.omega);
+    }
+}
