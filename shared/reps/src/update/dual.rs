@@ -99,21 +99,26 @@ pub(super) struct Eval {
 /// to the row loop). `a` is scratch: it ends holding (a_i − max a)/η.
 pub(super) fn eval_weights(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut [f64], p: &mut [f64]) -> Eval {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx512f") {
-        // SAFETY: the CPU has the feature the function is compiled for.
+    if std::arch::is_x86_feature_detected!("avx512f") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function is compiled for.
         return unsafe { eval_weights_avx512(eta, nu, r, phi_t, a, p) };
     }
-    eval_weights_generic(eta, nu, r, phi_t, a, p)
+    eval_weights_generic::<false>(eta, nu, r, phi_t, a, p)
 }
 
+/// The AVX-512 build, with the exponentials of [`super::exp::exp_block_fma`] (libm's own
+/// values, on whole vectors).
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx512f")]
+#[target_feature(enable = "avx512f,fma")]
 unsafe fn eval_weights_avx512(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut [f64], p: &mut [f64]) -> Eval {
-    eval_weights_generic(eta, nu, r, phi_t, a, p)
+    eval_weights_generic::<true>(eta, nu, r, phi_t, a, p)
 }
 
+/// `VECTOR_EXP`: the exponentials by [`super::exp::exp_block_fma`] (only where the CPU has
+/// FMA: it equals libm there), else one libm call each; the same values either way, and z
+/// summed in sample order.
 #[inline(always)]
-fn eval_weights_generic(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut [f64], p: &mut [f64]) -> Eval {
+fn eval_weights_generic<const VECTOR_EXP: bool>(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut [f64], p: &mut [f64]) -> Eval {
     let n = r.len();
     let (a, p) = (&mut a[..n], &mut p[..n]);
     a.copy_from_slice(r);
@@ -124,12 +129,22 @@ fn eval_weights_generic(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut 
     }
     let amax = a.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let mut z = 0.0;
-    for (pi, ai) in p.iter_mut().zip(a.iter_mut()) {
-        let x = (*ai - amax) / eta;
-        *ai = x;
-        let e = x.exp();
-        *pi = e;
-        z += e;
+    if VECTOR_EXP {
+        for ai in a.iter_mut() {
+            *ai = (*ai - amax) / eta;
+        }
+        super::exp::exp_block_fma(a, p);
+        for pi in p.iter() {
+            z += *pi;
+        }
+    } else {
+        for (pi, ai) in p.iter_mut().zip(a.iter_mut()) {
+            let x = (*ai - amax) / eta;
+            *ai = x;
+            let e = x.exp();
+            *pi = e;
+            z += e;
+        }
     }
     let inv = 1.0 / z;
     let ln_z = z.ln();

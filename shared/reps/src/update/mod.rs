@@ -41,6 +41,7 @@ mod config;
 mod correction;
 mod dual;
 mod entropy;
+mod exp;
 mod floors;
 mod inner;
 mod report;
