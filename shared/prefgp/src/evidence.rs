@@ -431,16 +431,15 @@ impl<'a> EvidenceEvaluator<'a> {
         }
         // The linear term's p = ln w_d: ∂K/∂ln w_d = 2 w_d² x_d x_dᵀ, so
         // s₁ = w_d² ((Σ_i a_i x_id)² − x_dᵀ G x_d) and h_p = 2 w_d² x_d (x_dᵀ aβ).
+        let mut xcol = Vec::with_capacity(if nl > 0 { n } else { 0 });
         for d in 0..nl {
             let w2 = kern.linear_sq[d];
             let xd = |i: usize| self.x[i * dim + d];
             let ax: f64 = (0..n).map(|i| a[i] * xd(i)).sum();
             let abx: f64 = (0..n).map(|i| ab[i] * xd(i)).sum();
-            let mut xgx = 0.0;
-            for j in 0..n {
-                let gcol = &self.gmat[j * n..(j + 1) * n];
-                xgx += xd(j) * (0..n).map(|i| gcol[i] * xd(i)).sum::<f64>();
-            }
+            xcol.clear();
+            xcol.extend((0..n).map(xd));
+            let xgx = quadratic_form(&self.gmat, &xcol);
             let p = 1 + dim + d;
             s1[p] = w2 * (ax * ax - xgx);
             for i in 0..n {
@@ -474,6 +473,36 @@ impl<'a> EvidenceEvaluator<'a> {
         // ∂/∂ln σ_h = −(∂/∂ln σ_f + Σ_d ∂/∂ln w_d).
         grad[1] = -(grad[0] + grad[2 + dim..2 + dim + nl].iter().sum::<f64>());
     }
+}
+
+/// `xᵀ G x` for the column-major `n × n` `G`, as `Σ_j x_j (Σ_i G_ij x_i)`: each column's
+/// inner sum sequential over `i` from −0 (the order and start of `Iterator::sum`), the outer
+/// sum sequential over `j`. Eight columns' inner sums run side by side (independent chains,
+/// so the adds overlap instead of waiting on each other); every sum is the same sum in the
+/// same order as the plain double loop's, bit for bit.
+fn quadratic_form(g: &[f64], x: &[f64]) -> f64 {
+    const C: usize = 8;
+    let n = x.len();
+    let mut total = 0.0;
+    let mut j = 0;
+    while j + C <= n {
+        let cols: [&[f64]; C] = std::array::from_fn(|c| &g[(j + c) * n..(j + c + 1) * n]);
+        let mut acc = [-0.0f64; C];
+        for (i, &xi) in x.iter().enumerate() {
+            for c in 0..C {
+                acc[c] += cols[c][i] * xi;
+            }
+        }
+        for c in 0..C {
+            total += x[j + c] * acc[c];
+        }
+        j += C;
+    }
+    for jj in j..n {
+        let col = &g[jj * n..(jj + 1) * n];
+        total += x[jj] * col.iter().zip(x).map(|(gi, xi)| gi * xi).sum::<f64>();
+    }
+    total
 }
 
 /// `Σ_i a_i b_i` in eight interleaved partial sums (the loop vectorises).
@@ -865,6 +894,21 @@ mod tests {
 
     /// The fast evaluation (vectorised Gram matrix, lower-triangle gradient pass) gives the
     /// default's evidence and gradient up to rounding, also with a linear kernel term.
+    #[test]
+    fn the_quadratic_form_is_the_double_loop_bit_for_bit() {
+        let mut rng = StdRng::seed_from_u64(17);
+        for n in [0usize, 1, 7, 8, 9, 64, 131] {
+            let g: Vec<f64> = (0..n * n).map(|_| rng.random::<f64>() - 0.5).collect();
+            let x: Vec<f64> = (0..n).map(|_| 3.0 * rng.random::<f64>() - 1.0).collect();
+            let mut plain = 0.0;
+            for j in 0..n {
+                let gcol = &g[j * n..(j + 1) * n];
+                plain += x[j] * (0..n).map(|i| gcol[i] * x[i]).sum::<f64>();
+            }
+            assert_eq!(quadratic_form(&g, &x).to_bits(), plain.to_bits(), "n = {n}");
+        }
+    }
+
     #[test]
     fn fast_evaluation_equals_the_default_one() {
         for (n, m, seed, linear) in [(40, 70, 3, false), (90, 120, 11, false), (50, 80, 4, true)] {
