@@ -29,6 +29,18 @@ if [ "${LEVERS:-0}" != 0 ]; then
 fi
 # shellcheck disable=SC2086
 ./target/release/supervisor sweep $CONFIGS --seeds "1-$TRIALS" ${JOBS:+--jobs "$JOBS"} --out "$OUT"
+# Issue 11's wall-time bar (the default at most 1.5x the paper's configuration): the ratio of
+# the two configs' mean wall time of one run (each run's wall_seconds, written by the sweep),
+# and its range over the seeds (default/paper of the same seed), appended to table.md.
+ratio=$(for s in $(seq 1 "$TRIALS"); do
+    d="$OUT/ball_throw/$s/wall_seconds" p="$OUT/ball_throw_paper/$s/wall_seconds"
+    if [ -f "$d" ] && [ -f "$p" ]; then echo "$(cat "$d") $(cat "$p")"; fi
+done | awk -v jobs="${JOBS:-$(nproc)}" '{ sd += $1; sp += $2; r = $1 / $2; if (n == 0 || r < lo) lo = r; if (n == 0 || r > hi) hi = r; n++ }
+    END { if (n > 0 && sp > 0) printf "Wall time of one run, default / paper configuration (%d seeds): %.1f s / %.1f s = **%.2f×** (per seed %.2f–%.2f×; bar ≤ 1.5×; the sweep ran %s runs at a time)\n", n, sd / n, sp / n, sd / sp, lo, hi, jobs }')
+if [ -n "$ratio" ]; then
+    printf '\n%s\n' "$ratio" >> "$OUT/table.md"
+    echo "$ratio"
+fi
 ./target/release/supervisor report "$OUT/ball_throw" "$OUT/ball_throw_true_reward" "$OUT/ball_throw_person" "$OUT/ball_throw_paper" "$OUT/ball_throw_k1" "$OUT/ball_throw_no_orm" --out "$OUT/plots" > "$OUT/plots.md"
 ./target/release/supervisor report "$OUT"/ball_throw_lambda_* "$OUT"/ball_throw_paper_lambda_* --out "$OUT/plots_lambda" > "$OUT/plots_lambda.md"
 echo "plots: $OUT/plots, $OUT/plots_lambda"

@@ -315,6 +315,22 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert!(c.learner.model_warm_eta);
     c.learner.model_warm_eta = false;
     same(&c, &load("levers/stop12_default.toml"), "levers/warm_eta.toml against levers/stop12_default.toml");
+    // Session 15's speed levers (the wall-time bar): the default with fewer model iterations,
+    // fewer model samples and/or the warm-started temperature search.
+    let speed: [(&str, u32, u32, bool); 6] = [
+        ("levers/speed_10x500.toml", 10, 500, false),
+        ("levers/speed_5x1000.toml", 5, 1000, false),
+        ("levers/speed_5x500.toml", 5, 500, false),
+        ("levers/speed_warm.toml", 20, 1000, true),
+        ("levers/speed_warm_500.toml", 20, 500, true),
+        ("levers/speed_warm_10x500.toml", 10, 500, true),
+    ];
+    for (lever, iterations, samples, warm) in speed {
+        let mut c = load(lever);
+        assert_eq!((c.learner.model_iterations, c.learner.model_samples, c.learner.model_warm_eta), (iterations, samples, warm), "{lever}");
+        (c.learner.model_iterations, c.learner.model_samples, c.learner.model_warm_eta) = (default.learner.model_iterations, default.learner.model_samples, default.learner.model_warm_eta);
+        same(&c, &default, &format!("{lever} against ball_throw.toml"));
+    }
     let mut c = load("ball_throw_true_reward.toml");
     assert!(c.gating.true_reward_targets);
     c.gating.true_reward_targets = false;
