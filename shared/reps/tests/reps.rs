@@ -571,3 +571,31 @@ mod prop {
         }
     }
 }
+
+/// The cached-feature paths are the plain ones bit for bit: a draw with ψ(s) given equals the
+/// draw at s from the same stream, and the update with the design Ψ given equals the update
+/// that evaluates it; a design of the wrong length is refused.
+#[test]
+fn given_features_give_the_same_draws_and_update_bit_for_bit() {
+    let (policy, samples) = problem(31, 120, 1, 10, 6, 3.0);
+    let (mut a, mut b) = (rng(8), rng(8));
+    let f = policy.n_features();
+    let (mut psi, mut z, mut w1, mut w2) = (vec![0.0; f], vec![0.0; 6], vec![0.0; 6], vec![0.0; 6]);
+    for s in [0.1, 0.5, 0.93] {
+        policy.sample_into(&[s], &mut a, &mut psi, &mut z, &mut w1).unwrap();
+        let cached = policy.features().eval(&[s]).unwrap();
+        policy.sample_with_features(&cached, &mut b, &mut z, &mut w2).unwrap();
+        assert_eq!(w1.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), w2.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+    }
+    let design: Vec<f64> = samples.iter().flat_map(|s| policy.features().eval(&s.context).unwrap()).collect();
+    let cfg = RepsConfig { max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
+    let plain = reps_update(&policy, &samples, &cfg).unwrap();
+    let given = prefhrl_reps::reps_update_with_features(&policy, &samples, &design, &cfg, &mut prefhrl_reps::RepsWorkspace::new()).unwrap();
+    assert_eq!(plain.policy, given.policy);
+    assert_eq!(plain.weights.iter().map(|x| x.to_bits()).collect::<Vec<_>>(), given.weights.iter().map(|x| x.to_bits()).collect::<Vec<_>>());
+    let short = &design[..design.len() - 1];
+    assert!(matches!(
+        prefhrl_reps::reps_update_with_features(&policy, &samples, short, &cfg, &mut prefhrl_reps::RepsWorkspace::new()),
+        Err(RepsError::DimensionMismatch { .. })
+    ));
+}
