@@ -317,8 +317,10 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     same(&c, &load("levers/stop12_default.toml"), "levers/warm_eta.toml against levers/stop12_default.toml");
     // Session 15's speed levers (the wall-time bar): the default with fewer model iterations,
     // fewer model samples and/or the warm-started temperature search.
-    let speed: [(&str, u32, u32, bool); 6] = [
+    let speed: [(&str, u32, u32, bool); 8] = [
         ("levers/speed_10x500.toml", 10, 500, false),
+        ("levers/speed_10x400.toml", 10, 400, false),
+        ("levers/speed_8x500.toml", 8, 500, false),
         ("levers/speed_5x1000.toml", 5, 1000, false),
         ("levers/speed_5x500.toml", 5, 500, false),
         ("levers/speed_warm.toml", 20, 1000, true),
