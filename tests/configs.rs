@@ -352,8 +352,8 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert!(c.learner.model_warm_eta);
     c.learner.model_warm_eta = false;
     same(&c, &load("levers/stop12_default.toml"), "levers/warm_eta.toml against levers/stop12_default.toml");
-    // Session 15's speed levers (the wall-time bar): the default with fewer model iterations,
-    // fewer model samples and/or the warm-started temperature search.
+    // Session 15's speed levers (the wall-time bar): stop 14's default with fewer model
+    // iterations, fewer model samples and/or the warm-started temperature search.
     let speed: [(&str, u32, u32, bool); 8] = [
         ("levers/speed_10x500.toml", 10, 500, false),
         ("levers/speed_10x400.toml", 10, 400, false),
@@ -367,8 +367,8 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     for (lever, iterations, samples, warm) in speed {
         let mut c = load(lever);
         assert_eq!((c.learner.model_iterations, c.learner.model_samples, c.learner.model_warm_eta), (iterations, samples, warm), "{lever}");
-        (c.learner.model_iterations, c.learner.model_samples, c.learner.model_warm_eta) = (default.learner.model_iterations, default.learner.model_samples, default.learner.model_warm_eta);
-        same(&c, &default, &format!("{lever} against ball_throw.toml"));
+        (c.learner.model_iterations, c.learner.model_samples, c.learner.model_warm_eta) = (stop14.learner.model_iterations, stop14.learner.model_samples, stop14.learner.model_warm_eta);
+        same(&c, &stop14, &format!("{lever} against levers/stop14_default.toml"));
     }
     let mut c = load("ball_throw_true_reward.toml");
     assert!(c.gating.true_reward_targets);
