@@ -278,6 +278,19 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = (stop14.orm.lengthscale_span_bounds, stop14.orm.linear_slope_floor);
         same(&c, &stop14, &format!("{lever} against levers/stop14_default.toml"));
     }
+    let mut c = load("levers/person_paced.toml");
+    assert_eq!((c.orm.max_queries, c.orm.pace_queries), (40, true));
+    (c.orm.max_queries, c.orm.pace_queries) = (default.orm.max_queries, default.orm.pace_queries);
+    same(&c, &default, "levers/person_paced.toml against ball_throw.toml");
+    let mut c = load("levers/person_paced_bootstrap.toml");
+    assert_eq!(c.orm.bootstrap_queries, 8);
+    c.orm.bootstrap_queries = default.orm.bootstrap_queries;
+    same(&c, &load("levers/person_paced.toml"), "levers/person_paced_bootstrap.toml against levers/person_paced.toml");
+    let mut c = load("levers/ballistic_cap_person_bounds.toml");
+    let person = load("levers/ballistic_cap_person.toml");
+    assert_eq!((c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor), ([0.2, 1.0], 3.0));
+    (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = (person.orm.lengthscale_span_bounds, person.orm.linear_slope_floor);
+    same(&c, &person, "levers/ballistic_cap_person_bounds.toml against levers/ballistic_cap_person.toml");
     let mut c = load("levers/all_contexts.toml");
     assert_eq!(c.learner.model_contexts, ModelContexts::All);
     c.learner.model_contexts = ModelContexts::Own;
