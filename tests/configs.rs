@@ -37,6 +37,7 @@ const CASES: &[(&str, &str, &str)] = &[
     ("max std below the floor", "[learner]\nmin_std = 0.1\nmax_std_per_dim = [0.2, 0.2, 0.2, 0.05, 0.5, 0.5]\n", "learner.max_std_per_dim"),
     ("unknown entropy bound", "[learner]\nmodel_entropy_bound = \"sideways\"\n", "learner.model_entropy_bound"),
     ("unknown model contexts", "[learner]\nmodel_iterations = 5\nmodel_contexts = \"nearby\"\n", "learner.model_contexts"),
+    ("seen model outcomes without model iterations", "[learner]\nmodel_iterations = 0\nmodel_outcomes = \"seen\"\n", "learner.model_outcomes"),
     ("all model contexts without model iterations", "[learner]\nmodel_iterations = 0\nmodel_contexts = \"all\"\n", "learner.model_contexts"),
 ];
 
@@ -200,7 +201,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
 /// in the settings its header names.
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, ModelContexts, QueryInformation, QueryPair, QuestionTrend};
+    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, ModelContexts, ModelOutcomes, QueryInformation, QueryPair, QuestionTrend};
     let load = |name: &str| Config::load(&dir.join(name)).unwrap();
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
     let (default, previous) = (load("ball_throw.toml"), load("levers/previous_default.toml"));
@@ -291,6 +292,17 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!((c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor), ([0.2, 1.0], 3.0));
     (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = (person.orm.lengthscale_span_bounds, person.orm.linear_slope_floor);
     same(&c, &person, "levers/ballistic_cap_person_bounds.toml against levers/ballistic_cap_person.toml");
+    for (lever, base) in [
+        ("levers/seen.toml", "ball_throw.toml"),
+        ("levers/person_paced_seen.toml", "levers/person_paced.toml"),
+        ("levers/person_paced_bootstrap_seen.toml", "levers/person_paced_bootstrap.toml"),
+        ("levers/lambda_0.9_seen.toml", "ball_throw_lambda_0.9.toml"),
+    ] {
+        let mut c = load(lever);
+        assert_eq!(c.learner.model_outcomes, ModelOutcomes::Seen, "{lever}");
+        c.learner.model_outcomes = ModelOutcomes::Any;
+        same(&c, &load(base), &format!("{lever} against {base}"));
+    }
     let mut c = load("levers/all_contexts.toml");
     assert_eq!(c.learner.model_contexts, ModelContexts::All);
     c.learner.model_contexts = ModelContexts::Own;

@@ -569,6 +569,14 @@ pub enum EntropyBound {
     TowardsPrevious,
 }
 
+/// See [`LearnerConfig::model_outcomes`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelOutcomes {
+    Any,
+    Seen,
+}
+
 /// See [`LearnerConfig::model_contexts`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -713,6 +721,12 @@ pub struct LearnerConfig {
     /// the whole context range, and near the options' boundary the upper level compares two
     /// policies trained there instead of the one it happened to use.
     pub model_contexts: ModelContexts,
+    /// Which outcomes R̄ scores in the model iterations (not the paper): `any` (default) the
+    /// forward model's prediction as it is; `seen` its nearest point in the box of the outcomes
+    /// the reward model was fitted on (per dimension their min and max), so that R̄ is constant
+    /// beyond them: with few answers a fitted trend would otherwise reward outcomes far from
+    /// every answer (release speeds no throw has had), and the policies run after it.
+    pub model_outcomes: ModelOutcomes,
     /// Grasping: the features ψ(s) of the lower-level policies. "location" (default): M
     /// squared-exponential centres on the demonstrations' grasp locations (processes/learner,
     /// `grasp::refeature`). "height" (needs `grasp.context_height`): M centres on the perceived
@@ -770,6 +784,7 @@ impl Default for LearnerConfig {
             model_inner_tolerance: 1e-10,
             model_warm_eta: false,
             model_contexts: ModelContexts::Own,
+            model_outcomes: ModelOutcomes::Any,
             grasp_features: GraspFeatures::Location,
             height_range: [0.02, 0.2],
             height_bandwidth: 0.01,
@@ -1025,6 +1040,9 @@ impl Config {
             if c.gating.forward_model == ForwardModelKind::Ballistic && c.gating.forward_model_bandwidth > 0.0 {
                 bad("gating.forward_model", format!("\"ballistic\" is one model for every context; it cannot be local (gating.forward_model_bandwidth = {}, use 0)", c.gating.forward_model_bandwidth))?;
             }
+        }
+        if c.learner.model_outcomes == ModelOutcomes::Seen && c.learner.model_iterations == 0 {
+            bad("learner.model_outcomes", "\"seen\" bounds the outcomes of the model iterations, and learner.model_iterations is 0; set it > 0 or use \"any\"")?;
         }
         if c.learner.model_contexts == ModelContexts::All && c.learner.model_iterations == 0 {
             bad("learner.model_contexts", "\"all\" chooses the contexts of the model iterations, and learner.model_iterations is 0; set it > 0 or use \"own\"")?;

@@ -231,6 +231,12 @@ pub struct RewardFunction {
     offset: f64,
     /// The linear term's slopes c_d; empty when they are all 0 (the SE kernel alone).
     slopes: Vec<f64>,
+    /// Per dimension the range [min_i o_i,d, max_i o_i,d] of the outcomes the reward model was
+    /// fitted on (empty without support).
+    support_box: Vec<(f64, f64)>,
+    /// [`RewardFunction::within_support`]: an outcome is scored at its nearest point of
+    /// `support_box`.
+    clamp_to_support: bool,
 }
 
 impl RewardFunction {
@@ -246,10 +252,36 @@ impl RewardFunction {
         let s2 = s.sigma_f * s.sigma_f;
         let weights = s.weights[..n].iter().map(|b| b * s2).collect();
         let slopes = if s.linear_slopes[..d].iter().all(|c| *c == 0.0) { Vec::new() } else { s.linear_slopes[..d].to_vec() };
-        Some(RewardFunction { inv_lengthscales: inv, scaled, weights, offset: s.offset, slopes })
+        let support_box = if n == 0 {
+            Vec::new()
+        } else {
+            (0..d).map(|j| s.support[..n].iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| (lo.min(x[j]), hi.max(x[j])))).collect()
+        };
+        Some(RewardFunction { inv_lengthscales: inv, scaled, weights, offset: s.offset, slopes, support_box, clamp_to_support: false })
+    }
+
+    /// The same R̄, but an outcome outside the box of the support's outcomes (per dimension
+    /// their min and max) is scored at its nearest point in the box: R̄ is constant beyond the
+    /// outcomes the reward model has seen, so a trend fitted to few answers cannot reward an
+    /// outcome far from every answer (`learner.model_outcomes = "seen"`). No support: unchanged.
+    pub fn within_support(mut self) -> Self {
+        self.clamp_to_support = !self.support_box.is_empty();
+        self
     }
 
     pub fn eval(&self, o: &[f64]) -> f64 {
+        if self.clamp_to_support {
+            let mut clamped = [0.0; MAX_OUTCOME_DIM];
+            let d = o.len().min(MAX_OUTCOME_DIM);
+            for (j, (slot, x)) in clamped[..d].iter_mut().zip(o).enumerate() {
+                *slot = self.support_box.get(j).map_or(*x, |&(lo, hi)| x.clamp(lo, hi));
+            }
+            return self.eval_unbounded(&clamped[..d]);
+        }
+        self.eval_unbounded(o)
+    }
+
+    fn eval_unbounded(&self, o: &[f64]) -> f64 {
         let bump = self.eval_se(o);
         if self.slopes.is_empty() { bump } else { bump + self.slopes.iter().zip(o).map(|(c, x)| c * x).sum::<f64>() }
     }
@@ -513,6 +545,39 @@ mod tests {
 
     /// The blocked sum equals, bit for bit, its definition with eight partial sums per block of
     /// 64 (acc[i % 8] += e_i w_i, then the lanes in order), for lengths with remainders.
+    /// `within_support`: inside the box of the support's outcomes R̄ is the same bit for bit;
+    /// outside it is R̄ at the nearest point of the box, so a positive trend stops at the box.
+    #[test]
+    fn within_the_support_r_bar_is_unchanged_and_constant_beyond_it() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(10);
+        let mut d = Dataset::boxed_zeroed();
+        let s = &mut d.surrogate;
+        (s.kind, s.outcome_len, s.n_support, s.sigma_f, s.offset) = (SurrogateKind::PreferenceMean as u32, 2, 50, 1.1, 0.2);
+        s.lengthscales[..2].copy_from_slice(&[0.5, 1.5]);
+        for i in 0..50 {
+            s.support[i][..2].copy_from_slice(&[0.1 + rng.random::<f64>() * 0.9, 6.0 + rng.random::<f64>() * 3.0]);
+            s.weights[i] = rng.random::<f64>() - 0.5;
+        }
+        s.linear_slopes[..2].copy_from_slice(&[-0.7, 0.3]);
+        let (lo0, hi0) = (0..50).map(|i| s.support[i][0]).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+        let (lo1, hi1) = (0..50).map(|i| s.support[i][1]).fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), x| (a.min(x), b.max(x)));
+        let plain = RewardFunction::from_surrogate(s).unwrap();
+        let bounded = plain.clone().within_support();
+        for _ in 0..200 {
+            let o = [lo0 + rng.random::<f64>() * (hi0 - lo0), lo1 + rng.random::<f64>() * (hi1 - lo1)];
+            assert_eq!(bounded.eval(&o).to_bits(), plain.eval(&o).to_bits(), "inside the box at {o:?}");
+            let far = [o[0] + 3.0, o[1] + 10.0 + rng.random::<f64>() * 20.0];
+            assert_eq!(bounded.eval(&far).to_bits(), plain.eval(&[hi0, hi1]).to_bits(), "beyond the box at {far:?}");
+            let below = [o[0], lo1 - 1.0 - rng.random::<f64>()];
+            assert_eq!(bounded.eval(&below).to_bits(), plain.eval(&[o[0], lo1]).to_bits());
+        }
+        // Unbounded, the trend in o_1 keeps rising past the seen release speeds; bounded it stops.
+        // (Nine length-scales and more from every support point the SE part is below 1e-15.)
+        let rise = plain.eval(&[0.5, hi1 + 15.0]) - plain.eval(&[0.5, hi1 + 14.0]);
+        assert!((rise - 0.3).abs() < 1e-9, "{rise}");
+        assert_eq!(bounded.eval(&[0.5, hi1 + 15.0]), bounded.eval(&[0.5, hi1]));
+    }
+
     #[test]
     fn the_blocked_kernel_sum_is_its_lane_definition_bit_for_bit() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
