@@ -29,11 +29,12 @@
 //! allocate once the scratch has grown to the source size.
 
 use nalgebra::{
-    Isometry3, Matrix3, Matrix3x6, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
+    Isometry3, Matrix3, Matrix6, Point3, Rotation3, Translation3, UnitQuaternion, Vector3, Vector6,
 };
 
 use crate::cloud::PointCloud;
 use crate::error::{IcpError, Result, check_positive};
+use crate::grid::NearGrid;
 use crate::kdtree::KdIndex;
 
 /// The error metric minimised in each update.
@@ -140,6 +141,8 @@ pub struct IcpTarget {
     points: Vec<Point3<f64>>,
     normals: Option<Vec<Vector3<f64>>>,
     tree: KdIndex,
+    /// Optional bounded-search grid ([`IcpTarget::with_near_grid`]).
+    grid: Option<NearGrid>,
 }
 
 impl IcpTarget {
@@ -160,7 +163,18 @@ impl IcpTarget {
             });
         }
         let tree = KdIndex::build(&points)?;
-        Ok(Self { points, normals, tree })
+        Ok(Self { points, normals, tree, grid: None })
+    }
+
+    /// The target with a [`NearGrid`] of radius ρ = `radius` (m): registrations whose options
+    /// have `max_correspondence_distance` = ρ and no trimming (`trim_fraction` = 1) then find
+    /// their correspondences with [`NearGrid::nearest_within`] instead of the KD-tree. The
+    /// result is the same, bit for bit (module docs of [`crate::grid`]: the inliers and their
+    /// distances are the KD-tree's; an outlier's partner is never used), and cheaper. Other
+    /// options use the KD-tree.
+    pub fn with_near_grid(mut self, radius: f64) -> Result<Self> {
+        self.grid = Some(NearGrid::build(&self.points, radius)?);
+        Ok(self)
     }
 
     /// Target points (m).
@@ -183,6 +197,8 @@ impl IcpTarget {
 #[derive(Clone, Debug, Default)]
 pub struct IcpScratch {
     corr: Vec<u32>,
+    /// T·s_i of the last [`correspond`] (reused by the update, which needs the same points).
+    moved: Vec<Point3<f64>>,
     d2: Vec<f64>,
     sel: Vec<f64>,
     sub: Vec<Point3<f64>>,
@@ -193,6 +209,7 @@ impl IcpScratch {
     pub fn with_capacity(n: usize) -> Self {
         Self {
             corr: Vec::with_capacity(n),
+            moved: Vec::with_capacity(n),
             d2: Vec::with_capacity(n),
             sel: Vec::with_capacity(n),
             sub: Vec::with_capacity(n),
@@ -202,6 +219,8 @@ impl IcpScratch {
     fn prepare(&mut self, n: usize) {
         self.corr.clear();
         self.corr.resize(n, 0);
+        self.moved.clear();
+        self.moved.resize(n, Point3::origin());
         self.d2.clear();
         self.d2.resize(n, 0.0);
         self.sel.clear();
@@ -328,7 +347,7 @@ fn iterate(
         let cs = Point3::from(cs / inl as f64);
         let next = match normals {
             None => kabsch_step(source, target, scratch, thr, &cs),
-            Some(ns) => plane_step(source, target, ns, scratch, thr, t, &(*t * cs), opts.point_weight),
+            Some(ns) => plane_step(target, ns, scratch, thr, t, &(*t * cs), opts.point_weight),
         };
         iterations += 1;
         let Some(next) = next else { return Ok((iterations, false)) };
@@ -363,11 +382,24 @@ fn correspond(
     opts: &IcpOptions,
     scratch: &mut IcpScratch,
 ) -> f64 {
-    let tree = &target.tree;
-    for ((s, c), d2) in source.iter().zip(scratch.corr.iter_mut()).zip(scratch.d2.iter_mut()) {
-        let (j, d) = tree.nearest(&(t * s));
-        *c = j as u32;
-        *d2 = d;
+    let grid = target.grid.as_ref().filter(|g| opts.trim_fraction >= 1.0 && g.radius() == opts.max_correspondence_distance);
+    let pairs = source.iter().zip(scratch.corr.iter_mut()).zip(scratch.d2.iter_mut()).zip(scratch.moved.iter_mut());
+    if let Some(grid) = grid {
+        // Bounded search: a pair beyond the correspondence limit is an outlier (d² = ∞ > thr).
+        for (((s, c), d2), m) in pairs {
+            *m = t * s;
+            let (j, d) = grid.nearest_within(m).unwrap_or((0, f64::INFINITY));
+            *c = j as u32;
+            *d2 = d;
+        }
+    } else {
+        let tree = &target.tree;
+        for (((s, c), d2), m) in pairs {
+            *m = t * s;
+            let (j, d) = tree.nearest(m);
+            *c = j as u32;
+            *d2 = d;
+        }
     }
     let mut thr = opts.max_correspondence_distance * opts.max_correspondence_distance;
     if opts.trim_fraction < 1.0 {
@@ -417,10 +449,9 @@ fn kabsch_step(
     Some(Isometry3::from_parts(Translation3::from(trans), rot))
 }
 
-/// One Gauss-Newton point-to-plane step, linearised about the moved inlier centroid `c`.
-#[allow(clippy::too_many_arguments)]
+/// One Gauss-Newton point-to-plane step, linearised about the moved inlier centroid `c`, on
+/// the moved source points T·s_i and correspondences of the last [`correspond`] (at `t`).
 fn plane_step(
-    source: &[Point3<f64>],
     target: &IcpTarget,
     normals: &[Vector3<f64>],
     scratch: &IcpScratch,
@@ -432,27 +463,69 @@ fn plane_step(
     let tp = &target.points;
     let mut a = Matrix6::<f64>::zeros();
     let mut b = Vector6::<f64>::zeros();
-    for ((s, &j), &d) in source.iter().zip(&scratch.corr).zip(&scratch.d2) {
+    for ((&p, &j), &d) in scratch.moved.iter().zip(&scratch.corr).zip(&scratch.d2) {
         if d > thr {
             continue;
         }
-        let p = t * s;
         let j = j as usize;
         let n = normals[j];
         let r = (p - tp[j]).dot(&n);
         let cr = (p - c).cross(&n);
-        let jac = Vector6::new(cr.x, cr.y, cr.z, n.x, n.y, n.z);
-        a += jac * jac.transpose();
-        b += jac * r;
+        let jac = [cr.x, cr.y, cr.z, n.x, n.y, n.z];
+        // a += jac·jacᵀ over one triangle: jac_r·jac_c = jac_c·jac_r bit for bit.
+        for r0 in 0..6 {
+            for c0 in r0..6 {
+                let v = jac[r0] * jac[c0];
+                a[(r0, c0)] += v;
+                if c0 != r0 {
+                    a[(c0, r0)] += v;
+                }
+            }
+            b[r0] += jac[r0] * r;
+        }
         if w > 0.0 {
-            // Point-to-point rows: e = p − q, ∂e/∂(ω, v) = [−[p − c]ₓ | I].
+            // The point-to-point rows: e = p − q, J = ∂e/∂(ω, v) = [−[p − c]ₓ | I] (3 × 6),
+            // added as (w·Jᵀ)·J and (w·Jᵀ)·e. Written out over J's non-zero entries (q = p − c
+            // = (x, y, z), −[q]ₓ = [[0, z, −y], [−z, 0, x], [y, −x, 0]]), each entry the same
+            // products summed in the same order as the dense 6×3·3×6 product: the dropped
+            // terms are the products with J's zeros, ±0, which leave a non-zero sum unchanged.
             let e = p - tp[j];
             let q = p - c;
-            let mut jp = Matrix3x6::<f64>::zeros();
-            jp.fixed_view_mut::<3, 3>(0, 0).copy_from(&(-q.cross_matrix()));
-            jp.fixed_view_mut::<3, 3>(0, 3).copy_from(&Matrix3::identity());
-            a += w * jp.transpose() * jp;
-            b += w * jp.transpose() * e;
+            let (x, y, z) = (q.x, q.y, q.z);
+            let (wx, wy, wz) = (w * x, w * y, w * z);
+            // Rows 0–2, columns 0–2: Σ_k (w·J_kr)·J_kc.
+            a[(0, 0)] += wz * z + wy * y;
+            a[(0, 1)] += -(wy * x);
+            a[(0, 2)] += -(wz * x);
+            a[(1, 0)] += -(wx * y);
+            a[(1, 1)] += wz * z + wx * x;
+            a[(1, 2)] += -(wz * y);
+            a[(2, 0)] += -(wx * z);
+            a[(2, 1)] += -(wy * z);
+            a[(2, 2)] += wy * y + wx * x;
+            // Rows 0–2, columns 3–5 (w·J_cr) and rows 3–5, columns 0–2 (w·J_rc).
+            a[(0, 4)] += -wz;
+            a[(0, 5)] += wy;
+            a[(1, 3)] += wz;
+            a[(1, 5)] += -wx;
+            a[(2, 3)] += -wy;
+            a[(2, 4)] += wx;
+            a[(3, 1)] += wz;
+            a[(3, 2)] += -wy;
+            a[(4, 0)] += -wz;
+            a[(4, 2)] += wx;
+            a[(5, 0)] += wy;
+            a[(5, 1)] += -wx;
+            // Rows 3–5, columns 3–5: w·I.
+            a[(3, 3)] += w;
+            a[(4, 4)] += w;
+            a[(5, 5)] += w;
+            b[0] += -(wz * e.y) + wy * e.z;
+            b[1] += wz * e.x + -(wx * e.z);
+            b[2] += -(wy * e.x) + wx * e.y;
+            b[3] += w * e.x;
+            b[4] += w * e.y;
+            b[5] += w * e.z;
         }
     }
     // Tiny Tikhonov term keeps degenerate geometry (a plane, a sphere) solvable; it only

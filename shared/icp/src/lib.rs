@@ -7,6 +7,7 @@
 //! |---|---|
 //! | [`cloud`] | [`PointCloud`], voxel downsampling, noise, random partial clouds |
 //! | [`kdtree`] | [`KdIndex`]: nearest / k-NN / radius queries (kiddo) |
+//! | [`grid`] | [`NearGrid`]: the nearest point within a radius (ICP's correspondences without trimming) |
 //! | [`normals`] | PCA normals over k-NN, oriented to a viewpoint or outward |
 //! | [`icp`] | point-to-point and point-to-plane ICP with trimming; [`IcpResult`] |
 //! | [`parts`] | [`Contact`], [`ContactPart`], [`ContactPartDb`], grasp location vector |
@@ -47,6 +48,7 @@
 
 pub mod cloud;
 pub mod error;
+pub mod grid;
 pub mod icp;
 pub mod kdtree;
 pub mod matching;
@@ -57,6 +59,7 @@ pub mod shapes;
 pub use cloud::{PointCloud, centroid, random_partial_fraction, random_partial_radius};
 pub use error::{IcpError, Result};
 pub use icp::{IcpMethod, IcpOptions, IcpResult, IcpScratch, IcpTarget, icp, icp_clouds, pose_error};
+pub use grid::NearGrid;
 pub use kdtree::KdIndex;
 pub use matching::{
     Candidate, MatchCache, MatchOptions, Partials, SceneMatcher, icp_prior, icp_prior_gaussian, match_candidates,

@@ -588,7 +588,13 @@ fn match_set(
     let pts: Vec<Point3<f64>> = idx.iter().map(|&i| cloud.points()[i]).collect();
     let normals = cloud.normals().map(|ns| idx.iter().map(|&i| ns[i]).collect());
     let cp = centroid(&pts).ok_or(IcpError::EmptyCloud)?;
-    let target = IcpTarget::from_points(pts, normals)?;
+    let mut target = IcpTarget::from_points(pts, normals)?;
+    // Without trimming, every pass (stage 0, coarse, fine) finds its correspondences by the
+    // bounded grid search: the same registrations, bit for bit, and cheaper (crate::grid).
+    let rho = opts.icp.max_correspondence_distance;
+    if opts.icp.trim_fraction >= 1.0 && rho.is_finite() {
+        target = target.with_near_grid(rho)?;
+    }
     let up = Unit::new_normalize(opts.up);
     let inits: Vec<Isometry3<f64>> = (0..opts.yaw_hypotheses)
         .map(|m| {

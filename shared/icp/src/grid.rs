@@ -1,0 +1,203 @@
+//! A uniform grid over a small point set for **bounded** nearest-neighbour queries: the
+//! nearest point within a radius ρ, or none.
+//!
+//! ICP's correspondences only count within `max_correspondence_distance` ρ when there is no
+//! trimming ([`crate::icp`]): a pair farther apart is an outlier whatever its partner. So the
+//! correspondence search needs the exact nearest point only where it lies within ρ, and
+//! otherwise only the fact that none does. [`NearGrid::nearest_within`] gives exactly that, with
+//! the squared distance computed as the KD-tree computes it, ((q_x − p_x)² + (q_y − p_y)²) +
+//! (q_z − p_z)² (m²): where a point lies within ρ the answer (index and squared distance, bit for
+//! bit) is [`crate::KdIndex::nearest`]'s, up to which of two points at exactly the same distance
+//! is returned (a measure-zero case for measured clouds).
+//!
+//! # Layout and search
+//! Cells are cubes of edge h = ρ / 1.999 over the points' bounding box (h larger if the box
+//! would need more than [`MAX_CELLS`] cells), stored x-fastest; the points are sorted by cell,
+//! so the 2r + 1 cells of one (y, z) row of a block are one contiguous run of points. A query
+//! at q with cell c(q) = ⌊(q − min)/h⌋ scans the block of cells within r = 1 of c(q) and accepts
+//! its best point if its distance d ≤ (1 − 10⁻⁶)·h: every point within that distance of q differs
+//! from q by at most h along each axis, so it lies in the block (the margin absorbs the rounding
+//! of ⌊·⌋). Otherwise it scans the block of r = R = ⌈ρ / h + 10⁻⁶⌉ (2 for h = ρ/1.999), which
+//! holds every point within ρ, and returns its best point if d ≤ ρ. Near the surface ICP
+//! converges onto (d of a few mm), the first block holds a few dozen points against the
+//! KD-tree's leaf buckets of 32 and their descent.
+
+use nalgebra::Point3;
+
+use crate::error::{IcpError, Result, check_positive};
+
+/// Upper bound on the grid's cells (the cell edge grows to keep under it).
+pub const MAX_CELLS: usize = 1 << 20;
+
+/// Bounded nearest-neighbour grid (module docs).
+#[derive(Clone, Debug)]
+pub struct NearGrid {
+    /// ρ: the query radius (m).
+    radius: f64,
+    /// h: the cell edge (m).
+    cell: f64,
+    /// The bounding box's minimum corner (m).
+    min: [f64; 3],
+    /// Cells per axis.
+    dims: [usize; 3],
+    /// start[c]..start[c + 1]: the points of cell c in `pts` / `ids`.
+    start: Vec<u32>,
+    /// The points, sorted by cell (m).
+    pts: Vec<[f64; 3]>,
+    /// Original index of each sorted point.
+    ids: Vec<u32>,
+    /// R: the block radius (cells) that holds every point within ρ.
+    outer: i64,
+}
+
+impl NearGrid {
+    /// The grid of `points` for queries of radius `radius` (m, finite and > 0). Fails on an
+    /// empty or non-finite point set.
+    pub fn build(points: &[Point3<f64>], radius: f64) -> Result<Self> {
+        check_positive("radius", radius, false)?;
+        if points.is_empty() {
+            return Err(IcpError::EmptyCloud);
+        }
+        let (mut lo, mut hi) = ([f64::INFINITY; 3], [f64::NEG_INFINITY; 3]);
+        for (i, p) in points.iter().enumerate() {
+            if !(p.x.is_finite() && p.y.is_finite() && p.z.is_finite()) {
+                return Err(IcpError::NonFinite(i));
+            }
+            for a in 0..3 {
+                lo[a] = lo[a].min(p[a]);
+                hi[a] = hi[a].max(p[a]);
+            }
+        }
+        let mut cell = radius / 1.999;
+        let cells_at = |h: f64| -> [usize; 3] { std::array::from_fn(|a| ((hi[a] - lo[a]) / h).floor() as usize + 1) };
+        let mut dims = cells_at(cell);
+        while dims.iter().product::<usize>() > MAX_CELLS {
+            cell *= 1.5;
+            dims = cells_at(cell);
+        }
+        let outer = (radius / cell + 1e-6).ceil() as i64;
+        let n_cells = dims[0] * dims[1] * dims[2];
+        let key = |p: &Point3<f64>| -> usize {
+            let c: [usize; 3] = std::array::from_fn(|a| (((p[a] - lo[a]) / cell).floor() as usize).min(dims[a] - 1));
+            c[0] + dims[0] * (c[1] + dims[1] * c[2])
+        };
+        let mut start = vec![0u32; n_cells + 1];
+        let keys: Vec<usize> = points.iter().map(key).collect();
+        for &k in &keys {
+            start[k + 1] += 1;
+        }
+        for c in 0..n_cells {
+            start[c + 1] += start[c];
+        }
+        let mut fill = start.clone();
+        let mut pts = vec![[0.0; 3]; points.len()];
+        let mut ids = vec![0u32; points.len()];
+        for (i, (&k, p)) in keys.iter().zip(points).enumerate() {
+            let slot = fill[k] as usize;
+            fill[k] += 1;
+            pts[slot] = [p.x, p.y, p.z];
+            ids[slot] = i as u32;
+        }
+        Ok(Self { radius, cell, min: lo, dims, start, pts, ids, outer })
+    }
+
+    /// ρ, the radius the grid answers (m).
+    pub fn radius(&self) -> f64 {
+        self.radius
+    }
+
+    /// The nearest point within ρ of `q` (inclusive): `Some((index, squared distance in m²))`,
+    /// the squared distance computed as [`crate::KdIndex::nearest`] does; `None` if no point
+    /// lies within ρ (module docs).
+    #[inline]
+    pub fn nearest_within(&self, q: &Point3<f64>) -> Option<(usize, f64)> {
+        let c: [i64; 3] = std::array::from_fn(|a| ((q[a] - self.min[a]) / self.cell).floor() as i64);
+        let inner = (self.cell * (1.0 - 1e-6)).powi(2);
+        if let Some((i, d)) = self.scan(q, &c, 1)
+            && d <= inner
+        {
+            return Some((i, d));
+        }
+        match self.scan(q, &c, self.outer) {
+            Some((i, d)) if d <= self.radius * self.radius => Some((i, d)),
+            _ => None,
+        }
+    }
+
+    /// The nearest point of the cells within `r` of cell `c` (per axis); ties: the first in the
+    /// scan order.
+    #[inline]
+    fn scan(&self, q: &Point3<f64>, c: &[i64; 3], r: i64) -> Option<(usize, f64)> {
+        let range = |a: usize| -> Option<(usize, usize)> {
+            let lo = (c[a] - r).max(0);
+            let hi = (c[a] + r).min(self.dims[a] as i64 - 1);
+            (lo <= hi).then_some((lo as usize, hi as usize))
+        };
+        let ((x0, x1), (y0, y1), (z0, z1)) = (range(0)?, range(1)?, range(2)?);
+        let (qx, qy, qz) = (q.x, q.y, q.z);
+        let mut best = (usize::MAX, f64::INFINITY);
+        for z in z0..=z1 {
+            for y in y0..=y1 {
+                let row = self.dims[0] * (y + self.dims[1] * z);
+                let (s, e) = (self.start[row + x0] as usize, self.start[row + x1 + 1] as usize);
+                for (k, p) in self.pts[s..e].iter().enumerate() {
+                    let (dx, dy, dz) = (qx - p[0], qy - p[1], qz - p[2]);
+                    let d = dx * dx + dy * dy + dz * dz;
+                    if d < best.1 {
+                        best = (s + k, d);
+                    }
+                }
+            }
+        }
+        (best.0 != usize::MAX).then(|| (self.ids[best.0] as usize, best.1))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::KdIndex;
+    use rand::{RngExt, SeedableRng};
+
+    /// On random clouds and queries (near and far), the grid's answer is the KD-tree's
+    /// nearest point, bit for bit, exactly where that lies within ρ, and none otherwise.
+    #[test]
+    fn bounded_nearest_is_the_kd_tree_s_nearest_within_the_radius() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let mut within = 0;
+        for trial in 0..40 {
+            let n = rng.random_range(1..600);
+            let spread = if trial % 3 == 0 { 0.01 } else { 0.08 };
+            let pts: Vec<Point3<f64>> = (0..n)
+                .map(|_| Point3::new(rng.random_range(-spread..spread), rng.random_range(-spread..spread), rng.random_range(-spread * 0.2..spread * 0.2)))
+                .collect();
+            let radius = [0.01, 0.003, 0.05][trial % 3];
+            let grid = NearGrid::build(&pts, radius).unwrap();
+            let tree = KdIndex::build(&pts).unwrap();
+            for _ in 0..500 {
+                let q = Point3::new(rng.random_range(-0.12..0.12), rng.random_range(-0.12..0.12), rng.random_range(-0.03..0.03));
+                let (j, d) = tree.nearest(&q);
+                match grid.nearest_within(&q) {
+                    Some((i, e)) => {
+                        assert!(d <= radius * radius, "trial {trial}: grid found {e} beyond the radius, tree {d}");
+                        assert_eq!((i, e.to_bits()), (j, d.to_bits()), "trial {trial} at {q:?}");
+                        within += 1;
+                    }
+                    None => assert!(d > radius * radius, "trial {trial}: tree has {j} at {d} within {radius}² at {q:?}"),
+                }
+            }
+        }
+        assert!(within > 2000, "the queries must exercise the near case ({within})");
+    }
+
+    #[test]
+    fn a_large_box_stays_within_the_cell_budget() {
+        let pts = vec![Point3::new(0.0, 0.0, 0.0), Point3::new(10.0, 10.0, 10.0)];
+        let grid = NearGrid::build(&pts, 0.001).unwrap();
+        assert!(grid.start.len() <= MAX_CELLS + 1);
+        assert_eq!(grid.nearest_within(&Point3::new(10.0, 10.0, 10.0005)).map(|x| x.0), Some(1));
+        assert_eq!(grid.nearest_within(&Point3::new(5.0, 5.0, 5.0)), None);
+        assert!(NearGrid::build(&[], 0.01).is_err());
+        assert!(NearGrid::build(&pts, 0.0).is_err());
+    }
+}
