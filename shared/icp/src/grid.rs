@@ -26,6 +26,15 @@ use nalgebra::Point3;
 
 use crate::error::{IcpError, Result, check_positive};
 
+/// ⌊x⌋ as an integer (saturating; NaN gives 0), without a call to libm's `floor` (which the
+/// baseline x86-64 target does not inline): truncation toward zero, one less for a negative
+/// non-integer.
+#[inline]
+fn floor_i64(x: f64) -> i64 {
+    let i = x as i64;
+    if (i as f64) > x { i - 1 } else { i }
+}
+
 /// Upper bound on the grid's cells (the cell edge grows to keep under it).
 pub const MAX_CELLS: usize = 1 << 20;
 
@@ -78,7 +87,7 @@ impl NearGrid {
         let outer = (radius / cell + 1e-6).ceil() as i64;
         let n_cells = dims[0] * dims[1] * dims[2];
         let key = |p: &Point3<f64>| -> usize {
-            let c: [usize; 3] = std::array::from_fn(|a| (((p[a] - lo[a]) / cell).floor() as usize).min(dims[a] - 1));
+            let c: [usize; 3] = std::array::from_fn(|a| (floor_i64((p[a] - lo[a]) / cell).max(0) as usize).min(dims[a] - 1));
             c[0] + dims[0] * (c[1] + dims[1] * c[2])
         };
         let mut start = vec![0u32; n_cells + 1];
@@ -111,45 +120,54 @@ impl NearGrid {
     /// lies within ρ (module docs).
     #[inline]
     pub fn nearest_within(&self, q: &Point3<f64>) -> Option<(usize, f64)> {
-        let c: [i64; 3] = std::array::from_fn(|a| ((q[a] - self.min[a]) / self.cell).floor() as i64);
+        let c: [i64; 3] = std::array::from_fn(|a| floor_i64((q[a] - self.min[a]) / self.cell));
         let inner = (self.cell * (1.0 - 1e-6)).powi(2);
-        if let Some((i, d)) = self.scan(q, &c, 1)
-            && d <= inner
-        {
-            return Some((i, d));
+        let mut best = (usize::MAX, f64::INFINITY);
+        self.scan(q, &c, 1, 0, &mut best);
+        if best.1 > inner && self.outer > 1 {
+            // The cells of the outer block not in the inner one.
+            self.scan(q, &c, self.outer, 1, &mut best);
         }
-        match self.scan(q, &c, self.outer) {
-            Some((i, d)) if d <= self.radius * self.radius => Some((i, d)),
-            _ => None,
-        }
+        (best.0 != usize::MAX && best.1 <= self.radius * self.radius).then(|| (self.ids[best.0] as usize, best.1))
     }
 
-    /// The nearest point of the cells within `r` of cell `c` (per axis); ties: the first in the
-    /// scan order.
+    /// Lowers `best` (sorted slot, squared distance) to the nearest point of the cells within
+    /// `r` of cell `c` along every axis but not within `skip` of it along every axis (`skip` = 0:
+    /// the whole block); ties keep the earlier.
     #[inline]
-    fn scan(&self, q: &Point3<f64>, c: &[i64; 3], r: i64) -> Option<(usize, f64)> {
-        let range = |a: usize| -> Option<(usize, usize)> {
+    fn scan(&self, q: &Point3<f64>, c: &[i64; 3], r: i64, skip: i64, best: &mut (usize, f64)) {
+        let range = |a: usize| -> Option<(i64, i64)> {
             let lo = (c[a] - r).max(0);
             let hi = (c[a] + r).min(self.dims[a] as i64 - 1);
-            (lo <= hi).then_some((lo as usize, hi as usize))
+            (lo <= hi).then_some((lo, hi))
         };
-        let ((x0, x1), (y0, y1), (z0, z1)) = (range(0)?, range(1)?, range(2)?);
+        let (Some((x0, x1)), Some((y0, y1)), Some((z0, z1))) = (range(0), range(1), range(2)) else { return };
         let (qx, qy, qz) = (q.x, q.y, q.z);
-        let mut best = (usize::MAX, f64::INFINITY);
+        let mut run = |row: usize, xa: i64, xb: i64| {
+            if xa > xb {
+                return;
+            }
+            let (s, e) = (self.start[row + xa as usize] as usize, self.start[row + xb as usize + 1] as usize);
+            for (k, p) in self.pts[s..e].iter().enumerate() {
+                let (dx, dy, dz) = (qx - p[0], qy - p[1], qz - p[2]);
+                let d = dx * dx + dy * dy + dz * dz;
+                if d < best.1 {
+                    *best = (s + k, d);
+                }
+            }
+        };
         for z in z0..=z1 {
             for y in y0..=y1 {
-                let row = self.dims[0] * (y + self.dims[1] * z);
-                let (s, e) = (self.start[row + x0] as usize, self.start[row + x1 + 1] as usize);
-                for (k, p) in self.pts[s..e].iter().enumerate() {
-                    let (dx, dy, dz) = (qx - p[0], qy - p[1], qz - p[2]);
-                    let d = dx * dx + dy * dy + dz * dz;
-                    if d < best.1 {
-                        best = (s + k, d);
-                    }
+                let row = self.dims[0] * (y as usize + self.dims[1] * z as usize);
+                if skip > 0 && (z - c[2]).abs() <= skip && (y - c[1]).abs() <= skip {
+                    // This row's middle cells were scanned: only its two ends.
+                    run(row, x0, x1.min(c[0] - skip - 1));
+                    run(row, x0.max(c[0] + skip + 1), x1);
+                } else {
+                    run(row, x0, x1);
                 }
             }
         }
-        (best.0 != usize::MAX).then(|| (self.ids[best.0] as usize, best.1))
     }
 }
 
@@ -188,6 +206,14 @@ mod tests {
             }
         }
         assert!(within > 2000, "the queries must exercise the near case ({within})");
+    }
+
+    #[test]
+    fn floor_i64_is_floor() {
+        for x in [0.0, -0.0, 0.5, -0.5, 1.0, -1.0, 2.999999, -2.000001, -3.0, 1e-300, -1e-300, 7.0e12, -7.0e12] {
+            assert_eq!(floor_i64(x), x.floor() as i64, "{x}");
+        }
+        assert_eq!(floor_i64(f64::NAN), 0);
     }
 
     #[test]
