@@ -11,16 +11,17 @@
 //! is returned (a measure-zero case for measured clouds).
 //!
 //! # Layout and search
-//! Cells are cubes of edge h = ρ / 1.999 over the points' bounding box (h larger if the box
-//! would need more than [`MAX_CELLS`] cells), stored x-fastest; the points are sorted by cell,
-//! so the 2r + 1 cells of one (y, z) row of a block are one contiguous run of points. A query
-//! at q with cell c(q) = ⌊(q − min)/h⌋ scans the block of cells within r = 1 of c(q) and accepts
-//! its best point if its distance d ≤ (1 − 10⁻⁶)·h: every point within that distance of q differs
-//! from q by at most h along each axis, so it lies in the block (the margin absorbs the rounding
-//! of ⌊·⌋). Otherwise it scans the block of r = R = ⌈ρ / h + 10⁻⁶⌉ (2 for h = ρ/1.999), which
-//! holds every point within ρ, and returns its best point if d ≤ ρ. Near the surface ICP
-//! converges onto (d of a few mm), the first block holds a few dozen points against the
-//! KD-tree's leaf buckets of 32 and their descent.
+//! Cells are cubes of edge h = ρ / (R − 0.001), R = [`RINGS`] = 2, over the points' bounding
+//! box (h larger if the box would need more than [`MAX_CELLS`] cells, R then smaller), stored
+//! x-fastest; the points are sorted by cell, so the cells of one (y, z) row of a block are one
+//! contiguous run of points. A query at q with cell c(q) = ⌊(q − min)/h⌋ scans the block of cells
+//! within r = 1 of c(q) (per axis) and accepts its best point if its distance d ≤ (r − 10⁻⁶)·h:
+//! every point within that distance of q differs from q by less than r·h along each axis, so it
+//! lies in the block (the margin absorbs the rounding of ⌊·⌋). Otherwise it adds the shell of
+//! cells at r + 1, and so on up to r = R = ⌈ρ / h + 10⁻⁶⌉, whose block holds every point within
+//! ρ; its best point is returned if d ≤ ρ. Measured on a seed-1 grasp run's scenes (replay of
+//! episodes 36–149, CPU per scene): R = 2 70 ms, R = 1 (one block of 1 cm cells) 90 ms, R = 3
+//! 80 ms, R = 4 93 ms (load 8–9 on 2 cores).
 
 use nalgebra::Point3;
 
@@ -34,6 +35,10 @@ fn floor_i64(x: f64) -> i64 {
     let i = x as i64;
     if (i as f64) > x { i - 1 } else { i }
 }
+
+/// R: the rings of cells around a query's cell that hold every point within ρ (the cell edge
+/// is h = ρ / (R − 0.001)).
+pub const RINGS: usize = 2;
 
 /// Upper bound on the grid's cells (the cell edge grows to keep under it).
 pub const MAX_CELLS: usize = 1 << 20;
@@ -77,7 +82,7 @@ impl NearGrid {
                 hi[a] = hi[a].max(p[a]);
             }
         }
-        let mut cell = radius / 1.999;
+        let mut cell = radius / (RINGS as f64 - 0.001);
         let cells_at = |h: f64| -> [usize; 3] { std::array::from_fn(|a| ((hi[a] - lo[a]) / h).floor() as usize + 1) };
         let mut dims = cells_at(cell);
         while dims.iter().product::<usize>() > MAX_CELLS {
@@ -121,12 +126,14 @@ impl NearGrid {
     #[inline]
     pub fn nearest_within(&self, q: &Point3<f64>) -> Option<(usize, f64)> {
         let c: [i64; 3] = std::array::from_fn(|a| floor_i64((q[a] - self.min[a]) / self.cell));
-        let inner = (self.cell * (1.0 - 1e-6)).powi(2);
         let mut best = (usize::MAX, f64::INFINITY);
         self.scan(q, &c, 1, 0, &mut best);
-        if best.1 > inner && self.outer > 1 {
-            // The cells of the outer block not in the inner one.
-            self.scan(q, &c, self.outer, 1, &mut best);
+        let mut r = 1;
+        // Block r holds every point within (r − 10⁻⁶)·h of q: a point found within that is the
+        // nearest; otherwise the next shell.
+        while r < self.outer && best.1 > ((r as f64 - 1e-6) * self.cell).powi(2) {
+            self.scan(q, &c, r + 1, r, &mut best);
+            r += 1;
         }
         (best.0 != usize::MAX && best.1 <= self.radius * self.radius).then(|| (self.ids[best.0] as usize, best.1))
     }
