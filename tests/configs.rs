@@ -175,6 +175,18 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
         assert_ne!(format!("{expected:?}"), format!("{default:?}"), "{name}: the lever changes something");
         same(&load(name), &expected, name);
     }
+    // Session 15's lever on grasp.toml: the height features with the pinch demonstrated on the
+    // small box and the flat block.
+    let levers15: [(&str, fn(&mut Config)); 1] = [("grasp_height_demo02.toml", |c| {
+        (c.grasp.context_height, c.grasp.pinch_demo_objects) = (true, vec![0, 2]);
+        (c.learner.grasp_features, c.learner.height_range, c.learner.height_bandwidth) = (GraspFeatures::Height, [0.02, 0.2], 0.01);
+    })];
+    for (name, lever) in levers15 {
+        let mut expected = default.clone();
+        lever(&mut expected);
+        assert_ne!(format!("{expected:?}"), format!("{default:?}"), "{name}: the lever changes something");
+        same(&load(name), &expected, name);
+    }
     assert!(!paper.grasp.context_height && paper.learner.grasp_features == GraspFeatures::Location, "the paper's s: the grasp location alone");
     assert_eq!((paper.grasp.pinch_demo_depth, paper.grasp.pinch_demo_objects.len()), (0.0, 0), "the planner's own pinch demonstrations");
     let levers: [(&str, fn(&mut Config)); 8] = [
