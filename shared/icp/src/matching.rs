@@ -128,13 +128,18 @@ pub struct MatchOptions {
     /// docs; r > 0, m, the radius that groups parts by source shape). `None` (the default): the Q nearest
     /// parts.
     pub prefilter_source_radius: Option<f64>,
+    /// Correspondences by the bounded grid search ([`crate::grid`]) where it applies (no
+    /// trimming, a finite correspondence limit): the same candidates, bit for bit, as the
+    /// KD-tree's, and cheaper. `false` searches the KD-tree (the reference the tests compare
+    /// with). Default `true`.
+    pub near_grid: bool,
 }
 
 impl Default for MatchOptions {
     /// 4 cm partials, point-to-plane ICP (1 cm max distance, 90 % trimming, 30 iterations),
     /// 4 yaw hypotheses about +z, ≥ 50 % inliers, 20-point partials, 4 mm refinement, k = 12,
     /// 6 coarse iterations on at most 64 points per part, one thread, no stage 0 (its budget,
-    /// when enabled: 2 iterations on at most 16 points), no shape prefilter.
+    /// when enabled: 2 iterations on at most 16 points), no shape prefilter, the grid search.
     fn default() -> Self {
         Self {
             partial_radius: 0.04,
@@ -157,6 +162,7 @@ impl Default for MatchOptions {
             prune_iterations: 2,
             part_prefilter: None,
             prefilter_source_radius: None,
+            near_grid: true,
         }
     }
 }
@@ -592,7 +598,7 @@ fn match_set(
     // Without trimming, every pass (stage 0, coarse, fine) finds its correspondences by the
     // bounded grid search: the same registrations, bit for bit, and cheaper (crate::grid).
     let rho = opts.icp.max_correspondence_distance;
-    if opts.icp.trim_fraction >= 1.0 && rho.is_finite() {
+    if opts.near_grid && opts.icp.trim_fraction >= 1.0 && rho.is_finite() {
         target = target.with_near_grid(rho)?;
     }
     let up = Unit::new_normalize(opts.up);
