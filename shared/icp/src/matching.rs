@@ -54,6 +54,12 @@
 //!   threads, each with its own buffers, and the results are put back in (partial, type) order:
 //!   bit-identical for any thread count.
 //! * Options are validated once per call, not per registration.
+//! * Without trimming (`icp.trim_fraction` = 1) and with a finite correspondence limit ρ, each
+//!   partial cloud's target gets a [`crate::NearGrid`] and every pass finds its correspondences
+//!   by the bounded grid search (`near_grid`, default on): the nearest point within ρ, or none,
+//!   which is all an untrimmed ICP uses, so the registrations and the candidates are the
+//!   KD-tree's bit for bit (tests `near_grid.rs`; configs/grasp.toml's seeds 1–5 give
+//!   byte-identical runs), at about two thirds of the matching's CPU time.
 //!
 //! ## Matching ahead ([`SceneMatcher::candidates_cached`])
 //! The partial clouds of a scene are drawn once ([`SceneMatcher::draw_partials`]) and every
