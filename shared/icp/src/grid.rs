@@ -155,13 +155,16 @@ impl NearGrid {
                 return;
             }
             let (s, e) = (self.start[row + xa as usize] as usize, self.start[row + xb as usize + 1] as usize);
+            // Branch-free: the same strict comparison as a selection.
+            let (mut bi, mut bd) = *best;
             for (k, p) in self.pts[s..e].iter().enumerate() {
                 let (dx, dy, dz) = (qx - p[0], qy - p[1], qz - p[2]);
                 let d = dx * dx + dy * dy + dz * dz;
-                if d < best.1 {
-                    *best = (s + k, d);
-                }
+                let better = d < bd;
+                bd = if better { d } else { bd };
+                bi = if better { s + k } else { bi };
             }
+            *best = (bi, bd);
         };
         for z in z0..=z1 {
             for y in y0..=y1 {
