@@ -59,9 +59,9 @@
 //!   by the bounded grid search (`near_grid`, default on): the nearest point within ρ, or none,
 //!   which is all an untrimmed ICP uses, so the registrations and the candidates are the
 //!   KD-tree's bit for bit (tests `near_grid.rs`; configs/grasp.toml's seeds 1–5 give
-//!   byte-identical runs), at about three quarters of the matching's CPU time (replay of a
-//!   seed-1 configs/grasp.toml run, episodes 36–99, load 12 on 2 cores: 103–104 ms of CPU per
-//!   scene with the KD-tree, 74–78 ms with the grid).
+//!   byte-identical runs), at about 0.6 of the matching's CPU time (replay of a seed-1
+//!   configs/grasp.toml run, episodes 36–99, load 6 on 2 cores: 107–111 ms of CPU per scene with
+//!   the KD-tree, 63–70 ms with the grid).
 //!
 //! ## Matching ahead ([`SceneMatcher::candidates_cached`])
 //! The partial clouds of a scene are drawn once ([`SceneMatcher::draw_partials`]) and every
