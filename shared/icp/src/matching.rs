@@ -54,6 +54,14 @@
 //!   threads, each with its own buffers, and the results are put back in (partial, type) order:
 //!   bit-identical for any thread count.
 //! * Options are validated once per call, not per registration.
+//! * Without trimming (`icp.trim_fraction` = 1) and with a finite correspondence limit ρ, each
+//!   partial cloud's target gets a [`crate::NearGrid`] and every pass finds its correspondences
+//!   by the bounded grid search (`near_grid`, default on): the nearest point within ρ, or none,
+//!   which is all an untrimmed ICP uses, so the registrations and the candidates are the
+//!   KD-tree's bit for bit (tests `near_grid.rs`; configs/grasp.toml's seeds 1–5 give
+//!   byte-identical runs), at about 0.6 of the matching's CPU time (replay of a seed-1
+//!   configs/grasp.toml run, episodes 36–99, load 6 on 2 cores: 107–111 ms of CPU per scene with
+//!   the KD-tree, 63–70 ms with the grid).
 //!
 //! ## Matching ahead ([`SceneMatcher::candidates_cached`])
 //! The partial clouds of a scene are drawn once ([`SceneMatcher::draw_partials`]) and every
@@ -128,13 +136,18 @@ pub struct MatchOptions {
     /// docs; r > 0, m, the radius that groups parts by source shape). `None` (the default): the Q nearest
     /// parts.
     pub prefilter_source_radius: Option<f64>,
+    /// Correspondences by the bounded grid search ([`crate::grid`]) where it applies (no
+    /// trimming, a finite correspondence limit): the same candidates, bit for bit, as the
+    /// KD-tree's, and cheaper. `false` searches the KD-tree (the reference the tests compare
+    /// with). Default `true`.
+    pub near_grid: bool,
 }
 
 impl Default for MatchOptions {
     /// 4 cm partials, point-to-plane ICP (1 cm max distance, 90 % trimming, 30 iterations),
     /// 4 yaw hypotheses about +z, ≥ 50 % inliers, 20-point partials, 4 mm refinement, k = 12,
     /// 6 coarse iterations on at most 64 points per part, one thread, no stage 0 (its budget,
-    /// when enabled: 2 iterations on at most 16 points), no shape prefilter.
+    /// when enabled: 2 iterations on at most 16 points), no shape prefilter, the grid search.
     fn default() -> Self {
         Self {
             partial_radius: 0.04,
@@ -157,6 +170,7 @@ impl Default for MatchOptions {
             prune_iterations: 2,
             part_prefilter: None,
             prefilter_source_radius: None,
+            near_grid: true,
         }
     }
 }
@@ -588,7 +602,13 @@ fn match_set(
     let pts: Vec<Point3<f64>> = idx.iter().map(|&i| cloud.points()[i]).collect();
     let normals = cloud.normals().map(|ns| idx.iter().map(|&i| ns[i]).collect());
     let cp = centroid(&pts).ok_or(IcpError::EmptyCloud)?;
-    let target = IcpTarget::from_points(pts, normals)?;
+    let mut target = IcpTarget::from_points(pts, normals)?;
+    // Without trimming, every pass (stage 0, coarse, fine) finds its correspondences by the
+    // bounded grid search: the same registrations, bit for bit, and cheaper (crate::grid).
+    let rho = opts.icp.max_correspondence_distance;
+    if opts.near_grid && opts.icp.trim_fraction >= 1.0 && rho.is_finite() {
+        target = target.with_near_grid(rho)?;
+    }
     let up = Unit::new_normalize(opts.up);
     let inits: Vec<Isometry3<f64>> = (0..opts.yaw_hypotheses)
         .map(|m| {
