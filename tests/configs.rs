@@ -308,6 +308,8 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         ("levers/seen.toml", "ball_throw.toml"),
         ("levers/person_paced_seen.toml", "levers/person_paced.toml"),
         ("levers/person_paced_bootstrap_seen.toml", "levers/person_paced_bootstrap.toml"),
+        ("levers/lambda_0.3_seen.toml", "ball_throw_lambda_0.3.toml"),
+        ("levers/lambda_0.5_seen.toml", "ball_throw_lambda_0.5.toml"),
         ("levers/lambda_0.9_seen.toml", "ball_throw_lambda_0.9.toml"),
     ] {
         let mut c = load(lever);
