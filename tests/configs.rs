@@ -308,9 +308,6 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         ("levers/seen.toml", "ball_throw.toml"),
         ("levers/person_paced_seen.toml", "levers/person_paced.toml"),
         ("levers/person_paced_bootstrap_seen.toml", "levers/person_paced_bootstrap.toml"),
-        ("levers/lambda_0.3_seen.toml", "ball_throw_lambda_0.3.toml"),
-        ("levers/lambda_0.5_seen.toml", "ball_throw_lambda_0.5.toml"),
-        ("levers/lambda_0.9_seen.toml", "ball_throw_lambda_0.9.toml"),
     ] {
         let mut c = load(lever);
         assert_eq!(c.learner.model_outcomes, ModelOutcomes::Seen, "{lever}");
@@ -382,8 +379,8 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         same(&c, &load(&format!("{base}.toml")), &lever);
         if name.starts_with("lambda") {
             let mut c = load(&format!("ball_throw_{name}.toml"));
-            assert_eq!((c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor), ([0.2, 1.0], 3.0));
-            (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = ([0.05, 1.0], stop14.orm.linear_slope_floor);
+            assert_eq!((c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor, c.learner.model_outcomes), ([0.2, 1.0], 3.0, ModelOutcomes::Seen));
+            (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor, c.learner.model_outcomes) = ([0.05, 1.0], stop14.orm.linear_slope_floor, ModelOutcomes::Any);
             same(&c, &load(&lever), &format!("ball_throw_{name}.toml against {lever}"));
         }
     }
