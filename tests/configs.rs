@@ -291,6 +291,11 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = (stop14.orm.lengthscale_span_bounds, stop14.orm.linear_slope_floor);
         same(&c, &stop14, &format!("{lever} against levers/stop14_default.toml"));
     }
+    let mut c = load("levers/person_lambda_0.3.toml");
+    assert_eq!((c.run.rollouts, c.orm.max_queries), (500, 40));
+    let lambda03 = load("ball_throw_lambda_0.3.toml");
+    (c.run.rollouts, c.orm.max_queries) = (lambda03.run.rollouts, lambda03.orm.max_queries);
+    same(&c, &lambda03, "levers/person_lambda_0.3.toml against ball_throw_lambda_0.3.toml");
     let mut c = load("levers/person_paced.toml");
     assert_eq!((c.orm.max_queries, c.orm.pace_queries), (40, true));
     (c.orm.max_queries, c.orm.pace_queries) = (default.orm.max_queries, default.orm.pace_queries);
