@@ -101,7 +101,8 @@ fn run() -> anyhow::Result<()> {
     let model = machine.model();
     println!("# episode {until}: {:?}", model.hyper());
     println!("# v0 of the outcomes so far: {vmin:.2} .. {vmax:.2}");
-    let true_reward = |dp: f64, v0: f64| -dp - 0.01 * v0 * v0 + 3.0;
+    let params = config.ball_params();
+    let true_reward = |dp: f64, v0: f64| prefhrl_ball::true_reward(&params, [dp, v0]);
     let (r0, _) = model.predict(&[0.1, 7.0])?;
     let dps = [0.0, 0.1, 0.2, 0.4, 0.7, 1.0];
     print!("v0 \\ dp");
@@ -126,8 +127,8 @@ fn run() -> anyhow::Result<()> {
     println!(
         "# probit on the {} answers: w_dp {w_dp:+.3} ± {se_dp:.3}, w_v0 {w_v0:+.3} ± {se_v0:.3} (truth at v0 = 8 m/s: {:+.3}, {:+.3})",
         differences.len(),
-        -1.0 / std::f64::consts::SQRT_2,
-        -0.16 / std::f64::consts::SQRT_2
+        (true_reward(1.0, 8.0) - true_reward(0.0, 8.0)) / std::f64::consts::SQRT_2,
+        (true_reward(0.0, 8.0005) - true_reward(0.0, 7.9995)) / 0.001 / std::f64::consts::SQRT_2
     );
     let first = (until as usize + 1).saturating_sub(200);
     let tau = |m: &PreferenceGp| -> f64 {
