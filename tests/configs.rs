@@ -319,6 +319,18 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         c.learner.model_outcomes = ModelOutcomes::Any;
         same(&c, &load(base), &format!("{lever} against {base}"));
     }
+    for (lever, base) in [
+        ("levers/lambda_0.3_answered.toml", "ball_throw_lambda_0.3.toml"),
+        ("levers/lambda_0.5_answered.toml", "ball_throw_lambda_0.5.toml"),
+        ("levers/lambda_0.9_answered.toml", "ball_throw_lambda_0.9.toml"),
+        ("levers/person_lambda_0.3_answered.toml", "levers/person_lambda_0.3.toml"),
+        ("levers/person_paced_answered.toml", "levers/person_paced_seen.toml"),
+    ] {
+        let mut c = load(lever);
+        assert_eq!(c.learner.model_outcomes, ModelOutcomes::Answered, "{lever}");
+        c.learner.model_outcomes = ModelOutcomes::Seen;
+        same(&c, &load(base), &format!("{lever} against {base}"));
+    }
     let mut c = load("levers/all_contexts.toml");
     assert_eq!(c.learner.model_contexts, ModelContexts::All);
     c.learner.model_contexts = ModelContexts::Own;

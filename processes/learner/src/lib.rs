@@ -112,7 +112,7 @@ impl LearnerMachine {
                 },
                 params: config.ball_params(),
                 warm_eta_factor: config.learner.model_warm_eta.then_some(WARM_ETA_FACTOR),
-                outcomes_within_support: config.learner.model_outcomes == prefhrl_config::ModelOutcomes::Seen,
+                outcome_box: config.learner.model_outcomes,
             }),
             model_all_contexts: config.learner.model_contexts == prefhrl_config::ModelContexts::All,
         })

@@ -42,11 +42,14 @@ pub struct ModelSearch {
     /// ([`RepsConfig::initial_eta`]), and every iteration's search aims its secant inside the
     /// KL band ([`RepsConfig::secant_in_band`]); `None`: the default search.
     pub warm_eta_factor: Option<f64>,
-    /// `learner.model_outcomes = "seen"`: R̄ scores a predicted outcome at its nearest point in
-    /// the box of the outcomes the reward model has seen ([`RewardFunction::within_support`]).
+    /// `learner.model_outcomes`: `seen` scores a predicted outcome at its nearest point in the
+    /// box of the outcomes the reward model has seen ([`RewardFunction::within_support`]),
+    /// `answered` in the box of those an answered preference names
+    /// ([`RewardFunction::within_answers`]), `any` as predicted.
     ///
     /// [`RewardFunction::within_support`]: prefhrl_policy::surrogate::RewardFunction::within_support
-    pub outcomes_within_support: bool,
+    /// [`RewardFunction::within_answers`]: prefhrl_policy::surrogate::RewardFunction::within_answers
+    pub outcome_box: prefhrl_config::ModelOutcomes,
 }
 
 /// Why an update fell back to the paper's single step.
@@ -78,7 +81,11 @@ impl ModelSearch {
     ) -> Result<(LinearGaussianPolicy, f64), ModelError> {
         let Some(score) = OutcomeScore::of(surrogate) else { return Err(ModelError::NoSurrogate) };
         let score = match score {
-            OutcomeScore::Preference(f) if self.outcomes_within_support => OutcomeScore::Preference(f.within_support()),
+            OutcomeScore::Preference(f) => OutcomeScore::Preference(match self.outcome_box {
+                prefhrl_config::ModelOutcomes::Any => f,
+                prefhrl_config::ModelOutcomes::Seen => f.within_support(),
+                prefhrl_config::ModelOutcomes::Answered => f.within_answers(),
+            }),
             other => other,
         };
         if surrogate.forward.get(k).is_none_or(|f| !f.has_model()) {
@@ -195,7 +202,7 @@ mod tests {
         let table = RewardTable::boxed_zeroed();
         fill_surrogate(&mut d.surrogate, &table, true, &[window.clone(), window], None);
         let reps = RepsConfig { epsilon: 1.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
-        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcomes_within_support: false };
+        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any };
         let mut ws = RepsWorkspace::new();
         let (improved, kl) = search.improve(&policy, 0, &[], &contexts, &d.surrogate, &mut rng, &mut ws).unwrap();
         assert!(kl <= 1.0 + 1e-3, "the last step's KL {kl} exceeds ε = 1");
@@ -208,7 +215,7 @@ mod tests {
     fn without_a_surrogate_the_iterations_refuse() {
         let config = Config::default();
         let policy = prefhrl_policy::initial_policies(&config).unwrap().remove(0);
-        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcomes_within_support: false };
+        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any };
         let d = Dataset::boxed_zeroed();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let r = search.improve(&policy, 0, &[], &[3.0], &d.surrogate, &mut rng, &mut RepsWorkspace::new());

@@ -101,6 +101,11 @@ fn run() -> anyhow::Result<()> {
     let model = machine.model();
     println!("# episode {until}: {:?}", model.hyper());
     println!("# v0 of the outcomes so far: {vmin:.2} .. {vmax:.2}");
+    let named: std::collections::BTreeSet<usize> = answered.iter().flat_map(|&(w, l)| [w, l]).collect();
+    let weights = model.outcome_weights();
+    let nonzero = weights.iter().filter(|b| **b != 0.0).count();
+    let named_nonzero = weights.iter().enumerate().filter(|(i, b)| **b != 0.0 && named.contains(i)).count();
+    println!("# outcomes with a weight ≠ 0: {nonzero} of {} ({named_nonzero} of them named by one of the {} outcomes in answers)", weights.len(), named.len());
     let params = config.ball_params();
     let true_reward = |dp: f64, v0: f64| prefhrl_ball::true_reward(&params, [dp, v0]);
     let (r0, _) = model.predict(&[0.1, 7.0])?;

@@ -575,6 +575,7 @@ pub enum EntropyBound {
 pub enum ModelOutcomes {
     Any,
     Seen,
+    Answered,
 }
 
 /// See [`LearnerConfig::model_contexts`].
@@ -725,7 +726,9 @@ pub struct LearnerConfig {
     /// forward model's prediction as it is; `seen` its nearest point in the box of the outcomes
     /// the reward model was fitted on (per dimension their min and max), so that R̄ is constant
     /// beyond them: with few answers a fitted trend would otherwise reward outcomes far from
-    /// every answer (release speeds no throw has had), and the policies run after it.
+    /// every answer (release speeds no throw has had), and the policies run after it;
+    /// `answered` the box of the outcomes some answered preference names (a runaway's own throws
+    /// do not widen it until a question is asked about them).
     pub model_outcomes: ModelOutcomes,
     /// Grasping: the features ψ(s) of the lower-level policies. "location" (default): M
     /// squared-exponential centres on the demonstrations' grasp locations (processes/learner,
@@ -1041,8 +1044,8 @@ impl Config {
                 bad("gating.forward_model", format!("\"ballistic\" is one model for every context; it cannot be local (gating.forward_model_bandwidth = {}, use 0)", c.gating.forward_model_bandwidth))?;
             }
         }
-        if c.learner.model_outcomes == ModelOutcomes::Seen && c.learner.model_iterations == 0 {
-            bad("learner.model_outcomes", "\"seen\" bounds the outcomes of the model iterations, and learner.model_iterations is 0; set it > 0 or use \"any\"")?;
+        if c.learner.model_outcomes != ModelOutcomes::Any && c.learner.model_iterations == 0 {
+            bad("learner.model_outcomes", "\"seen\" and \"answered\" bound the outcomes of the model iterations, and learner.model_iterations is 0; set it > 0 or use \"any\"")?;
         }
         if c.learner.model_contexts == ModelContexts::All && c.learner.model_iterations == 0 {
             bad("learner.model_contexts", "\"all\" chooses the contexts of the model iterations, and learner.model_iterations is 0; set it > 0 or use \"own\"")?;

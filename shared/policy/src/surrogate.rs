@@ -234,9 +234,13 @@ pub struct RewardFunction {
     /// Per dimension the range [min_i o_i,d, max_i o_i,d] of the outcomes the reward model was
     /// fitted on (empty without support).
     support_box: Vec<(f64, f64)>,
-    /// [`RewardFunction::within_support`]: an outcome is scored at its nearest point of
-    /// `support_box`.
-    clamp_to_support: bool,
+    /// The same range over the outcomes with a weight β_i ≠ 0: those in at least one answered
+    /// preference (at the Laplace mode β = ∇ ln p(D | f), which is 0 for an outcome no answer
+    /// names). Empty when no weight is ≠ 0.
+    answered_box: Vec<(f64, f64)>,
+    /// [`RewardFunction::within_support`] / [`RewardFunction::within_answers`]: an outcome is
+    /// scored at its nearest point of this box.
+    clamp_box: Option<Vec<(f64, f64)>>,
 }
 
 impl RewardFunction {
@@ -252,12 +256,15 @@ impl RewardFunction {
         let s2 = s.sigma_f * s.sigma_f;
         let weights = s.weights[..n].iter().map(|b| b * s2).collect();
         let slopes = if s.linear_slopes[..d].iter().all(|c| *c == 0.0) { Vec::new() } else { s.linear_slopes[..d].to_vec() };
-        let support_box = if n == 0 {
-            Vec::new()
-        } else {
-            (0..d).map(|j| s.support[..n].iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| (lo.min(x[j]), hi.max(x[j])))).collect()
+        let range = |keep: &dyn Fn(usize) -> bool| -> Vec<(f64, f64)> {
+            if !(0..n).any(keep) {
+                return Vec::new();
+            }
+            (0..d).map(|j| (0..n).filter(|&i| keep(i)).fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), i| (lo.min(s.support[i][j]), hi.max(s.support[i][j])))).collect()
         };
-        Some(RewardFunction { inv_lengthscales: inv, scaled, weights, offset: s.offset, slopes, support_box, clamp_to_support: false })
+        let support_box = range(&|_| true);
+        let answered_box = range(&|i| s.weights[i] != 0.0);
+        Some(RewardFunction { inv_lengthscales: inv, scaled, weights, offset: s.offset, slopes, support_box, answered_box, clamp_box: None })
     }
 
     /// The same R̄, but an outcome outside the box of the support's outcomes (per dimension
@@ -265,16 +272,24 @@ impl RewardFunction {
     /// outcomes the reward model has seen, so a trend fitted to few answers cannot reward an
     /// outcome far from every answer (`learner.model_outcomes = "seen"`). No support: unchanged.
     pub fn within_support(mut self) -> Self {
-        self.clamp_to_support = !self.support_box.is_empty();
+        self.clamp_box = (!self.support_box.is_empty()).then(|| self.support_box.clone());
+        self
+    }
+
+    /// As [`RewardFunction::within_support`], with the box of the outcomes some answered
+    /// preference names (`learner.model_outcomes = "answered"`): the policies' own throws widen
+    /// it only once a question is asked about them. No answered outcome: unchanged.
+    pub fn within_answers(mut self) -> Self {
+        self.clamp_box = (!self.answered_box.is_empty()).then(|| self.answered_box.clone());
         self
     }
 
     pub fn eval(&self, o: &[f64]) -> f64 {
-        if self.clamp_to_support {
+        if let Some(bounds) = &self.clamp_box {
             let mut clamped = [0.0; MAX_OUTCOME_DIM];
             let d = o.len().min(MAX_OUTCOME_DIM);
             for (j, (slot, x)) in clamped[..d].iter_mut().zip(o).enumerate() {
-                *slot = self.support_box.get(j).map_or(*x, |&(lo, hi)| x.clamp(lo, hi));
+                *slot = bounds.get(j).map_or(*x, |&(lo, hi)| x.clamp(lo, hi));
             }
             return self.eval_unbounded(&clamped[..d]);
         }
@@ -576,6 +591,33 @@ mod tests {
         let rise = plain.eval(&[0.5, hi1 + 15.0]) - plain.eval(&[0.5, hi1 + 14.0]);
         assert!((rise - 0.3).abs() < 1e-9, "{rise}");
         assert_eq!(bounded.eval(&[0.5, hi1 + 15.0]), bounded.eval(&[0.5, hi1]));
+    }
+
+    /// `within_answers`: the box is that of the outcomes with a weight ≠ 0 (those some answer
+    /// names); an outcome only seen (weight 0) does not widen it.
+    #[test]
+    fn within_the_answers_the_box_ignores_outcomes_no_answer_names() {
+        let mut d = Dataset::boxed_zeroed();
+        let s = &mut d.surrogate;
+        (s.kind, s.outcome_len, s.n_support, s.sigma_f, s.offset) = (SurrogateKind::PreferenceMean as u32, 2, 4, 1.0, 0.0);
+        s.lengthscales[..2].copy_from_slice(&[0.5, 1.0]);
+        // Two answered outcomes (v0 6 and 8), two seen only (v0 20 and 3: a runaway's throws).
+        for (i, (o, w)) in [([0.2, 6.0], 0.4), ([0.3, 8.0], -0.4), ([0.5, 20.0], 0.0), ([0.1, 3.0], 0.0)].into_iter().enumerate() {
+            s.support[i][..2].copy_from_slice(&o);
+            s.weights[i] = w;
+        }
+        s.linear_slopes[..2].copy_from_slice(&[-0.7, 0.3]);
+        let plain = RewardFunction::from_surrogate(s).unwrap();
+        let answered = plain.clone().within_answers();
+        let seen = plain.clone().within_support();
+        assert_eq!(answered.eval(&[0.25, 7.0]).to_bits(), plain.eval(&[0.25, 7.0]).to_bits());
+        assert_eq!(answered.eval(&[0.25, 15.0]).to_bits(), plain.eval(&[0.25, 8.0]).to_bits());
+        assert_eq!(answered.eval(&[0.4, 15.0]).to_bits(), plain.eval(&[0.3, 8.0]).to_bits());
+        assert_eq!(seen.eval(&[0.25, 15.0]).to_bits(), plain.eval(&[0.25, 15.0]).to_bits());
+        // No answered outcome: unchanged.
+        s.weights[..4].fill(0.0);
+        let none = RewardFunction::from_surrogate(s).unwrap();
+        assert_eq!(none.clone().within_answers().eval(&[0.25, 15.0]).to_bits(), none.eval(&[0.25, 15.0]).to_bits());
     }
 
     #[test]
