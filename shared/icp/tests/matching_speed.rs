@@ -11,32 +11,7 @@ use prefhrl_icp::*;
 /// A database of several parts per grasp type cut from two objects (the test object and a flat
 /// box), contacts on opposite faces.
 fn database(rng: &mut rand_chacha::ChaCha8Rng) -> (ContactPartDb, PointCloud) {
-    let obj = object(2500, rng);
-    let bx = Shape::Box { half: Vector3::new(0.05, 0.04, 0.01) }.sample(2500, rng).unwrap();
-    let mut db = ContactPartDb::for_task();
-    let contacts = [
-        (Point3::new(0.03, 0.018, 0.028), Vector3::z(), Point3::new(0.03, 0.018, -0.015), -Vector3::z()),
-        (Point3::new(0.0, 0.0, 0.015), Vector3::z(), Point3::new(0.0, 0.0, -0.015), -Vector3::z()),
-        (Point3::new(-0.02, 0.025, 0.0), Vector3::y(), Point3::new(-0.02, -0.025, 0.0), -Vector3::y()),
-    ];
-    for k in 0..NUM_GRASP_TYPES {
-        for (j, (tc, tn, ic, inn)) in contacts.iter().enumerate() {
-            let cloud = if (j + k) % 2 == 0 { &obj } else { &bx };
-            let tree = KdIndex::build(cloud.points()).unwrap();
-            let part = ContactPart::from_cloud(
-                cloud,
-                &tree,
-                Contact::new(*tc, *tn).unwrap(),
-                Contact::new(*ic, *inn).unwrap(),
-                0.02 + 0.003 * k as f64,
-                Some(0.004),
-                10,
-            )
-            .unwrap();
-            db.add(k, part).unwrap();
-        }
-    }
-    (db, obj)
+    two_object_database(rng, |k| 0.02 + 0.003 * k as f64, 0.004)
 }
 
 fn yaw_pose(yaw_deg: f64, t: Vector3<f64>) -> Isometry3<f64> {

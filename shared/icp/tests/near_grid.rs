@@ -67,22 +67,7 @@ fn registrations_with_the_grid_equal_the_kd_tree_s() {
 fn scene_candidates_with_the_grid_equal_the_kd_tree_s() {
     use rand::RngExt;
     let mut rng = rng(31);
-    let obj = object(2500, &mut rng);
-    let bx = Shape::Box { half: Vector3::new(0.05, 0.04, 0.01) }.sample(2500, &mut rng).unwrap();
-    let mut db = ContactPartDb::for_task();
-    let contacts = [
-        (Point3::new(0.03, 0.018, 0.028), Vector3::z(), Point3::new(0.03, 0.018, -0.015), -Vector3::z()),
-        (Point3::new(0.0, 0.0, 0.015), Vector3::z(), Point3::new(0.0, 0.0, -0.015), -Vector3::z()),
-        (Point3::new(-0.02, 0.025, 0.0), Vector3::y(), Point3::new(-0.02, -0.025, 0.0), -Vector3::y()),
-    ];
-    for k in 0..NUM_GRASP_TYPES {
-        for (j, (tc, tn, ic, inn)) in contacts.iter().enumerate() {
-            let cloud = if (j + k) % 2 == 0 { &obj } else { &bx };
-            let tree = KdIndex::build(cloud.points()).unwrap();
-            let part = ContactPart::from_cloud(cloud, &tree, Contact::new(*tc, *tn).unwrap(), Contact::new(*ic, *inn).unwrap(), 0.03, Some(0.003), 10).unwrap();
-            db.add(k, part).unwrap();
-        }
-    }
+    let (db, _) = two_object_database(&mut rng, |_| 0.03, 0.003);
     let mut compared = 0;
     for scene_no in 0..4 {
         let yaw = rng.random_range(-3.1..3.1);

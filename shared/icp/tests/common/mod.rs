@@ -2,7 +2,7 @@
 #![allow(dead_code)]
 
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
-use prefhrl_icp::{PointCloud, Shape, sample_union};
+use prefhrl_icp::{Contact, ContactPart, ContactPartDb, KdIndex, NUM_GRASP_TYPES, PointCloud, Shape, sample_union};
 use rand::{Rng, RngExt};
 use rand_chacha::ChaCha8Rng;
 use rand_chacha::rand_core::SeedableRng;
@@ -67,4 +67,27 @@ pub fn errors(est: &Isometry3<f64>, truth: &Isometry3<f64>, centre: Point3<f64>)
     let dr = (est.rotation * truth.rotation.inverse()).angle().to_degrees();
     let dt = (est * centre - truth * centre).norm() * 1e3;
     (dr, dt)
+}
+
+/// A database of three parts per grasp type cut from two objects (the test object and a flat
+/// box, 2 500 points each, drawn from `rng` in that order), contacts on opposite faces; type k's
+/// parts have radius `radius(k)` and normals from `normal_radius`. Returns it and the object.
+pub fn two_object_database(rng: &mut impl Rng, radius: impl Fn(usize) -> f64, normal_radius: f64) -> (ContactPartDb, PointCloud) {
+    let obj = object(2500, rng);
+    let bx = Shape::Box { half: Vector3::new(0.05, 0.04, 0.01) }.sample(2500, rng).unwrap();
+    let mut db = ContactPartDb::for_task();
+    let contacts = [
+        (Point3::new(0.03, 0.018, 0.028), Vector3::z(), Point3::new(0.03, 0.018, -0.015), -Vector3::z()),
+        (Point3::new(0.0, 0.0, 0.015), Vector3::z(), Point3::new(0.0, 0.0, -0.015), -Vector3::z()),
+        (Point3::new(-0.02, 0.025, 0.0), Vector3::y(), Point3::new(-0.02, -0.025, 0.0), -Vector3::y()),
+    ];
+    for k in 0..NUM_GRASP_TYPES {
+        for (j, (tc, tn, ic, inn)) in contacts.iter().enumerate() {
+            let cloud = if (j + k) % 2 == 0 { &obj } else { &bx };
+            let tree = KdIndex::build(cloud.points()).unwrap();
+            let part = ContactPart::from_cloud(cloud, &tree, Contact::new(*tc, *tn).unwrap(), Contact::new(*ic, *inn).unwrap(), radius(k), Some(normal_radius), 10).unwrap();
+            db.add(k, part).unwrap();
+        }
+    }
+    (db, obj)
 }
