@@ -309,26 +309,21 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!((c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor), ([0.2, 1.0], 3.0));
     (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor) = (person.orm.lengthscale_span_bounds, person.orm.linear_slope_floor);
     same(&c, &person, "levers/ballistic_cap_person_bounds.toml against levers/ballistic_cap_person.toml");
-    for (lever, base) in [
-        ("levers/seen.toml", "ball_throw.toml"),
-        ("levers/person_paced_seen.toml", "levers/person_paced.toml"),
-        ("levers/person_paced_bootstrap_seen.toml", "levers/person_paced_bootstrap.toml"),
+    // learner.model_outcomes levers: (lever, base, the lever's value, the base's value).
+    use ModelOutcomes::{Answered, Any, Seen};
+    for (lever, base, value, base_value) in [
+        ("levers/seen.toml", "ball_throw.toml", Seen, Any),
+        ("levers/person_paced_seen.toml", "levers/person_paced.toml", Seen, Any),
+        ("levers/person_paced_bootstrap_seen.toml", "levers/person_paced_bootstrap.toml", Seen, Any),
+        ("levers/lambda_0.3_answered.toml", "ball_throw_lambda_0.3.toml", Answered, Seen),
+        ("levers/lambda_0.5_answered.toml", "ball_throw_lambda_0.5.toml", Answered, Seen),
+        ("levers/lambda_0.9_answered.toml", "ball_throw_lambda_0.9.toml", Answered, Seen),
+        ("levers/person_lambda_0.3_answered.toml", "levers/person_lambda_0.3.toml", Answered, Seen),
+        ("levers/person_paced_answered.toml", "levers/person_paced_seen.toml", Answered, Seen),
     ] {
         let mut c = load(lever);
-        assert_eq!(c.learner.model_outcomes, ModelOutcomes::Seen, "{lever}");
-        c.learner.model_outcomes = ModelOutcomes::Any;
-        same(&c, &load(base), &format!("{lever} against {base}"));
-    }
-    for (lever, base) in [
-        ("levers/lambda_0.3_answered.toml", "ball_throw_lambda_0.3.toml"),
-        ("levers/lambda_0.5_answered.toml", "ball_throw_lambda_0.5.toml"),
-        ("levers/lambda_0.9_answered.toml", "ball_throw_lambda_0.9.toml"),
-        ("levers/person_lambda_0.3_answered.toml", "levers/person_lambda_0.3.toml"),
-        ("levers/person_paced_answered.toml", "levers/person_paced_seen.toml"),
-    ] {
-        let mut c = load(lever);
-        assert_eq!(c.learner.model_outcomes, ModelOutcomes::Answered, "{lever}");
-        c.learner.model_outcomes = ModelOutcomes::Seen;
+        assert_eq!(c.learner.model_outcomes, value, "{lever}");
+        c.learner.model_outcomes = base_value;
         same(&c, &load(base), &format!("{lever} against {base}"));
     }
     let mut c = load("levers/all_contexts.toml");
