@@ -2,7 +2,7 @@
 //! and prints the outcome reward model R̄(o) there, on a grid of outcomes o = (Δp, v0), beside
 //! the true reward in the model's units.
 //!
-//! `cargo run --release -p prefhrl-orm --example reward_probe -- CONFIG RUN_DIR EPISODE [LO:HI:FLOOR ...]`
+//! `cargo run --release -p prefhrl-orm --example reward_probe -- CONFIG RUN_DIR EPISODE [LO:HI:FLOOR[:CEILING] ...]`
 //!
 //! RUN_DIR holds the run's episodes.csv and queries.csv (from `inproc` or `supervisor start`);
 //! the machine asks the run's own queries again (it is deterministic) and each gets the run's
@@ -16,8 +16,9 @@
 //!
 //! Then the ranking R̄ gives the latest 200 outcomes (those near the learner's optimum): Kendall's
 //! τ against the true reward over their pairs, and the same after refitting the hyper-parameters
-//! on the same answers with each LO:HI:FLOOR variant (`orm.lengthscale_span_bounds = [LO, HI]`,
-//! `orm.linear_slope_floor = FLOOR`; the config's other hyper-parameter options).
+//! on the same answers with each LO:HI:FLOOR[:CEILING] variant (`orm.lengthscale_span_bounds =
+//! [LO, HI]`, `orm.linear_slope_floor = FLOOR`, `orm.linear_slope_ceiling = CEILING`, the
+//! config's when left out; the config's other hyper-parameter options).
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -150,13 +151,18 @@ fn run() -> anyhow::Result<()> {
         })
         .collect();
     for variant in variants {
-        let parts: Vec<f64> = variant.split(':').map(str::parse).collect::<Result<_, _>>().with_context(|| format!("variant {variant:?}: not LO:HI:FLOOR"))?;
-        let [lo, hi, floor] = parts[..] else { bail!("variant {variant:?}: not LO:HI:FLOOR") };
+        let parts: Vec<f64> = variant.split(':').map(str::parse).collect::<Result<_, _>>().with_context(|| format!("variant {variant:?}: not LO:HI:FLOOR[:CEILING]"))?;
+        let (lo, hi, floor, ceiling) = match parts[..] {
+            [lo, hi, floor] => (lo, hi, floor, config.orm.linear_slope_ceiling),
+            [lo, hi, floor, ceiling] => (lo, hi, floor, ceiling),
+            _ => bail!("variant {variant:?}: not LO:HI:FLOOR[:CEILING]"),
+        };
         let mut refit = model.clone();
         let opts = HyperOptions {
             ratio_bounds: (config.orm.min_sigma_ratio, HyperOptions::default().ratio_bounds.1),
             tie_linear: config.orm.linear_slope_prior == LinearSlopePrior::Shared,
             linear_floor: floor,
+            linear_ceiling: ceiling,
             lengthscale_bounds: Some(spans.iter().map(|&sp| (lo * sp, hi * sp)).collect()),
             ..HyperOptions::default()
         };

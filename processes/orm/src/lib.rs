@@ -57,7 +57,7 @@ pub struct OrmMachine {
     /// `orm.information`: the expected KL (paper) or its predictive closed form.
     information: QueryInformation,
     /// The hyper-parameter search's options from `orm.hyper_fit`, `orm.min_sigma_ratio`,
-    /// `orm.linear_slope_prior` and `orm.linear_slope_floor` (the length-scale bounds are set
+    /// `orm.linear_slope_prior`, `orm.linear_slope_floor` and `orm.linear_slope_ceiling` (the length-scale bounds are set
     /// per fit, from the outcomes' spans).
     hyper_options: HyperOptions,
     query_initial: bool,
@@ -168,6 +168,7 @@ impl OrmMachine {
                     ratio_bounds: (config.orm.min_sigma_ratio, base.ratio_bounds.1),
                     tie_linear: config.orm.linear_slope_prior == LinearSlopePrior::Shared,
                     linear_floor: config.orm.linear_slope_floor,
+                    linear_ceiling: config.orm.linear_slope_ceiling,
                     ..base
                 }
             },

@@ -381,6 +381,11 @@ pub struct OrmConfig {
     /// With `linear_kernel`: the lower bound of a slope's fitted prior std, as a multiple of
     /// σ_h per outcome span (1e-3: a dimension's trend can be pruned; e.g. 0.3 keeps it).
     pub linear_slope_floor: f64,
+    /// With `linear_kernel`: the upper bound of a slope's fitted prior std, in the units of
+    /// `linear_slope_floor` (default 100, the preference GP's own). Answers that separate the
+    /// outcomes along a dimension push the fit to this bound, and the Laplace posterior keeps
+    /// that prior std: the criterion then finds every pair that differs along it informative.
+    pub linear_slope_ceiling: f64,
     /// The preference GP's hyper-parameter search: `default` (bit-identical to every earlier
     /// run) or `fast` (`HyperOptions::fast`: looser stopping, predicted warm starts; different
     /// rounding).
@@ -453,6 +458,7 @@ impl Default for OrmConfig {
             linear_kernel: false,
             linear_slope_prior: LinearSlopePrior::Ard,
             linear_slope_floor: 1e-3,
+            linear_slope_ceiling: 100.0,
             question_trend_std: 0.0,
             question_trend: QuestionTrend::Floor,
             hyper_fit: PreferenceHyperFit::Default,
@@ -952,6 +958,12 @@ impl Config {
         }
         if !(c.orm.linear_slope_floor > 0.0 && c.orm.linear_slope_floor < 100.0) {
             bad("orm.linear_slope_floor", format!("must be in (0, 100), got {}", c.orm.linear_slope_floor))?;
+        }
+        if !(c.orm.linear_slope_ceiling > c.orm.linear_slope_floor && c.orm.linear_slope_ceiling <= 1e4) {
+            bad(
+                "orm.linear_slope_ceiling",
+                format!("must be above orm.linear_slope_floor ({}) and at most 1e4, got {}", c.orm.linear_slope_floor, c.orm.linear_slope_ceiling),
+            )?;
         }
         if !(c.orm.min_sigma_ratio > 0.0 && c.orm.min_sigma_ratio < 100.0) {
             bad("orm.min_sigma_ratio", format!("must be in (0, 100), got {}", c.orm.min_sigma_ratio))?;

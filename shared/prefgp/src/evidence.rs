@@ -110,6 +110,13 @@ pub struct HyperOptions {
     /// times it). Default `10⁻³`: a slope can be switched off; a higher floor keeps every
     /// dimension's trend learnable.
     pub linear_floor: f64,
+    /// With a linear term: the upper bound of each slope's prior std, in the same units as
+    /// `linear_floor` (`w_d ≤ ceiling · σ_h / span_d`). Default `10²`. When the answers
+    /// separate the outcomes along a dimension (the closer throw always wins), the evidence
+    /// grows with `w_d` until the bound, and the Laplace posterior, flat along the saturated
+    /// probit terms, keeps the slope's prior std: every later pair that differs in `o_d` then
+    /// looks informative. A lower ceiling keeps that uncertainty at the scale of the data.
+    pub linear_ceiling: f64,
     /// The L-BFGS stopping rule: projected gradient `‖·‖_∞ ≤ pgtol` (in `ln θ`), or relative
     /// evidence change `≤ ftol` per iteration. Default `(1e-5, 1e-9)`.
     pub stopping: (f64, f64),
@@ -171,6 +178,7 @@ impl Default for HyperOptions {
             ratio_bounds: (1e-2, 1e2),
             tie_linear: false,
             linear_floor: 1e-3,
+            linear_ceiling: 1e2,
             stopping: (1e-5, 1e-9),
             search_newton_tolerance: None,
             fast_evaluations: false,
@@ -659,6 +667,9 @@ impl PreferenceGp {
         if !(opts.linear_floor > 0.0 && opts.linear_floor < 1e2) {
             return Err(PrefGpError::InvalidOption("linear_floor must be in (0, 100)"));
         }
+        if !(opts.linear_ceiling > opts.linear_floor && opts.linear_ceiling.is_finite()) {
+            return Err(PrefGpError::InvalidOption("linear_ceiling must be finite and above linear_floor"));
+        }
         if !(rlo > 0.0 && rhi >= rlo && rhi.is_finite()) || opts.max_iterations == 0 {
             return Err(PrefGpError::InvalidOption("ratio_bounds must satisfy 0 < lo ≤ hi < ∞, max_iterations ≥ 1"));
         }
@@ -685,7 +696,8 @@ impl PreferenceGp {
         let off = usize::from(has_scale);
         // The linear term's slopes w_d, if the model has one, after the length-scales; bounded
         // by the scale held fixed over the outcome span: a full-span change in dimension d
-        // moves the utility by 10⁻³ … 10² of it (a prior std; the data decide within).
+        // moves the utility by `linear_floor` … `linear_ceiling` of it (default 10⁻³ … 10²; a prior
+        // std; the data decide within).
         let nl = base.linear.len();
         let slope_ref = if opts.scale == ScaleMode::FitSigmaH { base.sigma_f } else { base.sigma_h };
         // Variables of the linear term: one per dimension, or one shared (`tie_linear`).
@@ -713,7 +725,7 @@ impl PreferenceGp {
             // Tied: the variable is ln w with w_d = w / span_d.
             let w0 = if tied { slope_ref.ln() } else { (slope_ref / span[d]).ln() };
             lower[off + dim + d] = w0 + opts.linear_floor.ln();
-            upper[off + dim + d] = w0 + 1e2f64.ln();
+            upper[off + dim + d] = w0 + opts.linear_ceiling.ln();
         }
         let to_hyper = |u: &[f64]| -> PreferenceHyper {
             let mut h = base.clone();

@@ -662,6 +662,30 @@ fn the_linear_floor_bounds_every_slope_scale() {
     ));
 }
 
+/// `HyperOptions::linear_ceiling`: answers that a steep trend all but decides (utility
+/// 200·x0 against unit preference noise, so the better outcome nearly always wins) push the
+/// default fit's slope scale far above the truth's order; with a ceiling no fitted scale
+/// exceeds ceiling · σ_h / span_d, and a ceiling at or below the floor is a typed error.
+#[test]
+fn the_linear_ceiling_bounds_every_slope_scale() {
+    let steep = |x: &[f64]| 200.0 * x[0] + 1.0 * x[1];
+    let mut gp = with_unit_slopes(&steep, 11);
+    let span = compared_spans(&gp);
+    let ceiling = 5.0;
+    let free = gp.clone().fit_hyperparameters(&HyperOptions::default()).unwrap();
+    let free_0 = free.hyper.linear[0] * span[0] / free.hyper.sigma_h;
+    assert!(free_0 > 2.0 * ceiling, "the default fit's w_0 = {free_0} σ_h/span: the ceiling would not bind");
+    let rep = gp.clone().fit_hyperparameters(&HyperOptions { linear_ceiling: ceiling, ..HyperOptions::default() }).unwrap();
+    for d in 0..2 {
+        let bound = ceiling * rep.hyper.sigma_h / span[d];
+        assert!(rep.hyper.linear[d] <= bound * (1.0 + 1e-9), "w_{d} = {} above {bound}", rep.hyper.linear[d]);
+    }
+    assert!(matches!(
+        gp.fit_hyperparameters(&HyperOptions { linear_ceiling: 1e-3, ..HyperOptions::default() }),
+        Err(prefhrl_prefgp::PrefGpError::InvalidOption(_))
+    ));
+}
+
 /// `answer_information_with_trend`: with no trend it is bit-identical to
 /// `answer_information_against`; with one it is the closed form at the widened variance; and
 /// after a fit that prunes a weak dimension's slope, the trend makes a pair that contrasts only
