@@ -113,6 +113,7 @@ impl LearnerMachine {
                 params: config.ball_params(),
                 warm_eta_factor: config.learner.model_warm_eta.then_some(WARM_ETA_FACTOR),
                 outcome_box: config.learner.model_outcomes,
+                outcome_margin: config.learner.model_outcome_margin,
             }),
             model_all_contexts: config.learner.model_contexts == prefhrl_config::ModelContexts::All,
         })

@@ -50,6 +50,11 @@ pub struct ModelSearch {
     /// [`RewardFunction::within_support`]: prefhrl_policy::surrogate::RewardFunction::within_support
     /// [`RewardFunction::within_answers`]: prefhrl_policy::surrogate::RewardFunction::within_answers
     pub outcome_box: prefhrl_config::ModelOutcomes,
+    /// `learner.model_outcome_margin`: with `answered`, the box widened by this fraction of
+    /// its width on each side ([`RewardFunction::within_answers_by`]).
+    ///
+    /// [`RewardFunction::within_answers_by`]: prefhrl_policy::surrogate::RewardFunction::within_answers_by
+    pub outcome_margin: f64,
 }
 
 /// Why an update fell back to the paper's single step.
@@ -84,7 +89,7 @@ impl ModelSearch {
             OutcomeScore::Preference(f) => OutcomeScore::Preference(match self.outcome_box {
                 prefhrl_config::ModelOutcomes::Any => f,
                 prefhrl_config::ModelOutcomes::Seen => f.within_support(),
-                prefhrl_config::ModelOutcomes::Answered => f.within_answers(),
+                prefhrl_config::ModelOutcomes::Answered => f.within_answers_by(self.outcome_margin),
             }),
             other => other,
         };
@@ -202,7 +207,7 @@ mod tests {
         let table = RewardTable::boxed_zeroed();
         fill_surrogate(&mut d.surrogate, &table, true, &[window.clone(), window], None);
         let reps = RepsConfig { epsilon: 1.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
-        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any };
+        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0 };
         let mut ws = RepsWorkspace::new();
         let (improved, kl) = search.improve(&policy, 0, &[], &contexts, &d.surrogate, &mut rng, &mut ws).unwrap();
         assert!(kl <= 1.0 + 1e-3, "the last step's KL {kl} exceeds ε = 1");
@@ -215,7 +220,7 @@ mod tests {
     fn without_a_surrogate_the_iterations_refuse() {
         let config = Config::default();
         let policy = prefhrl_policy::initial_policies(&config).unwrap().remove(0);
-        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any };
+        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0 };
         let d = Dataset::boxed_zeroed();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let r = search.improve(&policy, 0, &[], &[3.0], &d.surrogate, &mut rng, &mut RepsWorkspace::new());

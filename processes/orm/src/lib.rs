@@ -62,6 +62,9 @@ pub struct OrmMachine {
     hyper_options: HyperOptions,
     query_initial: bool,
     bootstrap_queries: usize,
+    /// `orm.query_outside_answers` (0: off): an outcome farther outside the box of the asked
+    /// outcomes than this fraction of the box's width is asked about whatever λ says.
+    query_outside: f64,
     hyper_every: u64,
     /// Preference counts at which the hyper-parameters are also fitted (ascending).
     hyper_at: Vec<u64>,
@@ -174,6 +177,7 @@ impl OrmMachine {
             },
             query_initial: config.orm.query_initial_rollouts,
             bootstrap_queries: config.orm.bootstrap_queries as usize,
+            query_outside: config.orm.query_outside_answers,
             hyper_every: config.orm.hyper_every,
             hyper_at: {
                 let mut v = config.orm.hyper_at_preferences.clone();
@@ -389,7 +393,11 @@ impl OrmMachine {
                     None => (true, previous, 0.0),
                 }
             };
-            if ask {
+            let outside = !ask && self.query_outside > 0.0 && self.outside_asked_box(&v);
+            if outside {
+                tracing::debug!(episode = e, gain, "outcome outside the asked outcomes' box: asked whatever λ");
+            }
+            if ask || outside {
                 let (first, second) = (self.outcomes[e as usize], self.outcomes[p as usize]);
                 let n = self.outcome_len as u32;
                 out.publish::<Query>(e, |q| {
@@ -410,6 +418,30 @@ impl OrmMachine {
             }
         }
         self.owed.push_back(e);
+    }
+
+    /// Whether outcome `o` lies outside the box of the outcomes named by the queries asked so
+    /// far (per dimension their min and max), widened on each side by `orm.query_outside_answers`
+    /// times its width: there R̄ rests on the kernel's extrapolation alone (the linear trend of
+    /// a few answers), which the Laplace posterior can be confident about and wrong. No query
+    /// asked yet: false.
+    fn outside_asked_box(&self, o: &[f64; MAX_OUTCOME_DIM]) -> bool {
+        let d = self.outcome_len;
+        let mut lo = [f64::INFINITY; MAX_OUTCOME_DIM];
+        let mut hi = [f64::NEG_INFINITY; MAX_OUTCOME_DIM];
+        for &(a, b) in self.asked.values() {
+            for x in [a, b] {
+                let Some(v) = self.outcomes.get(x as usize) else { continue };
+                for j in 0..d {
+                    lo[j] = lo[j].min(v[j]);
+                    hi[j] = hi[j].max(v[j]);
+                }
+            }
+        }
+        (0..d).any(|j| {
+            let w = self.query_outside * (hi[j] - lo[j]);
+            lo[j] <= hi[j] && (o[j] < lo[j] - w || o[j] > hi[j] + w)
+        })
     }
 
     /// The queries allowed up to and including episode e: the whole budget, or with
@@ -671,11 +703,16 @@ mod tests {
     /// Runs `episodes` outcomes through the machine, answering every query at once (the better
     /// outcome is the one with the smaller Δp); returns the episodes that were queried.
     fn queried_episodes(config: &Config, episodes: u64) -> Vec<u64> {
+        queried_episodes_of(config, episodes, &test_outcome)
+    }
+
+    /// [`queried_episodes`] with the outcome of each episode from `outcome`.
+    fn queried_episodes_of(config: &Config, episodes: u64, outcome: &dyn Fn(u64) -> Box<Outcome>) -> Vec<u64> {
         let mut m = OrmMachine::new(config, 1).unwrap();
         let mut out = SentLog::default();
         let mut asked = Vec::new();
         for e in 0..episodes {
-            let o = test_outcome(e);
+            let o = outcome(e);
             m.handle(Input::Outcome(&o), &mut out);
             let queries: Vec<Query> = out.0.iter().filter_map(|(t, _, b)| (*t == Topic::Query).then(|| *b.downcast_ref::<Query>().unwrap())).collect();
             for q in queries {
@@ -713,6 +750,36 @@ mod tests {
         // A threshold no expected KL reaches: only the initial rollouts (episodes 1..8) are asked.
         assert_eq!(queried_episodes(&small_config(1e6, true), 14), (1..8).collect::<Vec<_>>());
         assert!(queried_episodes(&small_config(1e6, false), 14).is_empty());
+    }
+
+    /// `orm.query_outside_answers`: with a threshold no pair reaches, after the bootstrap
+    /// queries only an outcome beyond the asked outcomes' box (widened by the fraction of its
+    /// width) is asked about: one between earlier outcomes is not, nor one just beyond a box
+    /// that an earlier far outcome has widened.
+    #[test]
+    fn an_outcome_outside_the_asked_box_is_asked_whatever_lambda() {
+        let outcome = |e: u64| -> Box<Outcome> {
+            let mut o = test_outcome(e);
+            match e {
+                // Between two of the bootstrap's outcomes: inside their box.
+                5..10 => {
+                    let (a, b) = (test_outcome(e - 5), test_outcome(e - 4));
+                    for j in 0..2 {
+                        o.outcome[j] = 0.5 * (a.outcome[j] + b.outcome[j]);
+                    }
+                }
+                10 => o.outcome[1] = 20.0,
+                11 => o.outcome[1] = 7.0,
+                12 => o.outcome[1] = 21.0,
+                _ => {}
+            }
+            o
+        };
+        let mut c = small_config(1e6, false);
+        c.orm.bootstrap_queries = 4;
+        assert_eq!(queried_episodes_of(&c, 13, &outcome), vec![1, 2, 3, 4]);
+        c.orm.query_outside_answers = 0.25;
+        assert_eq!(queried_episodes_of(&c, 13, &outcome), vec![1, 2, 3, 4, 10]);
     }
 
     #[test]

@@ -401,6 +401,13 @@ pub struct OrmConfig {
     pub question_trend_std: f64,
     /// How `question_trend_std` widens the question's variance (see there).
     pub question_trend: QuestionTrend,
+    /// Not the paper: an outcome that lies farther outside the box of the outcomes asked
+    /// about so far (per dimension their min and max) than this fraction of the box's width is
+    /// asked about whatever λ says (within `max_queries`). There the reward model extrapolates
+    /// the trend of a few answers; its Laplace posterior can be confident and wrong (a policy
+    /// running after a wrong release-speed trend draws no question), which an answer corrects.
+    /// 0 (default): off.
+    pub query_outside_answers: f64,
 }
 
 /// `orm.question_trend`.
@@ -461,6 +468,7 @@ impl Default for OrmConfig {
             linear_slope_ceiling: 100.0,
             question_trend_std: 0.0,
             question_trend: QuestionTrend::Floor,
+            query_outside_answers: 0.0,
             hyper_fit: PreferenceHyperFit::Default,
         }
     }
@@ -736,6 +744,11 @@ pub struct LearnerConfig {
     /// `answered` the box of the outcomes some answered preference names (a runaway's own throws
     /// do not widen it until a question is asked about them).
     pub model_outcomes: ModelOutcomes,
+    /// With `model_outcomes = "answered"` (not the paper): the box widened on each side by this
+    /// fraction of its width per dimension (default 0). R̄ then still follows the answers'
+    /// trend a little beyond them, so the policies can move out of the answered region (an
+    /// optimum outside the first answers' outcomes is reachable) but not run away from it.
+    pub model_outcome_margin: f64,
     /// Grasping: the features ψ(s) of the lower-level policies. "location" (default): M
     /// squared-exponential centres on the demonstrations' grasp locations (processes/learner,
     /// `grasp::refeature`). "height" (needs `grasp.context_height`): M centres on the perceived
@@ -794,6 +807,7 @@ impl Default for LearnerConfig {
             model_warm_eta: false,
             model_contexts: ModelContexts::Own,
             model_outcomes: ModelOutcomes::Any,
+            model_outcome_margin: 0.0,
             grasp_features: GraspFeatures::Location,
             height_range: [0.02, 0.2],
             height_bandwidth: 0.01,
@@ -1055,6 +1069,15 @@ impl Config {
             if c.gating.forward_model == ForwardModelKind::Ballistic && c.gating.forward_model_bandwidth > 0.0 {
                 bad("gating.forward_model", format!("\"ballistic\" is one model for every context; it cannot be local (gating.forward_model_bandwidth = {}, use 0)", c.gating.forward_model_bandwidth))?;
             }
+        }
+        if !(c.orm.query_outside_answers >= 0.0 && c.orm.query_outside_answers <= 10.0) {
+            bad("orm.query_outside_answers", format!("must be in [0, 10] (a fraction of the box's width), got {}", c.orm.query_outside_answers))?;
+        }
+        if !(c.learner.model_outcome_margin >= 0.0 && c.learner.model_outcome_margin <= 10.0) {
+            bad("learner.model_outcome_margin", format!("must be in [0, 10] (a fraction of the box's width), got {}", c.learner.model_outcome_margin))?;
+        }
+        if c.learner.model_outcome_margin > 0.0 && c.learner.model_outcomes != ModelOutcomes::Answered {
+            bad("learner.model_outcome_margin", "widens the box of learner.model_outcomes = \"answered\"; set that or leave the margin 0")?;
         }
         if c.learner.model_outcomes != ModelOutcomes::Any && c.learner.model_iterations == 0 {
             bad("learner.model_outcomes", "\"seen\" and \"answered\" bound the outcomes of the model iterations, and learner.model_iterations is 0; set it > 0 or use \"any\"")?;

@@ -284,6 +284,15 @@ impl RewardFunction {
         self
     }
 
+    /// As [`RewardFunction::within_answers`], the box widened on each side by `margin` times
+    /// its width per dimension (`learner.model_outcome_margin`): the policies may move a little
+    /// beyond the answered outcomes, where R̄ still follows the answers' trend, and their
+    /// throws there are what the next questions ask about. `margin = 0` is `within_answers`.
+    pub fn within_answers_by(mut self, margin: f64) -> Self {
+        self.clamp_box = (!self.answered_box.is_empty()).then(|| widened(&self.answered_box, margin));
+        self
+    }
+
     pub fn eval(&self, o: &[f64]) -> f64 {
         if let Some(bounds) = &self.clamp_box {
             let mut clamped = [0.0; MAX_OUTCOME_DIM];
@@ -324,6 +333,11 @@ impl RewardFunction {
         }
         self.offset + acc
     }
+}
+
+/// Each interval [lo, hi] of `bounds` widened to [lo − m (hi − lo), hi + m (hi − lo)].
+fn widened(bounds: &[(f64, f64)], margin: f64) -> Vec<(f64, f64)> {
+    bounds.iter().map(|&(lo, hi)| (lo - margin * (hi - lo), hi + margin * (hi - lo))).collect()
 }
 
 /// Σ_i w_i exp(−½((a − u_i)² + (b − v_i)²)) in blocks of 64: the exponents of a block into
@@ -614,6 +628,12 @@ mod tests {
         assert_eq!(answered.eval(&[0.25, 15.0]).to_bits(), plain.eval(&[0.25, 8.0]).to_bits());
         assert_eq!(answered.eval(&[0.4, 15.0]).to_bits(), plain.eval(&[0.3, 8.0]).to_bits());
         assert_eq!(seen.eval(&[0.25, 15.0]).to_bits(), plain.eval(&[0.25, 15.0]).to_bits());
+        // Widened by a quarter of its width: Δp [0.2, 0.3] → [0.175, 0.325], v0 [6, 8] → [5.5, 8.5].
+        let margin = plain.clone().within_answers_by(0.25);
+        assert_eq!(margin.eval(&[0.25, 8.4]).to_bits(), plain.eval(&[0.25, 8.4]).to_bits());
+        assert_eq!(margin.eval(&[0.25, 15.0]).to_bits(), plain.eval(&[0.25, 8.5]).to_bits());
+        assert_eq!(margin.eval(&[0.0, 2.0]).to_bits(), plain.eval(&[0.175, 5.5]).to_bits());
+        assert_eq!(plain.clone().within_answers_by(0.0).eval(&[0.4, 15.0]).to_bits(), answered.eval(&[0.4, 15.0]).to_bits());
         // No answered outcome: unchanged.
         s.weights[..4].fill(0.0);
         let none = RewardFunction::from_surrogate(s).unwrap();
