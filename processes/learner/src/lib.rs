@@ -114,6 +114,7 @@ impl LearnerMachine {
                 warm_eta_factor: config.learner.model_warm_eta.then_some(WARM_ETA_FACTOR),
                 outcome_box: config.learner.model_outcomes,
                 outcome_margin: config.learner.model_outcome_margin,
+                trend_penalty: config.learner.model_trend_penalty,
             }),
             model_all_contexts: config.learner.model_contexts == prefhrl_config::ModelContexts::All,
         })

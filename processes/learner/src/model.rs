@@ -55,6 +55,11 @@ pub struct ModelSearch {
     ///
     /// [`RewardFunction::within_answers_by`]: prefhrl_policy::surrogate::RewardFunction::within_answers_by
     pub outcome_margin: f64,
+    /// `learner.model_trend_penalty` κ: R̄ less κ posterior std of its trend away from the
+    /// answered outcomes ([`RewardFunction::with_trend_penalty`]); 0: off.
+    ///
+    /// [`RewardFunction::with_trend_penalty`]: prefhrl_policy::surrogate::RewardFunction::with_trend_penalty
+    pub trend_penalty: f64,
 }
 
 /// Why an update fell back to the paper's single step.
@@ -90,7 +95,8 @@ impl ModelSearch {
                 prefhrl_config::ModelOutcomes::Any => f,
                 prefhrl_config::ModelOutcomes::Seen => f.within_support(),
                 prefhrl_config::ModelOutcomes::Answered => f.within_answers_by(self.outcome_margin),
-            }),
+            }
+            .with_trend_penalty(self.trend_penalty)),
             other => other,
         };
         if surrogate.forward.get(k).is_none_or(|f| !f.has_model()) {
@@ -207,7 +213,7 @@ mod tests {
         let table = RewardTable::boxed_zeroed();
         fill_surrogate(&mut d.surrogate, &table, true, &[window.clone(), window], None);
         let reps = RepsConfig { epsilon: 1.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
-        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0 };
+        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0 };
         let mut ws = RepsWorkspace::new();
         let (improved, kl) = search.improve(&policy, 0, &[], &contexts, &d.surrogate, &mut rng, &mut ws).unwrap();
         assert!(kl <= 1.0 + 1e-3, "the last step's KL {kl} exceeds ε = 1");
@@ -220,7 +226,7 @@ mod tests {
     fn without_a_surrogate_the_iterations_refuse() {
         let config = Config::default();
         let policy = prefhrl_policy::initial_policies(&config).unwrap().remove(0);
-        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0 };
+        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0 };
         let d = Dataset::boxed_zeroed();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let r = search.improve(&policy, 0, &[], &[3.0], &d.surrogate, &mut rng, &mut RepsWorkspace::new());

@@ -571,6 +571,7 @@ impl OrmMachine {
         // that were never observed; only a model on the outcome space has one.
         let weights = if self.publish_weights && self.space == RewardModelSpace::Outcome { self.model.outcome_weights() } else { Vec::new() };
         let slopes = if weights.is_empty() { Vec::new() } else { self.model.linear_coefficients() };
+        let slope_cov = if slopes.is_empty() { Vec::new() } else { self.model.linear_slope_covariance() };
         let hyper = self.model.hyper().clone();
         let support: Vec<&[f64]> = (0..weights.len()).filter_map(|i| self.model.outcome(i)).collect();
         let (version, n_prefs) = (self.model_version, self.n_preferences);
@@ -607,6 +608,11 @@ impl OrmMachine {
                     t.kernel_lengthscales[..d].copy_from_slice(&hyper.lengthscales[..d]);
                     for (slot, c) in t.linear_slopes[..d].iter_mut().zip(&slopes) {
                         *slot = *c;
+                    }
+                    if slope_cov.len() == d * d && slope_cov.iter().all(|c| c.is_finite()) {
+                        for i in 0..d {
+                            t.linear_slope_cov[i * MAX_OUTCOME_DIM..i * MAX_OUTCOME_DIM + d].copy_from_slice(&slope_cov[i * d..(i + 1) * d]);
+                        }
                     }
                 }
             });

@@ -749,6 +749,12 @@ pub struct LearnerConfig {
     /// trend a little beyond them, so the policies can move out of the answered region (an
     /// optimum outside the first answers' outcomes is reachable) but not run away from it.
     pub model_outcome_margin: f64,
+    /// Not the paper: the model iterations score an outcome by R̄ less this many posterior
+    /// standard deviations of the trend's part of R̄(o) − R̄(ō), ō the mean of the answered
+    /// outcomes (the preference kernel's linear term; its slopes' Laplace covariance travels in
+    /// the reward table). With few answers a trend fitted to their noise would otherwise move
+    /// the policies as far as a certain one; 0 (default): R̄ alone.
+    pub model_trend_penalty: f64,
     /// Grasping: the features ψ(s) of the lower-level policies. "location" (default): M
     /// squared-exponential centres on the demonstrations' grasp locations (processes/learner,
     /// `grasp::refeature`). "height" (needs `grasp.context_height`): M centres on the perceived
@@ -808,6 +814,7 @@ impl Default for LearnerConfig {
             model_contexts: ModelContexts::Own,
             model_outcomes: ModelOutcomes::Any,
             model_outcome_margin: 0.0,
+            model_trend_penalty: 0.0,
             grasp_features: GraspFeatures::Location,
             height_range: [0.02, 0.2],
             height_bandwidth: 0.01,
@@ -1075,6 +1082,12 @@ impl Config {
         }
         if !(c.learner.model_outcome_margin >= 0.0 && c.learner.model_outcome_margin <= 10.0) {
             bad("learner.model_outcome_margin", format!("must be in [0, 10] (a fraction of the box's width), got {}", c.learner.model_outcome_margin))?;
+        }
+        if !(c.learner.model_trend_penalty >= 0.0 && c.learner.model_trend_penalty <= 100.0) {
+            bad("learner.model_trend_penalty", format!("must be in [0, 100] (posterior standard deviations), got {}", c.learner.model_trend_penalty))?;
+        }
+        if c.learner.model_trend_penalty > 0.0 && (c.learner.model_iterations == 0 || !c.orm.linear_kernel) {
+            bad("learner.model_trend_penalty", "acts on the model iterations' R̄ trend; it needs learner.model_iterations > 0 and orm.linear_kernel = true")?;
         }
         if c.learner.model_outcome_margin > 0.0 && c.learner.model_outcomes != ModelOutcomes::Answered {
             bad("learner.model_outcome_margin", "widens the box of learner.model_outcomes = \"answered\"; set that or leave the margin 0")?;

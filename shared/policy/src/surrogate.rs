@@ -241,6 +241,12 @@ pub struct RewardFunction {
     /// [`RewardFunction::within_support`] / [`RewardFunction::within_answers`]: an outcome is
     /// scored at its nearest point of this box.
     clamp_box: Option<Vec<(f64, f64)>>,
+    /// The slopes' posterior covariance Σ_c (row-major `d × d`; empty without a linear term).
+    slope_cov: Vec<f64>,
+    /// The mean of the outcomes with a weight β_i ≠ 0 (empty when none is).
+    answered_centre: Vec<f64>,
+    /// [`RewardFunction::with_trend_penalty`]'s κ (0: off).
+    trend_penalty: f64,
 }
 
 impl RewardFunction {
@@ -264,7 +270,22 @@ impl RewardFunction {
         };
         let support_box = range(&|_| true);
         let answered_box = range(&|i| s.weights[i] != 0.0);
-        Some(RewardFunction { inv_lengthscales: inv, scaled, weights, offset: s.offset, slopes, support_box, answered_box, clamp_box: None })
+        let slope_cov = if slopes.is_empty() { Vec::new() } else { (0..d * d).map(|k| s.linear_slope_cov[(k / d) * MAX_OUTCOME_DIM + k % d]).collect() };
+        let named: Vec<usize> = (0..n).filter(|&i| s.weights[i] != 0.0).collect();
+        let answered_centre = if named.is_empty() { Vec::new() } else { (0..d).map(|j| named.iter().map(|&i| s.support[i][j]).sum::<f64>() / named.len() as f64).collect() };
+        Some(RewardFunction {
+            inv_lengthscales: inv,
+            scaled,
+            weights,
+            offset: s.offset,
+            slopes,
+            support_box,
+            answered_box,
+            clamp_box: None,
+            slope_cov,
+            answered_centre,
+            trend_penalty: 0.0,
+        })
     }
 
     /// The same R̄, but an outcome outside the box of the support's outcomes (per dimension
@@ -293,6 +314,18 @@ impl RewardFunction {
         self
     }
 
+    /// The same R̄ less `kappa` posterior standard deviations of the trend's part of
+    /// R̄(o) − R̄(ō), ō the mean of the answered outcomes (`learner.model_trend_penalty`):
+    /// `R̄(o) − κ √((o − ō)ᵀ Σ_c (o − ō))`, with Σ_c the slopes' Laplace posterior covariance.
+    /// A trend that few answers support (a wide Σ_c along it) then moves the policies only as
+    /// far as its mean outweighs its doubt; with many answers Σ_c shrinks and R̄ is what is
+    /// left. Applied after the box (an outcome is penalised at the point it is scored at).
+    /// Without a linear term, an answered outcome or with κ = 0: unchanged.
+    pub fn with_trend_penalty(mut self, kappa: f64) -> Self {
+        self.trend_penalty = kappa;
+        self
+    }
+
     pub fn eval(&self, o: &[f64]) -> f64 {
         if let Some(bounds) = &self.clamp_box {
             let mut clamped = [0.0; MAX_OUTCOME_DIM];
@@ -300,9 +333,24 @@ impl RewardFunction {
             for (j, (slot, x)) in clamped[..d].iter_mut().zip(o).enumerate() {
                 *slot = bounds.get(j).map_or(*x, |&(lo, hi)| x.clamp(lo, hi));
             }
-            return self.eval_unbounded(&clamped[..d]);
+            return self.eval_unbounded(&clamped[..d]) - self.trend_doubt(&clamped[..d]);
         }
-        self.eval_unbounded(o)
+        self.eval_unbounded(o) - self.trend_doubt(o)
+    }
+
+    /// κ √((o − ō)ᵀ Σ_c (o − ō)), 0 when the penalty is off or has nothing to act on.
+    fn trend_doubt(&self, o: &[f64]) -> f64 {
+        let d = self.answered_centre.len();
+        if self.trend_penalty == 0.0 || d == 0 || self.slope_cov.len() != d * d || o.len() < d {
+            return 0.0;
+        }
+        let mut q = 0.0;
+        for i in 0..d {
+            for j in 0..d {
+                q += (o[i] - self.answered_centre[i]) * self.slope_cov[i * d + j] * (o[j] - self.answered_centre[j]);
+            }
+        }
+        self.trend_penalty * q.max(0.0).sqrt()
     }
 
     fn eval_unbounded(&self, o: &[f64]) -> f64 {
@@ -478,6 +526,7 @@ pub fn fill_surrogate(s: &mut Surrogate, table: &RewardTable, true_reward: bool,
         s.sigma_f = table.kernel_sigma_f;
         s.lengthscales = table.kernel_lengthscales;
         s.linear_slopes = table.linear_slopes;
+        s.linear_slope_cov = table.linear_slope_cov;
         s.offset = 0.0;
         s.support[..n].copy_from_slice(&table.support[..n]);
         s.weights[..n].copy_from_slice(&table.weights[..n]);
@@ -638,6 +687,41 @@ mod tests {
         s.weights[..4].fill(0.0);
         let none = RewardFunction::from_surrogate(s).unwrap();
         assert_eq!(none.clone().within_answers().eval(&[0.25, 15.0]).to_bits(), none.eval(&[0.25, 15.0]).to_bits());
+    }
+
+    /// `with_trend_penalty`: R̄ less κ √((o − ō)ᵀ Σ_c (o − ō)) with ō the answered outcomes'
+    /// mean and Σ_c from the surrogate's row-stride layout; zero at ō, off with κ = 0, applied
+    /// at the boxed point.
+    #[test]
+    fn the_trend_penalty_is_kappa_posterior_stds_from_the_answered_centre() {
+        let mut d = Dataset::boxed_zeroed();
+        let s = &mut d.surrogate;
+        (s.kind, s.outcome_len, s.n_support, s.sigma_f, s.offset) = (SurrogateKind::PreferenceMean as u32, 2, 3, 1.0, 0.0);
+        s.lengthscales[..2].copy_from_slice(&[0.5, 1.0]);
+        for (i, (o, w)) in [([0.2, 6.0], 0.4), ([0.4, 8.0], -0.4), ([0.5, 20.0], 0.0)].into_iter().enumerate() {
+            s.support[i][..2].copy_from_slice(&o);
+            s.weights[i] = w;
+        }
+        s.linear_slopes[..2].copy_from_slice(&[-0.7, 0.3]);
+        // Σ_c = [[0.04, 0.01], [0.01, 0.09]] at row stride MAX_OUTCOME_DIM.
+        (s.linear_slope_cov[0], s.linear_slope_cov[1], s.linear_slope_cov[MAX_OUTCOME_DIM], s.linear_slope_cov[MAX_OUTCOME_DIM + 1]) = (0.04, 0.01, 0.01, 0.09);
+        let plain = RewardFunction::from_surrogate(s).unwrap();
+        let kappa = 2.0;
+        let doubt = |o: [f64; 2]| {
+            let (a, b) = (o[0] - 0.3, o[1] - 7.0);
+            kappa * (0.04 * a * a + 0.02 * a * b + 0.09 * b * b).sqrt()
+        };
+        let penalised = plain.clone().with_trend_penalty(kappa);
+        for o in [[0.3, 7.0], [0.0, 5.0], [1.0, 9.5]] {
+            let want = plain.eval(&o) - doubt(o);
+            assert!((penalised.eval(&o) - want).abs() < 1e-12, "{o:?}: {} vs {want}", penalised.eval(&o));
+        }
+        assert_eq!(penalised.eval(&[0.3, 7.0]).to_bits(), plain.eval(&[0.3, 7.0]).to_bits());
+        assert_eq!(plain.clone().with_trend_penalty(0.0).eval(&[1.0, 9.5]).to_bits(), plain.eval(&[1.0, 9.5]).to_bits());
+        // Boxed: scored (and penalised) at the nearest point of the answered box.
+        let boxed = plain.clone().within_answers().with_trend_penalty(kappa);
+        let want = plain.eval(&[0.4, 8.0]) - doubt([0.4, 8.0]);
+        assert!((boxed.eval(&[0.9, 15.0]) - want).abs() < 1e-12);
     }
 
     #[test]

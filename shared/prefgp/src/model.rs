@@ -325,6 +325,39 @@ impl PreferenceGp {
             .collect()
     }
 
+    /// The Laplace posterior covariance of the linear term's slopes c (row-major `D × D`; empty
+    /// without a linear term). With `f = g + X c`, `c ~ N(0, diag(w²))`, the slopes' covariance
+    /// with the compared differences is `q_d,k = w_d² (x_{v_k,d} − x_{u_k,d})`, so by the same
+    /// algebra as [`Self::predict`]'s variance
+    /// `Σ_c = diag(w²) − (L⁻¹ Λ^½ q_d)ᵀ (L⁻¹ Λ^½ q_e)`. `(o − o′)ᵀ Σ_c (o − o′)` is the posterior
+    /// variance of the trend's part of `R̄(o) − R̄(o′)`: how far the answers pin the direction
+    /// the trend would move an outcome.
+    pub fn linear_slope_covariance(&self) -> Vec<f64> {
+        let dim = self.dim;
+        if self.kernel.linear_sq.is_empty() {
+            return Vec::new();
+        }
+        let m = self.state.m;
+        let columns: Vec<Vec<f64>> = (0..dim)
+            .map(|d| {
+                let w2 = self.kernel.linear_sq[d];
+                let mut q: Vec<f64> = self.pairs[..m].iter().map(|&(v, u)| w2 * (self.x[v * dim + d] - self.x[u * dim + d])).collect();
+                if m > 0 {
+                    self.whiten(&mut q);
+                }
+                q
+            })
+            .collect();
+        let mut cov = vec![0.0; dim * dim];
+        for d in 0..dim {
+            for e in 0..dim {
+                let prior = if d == e { self.kernel.linear_sq[d] } else { 0.0 };
+                cov[d * dim + e] = prior - dot(&columns[d], &columns[e]);
+            }
+        }
+        cov
+    }
+
     /// `∇_r ln p(r | D)` at `r_MAP` (length `N`), i.e. `Aᵀ(∇_g ln p(D|g) − α)`; zero at the MAP.
     pub fn map_gradient(&self) -> Vec<f64> {
         let mut out = vec![0.0; self.num_outcomes()];

@@ -686,6 +686,43 @@ fn the_linear_ceiling_bounds_every_slope_scale() {
     ));
 }
 
+/// `linear_slope_covariance`: with the SE part switched off (σ_f → 0) the kernel is the
+/// linear one alone, and the posterior variance of R̄(o) − R̄(o′) from `predict_pair` equals
+/// (o − o′)ᵀ Σ_c (o − o′); Σ_c is symmetric, positive definite and below its prior diag(w²),
+/// and more answers shrink it.
+#[test]
+fn the_slope_covariance_is_the_trend_part_of_the_pair_variance() {
+    let utility = |x: &[f64]| 2.0 * x[0] - 0.5 * x[1];
+    let mut few = Vec::new();
+    for (m, seed) in [(20, 12), (200, 13)] {
+        let (mut gp, _, mut rng) = synthetic(2, 40, m, &utility, seed);
+        let h = gp.hyper().clone();
+        gp.set_hyper(PreferenceHyper { sigma_f: 1e-7, linear: vec![1.5, 0.8], ..h }).unwrap();
+        gp.fit().unwrap();
+        let cov = gp.linear_slope_covariance();
+        assert_eq!(cov.len(), 4);
+        assert!((cov[1] - cov[2]).abs() <= 1e-12 * cov[0].abs(), "{cov:?}");
+        assert!(cov[0] > 0.0 && cov[3] > 0.0 && cov[0] * cov[3] > cov[1] * cov[2], "{cov:?}");
+        assert!(cov[0] < 1.5 * 1.5 && cov[3] < 0.8 * 0.8, "{cov:?}");
+        for _ in 0..10 {
+            let (a, b): ([f64; 2], [f64; 2]) = (rng.random(), rng.random());
+            let (_, c) = gp.predict_pair(&a, &b).unwrap();
+            let pair = c[0][0] + c[1][1] - 2.0 * c[0][1];
+            let d = [a[0] - b[0], a[1] - b[1]];
+            let trend = d[0] * d[0] * cov[0] + 2.0 * d[0] * d[1] * cov[1] + d[1] * d[1] * cov[3];
+            assert!((pair - trend).abs() <= 1e-8 * trend.max(1e-12) + 1e-12, "m = {m}: {pair} vs {trend}");
+        }
+        if m == 20 {
+            few = cov;
+        } else {
+            assert!(cov[0] < 0.5 * few[0] && cov[3] < 0.5 * few[3], "200 answers: {cov:?}, 20: {few:?}");
+        }
+    }
+    // Without a linear term: empty.
+    let (gp, _, _) = synthetic(2, 10, 10, &utility, 14);
+    assert!(gp.linear_slope_covariance().is_empty());
+}
+
 /// `answer_information_with_trend`: with no trend it is bit-identical to
 /// `answer_information_against`; with one it is the closed form at the widened variance; and
 /// after a fit that prunes a weak dimension's slope, the trend makes a pair that contrasts only

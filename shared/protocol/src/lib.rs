@@ -360,6 +360,10 @@ pub struct RewardTable {
     /// Slopes c_d of the preference kernel's linear term, if it has one (`orm.linear_kernel`):
     /// R̄(o) above plus Σ_d c_d o_d. All 0 without one.
     pub linear_slopes: [f64; MAX_OUTCOME_DIM],
+    /// The slopes' Laplace posterior covariance Σ_c, row-major with row stride
+    /// `MAX_OUTCOME_DIM` (entry (d, e) at `d · MAX_OUTCOME_DIM + e`): how firmly the answers pin
+    /// the trend. All 0 without a linear term.
+    pub linear_slope_cov: [f64; MAX_OUTCOME_DIM * MAX_OUTCOME_DIM],
     /// Number of entries of [`RewardTable::kernel_lengthscales`]; 0 if `weights` is not filled
     /// (the true-reward reference, a model without preferences).
     pub outcome_len: u32,
@@ -521,6 +525,8 @@ pub struct Surrogate {
     pub offset: f64,
     /// Slopes c_d of the linear term (`RewardTable::linear_slopes`): R̄ adds Σ_d c_d o_d.
     pub linear_slopes: [f64; MAX_OUTCOME_DIM],
+    /// Their posterior covariance (`RewardTable::linear_slope_cov`, the same layout).
+    pub linear_slope_cov: [f64; MAX_OUTCOME_DIM * MAX_OUTCOME_DIM],
     pub support: [[f64; MAX_OUTCOME_DIM]; MAX_OUTCOMES],
     pub weights: [f64; MAX_OUTCOMES],
     pub forward: [ForwardModel; MAX_OPTIONS],

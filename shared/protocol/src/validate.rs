@@ -235,6 +235,7 @@ impl Validator {
             positive(T, "kernel_sigma_f", &[m.kernel_sigma_f])?;
             positive(T, "kernel_lengthscales", &m.kernel_lengthscales[..d])?;
             finite(T, "linear_slopes", &m.linear_slopes[..d])?;
+            finite(T, "linear_slope_cov", &m.linear_slope_cov)?;
         }
         Ok(())
     }
@@ -270,6 +271,7 @@ impl Validator {
             }
             finite(T, "surrogate.weights", &g.weights[..ns])?;
             finite(T, "surrogate.linear_slopes", &g.linear_slopes[..d])?;
+            finite(T, "surrogate.linear_slope_cov", &g.linear_slope_cov)?;
         }
         for f in &g.forward {
             let nf = len_le(T, "surrogate.forward.n_features", f.n_features as u64, MAX_FORWARD_FEATURES)?;
