@@ -2,8 +2,14 @@
 //! points.
 //!
 //! ```text
-//! cargo run -p prefhrl-gp --example gp_fit -- TRAIN.csv QUERY.csv
+//! cargo run -p prefhrl-gp --example gp_fit -- [--relevance ml-ii|bic|loo] TRAIN.csv QUERY.csv
 //! ```
+//!
+//! `--relevance bic` (or `loo`) fits with the opt-in [`Relevance::Prune`]: ML-II, then inputs
+//! switched off one at a time while the BIC (or the leave-one-out log predictive probability)
+//! does not get worse ([`PruneOptions`], otherwise default); it also prints ML-II's optimum
+//! before the pruning and each tried switch. The default (`ml-ii`) is
+//! [`HyperFitOptions::default`] alone, whose output is unchanged by the flag's existence.
 //!
 //! `TRAIN.csv`: header row, then rows `x_0,…,x_{D−1},y`. `QUERY.csv`: header row, then rows
 //! `x_0,…,x_{D−1}` (an extra last column is ignored). Blank lines and `#` lines are skipped.
@@ -17,7 +23,7 @@ use std::fmt;
 use std::process::ExitCode;
 use std::time::Instant;
 
-use prefhrl_gp::{GpConfig, GpRegression, Hyper, HyperFitOptions, PredictScratch};
+use prefhrl_gp::{GpConfig, GpRegression, Hyper, HyperFitOptions, PredictScratch, PruneCriterion, PruneOptions, Relevance};
 use rand::SeedableRng;
 
 #[derive(Debug)]
@@ -94,8 +100,19 @@ fn read_csv(path: &str, accept: Option<&[usize]>) -> Result<Table, CsvError> {
 }
 
 fn run(args: &[String]) -> Result<(), String> {
+    const USAGE: &str = "usage: gp_fit [--relevance ml-ii|bic|loo] TRAIN.csv QUERY.csv";
+    let prune = |criterion| Relevance::Prune(PruneOptions { criterion, ..PruneOptions::default() });
+    let (relevance, args) = match args {
+        [flag, value, rest @ ..] if flag == "--relevance" => match value.as_str() {
+            "ml-ii" => (Relevance::MlII, rest),
+            "bic" => (prune(PruneCriterion::Bic), rest),
+            "loo" => (prune(PruneCriterion::Loo), rest),
+            other => return Err(format!("--relevance: expected ml-ii, bic or loo, got {other:?}; {USAGE}")),
+        },
+        _ => (Relevance::MlII, args),
+    };
     let [train_path, query_path] = args else {
-        return Err("usage: gp_fit TRAIN.csv QUERY.csv".into());
+        return Err(USAGE.into());
     };
     let train = read_csv(train_path, None).map_err(|e| e.to_string())?;
     if train.header.len() < 2 {
@@ -117,9 +134,46 @@ fn run(args: &[String]) -> Result<(), String> {
     let mut gp = GpRegression::from_data(d, hyper, GpConfig::default(), &x, &y).map_err(|e| format!("{train_path}: {e}"))?;
     let mut rng = rand::rngs::StdRng::seed_from_u64(0);
     let t_fit = Instant::now();
-    let rep = gp.fit_hyperparameters(&HyperFitOptions::default(), &mut rng).map_err(|e| format!("{train_path}: fit failed: {e}"))?;
+    let opts = HyperFitOptions { relevance, ..HyperFitOptions::default() };
+    let rep = gp.fit_hyperparameters(&opts, &mut rng).map_err(|e| format!("{train_path}: fit failed: {e}"))?;
     let fit_seconds = t_fit.elapsed().as_secs_f64();
     println!("# N = {n}, D = {d}");
+    let finite = |h: &Hyper| -> String {
+        let upper = &rep.bounds.lengthscales;
+        let on: Vec<String> = (0..d)
+            .filter(|&i| h.lengthscales[i] < upper[i].1 * (1.0 - 1e-9))
+            .map(|i| format!("{}={:.4}", train.header[i], h.lengthscales[i]))
+            .collect();
+        on.join(" ")
+    };
+    if let Some(p) = &rep.pruning {
+        let name = match p.criterion {
+            PruneCriterion::Bic => "bic",
+            PruneCriterion::Loo => "loo",
+        };
+        println!("# relevance = {name} (ML-II, then backward elimination of inputs by {name})");
+        println!("# ml-ii log marginal likelihood = {:.6}", p.ml_ii_log_marginal_likelihood);
+        println!("# ml-ii bic = {:.6}", p.ml_ii_bic);
+        println!("# ml-ii loo log predictive = {:.6}", p.ml_ii_loo);
+        println!("# ml-ii finite lengthscales = {}", finite(&p.ml_ii_hyper));
+        for s in &p.steps {
+            println!(
+                "# prune {} (lengthscale {:.4e}): log ML {:.6}, bic {:.6}, loo {:.6}, {} evaluations, {}",
+                train.header[s.input],
+                s.lengthscale,
+                s.log_marginal_likelihood,
+                s.bic,
+                s.loo,
+                s.evaluations,
+                if s.kept { "kept off" } else { "rejected" }
+            );
+        }
+        println!("# bic = {:.6}", p.bic);
+        println!("# loo log predictive = {:.6}", p.loo);
+    } else {
+        println!("# relevance = ml-ii");
+    }
+    println!("# finite lengthscales = {}", finite(&rep.hyper));
     println!("# sigma_f = {:.6e}", rep.hyper.sigma_f);
     println!("# sigma_n = {:.6e}", rep.hyper.sigma_n);
     for (i, l) in rep.hyper.lengthscales.iter().enumerate() {

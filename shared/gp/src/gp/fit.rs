@@ -132,6 +132,48 @@ pub struct HyperFitReport {
     pub restarts: Vec<RestartReport>,
     /// Bounds used.
     pub bounds: HyperBounds,
+    /// With [`Relevance::Prune`], what the pruning did (`None` with [`Relevance::MlII`]).
+    pub pruning: Option<PruneReport>,
+}
+
+/// What [`Relevance::Prune`] did after ML-II.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PruneReport {
+    /// The criterion used.
+    pub criterion: PruneCriterion,
+    /// ML-II's optimum (the best start's), where the pruning began.
+    pub ml_ii_hyper: Hyper,
+    /// Log marginal likelihood at `ml_ii_hyper`.
+    pub ml_ii_log_marginal_likelihood: f64,
+    /// BIC at `ml_ii_hyper` (see [`PruneCriterion::Bic`]).
+    pub ml_ii_bic: f64,
+    /// `L_LOO` at `ml_ii_hyper`.
+    pub ml_ii_loo: f64,
+    /// BIC of the installed model.
+    pub bic: f64,
+    /// `L_LOO` of the installed model.
+    pub loo: f64,
+    /// One entry per input tried, in the order tried.
+    pub steps: Vec<PruneStep>,
+}
+
+/// One tried switch of [`Relevance::Prune`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PruneStep {
+    /// The input switched off.
+    pub input: usize,
+    /// Its length-scale before the switch.
+    pub lengthscale: f64,
+    /// Log marginal likelihood of the refitted model (`−∞` if the refit failed).
+    pub log_marginal_likelihood: f64,
+    /// BIC of the refitted model.
+    pub bic: f64,
+    /// `L_LOO` of the refitted model.
+    pub loo: f64,
+    /// Objective evaluations of the refit.
+    pub evaluations: usize,
+    /// Whether the switch was kept.
+    pub kept: bool,
 }
 
 /// Box constraints `(lower, upper)` on the hyper-parameters (in natural, not log, units).
@@ -279,6 +321,63 @@ pub struct HyperFitOptions {
     /// With `bounds: None`, the upper length-scale bound in units of the input's range
     /// ([`HyperBounds::from_data_with_upper`]). Default `1e5`.
     pub lengthscale_upper: f64,
+    /// Which inputs the fitted model uses. Default [`Relevance::MlII`] (ML-II alone, the fit
+    /// before this option existed, bit for bit); [`Relevance::Prune`] switches inputs off after
+    /// it by a model-selection criterion (BIC by default).
+    pub relevance: Relevance,
+}
+
+/// How [`GpRegression::fit_hyperparameters`] decides which inputs the model uses.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Relevance {
+    /// ML-II alone: every length-scale is where the best start's optimum put it.
+    #[default]
+    MlII,
+    /// ML-II, then backward elimination of inputs by a model-selection criterion (see
+    /// [`PruneOptions`] and the module documentation).
+    Prune(PruneOptions),
+}
+
+/// The score by which [`Relevance::Prune`] compares the model with and without an input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PruneCriterion {
+    /// Schwarz's Bayesian information criterion on the ML-II fit,
+    /// `BIC = log p(y | X, θ̂) − (k/2) log N` with `k = 2 + #{d : ℓ_d < u_d}` (the
+    /// hyper-parameters of the inputs in the model): the large-`N` approximation of the log
+    /// evidence of a model structure with its hyper-parameters integrated out. Switching an
+    /// input off is kept when it costs less than `½ log N` of marginal likelihood.
+    #[default]
+    Bic,
+    /// The closed-form leave-one-out log predictive probability `L_LOO` of the ML-II fit
+    /// ([`super::LooPredictive`], GPML §5.4.2). On the data of `tests/data` it keeps every input
+    /// ML-II keeps (it is computed at hyper-parameters fitted to all points, so it shares
+    /// ML-II's preference); kept as an option for comparison.
+    Loo,
+}
+
+/// Options of [`Relevance::Prune`].
+///
+/// After ML-II, the inputs whose length-scale is below its upper bound `u_d` are visited from
+/// the least relevant (largest `ℓ_d / r_d`, recomputed after every kept switch) to the most.
+/// Each is *switched off* (`ℓ_d` pinned at `u_d`), the remaining hyper-parameters are refitted
+/// by ML-II from the current point (one L-BFGS run, the fit's optimiser options), and the
+/// switch is kept when the refitted model's `criterion` score is not lower than the current
+/// one's by more than `tolerance`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PruneOptions {
+    /// The score compared. Default [`PruneCriterion::Bic`].
+    pub criterion: PruneCriterion,
+    /// Stop after this many rejected switches in a row (the inputs left are more relevant by
+    /// their length-scales). Default 1; `usize::MAX` visits every input.
+    pub max_rejections: usize,
+    /// A switch is kept when `score(new) ≥ score(current) − tolerance` (nats). Default 0.
+    pub tolerance: f64,
+}
+
+impl Default for PruneOptions {
+    fn default() -> Self {
+        Self { criterion: PruneCriterion::Bic, max_rejections: 1, tolerance: 0.0 }
+    }
 }
 
 impl Default for HyperFitOptions {
@@ -292,6 +391,7 @@ impl Default for HyperFitOptions {
             start_box: None,
             random_starts: RandomStarts::StartBox,
             lengthscale_upper: 1e5,
+            relevance: Relevance::MlII,
         }
     }
 }
@@ -370,23 +470,7 @@ impl GpRegression {
                 clamp(param.encode(&Hyper::new(sigma_f, sigma_n, ls)?))
             };
             let start = param.decode(&theta0)?;
-            let this = &*self;
-            let objective = |theta: &[f64], g: &mut [f64]| -> f64 {
-                let Ok(h) = param.decode(theta) else {
-                    return f64::INFINITY;
-                };
-                match this.lml_at_in(&h, Some(g), &mut ws) {
-                    Ok(v) => {
-                        param.chain_gradient(&h, g);
-                        for gi in g.iter_mut() {
-                            *gi *= -scale;
-                        }
-                        -v * scale
-                    }
-                    Err(_) => f64::INFINITY,
-                }
-            };
-            match minimize(objective, &theta0, &lo, &hi, &opts.lbfgs) {
+            match self.ml_ii_run(param, &theta0, &lo, &hi, &opts.lbfgs, &mut ws) {
                 Ok(rep) => {
                     let lml = -rep.f / scale;
                     let h = param.decode(&rep.x)?;
@@ -412,12 +496,18 @@ impl GpRegression {
                 }),
             }
         }
-        let Some((best_restart, hyper, _)) = best else {
+        let Some((best_restart, mut hyper, mut lml)) = best else {
             let last = restarts
                 .last()
                 .and_then(|r| r.outcome.clone().err())
                 .unwrap_or_else(|| "no restart ran".into());
             return Err(GpError::FitFailed { restarts: opts.restarts, last });
+        };
+        let pruning = match opts.relevance {
+            Relevance::MlII => None,
+            Relevance::Prune(p) => {
+                Some(self.prune(&mut hyper, &mut lml, param, &bounds, (&lo, &hi), &opts.lbfgs, &p, &mut ws)?)
+            }
         };
         self.set_hyper(hyper.clone())?;
         Ok(HyperFitReport {
@@ -426,6 +516,165 @@ impl GpRegression {
             best_restart,
             restarts,
             bounds,
+            pruning,
+        })
+    }
+}
+
+impl GpRegression {
+    /// One L-BFGS run of ML-II from `theta0` within `[lo, hi]` (objective `−log p / N` in the
+    /// variables of `param`), with the `N × N` buffers of `ws`.
+    fn ml_ii_run(
+        &self,
+        param: LengthscaleParam,
+        theta0: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+        lbfgs: &LbfgsOptions,
+        ws: &mut LmlWorkspace,
+    ) -> Result<crate::optimize::LbfgsReport, crate::optimize::OptimizeError> {
+        let scale = 1.0 / self.len() as f64;
+        let objective = |theta: &[f64], g: &mut [f64]| -> f64 {
+            let Ok(h) = param.decode(theta) else {
+                return f64::INFINITY;
+            };
+            match self.lml_at_in(&h, Some(g), ws) {
+                Ok(v) => {
+                    param.chain_gradient(&h, g);
+                    for gi in g.iter_mut() {
+                        *gi *= -scale;
+                    }
+                    -v * scale
+                }
+                Err(_) => f64::INFINITY,
+            }
+        };
+        minimize(objective, theta0, lo, hi, lbfgs)
+    }
+
+    /// The number of inputs in the model (`ℓ_d` below its upper bound) and the BIC and
+    /// `L_LOO` of `h` (see [`PruneCriterion`]).
+    fn prune_scores(&self, h: &Hyper, lml: f64, bounds: &HyperBounds, ws: &mut LmlWorkspace) -> Result<(f64, f64), GpError> {
+        let on = (0..self.dim).filter(|&d| h.lengthscales[d] < bounds.lengthscales[d].1 * (1.0 - 1e-9)).count();
+        let bic = lml - 0.5 * (2 + on) as f64 * (self.len() as f64).ln();
+        let loo = self.loo_at_in(h, ws)?.log_predictive;
+        Ok((bic, loo))
+    }
+
+    /// Backward elimination of inputs ([`Relevance::Prune`]) from ML-II's optimum `hyper`
+    /// (log ML `lml`), both updated to the pruned model's.
+    ///
+    /// Step: among the inputs not yet tried whose `ℓ_d` is below its upper bound `u_d`, take the
+    /// one with the largest `ℓ_d / r_d` (the least relevant by its length-scale), pin
+    /// `ℓ_d = u_d` (lower = upper in the optimiser's box), refit the other hyper-parameters from
+    /// the current point, and keep the pin if the criterion's score did not drop by more than
+    /// the tolerance. At `u_d = 1e5 r_d` an input contributes the factor
+    /// `exp(−½ (x_d − x'_d)² / u_d²) ≥ 1 − 5·10⁻¹¹` to every kernel entry: "pinned there" is
+    /// "removed from the model".
+    #[allow(clippy::too_many_arguments)]
+    fn prune(
+        &self,
+        hyper: &mut Hyper,
+        lml: &mut f64,
+        param: LengthscaleParam,
+        bounds: &HyperBounds,
+        (lo, hi): (&[f64], &[f64]),
+        lbfgs: &LbfgsOptions,
+        opts: &PruneOptions,
+        ws: &mut LmlWorkspace,
+    ) -> Result<PruneReport, GpError> {
+        if !(opts.tolerance >= 0.0 && opts.tolerance.is_finite()) {
+            return Err(GpError::InvalidOption {
+                name: "relevance.tolerance",
+                reason: format!("must be finite and non-negative, got {}", opts.tolerance),
+            });
+        }
+        let n = self.len() as f64;
+        let mean = self.compute_mean();
+        let (_, ranges) = data_scales(&self.x, &self.y, self.dim, mean);
+        let ml_ii_hyper = hyper.clone();
+        let ml_ii_lml = *lml;
+        let (ml_ii_bic, ml_ii_loo) = self.prune_scores(hyper, *lml, bounds, ws)?;
+        let score = |bic: f64, loo: f64| match opts.criterion {
+            PruneCriterion::Bic => bic,
+            PruneCriterion::Loo => loo,
+        };
+        let (mut bic, mut loo) = (ml_ii_bic, ml_ii_loo);
+        let (mut lo, mut hi) = (lo.to_vec(), hi.to_vec());
+        let mut tried = vec![false; self.dim];
+        let mut steps = Vec::new();
+        let mut rejections = 0usize;
+        while rejections < opts.max_rejections {
+            let candidate = (0..self.dim)
+                .filter(|&d| !tried[d] && hyper.lengthscales[d] < bounds.lengthscales[d].1 * (1.0 - 1e-9))
+                .max_by(|&a, &b| (hyper.lengthscales[a] / ranges[a]).total_cmp(&(hyper.lengthscales[b] / ranges[b])));
+            let Some(d) = candidate else { break };
+            tried[d] = true;
+            let pinned = match param {
+                LengthscaleParam::Log => hi[d + 2],
+                LengthscaleParam::Inverse => lo[d + 2],
+            };
+            let (mut t_lo, mut t_hi) = (lo.clone(), hi.clone());
+            t_lo[d + 2] = pinned;
+            t_hi[d + 2] = pinned;
+            let mut theta0 = param.encode(hyper);
+            for (t, (&a, &b)) in theta0.iter_mut().zip(t_lo.iter().zip(&t_hi)) {
+                *t = t.clamp(a, b);
+            }
+            let refit = match self.ml_ii_run(param, &theta0, &t_lo, &t_hi, lbfgs, ws) {
+                Ok(rep) => {
+                    let h = param.decode(&rep.x)?;
+                    let new_lml = -rep.f * n;
+                    match self.prune_scores(&h, new_lml, bounds, ws) {
+                        Ok((b, l)) => Some((h, new_lml, b, l, rep.evaluations)),
+                        Err(_) => None,
+                    }
+                }
+                Err(_) => None,
+            };
+            let Some((h, new_lml, new_bic, new_loo, evaluations)) = refit else {
+                steps.push(PruneStep {
+                    input: d,
+                    lengthscale: hyper.lengthscales[d],
+                    log_marginal_likelihood: f64::NEG_INFINITY,
+                    bic: f64::NEG_INFINITY,
+                    loo: f64::NEG_INFINITY,
+                    evaluations: 0,
+                    kept: false,
+                });
+                rejections += 1;
+                continue;
+            };
+            let kept = score(new_bic, new_loo) >= score(bic, loo) - opts.tolerance;
+            steps.push(PruneStep {
+                input: d,
+                lengthscale: hyper.lengthscales[d],
+                log_marginal_likelihood: new_lml,
+                bic: new_bic,
+                loo: new_loo,
+                evaluations,
+                kept,
+            });
+            if kept {
+                *hyper = h;
+                *lml = new_lml;
+                (bic, loo) = (new_bic, new_loo);
+                lo = t_lo;
+                hi = t_hi;
+                rejections = 0;
+            } else {
+                rejections += 1;
+            }
+        }
+        Ok(PruneReport {
+            criterion: opts.criterion,
+            ml_ii_hyper,
+            ml_ii_log_marginal_likelihood: ml_ii_lml,
+            ml_ii_bic,
+            ml_ii_loo,
+            bic,
+            loo,
+            steps,
         })
     }
 }

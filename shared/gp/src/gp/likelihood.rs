@@ -133,6 +133,82 @@ impl GpRegression {
     }
 }
 
+/// Closed-form leave-one-out predictive distributions of the targets (GPML §5.4.2,
+/// Eqs. 5.10–5.12), from [`GpRegression::loo_at`].
+///
+/// With `K_y = K + diag(σ_n² + v_i)` (plus any jitter), `α = K_y⁻¹ (y − m)` and the prior mean
+/// `m` held fixed, the predictive distribution of `y_i` from the other `N − 1` targets is
+/// `N(μ_i, s_i²)` with
+///
+/// ```text
+/// μ_i  = y_i − α_i / [K_y⁻¹]_ii,        s_i² = 1 / [K_y⁻¹]_ii,
+/// log p(y_i | X, y_−i, θ) = −½ log s_i² − (y_i − μ_i)² / (2 s_i²) − ½ log 2π,
+/// L_LOO(θ) = Σ_i log p(y_i | X, y_−i, θ)
+/// ```
+///
+/// — exactly the prediction (mean, latent variance plus the point's own noise) of the model
+/// refitted without point `i` at the same `θ`, at the cost of one factorisation and one inverse.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LooPredictive {
+    /// `μ_i`, the predictive mean of `y_i` from the other targets.
+    pub mean: Vec<f64>,
+    /// `s_i²`, its predictive variance (including the noise of target `i`).
+    pub variance: Vec<f64>,
+    /// `L_LOO = Σ_i log p(y_i | X, y_−i, θ)`.
+    pub log_predictive: f64,
+}
+
+impl GpRegression {
+    /// [`LooPredictive`] at the current hyper-parameters.
+    pub fn loo(&self) -> Result<LooPredictive, GpError> {
+        self.loo_at(&self.hyper.clone())
+    }
+
+    /// [`LooPredictive`] at arbitrary hyper-parameters for the model's data and mean (jitter
+    /// escalated as in [`GpRegression::lml_at`]). `O(N³)`: one factor and one inverse.
+    pub fn loo_at(&self, hyper: &Hyper) -> Result<LooPredictive, GpError> {
+        self.loo_at_in(hyper, &mut LmlWorkspace::default())
+    }
+
+    /// [`GpRegression::loo_at`] with the `N × N` buffers of `ws`.
+    pub(crate) fn loo_at_in(&self, hyper: &Hyper, ws: &mut LmlWorkspace) -> Result<LooPredictive, GpError> {
+        hyper.validate()?;
+        if hyper.dim() != self.dim {
+            return Err(GpError::DimensionMismatch { what: "lengthscales", expected: self.dim, got: hyper.dim() });
+        }
+        let n = self.len();
+        if n == 0 {
+            return Err(GpError::EmptyData);
+        }
+        let kernel = SeArd::new(hyper.sigma_f, hyper.lengthscales.clone())?;
+        let k = ws.k.get(n, n);
+        kernel.gram_into_fast(&self.x, k.as_mut());
+        let s2n = hyper.sigma_n * hyper.sigma_n;
+        ws.diag.clear();
+        ws.diag.extend(self.noise.iter().map(|v| s2n + v));
+        let chol = CholeskyFactor::factor_into(k.as_ref(), &ws.diag, self.config.jitter, 0.0, ws.l.take(), &mut ws.mem)?;
+        let mean = self.compute_mean();
+        let mut alpha: Vec<f64> = self.y.iter().map(|y| y - mean).collect();
+        chol.solve_in_place(&mut alpha);
+        let inv = ws.p.get(n, n);
+        chol.inverse_into_with(inv.as_mut(), &mut ws.mem);
+        ws.l = Some(chol.into_storage());
+        let (mut mu, mut var) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        let mut total = 0.0;
+        for i in 0..n {
+            let kii = inv[(i, i)];
+            if !(kii.is_finite() && kii > 0.0) {
+                return Err(GpError::NotPositiveDefinite { jitter: 0.0 });
+            }
+            let r = alpha[i] / kii;
+            mu.push(self.y[i] - r);
+            var.push(1.0 / kii);
+            total += 0.5 * kii.ln() - 0.5 * r * r * kii - 0.5 * LN_2PI;
+        }
+        Ok(LooPredictive { mean: mu, variance: var, log_predictive: total })
+    }
+}
+
 /// A matrix buffer resized on demand (its entries are overwritten by every user).
 #[derive(Debug)]
 pub(crate) struct Buf(Mat<f64>);

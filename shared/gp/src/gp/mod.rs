@@ -44,7 +44,12 @@ use crate::cholesky::{CholeskyFactor, JitterPolicy};
 use crate::kernel::SeArd;
 use crate::GpError;
 
-pub use fit::{HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, RandomStarts, RestartReport};
+pub use fit::{
+    HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, PruneCriterion, PruneOptions, PruneReport, PruneStep, RandomStarts,
+    Relevance,
+    RestartReport,
+};
+pub use likelihood::LooPredictive;
 pub use hyper::Hyper;
 pub use predict::{PredictScratch, Prediction};
 
