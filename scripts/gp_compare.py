@@ -8,7 +8,9 @@ sides run one after the other (sklearn, ours, sklearn, ours, ...: A B A B), on t
   n_restarts_optimizer=2, normalize_y=False, random_state=0) -- 3 starts; fit time is the
   wall-clock time of .fit();
 * ours: the `gp_fit` example (3 starts, HyperFitOptions::default()); fit and predict times are
-  the ones it prints (wall clock inside the process, excluding CSV parsing).
+  the ones it prints (wall clock inside the process, excluding CSV parsing);
+* ours, BIC: the same example with `--relevance bic` (the opt-in Relevance::Prune: ML-II, then
+  inputs switched off by the BIC), run right after the default one (A B B' A B B').
 
 CPU seconds of the fit (less disturbed than wall clock on a loaded machine): sklearn,
 time.process_time() around .fit(); ours, the whole child process (resource.getrusage: CSV
@@ -65,9 +67,9 @@ def sklearn_side(train, query, fq, predict):
     return {"lml": float(gp.log_marginal_likelihood_value_), "rmse": rmse, "fit": fit_s, "cpu": fit_cpu, "predict": pred_s}
 
 
-def ours_side(binary, train_path, query_path, fq):
+def ours_side(binary, train_path, query_path, fq, extra=()):
     c0 = child_cpu()
-    out = subprocess.run([binary, train_path, query_path], check=True, capture_output=True, text=True).stdout
+    out = subprocess.run([binary, *extra, train_path, query_path], check=True, capture_output=True, text=True).stdout
     cpu = child_cpu() - c0
     info, rows = {}, []
     for line in out.splitlines():
@@ -87,6 +89,7 @@ def ours_side(binary, train_path, query_path, fq):
         "predict": float(info["predict seconds"].split()[0]),
         "predict_fast": float(info["predict fast seconds"].split()[0]),
         "fast_diff": info["predict fast max abs difference"],
+        "finite": info.get("finite lengthscales", "?"),
     }
 
 
@@ -100,7 +103,7 @@ def main():
     query_path = f"{args.data}/gp_query_1000.csv"
     query = np.loadtxt(query_path, delimiter=",", skiprows=1)
     fq = f_true(query)
-    results = {n: {"sk": [], "ours": []} for n in args.sizes}
+    results = {n: {"sk": [], "ours": [], "bic": []} for n in args.sizes}
     for r in range(args.rounds):
         for n in args.sizes:
             train_path = f"{args.data}/gp_train_{n}.csv"
@@ -109,23 +112,32 @@ def main():
             print(f"# round {r + 1} N={n} sklearn: {sk}", file=sys.stderr, flush=True)
             ours = ours_side(args.ours, train_path, query_path, fq)
             print(f"# round {r + 1} N={n} ours:    {ours}", file=sys.stderr, flush=True)
+            bic = ours_side(args.ours, train_path, query_path, fq, ("--relevance", "bic"))
+            print(f"# round {r + 1} N={n} ours, --relevance bic: {bic}", file=sys.stderr, flush=True)
             results[n]["sk"].append(sk)
             results[n]["ours"].append(ours)
+            results[n]["bic"].append(bic)
 
     print(f"scikit-learn {sklearn.__version__}, numpy {np.__version__}; {args.rounds} rounds A B A B; one thread\n")
     print("| N | sklearn log ML | sklearn RMSE vs f | sklearn fit (CPU) | ours log ML | ours RMSE vs f | ours fit (CPU) | ratio sklearn/ours wall (CPU) |")
     print("|---|---|---|---|---|---|---|---|")
-    for n in args.sizes:
-        sk, us = results[n]["sk"], results[n]["ours"]
+    for n, which in [(n, w) for n in args.sizes for w in ("ours", "bic")]:
+        sk, us = results[n]["sk"], results[n][which]
+        label = n if which == "ours" else f"{n}, ours `--relevance bic`"
         print(
-            f"| {n} | {span([s['lml'] for s in sk], lambda v: f'{v:.3f}')} "
-            f"| {span([s['rmse'] for s in sk], lambda v: f'{v:.4f}')} "
+            f"| {label} | {span([s['lml'] for s in sk], lambda v: f'{v:.4f}')} "
+            f"| {span([s['rmse'] for s in sk], lambda v: f'{v:.5f}')} "
             f"| {span([s['fit'] for s in sk], lambda v: f'{v:.2f} s')} ({span([s['cpu'] for s in sk], lambda v: f'{v:.2f} s')}) "
-            f"| {span([s['lml'] for s in us], lambda v: f'{v:.3f}')} "
-            f"| {span([s['rmse'] for s in us], lambda v: f'{v:.4f}')} "
+            f"| {span([s['lml'] for s in us], lambda v: f'{v:.4f}')} "
+            f"| {span([s['rmse'] for s in us], lambda v: f'{v:.5f}')} "
             f"| {span([s['fit'] for s in us], lambda v: f'{v:.3f} s')} ({span([s['cpu'] for s in us], lambda v: f'{v:.3f} s')}) "
             f"| {ratio_cell(sk, us)} |"
         )
+    print("\n| N | ours: finite length-scales (last round) | ours `--relevance bic`: finite length-scales |")
+    print("|---|---|---|")
+    for n in args.sizes:
+        print(f"| {n} | {results[n]['ours'][-1]['finite']} | {results[n]['bic'][-1]['finite']} |")
+    print()
     if 500 in results:
         sk, us = results[500]["sk"], results[500]["ours"]
         ratios = [a["predict"] / b["predict"] for a, b in zip(sk, us)]

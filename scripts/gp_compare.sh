@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # GP regression against scikit-learn (issue 18): our `gp_fit` example and scikit-learn's
 # GaussianProcessRegressor on the same files (shared/gp/tests/data, its README says how they
-# were made), in turn (A B A B), one thread each. Prints a Markdown table; the per-run figures
-# go to stderr.
+# were made), in turn (A B A B), one thread each; after each default run of ours, the same
+# example with `--relevance bic` (the opt-in pruning of inputs by the BIC after ML-II). Prints a
+# Markdown table with a row for each (and the length-scales each keeps finite); the per-run
+# figures go to stderr.
 #
 #   scripts/gp_compare.sh [ROUNDS] [N ...]        (default: 2 rounds, N = 100 500 1000)
 #

@@ -25,6 +25,35 @@
 //!    `ℓ_d = r_d`) from which the optimiser shortens the length-scales that matter, and the
 //!    others log-uniform in a start box of plausible models
 //!    ([`HyperBounds::start_box_from_data`]) rather than in the whole (very wide) bounds.
+//!
+//! # Which inputs the model uses: [`Relevance`] (opt-in pruning after ML-II)
+//!
+//! ML-II's best optimum can keep an irrelevant input at a large but finite length-scale
+//! (`ℓ_d ≈ 70–300 r_d` on that data): a small term fitted to the noise of the sample, which
+//! the marginal likelihood rewards by a fraction of a nat to a few nats and which predicts
+//! worse. Comparing the model with and without an input is model selection over *structures*
+//! (which inputs are in), for which ML-II's own objective — the likelihood at the best
+//! hyper-parameters — always prefers the larger model. [`Relevance::Prune`] therefore scores
+//! structures by Schwarz's criterion on the ML-II fit of each ([`PruneCriterion::Bic`]),
+//!
+//! ```text
+//! BIC(S) = log p(y | X, θ̂_S) − (|θ_S| / 2) log N,     |θ_S| = 2 + |S|,
+//! ```
+//!
+//! the large-`N` (Laplace) approximation of `log p(y | X, S)` with the hyper-parameters
+//! integrated out under a prior that is flat on the scale of their posterior: each parameter
+//! that must be pinned down by the data costs about `½ log N`, its Occam factor. The search is
+//! greedy backward elimination (each input tried once, least relevant first by `ℓ_d / r_d`;
+//! stop at the first rejection by default, see [`PruneOptions`]): a switch-off is kept when it
+//! costs less than `½ log N` of maximised marginal likelihood. Nothing in it refers to the data
+//! of `tests/data` (BIC is the criterion Duvenaud et al., ICML 2013, compare GP kernel
+//! structures by).
+//!
+//! The closed-form leave-one-out log predictive probability ([`super::LooPredictive`],
+//! GPML §5.4.2) is the other criterion offered ([`PruneCriterion::Loo`]). Measured on that data
+//! at N = 500 it sides with ML-II (`L_LOO` 436.83 at ML-II's optimum, 429.06 with the four
+//! inputs off): computed at hyper-parameters fitted to all `N` points, it is not out-of-sample
+//! for the hyper-parameters, and it keeps every input ML-II keeps.
 
 use rand::RngExt;
 
@@ -429,6 +458,14 @@ impl GpRegression {
         if opts.restarts == 0 {
             return Err(GpError::InvalidOption { name: "restarts", reason: "must be at least 1".into() });
         }
+        if let Relevance::Prune(p) = &opts.relevance
+            && !(p.tolerance >= 0.0 && p.tolerance.is_finite())
+        {
+            return Err(GpError::InvalidOption {
+                name: "relevance.tolerance",
+                reason: format!("must be finite and non-negative, got {}", p.tolerance),
+            });
+        }
         let mean = self.compute_mean();
         let bounds = match &opts.bounds {
             Some(b) => b.clone(),
@@ -583,12 +620,6 @@ impl GpRegression {
         opts: &PruneOptions,
         ws: &mut LmlWorkspace,
     ) -> Result<PruneReport, GpError> {
-        if !(opts.tolerance >= 0.0 && opts.tolerance.is_finite()) {
-            return Err(GpError::InvalidOption {
-                name: "relevance.tolerance",
-                reason: format!("must be finite and non-negative, got {}", opts.tolerance),
-            });
-        }
         let n = self.len() as f64;
         let mean = self.compute_mean();
         let (_, ranges) = data_scales(&self.x, &self.y, self.dim, mean);
@@ -721,6 +752,56 @@ mod tests {
                 assert!((fd - g[j]).abs() <= 1e-6 * (1.0 + fd.abs()), "{param:?} θ_{j}: analytic {} vs fd {fd}", g[j]);
             }
         }
+    }
+
+    /// Pruning on a small problem (`y = sin(2 x0) + noise`, x1 and x2 irrelevant): the model
+    /// installed is the one reported, every switched-off input sits at its upper bound, the
+    /// relevant input stays on, each kept switch did not lower the criterion's score, and a
+    /// negative tolerance is rejected. With `Relevance::MlII` there is no pruning report.
+    #[test]
+    fn pruning_switches_inputs_off_at_the_upper_bound_and_never_lowers_the_score() {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let (d, n) = (3, 60);
+        let x: Vec<f64> = (0..n * d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + 0.1 * rng.random_range(-1.7..1.7)).collect();
+        let start = Hyper::isotropic(d, 1.0, 0.1, 1.0).unwrap();
+        let plain = GpRegression::from_data(d, start, GpConfig::default(), &x, &y).unwrap();
+        let rep = plain.clone().fit_hyperparameters(&HyperFitOptions::default(), &mut rand::rngs::StdRng::seed_from_u64(0)).unwrap();
+        assert!(rep.pruning.is_none());
+        for criterion in [PruneCriterion::Bic, PruneCriterion::Loo] {
+            let mut gp = plain.clone();
+            let opts = HyperFitOptions {
+                relevance: Relevance::Prune(PruneOptions { criterion, max_rejections: usize::MAX, tolerance: 0.0 }),
+                ..HyperFitOptions::default()
+            };
+            let rep = gp.fit_hyperparameters(&opts, &mut rand::rngs::StdRng::seed_from_u64(0)).unwrap();
+            let p = rep.pruning.as_ref().unwrap();
+            assert_eq!(gp.hyper(), &rep.hyper);
+            assert!((gp.log_marginal_likelihood() - rep.log_marginal_likelihood).abs() < 1e-6 * n as f64);
+            assert!(rep.hyper.lengthscales[0] < 2.0, "{criterion:?}: x0 stays on: {:?}", rep.hyper);
+            let (mut bic, mut loo) = (p.ml_ii_bic, p.ml_ii_loo);
+            for s in &p.steps {
+                if s.kept {
+                    let u = rep.bounds.lengthscales[s.input].1;
+                    assert!((rep.hyper.lengthscales[s.input] / u - 1.0).abs() < 1e-12, "{criterion:?}: {s:?}");
+                    let (new, old) = match criterion {
+                        PruneCriterion::Bic => (s.bic, bic),
+                        PruneCriterion::Loo => (s.loo, loo),
+                    };
+                    assert!(new >= old, "{criterion:?}: kept a switch that lowered the score: {s:?}");
+                    (bic, loo) = (s.bic, s.loo);
+                }
+            }
+            assert_eq!((p.bic, p.loo), (bic, loo));
+            assert!(p.steps.iter().any(|s| s.input == 0 && !s.kept), "{criterion:?}: x0 tried and kept on: {:?}", p.steps);
+        }
+        let bad = HyperFitOptions {
+            relevance: Relevance::Prune(PruneOptions { tolerance: -1.0, ..PruneOptions::default() }),
+            ..HyperFitOptions::default()
+        };
+        let err = plain.clone().fit_hyperparameters(&bad, &mut rand::rngs::StdRng::seed_from_u64(0));
+        assert!(matches!(err, Err(GpError::InvalidOption { .. })), "{err:?}");
     }
 
     #[test]

@@ -247,6 +247,45 @@ mod tests {
     use super::*;
     use crate::gp::GpConfig;
 
+    /// The closed-form leave-one-out predictions equal, point by point, the prediction of the
+    /// model refitted without that point at the same hyper-parameters (posterior mean, latent
+    /// variance plus the point's noise `σ_n² + v_i`), on a small random problem with and
+    /// without per-target noise; `L_LOO` is the sum of the Gaussian log densities.
+    #[test]
+    fn closed_form_loo_equals_refitting_without_each_point() {
+        use rand::{RngExt, SeedableRng};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(7);
+        let (d, n) = (3, 25);
+        let x: Vec<f64> = (0..n * d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + r[1] * r[2] + 0.1 * rng.random_range(-1.0..1.0)).collect();
+        let extra: Vec<f64> = (0..n).map(|i| if i % 3 == 0 { rng.random_range(0.0..0.05) } else { 0.0 }).collect();
+        let h = Hyper::new(1.3, 0.15, vec![0.6, 1.4, 2.5]).unwrap();
+        for noisy in [false, true] {
+            let mut gp = GpRegression::from_data(d, h.clone(), GpConfig::default(), &x, &y).unwrap();
+            let v = if noisy { extra.clone() } else { vec![0.0; n] };
+            gp.set_targets_and_noise(&y, &v).unwrap();
+            assert_eq!(gp.factor().jitter(), 0.0, "the comparison needs the exact factor");
+            let loo = gp.loo().unwrap();
+            let mut total = 0.0;
+            for i in 0..n {
+                let keep = |j: &usize| *j != i;
+                let xi: Vec<f64> = (0..n).filter(keep).flat_map(|j| x[j * d..(j + 1) * d].to_vec()).collect();
+                let yi: Vec<f64> = (0..n).filter(keep).map(|j| y[j]).collect();
+                let vi: Vec<f64> = (0..n).filter(keep).map(|j| v[j]).collect();
+                let mut rest = GpRegression::from_data(d, h.clone(), GpConfig::default(), &xi, &yi).unwrap();
+                rest.set_targets_and_noise(&yi, &vi).unwrap();
+                let p = rest.predict(&x[i * d..(i + 1) * d]);
+                let var = p.variance + h.sigma_n * h.sigma_n + v[i];
+                assert!((loo.mean[i] - p.mean).abs() <= 1e-10 * (1.0 + p.mean.abs()), "noisy {noisy}, point {i}: mean {} vs {}", loo.mean[i], p.mean);
+                assert!((loo.variance[i] - var).abs() <= 1e-10 * var, "noisy {noisy}, point {i}: variance {} vs {var}", loo.variance[i]);
+                total += -0.5 * var.ln() - 0.5 * (y[i] - p.mean).powi(2) / var - 0.5 * LN_2PI;
+            }
+            assert!((loo.log_predictive - total).abs() <= 1e-9 * (1.0 + total.abs()), "noisy {noisy}: L_LOO {} vs {total}", loo.log_predictive);
+            let at = gp.loo_at(&Hyper::new(0.8, 0.3, vec![1.0, 1.0, 1.0]).unwrap()).unwrap();
+            assert!(at.log_predictive != loo.log_predictive, "loo_at uses its own hyper-parameters");
+        }
+    }
+
     /// Reusing the workspace gives the values and gradients of fresh buffers bit for bit, across
     /// hyper-parameters that need no jitter and one that does (a near-duplicate input with tiny
     /// noise), whatever the previous call left in the buffers.
