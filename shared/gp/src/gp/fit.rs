@@ -29,7 +29,7 @@
 //! # Which inputs the model uses: [`Relevance`] (opt-in pruning after ML-II)
 //!
 //! ML-II's best optimum can keep an irrelevant input at a large but finite length-scale
-//! (`ℓ_d ≈ 70–300 r_d` on that data): a small term fitted to the noise of the sample, which
+//! (`ℓ_d ≈ 70–1400 r_d` on that data): a small term fitted to the noise of the sample, which
 //! the marginal likelihood rewards by a fraction of a nat to a few nats and which predicts
 //! worse. Comparing the model with and without an input is model selection over *structures*
 //! (which inputs are in), for which ML-II's own objective — the likelihood at the best
