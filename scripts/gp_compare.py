@@ -133,11 +133,6 @@ def main():
             f"| {span([s['fit'] for s in us], lambda v: f'{v:.3f} s')} ({span([s['cpu'] for s in us], lambda v: f'{v:.3f} s')}) "
             f"| {ratio_cell(sk, us)} |"
         )
-    print("\n| N | ours: finite length-scales (last round) | ours `--relevance bic`: finite length-scales |")
-    print("|---|---|---|")
-    for n in args.sizes:
-        print(f"| {n} | {results[n]['ours'][-1]['finite']} | {results[n]['bic'][-1]['finite']} |")
-    print()
     if 500 in results:
         sk, us = results[500]["sk"], results[500]["ours"]
         ratios = [a["predict"] / b["predict"] for a, b in zip(sk, us)]
@@ -154,6 +149,11 @@ def main():
             f"{span([s['predict_fast'] * 1e3 for s in us], lambda v: f'{v:.1f} ms')} "
             f"| {span(ratios, lambda v: f'{v:.1f}×')} |"
         )
+
+    print("\n| N | ours: finite length-scales (last round) | ours `--relevance bic`: finite length-scales |")
+    print("|---|---|---|")
+    for n in args.sizes:
+        print(f"| {n} | {results[n]['ours'][-1]['finite']} | {results[n]['bic'][-1]['finite']} |")
 
 
 if __name__ == "__main__":
