@@ -25,6 +25,9 @@
 //! and the fit and prediction times as `# ` comment lines, then
 //! writes CSV `x_0,…,x_{D−1},mean,std` for the queries to stdout. Malformed input is reported
 //! as `FILE:LINE:COLUMN: message` with a non-zero exit status.
+//! `--relevance bic` (before the file names) fits with the opt-in [`Relevance::Prune`]
+//! instead (ML-II, then inputs switched off by the BIC; `loo` for leave-one-out
+//! cross-validation as the criterion) and prints each tried switch.
 
 pub mod cholesky;
 mod error;
