@@ -25,6 +25,9 @@
 //! and the fit and prediction times as `# ` comment lines, then
 //! writes CSV `x_0,…,x_{D−1},mean,std` for the queries to stdout. Malformed input is reported
 //! as `FILE:LINE:COLUMN: message` with a non-zero exit status.
+//! `--relevance bic` (before the file names) fits with the opt-in [`Relevance::Prune`]
+//! instead (ML-II, then inputs switched off by the BIC; `loo` for leave-one-out
+//! cross-validation as the criterion) and prints each tried switch.
 
 pub mod cholesky;
 mod error;
@@ -36,8 +39,8 @@ pub mod ucb;
 pub use cholesky::{CholeskyFactor, JitterPolicy};
 pub use error::GpError;
 pub use gp::{
-    GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, MeanFunction, RandomStarts, Prediction,
-    PredictScratch, RestartReport,
+    GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, LooPredictive, PruneCriterion, PruneOptions,
+    MeanFunction, Prediction, PredictScratch, PruneReport, PruneStep, RandomStarts, Relevance, RestartReport,
 };
 pub use kernel::{SeArd, exp_nonpositive, exp_nonpositive_fma};
 pub use optimize::{LbfgsOptions, LbfgsReport, OptimizeError, Termination, minimize};

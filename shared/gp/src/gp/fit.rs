@@ -25,6 +25,35 @@
 //!    `ℓ_d = r_d`) from which the optimiser shortens the length-scales that matter, and the
 //!    others log-uniform in a start box of plausible models
 //!    ([`HyperBounds::start_box_from_data`]) rather than in the whole (very wide) bounds.
+//!
+//! # Which inputs the model uses: [`Relevance`] (opt-in pruning after ML-II)
+//!
+//! ML-II's best optimum can keep an irrelevant input at a large but finite length-scale
+//! (`ℓ_d ≈ 70–1400 r_d` on that data): a small term fitted to the noise of the sample, which
+//! the marginal likelihood rewards by a fraction of a nat to a few nats and which predicts
+//! worse. Comparing the model with and without an input is model selection over *structures*
+//! (which inputs are in), for which ML-II's own objective — the likelihood at the best
+//! hyper-parameters — always prefers the larger model. [`Relevance::Prune`] therefore scores
+//! structures by Schwarz's criterion on the ML-II fit of each ([`PruneCriterion::Bic`]),
+//!
+//! ```text
+//! BIC(S) = log p(y | X, θ̂_S) − (|θ_S| / 2) log N,     |θ_S| = 2 + |S|,
+//! ```
+//!
+//! the large-`N` (Laplace) approximation of `log p(y | X, S)` with the hyper-parameters
+//! integrated out under a prior that is flat on the scale of their posterior: each parameter
+//! that must be pinned down by the data costs about `½ log N`, its Occam factor. The search is
+//! greedy backward elimination (each input tried once, least relevant first by `ℓ_d / r_d`;
+//! stop at the first rejection by default, see [`PruneOptions`]): a switch-off is kept when it
+//! costs less than `½ log N` of maximised marginal likelihood. Nothing in it refers to the data
+//! of `tests/data` (BIC is the criterion Duvenaud et al., ICML 2013, compare GP kernel
+//! structures by).
+//!
+//! The closed-form leave-one-out log predictive probability ([`super::LooPredictive`],
+//! GPML §5.4.2) is the other criterion offered ([`PruneCriterion::Loo`]). Measured on that data
+//! at N = 500 it sides with ML-II (`L_LOO` 436.83 at ML-II's optimum, 429.06 with the four
+//! inputs off): computed at hyper-parameters fitted to all `N` points, it is not out-of-sample
+//! for the hyper-parameters, and it keeps every input ML-II keeps.
 
 use rand::RngExt;
 
@@ -132,6 +161,48 @@ pub struct HyperFitReport {
     pub restarts: Vec<RestartReport>,
     /// Bounds used.
     pub bounds: HyperBounds,
+    /// With [`Relevance::Prune`], what the pruning did (`None` with [`Relevance::MlII`]).
+    pub pruning: Option<PruneReport>,
+}
+
+/// What [`Relevance::Prune`] did after ML-II.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PruneReport {
+    /// The criterion used.
+    pub criterion: PruneCriterion,
+    /// ML-II's optimum (the best start's), where the pruning began.
+    pub ml_ii_hyper: Hyper,
+    /// Log marginal likelihood at `ml_ii_hyper`.
+    pub ml_ii_log_marginal_likelihood: f64,
+    /// BIC at `ml_ii_hyper` (see [`PruneCriterion::Bic`]).
+    pub ml_ii_bic: f64,
+    /// `L_LOO` at `ml_ii_hyper`.
+    pub ml_ii_loo: f64,
+    /// BIC of the installed model.
+    pub bic: f64,
+    /// `L_LOO` of the installed model.
+    pub loo: f64,
+    /// One entry per input tried, in the order tried.
+    pub steps: Vec<PruneStep>,
+}
+
+/// One tried switch of [`Relevance::Prune`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct PruneStep {
+    /// The input switched off.
+    pub input: usize,
+    /// Its length-scale before the switch.
+    pub lengthscale: f64,
+    /// Log marginal likelihood of the refitted model (`−∞` if the refit failed).
+    pub log_marginal_likelihood: f64,
+    /// BIC of the refitted model.
+    pub bic: f64,
+    /// `L_LOO` of the refitted model.
+    pub loo: f64,
+    /// Objective evaluations of the refit.
+    pub evaluations: usize,
+    /// Whether the switch was kept.
+    pub kept: bool,
 }
 
 /// Box constraints `(lower, upper)` on the hyper-parameters (in natural, not log, units).
@@ -279,6 +350,63 @@ pub struct HyperFitOptions {
     /// With `bounds: None`, the upper length-scale bound in units of the input's range
     /// ([`HyperBounds::from_data_with_upper`]). Default `1e5`.
     pub lengthscale_upper: f64,
+    /// Which inputs the fitted model uses. Default [`Relevance::MlII`] (ML-II alone, the fit
+    /// before this option existed, bit for bit); [`Relevance::Prune`] switches inputs off after
+    /// it by a model-selection criterion (BIC by default).
+    pub relevance: Relevance,
+}
+
+/// How [`GpRegression::fit_hyperparameters`] decides which inputs the model uses.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub enum Relevance {
+    /// ML-II alone: every length-scale is where the best start's optimum put it.
+    #[default]
+    MlII,
+    /// ML-II, then backward elimination of inputs by a model-selection criterion (see
+    /// [`PruneOptions`] and the module documentation).
+    Prune(PruneOptions),
+}
+
+/// The score by which [`Relevance::Prune`] compares the model with and without an input.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PruneCriterion {
+    /// Schwarz's Bayesian information criterion on the ML-II fit,
+    /// `BIC = log p(y | X, θ̂) − (k/2) log N` with `k = 2 + #{d : ℓ_d < u_d}` (the
+    /// hyper-parameters of the inputs in the model): the large-`N` approximation of the log
+    /// evidence of a model structure with its hyper-parameters integrated out. Switching an
+    /// input off is kept when it costs less than `½ log N` of marginal likelihood.
+    #[default]
+    Bic,
+    /// The closed-form leave-one-out log predictive probability `L_LOO` of the ML-II fit
+    /// ([`super::LooPredictive`], GPML §5.4.2). On the data of `tests/data` it keeps every input
+    /// ML-II keeps (it is computed at hyper-parameters fitted to all points, so it shares
+    /// ML-II's preference); kept as an option for comparison.
+    Loo,
+}
+
+/// Options of [`Relevance::Prune`].
+///
+/// After ML-II, the inputs whose length-scale is below its upper bound `u_d` are visited from
+/// the least relevant (largest `ℓ_d / r_d`, recomputed after every kept switch) to the most.
+/// Each is *switched off* (`ℓ_d` pinned at `u_d`), the remaining hyper-parameters are refitted
+/// by ML-II from the current point (one L-BFGS run, the fit's optimiser options), and the
+/// switch is kept when the refitted model's `criterion` score is not lower than the current
+/// one's by more than `tolerance`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PruneOptions {
+    /// The score compared. Default [`PruneCriterion::Bic`].
+    pub criterion: PruneCriterion,
+    /// Stop after this many rejected switches in a row (the inputs left are more relevant by
+    /// their length-scales). Default 1; `usize::MAX` visits every input.
+    pub max_rejections: usize,
+    /// A switch is kept when `score(new) ≥ score(current) − tolerance` (nats). Default 0.
+    pub tolerance: f64,
+}
+
+impl Default for PruneOptions {
+    fn default() -> Self {
+        Self { criterion: PruneCriterion::Bic, max_rejections: 1, tolerance: 0.0 }
+    }
 }
 
 impl Default for HyperFitOptions {
@@ -292,6 +420,7 @@ impl Default for HyperFitOptions {
             start_box: None,
             random_starts: RandomStarts::StartBox,
             lengthscale_upper: 1e5,
+            relevance: Relevance::MlII,
         }
     }
 }
@@ -328,6 +457,14 @@ impl GpRegression {
         }
         if opts.restarts == 0 {
             return Err(GpError::InvalidOption { name: "restarts", reason: "must be at least 1".into() });
+        }
+        if let Relevance::Prune(p) = &opts.relevance
+            && !(p.tolerance >= 0.0 && p.tolerance.is_finite())
+        {
+            return Err(GpError::InvalidOption {
+                name: "relevance.tolerance",
+                reason: format!("must be finite and non-negative, got {}", p.tolerance),
+            });
         }
         let mean = self.compute_mean();
         let bounds = match &opts.bounds {
@@ -370,23 +507,7 @@ impl GpRegression {
                 clamp(param.encode(&Hyper::new(sigma_f, sigma_n, ls)?))
             };
             let start = param.decode(&theta0)?;
-            let this = &*self;
-            let objective = |theta: &[f64], g: &mut [f64]| -> f64 {
-                let Ok(h) = param.decode(theta) else {
-                    return f64::INFINITY;
-                };
-                match this.lml_at_in(&h, Some(g), &mut ws) {
-                    Ok(v) => {
-                        param.chain_gradient(&h, g);
-                        for gi in g.iter_mut() {
-                            *gi *= -scale;
-                        }
-                        -v * scale
-                    }
-                    Err(_) => f64::INFINITY,
-                }
-            };
-            match minimize(objective, &theta0, &lo, &hi, &opts.lbfgs) {
+            match self.ml_ii_run(param, &theta0, &lo, &hi, &opts.lbfgs, &mut ws) {
                 Ok(rep) => {
                     let lml = -rep.f / scale;
                     let h = param.decode(&rep.x)?;
@@ -412,12 +533,18 @@ impl GpRegression {
                 }),
             }
         }
-        let Some((best_restart, hyper, _)) = best else {
+        let Some((best_restart, mut hyper, mut lml)) = best else {
             let last = restarts
                 .last()
                 .and_then(|r| r.outcome.clone().err())
                 .unwrap_or_else(|| "no restart ran".into());
             return Err(GpError::FitFailed { restarts: opts.restarts, last });
+        };
+        let pruning = match opts.relevance {
+            Relevance::MlII => None,
+            Relevance::Prune(p) => {
+                Some(self.prune(&mut hyper, &mut lml, param, &bounds, (&lo, &hi), &opts.lbfgs, &p, &mut ws)?)
+            }
         };
         self.set_hyper(hyper.clone())?;
         Ok(HyperFitReport {
@@ -426,6 +553,159 @@ impl GpRegression {
             best_restart,
             restarts,
             bounds,
+            pruning,
+        })
+    }
+}
+
+impl GpRegression {
+    /// One L-BFGS run of ML-II from `theta0` within `[lo, hi]` (objective `−log p / N` in the
+    /// variables of `param`), with the `N × N` buffers of `ws`.
+    fn ml_ii_run(
+        &self,
+        param: LengthscaleParam,
+        theta0: &[f64],
+        lo: &[f64],
+        hi: &[f64],
+        lbfgs: &LbfgsOptions,
+        ws: &mut LmlWorkspace,
+    ) -> Result<crate::optimize::LbfgsReport, crate::optimize::OptimizeError> {
+        let scale = 1.0 / self.len() as f64;
+        let objective = |theta: &[f64], g: &mut [f64]| -> f64 {
+            let Ok(h) = param.decode(theta) else {
+                return f64::INFINITY;
+            };
+            match self.lml_at_in(&h, Some(g), ws) {
+                Ok(v) => {
+                    param.chain_gradient(&h, g);
+                    for gi in g.iter_mut() {
+                        *gi *= -scale;
+                    }
+                    -v * scale
+                }
+                Err(_) => f64::INFINITY,
+            }
+        };
+        minimize(objective, theta0, lo, hi, lbfgs)
+    }
+
+    /// The number of inputs in the model (`ℓ_d` below its upper bound) and the BIC and
+    /// `L_LOO` of `h` (see [`PruneCriterion`]).
+    fn prune_scores(&self, h: &Hyper, lml: f64, bounds: &HyperBounds, ws: &mut LmlWorkspace) -> Result<(f64, f64), GpError> {
+        let on = (0..self.dim).filter(|&d| h.lengthscales[d] < bounds.lengthscales[d].1 * (1.0 - 1e-9)).count();
+        let bic = lml - 0.5 * (2 + on) as f64 * (self.len() as f64).ln();
+        let loo = self.loo_at_in(h, ws)?.log_predictive;
+        Ok((bic, loo))
+    }
+
+    /// Backward elimination of inputs ([`Relevance::Prune`]) from ML-II's optimum `hyper`
+    /// (log ML `lml`), both updated to the pruned model's.
+    ///
+    /// Step: among the inputs not yet tried whose `ℓ_d` is below its upper bound `u_d`, take the
+    /// one with the largest `ℓ_d / r_d` (the least relevant by its length-scale), pin
+    /// `ℓ_d = u_d` (lower = upper in the optimiser's box), refit the other hyper-parameters from
+    /// the current point, and keep the pin if the criterion's score did not drop by more than
+    /// the tolerance. At `u_d = 1e5 r_d` an input contributes the factor
+    /// `exp(−½ (x_d − x'_d)² / u_d²) ≥ 1 − 5·10⁻¹¹` to every kernel entry: "pinned there" is
+    /// "removed from the model".
+    #[allow(clippy::too_many_arguments)]
+    fn prune(
+        &self,
+        hyper: &mut Hyper,
+        lml: &mut f64,
+        param: LengthscaleParam,
+        bounds: &HyperBounds,
+        (lo, hi): (&[f64], &[f64]),
+        lbfgs: &LbfgsOptions,
+        opts: &PruneOptions,
+        ws: &mut LmlWorkspace,
+    ) -> Result<PruneReport, GpError> {
+        let n = self.len() as f64;
+        let mean = self.compute_mean();
+        let (_, ranges) = data_scales(&self.x, &self.y, self.dim, mean);
+        let ml_ii_hyper = hyper.clone();
+        let ml_ii_lml = *lml;
+        let (ml_ii_bic, ml_ii_loo) = self.prune_scores(hyper, *lml, bounds, ws)?;
+        let score = |bic: f64, loo: f64| match opts.criterion {
+            PruneCriterion::Bic => bic,
+            PruneCriterion::Loo => loo,
+        };
+        let (mut bic, mut loo) = (ml_ii_bic, ml_ii_loo);
+        let (mut lo, mut hi) = (lo.to_vec(), hi.to_vec());
+        let mut tried = vec![false; self.dim];
+        let mut steps = Vec::new();
+        let mut rejections = 0usize;
+        while rejections < opts.max_rejections {
+            let candidate = (0..self.dim)
+                .filter(|&d| !tried[d] && hyper.lengthscales[d] < bounds.lengthscales[d].1 * (1.0 - 1e-9))
+                .max_by(|&a, &b| (hyper.lengthscales[a] / ranges[a]).total_cmp(&(hyper.lengthscales[b] / ranges[b])));
+            let Some(d) = candidate else { break };
+            tried[d] = true;
+            let pinned = match param {
+                LengthscaleParam::Log => hi[d + 2],
+                LengthscaleParam::Inverse => lo[d + 2],
+            };
+            let (mut t_lo, mut t_hi) = (lo.clone(), hi.clone());
+            t_lo[d + 2] = pinned;
+            t_hi[d + 2] = pinned;
+            let mut theta0 = param.encode(hyper);
+            for (t, (&a, &b)) in theta0.iter_mut().zip(t_lo.iter().zip(&t_hi)) {
+                *t = t.clamp(a, b);
+            }
+            let refit = match self.ml_ii_run(param, &theta0, &t_lo, &t_hi, lbfgs, ws) {
+                Ok(rep) => {
+                    let h = param.decode(&rep.x)?;
+                    let new_lml = -rep.f * n;
+                    match self.prune_scores(&h, new_lml, bounds, ws) {
+                        Ok((b, l)) => Some((h, new_lml, b, l, rep.evaluations)),
+                        Err(_) => None,
+                    }
+                }
+                Err(_) => None,
+            };
+            let Some((h, new_lml, new_bic, new_loo, evaluations)) = refit else {
+                steps.push(PruneStep {
+                    input: d,
+                    lengthscale: hyper.lengthscales[d],
+                    log_marginal_likelihood: f64::NEG_INFINITY,
+                    bic: f64::NEG_INFINITY,
+                    loo: f64::NEG_INFINITY,
+                    evaluations: 0,
+                    kept: false,
+                });
+                rejections += 1;
+                continue;
+            };
+            let kept = score(new_bic, new_loo) >= score(bic, loo) - opts.tolerance;
+            steps.push(PruneStep {
+                input: d,
+                lengthscale: hyper.lengthscales[d],
+                log_marginal_likelihood: new_lml,
+                bic: new_bic,
+                loo: new_loo,
+                evaluations,
+                kept,
+            });
+            if kept {
+                *hyper = h;
+                *lml = new_lml;
+                (bic, loo) = (new_bic, new_loo);
+                lo = t_lo;
+                hi = t_hi;
+                rejections = 0;
+            } else {
+                rejections += 1;
+            }
+        }
+        Ok(PruneReport {
+            criterion: opts.criterion,
+            ml_ii_hyper,
+            ml_ii_log_marginal_likelihood: ml_ii_lml,
+            ml_ii_bic,
+            ml_ii_loo,
+            bic,
+            loo,
+            steps,
         })
     }
 }
@@ -472,6 +752,56 @@ mod tests {
                 assert!((fd - g[j]).abs() <= 1e-6 * (1.0 + fd.abs()), "{param:?} θ_{j}: analytic {} vs fd {fd}", g[j]);
             }
         }
+    }
+
+    /// Pruning on a small problem (`y = sin(2 x0) + noise`, x1 and x2 irrelevant): the model
+    /// installed is the one reported, every switched-off input sits at its upper bound, the
+    /// relevant input stays on, each kept switch did not lower the criterion's score, and a
+    /// negative tolerance is rejected. With `Relevance::MlII` there is no pruning report.
+    #[test]
+    fn pruning_switches_inputs_off_at_the_upper_bound_and_never_lowers_the_score() {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let (d, n) = (3, 60);
+        let x: Vec<f64> = (0..n * d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + 0.1 * rng.random_range(-1.7..1.7)).collect();
+        let start = Hyper::isotropic(d, 1.0, 0.1, 1.0).unwrap();
+        let plain = GpRegression::from_data(d, start, GpConfig::default(), &x, &y).unwrap();
+        let rep = plain.clone().fit_hyperparameters(&HyperFitOptions::default(), &mut rand::rngs::StdRng::seed_from_u64(0)).unwrap();
+        assert!(rep.pruning.is_none());
+        for criterion in [PruneCriterion::Bic, PruneCriterion::Loo] {
+            let mut gp = plain.clone();
+            let opts = HyperFitOptions {
+                relevance: Relevance::Prune(PruneOptions { criterion, max_rejections: usize::MAX, tolerance: 0.0 }),
+                ..HyperFitOptions::default()
+            };
+            let rep = gp.fit_hyperparameters(&opts, &mut rand::rngs::StdRng::seed_from_u64(0)).unwrap();
+            let p = rep.pruning.as_ref().unwrap();
+            assert_eq!(gp.hyper(), &rep.hyper);
+            assert!((gp.log_marginal_likelihood() - rep.log_marginal_likelihood).abs() < 1e-6 * n as f64);
+            assert!(rep.hyper.lengthscales[0] < 2.0, "{criterion:?}: x0 stays on: {:?}", rep.hyper);
+            let (mut bic, mut loo) = (p.ml_ii_bic, p.ml_ii_loo);
+            for s in &p.steps {
+                if s.kept {
+                    let u = rep.bounds.lengthscales[s.input].1;
+                    assert!((rep.hyper.lengthscales[s.input] / u - 1.0).abs() < 1e-12, "{criterion:?}: {s:?}");
+                    let (new, old) = match criterion {
+                        PruneCriterion::Bic => (s.bic, bic),
+                        PruneCriterion::Loo => (s.loo, loo),
+                    };
+                    assert!(new >= old, "{criterion:?}: kept a switch that lowered the score: {s:?}");
+                    (bic, loo) = (s.bic, s.loo);
+                }
+            }
+            assert_eq!((p.bic, p.loo), (bic, loo));
+            assert!(p.steps.iter().any(|s| s.input == 0 && !s.kept), "{criterion:?}: x0 tried and kept on: {:?}", p.steps);
+        }
+        let bad = HyperFitOptions {
+            relevance: Relevance::Prune(PruneOptions { tolerance: -1.0, ..PruneOptions::default() }),
+            ..HyperFitOptions::default()
+        };
+        let err = plain.clone().fit_hyperparameters(&bad, &mut rand::rngs::StdRng::seed_from_u64(0));
+        assert!(matches!(err, Err(GpError::InvalidOption { .. })), "{err:?}");
     }
 
     #[test]
