@@ -293,9 +293,9 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     }
     let mut c = load("levers/person_lambda_0.3.toml");
     assert_eq!((c.run.rollouts, c.orm.max_queries), (500, 40));
-    let lambda03 = load("ball_throw_lambda_0.3.toml");
+    let lambda03 = load("levers/stop15_lambda_0.3.toml");
     (c.run.rollouts, c.orm.max_queries) = (lambda03.run.rollouts, lambda03.orm.max_queries);
-    same(&c, &lambda03, "levers/person_lambda_0.3.toml against ball_throw_lambda_0.3.toml");
+    same(&c, &lambda03, "levers/person_lambda_0.3.toml against levers/stop15_lambda_0.3.toml");
     let mut c = load("levers/person_paced.toml");
     assert_eq!((c.orm.max_queries, c.orm.pace_queries), (40, true));
     (c.orm.max_queries, c.orm.pace_queries) = (default.orm.max_queries, default.orm.pace_queries);
@@ -315,9 +315,9 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         ("levers/seen.toml", "ball_throw.toml", Seen, Any),
         ("levers/person_paced_seen.toml", "levers/person_paced.toml", Seen, Any),
         ("levers/person_paced_bootstrap_seen.toml", "levers/person_paced_bootstrap.toml", Seen, Any),
-        ("levers/lambda_0.3_answered.toml", "ball_throw_lambda_0.3.toml", Answered, Seen),
-        ("levers/lambda_0.5_answered.toml", "ball_throw_lambda_0.5.toml", Answered, Seen),
-        ("levers/lambda_0.9_answered.toml", "ball_throw_lambda_0.9.toml", Answered, Seen),
+        ("levers/lambda_0.3_answered.toml", "levers/stop15_lambda_0.3.toml", Answered, Seen),
+        ("levers/lambda_0.5_answered.toml", "levers/stop15_lambda_0.5.toml", Answered, Seen),
+        ("levers/lambda_0.9_answered.toml", "levers/stop15_lambda_0.9.toml", Answered, Seen),
         ("levers/person_lambda_0.3_answered.toml", "levers/person_lambda_0.3.toml", Answered, Seen),
         ("levers/person_paced_answered.toml", "levers/person_paced_seen.toml", Answered, Seen),
     ] {
@@ -382,19 +382,53 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     same(&c, &load("levers/ballistic.toml"), "levers/ballistic_true_reward.toml against levers/ballistic.toml");
     // Stop 14's λ configs are kept as levers/stop14_lambda_*; stop 15's are those with the
     // ballistic model, the ceiling and the default's reward-model bounds.
-    for base in ["levers/stop14_lambda_0.3", "levers/stop14_lambda_0.5", "levers/stop14_lambda_0.9", "ball_throw_person"] {
-        let name = base.trim_start_matches("levers/stop14_").trim_start_matches("ball_throw_");
+    for base in ["levers/stop14_lambda_0.3", "levers/stop14_lambda_0.5", "levers/stop14_lambda_0.9", "levers/stop15_person"] {
+        let name = base.trim_start_matches("levers/stop14_").trim_start_matches("levers/stop15_");
         let lever = format!("levers/ballistic_cap_{name}.toml");
         let mut c = load(&lever);
         assert_eq!((c.gating.forward_model, &c.learner.max_std_per_dim), (ForwardModelKind::Ballistic, &cap));
         (c.gating.forward_model, c.learner.max_std_per_dim) = (ForwardModelKind::Quadratic, Vec::new());
         same(&c, &load(&format!("{base}.toml")), &lever);
         if name.starts_with("lambda") {
-            let mut c = load(&format!("ball_throw_{name}.toml"));
+            let mut c = load(&format!("levers/stop15_{name}.toml"));
             assert_eq!((c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor, c.learner.model_outcomes), ([0.2, 1.0], 3.0, ModelOutcomes::Seen));
             (c.orm.lengthscale_span_bounds, c.orm.linear_slope_floor, c.learner.model_outcomes) = ([0.05, 1.0], stop14.orm.linear_slope_floor, ModelOutcomes::Any);
-            same(&c, &load(&lever), &format!("ball_throw_{name}.toml against {lever}"));
+            same(&c, &load(&lever), &format!("levers/stop15_{name}.toml against {lever}"));
         }
+    }
+    // Session 16's few-answer settings (issue 12): (config or lever, its base, and the lever's
+    // orm.linear_slope_ceiling, orm.query_outside_answers, learner.model_outcomes,
+    // learner.model_outcome_margin, learner.model_trend_penalty).
+    let few: [(&str, &str, f64, f64, ModelOutcomes, f64, f64); 19] = [
+        ("ball_throw_lambda_0.3", "levers/stop15_lambda_0.3", 30.0, 0.0, Seen, 0.0, 0.0),
+        ("ball_throw_lambda_0.5", "levers/stop15_lambda_0.5", 30.0, 0.0, Seen, 0.0, 0.0),
+        ("ball_throw_lambda_0.9", "levers/stop15_lambda_0.9", 30.0, 0.2, Answered, 0.25, 0.0),
+        ("ball_throw_person", "levers/person_paced_answered", 30.0, 0.0, Answered, 0.0, 0.0),
+        ("levers/lambda_0.3_ceiling10", "levers/stop15_lambda_0.3", 10.0, 0.0, Seen, 0.0, 0.0),
+        ("levers/lambda_0.9_ceiling10", "levers/stop15_lambda_0.9", 10.0, 0.0, Seen, 0.0, 0.0),
+        ("levers/lambda_0.9_ceiling30", "levers/stop15_lambda_0.9", 30.0, 0.0, Seen, 0.0, 0.0),
+        ("levers/lambda_0.9_outside_seen", "levers/lambda_0.9_ceiling30", 30.0, 0.25, Seen, 0.0, 0.0),
+        ("levers/lambda_0.9_margin_outside0.1", "ball_throw_lambda_0.9", 30.0, 0.1, Answered, 0.25, 0.0),
+        ("levers/lambda_0.9_margin0.5_outside0.25", "ball_throw_lambda_0.9", 30.0, 0.25, Answered, 0.5, 0.0),
+        ("levers/lambda_0.9_margin0.15_outside0.1", "ball_throw_lambda_0.9", 30.0, 0.1, Answered, 0.15, 0.0),
+        ("levers/lambda_0.9_trend_penalty1", "levers/lambda_0.9_ceiling30", 30.0, 0.0, Seen, 0.0, 1.0),
+        ("levers/lambda_0.9_trend_penalty2", "levers/lambda_0.9_ceiling30", 30.0, 0.0, Seen, 0.0, 2.0),
+        ("levers/lambda_0.9_margin_trend_penalty1", "ball_throw_lambda_0.9", 30.0, 0.2, Answered, 0.25, 1.0),
+        ("levers/lambda_0.3_margin", "ball_throw_lambda_0.3", 30.0, 0.2, Answered, 0.25, 0.0),
+        ("levers/lambda_0.5_margin", "ball_throw_lambda_0.5", 30.0, 0.2, Answered, 0.25, 0.0),
+        ("levers/person_seen_outside", "ball_throw_person", 30.0, 0.25, Seen, 0.0, 0.0),
+        ("levers/person_margin", "ball_throw_person", 30.0, 0.0, Answered, 0.25, 0.0),
+        ("levers/person_trend_penalty1", "ball_throw_person", 30.0, 0.0, Answered, 0.0, 1.0),
+    ];
+    for (name, base, ceiling, outside, outcomes, margin, penalty) in few {
+        let (config, base_file) = (format!("{name}.toml"), format!("{base}.toml"));
+        let mut c = load(&config);
+        let b = load(&base_file);
+        let fields = |c: &Config| (c.orm.linear_slope_ceiling, c.orm.query_outside_answers, c.learner.model_outcomes, c.learner.model_outcome_margin, c.learner.model_trend_penalty);
+        assert_eq!(fields(&c), (ceiling, outside, outcomes, margin, penalty), "{config}");
+        assert_ne!(fields(&c), fields(&b), "{config} and {base_file} do not differ");
+        (c.orm.linear_slope_ceiling, c.orm.query_outside_answers, c.learner.model_outcomes, c.learner.model_outcome_margin, c.learner.model_trend_penalty) = fields(&b);
+        same(&c, &b, &format!("{config} against {base_file}"));
     }
     let mut c = load("levers/warm_eta.toml");
     assert!(c.learner.model_warm_eta);
