@@ -27,6 +27,6 @@ pub use error::{RepsError, Result};
 pub use features::{ContextFeatures, FeatureMap, LinearFeatures, MAX_CENTRES, MAX_CONTEXT_DIM, MAX_FEATURES};
 pub use policy::{LinearGaussianPolicy, MAX_OMEGA_DIM};
 pub use update::{
-    CovarianceCorrection, EntropyBoundShape, RepsConfig, RepsReport, RepsWorkspace, Sample, ValueFeatures, fit_weighted_ml,
+    CovarianceCorrection, EntropyBoundShape, RepsConfig, RepsReport, RepsWorkspace, Sample, TemperatureSearch, ValueFeatures, fit_weighted_ml,
     kl_to_uniform, reps_dual, reps_update, reps_update_with, reps_update_with_features,
 };

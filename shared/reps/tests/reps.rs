@@ -3,7 +3,7 @@
 
 use prefhrl_reps::{
     ContextFeatures, CovarianceCorrection, EntropyBoundShape, FeatureMap, LinearFeatures, LinearGaussianPolicy, RepsConfig,
-    RepsError, Sample, ValueFeatures, fit_weighted_ml, kl_to_uniform, reps_dual, reps_update,
+    RepsError, Sample, TemperatureSearch, ValueFeatures, fit_weighted_ml, kl_to_uniform, reps_dual, reps_update,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -128,6 +128,77 @@ fn a_warm_started_temperature_meets_the_bound_in_fewer_evaluations() {
     let bad = RepsConfig { initial_eta_factor: 1.0, ..RepsConfig::default() };
     let (policy, samples) = problem(11, 50, 2, 10, 3, 1.0);
     assert!(matches!(reps_update(&policy, &samples, &bad), Err(RepsError::InvalidParameter { what: "initial_eta_factor", .. })));
+}
+
+/// The Newton temperature search reaches the optimum the bracketing search reaches: over ε,
+/// reward scales and problem sizes, both meet ε (1 − tol) ≤ KL ≤ ε and match the context
+/// features, their η agree to 0.2 % (the KL band is 1e-3 wide and dKL/d ln η is O(KL)), and
+/// the context features are matched (the same residual bound for both; the inner tolerance is
+/// in the whitened features), the updated policies' means (at the samples' contexts) and covariances agree to 1 % of the
+/// initial spread; the Newton search
+/// needs at most as many dual evaluations, and fewer when started at a nearby solution's η and ν
+/// (the model iterations' warm start), however far off the start.
+#[test]
+fn the_newton_temperature_search_reaches_the_bracketing_optimum() {
+    let mut newton_total = 0usize;
+    let mut bracket_total = 0usize;
+    for (seed, n, ds, m, dw, scale) in [(11u64, 400usize, 1usize, 10usize, 6usize, 1.0f64), (12, 1040, 1, 10, 6, 30.0), (13, 300, 2, 10, 3, 1e-3), (14, 60, 1, 5, 2, 1.0)] {
+        for &eps in &[0.2, 1.0, 2.0] {
+            let (policy, samples) = problem(seed, n, ds, m, dw, scale);
+            let bracket_cfg = RepsConfig { epsilon: eps, ..RepsConfig::default() };
+            let newton_cfg = RepsConfig { temperature_search: TemperatureSearch::Newton, ..bracket_cfg.clone() };
+            let b = reps_update(&policy, &samples, &bracket_cfg).unwrap();
+            let nw = reps_update(&policy, &samples, &newton_cfg).unwrap();
+            let what = format!("seed {seed}, ε {eps}");
+            for (name, r) in [("bracket", &b), ("newton", &nw)] {
+                assert!(r.kl <= eps * (1.0 + 1e-12) && r.kl >= eps * (1.0 - 1e-3), "{what}, {name}: KL {}", r.kl);
+                assert!(r.feature_residual < 1e-6, "{what}, {name}: feature residual {} (outer {} inner {})", r.feature_residual, r.outer_iterations, r.inner_iterations);
+            }
+            assert!((nw.eta_normalized / b.eta_normalized - 1.0).abs() < 2e-3, "{what}: η {} vs {}", nw.eta_normalized, b.eta_normalized);
+            let spread = policy.covariance().iter().step_by(dw + 1).fold(0.0f64, |a, v| a.max(v.sqrt()));
+            // The means at the samples' contexts (W itself is ill-determined where features are
+            // nearly collinear).
+            for smp in samples.iter().take(50) {
+                for (x, y) in nw.policy.mean(&smp.context).unwrap().iter().zip(b.policy.mean(&smp.context).unwrap()) {
+                    assert!((x - y).abs() < 1e-2 * spread, "{what}: mean {x} vs {y}");
+                }
+            }
+            for (x, y) in nw.policy.covariance().iter().zip(b.policy.covariance()) {
+                assert!((x - y).abs() < 1e-2 * spread * spread, "{what}: Σ {x} vs {y}");
+            }
+            assert!(nw.outer_iterations <= b.outer_iterations, "{what}: {} Newton evaluations, {} bracketing", nw.outer_iterations, b.outer_iterations);
+            // Warm: started at the solution of a perturbed problem (rewards × 1.1 + noise).
+            let mut r = rng(seed + 100);
+            let perturbed: Vec<Sample> = samples.iter().map(|s| Sample { reward: 1.1 * s.reward + 0.05 * scale * (r.random::<f64>() - 0.5), ..s.clone() }).collect();
+            let near = reps_update(&policy, &perturbed, &newton_cfg).unwrap();
+            for (start_eta, start_nu) in [(near.eta_normalized, near.nu_normalized.clone()), (near.eta_normalized * 1e3, vec![0.0; near.nu_normalized.len()]), (near.eta_normalized * 1e-4, near.nu_normalized.clone())] {
+                let warm_cfg = RepsConfig { initial_eta: Some(start_eta), initial_nu: Some(start_nu), ..newton_cfg.clone() };
+                let warm = reps_update(&policy, &samples, &warm_cfg).unwrap();
+                assert!(warm.kl <= eps * (1.0 + 1e-12) && warm.kl >= eps * (1.0 - 1e-3), "{what}, start {start_eta}: KL {}", warm.kl);
+                assert!(warm.feature_residual < 1e-6, "{what}: feature residual {}", warm.feature_residual);
+                assert!((warm.eta_normalized / b.eta_normalized - 1.0).abs() < 2e-3, "{what}, start {start_eta}: η {} vs {}", warm.eta_normalized, b.eta_normalized);
+            }
+            let warm_cfg = RepsConfig { initial_eta: Some(near.eta_normalized), initial_nu: Some(near.nu_normalized.clone()), ..newton_cfg.clone() };
+            let warm = reps_update(&policy, &samples, &warm_cfg).unwrap();
+            newton_total += warm.outer_iterations;
+            bracket_total += b.outer_iterations;
+        }
+    }
+    assert!(2 * newton_total <= bracket_total, "warm Newton {newton_total} evaluations, bracketing {bracket_total}");
+    let bad = RepsConfig { initial_nu: Some(vec![f64::NAN]), ..RepsConfig::default() };
+    let (policy, samples) = problem(11, 50, 2, 10, 3, 1.0);
+    assert!(matches!(reps_update(&policy, &samples, &bad), Err(RepsError::InvalidParameter { what: "initial_nu", .. })));
+}
+
+/// An unreachable bound (KL ≤ log N < ε) with the Newton search: as with bracketing, the search
+/// stops at small η with the bound inactive and KL ≤ ε.
+#[test]
+fn the_newton_search_reports_an_unreachable_bound_inactive() {
+    let (policy, samples) = problem(4, 5, 1, 3, 2, 1.0);
+    let cfg = RepsConfig { epsilon: 3.0, temperature_search: TemperatureSearch::Newton, ..RepsConfig::default() };
+    let rep = reps_update(&policy, &samples, &cfg).unwrap();
+    assert!(!rep.kl_bound_active);
+    assert!(rep.kl <= 3.0 && rep.kl <= (5.0f64).ln() + 1e-12);
 }
 
 #[test]

@@ -41,6 +41,23 @@ pub enum EntropyBoundShape {
     TowardsPrevious,
 }
 
+/// How the outer problem, the temperature η with KL(p_η‖q) = ε, is solved
+/// ([`super::temperature`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum TemperatureSearch {
+    /// Bracketing by steps doubling in log η, then Illinois regula falsi on
+    /// h(t) = ln KL(e^t) − ln ε (the paper update's search). Default.
+    #[default]
+    Bracket,
+    /// Safeguarded Newton on h(t) with the exact slope of the profile,
+    /// dKL*/dt = −Var_p^res(a/η) (the weighted variance of a_i/η left after regressing it on the
+    /// whitened value features z_i), aimed at the middle of the accepted band, each inner solve
+    /// started from the first-order prediction du*/dt = −η Cov_p[z]⁻¹ Cov_p[z, a/η] of the
+    /// previous one. Same acceptance (ε (1 − tol) ≤ KL ≤ ε, the bracket end with KL ≤ ε
+    /// returned) and the same fall-back to bisection whenever a step would leave the bracket.
+    Newton,
+}
+
 /// Settings of [`super::reps_update`].
 #[derive(Debug, Clone, PartialEq)]
 pub struct RepsConfig {
@@ -97,6 +114,13 @@ pub struct RepsConfig {
     /// secant of the last two evaluations (1.5× its predicted distance to the root, at most
     /// doubled) instead of doubling. Default false.
     pub secant_in_band: bool,
+    /// How η is found. Default [`TemperatureSearch::Bracket`].
+    pub temperature_search: TemperatureSearch,
+    /// Where the inner problem of the first η evaluation starts: ν in the original value
+    /// features φ(s) and normalised-reward units (length K, e.g. `nu_normalized` of a previous
+    /// update on similar samples), projected onto the whitened directions kept
+    /// (u₀ = Λ^{1/2} Vᵀ ν₀). A ν of another length is ignored. Default `None`: ν₀ = 0.
+    pub initial_nu: Option<Vec<f64>>,
 }
 
 impl Default for RepsConfig {
@@ -120,6 +144,8 @@ impl Default for RepsConfig {
             initial_eta: None,
             initial_eta_factor: 2.0,
             secant_in_band: false,
+            temperature_search: TemperatureSearch::Bracket,
+            initial_nu: None,
         }
     }
 }
@@ -179,6 +205,11 @@ impl RepsConfig {
             && !(e > 0.0 && e.is_finite())
         {
             return bad("initial_eta", format!("{e} must be finite and > 0"));
+        }
+        if let Some(nu) = &self.initial_nu
+            && let Some(v) = nu.iter().find(|v| !v.is_finite())
+        {
+            return bad("initial_nu", format!("entry {v} must be finite"));
         }
         if !(self.initial_eta_factor > 1.0 && self.initial_eta_factor.is_finite()) {
             return bad("initial_eta_factor", format!("{} must be finite and > 1", self.initial_eta_factor));

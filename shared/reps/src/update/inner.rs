@@ -114,7 +114,7 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
 /// on any CPU. With AVX-512 and k ≤ 16 the k(k+1)/2 entries are packed into ⌈k(k+1)/16⌉ vector
 /// accumulators held in registers across all samples ([`accumulate_hessian_packed`]); otherwise
 /// whole rows, dispatched to an AVX2 build when the CPU has it.
-fn accumulate_hessian(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
+pub(super) fn accumulate_hessian(hess: &mut [f64], phi: &[f64], p: &[f64], k: usize) {
     #[cfg(target_arch = "x86_64")]
     {
         if (1..=16).contains(&k) && std::arch::is_x86_feature_detected!("avx512f") {

@@ -6,7 +6,7 @@
 //! * the value features φ(s) centred and whitened to their numerical rank (`whiten.rs`);
 //! * the inner problem min_ν g(η, ν) by damped Newton (`inner.rs`);
 //! * the outer problem, the temperature η with KL = ε, by bracketing and Illinois regula falsi
-//!   (`temperature.rs`);
+//!   or by safeguarded Newton on the profile's exact slope (`temperature.rs`);
 //! * the weighted ML fit of W and Σ_ω (`weighted_ml.rs`) with its covariance bias correction
 //!   (`correction.rs`), the entropy bound (`entropy.rs`) and the covariance floors
 //!   (`floors.rs`);
@@ -63,7 +63,7 @@ pub(crate) fn xorshift_values(mut state: u64) -> impl FnMut() -> f64 {
     }
 }
 
-pub use config::{CovarianceCorrection, EntropyBoundShape, RepsConfig, ValueFeatures};
+pub use config::{CovarianceCorrection, EntropyBoundShape, RepsConfig, TemperatureSearch, ValueFeatures};
 pub use dual::{kl_to_uniform, reps_dual};
 pub use report::RepsReport;
 pub use weighted_ml::fit_weighted_ml;
@@ -75,7 +75,7 @@ use crate::policy::LinearGaussianPolicy;
 
 use dual::{eval_weights, feature_mean, kl_of, normalize_rewards};
 use samples::{fill_design, fill_design_given, validate_samples};
-use temperature::solve_temperature;
+use temperature::{solve_temperature, solve_temperature_newton};
 use weighted_ml::weighted_ml_core;
 use whiten::{centre_value_features, whiten_value_features};
 
@@ -174,6 +174,13 @@ fn reps_update_design<F: FeatureMap + Clone>(
     }
     ws.hess.resize(kw * kw, 0.0);
     ws.step.resize(kw * kw, 0.0);
+    // A warm start of ν: u₀ = Λ^{1/2} Vᵀ ν₀ = Λ Tᵀ ν₀ (T = V Λ^{-1/2}), the least-squares
+    // solution of T u = ν₀.
+    if let Some(nu0) = cfg.initial_nu.as_deref().filter(|v| v.len() == k && kw > 0) {
+        for (j, (u, lam)) in ws.nu.iter_mut().zip(&ws.kept_eigenvalues).enumerate() {
+            *u = lam * (0..k).map(|a| ws.transform[a * kw + j] * nu0[a]).sum::<f64>();
+        }
+    }
 
     let eps = cfg.epsilon;
     let (eta_n, best, outer, inner_total) = if all_equal {
@@ -181,7 +188,10 @@ fn reps_update_design<F: FeatureMap + Clone>(
         ws.best_p.copy_from_slice(&ws.p);
         (cfg.eta_bounds.0, ev, 0, 0)
     } else {
-        let t = solve_temperature(cfg, kw, ws)?;
+        let t = match cfg.temperature_search {
+            TemperatureSearch::Bracket => solve_temperature(cfg, kw, ws)?,
+            TemperatureSearch::Newton => solve_temperature_newton(cfg, kw, ws)?,
+        };
         (t.eta_n, t.best, t.outer, t.inner)
     };
 

@@ -43,6 +43,7 @@ const WHITEN_REL: f64 = 1e-10;
 pub(super) fn whiten_value_features(n: usize, k: usize, ws: &mut RepsWorkspace) -> Result<usize> {
     ws.phi.clear();
     ws.transform.clear();
+    ws.kept_eigenvalues.clear();
     if k == 0 {
         return Ok(0);
     }
@@ -72,6 +73,7 @@ pub(super) fn whiten_value_features(n: usize, k: usize, ws: &mut RepsWorkspace) 
     let kept: Vec<usize> = (0..k).filter(|&j| lam[j] > WHITEN_REL * lmax).collect();
     let kw = kept.len();
     ws.transform.resize(k * kw, 0.0);
+    ws.kept_eigenvalues.extend(kept.iter().map(|&j| lam[j]));
     for a in 0..k {
         for (jj, &j) in kept.iter().enumerate() {
             ws.transform[a * kw + jj] = u[(a, j)] / lam[j].sqrt();

@@ -16,6 +16,13 @@ pub struct RepsWorkspace {
     pub(super) phi_t: Vec<f64>,
     /// Whitening map T, K × kw.
     pub(super) transform: Vec<f64>,
+    /// The eigenvalues λ_j of the kept whitening directions (length kw).
+    pub(super) kept_eigenvalues: Vec<f64>,
+    /// The Newton temperature search's scratch: Cov_p[z] (kw × kw) and its Cholesky factor,
+    /// Cov_p[z, x] and the regression coefficients β (length kw).
+    pub(super) slope_cov: Vec<f64>,
+    pub(super) slope_chol: Vec<f64>,
+    pub(super) slope_c: Vec<f64>,
     pub(super) a: Vec<f64>,
     pub(super) p: Vec<f64>,
     pub(super) p_trial: Vec<f64>,
