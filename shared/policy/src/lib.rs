@@ -8,6 +8,7 @@
 pub mod ballistic;
 pub mod initial;
 pub mod surrogate;
+pub mod tabulated;
 pub mod wire;
 
 pub use initial::{grasp_initial_policies, initial_policies};

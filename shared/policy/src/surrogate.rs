@@ -376,6 +376,34 @@ unsafe fn sum_2d_avx512(a: f64, b: f64, u: &[f64], v: &[f64], w: &[f64]) -> f64 
     sum_2d(a, b, u, v, w)
 }
 
+/// R̄'s parts as [`crate::tabulated`] reads them (2-D SE part only).
+pub(crate) struct RewardParts<'a> {
+    pub inv_lengthscales: &'a [f64],
+    /// `scaled[d][i]` = o_i,d / ℓ_d.
+    pub scaled: &'a [Vec<f64>],
+    /// β_i σ_f².
+    pub weights: &'a [f64],
+    pub offset: f64,
+    /// c_d of the linear term (empty: none).
+    pub slopes: &'a [f64],
+    /// Whether an outcome is scored at its nearest point of a box first.
+    pub bounded: bool,
+}
+
+impl RewardFunction {
+    /// The parts [`crate::tabulated::TabulatedReward`] tabulates.
+    pub(crate) fn parts(&self) -> RewardParts<'_> {
+        RewardParts {
+            inv_lengthscales: &self.inv_lengthscales,
+            scaled: &self.scaled,
+            weights: &self.weights,
+            offset: self.offset,
+            slopes: &self.slopes,
+            bounded: self.clamp_box.is_some(),
+        }
+    }
+}
+
 /// How a predicted outcome is scored: R̄ of the preference model, or the task's true reward
 /// (the true-reward reference).
 #[derive(Debug, Clone)]
@@ -406,16 +434,22 @@ pub fn ball_score(surrogate: &Surrogate, score: &OutcomeScore, params: &BallPara
 
 /// [`ball_score`] with the model of option k at context s already fitted ([`model_at`]).
 pub fn ball_score_with(model: &FittedModel, score: &OutcomeScore, params: &BallParams, k: usize, omega: &[f64], s: f64, phi: &mut Vec<f64>) -> Option<f64> {
-    let x = ball_model_input(params, k as u32, omega)?;
-    let mut c = [0.0; 3];
-    model.predict(&x, phi, &mut c)?;
-    let free = ContextFreeOutcome::new([c[0], c[1]], c[2].max(0.0)).ok()?;
-    let o = free.outcome_at(params, s).ok()?;
+    let o = ball_outcome_with(model, params, k, omega, s, phi)?;
     let r = match score {
         OutcomeScore::Preference(f) => f.eval(&o),
         OutcomeScore::TrueReward => true_reward(params, o),
     };
     r.is_finite().then_some(r)
+}
+
+/// The outcome o(ω, s) = (‖p_goal(s) − p̂_hit‖, v̂0) the fitted model of option k predicts for ω
+/// at context s (what [`ball_score_with`] scores); `None` where the model has no prediction.
+pub fn ball_outcome_with(model: &FittedModel, params: &BallParams, k: usize, omega: &[f64], s: f64, phi: &mut Vec<f64>) -> Option<[f64; 2]> {
+    let x = ball_model_input(params, k as u32, omega)?;
+    let mut c = [0.0; 3];
+    model.predict(&x, phi, &mut c)?;
+    let free = ContextFreeOutcome::new([c[0], c[1]], c[2].max(0.0)).ok()?;
+    free.outcome_at(params, s).ok()
 }
 
 /// The score of an observed outcome o (R̄(o), or R(o) for the true-reward reference).
