@@ -113,6 +113,8 @@ impl LearnerMachine {
                 params: config.ball_params(),
                 warm_eta_factor: config.learner.model_warm_eta.then_some(WARM_ETA_FACTOR),
                 outcome_box: config.learner.model_outcomes,
+                newton_dual: config.learner.model_dual == prefhrl_config::ModelDual::Newton,
+                reward_table: config.learner.model_reward == prefhrl_config::ModelReward::Table,
             }),
             model_all_contexts: config.learner.model_contexts == prefhrl_config::ModelContexts::All,
         })

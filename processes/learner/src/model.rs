@@ -25,7 +25,8 @@
 //! for the next real rollouts to correct the model.
 
 use prefhrl_ball::BallParams;
-use prefhrl_policy::surrogate::{FittedModel, OutcomeScore, ball_score_with, model_at};
+use prefhrl_policy::surrogate::{FittedModel, OutcomeScore, ball_outcome_with, ball_score_with, model_at};
+use prefhrl_policy::tabulated::TabulatedReward;
 use prefhrl_protocol::*;
 use prefhrl_reps::{FeatureMap, LinearGaussianPolicy, RepsConfig, RepsError, RepsWorkspace, Sample, reps_update_with_features};
 use rand::{Rng, RngExt};
@@ -50,6 +51,16 @@ pub struct ModelSearch {
     /// [`RewardFunction::within_support`]: prefhrl_policy::surrogate::RewardFunction::within_support
     /// [`RewardFunction::within_answers`]: prefhrl_policy::surrogate::RewardFunction::within_answers
     pub outcome_box: prefhrl_config::ModelOutcomes,
+    /// `learner.model_dual = "newton"`: every iteration's temperature by Newton steps
+    /// ([`prefhrl_reps::TemperatureSearch::Newton`]), each iteration after the first started at
+    /// the previous iteration's η and ν (normalised rewards: [`RepsConfig::initial_eta`],
+    /// [`RepsConfig::initial_nu`]); false: the paper update's bracketing search from η₀ and
+    /// ν = 0.
+    pub newton_dual: bool,
+    /// `learner.model_reward = "table"`: R̄ interpolated on a grid
+    /// ([`prefhrl_policy::tabulated::TabulatedReward`], one per option and update); false, or a
+    /// reward function it cannot tabulate: the exact kernel sum at every draw.
+    pub reward_table: bool,
 }
 
 /// Why an update fell back to the paper's single step.
@@ -88,6 +99,10 @@ impl ModelSearch {
             }),
             other => other,
         };
+        let mut table = match (&score, self.reward_table) {
+            (OutcomeScore::Preference(f), true) => TabulatedReward::new(f),
+            _ => None,
+        };
         if surrogate.forward.get(k).is_none_or(|f| !f.has_model()) {
             return Err(ModelError::NoForwardModel(k));
         }
@@ -104,6 +119,9 @@ impl ModelSearch {
         let mut models: Vec<Option<Option<FittedModel>>> = vec![None; contexts.len()];
         let mut reps = self.reps.clone();
         reps.secant_in_band |= self.warm_eta_factor.is_some();
+        if self.newton_dual {
+            reps.temperature_search = prefhrl_reps::TemperatureSearch::Newton;
+        }
         // The real samples first, then the model samples' slots, reused across the iterations
         // (no allocation per draw): `used` slots hold this iteration's samples.
         samples.extend_from_slice(real);
@@ -139,7 +157,11 @@ impl ModelSearch {
                     continue;
                 }
                 let Some(model) = models[i].get_or_insert_with(|| model_at(forward, s, &self.params)) else { continue };
-                if let Some(r) = ball_score_with(model, &score, &self.params, k, &slot.omega, s, &mut phi) {
+                let scored = match table.as_mut() {
+                    Some(t) => ball_outcome_with(model, &self.params, k, &slot.omega, s, &mut phi).map(|o| t.eval(&o)).filter(|r| r.is_finite()),
+                    None => ball_score_with(model, &score, &self.params, k, &slot.omega, s, &mut phi),
+                };
+                if let Some(r) = scored {
                     slot.reward = r;
                     design[used * f..(used + 1) * f].copy_from_slice(psi);
                     used += 1;
@@ -149,6 +171,10 @@ impl ModelSearch {
             if let Some(factor) = self.warm_eta_factor {
                 reps.initial_eta = Some(report.eta_normalized);
                 reps.initial_eta_factor = factor;
+            }
+            if self.newton_dual {
+                reps.initial_eta = Some(report.eta_normalized);
+                reps.initial_nu = Some(report.nu_normalized);
             }
             kl = report.kl;
             current = report.policy;
@@ -163,7 +189,7 @@ mod tests {
     use prefhrl_ball::{BallOption, throw};
     use prefhrl_config::Config;
     use prefhrl_policy::surrogate::{ThrowWindow, ball_model_input, fill_surrogate};
-    use rand::SeedableRng;
+    use rand::{RngExt, SeedableRng};
 
     /// Mean noise-free true reward of `n` throws of `policy` at each of `contexts`.
     fn expected_reward(policy: &LinearGaussianPolicy, contexts: &[f64], p: &BallParams, rng: &mut rand_chacha::ChaCha8Rng) -> f64 {
@@ -202,7 +228,7 @@ mod tests {
         let table = RewardTable::boxed_zeroed();
         fill_surrogate(&mut d.surrogate, &table, true, &[window.clone(), window], None);
         let reps = RepsConfig { epsilon: 1.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
-        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any };
+        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, newton_dual: false, reward_table: false };
         let mut ws = RepsWorkspace::new();
         let (improved, kl) = search.improve(&policy, 0, &[], &contexts, &d.surrogate, &mut rng, &mut ws).unwrap();
         assert!(kl <= 1.0 + 1e-3, "the last step's KL {kl} exceeds ε = 1");
@@ -211,11 +237,78 @@ mod tests {
         assert!(after > before + 0.5, "expected true reward {before:.3} -> {after:.3}");
     }
 
+    /// With a preference-model R̄ (an SE part on 150 support outcomes and a linear trend), the
+    /// fast settings — the Newton temperature search warm-started across the iterations and the
+    /// tabulated R̄ — give the same model iterations as the exact kernel sums and the bracketing
+    /// search, from the same random stream (bounds in the test's comments).
+    #[test]
+    fn the_fast_dual_and_the_tabulated_reward_give_the_same_iterations() {
+        let config = Config::default();
+        let p = config.ball_params();
+        let policy = prefhrl_policy::initial_policies(&config).unwrap().remove(0);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(6);
+        let contexts = [3.0, 3.5, 4.0, 4.5, 5.0];
+        let mut window = ThrowWindow::new(200);
+        let mut d = Dataset::boxed_zeroed();
+        let s = &mut d.surrogate;
+        (s.outcome_len, s.n_support, s.sigma_f) = (2, 150, 1.0);
+        s.lengthscales[..2].copy_from_slice(&[1.5, 3.0]);
+        s.linear_slopes[..2].copy_from_slice(&[-0.8, -0.05]);
+        for i in 0..200 {
+            let sc = contexts[i % contexts.len()];
+            let w = policy.sample(&[sc], &mut rng).unwrap();
+            let w6: [f64; 6] = std::array::from_fn(|j| w[j]);
+            let t = throw(&p, BallOption::Left, &w6, sc).unwrap();
+            let c = prefhrl_ball::ContextFreeOutcome::of_throw(&t);
+            window.push(sc, ball_model_input(&p, 0, &w).unwrap(), [c.p_hit[0], c.p_hit[1], c.v0]);
+            if i < 150 {
+                let o = c.outcome_at(&p, sc).unwrap();
+                s.support[i][..2].copy_from_slice(&o);
+                s.weights[i] = 0.3 * (rng.random::<f64>() - 0.5);
+            }
+        }
+        let table = RewardTable::boxed_zeroed();
+        let (support, weights, slopes) = (d.surrogate.support, d.surrogate.weights, d.surrogate.linear_slopes);
+        fill_surrogate(&mut d.surrogate, &table, false, &[window.clone(), window], None);
+        let s = &mut d.surrogate;
+        (s.kind, s.outcome_len, s.n_support, s.sigma_f) = (SurrogateKind::PreferenceMean as u32, 2, 150, 1.0);
+        s.lengthscales[..2].copy_from_slice(&[1.5, 3.0]);
+        (s.support, s.weights, s.linear_slopes) = (support, weights, slopes);
+        let reps = RepsConfig { epsilon: 2.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
+        let exact = ModelSearch { iterations: 1, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, newton_dual: false, reward_table: false };
+        let spread = policy.std_devs();
+        // (the largest |Δ mean| at the contexts in initial stds, the largest |std ratio − 1|).
+        let differ = |a: &ModelSearch, b: &ModelSearch| {
+            let run = |search: &ModelSearch| {
+                let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+                search.improve(&policy, 0, &[], &contexts, &d.surrogate, &mut r, &mut RepsWorkspace::new()).unwrap().0
+            };
+            let (x, y) = (run(a), run(b));
+            let dm = contexts.iter().flat_map(|&sc| x.mean(&[sc]).unwrap().into_iter().zip(y.mean(&[sc]).unwrap()).zip(spread.clone()).map(|((u, v), sd)| (u - v).abs() / sd).collect::<Vec<_>>()).fold(0.0, f64::max);
+            let ds = x.std_devs().iter().zip(y.std_devs()).map(|(u, v)| (u / v - 1.0).abs()).fold(0.0, f64::max);
+            (dm, ds, x)
+        };
+        let fast = |iterations| ModelSearch { iterations, newton_dual: true, reward_table: true, ..exact.clone() };
+        // One iteration: the same step to 1e-3 of a std.
+        let (dm, ds, one) = differ(&exact, &fast(1));
+        assert!(dm < 1e-3 && ds < 1e-3, "one iteration: mean {dm:.2e} stds, std {ds:.2e}");
+        let moved = policy.mean(&[4.0]).unwrap().iter().zip(one.mean(&[4.0]).unwrap()).zip(&spread).map(|((x, y), sd)| (x - y).abs() / sd).fold(0.0, f64::max);
+        assert!(moved > 0.1, "the iteration moves the policy ({moved} initial stds)");
+        // Five: the table alone still to 1e-3; with the Newton search the draws of later iterations
+        // follow the slightly different policies (the differences grow ≈ 4× per iteration), to
+        // 10 % of a std.
+        let five = ModelSearch { iterations: 5, ..exact.clone() };
+        let (dm, ds, _) = differ(&five, &ModelSearch { reward_table: true, ..five.clone() });
+        assert!(dm < 1e-3 && ds < 1e-3, "five iterations, table: mean {dm:.2e} stds, std {ds:.2e}");
+        let (dm, ds, _) = differ(&five, &fast(5));
+        assert!(dm < 0.1 && ds < 0.1, "five iterations, both: mean {dm:.2e} stds, std {ds:.2e}");
+    }
+
     #[test]
     fn without_a_surrogate_the_iterations_refuse() {
         let config = Config::default();
         let policy = prefhrl_policy::initial_policies(&config).unwrap().remove(0);
-        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any };
+        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, newton_dual: false, reward_table: false };
         let d = Dataset::boxed_zeroed();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let r = search.improve(&policy, 0, &[], &[3.0], &d.surrogate, &mut rng, &mut RepsWorkspace::new());

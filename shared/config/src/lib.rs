@@ -578,6 +578,22 @@ pub enum ModelOutcomes {
     Answered,
 }
 
+/// See [`LearnerConfig::model_dual`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelDual {
+    Bracket,
+    Newton,
+}
+
+/// See [`LearnerConfig::model_reward`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ModelReward {
+    Exact,
+    Table,
+}
+
 /// See [`LearnerConfig::model_contexts`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -741,6 +757,21 @@ pub struct LearnerConfig {
     pub height_range: [f64; 2],
     /// With `grasp_features = "height"`: the centres' bandwidth along the height, m (> 0).
     pub height_bandwidth: f64,
+    /// How each model iteration's C-REPS finds its temperature η (not the paper; the paper's
+    /// single step keeps its own search): `bracket` (default) brackets η from η₀ = 1/√(2ε) by
+    /// doubling steps, then Illinois regula falsi, with ν from 0 (≈ 10 η evaluations and 44
+    /// Newton steps on ν per iteration in the default); `newton` takes Newton steps on ln KL(ln η)
+    /// with the profile's exact slope, started at the previous model iteration's η and ν (both
+    /// in normalised-reward units), each inner solve from the predicted ν. The same tolerances
+    /// (`model_kl_tolerance`, `model_inner_tolerance`) and the same guarantee KL ≤ ε.
+    pub model_dual: ModelDual,
+    /// How the model iterations evaluate R̄ at their draws' predicted outcomes (not the paper):
+    /// `exact` (default) the kernel sum over every support outcome at each draw; `table` the
+    /// SE part interpolated (bicubic Hermite on exact values and derivatives) on a grid of
+    /// 1/8 length-scale, its nodes evaluated once per update and option where draws fall
+    /// (`prefhrl_policy::tabulated`; within 4e-6 Σ|β_i σ_f²| of the exact value, exact outside
+    /// the grid and with `model_outcomes` "seen" / "answered").
+    pub model_reward: ModelReward,
 }
 
 /// The lower-level context features of the grasping task (`learner.grasp_features`).
@@ -791,6 +822,8 @@ impl Default for LearnerConfig {
             grasp_features: GraspFeatures::Location,
             height_range: [0.02, 0.2],
             height_bandwidth: 0.01,
+            model_dual: ModelDual::Bracket,
+            model_reward: ModelReward::Exact,
         }
     }
 }
