@@ -213,9 +213,17 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
 /// in the settings its header names.
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, ModelContexts, ModelOutcomes, QueryInformation, QueryPair, QuestionTrend};
-    let load = |name: &str| Config::load(&dir.join(name)).unwrap();
+    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, ModelContexts, ModelDual, ModelOutcomes, ModelReward, QueryInformation, QueryPair, QuestionTrend};
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
+    // Stop 16: the default is levers/speed_exact.toml (the default before it) with the Newton
+    // temperature search and the tabulated R̄; every lever below was built on the default before
+    // stop 16, so "ball_throw.toml" below means levers/speed_exact.toml.
+    let speed_exact = Config::load(&dir.join("levers/speed_exact.toml")).unwrap();
+    let mut c = Config::load(&dir.join("ball_throw.toml")).unwrap();
+    assert_eq!((c.learner.model_dual, c.learner.model_reward), (ModelDual::Newton, ModelReward::Table));
+    (c.learner.model_dual, c.learner.model_reward) = (ModelDual::Bracket, ModelReward::Exact);
+    same(&c, &speed_exact, "ball_throw.toml against levers/speed_exact.toml");
+    let load = |name: &str| Config::load(&dir.join(if name == "ball_throw.toml" { "levers/speed_exact.toml" } else { name })).unwrap();
     let (default, previous) = (load("ball_throw.toml"), load("levers/previous_default.toml"));
     let mut c = load("levers/local_model.toml");
     assert_eq!(c.gating.forward_model_bandwidth, 0.5);
