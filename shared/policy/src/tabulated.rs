@@ -32,8 +32,8 @@ use crate::surrogate::RewardFunction;
 pub const TABLE_STEP: f64 = 0.125;
 /// How far the grid reaches beyond the box of the support outcomes, in length-scales.
 pub const TABLE_MARGIN: f64 = 4.0;
-/// The most nodes a table may have (4 f64 each: 8 MB); a larger grid (length-scales far below
-/// the outcomes' span) is not built.
+/// The most nodes a table's grid may have (a larger grid, from length-scales far below the
+/// outcomes' span, is not built); only the tiles of 8 × 8 nodes that draws reach are stored.
 pub const MAX_TABLE_NODES: usize = 1 << 18;
 
 /// A node not evaluated yet.
@@ -54,11 +54,21 @@ pub struct TabulatedReward {
     origin: [f64; 2],
     /// Nodes per dimension (≥ 2).
     dims: [usize; 2],
+    /// Tiles of [`TILE`] × [`TILE`] nodes per dimension (⌈dims / TILE⌉).
+    tiles_dims: [usize; 2],
+    /// Per tile (ti, tj) at ti + tj · tiles_dims[0]: where its nodes start in `nodes`, or
+    /// `u32::MAX` before a node of it is needed (a tile is allocated on first use, so a table
+    /// costs memory only where draws fall).
+    tiles: Vec<u32>,
     /// Per node (F, h ∂F/∂y_1, h ∂F/∂y_2, h² ∂²F/∂y_1∂y_2) (the derivatives in grid units), node
-    /// (i, j) at i + j · dims[0]; [`PENDING`] until evaluated.
+    /// (i mod TILE, j mod TILE) of its tile at (i mod TILE) + (j mod TILE) · TILE; [`PENDING`]
+    /// until evaluated.
     nodes: Vec<[f64; 4]>,
     evaluated: usize,
 }
+
+/// Nodes per tile and dimension.
+const TILE: usize = 8;
 
 impl TabulatedReward {
     /// The table of `f`; `None` (score exactly) for a reward function that is not 2-D, has no
@@ -90,7 +100,8 @@ impl TabulatedReward {
             }
             dims[d] = cells as usize + 1;
         }
-        let total = dims[0].checked_mul(dims[1]).filter(|&t| t <= MAX_TABLE_NODES)?;
+        dims[0].checked_mul(dims[1]).filter(|&t| t <= MAX_TABLE_NODES)?;
+        let tiles_dims = [dims[0].div_ceil(TILE), dims[1].div_ceil(TILE)];
         let slopes = match parts.slopes {
             [] => [0.0; 2],
             [a, b] => [*a, *b],
@@ -105,7 +116,10 @@ impl TabulatedReward {
             slopes,
             origin,
             dims,
-            nodes: vec![PENDING; total],
+            tiles_dims,
+            tiles: vec![u32::MAX; tiles_dims[0] * tiles_dims[1]],
+            // Room for 16 tiles (32 KB) before the first growth.
+            nodes: Vec::with_capacity(16 * TILE * TILE),
             evaluated: 0,
         })
     }
@@ -151,7 +165,12 @@ impl TabulatedReward {
     /// Node (i, j), evaluated on first use.
     #[inline]
     fn node(&mut self, i: usize, j: usize) -> [f64; 4] {
-        let idx = i + j * self.dims[0];
+        let tile = &mut self.tiles[i / TILE + (j / TILE) * self.tiles_dims[0]];
+        if *tile == u32::MAX {
+            *tile = (self.nodes.len() / (TILE * TILE)) as u32;
+            self.nodes.resize(self.nodes.len() + TILE * TILE, PENDING);
+        }
+        let idx = *tile as usize * TILE * TILE + i % TILE + (j % TILE) * TILE;
         if self.nodes[idx][0].is_nan() {
             let y = [self.origin[0] + i as f64 * TABLE_STEP, self.origin[1] + j as f64 * TABLE_STEP];
             self.nodes[idx] = node_sums(y, &self.support[0], &self.support[1], &self.weights);
