@@ -223,6 +223,10 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!((c.learner.model_dual, c.learner.model_reward), (ModelDual::Newton, ModelReward::Table));
     (c.learner.model_dual, c.learner.model_reward) = (ModelDual::Bracket, ModelReward::Exact);
     same(&c, &speed_exact, "ball_throw.toml against levers/speed_exact.toml");
+    let mut c = Config::load(&dir.join("levers/speed_newton.toml")).unwrap();
+    assert_eq!((c.learner.model_dual, c.learner.model_reward), (ModelDual::Newton, ModelReward::Exact));
+    c.learner.model_dual = ModelDual::Bracket;
+    same(&c, &speed_exact, "levers/speed_newton.toml against levers/speed_exact.toml");
     let load = |name: &str| Config::load(&dir.join(if name == "ball_throw.toml" { "levers/speed_exact.toml" } else { name })).unwrap();
     let (default, previous) = (load("ball_throw.toml"), load("levers/previous_default.toml"));
     let mut c = load("levers/local_model.toml");
