@@ -115,6 +115,8 @@ impl LearnerMachine {
                 outcome_box: config.learner.model_outcomes,
                 outcome_margin: config.learner.model_outcome_margin,
                 trend_penalty: config.learner.model_trend_penalty,
+                newton_dual: config.learner.model_dual == prefhrl_config::ModelDual::Newton,
+                reward_table: config.learner.model_reward == prefhrl_config::ModelReward::Table,
             }),
             model_all_contexts: config.learner.model_contexts == prefhrl_config::ModelContexts::All,
         })
