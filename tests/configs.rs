@@ -464,8 +464,9 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         (c.learner.model_iterations, c.learner.model_samples, c.learner.model_warm_eta) = (stop14.learner.model_iterations, stop14.learner.model_samples, stop14.learner.model_warm_eta);
         same(&c, &stop14, &format!("{lever} against levers/stop14_default.toml"));
     }
+    // The true-reward reference follows the default itself (not speed_exact).
     let mut c = load("ball_throw_true_reward.toml");
     assert!(c.gating.true_reward_targets);
     c.gating.true_reward_targets = false;
-    same(&c, &default, "ball_throw_true_reward.toml against ball_throw.toml");
+    same(&c, &Config::load(&dir.join("ball_throw.toml")).unwrap(), "ball_throw_true_reward.toml against ball_throw.toml");
 }
