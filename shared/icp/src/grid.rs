@@ -22,20 +22,6 @@
 //! ρ; its best point is returned if d ≤ ρ. Measured on a seed-1 grasp run's scenes (replay of
 //! episodes 36–149, CPU per scene): R = 2 70 ms, R = 1 (one block of 1 cm cells) 90 ms, R = 3
 //! 80 ms, R = 4 93 ms (load 8–9 on 2 cores).
-//!
-//! # Pruning
-//! A point p of cell i is at least g_a(i)·h from q along each axis a, where g_a(i) is the
-//! gap, in cells, from q's position u_a = (q_a − min_a)/h to the slab [i, i + 1): 0 in q's own
-//! cell, i − u_a above it, u_a − (i + 1) below it (less a margin of 10⁻⁶ cells that absorbs the
-//! rounding of u in the cell assignment). So d(p) ≥ LB(i) = (g_x² + g_y² + g_z²)·h², and the
-//! computed d, a sum of three rounded squares, is at least LB·(1 − 10⁻⁹). A point replaces the
-//! current best (bd) only if d < bd (ties keep the earlier), so a z-plane, a (y, z) row or the
-//! end cells of a row's run with LB·(1 − 10⁻⁹) > bd hold no point that could replace it, now or
-//! later (bd only falls): skipping them leaves the sequence of best updates, and so the answer,
-//! index and d bit for bit, that of the exhaustive scan ([`NearGrid::nearest_within_exhaustive`]).
-//! The search starts from bd = next_up(ρ²) instead of +∞ (only d ≤ ρ² is returned), so the
-//! bound prunes before the first point is found; the remaining cells are visited in the same
-//! order as before.
 
 use nalgebra::Point3;
 
@@ -136,84 +122,35 @@ impl NearGrid {
 
     /// The nearest point within ρ of `q` (inclusive): `Some((index, squared distance in m²))`,
     /// the squared distance computed as [`crate::KdIndex::nearest`] does; `None` if no point
-    /// lies within ρ (module docs, "Pruning": the answer is that of the exhaustive scan,
-    /// [`NearGrid::nearest_within_exhaustive`], bit for bit).
+    /// lies within ρ (module docs).
     #[inline]
     pub fn nearest_within(&self, q: &Point3<f64>) -> Option<(usize, f64)> {
-        self.search(q, true)
-    }
-
-    /// [`NearGrid::nearest_within`] without the pruning of cells by their lower bound: every
-    /// point of every scanned block is compared (the reference the pruned search is tested
-    /// against; the same answer, bit for bit).
-    pub fn nearest_within_exhaustive(&self, q: &Point3<f64>) -> Option<(usize, f64)> {
-        self.search(q, false)
-    }
-
-    #[inline]
-    fn search(&self, q: &Point3<f64>, prune: bool) -> Option<(usize, f64)> {
-        let u: [f64; 3] = std::array::from_fn(|a| (q[a] - self.min[a]) / self.cell);
-        let c: [i64; 3] = std::array::from_fn(|a| floor_i64(u[a]));
-        // f: q's position within its cell, in cells (≈ [0, 1)).
-        let f: [f64; 3] = std::array::from_fn(|a| u[a] - c[a] as f64);
-        let rho2 = self.radius * self.radius;
-        // Only a point with d ≤ ρ² can be returned, so the search starts from the bound
-        // next_up(ρ²) (a point is taken iff d < bound): the same answer as from +∞, and the
-        // pruning has a finite bound from the first cell on.
-        let mut best = (usize::MAX, if prune { rho2.next_up() } else { f64::INFINITY });
-        self.scan(q, &c, &f, 1, 0, prune, &mut best);
+        let c: [i64; 3] = std::array::from_fn(|a| floor_i64((q[a] - self.min[a]) / self.cell));
+        let mut best = (usize::MAX, f64::INFINITY);
+        self.scan(q, &c, 1, 0, &mut best);
         let mut r = 1;
         // Block r holds every point within (r − 10⁻⁶)·h of q: a point found within that is the
         // nearest; otherwise the next shell.
         while r < self.outer && best.1 > ((r as f64 - 1e-6) * self.cell).powi(2) {
-            self.scan(q, &c, &f, r + 1, r, prune, &mut best);
+            self.scan(q, &c, r + 1, r, &mut best);
             r += 1;
         }
-        (best.0 != usize::MAX && best.1 <= rho2).then(|| (self.ids[best.0] as usize, best.1))
+        (best.0 != usize::MAX && best.1 <= self.radius * self.radius).then(|| (self.ids[best.0] as usize, best.1))
     }
 
     /// Lowers `best` (sorted slot, squared distance) to the nearest point of the cells within
     /// `r` of cell `c` along every axis but not within `skip` of it along every axis (`skip` = 0:
-    /// the whole block); ties keep the earlier. `f` is q's position within cell `c` (cells).
-    /// With `prune`, a z-plane, a row or a row's end cells whose lower bound exceeds the current
-    /// best d are not scanned (module docs, "Pruning").
+    /// the whole block); ties keep the earlier.
     #[inline]
-    #[allow(clippy::too_many_arguments)]
-    fn scan(&self, q: &Point3<f64>, c: &[i64; 3], f: &[f64; 3], r: i64, skip: i64, prune: bool, best: &mut (usize, f64)) {
+    fn scan(&self, q: &Point3<f64>, c: &[i64; 3], r: i64, skip: i64, best: &mut (usize, f64)) {
         let range = |a: usize| -> Option<(i64, i64)> {
             let lo = (c[a] - r).max(0);
             let hi = (c[a] + r).min(self.dims[a] as i64 - 1);
             (lo <= hi).then_some((lo, hi))
         };
         let (Some((x0, x1)), Some((y0, y1)), Some((z0, z1))) = (range(0), range(1), range(2)) else { return };
-        // Lower bound on the squared distance (cells²) from q to any point of cell i along
-        // axis a: the gap to the cell's slab, less a margin of 10⁻⁶ cells for the rounding of
-        // u = (p − min)/h in the cell assignment and of f.
-        let gap2 = |a: usize, i: i64| -> f64 {
-            let g = if i > c[a] {
-                (i - c[a]) as f64 - f[a]
-            } else if i < c[a] {
-                (c[a] - i - 1) as f64 + f[a]
-            } else {
-                0.0
-            };
-            let g = (g - 1e-6).max(0.0);
-            g * g
-        };
-        // Bound in m² with a relative margin of 10⁻⁹ for the rounding of the computed d
-        // (a few ulps) and of this product.
-        let h2 = self.cell * self.cell * (1.0 - 1e-9);
         let (qx, qy, qz) = (q.x, q.y, q.z);
-        let mut run = |row: usize, mut xa: i64, mut xb: i64, lb_yz: f64, best: &mut (usize, f64)| {
-            if prune {
-                // The gap along x shrinks toward c_x from either end of the run.
-                while xa <= xb && (lb_yz + gap2(0, xa)) * h2 > best.1 {
-                    xa += 1;
-                }
-                while xb >= xa && (lb_yz + gap2(0, xb)) * h2 > best.1 {
-                    xb -= 1;
-                }
-            }
+        let mut run = |row: usize, xa: i64, xb: i64| {
             if xa > xb {
                 return;
             }
@@ -230,22 +167,14 @@ impl NearGrid {
             *best = (bi, bd);
         };
         for z in z0..=z1 {
-            let lb_z = if prune { gap2(2, z) } else { 0.0 };
-            if prune && lb_z * h2 > best.1 {
-                continue;
-            }
             for y in y0..=y1 {
-                let lb_yz = if prune { lb_z + gap2(1, y) } else { 0.0 };
-                if prune && lb_yz * h2 > best.1 {
-                    continue;
-                }
                 let row = self.dims[0] * (y as usize + self.dims[1] * z as usize);
                 if skip > 0 && (z - c[2]).abs() <= skip && (y - c[1]).abs() <= skip {
                     // This row's middle cells were scanned: only its two ends.
-                    run(row, x0, x1.min(c[0] - skip - 1), lb_yz, best);
-                    run(row, x0.max(c[0] + skip + 1), x1, lb_yz, best);
+                    run(row, x0, x1.min(c[0] - skip - 1));
+                    run(row, x0.max(c[0] + skip + 1), x1);
                 } else {
-                    run(row, x0, x1, lb_yz, best);
+                    run(row, x0, x1);
                 }
             }
         }
@@ -287,56 +216,6 @@ mod tests {
             }
         }
         assert!(within > 2000, "the queries must exercise the near case ({within})");
-    }
-
-    /// The pruned search equals the exhaustive scan, index and d bit for bit, on random clouds,
-    /// on lattice clouds with duplicated points (exact ties, points on cell faces) queried at
-    /// lattice and cell-boundary positions, and on sparse clouds with many empty cells.
-    #[test]
-    fn pruned_search_is_the_exhaustive_scan_bit_for_bit() {
-        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
-        let mut found = 0;
-        for trial in 0..60 {
-            let radius = [0.01, 0.004, 0.03][trial % 3];
-            let pts: Vec<Point3<f64>> = match trial % 4 {
-                // Lattice of step radius/2 with every point twice: ties everywhere.
-                0 => {
-                    let step = radius * 0.5;
-                    let mut v = Vec::new();
-                    for i in 0..8 {
-                        for j in 0..8 {
-                            for k in 0..3 {
-                                let p = Point3::new(i as f64 * step, j as f64 * step, k as f64 * step);
-                                v.push(p);
-                                v.push(p);
-                            }
-                        }
-                    }
-                    v
-                }
-                // Sparse: a few points far apart (mostly empty cells).
-                1 => (0..rng.random_range(1..12)).map(|_| Point3::new(rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1), rng.random_range(-0.1..0.1))).collect(),
-                _ => (0..rng.random_range(1..800)).map(|_| Point3::new(rng.random_range(-0.05..0.05), rng.random_range(-0.05..0.05), rng.random_range(-0.01..0.01))).collect(),
-            };
-            let grid = NearGrid::build(&pts, radius).unwrap();
-            for n in 0..1500 {
-                let q = if trial % 4 == 0 && n % 2 == 0 {
-                    // On the lattice, between lattice points, or on a cell face.
-                    let step = radius * 0.25;
-                    Point3::new(rng.random_range(-2..18) as f64 * step, rng.random_range(-2..18) as f64 * step, rng.random_range(-2..6) as f64 * step)
-                } else if n % 5 == 0 {
-                    let h = grid.cell;
-                    Point3::new(grid.min[0] + rng.random_range(-2..20) as f64 * h, grid.min[1] + rng.random_range(-2..20) as f64 * h, grid.min[2] + rng.random_range(-2..6) as f64 * h)
-                } else {
-                    Point3::new(rng.random_range(-0.07..0.07), rng.random_range(-0.07..0.07), rng.random_range(-0.03..0.03))
-                };
-                let a = grid.nearest_within(&q);
-                let b = grid.nearest_within_exhaustive(&q);
-                assert_eq!(a.map(|(i, d)| (i, d.to_bits())), b.map(|(i, d)| (i, d.to_bits())), "trial {trial} at {q:?}");
-                found += a.is_some() as usize;
-            }
-        }
-        assert!(found > 20000, "the queries must exercise the near case ({found})");
     }
 
     #[test]
