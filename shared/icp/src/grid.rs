@@ -22,6 +22,19 @@
 //! ρ; its best point is returned if d ≤ ρ. Measured on a seed-1 grasp run's scenes (replay of
 //! episodes 36–149, CPU per scene): R = 2 70 ms, R = 1 (one block of 1 cm cells) 90 ms, R = 3
 //! 80 ms, R = 4 93 ms (load 8–9 on 2 cores).
+//!
+//! # Where a query's time goes (session 16)
+//! Counted over a 40-rollout seed-1 configs/grasp.toml run (16 M queries): block 1 holds
+//! 18.8 points on average (≈ 0.7 per cell), 26 % of the queries go on to the shell (98 more
+//! cells) and 15 % find no point within ρ; a query costs ≈ 125 ns. The cost is in the rows'
+//! bounds and loop set-up (≈ 18 row runs per query), not in the ≈ 36 points compared. Exact
+//! variants measured on a replay of that run (CPU per scene, episodes 36–75, A B A B, load
+//! 3.6–5.9) and not kept, none faster: pruning z-planes, rows and row ends by a lower bound
+//! (slower), a two-pass selection (the minimum over four lanes, then the first point at it;
+//! 52.6 / 55.1 ms against 52.7 / 52.9), stopping after block 1 by q's position in its cell
+//! (52.2 / 55.5 against 51.9 / 55.0), block 1 as one precomputed list per cell (57.4 / 58.7
+//! against 53.8 / 55.4: the build costs more than the rows saved), and one target per partial
+//! shared by its grasp types and by the two calls of a scene (52.4 / 52.5 against 52.9 / 52.3).
 
 use nalgebra::Point3;
 
