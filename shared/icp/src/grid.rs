@@ -25,9 +25,10 @@
 //!
 //! # Where a query's time goes (session 16)
 //! Counted over a 40-rollout seed-1 configs/grasp.toml run (16 M queries): block 1 holds
-//! 18.8 points on average (≈ 0.7 per cell), 26 % of the queries go on to the shell (98 more
-//! cells) and 15 % find no point within ρ; a query costs ≈ 125 ns. The cost is in the rows'
-//! bounds and loop set-up (≈ 18 row runs per query), not in the ≈ 36 points compared. Exact
+//! 18.8 points on average (≈ 0.7 per cell), 26 % of the queries still need the shell (98 more
+//! cells) even under the early stop below, and 15 % find no point within ρ; a query costs
+//! ≈ 125 ns. So the cost is most likely in the row runs' bounds and loop set-up (≈ 18 runs per
+//! query), not in the ≈ 36 points compared (not measured directly). Exact
 //! variants measured on a replay of that run (CPU per scene, episodes 36–75, A B A B, load
 //! 3.6–5.9) and not kept, none faster: pruning z-planes, rows and row ends by a lower bound
 //! (slower), a two-pass selection (the minimum over four lanes, then the first point at it;
