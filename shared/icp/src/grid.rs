@@ -35,7 +35,10 @@
 //! 52.6 / 55.1 ms against 52.7 / 52.9), stopping after block 1 by q's position in its cell
 //! (52.2 / 55.5 against 51.9 / 55.0), block 1 as one precomputed list per cell (57.4 / 58.7
 //! against 53.8 / 55.4: the build costs more than the rows saved), and one target per partial
-//! shared by its grasp types and by the two calls of a scene (52.4 / 52.5 against 52.9 / 52.3).
+//! shared by its grasp types and by the two calls of a scene (52.4 / 52.5 against 52.9 / 52.3),
+//! and a per-row occupancy bitmask that skips empty runs and trims their empty end cells
+//! (56.9 / 57.7 against 53.9 / 55.9; 65.7 / 69.8 when the mask's row was found by an integer
+//! division, so each run's set-up costs a few ns and most runs are not empty).
 
 use nalgebra::Point3;
 
