@@ -464,6 +464,14 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         (c.learner.model_iterations, c.learner.model_samples, c.learner.model_warm_eta) = (stop14.learner.model_iterations, stop14.learner.model_samples, stop14.learner.model_warm_eta);
         same(&c, &stop14, &format!("{lever} against levers/stop14_default.toml"));
     }
+    // Session 16's context levers (issue 11): the default with learner.model_contexts = "near".
+    let current = Config::load(&dir.join("ball_throw.toml")).unwrap();
+    for (lever, reach) in [("levers/near_contexts.toml", 0.5), ("levers/near_contexts_1.0.toml", 1.0)] {
+        let mut c = load(lever);
+        assert_eq!((c.learner.model_contexts, c.learner.model_context_reach), (ModelContexts::Near, reach), "{lever}");
+        (c.learner.model_contexts, c.learner.model_context_reach) = (current.learner.model_contexts, current.learner.model_context_reach);
+        same(&c, &current, &format!("{lever} against ball_throw.toml"));
+    }
     // The true-reward reference follows the default itself (not speed_exact).
     let mut c = load("ball_throw_true_reward.toml");
     assert!(c.gating.true_reward_targets);

@@ -10,7 +10,7 @@ pub mod model;
 
 pub use prefhrl_policy::initial_policies;
 
-use prefhrl_config::{Config, CovarianceCorrectionConfig, Task};
+use prefhrl_config::{Config, CovarianceCorrectionConfig, ModelContexts, Task};
 use prefhrl_protocol::*;
 use prefhrl_reps::{CovarianceCorrection, LinearGaussianPolicy, RepsConfig, Sample};
 
@@ -40,10 +40,26 @@ pub fn reps_config(config: &Config) -> RepsConfig {
     }
 }
 
-/// The contexts the model iterations of option `k` draw from: the real rollouts' contexts of
-/// option `k`, or with `all` (`learner.model_contexts = "all"`) of every option, in dataset order.
-pub fn model_contexts(rows: &[DatasetRow], k: usize, all: bool) -> Vec<f64> {
-    rows.iter().filter(|r| (all || r.option as usize == k) && r.is_real()).map(|r| r.context[0]).collect()
+/// The contexts the model iterations of option `k` draw from, in dataset order
+/// (`learner.model_contexts`): the real rollouts' contexts of option `k` (`own`), of every
+/// option (`all`), or of option `k` and every other option's real context within `reach` of one
+/// of option `k`'s (`near`, `learner.model_context_reach`): the contexts just past the option's
+/// own edge, where the upper level compares it with its neighbour.
+pub fn model_contexts(rows: &[DatasetRow], k: usize, mode: ModelContexts, reach: f64) -> Vec<f64> {
+    let real = || rows.iter().filter(|r| r.is_real());
+    match mode {
+        ModelContexts::Own => real().filter(|r| r.option as usize == k).map(|r| r.context[0]).collect(),
+        ModelContexts::All => real().map(|r| r.context[0]).collect(),
+        ModelContexts::Near => {
+            let mut own: Vec<f64> = real().filter(|r| r.option as usize == k).map(|r| r.context[0]).collect();
+            own.sort_by(f64::total_cmp);
+            let near = |s: f64| {
+                let i = own.partition_point(|&x| x < s);
+                [i.checked_sub(1), (i < own.len()).then_some(i)].into_iter().flatten().any(|j| (own[j] - s).abs() <= reach)
+            };
+            real().filter(|r| r.option as usize == k || near(r.context[0])).map(|r| r.context[0]).collect()
+        }
+    }
 }
 
 /// The REPS samples of option `k` in a dataset: its real rollouts (`kind` 0), the latest
@@ -76,9 +92,8 @@ pub struct LearnerMachine {
     rng: rand_chacha::ChaCha8Rng,
     /// `learner.model_iterations` > 0: the model iterations ([`model`]).
     model: Option<model::ModelSearch>,
-    /// `learner.model_contexts = "all"`: the model iterations of every option draw from every
-    /// real context, not only the option's own.
-    model_all_contexts: bool,
+    /// `learner.model_contexts` and `learner.model_context_reach` ([`model_contexts`]).
+    model_contexts: (ModelContexts, f64),
 }
 
 impl LearnerMachine {
@@ -118,7 +133,7 @@ impl LearnerMachine {
                 newton_dual: config.learner.model_dual == prefhrl_config::ModelDual::Newton,
                 reward_table: config.learner.model_reward == prefhrl_config::ModelReward::Table,
             }),
-            model_all_contexts: config.learner.model_contexts == prefhrl_config::ModelContexts::All,
+            model_contexts: (config.learner.model_contexts, config.learner.model_context_reach),
         })
     }
 
@@ -203,7 +218,7 @@ impl LearnerMachine {
         let Some(search) = &self.model else { return (0..n).map(|_| None).collect() };
         let seeds: Vec<u64> = (0..n).map(|_| rand::RngExt::random(&mut self.rng)).collect();
         let window = self.sample_window;
-        let all_contexts = self.model_all_contexts;
+        let (context_mode, reach) = self.model_contexts;
         let episode = d.header.episode;
         std::thread::scope(|scope| {
             let handles: Vec<_> = self
@@ -218,7 +233,7 @@ impl LearnerMachine {
                             return None;
                         }
                         let _span = tracing::info_span!("model_iterations", episode, option = k).entered();
-                        let contexts = model_contexts(rows, k, all_contexts);
+                        let contexts = model_contexts(rows, k, context_mode, reach);
                         let mut rng: rand_chacha::ChaCha8Rng = rand::SeedableRng::seed_from_u64(seed);
                         let mut ws = prefhrl_reps::RepsWorkspace::new();
                         Some(search.improve(policy, k, &samples, &contexts, &d.surrogate, &mut rng, &mut ws))
@@ -311,10 +326,17 @@ mod tests {
             r.context[0] = s;
             rows.push(r);
         }
-        assert_eq!(model_contexts(&rows, 0, false), vec![2.5, 4.5]);
-        assert_eq!(model_contexts(&rows, 1, false), vec![8.0, 9.0]);
-        assert_eq!(model_contexts(&rows, 0, true), vec![2.5, 8.0, 9.0, 4.5]);
-        assert_eq!(model_contexts(&rows, 1, true), model_contexts(&rows, 0, true));
+        use ModelContexts::{All, Near, Own};
+        assert_eq!(model_contexts(&rows, 0, Own, 0.0), vec![2.5, 4.5]);
+        assert_eq!(model_contexts(&rows, 1, Own, 0.0), vec![8.0, 9.0]);
+        assert_eq!(model_contexts(&rows, 0, All, 0.0), vec![2.5, 8.0, 9.0, 4.5]);
+        assert_eq!(model_contexts(&rows, 1, All, 0.0), model_contexts(&rows, 0, All, 0.0));
+        // Near: the other option's real contexts within the reach of one of the option's own
+        // (virtual rows never count); the reach is inclusive.
+        assert_eq!(model_contexts(&rows, 0, Near, 3.5), vec![2.5, 8.0, 4.5]);
+        assert_eq!(model_contexts(&rows, 1, Near, 3.5), vec![8.0, 9.0, 4.5]);
+        assert_eq!(model_contexts(&rows, 0, Near, 0.1), model_contexts(&rows, 0, Own, 0.0));
+        assert_eq!(model_contexts(&rows, 0, Near, 100.0), model_contexts(&rows, 0, All, 0.0));
     }
 
     #[test]

@@ -614,6 +614,7 @@ pub enum ModelReward {
 pub enum ModelContexts {
     Own,
     All,
+    Near,
 }
 
 /// See [`GatingConfig::forward_model`].
@@ -750,8 +751,14 @@ pub struct LearnerConfig {
     /// the run, whichever option threw there. The ball's forward model is context-free (the hit
     /// point does not depend on the goal), so with `all` each option's policy is improved over
     /// the whole context range, and near the options' boundary the upper level compares two
-    /// policies trained there instead of the one it happened to use.
+    /// policies trained there instead of the one it happened to use; `near` the option's own
+    /// and every other option's real context within `model_context_reach` of one of them (the
+    /// contexts just past the option's edge, where the upper level weighs it against its
+    /// neighbour).
     pub model_contexts: ModelContexts,
+    /// With `model_contexts = "near"`: how far (context units) past the option's own contexts
+    /// its model iterations draw from (default 0.5).
+    pub model_context_reach: f64,
     /// Which outcomes R̄ scores in the model iterations (not the paper): `any` (default) the
     /// forward model's prediction as it is; `seen` its nearest point in the box of the outcomes
     /// the reward model was fitted on (per dimension their min and max), so that R̄ is constant
@@ -843,6 +850,7 @@ impl Default for LearnerConfig {
             model_inner_tolerance: 1e-10,
             model_warm_eta: false,
             model_contexts: ModelContexts::Own,
+            model_context_reach: 0.5,
             model_outcomes: ModelOutcomes::Any,
             model_outcome_margin: 0.0,
             model_trend_penalty: 0.0,
@@ -1115,6 +1123,9 @@ impl Config {
         }
         if !(c.learner.model_outcome_margin >= 0.0 && c.learner.model_outcome_margin <= 10.0) {
             bad("learner.model_outcome_margin", format!("must be in [0, 10] (a fraction of the box's width), got {}", c.learner.model_outcome_margin))?;
+        }
+        if !(c.learner.model_context_reach > 0.0 && c.learner.model_context_reach.is_finite()) {
+            bad("learner.model_context_reach", format!("must be > 0 and finite (context units), got {}", c.learner.model_context_reach))?;
         }
         if !(c.learner.model_trend_penalty >= 0.0 && c.learner.model_trend_penalty <= 100.0) {
             bad("learner.model_trend_penalty", format!("must be in [0, 100] (posterior standard deviations), got {}", c.learner.model_trend_penalty))?;
