@@ -300,9 +300,8 @@ impl RewardFunction {
     /// As [`RewardFunction::within_support`], with the box of the outcomes some answered
     /// preference names (`learner.model_outcomes = "answered"`): the policies' own throws widen
     /// it only once a question is asked about them. No answered outcome: unchanged.
-    pub fn within_answers(mut self) -> Self {
-        self.clamp_box = (!self.answered_box.is_empty()).then(|| self.answered_box.clone());
-        self
+    pub fn within_answers(self) -> Self {
+        self.within_answers_by(0.0)
     }
 
     /// As [`RewardFunction::within_answers`], the box widened on each side by `margin` times
@@ -691,20 +690,27 @@ mod tests {
         assert_eq!(bounded.eval(&[0.5, hi1 + 15.0]), bounded.eval(&[0.5, hi1]));
     }
 
+    /// `d`'s surrogate as a 2-D preference mean (σ_f = 1, ℓ = (0.5, 1), slopes (−0.7, 0.3)) on
+    /// the given support outcomes and weights β_i.
+    fn answered_surrogate<'a>(d: &'a mut Dataset, support: &[([f64; 2], f64)]) -> &'a mut Surrogate {
+        let s = &mut d.surrogate;
+        (s.kind, s.outcome_len, s.n_support, s.sigma_f, s.offset) = (SurrogateKind::PreferenceMean as u32, 2, support.len() as u32, 1.0, 0.0);
+        s.lengthscales[..2].copy_from_slice(&[0.5, 1.0]);
+        for (i, (o, w)) in support.iter().enumerate() {
+            s.support[i][..2].copy_from_slice(o);
+            s.weights[i] = *w;
+        }
+        s.linear_slopes[..2].copy_from_slice(&[-0.7, 0.3]);
+        s
+    }
+
     /// `within_answers`: the box is that of the outcomes with a weight ≠ 0 (those some answer
     /// names); an outcome only seen (weight 0) does not widen it.
     #[test]
     fn within_the_answers_the_box_ignores_outcomes_no_answer_names() {
         let mut d = Dataset::boxed_zeroed();
-        let s = &mut d.surrogate;
-        (s.kind, s.outcome_len, s.n_support, s.sigma_f, s.offset) = (SurrogateKind::PreferenceMean as u32, 2, 4, 1.0, 0.0);
-        s.lengthscales[..2].copy_from_slice(&[0.5, 1.0]);
         // Two answered outcomes (v0 6 and 8), two seen only (v0 20 and 3: a runaway's throws).
-        for (i, (o, w)) in [([0.2, 6.0], 0.4), ([0.3, 8.0], -0.4), ([0.5, 20.0], 0.0), ([0.1, 3.0], 0.0)].into_iter().enumerate() {
-            s.support[i][..2].copy_from_slice(&o);
-            s.weights[i] = w;
-        }
-        s.linear_slopes[..2].copy_from_slice(&[-0.7, 0.3]);
+        let s = answered_surrogate(&mut d, &[([0.2, 6.0], 0.4), ([0.3, 8.0], -0.4), ([0.5, 20.0], 0.0), ([0.1, 3.0], 0.0)]);
         let plain = RewardFunction::from_surrogate(s).unwrap();
         let answered = plain.clone().within_answers();
         let seen = plain.clone().within_support();
@@ -730,14 +736,7 @@ mod tests {
     #[test]
     fn the_trend_penalty_is_kappa_posterior_stds_from_the_answered_centre() {
         let mut d = Dataset::boxed_zeroed();
-        let s = &mut d.surrogate;
-        (s.kind, s.outcome_len, s.n_support, s.sigma_f, s.offset) = (SurrogateKind::PreferenceMean as u32, 2, 3, 1.0, 0.0);
-        s.lengthscales[..2].copy_from_slice(&[0.5, 1.0]);
-        for (i, (o, w)) in [([0.2, 6.0], 0.4), ([0.4, 8.0], -0.4), ([0.5, 20.0], 0.0)].into_iter().enumerate() {
-            s.support[i][..2].copy_from_slice(&o);
-            s.weights[i] = w;
-        }
-        s.linear_slopes[..2].copy_from_slice(&[-0.7, 0.3]);
+        let s = answered_surrogate(&mut d, &[([0.2, 6.0], 0.4), ([0.4, 8.0], -0.4), ([0.5, 20.0], 0.0)]);
         // Σ_c = [[0.04, 0.01], [0.01, 0.09]] at row stride MAX_OUTCOME_DIM.
         (s.linear_slope_cov[0], s.linear_slope_cov[1], s.linear_slope_cov[MAX_OUTCOME_DIM], s.linear_slope_cov[MAX_OUTCOME_DIM + 1]) = (0.04, 0.01, 0.01, 0.09);
         let plain = RewardFunction::from_surrogate(s).unwrap();

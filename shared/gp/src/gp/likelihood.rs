@@ -49,6 +49,22 @@ impl GpRegression {
         self.lml_at_in(hyper, grad, &mut LmlWorkspace::default())
     }
 
+    /// The kernel at `hyper`, its Gram matrix `K` into `ws.k`, the Cholesky factor of
+    /// `K_y = K + diag(σ_n² + v_i)` (formed inside the factorisation, jitter escalated by the
+    /// model's policy) and the residuals `y − m`: what [`GpRegression::lml_at_in`] and
+    /// [`GpRegression::loo_at_in`] both start from.
+    fn factor_k_y(&self, hyper: &Hyper, n: usize, ws: &mut LmlWorkspace) -> Result<(SeArd, CholeskyFactor, Vec<f64>), GpError> {
+        let kernel = SeArd::new(hyper.sigma_f, hyper.lengthscales.clone())?;
+        let k = ws.k.get(n, n);
+        kernel.gram_into_fast(&self.x, k.as_mut());
+        let s2n = hyper.sigma_n * hyper.sigma_n;
+        ws.diag.clear();
+        ws.diag.extend(self.noise.iter().map(|v| s2n + v));
+        let chol = CholeskyFactor::factor_into(k.as_ref(), &ws.diag, self.config.jitter, 0.0, ws.l.take(), &mut ws.mem)?;
+        let mean = self.compute_mean();
+        Ok((kernel, chol, self.y.iter().map(|y| y - mean).collect()))
+    }
+
     /// [`GpRegression::lml_at`] with the `N × N` buffers kept in `ws` between calls (the same
     /// arithmetic, so bit for bit the same value and gradient): an ML-II fit evaluates this a
     /// few hundred times, and fresh `N × N` allocations cost page faults on every call.
@@ -70,16 +86,8 @@ impl GpRegression {
             }
             return Ok(0.0);
         }
-        let kernel = SeArd::new(hyper.sigma_f, hyper.lengthscales.clone())?;
-        let k = ws.k.get(n, n);
-        kernel.gram_into_fast(&self.x, k.as_mut());
+        let (kernel, chol, mut alpha) = self.factor_k_y(hyper, n, ws)?;
         let s2n = hyper.sigma_n * hyper.sigma_n;
-        // K_y = K + diag(σ_n² + v_i), formed inside the factorisation.
-        ws.diag.clear();
-        ws.diag.extend(self.noise.iter().map(|v| s2n + v));
-        let chol = CholeskyFactor::factor_into(k.as_ref(), &ws.diag, self.config.jitter, 0.0, ws.l.take(), &mut ws.mem)?;
-        let mean = self.compute_mean();
-        let mut alpha: Vec<f64> = self.y.iter().map(|y| y - mean).collect();
         chol.solve_lower_in_place(&mut alpha);
         let fit: f64 = alpha.iter().map(|v| v * v).sum();
         let lml = -0.5 * fit - 0.5 * chol.log_det() - 0.5 * n as f64 * LN_2PI;
@@ -180,15 +188,7 @@ impl GpRegression {
         if n == 0 {
             return Err(GpError::EmptyData);
         }
-        let kernel = SeArd::new(hyper.sigma_f, hyper.lengthscales.clone())?;
-        let k = ws.k.get(n, n);
-        kernel.gram_into_fast(&self.x, k.as_mut());
-        let s2n = hyper.sigma_n * hyper.sigma_n;
-        ws.diag.clear();
-        ws.diag.extend(self.noise.iter().map(|v| s2n + v));
-        let chol = CholeskyFactor::factor_into(k.as_ref(), &ws.diag, self.config.jitter, 0.0, ws.l.take(), &mut ws.mem)?;
-        let mean = self.compute_mean();
-        let mut alpha: Vec<f64> = self.y.iter().map(|y| y - mean).collect();
+        let (_, chol, mut alpha) = self.factor_k_y(hyper, n, ws)?;
         chol.solve_in_place(&mut alpha);
         let inv = ws.p.get(n, n);
         chol.inverse_into_with(inv.as_mut(), &mut ws.mem);
