@@ -9,6 +9,7 @@
 #   and the paper's learner with the paper's criterion and with the most informative pair.
 #
 #   scripts/ball_experiment.sh [OUT_DIR] [TRIALS]      (default: runs/ball_experiment, 8)
+#   SEEDS=81-88 scripts/ball_experiment.sh OUT_DIR     (a seed range A-B instead of 1..TRIALS)
 #
 # Writes OUT_DIR/<config>/<seed>/ (one run each; the in-process runner, which gives the
 # episodes of the processes), OUT_DIR/table.md and table.csv (mean ± std over seeds), and
@@ -20,6 +21,11 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 OUT=${1:-runs/ball_experiment}
 TRIALS=${2:-8}
+SEEDS=${SEEDS:-1-$TRIALS}
+case "$SEEDS" in
+    [0-9]*-[0-9]*) FIRST=${SEEDS%-*} LAST=${SEEDS#*-} ;;
+    *) echo "ball_experiment.sh: SEEDS must be a range A-B, got '$SEEDS'" >&2; exit 2 ;;
+esac
 if [ "${BUILD:-1}" != 0 ]; then
     cargo build --release -q --workspace --bins
 fi
@@ -28,11 +34,11 @@ if [ "${LEVERS:-0}" != 0 ]; then
     CONFIGS="$CONFIGS $(ls configs/levers/*.toml | tr '\n' ' ')"
 fi
 # shellcheck disable=SC2086
-./target/release/supervisor sweep $CONFIGS --seeds "1-$TRIALS" ${JOBS:+--jobs "$JOBS"} --out "$OUT"
+./target/release/supervisor sweep $CONFIGS --seeds "$SEEDS" ${JOBS:+--jobs "$JOBS"} --out "$OUT"
 # Issue 11's wall-time bar (the default at most 1.5x the paper's configuration): the ratio of
 # the two configs' mean wall time of one run (each run's wall_seconds, written by the sweep),
 # and its range over the seeds (default/paper of the same seed), appended to table.md.
-ratio=$(for s in $(seq 1 "$TRIALS"); do
+ratio=$(for s in $(seq "$FIRST" "$LAST"); do
     d="$OUT/ball_throw/$s/wall_seconds" p="$OUT/ball_throw_paper/$s/wall_seconds"
     if [ -f "$d" ] && [ -f "$p" ]; then echo "$(cat "$d") $(cat "$p")"; fi
 done | awk -v jobs="${JOBS:-$(nproc)}" '{ sd += $1; sp += $2; r = $1 / $2; if (n == 0 || r < lo) lo = r; if (n == 0 || r > hi) hi = r; n++ }

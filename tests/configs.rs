@@ -213,7 +213,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
 /// in the settings its header names.
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, ModelContexts, ModelDual, ModelOutcomes, ModelReward, QueryInformation, QueryPair, QuestionTrend};
+    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, MeanCount, ModelContexts, ModelDual, ModelOutcomes, ModelReward, QueryInformation, QueryPair, QuestionTrend, UcbDraws};
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
     // Stop 16: the default is levers/speed_exact.toml (the default before it) with the Newton
     // temperature search and the tabulated R̄; every lever below was built on the default before
@@ -470,6 +470,20 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         let mut c = load(lever);
         assert_eq!((c.learner.model_contexts, c.learner.model_context_reach), (ModelContexts::Near, reach), "{lever}");
         (c.learner.model_contexts, c.learner.model_context_reach) = (current.learner.model_contexts, current.learner.model_context_reach);
+        same(&c, &current, &format!("{lever} against ball_throw.toml"));
+    }
+    // Session 17's option-choice levers (issue 11): the default with one gating field changed.
+    for lever in ["option_count_all", "option_draws_executed", "option_mean_draws_100", "option_ucb_samples_100", "option_prior_count_0"] {
+        let mut c = load(&format!("levers/{lever}.toml"));
+        let g = &mut c.gating;
+        let stated = match lever {
+            "option_count_all" => std::mem::replace(&mut g.model_mean_count, current.gating.model_mean_count) == MeanCount::All,
+            "option_draws_executed" => std::mem::replace(&mut g.ucb_draws, current.gating.ucb_draws) == UcbDraws::Executed,
+            "option_mean_draws_100" => std::mem::replace(&mut g.model_mean_draws, current.gating.model_mean_draws) == 100,
+            "option_ucb_samples_100" => std::mem::replace(&mut g.ucb_samples, current.gating.ucb_samples) == 100,
+            _ => std::mem::replace(&mut g.model_mean_prior_count, current.gating.model_mean_prior_count) == 0.0,
+        };
+        assert!(stated, "{lever}: the lever's field does not hold the stated value");
         same(&c, &current, &format!("{lever} against ball_throw.toml"));
     }
     // The true-reward reference follows the default itself (not speed_exact).

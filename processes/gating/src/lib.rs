@@ -35,7 +35,7 @@ use std::collections::BTreeMap;
 
 use prefhrl_ball::BallParams;
 use prefhrl_policy::surrogate;
-use prefhrl_config::{BetaConfig, Config, ForwardModelKind, GpFit, OptionMean};
+use prefhrl_config::{BetaConfig, Config, ForwardModelKind, GpFit, MeanCount, OptionMean, UcbDraws};
 use prefhrl_policy::ballistic::LandscapeSamples;
 use prefhrl_gp::{expected_ucb, BetaSchedule, GpConfig, GpRegression, Hyper, HyperFitOptions, MeanFunction, UcbScratch};
 use prefhrl_protocol::*;
@@ -114,6 +114,15 @@ pub struct GatingMachine {
     /// `gating.model_mean_prior_count` and `model_mean_bandwidth`.
     mean_prior_count: f64,
     mean_bandwidth: f64,
+    /// `gating.model_mean_count`: whose throws make n.
+    mean_count: MeanCount,
+    /// `gating.ucb_draws`: the M draws of Eq. 12 from the policy or from what is executed.
+    ucb_draws: UcbDraws,
+    /// `gating.model_mean_draws`: draws of the model's option mean (0: the M draws of Eq. 12),
+    /// from `mean_rng` (the gating seed's second ChaCha stream), `mean_z` their normals.
+    model_mean_draws: usize,
+    mean_rng: ChaCha8Rng,
+    mean_z: Vec<f64>,
     recent_throws: Vec<std::collections::VecDeque<(f64, [f64; 6], [f64; 2])>>,
     forward_window: usize,
 }
@@ -180,6 +189,15 @@ impl GatingMachine {
             action_spread: config.gating.action_spread,
             mean_prior_count: config.gating.model_mean_prior_count,
             mean_bandwidth: config.gating.model_mean_bandwidth,
+            mean_count: config.gating.model_mean_count,
+            ucb_draws: config.gating.ucb_draws,
+            model_mean_draws: config.gating.model_mean_draws as usize,
+            mean_rng: {
+                let mut rng = ChaCha8Rng::seed_from_u64(stream_seed(config.run.seed, ProcessId::Gating));
+                rng.set_stream(1);
+                rng
+            },
+            mean_z: Vec::new(),
             recent_throws: vec![std::collections::VecDeque::new(); dims.options as usize],
             forward_window: config.gating.forward_model_window as usize,
             throw_windows: vec![surrogate::ThrowWindow::local(config.gating.forward_model_window as usize, config.gating.forward_model_bandwidth); dims.options as usize],
@@ -228,6 +246,15 @@ impl GatingMachine {
         let (mut psi, mut z) = (vec![0.0; MAX_FEATURES], vec![0.0; w]);
         let mut phi = Vec::with_capacity(MAX_FORWARD_FEATURES);
         let gate = grasp::icp_gate(cands, self.n_options, self.icp_gamma, self.icp_type_margin);
+        // `gating.model_mean_draws`: one block of standard normals per action, shared by every
+        // candidate (common random numbers), from a stream of its own.
+        let mean_draws = if self.option_mean_model { self.model_mean_draws } else { 0 };
+        self.mean_z.clear();
+        for _ in 0..mean_draws * w {
+            self.mean_z.push(self.mean_rng.sample(rand_distr::StandardNormal));
+        }
+        let mean_spread = if self.ucb_draws == UcbDraws::Executed { self.action_spread } else { 1.0 };
+        let mut mean_omegas = vec![0.0; mean_draws * w];
         for (i, cand) in cands.items[..cands.n as usize].iter().enumerate() {
             let k = cand.option as usize;
             if k >= self.n_options || cands.forced().is_some_and(|f| cand.option != f) || gate.as_ref().is_some_and(|g| !g[i]) {
@@ -235,7 +262,12 @@ impl GatingMachine {
             }
             let s = &cand.context[..c];
             for j in 0..m {
-                if let Err(err) = policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega) {
+                let sampled = if self.ucb_draws == UcbDraws::Executed && self.action_spread != 1.0 {
+                    broadened_sample(&policies[k], s, self.action_spread, &[], &mut self.rng, &mut psi, &mut z, &mut omega)
+                } else {
+                    policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega)
+                };
+                if let Err(err) = sampled {
                     tracing::warn!(%err, "policy sample failed");
                 }
                 omegas[j * w..(j + 1) * w].copy_from_slice(&omega);
@@ -245,8 +277,19 @@ impl GatingMachine {
                 (Some(params), true) if surrogate::can_score(&self.latest.surrogate, k) => {
                     let score = self.latest_score.get_or_insert_with(|| surrogate::OutcomeScore::of(&self.latest.surrogate));
                     let model = surrogate::model_at(&self.latest.surrogate.forward[k], s[0], params);
+                    let draws = if mean_draws > 0 {
+                        match common_draws(&policies[k], s, mean_spread, &self.mean_z, &mut psi, &mut mean_omegas) {
+                            Ok(()) => &mean_omegas[..],
+                            Err(err) => {
+                                tracing::warn!(%err, "policy mean failed");
+                                &[][..]
+                            }
+                        }
+                    } else {
+                        &omegas[..]
+                    };
                     let scores: Vec<f64> = match (&*score, model) {
-                        (Some(score), Some(model)) => omegas.chunks(w).filter_map(|om| surrogate::ball_score_with(&model, score, params, k, om, s[0], &mut phi)).collect(),
+                        (Some(score), Some(model)) => draws.chunks(w).filter_map(|om| surrogate::ball_score_with(&model, score, params, k, om, s[0], &mut phi)).collect(),
                         _ => Vec::new(),
                     };
                     let bias = match score {
@@ -266,7 +309,11 @@ impl GatingMachine {
                         let mu = scores.iter().sum::<f64>() / scores.len() as f64 - bias;
                         if self.mean_prior_count > 0.0 {
                             // Shrunk towards the option's pessimistic mean where it has not thrown.
-                            let n = self.throw_windows[k].count_near(s[0], self.mean_bandwidth);
+                            let n = match self.mean_count {
+                                MeanCount::Option => self.throw_windows[k].count_near(s[0], self.mean_bandwidth),
+                                MeanCount::All => self.throw_windows.iter().map(|w| w.count_near(s[0], self.mean_bandwidth)).sum(),
+                            };
+                            tracing::debug!(option = k, context = s[0], raw_mean = mu, near = n, pessimistic = off, "option_model_mean");
                             (n * mu + self.mean_prior_count * off) / (n + self.mean_prior_count)
                         } else {
                             mu
@@ -286,6 +333,7 @@ impl GatingMachine {
                     continue;
                 }
             };
+            tracing::debug!(episode = e, option = k, context = s[0], mean, std, explore = score - mean, score, "option_score");
             if best.is_none_or(|(_, b, _, _)| score > b) {
                 best = Some((i, score, mean, std));
             }
@@ -507,6 +555,22 @@ pub fn broadened_sample(
     Ok(())
 }
 
+/// The draws ω_j = µ(s) + κ L z_j (L the policy's Cholesky factor Σ = L Lᵀ, κ = `spread`) for
+/// the standard-normal blocks z_j of `z` (each `omega_dim` long), written to `out`: the
+/// common-random-number draws of `gating.model_mean_draws`, the same z_j for every option.
+pub fn common_draws(policy: &LinearGaussianPolicy, s: &[f64], spread: f64, z: &[f64], psi: &mut [f64], out: &mut [f64]) -> Result<(), prefhrl_reps::RepsError> {
+    let d = policy.omega_dim();
+    let mut mu = [0.0; MAX_OMEGA_DIM];
+    policy.mean_into(s, &mut psi[..policy.n_features()], &mut mu[..d])?;
+    let l = policy.cholesky();
+    for (zj, oj) in z.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
+        for i in 0..d {
+            oj[i] = mu[i] + spread * l[i * d..i * d + i + 1].iter().zip(&zj[..=i]).map(|(a, b)| a * b).sum::<f64>();
+        }
+    }
+    Ok(())
+}
+
 /// The constant prior mean of `gating.pessimistic_mean`: the minimum of the targets (0 if none).
 pub fn pessimistic_offset(y: &[f64]) -> f64 {
     let m = y.iter().copied().filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
@@ -721,6 +785,39 @@ mod tests {
             assert!((m1[j] - mu[j]).abs() < 5.0 * (var / n as f64).sqrt(), "mean {j}: {} vs {}", m1[j], mu[j]);
             let v = m2[j] - m1[j] * m1[j];
             assert!((v - var).abs() < 0.02 * var, "variance {j}: {v} vs {var}");
+        }
+    }
+
+    /// `common_draws` are N(µ(s), κ²Σ) draws (moments), and the same normals give every option
+    /// its draws: the draws of two options differ by µ_a − µ_b + κ (L_a − L_b) z only.
+    #[test]
+    fn common_draws_have_the_stated_moments_and_share_their_normals() {
+        let config = small_config();
+        let ps = prefhrl_policy::initial_policies(&config).unwrap();
+        let (p, q) = (&ps[0], &ps[1]);
+        let kappa = 0.5;
+        let n = 100_000;
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let z: Vec<f64> = (0..n * 6).map(|_| rng.sample(rand_distr::StandardNormal)).collect();
+        let mut psi = vec![0.0; MAX_FEATURES];
+        let (mut a, mut b) = (vec![0.0; n * 6], vec![0.0; n * 6]);
+        common_draws(p, &[4.0], kappa, &z, &mut psi, &mut a).unwrap();
+        common_draws(q, &[4.0], kappa, &z, &mut psi, &mut b).unwrap();
+        let (mu, sd) = (p.mean(&[4.0]).unwrap(), p.std_devs());
+        for j in 0..6 {
+            let m1 = a.chunks(6).map(|w| w[j]).sum::<f64>() / n as f64;
+            let v = a.chunks(6).map(|w| (w[j] - m1).powi(2)).sum::<f64>() / n as f64;
+            let var = kappa * kappa * sd[j] * sd[j];
+            assert!((m1 - mu[j]).abs() < 5.0 * (var / n as f64).sqrt(), "mean {j}: {m1} vs {}", mu[j]);
+            assert!((v - var).abs() < 0.02 * var, "variance {j}: {v} vs {var}");
+        }
+        // The initial policies are diagonal: draw j of option b is µ_b + (σ_b/σ_a)(ω_a − µ_a).
+        let (mu_b, sd_b) = (q.mean(&[4.0]).unwrap(), q.std_devs());
+        for (wa, wb) in a.chunks(6).zip(b.chunks(6)).take(100) {
+            for j in 0..6 {
+                let expect = mu_b[j] + sd_b[j] / sd[j] * (wa[j] - mu[j]);
+                assert!((wb[j] - expect).abs() < 1e-12, "{} vs {expect}", wb[j]);
+            }
         }
     }
 

@@ -481,6 +481,20 @@ pub struct GatingConfig {
     pub beta: BetaConfig,
     /// M in Eq. 12: samples ω_j ~ π_l^k(·|s) per candidate.
     pub ucb_samples: u32,
+    /// Where the M draws of Eq. 12 come from: `policy`, π_l^k(·|s) itself (the paper); `executed`,
+    /// the distribution a learning rollout's ω is drawn from, N(µ_k(s), κ²Σ_k) with κ =
+    /// `action_spread` (not the paper). With κ < 1 the upper level then scores each option by
+    /// what the robot will execute; scoring by the policy's own spread ranks an option whose
+    /// Σ_k is still wide (one that has thrown little near s) below one that has narrowed, even
+    /// where its mean throw is the better one. The same as `policy` when κ = 1.
+    pub ucb_draws: UcbDraws,
+    /// With `option_mean = "model"` (not the paper): the model's mean of option k at s averages
+    /// R̄ over this many draws ω_j = µ_k(s) + κ L_k z_j (Σ_k = L_k L_kᵀ; κ as `ucb_draws`), the
+    /// same standard normals z_j for every option (common random numbers: the options'
+    /// difference is estimated with far less noise than from independent draws), from a random
+    /// stream of their own. The forward model and a tabulated R̄ make a draw cheap; the GP's
+    /// σ term keeps the M = `ucb_samples` draws. 0: the mean over those M draws.
+    pub model_mean_draws: u32,
     /// Refit the GP hyper-parameters every this many rollouts.
     pub hyper_every: u64,
     pub hyper_restarts: u32,
@@ -552,6 +566,12 @@ pub struct GatingConfig {
     pub model_mean_prior_count: f64,
     /// h of `model_mean_prior_count` (context units).
     pub model_mean_bandwidth: f64,
+    /// Whose throws make the count n of `model_mean_prior_count`: `option`, option k's own
+    /// latest throws (stop 11's choice); `all`, every option's latest throws, so that two options
+    /// are shrunk alike at a context where both could throw and their model means decide. Where
+    /// only one option has thrown both count those throws, so the shrinkage still guards what
+    /// it was for (an option taking contexts that no throw has shown the ground of).
+    pub model_mean_count: MeanCount,
     /// κ (not the paper, which samples the policy): the executed ω of a learning rollout is
     /// drawn from N(µ_k(s), κ²Σ_k), the option's policy with its covariance scaled by κ². κ < 1
     /// explores less on the real robot; the model iterations still search with the policy's
@@ -625,6 +645,24 @@ pub enum ForwardModelKind {
     Ballistic,
 }
 
+/// See [`GatingConfig::ucb_draws`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum UcbDraws {
+    #[default]
+    Policy,
+    Executed,
+}
+
+/// See [`GatingConfig::model_mean_count`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MeanCount {
+    #[default]
+    Option,
+    All,
+}
+
 /// See [`GatingConfig::option_mean`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -638,6 +676,8 @@ impl Default for GatingConfig {
         GatingConfig {
             beta: BetaConfig::Constant { value: 1.0 },
             ucb_samples: 20,
+            ucb_draws: UcbDraws::Policy,
+            model_mean_draws: 0,
             hyper_every: 50,
             hyper_restarts: 2,
             icp_gamma: 0.0,
@@ -656,6 +696,7 @@ impl Default for GatingConfig {
             model_bias_bandwidth: 0.0,
             model_mean_prior_count: 0.0,
             model_mean_bandwidth: 0.5,
+            model_mean_count: MeanCount::Option,
             action_spread: 1.0,
             gp_fit: GpFit::Default,
         }
