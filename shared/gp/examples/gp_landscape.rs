@@ -77,6 +77,12 @@ impl Setup {
     /// other points' model is refitted by ML-II (1 start, from `h`, within `bounds`) and
     /// predicts the held-out `y`. Returns the summed log predictive density of the held-out
     /// targets (`N(y; μ, s² + σ_n²)`) and their RMSE.
+    fn kfold_score(&self, k: usize, h: &Hyper, bounds: &HyperBounds) -> Result<(f64, String), String> {
+        let t = self.kfold(k, h, bounds)?;
+        let lpd = t.split("lpd ").nth(1).and_then(|r| r.split(' ').next()).and_then(|v| v.parse::<f64>().ok()).ok_or("lpd")?;
+        Ok((lpd, t))
+    }
+
     fn kfold(&self, k: usize, h: &Hyper, bounds: &HyperBounds) -> Result<String, String> {
         let n = self.y.len();
         let (mut lpd, mut se) = (0.0, 0.0);
@@ -105,7 +111,7 @@ impl Setup {
                 se += (y - mu) * (y - mu);
             }
         }
-        Ok(format!("{k}-fold CV lpd {lpd:.4} rmse_y {:.6}", (se / n as f64).sqrt()))
+        Ok(format!("{k}-fold CV lpd {lpd:.6} rmse_y {:.6}", (se / n as f64).sqrt()))
     }
 
     fn on(&self, h: &Hyper) -> Vec<usize> {
@@ -119,7 +125,7 @@ impl Setup {
 }
 
 fn run(args: &[String]) -> Result<(), String> {
-    let usage = "usage: gp_landscape N starts K | subsets [MAXOFF] | cv K [MAXOFF] | cvends K | floor L... | sklearn-path | prior l1|l2 LAMBDA...";
+    let usage = "usage: gp_landscape N starts K | subsets [MAXOFF] | cv K [MAXOFF] | cvends K | cvprune K | floor L... | sklearn-path | logfit | prior l1|l2 LAMBDA...";
     let n: usize = args.first().ok_or(usage)?.parse().map_err(|e| format!("N: {e}"))?;
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests").join("data");
     let train = read_csv(&dir.join(format!("gp_train_{n}.csv")), D + 1)?;
@@ -204,6 +210,55 @@ fn run(args: &[String]) -> Result<(), String> {
             let opts = HyperFitOptions { bounds: Some(b.clone()), ..HyperFitOptions::default() };
             let r = gp.fit_hyperparameters(&opts, &mut rand::rngs::StdRng::seed_from_u64(0)).map_err(|e| e.to_string())?;
             println!("all off: log ML {:.5} RMSE {:.5} | {} | {}", r.log_marginal_likelihood, s.rmse(&r.hyper)?, s.kfold(k, &r.hyper, &b)?, s.describe(&r.hyper));
+        }
+        Some("cvprune") => {
+            // cvprune K: backward elimination as Relevance::Prune does it (largest ℓ_d/r_d first,
+            // one ML-II run from the current point with the input pinned at its bound), scored
+            // by K-fold CV with refits; stop at the first rejection.
+            let k: usize = args.get(2).ok_or(usage)?.parse().map_err(|e| format!("K: {e}"))?;
+            let mut gp = s.model()?;
+            let rep = gp.fit_hyperparameters(&HyperFitOptions::default(), &mut rand::rngs::StdRng::seed_from_u64(0)).map_err(|e| e.to_string())?;
+            let mut h = rep.hyper.clone();
+            let mut b = s.bounds.clone();
+            let (mut score, mut txt) = s.kfold_score(k, &h, &b)?;
+            println!("ML-II: log ML {:.6} RMSE {:.7} | {txt} | {}", rep.log_marginal_likelihood, s.rmse(&h)?, s.describe(&h));
+            let ranges: Vec<f64> = s.bounds.lengthscales.iter().map(|b| b.0 / 1e-2).collect();
+            let mut tried = vec![false; D];
+            loop {
+                let cand = (0..D)
+                    .filter(|&d| !tried[d] && s.on(&h).contains(&d))
+                    .max_by(|&a, &c| (h.lengthscales[a] / ranges[a]).total_cmp(&(h.lengthscales[c] / ranges[c])));
+                let Some(d) = cand else { break };
+                tried[d] = true;
+                let mut bt = b.clone();
+                bt.lengthscales[d].0 = bt.lengthscales[d].1;
+                let mut g = s.model()?;
+                let mut h0 = h.clone();
+                h0.lengthscales[d] = bt.lengthscales[d].1;
+                g.set_hyper(h0).map_err(|e| e.to_string())?;
+                let opts = HyperFitOptions { restarts: 1, bounds: Some(bt.clone()), ..HyperFitOptions::default() };
+                let r = g.fit_hyperparameters(&opts, &mut rand::rngs::StdRng::seed_from_u64(0)).map_err(|e| e.to_string())?;
+                let (sc, t) = s.kfold_score(k, &r.hyper, &bt)?;
+                let kept = sc >= score;
+                println!("try x{d} off: log ML {:.6} RMSE {:.7} | {t} | {}", r.log_marginal_likelihood, s.rmse(&r.hyper)?, if kept { "kept" } else { "rejected" });
+                if !kept {
+                    break;
+                }
+                (h, b, score, txt) = (r.hyper, bt, sc, t);
+            }
+            println!("final: log ML {:.6} RMSE {:.7} | {txt} | {}", s.model().and_then(|mut g| { g.set_hyper(h.clone()).map_err(|e| e.to_string())?; Ok(g.log_marginal_likelihood()) })?, s.rmse(&h)?, s.describe(&h));
+        }
+        Some("logfit") => {
+            // The default fit (3 starts) in log ℓ variables instead of ρ = 1/ℓ.
+            let mut gp = s.model()?;
+            let opts = HyperFitOptions { lengthscale_param: LengthscaleParam::Log, ..HyperFitOptions::default() };
+            let rep = gp.fit_hyperparameters(&opts, &mut rand::rngs::StdRng::seed_from_u64(0)).map_err(|e| e.to_string())?;
+            for (i, r) in rep.restarts.iter().enumerate() {
+                if let Some(h) = &r.hyper {
+                    println!("start {i}: log ML {:.6} RMSE {:.7} evals {} | {}", r.log_marginal_likelihood, s.rmse(h)?, r.evaluations, s.describe(h));
+                }
+            }
+            println!("best: log ML {:.6} RMSE {:.7}", rep.log_marginal_likelihood, s.rmse(&rep.hyper)?);
         }
         Some("sklearn-path") => {
             // One start as scikit-learn's first: σ_f² = 1, σ_n² = 1, ℓ = 1, its bounds
