@@ -3,15 +3,17 @@
 //! likelihood with as many starts (3) and predict `f` about as well.
 //!
 //! The thresholds are scikit-learn's figures from the README, not our own results:
-//! log ML ≥ 18.57 / 348.12 / 783.44 at N = 100 / 500 / 1000 and RMSE vs f ≤ 1.01 × scikit-learn's
-//! 0.0802 / 0.0281 at N = 100 / 1000. At N = 500 ML-II's best optimum (log ML 352.2, above
+//! log ML ≥ 18.57 / 348.12 at N = 100 / 500 and RMSE vs f ≤ 1.01 × scikit-learn's 0.0802 at
+//! N = 100; at N = 1000 both of its figures as measured to more digits in session 17
+//! (log ML ≥ 783.443099, RMSE ≤ 0.0281335). At N = 500 ML-II's best optimum (log ML 352.2, above
 //! scikit-learn's 348.12) gives x6 a length-scale of about 170 and predicts worse
 //! (RMSE 0.041 against 0.0345); the test holds the RMSE to 1.25 × scikit-learn's there and says
 //! so rather than hide it. ML-II's best optimum also gives x12, x20 and x21 finite length-scales
 //! (≈ 630, 180, 140); with those four inputs held at the upper bound the same fit lands on
-//! scikit-learn's optimum (log ML 348.12, RMSE 0.0345): scikit-learn's is the lower local
-//! maximum with all irrelevant inputs off, and the better predictor of the two
-//! (`n500_with_four_irrelevant_inputs_off_is_sklearns_optimum`).
+//! scikit-learn's optimum (log ML 348.12, RMSE 0.0345), the better predictor of the two
+//! (`n500_with_four_irrelevant_inputs_off_is_sklearns_optimum`). That point is not a local
+//! maximum of the log ML but a saddle at which the gradient in `log ℓ` vanishes (session 17,
+//! `n500_rmse_bar_needs_the_four_noise_inputs_off_and_the_all_off_point_is_a_saddle`).
 //!
 //! The opt-in [`Relevance::Prune`] with the BIC (ML-II, then inputs switched off while
 //! `log p − (k/2) log N` does not drop) finds that optimum on its own at N = 500: log ML
@@ -23,6 +25,14 @@
 //! once) is not met there by either criterion. Leave-one-out cross-validation at ML-II's
 //! hyper-parameters, the other criterion offered, prefers ML-II's optimum at N = 500 (checked in
 //! `n500_with_four_irrelevant_inputs_off_is_sklearns_optimum`).
+//!
+//! Session 17 (the tests at the end of this file, and the `gp_landscape` example): why no rule
+//! that decides which inputs to keep by their cost in log ML, their length-scale or
+//! cross-validation meets both bars at every N. At N = 100 only two sub-models of ML-II's
+//! optimum meet both (x17 off; x8 and x17 off, scikit-learn's own), and the cheapest input to
+//! switch off (x8) is not among them; at N = 500 only the all-off model (or the four held at a
+//! length-scale floor that names them) meets the RMSE bar, and switching x21 off costs 2.3 nats
+//! there; at N = 1000 the bar leaves 0.002 nats, and the cheapest switch-off costs 0.096.
 
 use std::path::PathBuf;
 
@@ -186,11 +196,14 @@ fn n100_bic_pruning_switches_every_irrelevant_input_off() {
     assert!(p.bic > p.ml_ii_bic + 10.0, "BIC {} vs ML-II's {}", p.bic, p.ml_ii_bic);
 }
 
+/// The default fit meets both of scikit-learn's figures at N = 1000, to the digits measured in
+/// session 17 (scikit-learn 1.9.1: log ML 783.443099, RMSE 0.0281335; ours 783.4451,
+/// 0.028131): the same optimum, reached by both.
 #[test]
 fn n1000_reaches_sklearn_log_ml_and_rmse() {
     let (lml, rmse, _, _) = fit(1000);
-    assert!(lml >= 783.44, "log ML {lml} < scikit-learn's 783.44");
-    assert!(rmse <= 1.01 * 0.02813, "RMSE {rmse} > 1.01 × scikit-learn's 0.02813");
+    assert!(lml >= 783.443099, "log ML {lml} < scikit-learn's 783.443099");
+    assert!(rmse <= 0.0281335, "RMSE {rmse} > scikit-learn's 0.0281335");
 }
 
 /// `HyperFitOptions::legacy()` is the fit before issue 18: on this data it ends where that code
@@ -203,4 +216,108 @@ fn n100_legacy_fit_is_the_fit_before_issue_18() {
     assert!((lml - (-0.74)).abs() < 0.005, "log ML {lml}, not the old fit's −0.74");
     assert!((rmse - 0.227).abs() < 0.0005, "RMSE {rmse}, not the old fit's 0.227");
     assert!((l1 - 188.8).abs() < 0.05, "ℓ(x1) = {l1}, not the old fit's 188.8");
+}
+
+// ---------------------------------------------------------------------------------------------
+// Session 17: the landscape behind "log ML ≥ and RMSE ≤ scikit-learn's at every N" (the
+// `gp_landscape` example prints these and more; the figures in the comments are its output).
+//
+// scikit-learn 1.9.1's figures to more digits (this session's `sk.py`, the README's set-up):
+// N = 100 log ML 18.486942, RMSE 0.0801825; N = 500 348.123981, 0.0344558.
+// ---------------------------------------------------------------------------------------------
+
+const SK100: (f64, f64) = (18.486942, 0.0801825);
+const SK500: (f64, f64) = (348.123981, 0.0344558);
+
+/// The default fit (3 starts) with the inputs `off` pinned at their upper bound.
+fn fit_off(n: usize, off: &[usize]) -> (f64, f64, GpRegression) {
+    let (x, y) = train(n);
+    let mut bounds = HyperBounds::from_data(&x, &y, D, 0.0);
+    for &d in off {
+        bounds.lengthscales[d].0 = bounds.lengthscales[d].1;
+    }
+    let opts = HyperFitOptions { bounds: Some(bounds), ..HyperFitOptions::default() };
+    let (lml, rmse, gp, _) = fit_with(n, &opts, true);
+    (lml, rmse, gp)
+}
+
+/// N = 100, 30 starts of the default fit (start 0 and the smooth start as in `fit`, 28 random
+/// ones): every start ends within 0.01 nats of ML-II's best optimum (18.5715, x8, x12, x15,
+/// x17, x21 finite) or below log ML 0 (three poor optima, −0.59 to −3.71, RMSE 0.23–0.28).
+/// No optimum of the full model meets both bars: the best one's RMSE, 0.08044, is above
+/// scikit-learn's 0.0801825.
+#[test]
+fn n100_thirty_starts_find_one_good_optimum_and_it_misses_the_rmse_bar() {
+    let (x, y) = train(100);
+    let start = Hyper::isotropic(D, 1.0, 0.1, 1.0).expect("start");
+    let mut gp = GpRegression::from_data(D, start, GpConfig::default(), &x, &y).expect("model");
+    let opts = HyperFitOptions { restarts: 30, ..HyperFitOptions::default() };
+    let rep = gp.fit_hyperparameters(&opts, &mut StdRng::seed_from_u64(0)).expect("fit");
+    let best = rep.log_marginal_likelihood;
+    assert!((best - 18.5715).abs() < 1e-3, "best log ML {best}");
+    let good = rep.restarts.iter().filter(|r| (r.log_marginal_likelihood - best).abs() < 0.01).count();
+    assert!(good >= 10, "{good} of 30 starts reach the best optimum");
+    for r in &rep.restarts {
+        let l = r.log_marginal_likelihood;
+        assert!((l - best).abs() < 0.01 || l < 0.0, "an optimum between the good and the poor ones: {l}");
+    }
+    let (_, rmse, _) = fit_off(100, &[]);
+    assert!(rmse > SK100.1, "RMSE {rmse}");
+}
+
+/// N = 100, sub-models of ML-II's optimum (inputs pinned at the upper bound, refitted from 3
+/// starts). Two meet both bars: x17 off (log ML 18.4914, RMSE 0.08006) and x8, x17 off
+/// (18.48696, 0.08018 — scikit-learn's own optimum: its x8 and x17 sit on the log-ℓ plateau, its
+/// x12, x15, x21 at 144, 163, 177). No rule that switches inputs off by their cost in log ML
+/// picks them: x8 is the cheapest (0.005 nats) and worsens the RMSE, and the cheapest of the
+/// three that scikit-learn keeps (x21) costs 0.22 nats, so a rule must admit costs of 0.08 and
+/// refuse costs of 0.22 at N = 100, while at N = 500 (next test) it must admit 2.3.
+#[test]
+fn n100_only_scikit_learns_structure_or_x17_off_meets_both_bars() {
+    let (full, _, _) = fit_off(100, &[]);
+    let (l17, r17, _) = fit_off(100, &[17]);
+    assert!(l17 >= SK100.0 && r17 <= SK100.1, "x17 off: {l17} / {r17}");
+    let (l8_17, r8_17, _) = fit_off(100, &[8, 17]);
+    assert!(l8_17 >= SK100.0 - 1e-4 && (r8_17 - SK100.1).abs() < 2e-5, "x8, x17 off: {l8_17} / {r8_17}");
+    let (l8, r8, _) = fit_off(100, &[8]);
+    assert!(full - l8 < full - l17 && r8 > SK100.1, "x8 off: {l8} / {r8}");
+    for d in [12, 15, 21] {
+        let (l, _, _) = fit_off(100, &[d]);
+        assert!(full - l > 0.2, "x{d} off costs {} nats", full - l);
+        assert!(l < SK100.0, "x{d} off: log ML {l} is below the bar");
+    }
+}
+
+/// N = 500: the RMSE bar needs all four of ML-II's noise-fitted inputs (x6, x12, x20, x21) off
+/// or nearly so. Every sub-model with three of them off misses it (best: x6, x20, x21 off,
+/// RMSE 0.03471), and the all-off point, scikit-learn's answer, is not a local maximum of the
+/// log ML: from it, shortening the four length-scales from the bound to 1e4 × the range
+/// *raises* the log ML (it grows like `ρ_d²` in the inverse length-scales, a saddle at which the
+/// gradient in `log ℓ` vanishes, which is where scikit-learn's L-BFGS-B stops). With the four
+/// held at `ℓ_d ≥ 1000 r_d` the fit beats scikit-learn's figures on both counts (348.279,
+/// 0.034419) — but that floor names the irrelevant inputs, which no rule knows.
+#[test]
+fn n500_rmse_bar_needs_the_four_noise_inputs_off_and_the_all_off_point_is_a_saddle() {
+    let four = [6, 12, 20, 21];
+    for skip in four {
+        let off: Vec<usize> = four.iter().copied().filter(|&d| d != skip).collect();
+        let (l, r, _) = fit_off(500, &off);
+        assert!(r > SK500.1 && l > SK500.0, "{off:?} off: {l} / {r}");
+    }
+    let (l_off, _, gp_off) = fit_off(500, &four);
+    let mut h = gp_off.hyper().clone();
+    let (x, y) = train(500);
+    let b = HyperBounds::from_data(&x, &y, D, 0.0);
+    for d in four {
+        h.lengthscales[d] = 1e4 * b.lengthscales[d].0 / 1e-2;
+    }
+    let l_in = gp_off.lml_at(&h, None).expect("lml");
+    assert!(l_in > l_off, "bringing the four back at ℓ = 1e4 r lowers the log ML: {l_in} vs {l_off}");
+    let mut floor = b.clone();
+    for d in four {
+        floor.lengthscales[d].0 = 1e3 * b.lengthscales[d].0 / 1e-2;
+    }
+    let opts = HyperFitOptions { bounds: Some(floor), ..HyperFitOptions::default() };
+    let (l, r, _, _) = fit_with(500, &opts, true);
+    assert!(l >= SK500.0 + 0.1 && r <= SK500.1, "floor 1000: {l} / {r}");
 }
