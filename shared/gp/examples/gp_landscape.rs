@@ -73,17 +73,25 @@ impl Setup {
         Ok((se / m as f64).sqrt())
     }
 
+    /// [`Setup::kfold_lpd`] as a line of text.
+    fn kfold(&self, k: usize, h: &Hyper, bounds: &HyperBounds) -> Result<String, String> {
+        Ok(self.kfold_score(k, h, bounds)?.1)
+    }
+
+    /// [`Setup::kfold_lpd`] and its line of text.
+    fn kfold_score(&self, k: usize, h: &Hyper, bounds: &HyperBounds) -> Result<(f64, String), String> {
+        let (lpd, rmse_y) = self.kfold_lpd(k, h, bounds)?;
+        Ok((lpd, format!("{k}-fold CV lpd {lpd:.6} rmse_y {rmse_y:.6}")))
+    }
+
     /// K-fold cross-validation with refits: fold `j` holds out the points `i ≡ j (mod K)`; the
     /// other points' model is refitted by ML-II (1 start, from `h`, within `bounds`) and
     /// predicts the held-out `y`. Returns the summed log predictive density of the held-out
     /// targets (`N(y; μ, s² + σ_n²)`) and their RMSE.
-    fn kfold_score(&self, k: usize, h: &Hyper, bounds: &HyperBounds) -> Result<(f64, String), String> {
-        let t = self.kfold(k, h, bounds)?;
-        let lpd = t.split("lpd ").nth(1).and_then(|r| r.split(' ').next()).and_then(|v| v.parse::<f64>().ok()).ok_or("lpd")?;
-        Ok((lpd, t))
-    }
-
-    fn kfold(&self, k: usize, h: &Hyper, bounds: &HyperBounds) -> Result<String, String> {
+    fn kfold_lpd(&self, k: usize, h: &Hyper, bounds: &HyperBounds) -> Result<(f64, f64), String> {
+        if k < 2 || k > self.y.len() {
+            return Err(format!("K = {k}: need 2 ≤ K ≤ N"));
+        }
         let n = self.y.len();
         let (mut lpd, mut se) = (0.0, 0.0);
         for j in 0..k {
@@ -111,7 +119,7 @@ impl Setup {
                 se += (y - mu) * (y - mu);
             }
         }
-        Ok(format!("{k}-fold CV lpd {lpd:.6} rmse_y {:.6}", (se / n as f64).sqrt()))
+        Ok((lpd, (se / n as f64).sqrt()))
     }
 
     fn on(&self, h: &Hyper) -> Vec<usize> {
