@@ -5,7 +5,7 @@
 //! scikit-learn's).
 //!
 //! ```text
-//! cargo run --release -p prefhrl-gp --example gp_landscape -- N starts|subsets|prior [ARGS]
+//! cargo run --release -p prefhrl-gp --example gp_landscape -- N MODE [ARGS]
 //! ```
 //!
 //! * `starts K`: `K` starts of the default fit (start 0 from `σ_f = 1, σ_n = 0.1, ℓ = 1`,
@@ -14,10 +14,22 @@
 //!   1e-3).
 //! * `subsets`: the inputs other than x0…x3 that ML-II's default optimum keeps finite; for every
 //!   subset of them pinned at the upper bound, the default fit (3 starts) with those pins.
+//! * `cv K [MAXOFF]`: `subsets`, each with K-fold cross-validation with refits (fold `j` holds
+//!   out `i ≡ j (mod K)`; the rest refitted by ML-II, 1 start from the candidate, same pins;
+//!   score `Σ log N(y_i; μ_i, s_i² + σ_n²)` over the held-out points).
+//! * `cvends K`: that CV for ML-II's model and for the model with all of them pinned off.
+//! * `cvprune K`: the backward elimination of `Relevance::Prune` (largest `ℓ_d / r_d` first,
+//!   one ML-II run from the current point with the input pinned) scored by that CV; stop at the
+//!   first rejection.
+//! * `floor L…`: ML-II's finite inputs other than x0…x3 held at `ℓ_d ≥ L r_d`, refitted.
 //! * `prior KIND λ…`: MAP-II from ML-II's optimum with `log p(θ) = −λ Σ_d r_d ρ_d` (`KIND = l1`,
-//!   an exponential prior on `r_d/ℓ_d`) or `−½ λ Σ_d (r_d ρ_d)²` (`KIND = l2`, half-normal), then
-//!   the log ML of that point (without the prior) and its RMSE; and the same structure (inputs
-//!   at the lower bound of `ρ`) refitted by ML-II.
+//!   an exponential prior on `r_d/ℓ_d`), `−λ σ_f Σ_d r_d ρ_d` (`l1f`, on each input's RMS slope
+//!   `σ_f/ℓ_d` times its range) or `−½ λ Σ_d (r_d ρ_d)²` (`l2`, half-normal), then the log ML of
+//!   that point (without the prior) and its RMSE; and the same structure (inputs at the lower
+//!   bound of `ρ`) refitted by ML-II.
+//! * `logfit`: the default fit with `LengthscaleParam::Log`, every start printed.
+//! * `sklearn-path`: one start as scikit-learn's first (`σ_f² = σ_n² = ℓ = 1`, bounds 1e-5…1e5,
+//!   `log` variables) with our optimiser.
 //!
 //! This is an exploration tool, not a fitting rule: nothing here is used by the crate.
 
