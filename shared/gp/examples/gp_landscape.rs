@@ -212,7 +212,7 @@ fn run(args: &[String]) -> Result<(), String> {
                     Some(k) => format!(" | {}", s.kfold(k, &r.hyper, &b)?),
                     None => String::new(),
                 };
-                println!("off {:?}: log ML {:.5} RMSE {:.5} best start {}{cv} | {}", off, r.log_marginal_likelihood, s.rmse(&r.hyper)?, r.best_restart, s.describe(&r.hyper));
+                println!("off {:?}: log ML {:.6} RMSE {:.7} best start {}{cv} | {}", off, r.log_marginal_likelihood, s.rmse(&r.hyper)?, r.best_restart, s.describe(&r.hyper));
             }
         }
         Some("cvends") => {

@@ -28,9 +28,9 @@
 //!
 //! Session 17 (the tests at the end of this file, and the `gp_landscape` example): why no rule
 //! that decides which inputs to keep by their cost in log ML, their length-scale or
-//! cross-validation meets both bars at every N. At N = 100 only two sub-models of ML-II's
-//! optimum meet both (x17 off; x8 and x17 off, scikit-learn's own), and the cheapest input to
-//! switch off (x8) is not among them; at N = 500 only the all-off model (or the four held at a
+//! cross-validation meets both bars at every N. At N = 100 one sub-model of ML-II's optimum
+//! meets both (x17 off; x8 and x17 off, scikit-learn's own structure, ties its figures), and the
+//! cheapest input to switch off (x8) is not x17; at N = 500 only the all-off model (or the four held at a
 //! length-scale floor that names them) meets the RMSE bar, and switching x21 off costs 2.3 nats
 //! there; at N = 1000 the bar leaves 0.002 nats, and the cheapest switch-off costs 0.096.
 
@@ -266,14 +266,15 @@ fn n100_thirty_starts_find_one_good_optimum_and_it_misses_the_rmse_bar() {
 }
 
 /// N = 100, sub-models of ML-II's optimum (inputs pinned at the upper bound, refitted from 3
-/// starts). Two meet both bars: x17 off (log ML 18.4914, RMSE 0.08006) and x8, x17 off
-/// (18.48696, 0.08018 — scikit-learn's own optimum: its x8 and x17 sit on the log-ℓ plateau, its
-/// x12, x15, x21 at 144, 163, 177). No rule that switches inputs off by their cost in log ML
-/// picks them: x8 is the cheapest (0.005 nats) and worsens the RMSE, and the cheapest of the
+/// starts). One meets both bars: x17 off (log ML 18.491355, RMSE 0.0800616). x8 and x17 off is
+/// scikit-learn's own structure (its x8 and x17 sit on the log-ℓ plateau, its x12, x15, x21 at
+/// 144, 163, 177) and lands on its figures: 18.486958 / 0.0801833 against 18.486942 /
+/// 0.0801825, the RMSE 8e-7 worse. No rule that switches inputs off by their cost in log ML
+/// picks x17 alone: x8 is the cheapest (0.005 nats) and worsens the RMSE, and the cheapest of the
 /// three that scikit-learn keeps (x21) costs 0.22 nats, so a rule must admit costs of 0.08 and
 /// refuse costs of 0.22 at N = 100, while at N = 500 (next test) it must admit 2.3.
 #[test]
-fn n100_only_scikit_learns_structure_or_x17_off_meets_both_bars() {
+fn n100_x17_off_meets_both_bars_and_scikit_learns_structure_ties_them() {
     let (full, _, _) = fit_off(100, &[]);
     let (l17, r17, _) = fit_off(100, &[17]);
     assert!(l17 >= SK100.0 && r17 <= SK100.1, "x17 off: {l17} / {r17}");
