@@ -29,10 +29,11 @@
 //! Session 17 (the tests at the end of this file, and the `gp_landscape` example): why no rule
 //! that decides which inputs to keep by their cost in log ML, their length-scale or
 //! cross-validation meets both bars at every N. At N = 100 one sub-model of ML-II's optimum
-//! meets both (x17 off; x8 and x17 off, scikit-learn's own structure, ties its figures), and the
-//! cheapest input to switch off (x8) is not x17; at N = 500 only the all-off model (or the four held at a
-//! length-scale floor that names them) meets the RMSE bar, and switching x21 off costs 2.3 nats
-//! there; at N = 1000 the bar leaves 0.002 nats, and the cheapest switch-off costs 0.096.
+//! meets both (x17 off; with x8 off as well, scikit-learn's own structure, it ties them), and
+//! the cheapest input to switch off is x8, not x17; at N = 500 only the all-off model (or the
+//! four held at a length-scale floor that names them) meets the RMSE bar, and switching x21 off
+//! costs 2.3 nats there; at N = 1000 the bar leaves 0.002 nats, and the cheapest switch-off
+//! costs 0.096.
 
 use std::path::PathBuf;
 
