@@ -43,6 +43,11 @@ use rand::SeedableRng;
 
 const D: usize = 22;
 
+/// A distinct optimum: the inputs with `ℓ_d < u_d` and the log ML in units of 1e-3.
+type OptimumKey = (Vec<usize>, i64);
+/// The starts that reached it, its log ML, RMSE and description.
+type Optimum = (Vec<usize>, f64, f64, String);
+
 fn read_csv(path: &PathBuf, cols: usize) -> Result<Vec<f64>, String> {
     let text = std::fs::read_to_string(path).map_err(|e| format!("{}: {e}", path.display()))?;
     let mut out = Vec::new();
@@ -163,7 +168,7 @@ fn run(args: &[String]) -> Result<(), String> {
             let mut gp = s.model()?;
             let opts = HyperFitOptions { restarts: k, ..HyperFitOptions::default() };
             let rep = gp.fit_hyperparameters(&opts, &mut rand::rngs::StdRng::seed_from_u64(0)).map_err(|e| e.to_string())?;
-            let mut optima: BTreeMap<(Vec<usize>, i64), (Vec<usize>, f64, f64, String)> = BTreeMap::new();
+            let mut optima: BTreeMap<OptimumKey, Optimum> = BTreeMap::new();
             for (i, r) in rep.restarts.iter().enumerate() {
                 let Some(h) = &r.hyper else {
                     println!("start {i}: failed {:?}", r.outcome);
@@ -243,7 +248,7 @@ fn run(args: &[String]) -> Result<(), String> {
             let (mut score, mut txt) = s.kfold_score(k, &h, &b)?;
             println!("ML-II: log ML {:.6} RMSE {:.7} | {txt} | {}", rep.log_marginal_likelihood, s.rmse(&h)?, s.describe(&h));
             let ranges: Vec<f64> = s.bounds.lengthscales.iter().map(|b| b.0 / 1e-2).collect();
-            let mut tried = vec![false; D];
+            let mut tried = [false; D];
             loop {
                 let cand = (0..D)
                     .filter(|&d| !tried[d] && s.on(&h).contains(&d))
