@@ -8,7 +8,9 @@
 //! `--relevance bic` (or `loo`) fits with the opt-in [`Relevance::Prune`]: ML-II, then inputs
 //! switched off one at a time while the BIC (or the leave-one-out log predictive probability)
 //! does not get worse ([`PruneOptions`], otherwise default); it also prints ML-II's optimum
-//! before the pruning and each tried switch. The default (`ml-ii`) is
+//! before the pruning and each tried switch. `--relevance bic-cv` is `bic` with
+//! `PruneOptions::cv_folds = Some(5)`: the pruned model is kept only if 5-fold
+//! cross-validation with refits does not prefer ML-II's. The default (`ml-ii`) is
 //! [`HyperFitOptions::default`] alone, whose output is unchanged by the flag's existence.
 //!
 //! `TRAIN.csv`: header row, then rows `x_0,…,x_{D−1},y`. `QUERY.csv`: header row, then rows
@@ -100,14 +102,15 @@ fn read_csv(path: &str, accept: Option<&[usize]>) -> Result<Table, CsvError> {
 }
 
 fn run(args: &[String]) -> Result<(), String> {
-    const USAGE: &str = "usage: gp_fit [--relevance ml-ii|bic|loo] TRAIN.csv QUERY.csv";
+    const USAGE: &str = "usage: gp_fit [--relevance ml-ii|bic|bic-cv|loo] TRAIN.csv QUERY.csv";
     let prune = |criterion| Relevance::Prune(PruneOptions { criterion, ..PruneOptions::default() });
     let (relevance, args) = match args {
         [flag, value, rest @ ..] if flag == "--relevance" => match value.as_str() {
             "ml-ii" => (Relevance::MlII, rest),
             "bic" => (prune(PruneCriterion::Bic), rest),
+            "bic-cv" => (Relevance::Prune(PruneOptions { cv_folds: Some(5), ..PruneOptions::default() }), rest),
             "loo" => (prune(PruneCriterion::Loo), rest),
-            other => return Err(format!("--relevance: expected ml-ii, bic or loo, got {other:?}; {USAGE}")),
+            other => return Err(format!("--relevance: expected ml-ii, bic, bic-cv or loo, got {other:?}; {USAGE}")),
         },
         _ => (Relevance::MlII, args),
     };
@@ -166,6 +169,15 @@ fn run(args: &[String]) -> Result<(), String> {
                 s.loo,
                 s.evaluations,
                 if s.kept { "kept off" } else { "rejected" }
+            );
+        }
+        if let Some(c) = &p.cv_check {
+            println!(
+                "# cv check ({}-fold, refits): ml-ii {:.6}, pruned {:.6}, {}",
+                c.folds,
+                c.ml_ii,
+                c.pruned,
+                if c.kept_pruned { "pruned model kept" } else { "ml-ii model kept" }
             );
         }
         println!("# bic = {:.6}", p.bic);

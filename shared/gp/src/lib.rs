@@ -39,7 +39,7 @@ pub mod ucb;
 pub use cholesky::{CholeskyFactor, JitterPolicy};
 pub use error::GpError;
 pub use gp::{
-    GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, LooPredictive, PruneCriterion, PruneOptions,
+    CvCheck, GpConfig, GpRegression, Hyper, HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, LooPredictive, PruneCriterion, PruneOptions,
     MeanFunction, Prediction, PredictScratch, PruneReport, PruneStep, RandomStarts, Relevance, RestartReport,
 };
 pub use kernel::{SeArd, exp_nonpositive, exp_nonpositive_fma};

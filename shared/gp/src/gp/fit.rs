@@ -58,6 +58,8 @@
 use rand::RngExt;
 
 use super::likelihood::LmlWorkspace;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_5;
 use super::{GpRegression, Hyper};
 use crate::optimize::{LbfgsOptions, Termination, minimize};
 use crate::GpError;
@@ -184,6 +186,23 @@ pub struct PruneReport {
     pub loo: f64,
     /// One entry per input tried, in the order tried.
     pub steps: Vec<PruneStep>,
+    /// With [`PruneOptions::cv_folds`], the cross-validation check (`None` without it, or when
+    /// no input was switched off).
+    pub cv_check: Option<CvCheck>,
+}
+
+/// The cross-validation check of [`PruneOptions::cv_folds`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct CvCheck {
+    /// Number of folds `K`.
+    pub folds: usize,
+    /// [`GpRegression::kfold_log_predictive`] of ML-II's model (its box).
+    pub ml_ii: f64,
+    /// The same for the pruned model (its box, the switched-off inputs pinned).
+    pub pruned: f64,
+    /// Whether the pruned model was kept (`pruned ≥ ml_ii`); if not, ML-II's model is installed
+    /// and the report's `bic` and `loo` are ML-II's.
+    pub kept_pruned: bool,
 }
 
 /// One tried switch of [`Relevance::Prune`].
@@ -401,11 +420,17 @@ pub struct PruneOptions {
     pub max_rejections: usize,
     /// A switch is kept when `score(new) ≥ score(current) − tolerance` (nats). Default 0.
     pub tolerance: f64,
+    /// `Some(K)`: after the elimination, if it switched any input off, the pruned model and
+    /// ML-II's are compared by `K`-fold cross-validation with refits
+    /// ([`GpRegression::kfold_log_predictive`]) and the pruned one is kept only if its score is
+    /// not lower (the module documentation says why). `None` (default): no check, the pruned
+    /// model is kept. `K` must be at least 2 and at most N.
+    pub cv_folds: Option<usize>,
 }
 
 impl Default for PruneOptions {
     fn default() -> Self {
-        Self { criterion: PruneCriterion::Bic, max_rejections: 1, tolerance: 0.0 }
+        Self { criterion: PruneCriterion::Bic, max_rejections: 1, tolerance: 0.0, cv_folds: None }
     }
 }
 
@@ -465,6 +490,11 @@ impl GpRegression {
                 name: "relevance.tolerance",
                 reason: format!("must be finite and non-negative, got {}", p.tolerance),
             });
+        }
+        if let Relevance::Prune(PruneOptions { cv_folds: Some(k), .. }) = opts.relevance
+            && !(2..=n).contains(&k)
+        {
+            return Err(GpError::InvalidOption { name: "relevance.cv_folds", reason: format!("must lie in 2..={n}, got {k}") });
         }
         let mean = self.compute_mean();
         let bounds = match &opts.bounds {
@@ -631,6 +661,7 @@ impl GpRegression {
             PruneCriterion::Loo => loo,
         };
         let (mut bic, mut loo) = (ml_ii_bic, ml_ii_loo);
+        let (lo0, hi0) = (lo, hi);
         let (mut lo, mut hi) = (lo.to_vec(), hi.to_vec());
         let mut tried = vec![false; self.dim];
         let mut steps = Vec::new();
@@ -697,6 +728,20 @@ impl GpRegression {
                 rejections += 1;
             }
         }
+        let cv_check = match opts.cv_folds {
+            Some(folds) if steps.iter().any(|s| s.kept) => {
+                let ml_ii = self.kfold_log_predictive_in(&ml_ii_hyper, param, lo0, hi0, lbfgs, folds)?;
+                let pruned = self.kfold_log_predictive_in(hyper, param, &lo, &hi, lbfgs, folds)?;
+                let kept_pruned = pruned >= ml_ii;
+                if !kept_pruned {
+                    *hyper = ml_ii_hyper.clone();
+                    *lml = ml_ii_lml;
+                    (bic, loo) = (ml_ii_bic, ml_ii_loo);
+                }
+                Some(CvCheck { folds, ml_ii, pruned, kept_pruned })
+            }
+            _ => None,
+        };
         Ok(PruneReport {
             criterion: opts.criterion,
             ml_ii_hyper,
@@ -706,7 +751,88 @@ impl GpRegression {
             bic,
             loo,
             steps,
+            cv_check,
         })
+    }
+
+    /// `K`-fold cross-validation with refits of the model with hyper-parameters `hyper` and
+    /// the box of [`HyperBounds::from_data`] (see [`GpRegression::kfold_log_predictive_in`]).
+    pub fn kfold_log_predictive(&self, hyper: &Hyper, folds: usize) -> Result<f64, GpError> {
+        let mean = self.compute_mean();
+        let bounds = HyperBounds::from_data(&self.x, &self.y, self.dim, mean);
+        let param = LengthscaleParam::Inverse;
+        let (lo, hi) = param.var_box(&bounds);
+        self.kfold_log_predictive_in(hyper, param, &lo, &hi, &HyperFitOptions::default().lbfgs, folds)
+    }
+
+    /// `K`-fold cross-validation with refits:
+    ///
+    /// ```text
+    /// CV_K = Σ_{j<K} Σ_{i ∈ F_j} log N(y_i; μ_i^{(−j)}, s_i^{(−j)2} + σ_n^{(−j)2} + v_i),
+    /// F_j = {i : i mod K = j},
+    /// ```
+    ///
+    /// where `μ^{(−j)}, s^{(−j)2}` are the posterior mean and latent variance of the model of the
+    /// points outside fold `F_j`, its hyper-parameters refitted by ML-II (one L-BFGS run from
+    /// `hyper`, within the optimiser box `[lo, hi]` of `param`, so that pinned inputs stay
+    /// pinned), and `v_i` the point's extra noise variance. Unlike the closed-form
+    /// leave-one-out score (GPML §5.4.2), the held-out points have no say in the
+    /// hyper-parameters that predict them. If a fold's refit fails, that fold is predicted at
+    /// `hyper`. Cost: `K` ML-II runs at `(1 − 1/K) N` points.
+    pub(crate) fn kfold_log_predictive_in(
+        &self,
+        hyper: &Hyper,
+        param: LengthscaleParam,
+        lo: &[f64],
+        hi: &[f64],
+        lbfgs: &LbfgsOptions,
+        folds: usize,
+    ) -> Result<f64, GpError> {
+        let n = self.len();
+        if !(2..=n).contains(&folds) {
+            return Err(GpError::InvalidOption { name: "folds", reason: format!("must lie in 2..={n}, got {folds}") });
+        }
+        let d = self.dim;
+        let noisy = self.noise.iter().any(|&v| v != 0.0);
+        let mut theta0 = param.encode(hyper);
+        for (t, (&a, &b)) in theta0.iter_mut().zip(lo.iter().zip(hi)) {
+            *t = t.clamp(a, b);
+        }
+        let mut total = 0.0;
+        for j in 0..folds {
+            let (mut xt, mut yt, mut vt) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut xv, mut yv, mut vv) = (Vec::new(), Vec::new(), Vec::new());
+            for i in 0..n {
+                let row = &self.x[i * d..(i + 1) * d];
+                if i % folds == j {
+                    xv.extend_from_slice(row);
+                    yv.push(self.y[i]);
+                    vv.push(self.noise[i]);
+                } else {
+                    xt.extend_from_slice(row);
+                    yt.push(self.y[i]);
+                    vt.push(self.noise[i]);
+                }
+            }
+            let mut gp = GpRegression::from_data(d, hyper.clone(), self.config, &xt, &yt)?;
+            if noisy {
+                gp.set_targets_and_noise(&yt, &vt)?;
+            }
+            let refit = gp.ml_ii_run(param, &theta0, lo, hi, lbfgs, &mut LmlWorkspace::default()).ok().and_then(|r| param.decode(&r.x).ok());
+            if let Some(h) = refit {
+                gp.set_hyper(h)?;
+            }
+            let m = yv.len();
+            let (mut mean, mut var) = (vec![0.0; m], vec![0.0; m]);
+            gp.predict_batch(&xv, &mut mean, &mut var, &mut super::PredictScratch::new())?;
+            let s2n = gp.hyper().sigma_n * gp.hyper().sigma_n;
+            for i in 0..m {
+                let s2 = var[i] + s2n + vv[i];
+                let r = yv[i] - mean[i];
+                total += -0.5 * (r * r / s2 + s2.ln() + LN_2PI);
+            }
+        }
+        Ok(total)
     }
 }
 
@@ -772,7 +898,7 @@ mod tests {
         for criterion in [PruneCriterion::Bic, PruneCriterion::Loo] {
             let mut gp = plain.clone();
             let opts = HyperFitOptions {
-                relevance: Relevance::Prune(PruneOptions { criterion, max_rejections: usize::MAX, tolerance: 0.0 }),
+                relevance: Relevance::Prune(PruneOptions { criterion, max_rejections: usize::MAX, tolerance: 0.0, cv_folds: None }),
                 ..HyperFitOptions::default()
             };
             let rep = gp.fit_hyperparameters(&opts, &mut rand::rngs::StdRng::seed_from_u64(0)).unwrap();
@@ -802,6 +928,95 @@ mod tests {
         };
         let err = plain.clone().fit_hyperparameters(&bad, &mut rand::rngs::StdRng::seed_from_u64(0));
         assert!(matches!(err, Err(GpError::InvalidOption { .. })), "{err:?}");
+    }
+
+    /// `kfold_log_predictive` equals the same computation done by hand through the public API:
+    /// per fold a model of the other points, refitted by `fit_hyperparameters` with one start
+    /// (the given hyper-parameters, the default bounds), and `Σ log N(y; μ, s² + σ_n² + v)` over
+    /// the held-out points — with and without per-target noise; `K` outside `2..=N` is an
+    /// error.
+    #[test]
+    fn kfold_cv_equals_refitting_each_fold_by_hand() {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let (d, n) = (3, 23);
+        let x: Vec<f64> = (0..n * d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + 0.3 * r[1] + 0.1 * rng.random_range(-1.7..1.7)).collect();
+        let v: Vec<f64> = (0..n).map(|i| if i % 4 == 1 { 0.02 * (1 + i % 3) as f64 } else { 0.0 }).collect();
+        let h = Hyper::new(1.1, 0.15, vec![0.8, 2.0, 30.0]).unwrap();
+        for noisy in [false, true] {
+            let mut gp = GpRegression::from_data(d, h.clone(), GpConfig::default(), &x, &y).unwrap();
+            if noisy {
+                gp.set_targets_and_noise(&y, &v).unwrap();
+            }
+            for k in [2, 5, n] {
+                let cv = gp.kfold_log_predictive(&h, k).unwrap();
+                let mut by_hand = 0.0;
+                for j in 0..k {
+                    let keep: Vec<usize> = (0..n).filter(|i| i % k != j).collect();
+                    let out: Vec<usize> = (0..n).filter(|i| i % k == j).collect();
+                    let xt: Vec<f64> = keep.iter().flat_map(|&i| x[i * d..(i + 1) * d].to_vec()).collect();
+                    let yt: Vec<f64> = keep.iter().map(|&i| y[i]).collect();
+                    let mut m = GpRegression::from_data(d, h.clone(), GpConfig::default(), &xt, &yt).unwrap();
+                    if noisy {
+                        let vt: Vec<f64> = keep.iter().map(|&i| v[i]).collect();
+                        m.set_targets_and_noise(&yt, &vt).unwrap();
+                    }
+                    let bounds = HyperBounds::from_data(&x, &y, d, 0.0);
+                    let opts = HyperFitOptions { restarts: 1, bounds: Some(bounds), ..HyperFitOptions::default() };
+                    m.fit_hyperparameters(&opts, &mut rand::rngs::StdRng::seed_from_u64(0)).unwrap();
+                    let sn2 = m.hyper().sigma_n * m.hyper().sigma_n;
+                    for &i in &out {
+                        let p = m.predict(&x[i * d..(i + 1) * d]);
+                        let s2 = p.variance + sn2 + if noisy { v[i] } else { 0.0 };
+                        by_hand += -0.5 * ((y[i] - p.mean).powi(2) / s2 + (2.0 * std::f64::consts::PI * s2).ln());
+                    }
+                }
+                assert!((cv - by_hand).abs() <= 1e-9 * (1.0 + by_hand.abs()), "noisy {noisy}, K = {k}: {cv} vs {by_hand}");
+            }
+            for k in [0, 1, n + 1] {
+                assert!(matches!(gp.kfold_log_predictive(&h, k), Err(GpError::InvalidOption { .. })), "K = {k}");
+            }
+        }
+    }
+
+    /// With `cv_folds`, the check runs after a pruning that switched something off, and the
+    /// installed model is the pruned one exactly when its CV score is not below ML-II's (else
+    /// ML-II's optimum, with its BIC and log ML in the report); `cv_folds` outside `2..=N` is an
+    /// error.
+    #[test]
+    fn cv_check_installs_the_model_it_prefers() {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let (d, n) = (3, 60);
+        let x: Vec<f64> = (0..n * d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + 0.1 * rng.random_range(-1.7..1.7)).collect();
+        let start = Hyper::isotropic(d, 1.0, 0.1, 1.0).unwrap();
+        let plain = GpRegression::from_data(d, start, GpConfig::default(), &x, &y).unwrap();
+        let opts = HyperFitOptions {
+            relevance: Relevance::Prune(PruneOptions { max_rejections: usize::MAX, cv_folds: Some(4), ..PruneOptions::default() }),
+            ..HyperFitOptions::default()
+        };
+        let mut gp = plain.clone();
+        let rep = gp.fit_hyperparameters(&opts, &mut rand::rngs::StdRng::seed_from_u64(0)).unwrap();
+        let p = rep.pruning.as_ref().unwrap();
+        assert!(p.steps.iter().any(|s| s.kept), "something is switched off here: {:?}", p.steps);
+        let c = p.cv_check.as_ref().expect("the check ran");
+        assert_eq!(c.folds, 4);
+        assert_eq!(c.kept_pruned, c.pruned >= c.ml_ii);
+        assert_eq!(gp.hyper(), &rep.hyper);
+        if c.kept_pruned {
+            assert!(rep.hyper != p.ml_ii_hyper);
+        } else {
+            assert_eq!(rep.hyper, p.ml_ii_hyper);
+            assert_eq!(p.bic, p.ml_ii_bic);
+        }
+        assert!((gp.log_marginal_likelihood() - rep.log_marginal_likelihood).abs() < 1e-6 * n as f64);
+        for k in [1, n + 1] {
+            let bad = HyperFitOptions { relevance: Relevance::Prune(PruneOptions { cv_folds: Some(k), ..PruneOptions::default() }), ..HyperFitOptions::default() };
+            let err = plain.clone().fit_hyperparameters(&bad, &mut rand::rngs::StdRng::seed_from_u64(0));
+            assert!(matches!(err, Err(GpError::InvalidOption { .. })), "K = {k}: {err:?}");
+        }
     }
 
     #[test]

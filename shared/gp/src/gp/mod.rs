@@ -45,7 +45,7 @@ use crate::kernel::SeArd;
 use crate::GpError;
 
 pub use fit::{
-    HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, PruneCriterion, PruneOptions, PruneReport, PruneStep, RandomStarts,
+    CvCheck, HyperBounds, HyperFitOptions, HyperFitReport, LengthscaleParam, PruneCriterion, PruneOptions, PruneReport, PruneStep, RandomStarts,
     Relevance,
     RestartReport,
 };
