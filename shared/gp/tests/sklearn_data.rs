@@ -323,3 +323,25 @@ fn n500_rmse_bar_needs_the_four_noise_inputs_off_and_the_all_off_point_is_a_sadd
     let (l, r, _, _) = fit_with(500, &opts, true);
     assert!(l >= SK500.0 + 0.1 && r <= SK500.1, "floor 1000: {l} / {r}");
 }
+
+/// BIC pruning with the 5-fold cross-validation check (`PruneOptions::cv_folds = Some(5)`,
+/// `gp_fit --relevance bic-cv`). N = 500: the check keeps the pruned model (CV 411.85 against
+/// ML-II's 410.82) and both of scikit-learn's figures are met, as by BIC alone. N = 100: it
+/// keeps the pruned model too (43.59 against 6.14), so the figures are BIC's (17.678, below
+/// scikit-learn's log ML; RMSE 0.0700, 13 % below its RMSE). (N = 1000, not a test — the fit
+/// takes minutes: 5-fold keeps ML-II's model and meets both figures, 10-fold would not.)
+#[test]
+fn bic_with_cv_check_meets_both_bars_at_n500_and_keeps_the_pruned_model_at_n100() {
+    let opts = HyperFitOptions {
+        relevance: Relevance::Prune(PruneOptions { cv_folds: Some(5), ..PruneOptions::default() }),
+        ..HyperFitOptions::default()
+    };
+    let (lml, rmse, _, rep) = fit_with(500, &opts, true);
+    let c = rep.pruning.as_ref().and_then(|p| p.cv_check.clone()).expect("the check ran");
+    assert!(c.kept_pruned && c.pruned > c.ml_ii + 0.5, "{c:?}");
+    assert!(lml >= SK500.0 && rmse <= SK500.1, "N = 500: {lml} / {rmse}");
+    let (lml, rmse, _, rep) = fit_with(100, &opts, true);
+    let c = rep.pruning.as_ref().and_then(|p| p.cv_check.clone()).expect("the check ran");
+    assert!(c.kept_pruned && c.pruned > c.ml_ii + 30.0, "{c:?}");
+    assert!((lml - 17.678).abs() < 0.005 && rmse <= 0.9 * SK100.1, "N = 100: {lml} / {rmse}");
+}

@@ -54,6 +54,34 @@
 //! at N = 500 it sides with ML-II (`L_LOO` 436.83 at ML-II's optimum, 429.06 with the four
 //! inputs off): computed at hyper-parameters fitted to all `N` points, it is not out-of-sample
 //! for the hyper-parameters, and it keeps every input ML-II keeps.
+//!
+//! ## The cross-validation check ([`PruneOptions::cv_folds`], opt-in)
+//!
+//! BIC's `½ log N` per input is a large-`N` approximation; on that data it switches off inputs
+//! that ML-II fits to noise at N = 100 and 500, which predicts better, but also at N = 1000,
+//! where the six inputs it removes cost 4.7 nats of log ML and the model without them is *not*
+//! better out of sample by the score below. With `cv_folds = Some(K)` the pruned model `S` and
+//! ML-II's `S₀` are compared once, after the elimination, by `K`-fold cross-validation with
+//! refits ([`GpRegression::kfold_log_predictive`]):
+//!
+//! ```text
+//! CV_K(S) = Σ_j Σ_{i ∈ F_j} log N(y_i; μ_i^{(−j)}, s_i^{(−j)2} + σ_n^{(−j)2} + v_i),   F_j = {i : i mod K = j},
+//! ```
+//!
+//! each fold's hyper-parameters refitted by ML-II on the other points within `S`'s box (so the
+//! held-out points do not choose the hyper-parameters that predict them, unlike the closed-form
+//! LOO), and `S` is kept iff `CV_K(S) ≥ CV_K(S₀)`. BIC proposes, held-out prediction decides.
+//! Measured on that data (5 folds; `gp_landscape` and `gp_fit --relevance bic-cv`): N = 500
+//! `CV₅` 411.85 pruned against 410.82 (pruned kept: log ML 348.1243, RMSE 0.034455 — both of
+//! scikit-learn's figures met); N = 1000 861.53 against 862.86 (ML-II's kept: 783.4451,
+//! 0.028131 — met); N = 100 43.59 against 6.14 (pruned kept: 17.678, RMSE 0.0700 — the RMSE 13 %
+//! below scikit-learn's, the log ML 0.81 below it). **The N = 1000 decision is not robust**:
+//! 10-fold CV prefers the pruned model there (866.83 against 864.09), which would give
+//! 778.76 / 0.02502 (log ML 4.7 below scikit-learn's); at N = 500 3- and 10-fold decide as
+//! 5-fold does (+13.3, +0.86). So the check meets both of scikit-learn's figures at N = 500,
+//! and at N = 1000 only with 5 folds — a margin of 1.3 nats that the fold count overturns.
+//! Kept opt-in as an out-of-sample check of the pruning, not as a rule that meets the bars.
+//! Cost: `2K` ML-II runs at `(1 − 1/K) N` points.
 
 use rand::RngExt;
 
