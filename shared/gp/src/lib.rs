@@ -27,7 +27,8 @@
 //! as `FILE:LINE:COLUMN: message` with a non-zero exit status.
 //! `--relevance bic` (before the file names) fits with the opt-in [`Relevance::Prune`]
 //! instead (ML-II, then inputs switched off by the BIC; `loo` for leave-one-out
-//! cross-validation as the criterion) and prints each tried switch.
+//! cross-validation as the criterion; `bic-cv` for the BIC with a 5-fold cross-validation check
+//! against ML-II's model, `PruneOptions::cv_folds`) and prints each tried switch.
 
 pub mod cholesky;
 mod error;
