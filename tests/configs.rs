@@ -27,6 +27,7 @@ const CASES: &[(&str, &str, &str)] = &[
     ("model KL tolerance of 1", "[learner]\nmodel_iterations = 5\nmodel_kl_tolerance = 1.0\n", "learner.model_kl_tolerance"),
     ("zero action spread", "[gating]\naction_spread = 0.0\n", "gating.action_spread"),
     ("zero model-mean bandwidth", "[gating]\nmodel_mean_bandwidth = 0.0\n", "gating.model_mean_bandwidth"),
+    ("budget quantile above 1", "[orm]\nbudget_quantile = 1.5\n", "orm.budget_quantile"),
     ("negative model-mean prior count", "[gating]\nmodel_mean_prior_count = -2.0\n", "gating.model_mean_prior_count"),
     ("unknown option mean", "[gating]\noption_mean = \"oracle\"\n", "gating.option_mean"),
     ("model option mean on grasp", "[run]\ntask = \"grasp\"\n[gating]\noption_mean = \"model\"\n", "gating.option_mean"),
@@ -485,6 +486,14 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         };
         assert!(stated, "{lever}: the lever's field does not hold the stated value");
         same(&c, &current, &format!("{lever} against ball_throw.toml"));
+    }
+    // Session 17's person levers (issue 12): the person config with orm.budget_quantile.
+    let person = Config::load(&dir.join("ball_throw_person.toml")).unwrap();
+    for (lever, q) in [("levers/person_budget_quantile_0.5.toml", 0.5), ("levers/person_budget_quantile_0.75.toml", 0.75)] {
+        let mut c = load(lever);
+        assert_eq!(c.orm.budget_quantile, q, "{lever}");
+        c.orm.budget_quantile = person.orm.budget_quantile;
+        same(&c, &person, &format!("{lever} against ball_throw_person.toml"));
     }
     // The true-reward reference follows the default itself (not speed_exact).
     let mut c = load("ball_throw_true_reward.toml");

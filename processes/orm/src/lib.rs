@@ -113,6 +113,9 @@ pub struct OrmMachine {
     max_queries: usize,
     /// `orm.pace_queries`.
     pace_queries: bool,
+    /// `orm.budget_quantile` (0: off) and the best information of the latest outcomes.
+    budget_quantile: f64,
+    recent_gains: std::collections::VecDeque<f64>,
     /// The option of every added outcome, by episode.
     options: Vec<u32>,
     /// Whether the tables carry R̄'s posterior variance (`gating.target_noise_from_model` > 0).
@@ -212,6 +215,8 @@ impl OrmMachine {
             question_trend: config.orm.question_trend,
             max_queries: config.orm.max_queries as usize,
             pace_queries: config.orm.pace_queries,
+            budget_quantile: config.orm.budget_quantile,
+            recent_gains: std::collections::VecDeque::new(),
             options: Vec::new(),
             publish_variance: config.gating.target_noise_from_model > 0.0,
             publish_weights: config.learner.model_iterations > 0 || config.gating.option_mean == prefhrl_config::OptionMean::Model,
@@ -349,75 +354,110 @@ impl OrmMachine {
         self.outcomes.push(v);
         self.options.push(o.option);
         let budget_left = self.max_queries == 0 || (self.queried.len() < self.max_queries && self.queried.len() < self.paced_budget(e));
-        if let Some(previous) = self.partner(e)
-            && budget_left
-        {
+        let selective = self.budget_quantile > 0.0 && self.max_queries > 0 && self.pace_queries && self.pair == QueryPair::MostInformative;
+        if let Some(previous) = self.partner(e) {
             let bootstrap = (self.query_initial && e < self.initial_episodes) || self.queried.len() < self.bootstrap_queries;
-            let informative = self.pair == QueryPair::MostInformative && !bootstrap;
-            let (ask, p, gain) = if (self.lambda <= 0.0 && !informative) || bootstrap {
-                // λ = 0 asks about every pair; the criterion is not computed (it is ≥ 0). So do
-                // the initial rollouts with `orm.query_initial_rollouts`, and the first
-                // `orm.bootstrap_queries` pairs (against the previous outcome: the model is
-                // too young to rank partners).
-                (true, previous, 0.0)
-            } else {
-                self.apply_span_lengthscales();
-                // The predictive criterion reads the last fit; it needs a refit only if answers
-                // arrived since.
-                let needs_fit = self.information == QueryInformation::ExpectedKl || self.model.pending_preferences() > 0;
-                if needs_fit && let Err(err) = self.model.fit() {
-                    tracing::warn!(%err, "preference model fit failed before the query decision");
+            if selective && !bootstrap {
+                if self.queried.len() < self.max_queries {
+                    self.ask_selectively(e, previous, out);
                 }
-                let pool = if informative {
-                    query_pool(e, &self.options, self.model.mean_at_outcomes(), self.pool_recent, self.pool_spread)
+            } else if budget_left {
+                let informative = self.pair == QueryPair::MostInformative && !bootstrap;
+                let (ask, p, gain) = if (self.lambda <= 0.0 && !informative) || bootstrap {
+                    // λ = 0 asks about every pair; the criterion is not computed (it is ≥ 0). So do
+                    // the initial rollouts with `orm.query_initial_rollouts`, and the first
+                    // `orm.bootstrap_queries` pairs (against the previous outcome: the model is
+                    // too young to rank partners).
+                    (true, previous, 0.0)
                 } else {
-                    vec![previous]
+                    let (q, g) = self.best_partner(e, previous, informative);
+                    (g > self.lambda, q, g)
                 };
-                let gains: Vec<_> = match self.information {
-                    QueryInformation::ExpectedKl => pool.iter().map(|&q| self.model.expected_information_gain(e as usize, q as usize)).collect(),
-                    QueryInformation::Predictive => {
-                        let partners: Vec<usize> = pool.iter().map(|&q| q as usize).collect();
-                        self.model.answer_information_with_trend(e as usize, &partners, &self.question_trend_variance())
-                    }
-                };
-                let mut best: Option<(u64, f64)> = None;
-                for (&q, gain) in pool.iter().zip(gains) {
-                    match gain {
-                        Ok(g) if best.is_none_or(|(_, b)| g > b) => best = Some((q, g)),
-                        Ok(_) => {}
-                        Err(err) => tracing::warn!(%err, partner = q, "information gain failed"),
-                    }
+                let outside = !ask && self.query_outside > 0.0 && self.outside_asked_box(&v);
+                if outside {
+                    tracing::debug!(episode = e, gain, "outcome outside the asked outcomes' box: asked whatever λ");
                 }
-                match best {
-                    Some((q, g)) => (g > self.lambda, q, g),
-                    None => (true, previous, 0.0),
-                }
-            };
-            let outside = !ask && self.query_outside > 0.0 && self.outside_asked_box(&v);
-            if outside {
-                tracing::debug!(episode = e, gain, "outcome outside the asked outcomes' box: asked whatever λ");
-            }
-            if ask || outside {
-                let (first, second) = (self.outcomes[e as usize], self.outcomes[p as usize]);
-                let n = self.outcome_len as u32;
-                out.publish::<Query>(e, |q| {
-                    q.query_id = e;
-                    q.first = e;
-                    q.second = p;
-                    q.outcome_len = n;
-                    q.first_outcome = first;
-                    q.second_outcome = second;
-                    q.expected_information_gain = gain;
-                });
-                self.queried.insert(e);
-                self.unanswered.insert(e);
-                self.asked.insert(e, (e, p));
-                if let Some(answer) = self.early_answers.remove(&e) {
-                    self.take_answer(&answer);
+                if ask || outside {
+                    self.ask(e, p, gain, out);
                 }
             }
         }
         self.owed.push_back(e);
+    }
+
+    /// The partner of outcome e whose answer carries the most information, and that
+    /// information (the pool of `orm.pair = "most_informative"`, or the previous outcome);
+    /// `(previous, 0)` if no partner could be scored.
+    fn best_partner(&mut self, e: u64, previous: u64, informative: bool) -> (u64, f64) {
+        self.apply_span_lengthscales();
+        // The predictive criterion reads the last fit; it needs a refit only if answers
+        // arrived since.
+        let needs_fit = self.information == QueryInformation::ExpectedKl || self.model.pending_preferences() > 0;
+        if needs_fit && let Err(err) = self.model.fit() {
+            tracing::warn!(%err, "preference model fit failed before the query decision");
+        }
+        let pool = if informative {
+            query_pool(e, &self.options, self.model.mean_at_outcomes(), self.pool_recent, self.pool_spread)
+        } else {
+            vec![previous]
+        };
+        let gains: Vec<_> = match self.information {
+            QueryInformation::ExpectedKl => pool.iter().map(|&q| self.model.expected_information_gain(e as usize, q as usize)).collect(),
+            QueryInformation::Predictive => {
+                let partners: Vec<usize> = pool.iter().map(|&q| q as usize).collect();
+                self.model.answer_information_with_trend(e as usize, &partners, &self.question_trend_variance())
+            }
+        };
+        let mut best: Option<(u64, f64)> = None;
+        for (&q, gain) in pool.iter().zip(gains) {
+            match gain {
+                Ok(g) if best.is_none_or(|(_, b)| g > b) => best = Some((q, g)),
+                Ok(_) => {}
+                Err(err) => tracing::warn!(%err, partner = q, "information gain failed"),
+            }
+        }
+        best.unwrap_or((previous, 0.0))
+    }
+
+    /// `orm.budget_quantile` = q: outcome e's best partner is asked about if a paced query is
+    /// due (allowance a = min(B, ⌈B·(e + 1)/E⌉) − asked ≥ 1) and its information is at least the
+    /// q-quantile of the best information of the latest ⌈2E/B⌉ outcomes, or if two are due
+    /// (the budget is not left unspent: a query waits at most about one pacing interval for a
+    /// better outcome). λ still applies (information > λ).
+    fn ask_selectively<O: Outbox>(&mut self, e: u64, previous: u64, out: &mut O) {
+        let (p, gain) = self.best_partner(e, previous, true);
+        let threshold = quantile(self.recent_gains.make_contiguous(), self.budget_quantile);
+        let window = (2 * self.total).div_ceil(self.max_queries.max(1) as u64).max(1) as usize;
+        self.recent_gains.push_back(gain);
+        while self.recent_gains.len() > window {
+            self.recent_gains.pop_front();
+        }
+        let allowance = self.paced_budget(e).min(self.max_queries).saturating_sub(self.queried.len());
+        let informative_enough = threshold.is_none_or(|t| gain >= t);
+        if gain > self.lambda && (allowance >= 2 || (allowance >= 1 && informative_enough)) {
+            self.ask(e, p, gain, out);
+        }
+    }
+
+    /// Publishes the query (e, p) and records it as asked.
+    fn ask<O: Outbox>(&mut self, e: u64, p: u64, gain: f64, out: &mut O) {
+        let (first, second) = (self.outcomes[e as usize], self.outcomes[p as usize]);
+        let n = self.outcome_len as u32;
+        out.publish::<Query>(e, |q| {
+            q.query_id = e;
+            q.first = e;
+            q.second = p;
+            q.outcome_len = n;
+            q.first_outcome = first;
+            q.second_outcome = second;
+            q.expected_information_gain = gain;
+        });
+        self.queried.insert(e);
+        self.unanswered.insert(e);
+        self.asked.insert(e, (e, p));
+        if let Some(answer) = self.early_answers.remove(&e) {
+            self.take_answer(&answer);
+        }
     }
 
     /// Whether outcome `o` lies outside the box of the outcomes named by the queries asked so
@@ -700,6 +740,18 @@ impl StateMachine for OrmMachine {
     fn finished(&self) -> bool {
         self.published >= self.total
     }
+}
+
+/// The q-quantile (0 < q ≤ 1) of `values` by the nearest rank (the ⌈q·n⌉-th smallest); `None`
+/// if there are none.
+pub fn quantile(values: &[f64], q: f64) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v: Vec<f64> = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((q * v.len() as f64).ceil() as usize).clamp(1, v.len());
+    Some(v[rank - 1])
 }
 
 #[cfg(test)]
@@ -1047,6 +1099,67 @@ mod tests {
             assert!(i < allowed, "query {i} at episode {e}: only {allowed} allowed by then ({asked:?})");
         }
         assert!(asked[5] >= 24, "the last query waits for its share: {asked:?}");
+    }
+
+    /// The nearest-rank quantile: the ⌈q·n⌉-th smallest value.
+    #[test]
+    fn quantile_is_the_nearest_rank() {
+        let v = [5.0, 1.0, 4.0, 2.0, 3.0];
+        assert_eq!(quantile(&v, 0.2), Some(1.0));
+        assert_eq!(quantile(&v, 0.5), Some(3.0));
+        assert_eq!(quantile(&v, 0.61), Some(4.0));
+        assert_eq!(quantile(&v, 1.0), Some(5.0));
+        assert_eq!(quantile(&[], 0.5), None);
+    }
+
+    /// `orm.budget_quantile`: the paced budget's invariant holds (by episode e at most
+    /// ⌈B(e + 1)/E⌉ asked) and the whole budget is spent; every query asked while only one was
+    /// due has at least the q-quantile of the latest outcomes' best information (read from the
+    /// machine's window before the outcome), and no outcome goes unasked while two are due.
+    #[test]
+    fn a_selective_budget_asks_the_more_informative_outcomes_within_the_pace() {
+        let mut c = small_config(0.0, false);
+        c.run.rollouts = 52; // E = 8 initial + 52 = 60 episodes
+        (c.orm.max_queries, c.orm.pace_queries, c.orm.bootstrap_queries) = (10, true, 2);
+        (c.orm.pair, c.orm.information, c.orm.budget_quantile) = (QueryPair::MostInformative, QueryInformation::Predictive, 0.75);
+        let (total, budget) = (60u64, 10usize);
+        let mut m = OrmMachine::new(&c, 1).unwrap();
+        let mut out = SentLog::default();
+        let mut asked = Vec::new();
+        let mut selective_asks = 0;
+        for e in 0..total {
+            let window: Vec<f64> = m.recent_gains.iter().copied().collect();
+            let due = ((budget as u64 * (e + 1)).div_ceil(total) as usize).max(2).min(budget).saturating_sub(asked.len());
+            m.handle(Input::Outcome(&test_outcome(e)), &mut out);
+            let queries: Vec<Query> = out.0.iter().filter_map(|(t, _, b)| (*t == Topic::Query).then(|| *b.downcast_ref::<Query>().unwrap())).collect();
+            out.0.clear();
+            // After the bootstrap queries and until the budget is spent, every outcome with a
+            // partner goes through the selective rule (and adds its information to the window).
+            if asked.len() >= 2 && asked.len() < budget && e > 0 {
+                let gain = *m.recent_gains.back().unwrap();
+                match (queries.len(), due) {
+                    (1, 1) => {
+                        let t = quantile(&window, 0.75);
+                        assert!(t.is_none_or(|t| gain >= t), "episode {e}: asked with information {gain} below the window's quantile {t:?}");
+                        selective_asks += 1;
+                    }
+                    (0, d) => assert!(d < 2, "episode {e}: {d} queries due and none asked"),
+                    _ => {}
+                }
+            }
+            for q in queries {
+                asked.push(q.query_id);
+                out.0.clear();
+                m.handle(Input::Preference(&answer(&q)), &mut out);
+            }
+            out.0.clear();
+        }
+        assert_eq!(asked.len(), budget, "{asked:?}");
+        for (i, &e) in asked.iter().enumerate() {
+            let allowed = ((budget as u64 * (e + 1)).div_ceil(total) as usize).max(2);
+            assert!(i < allowed, "query {i} at episode {e}: only {allowed} allowed by then ({asked:?})");
+        }
+        assert!(selective_asks > 0, "no query was decided by the quantile: {asked:?}");
     }
 
     fn test_outcome(e: u64) -> Box<Outcome> {

@@ -363,6 +363,12 @@ pub struct OrmConfig {
     /// ⌈B·(e + 1)/E⌉) queries (E the run's episodes), the criterion deciding which outcomes get
     /// them. false: the first outcomes the criterion picks take the whole budget.
     pub pace_queries: bool,
+    /// With `max_queries` = B > 0, `pace_queries` and `pair = "most_informative"`, q ∈ (0, 1]
+    /// (not the paper): a paced query goes to an outcome whose best pair's information is at
+    /// least the q-quantile of that of the latest ⌈2E/B⌉ outcomes, unless two are due; so the
+    /// budget goes to the more informative outcomes instead of the first after each pacing
+    /// step. 0: off (the first outcome after each step is asked).
+    pub budget_quantile: f64,
     /// Lower bound of the fitted σ_f/σ_h, the preference model's prior scale of the reward
     /// against its preference noise (the preference GP's own default: 0.01). A few noisy
     /// answers make the evidence prefer a small σ_f, after which no pair seems informative
@@ -461,6 +467,7 @@ impl Default for OrmConfig {
             pool_spread: 8,
             max_queries: 0,
             pace_queries: false,
+            budget_quantile: 0.0,
             min_sigma_ratio: 0.01,
             linear_kernel: false,
             linear_slope_prior: LinearSlopePrior::Ard,
@@ -1072,6 +1079,9 @@ impl Config {
             bad("orm.min_sigma_ratio", format!("must be in (0, 100), got {}", c.orm.min_sigma_ratio))?;
         }
         pos("orm.lambda_unit", c.orm.lambda_unit)?;
+        if !(0.0..=1.0).contains(&c.orm.budget_quantile) {
+            bad("orm.budget_quantile", format!("must be in [0, 1] (0: off), got {}", c.orm.budget_quantile))?;
+        }
         pos("orm.initial_sigma_f", c.orm.initial_sigma_f)?;
         let [llo, lhi] = c.orm.lengthscale_span_bounds;
         if !(llo.is_finite() && lhi.is_finite() && llo > 0.0 && llo <= lhi) {
