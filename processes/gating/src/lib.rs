@@ -111,6 +111,9 @@ pub struct GatingMachine {
     bias_bandwidth: f64,
     /// `gating.action_spread` κ: the executed ω ~ N(µ(s), κ²Σ) (1: the policy itself).
     action_spread: f64,
+    /// `gating.exploit_after` and `gating.exploit_spread` κ_e: from that learning rollout on,
+    /// the executed ω ~ N(µ(s), κ_e²Σ) (0: off).
+    exploit: (u64, f64),
     /// `gating.model_mean_prior_count` and `model_mean_bandwidth`.
     mean_prior_count: f64,
     mean_bandwidth: f64,
@@ -178,6 +181,7 @@ impl GatingMachine {
             latest_score: None,
             bias_bandwidth: config.gating.model_bias_bandwidth,
             action_spread: config.gating.action_spread,
+            exploit: (config.gating.exploit_after as u64, config.gating.exploit_spread),
             mean_prior_count: config.gating.model_mean_prior_count,
             mean_bandwidth: config.gating.model_mean_bandwidth,
             recent_throws: vec![std::collections::VecDeque::new(); dims.options as usize],
@@ -297,10 +301,12 @@ impl GatingMachine {
         let cand = cands.items[i];
         let k = cand.option as usize;
         let s = &cand.context[..c];
-        let sampled = if self.action_spread == 1.0 {
+        // t is the learning rollout's number (1-based); the final exploitation phase after `exploit.0`.
+        let spread = if self.exploit.0 > 0 && e >= self.initial_episodes && t > self.exploit.0 { self.exploit.1 } else { self.action_spread };
+        let sampled = if spread == 1.0 {
             policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega)
         } else {
-            broadened_sample(&policies[k], s, self.action_spread, &[], &mut self.rng, &mut psi, &mut z, &mut omega)
+            broadened_sample(&policies[k], s, spread, &[], &mut self.rng, &mut psi, &mut z, &mut omega)
         };
         if let Err(err) = sampled {
             tracing::warn!(%err, "policy sample failed");

@@ -558,6 +558,14 @@ pub struct GatingConfig {
     /// own Σ_k, and the forward model keeps learning from the spread of the execution noise
     /// and of the contexts. 1: the policy itself (the paper).
     pub action_spread: f64,
+    /// A final exploitation phase (not the paper; 0: off): from learning rollout
+    /// `exploit_after` + 1 on, the executed ω is drawn from N(µ_k(s), κ_e²Σ_k) with κ_e =
+    /// `exploit_spread` instead of `action_spread` (κ_e = 0: the policy's mean ω = µ_k(s)
+    /// itself). REPS still updates with the executed ω; π_u's score is unchanged (its ω samples
+    /// are the policy's own).
+    pub exploit_after: u32,
+    /// κ_e of `exploit_after` (≥ 0).
+    pub exploit_spread: f64,
     /// The ML-II fit of the context-parameter GPs' hyper-parameters: `default`, the fit of
     /// issue 18 (inverse length-scale variables, `ℓ ≤ 1e5 ×` the input's range, a smooth second
     /// start; `prefhrl_gp::HyperFitOptions::default`); `legacy`, the fit before it (`log ℓ`
@@ -657,6 +665,8 @@ impl Default for GatingConfig {
             model_mean_prior_count: 0.0,
             model_mean_bandwidth: 0.5,
             action_spread: 1.0,
+            exploit_after: 0,
+            exploit_spread: 0.0,
             gp_fit: GpFit::Default,
         }
     }
@@ -1079,6 +1089,7 @@ impl Config {
         nonneg("gating.model_mean_prior_count", c.gating.model_mean_prior_count)?;
         pos("gating.model_mean_bandwidth", c.gating.model_mean_bandwidth)?;
         pos("gating.action_spread", c.gating.action_spread)?;
+        nonneg("gating.exploit_spread", c.gating.exploit_spread)?;
         if c.gating.forward_model == ForwardModelKind::Ballistic && c.run.task != Task::BallThrow {
             bad("gating.forward_model", "\"ballistic\" needs a task with a context-free outcome (ball_throw); use \"quadratic\"")?;
         }
@@ -1375,6 +1386,7 @@ mod tests {
         for (text, line, field) in [
             ("[run]\nseed = 1\n[learner]\nmax_entropy_decrease = -0.1\n", 4, "learner.max_entropy_decrease"),
             ("[gating]\nvirtual_spread = 0.0\n", 2, "gating.virtual_spread"),
+            ("[gating]\nexploit_spread = -0.5\n", 2, "gating.exploit_spread"),
             ("[gating]\nvirtual_min_std = [0.1, 0.2]\n", 2, "gating.virtual_min_std"),
             ("[gating]\nvirtual_min_std = [-0.1]\n", 2, "gating.virtual_min_std"),
             ("[learner]\nmin_std_per_dim = [0.1, 0.2]\n", 2, "learner.min_std_per_dim"),
