@@ -730,6 +730,48 @@ mod tests {
         }
     }
 
+    /// `gating.exploit_after` = n with `exploit_spread` = 0: every learning rollout after the
+    /// n-th executes the policy's mean ω = µ_k(s) exactly, and the actions before it are the
+    /// run's without the phase (same option and ω, bit for bit: the phase changes nothing before it).
+    #[test]
+    fn the_exploitation_phase_executes_the_policy_mean_after_its_rollout() {
+        let base = small_config();
+        let initial = base.initial_episodes();
+        let run = |config: &Config| {
+            let mut g = GatingMachine::new(config, 1).unwrap();
+            let mut out = SentLog::default();
+            g.handle(Input::PolicySet(&policy_set(config, 0)), &mut out);
+            g.handle(Input::Candidates(&candidates(0, initial)), &mut out);
+            let mut actions = Vec::new();
+            for e in 0..config.total_episodes() {
+                let sent = out.take();
+                let a = *sent.iter().find(|m| m.0 == Topic::Action).unwrap().2.downcast_ref::<Action>().unwrap();
+                actions.push(a);
+                g.handle(Input::Candidates(&candidates(e + 1, initial)), &mut out);
+                g.handle(Input::Outcome(&outcome(&a, e)), &mut out);
+                g.handle(Input::RewardTable(&table(e)), &mut out);
+                g.handle(Input::PolicySet(&policy_set(config, e + 1)), &mut out);
+            }
+            actions
+        };
+        let mut config = base.clone();
+        let after = 5;
+        (config.gating.exploit_after, config.gating.exploit_spread) = (after, 0.0);
+        let (plain, exploit) = (run(&base), run(&config));
+        let policies = prefhrl_policy::initial_policies(&config).unwrap();
+        for (e, (a, b)) in plain.iter().zip(&exploit).enumerate() {
+            let t = (e as u64 + 1).saturating_sub(initial);
+            let mu = policies[b.option as usize].mean(&b.context[..1]).unwrap();
+            if t <= after {
+                assert_eq!((a.option, a.omega, a.candidate), (b.option, b.omega, b.candidate), "episode {e}: before the phase");
+                assert_ne!(&b.omega[..6], &mu[..], "episode {e}: before the phase the policy is sampled");
+            } else {
+                assert_eq!(&b.omega[..6], &mu[..], "episode {e}: the phase executes µ_k(s)");
+            }
+        }
+        assert!(config.total_episodes() > initial + after, "the run reaches the phase");
+    }
+
     #[test]
     fn pessimistic_offset_is_the_minimum_target() {
         assert_eq!(pessimistic_offset(&[3.0, -1.5, 2.0]), -1.5);
