@@ -755,8 +755,8 @@ mod tests {
             actions
         };
         let mut config = base.clone();
-        let after = 5;
-        (config.gating.exploit_after, config.gating.exploit_spread) = (after, 0.0);
+        let after: u64 = 5;
+        (config.gating.exploit_after, config.gating.exploit_spread) = (after as u32, 0.0);
         let (plain, exploit) = (run(&base), run(&config));
         let policies = prefhrl_policy::initial_policies(&config).unwrap();
         for (e, (a, b)) in plain.iter().zip(&exploit).enumerate() {
