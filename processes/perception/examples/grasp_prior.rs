@@ -3,7 +3,8 @@
 //! the best d_icp per grasp type and whether the best of all is the object's own type.
 //!
 //! `cargo run --release -p prefhrl-perception --example grasp_prior [N [CONFIG]]` (CONFIG: a
-//! grasp run configuration whose `[grasp]` section sets the matching; the defaults otherwise).
+//! grasp run configuration whose `[grasp]` section sets the matching and the demonstrations,
+//! `grasp.pinch_demo_depth` and `grasp.pinch_demo_objects`; the defaults otherwise).
 
 use prefhrl_config::{Config, Task};
 use prefhrl_grasp::{GraspParams, ObjectPose};
@@ -35,7 +36,9 @@ fn main() -> anyhow::Result<()> {
     let mut rng = ChaCha8Rng::seed_from_u64(11);
     let mut p = GraspPerception::new(&config, 1)?;
     let mut out = SentLog::default();
-    for (e, d) in prefhrl_grasp::demonstration_schedule(12).iter().enumerate() {
+    // The config's demonstrations (grasp.pinch_demo_depth, grasp.pinch_demo_objects), as the physics plays them.
+    let plan = prefhrl_grasp::DemoPlan { pinch_depth: config.grasp.pinch_demo_depth, pinch_objects: config.grasp.pinch_demo_objects.clone() };
+    for (e, d) in prefhrl_grasp::demonstration_schedule_with(12, &plan).iter().enumerate() {
         let e = e as u64;
         p.handle(Input::Scene(&scene(e, d.object_id, d.pose, d.grasp_type.index() as u32, &mut rng)), &mut out);
         let r = prefhrl_grasp::rollout(&params, d.object_id, &d.pose, d.grasp_type, &d.omega)?;
