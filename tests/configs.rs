@@ -192,7 +192,8 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     }
     // Session 17's levers on grasp.toml: less exploration on the robot (gating.action_spread κ),
     // a final exploitation phase, each alone and with session 13's deeper pinch demonstrations.
-    let levers17: [(&str, fn(&mut Config)); 6] = [
+    let levers17: [(&str, fn(&mut Config)); 7] = [
+        ("grasp_deep4_plan_spread0_5.toml", |c| (c.grasp.pinch_demo_depth, c.grasp.pinch_demo_parts_at_plan, c.gating.action_spread) = (0.004, true, 0.5)),
         ("grasp_spread0_5.toml", |c| c.gating.action_spread = 0.5),
         ("grasp_deep4_spread0_5.toml", |c| (c.grasp.pinch_demo_depth, c.gating.action_spread) = (0.004, 0.5)),
         ("grasp_deep4_spread0_25.toml", |c| (c.grasp.pinch_demo_depth, c.gating.action_spread) = (0.004, 0.25)),
@@ -208,6 +209,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     }
     assert_eq!((default.gating.action_spread, default.gating.exploit_after), (1.0, 0), "grasp.toml: the policy itself on every rollout");
     assert_eq!((paper.gating.action_spread, paper.gating.exploit_after), (1.0, 0), "the paper samples the policy");
+    assert!(!default.grasp.pinch_demo_parts_at_plan && !paper.grasp.pinch_demo_parts_at_plan);
     assert!(!paper.grasp.context_height && paper.learner.grasp_features == GraspFeatures::Location, "the paper's s: the grasp location alone");
     assert_eq!((paper.grasp.pinch_demo_depth, paper.grasp.pinch_demo_objects.len()), (0.0, 0), "the planner's own pinch demonstrations");
     let levers: [(&str, fn(&mut Config)); 8] = [

@@ -49,6 +49,11 @@ fn main() -> anyhow::Result<()> {
         o.lifted = r.lifted as u32;
         o.n_contacts = r.contacts_object_frame.len() as u32;
         o.contacts[..r.contacts_object_frame.len()].copy_from_slice(&r.contacts_object_frame);
+        if config.grasp.pinch_demo_parts_at_plan && d.grasp_type == prefhrl_grasp::GraspType::Pinch {
+            // As the physics reports them (grasp.pinch_demo_parts_at_plan): the planner's contacts.
+            let raise = config.grasp.pinch_demo_depth as f32;
+            o.contacts[..r.contacts_object_frame.len()].iter_mut().for_each(|p| p[2] += raise);
+        }
         p.handle(Input::Outcome(&o), &mut out);
     }
     println!("parts per type: {:?}", (0..3).map(|k| p.db().len_of(k)).collect::<Vec<_>>());

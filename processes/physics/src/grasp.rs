@@ -79,6 +79,9 @@ pub struct GraspSettings {
     /// How the demonstrations differ from the planner's own (`grasp.pinch_demo_depth`,
     /// `grasp.pinch_demo_objects`; [`prefhrl_grasp::DemoPlan`]).
     pub demo_plan: prefhrl_grasp::DemoPlan,
+    /// `grasp.pinch_demo_parts_at_plan`: how much higher (m, object-frame z) a pinch
+    /// demonstration reports its contacts (`pinch_demo_depth` when on, else 0).
+    pub pinch_demo_contact_raise: f64,
 }
 
 impl Default for GraspSettings {
@@ -104,6 +107,7 @@ impl GraspSettings {
                 prefhrl_config::GraspOutcome::Hand => prefhrl_grasp::OutcomeKind::Hand,
             },
             demo_plan: prefhrl_grasp::DemoPlan { pinch_depth: g.pinch_demo_depth, pinch_objects: g.pinch_demo_objects.clone() },
+            pinch_demo_contact_raise: if g.pinch_demo_parts_at_plan { g.pinch_demo_depth } else { 0.0 },
         }
     }
 
@@ -296,6 +300,12 @@ impl GraspPhysics {
                     ([0.0; 3], false, (0, 0), 0.0, omega, Vec::new())
                 }
             };
+        let mut contacts = contacts;
+        let raise = self.settings.pinch_demo_contact_raise;
+        if raise > 0.0 && cur.demo.is_some() && grasp_type == GraspType::Pinch {
+            // grasp.pinch_demo_parts_at_plan: the planner's pinch contacts, d above the executed ones.
+            contacts.iter_mut().for_each(|p| p[2] += raise as f32);
+        }
         let mut context = [0.0; MAX_CONTEXT_DIM];
         let c = (a.context_len as usize).min(MAX_CONTEXT_DIM);
         context[..c].copy_from_slice(&a.context[..c]);
@@ -430,6 +440,48 @@ mod tests {
         assert_eq!(others(&c), others(&Config::default()));
         c.grasp.pinch_demo_objects = vec![0, 4];
         assert!(GraspPhysics::new(&c, 1).is_err(), "the large cylinder is no pinch object");
+    }
+
+    /// `grasp.pinch_demo_parts_at_plan`: the deeper pinch demonstrations report their contacts
+    /// `pinch_demo_depth` higher (object-frame z), and the grasp location s computed from them;
+    /// the executed demonstration, its outcome and the other types' demonstrations are unchanged.
+    #[test]
+    fn the_pinch_demonstrations_report_the_planner_s_contacts_when_asked() {
+        let d = 0.004;
+        let run = |at_plan: bool| -> Vec<(u32, Vec<[f32; 3]>, Vec<f64>, Vec<f64>, u32)> {
+            let mut c = Config::default();
+            c.run.task = prefhrl_config::Task::Grasp;
+            (c.grasp.pinch_demo_depth, c.grasp.pinch_demo_parts_at_plan) = (d, at_plan);
+            let mut m = GraspPhysics::new(&c, 1).unwrap();
+            let mut out = SentLog::default();
+            let mut start = RunControl::boxed_zeroed();
+            start.command = Command::Start as u32;
+            start.value = 3;
+            m.handle(Input::RunControl(&start), &mut out);
+            for e in 0..3 {
+                let mut a = Action::boxed_zeroed();
+                a.header.episode = e;
+                a.omega_len = 10;
+                m.handle(Input::Action(&a), &mut out);
+            }
+            out.of::<Outcome>()
+                .map(|o| (o.option, o.contacts[..o.n_contacts as usize].to_vec(), o.context[..12].to_vec(), o.outcome[..3].to_vec(), o.lifted))
+                .collect()
+        };
+        let (off, on) = (run(false), run(true));
+        assert_eq!(off.len(), 3);
+        for (a, b) in off.iter().zip(&on) {
+            assert_eq!((a.0, &a.3, a.4), (b.0, &b.3, b.4), "the same executed demonstration and outcome");
+            if a.0 == GraspType::Pinch.index() as u32 {
+                assert!(!a.1.is_empty() && a.1.len() == b.1.len());
+                for (p, q) in a.1.iter().zip(&b.1) {
+                    assert_eq!([p[0], p[1], p[2] + d as f32], *q, "a pinch contact raised by d");
+                }
+                assert_ne!(a.2, b.2, "s from the raised contacts");
+            } else {
+                assert_eq!((&a.1, &a.2), (&b.1, &b.2), "other types unchanged");
+            }
+        }
     }
 
     #[test]

@@ -258,6 +258,13 @@ pub struct GraspConfig {
     /// part): the demonstrations' ω, hence D_k and the lower-level policy fitted to it, start
     /// that much lower. 0 (default): the planner's pinch.
     pub pinch_demo_depth: f64,
+    /// Not the paper (false: off): with `pinch_demo_depth` d > 0, every pinch demonstration
+    /// reports its contacts d higher (object frame, +z), where the planner's own pinch puts its
+    /// pads on the same vertical faces. Perception cuts the pinch's contact parts around them and
+    /// physics computes the demonstration's grasp location s from them, so the ICP prior and the
+    /// contexts are those of the planner's pinch, while the executed demonstrations' ω, hence the
+    /// policy fitted to D_k, stay d deeper.
+    pub pinch_demo_parts_at_plan: bool,
     /// The pinch objects the pinch demonstrations are made on (six each, in this order; the
     /// physics checks they are pinch objects). Empty (default): the type's first two, the small
     /// box and the small cylinder.
@@ -302,6 +309,7 @@ impl Default for GraspConfig {
             part_keep_margin: -1.0,
             learning_parts: true,
             pinch_demo_depth: 0.0,
+            pinch_demo_parts_at_plan: false,
             pinch_demo_objects: Vec::new(),
             context_height: false,
         }
