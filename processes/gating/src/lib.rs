@@ -111,6 +111,9 @@ pub struct GatingMachine {
     bias_bandwidth: f64,
     /// `gating.action_spread` κ: the executed ω ~ N(µ(s), κ²Σ) (1: the policy itself).
     action_spread: f64,
+    /// `gating.exploit_after` and `gating.exploit_spread` κ_e: from that learning rollout on,
+    /// the executed ω ~ N(µ(s), κ_e²Σ) (0: off).
+    exploit: (u64, f64),
     /// `gating.model_mean_prior_count` and `model_mean_bandwidth`.
     mean_prior_count: f64,
     mean_bandwidth: f64,
@@ -187,6 +190,7 @@ impl GatingMachine {
             latest_score: None,
             bias_bandwidth: config.gating.model_bias_bandwidth,
             action_spread: config.gating.action_spread,
+            exploit: (config.gating.exploit_after as u64, config.gating.exploit_spread),
             mean_prior_count: config.gating.model_mean_prior_count,
             mean_bandwidth: config.gating.model_mean_bandwidth,
             mean_count: config.gating.model_mean_count,
@@ -345,10 +349,12 @@ impl GatingMachine {
         let cand = cands.items[i];
         let k = cand.option as usize;
         let s = &cand.context[..c];
-        let sampled = if self.action_spread == 1.0 {
+        // t is the learning rollout's number (1-based); the final exploitation phase after `exploit.0`.
+        let spread = if self.exploit.0 > 0 && e >= self.initial_episodes && t > self.exploit.0 { self.exploit.1 } else { self.action_spread };
+        let sampled = if spread == 1.0 {
             policies[k].sample_into(s, &mut self.rng, &mut psi[..policies[k].n_features()], &mut z, &mut omega)
         } else {
-            broadened_sample(&policies[k], s, self.action_spread, &[], &mut self.rng, &mut psi, &mut z, &mut omega)
+            broadened_sample(&policies[k], s, spread, &[], &mut self.rng, &mut psi, &mut z, &mut omega)
         };
         if let Err(err) = sampled {
             tracing::warn!(%err, "policy sample failed");
@@ -819,6 +825,48 @@ mod tests {
                 assert!((wb[j] - expect).abs() < 1e-12, "{} vs {expect}", wb[j]);
             }
         }
+    }
+
+    /// `gating.exploit_after` = n with `exploit_spread` = 0: every learning rollout after the
+    /// n-th executes the policy's mean ω = µ_k(s) exactly, and the actions before it are the
+    /// run's without the phase (same option and ω, bit for bit: the phase changes nothing before it).
+    #[test]
+    fn the_exploitation_phase_executes_the_policy_mean_after_its_rollout() {
+        let base = small_config();
+        let initial = base.initial_episodes();
+        let run = |config: &Config| {
+            let mut g = GatingMachine::new(config, 1).unwrap();
+            let mut out = SentLog::default();
+            g.handle(Input::PolicySet(&policy_set(config, 0)), &mut out);
+            g.handle(Input::Candidates(&candidates(0, initial)), &mut out);
+            let mut actions = Vec::new();
+            for e in 0..config.total_episodes() {
+                let sent = out.take();
+                let a = *sent.iter().find(|m| m.0 == Topic::Action).unwrap().2.downcast_ref::<Action>().unwrap();
+                actions.push(a);
+                g.handle(Input::Candidates(&candidates(e + 1, initial)), &mut out);
+                g.handle(Input::Outcome(&outcome(&a, e)), &mut out);
+                g.handle(Input::RewardTable(&table(e)), &mut out);
+                g.handle(Input::PolicySet(&policy_set(config, e + 1)), &mut out);
+            }
+            actions
+        };
+        let mut config = base.clone();
+        let after: u64 = 5;
+        (config.gating.exploit_after, config.gating.exploit_spread) = (after as u32, 0.0);
+        let (plain, exploit) = (run(&base), run(&config));
+        let policies = prefhrl_policy::initial_policies(&config).unwrap();
+        for (e, (a, b)) in plain.iter().zip(&exploit).enumerate() {
+            let t = (e as u64 + 1).saturating_sub(initial);
+            let mu = policies[b.option as usize].mean(&b.context[..1]).unwrap();
+            if t <= after {
+                assert_eq!((a.option, a.omega, a.candidate), (b.option, b.omega, b.candidate), "episode {e}: before the phase");
+                assert_ne!(&b.omega[..6], &mu[..], "episode {e}: before the phase the policy is sampled");
+            } else {
+                assert_eq!(&b.omega[..6], &mu[..], "episode {e}: the phase executes µ_k(s)");
+            }
+        }
+        assert!(config.total_episodes() > initial + after, "the run reaches the phase");
     }
 
     #[test]
