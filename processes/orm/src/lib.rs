@@ -370,8 +370,11 @@ impl OrmMachine {
                     // too young to rank partners).
                     (true, previous, 0.0)
                 } else {
-                    let (q, g) = self.best_partner(e, previous, informative);
-                    (g > self.lambda, q, g)
+                    match self.best_partner(e, previous, informative) {
+                        Some((q, g)) => (g > self.lambda, q, g),
+                        // No partner could be scored: asked, as with λ = 0.
+                        None => (true, previous, 0.0),
+                    }
                 };
                 let outside = !ask && self.query_outside > 0.0 && self.outside_asked_box(&v);
                 if outside {
@@ -387,8 +390,8 @@ impl OrmMachine {
 
     /// The partner of outcome e whose answer carries the most information, and that
     /// information (the pool of `orm.pair = "most_informative"`, or the previous outcome);
-    /// `(previous, 0)` if no partner could be scored.
-    fn best_partner(&mut self, e: u64, previous: u64, informative: bool) -> (u64, f64) {
+    /// `None` if no partner could be scored.
+    fn best_partner(&mut self, e: u64, previous: u64, informative: bool) -> Option<(u64, f64)> {
         self.apply_span_lengthscales();
         // The predictive criterion reads the last fit; it needs a refit only if answers
         // arrived since.
@@ -416,23 +419,29 @@ impl OrmMachine {
                 Err(err) => tracing::warn!(%err, partner = q, "information gain failed"),
             }
         }
-        best.unwrap_or((previous, 0.0))
+        best
     }
 
     /// `orm.budget_quantile` = q: outcome e's best partner is asked about if a paced query is
     /// due (allowance a = min(B, ⌈B·(e + 1)/E⌉) − asked ≥ 1) and its information is at least the
     /// q-quantile of the best information of the latest ⌈2E/B⌉ outcomes, or if two are due
     /// (the budget is not left unspent: a query waits at most about one pacing interval for a
-    /// better outcome). λ still applies (information > λ).
+    /// better outcome). λ still applies (information > λ). An outcome no partner of which
+    /// could be scored is asked about (against the previous outcome) whenever a query is due.
     fn ask_selectively<O: Outbox>(&mut self, e: u64, previous: u64, out: &mut O) {
-        let (p, gain) = self.best_partner(e, previous, true);
+        let allowance = self.paced_budget(e).min(self.max_queries).saturating_sub(self.queried.len());
+        let Some((p, gain)) = self.best_partner(e, previous, true) else {
+            if allowance >= 1 {
+                self.ask(e, previous, 0.0, out);
+            }
+            return;
+        };
         let threshold = quantile(self.recent_gains.make_contiguous(), self.budget_quantile);
         let window = (2 * self.total).div_ceil(self.max_queries.max(1) as u64).max(1) as usize;
         self.recent_gains.push_back(gain);
         while self.recent_gains.len() > window {
             self.recent_gains.pop_front();
         }
-        let allowance = self.paced_budget(e).min(self.max_queries).saturating_sub(self.queried.len());
         let informative_enough = threshold.is_none_or(|t| gain >= t);
         if gain > self.lambda && (allowance >= 2 || (allowance >= 1 && informative_enough)) {
             self.ask(e, p, gain, out);
