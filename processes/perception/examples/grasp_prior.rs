@@ -37,7 +37,11 @@ fn main() -> anyhow::Result<()> {
     let mut p = GraspPerception::new(&config, 1)?;
     let mut out = SentLog::default();
     // The config's demonstrations (grasp.pinch_demo_depth, grasp.pinch_demo_objects), as the physics plays them.
-    let plan = prefhrl_grasp::DemoPlan { pinch_depth: config.grasp.pinch_demo_depth, pinch_objects: config.grasp.pinch_demo_objects.clone() };
+    let plan = prefhrl_grasp::DemoPlan {
+        pinch_depth: config.grasp.pinch_demo_depth,
+        pinch_objects: config.grasp.pinch_demo_objects.clone(),
+        parts_at_plan: config.grasp.pinch_demo_parts_at_plan,
+    };
     for (e, d) in prefhrl_grasp::demonstration_schedule_with(12, &plan).iter().enumerate() {
         let e = e as u64;
         p.handle(Input::Scene(&scene(e, d.object_id, d.pose, d.grasp_type.index() as u32, &mut rng)), &mut out);
@@ -49,11 +53,8 @@ fn main() -> anyhow::Result<()> {
         o.lifted = r.lifted as u32;
         o.n_contacts = r.contacts_object_frame.len() as u32;
         o.contacts[..r.contacts_object_frame.len()].copy_from_slice(&r.contacts_object_frame);
-        if config.grasp.pinch_demo_parts_at_plan && d.grasp_type == prefhrl_grasp::GraspType::Pinch {
-            // As the physics reports them (grasp.pinch_demo_parts_at_plan): the planner's contacts.
-            let raise = config.grasp.pinch_demo_depth as f32;
-            o.contacts[..r.contacts_object_frame.len()].iter_mut().for_each(|p| p[2] += raise);
-        }
+        // As the physics reports them (grasp.pinch_demo_parts_at_plan: the planner's contacts).
+        plan.report_contacts(d.grasp_type, &mut o.contacts[..r.contacts_object_frame.len()]);
         p.handle(Input::Outcome(&o), &mut out);
     }
     println!("parts per type: {:?}", (0..3).map(|k| p.db().len_of(k)).collect::<Vec<_>>());

@@ -79,9 +79,6 @@ pub struct GraspSettings {
     /// How the demonstrations differ from the planner's own (`grasp.pinch_demo_depth`,
     /// `grasp.pinch_demo_objects`; [`prefhrl_grasp::DemoPlan`]).
     pub demo_plan: prefhrl_grasp::DemoPlan,
-    /// `grasp.pinch_demo_parts_at_plan`: how much higher (m, object-frame z) a pinch
-    /// demonstration reports its contacts (`pinch_demo_depth` when on, else 0).
-    pub pinch_demo_contact_raise: f64,
 }
 
 impl Default for GraspSettings {
@@ -106,8 +103,11 @@ impl GraspSettings {
                 prefhrl_config::GraspOutcome::Tasks => prefhrl_grasp::OutcomeKind::Tasks,
                 prefhrl_config::GraspOutcome::Hand => prefhrl_grasp::OutcomeKind::Hand,
             },
-            demo_plan: prefhrl_grasp::DemoPlan { pinch_depth: g.pinch_demo_depth, pinch_objects: g.pinch_demo_objects.clone() },
-            pinch_demo_contact_raise: if g.pinch_demo_parts_at_plan { g.pinch_demo_depth } else { 0.0 },
+            demo_plan: prefhrl_grasp::DemoPlan {
+                pinch_depth: g.pinch_demo_depth,
+                pinch_objects: g.pinch_demo_objects.clone(),
+                parts_at_plan: g.pinch_demo_parts_at_plan,
+            },
         }
     }
 
@@ -301,10 +301,9 @@ impl GraspPhysics {
                 }
             };
         let mut contacts = contacts;
-        let raise = self.settings.pinch_demo_contact_raise;
-        if raise > 0.0 && cur.demo.is_some() && grasp_type == GraspType::Pinch {
+        if cur.demo.is_some() {
             // grasp.pinch_demo_parts_at_plan: the planner's pinch contacts, d above the executed ones.
-            contacts.iter_mut().for_each(|p| p[2] += raise as f32);
+            self.settings.demo_plan.report_contacts(grasp_type, &mut contacts);
         }
         let mut context = [0.0; MAX_CONTEXT_DIM];
         let c = (a.context_len as usize).min(MAX_CONTEXT_DIM);

@@ -8,6 +8,7 @@ fn main() {
     let plan = DemoPlan {
         pinch_depth: args.first().and_then(|s| s.parse().ok()).unwrap_or(0.0),
         pinch_objects: args.iter().skip(1).filter_map(|s| s.parse().ok()).collect(),
+        parts_at_plan: false,
     };
     let mut total = 0.0;
     let mut n = 0;

@@ -172,7 +172,8 @@ pub fn demonstrations(grasp_type: GraspType) -> Vec<Demonstration> {
 }
 
 /// How the scripted planner's demonstrations differ from its defaults (grasp.pinch_demo_depth,
-/// grasp.pinch_demo_objects of the run configuration). `Default`: the planner's own.
+/// grasp.pinch_demo_objects, grasp.pinch_demo_parts_at_plan of the run configuration).
+/// `Default`: the planner's own.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct DemoPlan {
     /// The pinch demonstrations' palm placed this much deeper, m (every variant's height
@@ -185,6 +186,22 @@ pub struct DemoPlan {
     /// parts' palm height, near the pad tips' lower edge, where the hold keeps more than 5
     /// contacts in only about half the lifts (docs/RESULTS.md "Issue 13, session 13").
     pub pinch_objects: Vec<u32>,
+    /// The deeper pinch demonstrations report their contacts where the planner's own pinch
+    /// puts them, `pinch_depth` higher (object-frame z) than the executed ones
+    /// ([`DemoPlan::report_contacts`]); false: the executed contacts.
+    pub parts_at_plan: bool,
+}
+
+impl DemoPlan {
+    /// The contacts a demonstration of `grasp_type` reports, from its executed ones (object
+    /// frame, m): with `parts_at_plan`, a pinch's raised by `pinch_depth` in z; otherwise, and
+    /// for the other types, unchanged.
+    pub fn report_contacts(&self, grasp_type: GraspType, contacts: &mut [[f32; 3]]) {
+        if self.parts_at_plan && self.pinch_depth > 0.0 && grasp_type == GraspType::Pinch {
+            let raise = self.pinch_depth as f32;
+            contacts.iter_mut().for_each(|p| p[2] += raise);
+        }
+    }
 }
 
 /// [`demonstrations`] under `plan` ([`DemoPlan`]).

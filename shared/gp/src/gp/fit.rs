@@ -85,9 +85,7 @@
 
 use rand::RngExt;
 
-use super::likelihood::LmlWorkspace;
-
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
+use super::likelihood::{LmlWorkspace, LN_2PI};
 use super::{GpRegression, Hyper};
 use crate::optimize::{LbfgsOptions, Termination, minimize};
 use crate::GpError;
@@ -908,6 +906,18 @@ mod tests {
         }
     }
 
+    /// The small pruning problem of the tests below: 60 points in 3-D, `y = sin(2 x0) + noise`
+    /// (x1 and x2 irrelevant), the model at `σ_f = 1, σ_n = 0.1, ℓ = 1`.
+    fn small_pruning_problem() -> GpRegression {
+        use rand::SeedableRng;
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let (d, n) = (3, 60);
+        let x: Vec<f64> = (0..n * d).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + 0.1 * rng.random_range(-1.7..1.7)).collect();
+        let start = Hyper::isotropic(d, 1.0, 0.1, 1.0).unwrap();
+        GpRegression::from_data(d, start, GpConfig::default(), &x, &y).unwrap()
+    }
+
     /// Pruning on a small problem (`y = sin(2 x0) + noise`, x1 and x2 irrelevant): the model
     /// installed is the one reported, every switched-off input sits at its upper bound, the
     /// relevant input stays on, each kept switch did not lower the criterion's score, and a
@@ -915,12 +925,8 @@ mod tests {
     #[test]
     fn pruning_switches_inputs_off_at_the_upper_bound_and_never_lowers_the_score() {
         use rand::SeedableRng;
-        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
-        let (d, n) = (3, 60);
-        let x: Vec<f64> = (0..n * d).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + 0.1 * rng.random_range(-1.7..1.7)).collect();
-        let start = Hyper::isotropic(d, 1.0, 0.1, 1.0).unwrap();
-        let plain = GpRegression::from_data(d, start, GpConfig::default(), &x, &y).unwrap();
+        let plain = small_pruning_problem();
+        let n = plain.len();
         let rep = plain.clone().fit_hyperparameters(&HyperFitOptions::default(), &mut rand::rngs::StdRng::seed_from_u64(0)).unwrap();
         assert!(rep.pruning.is_none());
         for criterion in [PruneCriterion::Bic, PruneCriterion::Loo] {
@@ -1015,12 +1021,8 @@ mod tests {
     #[test]
     fn cv_check_installs_the_model_it_prefers() {
         use rand::SeedableRng;
-        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
-        let (d, n) = (3, 60);
-        let x: Vec<f64> = (0..n * d).map(|_| rng.random_range(-1.0..1.0)).collect();
-        let y: Vec<f64> = x.chunks(d).map(|r| (2.0 * r[0]).sin() + 0.1 * rng.random_range(-1.7..1.7)).collect();
-        let start = Hyper::isotropic(d, 1.0, 0.1, 1.0).unwrap();
-        let plain = GpRegression::from_data(d, start, GpConfig::default(), &x, &y).unwrap();
+        let plain = small_pruning_problem();
+        let n = plain.len();
         let opts = HyperFitOptions {
             relevance: Relevance::Prune(PruneOptions { max_rejections: usize::MAX, cv_folds: Some(4), ..PruneOptions::default() }),
             ..HyperFitOptions::default()

@@ -23,7 +23,7 @@ use crate::cholesky::CholeskyFactor;
 use crate::kernel::SeArd;
 use crate::GpError;
 
-const LN_2PI: f64 = 1.837_877_066_409_345_5;
+pub(super) const LN_2PI: f64 = 1.837_877_066_409_345_5;
 
 impl GpRegression {
     /// `log p(y | X, θ)` at the current hyper-parameters from the stored factor (O(N)):
