@@ -234,7 +234,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
 /// in the settings its header names.
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, MeanCount, ModelContexts, ModelDual, ModelOutcomes, ModelReward, QueryInformation, QueryPair, QuestionTrend, UcbDraws};
+    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, MeanCount, MeanShrinkage, ModelContexts, ModelDual, ModelOutcomes, ModelReward, QueryInformation, QueryPair, QuestionTrend, UcbDraws};
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
     // Stop 16: the default is levers/speed_exact.toml (the default before it) with the Newton
     // temperature search and the tabulated R̄; every lever below was built on the default before
@@ -505,6 +505,27 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
             _ => std::mem::replace(&mut g.model_mean_prior_count, current.gating.model_mean_prior_count) == 0.0,
         };
         assert!(stated, "{lever}: the lever's field does not hold the stated value");
+        same(&c, &current, &format!("{lever} against ball_throw.toml"));
+    }
+    // Session 18's option-choice levers (issue 11): the reach of the model mean and the form of
+    // its shrinkage; each lever's stated fields put back, the rest is the default.
+    for (lever, draws, reach, spread, prior, shrinkage) in [
+        ("option_reach3", 100, 3, 1.0, 2.0, MeanShrinkage::Count),
+        ("option_reach3_wide", 100, 3, 2.0, 2.0, MeanShrinkage::Count),
+        ("option_reach3_wide_n0", 100, 3, 2.0, 0.0, MeanShrinkage::Count),
+        ("option_shrink_exp", 0, 0, 1.0, 2.0, MeanShrinkage::Exponential),
+        ("option_shrink_exp4", 0, 0, 1.0, 4.0, MeanShrinkage::Exponential),
+    ] {
+        let mut c = load(&format!("levers/{lever}.toml"));
+        let g = &mut c.gating;
+        assert_eq!(
+            (g.model_mean_draws, g.model_mean_reach, g.model_mean_reach_spread, g.model_mean_prior_count, g.model_mean_shrinkage),
+            (draws, reach, spread, prior, shrinkage),
+            "{lever}: the lever's fields do not hold the stated values"
+        );
+        let d = &current.gating;
+        (g.model_mean_draws, g.model_mean_reach, g.model_mean_reach_spread, g.model_mean_prior_count, g.model_mean_shrinkage) =
+            (d.model_mean_draws, d.model_mean_reach, d.model_mean_reach_spread, d.model_mean_prior_count, d.model_mean_shrinkage);
         same(&c, &current, &format!("{lever} against ball_throw.toml"));
     }
     // Session 17's person levers (issue 12): the person config with orm.budget_quantile.

@@ -29,13 +29,14 @@
 //! ([`prefhrl_policy::surrogate`]).
 
 pub mod grasp;
+pub mod reach;
 pub mod targets;
 
 use std::collections::BTreeMap;
 
 use prefhrl_ball::BallParams;
 use prefhrl_policy::surrogate;
-use prefhrl_config::{BetaConfig, Config, ForwardModelKind, GpFit, MeanCount, OptionMean, UcbDraws};
+use prefhrl_config::{BetaConfig, Config, ForwardModelKind, GpFit, MeanCount, MeanShrinkage, OptionMean, UcbDraws};
 use prefhrl_policy::ballistic::LandscapeSamples;
 use prefhrl_gp::{expected_ucb, BetaSchedule, GpConfig, GpRegression, Hyper, HyperFitOptions, MeanFunction, UcbScratch};
 use prefhrl_protocol::*;
@@ -119,6 +120,8 @@ pub struct GatingMachine {
     mean_bandwidth: f64,
     /// `gating.model_mean_count`: whose throws make n.
     mean_count: MeanCount,
+    /// `gating.model_mean_shrinkage`: the pessimistic mean's weight w(n, n₀).
+    mean_shrinkage: MeanShrinkage,
     /// `gating.ucb_draws`: the M draws of Eq. 12 from the policy or from what is executed.
     ucb_draws: UcbDraws,
     /// `gating.model_mean_draws`: draws of the model's option mean (0: the M draws of Eq. 12),
@@ -126,6 +129,10 @@ pub struct GatingMachine {
     model_mean_draws: usize,
     mean_rng: ChaCha8Rng,
     mean_z: Vec<f64>,
+    /// `gating.model_mean_reach` (steps T; 0 off), `model_mean_reach_spread` κ_r and
+    /// `model_mean_reach_elite` ρ ([`reach`]).
+    reach: (usize, f64, f64),
+    reach_scratch: reach::ReachScratch,
     recent_throws: Vec<std::collections::VecDeque<(f64, [f64; 6], [f64; 2])>>,
     forward_window: usize,
 }
@@ -194,6 +201,7 @@ impl GatingMachine {
             mean_prior_count: config.gating.model_mean_prior_count,
             mean_bandwidth: config.gating.model_mean_bandwidth,
             mean_count: config.gating.model_mean_count,
+            mean_shrinkage: config.gating.model_mean_shrinkage,
             ucb_draws: config.gating.ucb_draws,
             model_mean_draws: config.gating.model_mean_draws as usize,
             mean_rng: {
@@ -202,6 +210,8 @@ impl GatingMachine {
                 rng
             },
             mean_z: Vec::new(),
+            reach: (config.gating.model_mean_reach as usize, config.gating.model_mean_reach_spread, config.gating.model_mean_reach_elite),
+            reach_scratch: reach::ReachScratch::default(),
             recent_throws: vec![std::collections::VecDeque::new(); dims.options as usize],
             forward_window: config.gating.forward_model_window as usize,
             throw_windows: vec![surrogate::ThrowWindow::local(config.gating.forward_model_window as usize, config.gating.forward_model_bandwidth); dims.options as usize],
@@ -282,7 +292,17 @@ impl GatingMachine {
                     let score = self.latest_score.get_or_insert_with(|| surrogate::OutcomeScore::of(&self.latest.surrogate));
                     let model = surrogate::model_at(&self.latest.surrogate.forward[k], s[0], params);
                     let draws = if mean_draws > 0 {
-                        match common_draws(&policies[k], s, mean_spread, &self.mean_z, &mut psi, &mut mean_omegas) {
+                        let made = match (&*score, &model) {
+                            (Some(sc), Some(md)) if self.reach.0 > 0 => {
+                                let mut m = [0.0; MAX_OMEGA_DIM];
+                                reach::reach_draws(&policies[k], s, self.reach, mean_spread, &self.mean_z, &mut psi, &mut m, &mut self.reach_scratch, &mut mean_omegas, |om| {
+                                    surrogate::ball_score_with(md, sc, params, k, om, s[0], &mut phi)
+                                })
+                                .map(|taken| tracing::debug!(option = k, context = s[0], steps = taken, reach_mean = ?&m[..w], "option_reach"))
+                            }
+                            _ => common_draws(&policies[k], s, mean_spread, &self.mean_z, &mut psi, &mut mean_omegas),
+                        };
+                        match made {
                             Ok(()) => &mean_omegas[..],
                             Err(err) => {
                                 tracing::warn!(%err, "policy mean failed");
@@ -318,7 +338,14 @@ impl GatingMachine {
                                 MeanCount::All => self.throw_windows.iter().map(|w| w.count_near(s[0], self.mean_bandwidth)).sum(),
                             };
                             tracing::debug!(option = k, context = s[0], raw_mean = mu, near = n, pessimistic = off, "option_model_mean");
-                            (n * mu + self.mean_prior_count * off) / (n + self.mean_prior_count)
+                            match self.mean_shrinkage {
+                                // Stop 11's form, kept to the bit.
+                                MeanShrinkage::Count => (n * mu + self.mean_prior_count * off) / (n + self.mean_prior_count),
+                                shrinkage => {
+                                    let w = shrinkage.weight(n, self.mean_prior_count);
+                                    (1.0 - w) * mu + w * off
+                                }
+                            }
                         } else {
                             mu
                         }

@@ -510,6 +510,21 @@ pub struct GatingConfig {
     /// stream of their own. The forward model and a tabulated R̄ make a draw cheap; the GP's
     /// σ term keeps the M = `ucb_samples` draws. 0: the mean over those M draws.
     pub model_mean_draws: u32,
+    /// With `option_mean = "model"` and `model_mean_draws` = N > 0 (not the paper): the model's
+    /// mean of option k at s is what the option could reach near its policy rather than what
+    /// the policy throws now. This many cross-entropy steps move a search mean m (from
+    /// m₀ = µ_k(s)): the N draws m + κ_r L_k z_j (the same z_j as the mean's, κ_r =
+    /// `model_mean_reach_spread`) are scored by R̄ of the forward model's outcome, and m becomes
+    /// the mean of the best ⌈ρN⌉ of them (ρ = `model_mean_reach_elite`); the option's mean is
+    /// then R̄ averaged over m + κ L_k z_j, as `model_mean_draws` averages it around µ_k(s). An
+    /// option whose policy has not yet been trained at s (the other option's side of the
+    /// boundary) is scored by what its arm can throw there, not by its policy's extrapolation.
+    /// 0: off (the policy's own draws).
+    pub model_mean_reach: u32,
+    /// κ_r of `model_mean_reach` (> 0): the search draws' spread in units of the policy's L_k.
+    pub model_mean_reach_spread: f64,
+    /// ρ of `model_mean_reach`, in (0, 1]: the fraction of the draws that make the next mean.
+    pub model_mean_reach_elite: f64,
     /// Refit the GP hyper-parameters every this many rollouts.
     pub hyper_every: u64,
     pub hyper_restarts: u32,
@@ -587,6 +602,15 @@ pub struct GatingConfig {
     /// only one option has thrown both count those throws, so the shrinkage still guards what
     /// it was for (an option taking contexts that no throw has shown the ground of).
     pub model_mean_count: MeanCount,
+    /// How the count n of `model_mean_prior_count` = n₀ weighs the pessimistic mean (not the
+    /// paper): `count`, w = n₀/(n + n₀), the weight of n₀ prior throws against n real ones
+    /// (stop 11's choice); `exponential`, w = exp(−n/n₀), as strong where an option has not
+    /// thrown (w → 1 as n → 0) but vanishing once it has thrown there a few times. The
+    /// pessimistic mean lies far below the options' means (the worst target of the run, ≈ −4.5
+    /// against ≈ −0.8 in the ball task), so with `count` even n = 8 throws near s leave a pull
+    /// of 0.2 × 3.7 ≈ 0.7 that depends on n, and the option with more throws near s wins
+    /// contexts where the other's model mean is higher. µ = (1 − w) µ_model + w µ_min.
+    pub model_mean_shrinkage: MeanShrinkage,
     /// κ (not the paper, which samples the policy): the executed ω of a learning rollout is
     /// drawn from N(µ_k(s), κ²Σ_k), the option's policy with its covariance scaled by κ². κ < 1
     /// explores less on the real robot; the model iterations still search with the policy's
@@ -686,6 +710,25 @@ pub enum MeanCount {
     All,
 }
 
+/// See [`GatingConfig::model_mean_shrinkage`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MeanShrinkage {
+    #[default]
+    Count,
+    Exponential,
+}
+
+impl MeanShrinkage {
+    /// The weight w of the pessimistic mean for n throws near s and prior count n₀ > 0.
+    pub fn weight(self, n: f64, n0: f64) -> f64 {
+        match self {
+            MeanShrinkage::Count => n0 / (n + n0),
+            MeanShrinkage::Exponential => (-n / n0).exp(),
+        }
+    }
+}
+
 /// See [`GatingConfig::option_mean`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -701,6 +744,9 @@ impl Default for GatingConfig {
             ucb_samples: 20,
             ucb_draws: UcbDraws::Policy,
             model_mean_draws: 0,
+            model_mean_reach: 0,
+            model_mean_reach_spread: 1.0,
+            model_mean_reach_elite: 0.25,
             hyper_every: 50,
             hyper_restarts: 2,
             icp_gamma: 0.0,
@@ -720,6 +766,7 @@ impl Default for GatingConfig {
             model_mean_prior_count: 0.0,
             model_mean_bandwidth: 0.5,
             model_mean_count: MeanCount::Option,
+            model_mean_shrinkage: MeanShrinkage::Count,
             action_spread: 1.0,
             exploit_after: 0,
             exploit_spread: 0.0,
@@ -1149,6 +1196,18 @@ impl Config {
         pos("gating.model_mean_bandwidth", c.gating.model_mean_bandwidth)?;
         pos("gating.action_spread", c.gating.action_spread)?;
         nonneg("gating.exploit_spread", c.gating.exploit_spread)?;
+        if c.gating.model_mean_reach > 0 {
+            if c.gating.option_mean != OptionMean::Model || c.gating.model_mean_draws < 4 {
+                bad("gating.model_mean_reach", format!("needs option_mean = \"model\" and model_mean_draws ≥ 4 (the draws it searches with), got {} with model_mean_draws = {}", c.gating.model_mean_reach, c.gating.model_mean_draws))?;
+            }
+            if c.gating.model_mean_reach > 50 {
+                bad("gating.model_mean_reach", format!("must be ≤ 50, got {}", c.gating.model_mean_reach))?;
+            }
+        }
+        pos("gating.model_mean_reach_spread", c.gating.model_mean_reach_spread)?;
+        if !(c.gating.model_mean_reach_elite > 0.0 && c.gating.model_mean_reach_elite <= 1.0) {
+            bad("gating.model_mean_reach_elite", format!("must be in (0, 1], got {}", c.gating.model_mean_reach_elite))?;
+        }
         if c.gating.forward_model == ForwardModelKind::Ballistic && c.run.task != Task::BallThrow {
             bad("gating.forward_model", "\"ballistic\" needs a task with a context-free outcome (ball_throw); use \"quadratic\"")?;
         }
@@ -1431,6 +1490,24 @@ mod tests {
     }
 
     #[test]
+    fn mean_shrinkage_weights_are_the_stated_forms() {
+        // count: n₀ prior throws against n real ones; exponential: 1 with no throw, e^{-1} at
+        // n = n₀, and below the count form's weight once n > n₀ (where count's long tail is).
+        let n0 = 2.0;
+        for n in [0.0, 0.5, 2.0, 8.7, 13.1] {
+            assert_eq!(MeanShrinkage::Count.weight(n, n0), n0 / (n + n0));
+        }
+        assert_eq!(MeanShrinkage::Exponential.weight(0.0, n0), 1.0);
+        assert!((MeanShrinkage::Exponential.weight(n0, n0) - (-1.0f64).exp()).abs() < 1e-15);
+        for n in [3.0, 8.7, 13.1] {
+            assert!(MeanShrinkage::Exponential.weight(n, n0) < MeanShrinkage::Count.weight(n, n0));
+        }
+        let c = Config::from_toml("[gating]\nmodel_mean_shrinkage = \"exponential\"\n", "s.toml").expect("valid");
+        assert_eq!(c.gating.model_mean_shrinkage, MeanShrinkage::Exponential);
+        assert_eq!(Config::default().gating.model_mean_shrinkage, MeanShrinkage::Count);
+    }
+
+    #[test]
     fn exploration_options_parse_and_bad_values_are_named() {
         let c = Config::from_toml(
             "[gating]\nvirtual_samples = 300\nvirtual_spread = 2.0\nvirtual_min_std = [0.1, 0.1, 0.1, 0.3, 0.3, 0.3]\n[learner]\nmax_entropy_decrease = 0.3\nvirtual_in_covariance = false\n",
@@ -1446,6 +1523,9 @@ mod tests {
             ("[run]\nseed = 1\n[learner]\nmax_entropy_decrease = -0.1\n", 4, "learner.max_entropy_decrease"),
             ("[gating]\nvirtual_spread = 0.0\n", 2, "gating.virtual_spread"),
             ("[gating]\nexploit_spread = -0.5\n", 2, "gating.exploit_spread"),
+            ("[gating]\nmodel_mean_reach = 3\n", 2, "gating.model_mean_reach"),
+            ("[gating]\nmodel_mean_reach_spread = 0.0\n", 2, "gating.model_mean_reach_spread"),
+            ("[gating]\nmodel_mean_reach_elite = 1.5\n", 2, "gating.model_mean_reach_elite"),
             ("[gating]\nvirtual_min_std = [0.1, 0.2]\n", 2, "gating.virtual_min_std"),
             ("[gating]\nvirtual_min_std = [-0.1]\n", 2, "gating.virtual_min_std"),
             ("[learner]\nmin_std_per_dim = [0.1, 0.2]\n", 2, "learner.min_std_per_dim"),
