@@ -234,7 +234,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
 /// configs/levers/*.toml (issue 11's rows in docs/RESULTS.md): each differs from its base only
 /// in the settings its header names.
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
-    use prefhrl_config::{Config, EntropyBound, ForwardModelKind, MeanCount, MeanShrinkage, ModelContexts, ModelDual, ModelOutcomes, ModelReward, QueryInformation, QueryPair, QuestionTrend, UcbDraws};
+    use prefhrl_config::{BetaConfig, Config, EntropyBound, ForwardModelKind, MeanCount, MeanShrinkage, ModelContexts, ModelDual, ModelOutcomes, ModelReward, QueryInformation, QueryPair, QuestionTrend, UcbDraws};
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
     // Stop 16: the default is levers/speed_exact.toml (the default before it) with the Newton
     // temperature search and the tabulated R̄; every lever below was built on the default before
@@ -526,6 +526,12 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         let d = &current.gating;
         (g.model_mean_draws, g.model_mean_reach, g.model_mean_reach_spread, g.model_mean_prior_count, g.model_mean_shrinkage) =
             (d.model_mean_draws, d.model_mean_reach, d.model_mean_reach_spread, d.model_mean_prior_count, d.model_mean_shrinkage);
+        same(&c, &current, &format!("{lever} against ball_throw.toml"));
+    }
+    for (lever, beta) in [("option_beta0.1", 0.1), ("option_beta0", 0.0)] {
+        let mut c = load(&format!("levers/{lever}.toml"));
+        assert_eq!(c.gating.beta, BetaConfig::Constant { value: beta }, "{lever}");
+        c.gating.beta = current.gating.beta.clone();
         same(&c, &current, &format!("{lever} against ball_throw.toml"));
     }
     // Session 17's person levers (issue 12): the person config with orm.budget_quantile.
