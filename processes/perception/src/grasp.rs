@@ -33,6 +33,16 @@
 //! E[CGP-UCB] + γ·d_icp, each d_scale of error lowers it by γ (so a good match RAISES the score
 //! relative to a poor one).
 //!
+//! **Coverage** (`grasp.icp_coverage_weight` w > 0, not the paper; off by default): ICP's d
+//! measures how well the part lies on the scene, not how much of the scene the part explains,
+//! so the part of a small object (the small box's pinch, all of it within 3 cm of its contacts)
+//! fits a larger one's surface (the ball) as well as a part of that larger object. With w > 0
+//! each ICP candidate's error becomes d + w·d_cov, d_cov = [`coverage_error`] (m): the RMS
+//! distance from the scene points within `part_radius` of the placed contact centres (those
+//! the part saw) to the placed part, each truncated at `icp_max_distance`, so
+//! d_icp = −(d + w·d_cov)/d_scale.
+//! The choice of the best part within a (partial, type) is ICP's (d alone).
+//!
 //! **Fallback** (a grasp type without parts, i.e. during the demonstrations before the type's
 //! first one lifted; a forced type without an accepted match; or no match at all): one
 //! geometric candidate for the type, from the cloud's centroid c and its narrowest horizontal
@@ -156,6 +166,9 @@ pub struct PerceptionSettings {
     /// `grasp.context_height`: every candidate's s gets the scene's [`perceived_height`] as
     /// its 13th entry.
     pub context_height: bool,
+    /// `grasp.icp_coverage_weight` w (0: off): every ICP candidate's error is d + w·d_cov
+    /// ([`coverage_error`], module docs).
+    pub coverage_weight: f64,
 }
 
 impl Default for PerceptionSettings {
@@ -193,6 +206,7 @@ impl PerceptionSettings {
             part_keep_margin: (g.part_keep_margin >= 0.0).then_some(g.part_keep_margin),
             learning_parts: g.learning_parts,
             context_height: g.context_height,
+            coverage_weight: g.icp_coverage_weight,
         }
     }
 
@@ -380,8 +394,17 @@ impl GraspPerception {
             {
                 match m.candidates_cached(&self.db, &partials, &self.opts, &mut cache) {
                     Ok(cands) => {
+                        let mut idx = Vec::new();
                         for c in cands {
-                            let d = truncated_error(c.d_icp, c.inlier_fraction, self.settings.icp_max_distance);
+                            let mut d = truncated_error(c.d_icp, c.inlier_fraction, self.settings.icp_max_distance);
+                            if self.settings.coverage_weight > 0.0 {
+                                let part = self.db.parts(c.grasp_type).ok().and_then(|p| p.get(c.part));
+                                let cov = match part {
+                                    Some(part) => coverage_error(m.cloud(), m.tree(), part, &c.transform, self.settings.part_radius, self.settings.icp_max_distance, &mut idx),
+                                    None => self.settings.icp_max_distance,
+                                };
+                                d += self.settings.coverage_weight * cov;
+                            }
                             let prior = icp_prior(d, self.settings.d_scale);
                             if prior.is_finite() && c.s.iter().all(|v| v.is_finite()) {
                                 out.push(GraspCandidate { option: c.grasp_type as u32, s: c.s, d_icp: prior, fallback: false });
@@ -560,6 +583,51 @@ pub fn truncated_error(rmse: f64, inlier_fraction: f64, d_max: f64) -> f64 {
     (f * rmse * rmse + (1.0 - f) * d_max * d_max).sqrt()
 }
 
+/// The **coverage error** of `part` placed on `cloud` by `h` (part frame → cloud frame), m: the
+/// reverse of the ICP's part → scene error. The region is every cloud point q within `radius`
+/// of a placed contact centre (h·c_thumb, h·c_index; the rule that cut the part from its own
+/// cloud) **that the part saw**: a contact without a part point within d_max of its centre
+/// (one that faced away from the camera, as many wrap contacts do) adds no region, since the
+/// part cannot explain the scene there. Then
+///
+/// d_cov = √( mean_q min(‖h⁻¹q − nearest part point‖, d_max)² ),
+///
+/// 0 where the part explains every scene point around its seen contacts, d_max where it
+/// explains none (also for an empty region). `tree` indexes `cloud.points()`; `idx` is scratch.
+pub fn coverage_error(
+    cloud: &PointCloud,
+    tree: &prefhrl_icp::KdIndex,
+    part: &ContactPart,
+    h: &nalgebra::Isometry3<f64>,
+    radius: f64,
+    d_max: f64,
+    idx: &mut Vec<usize>,
+) -> f64 {
+    idx.clear();
+    let Ok(part_tree) = prefhrl_icp::KdIndex::build(part.points()) else { return d_max };
+    for c in [part.thumb(), part.index()] {
+        // Only a contact the part saw (a part point within d_max of its centre).
+        if part_tree.nearest(&c.centre).1 <= d_max * d_max {
+            tree.within_into(&(h * c.centre), radius, idx);
+        }
+    }
+    idx.sort_unstable();
+    idx.dedup();
+    if idx.is_empty() {
+        return d_max;
+    }
+    let inv = h.inverse();
+    let pts = cloud.points();
+    let sum: f64 = idx
+        .iter()
+        .map(|&i| {
+            let (_, d2) = part_tree.nearest(&(inv * pts[i]));
+            d2.min(d_max * d_max)
+        })
+        .sum();
+    (sum / idx.len() as f64).sqrt()
+}
+
 /// The geometric fallback location of a cloud (module docs).
 pub fn fallback_location(cloud: Option<&PointCloud>) -> [f64; 12] {
     let (c, u, a) = match cloud.and_then(|c| c.centroid().map(|m| (c, m))) {
@@ -625,6 +693,44 @@ mod tests {
     use super::*;
     use prefhrl_config::Task;
     use prefhrl_grasp::{Demonstration, GraspParams};
+
+    /// A flat grid of 1 mm spacing over ±5 cm in the plane z = 0, with its KD-tree.
+    fn plane() -> (PointCloud, prefhrl_icp::KdIndex) {
+        let pts: Vec<Point3<f64>> = (-50..=50).flat_map(|i| (-50..=50).map(move |j| Point3::new(i as f64 * 1e-3, j as f64 * 1e-3, 0.0))).collect();
+        let tree = prefhrl_icp::KdIndex::build(&pts).expect("tree");
+        (PointCloud::new(pts).expect("cloud"), tree)
+    }
+
+    /// The part cut from the cloud with the region's own radius explains every point of the
+    /// region (d_cov = 0); a 1 cm disk placed on the plane leaves the 1–3 cm ring unexplained:
+    /// on the continuous disk d_cov² = (1/R²)·(∫₁² 2r(r − 1)² dr + ∫₂³ 2r·1 dr) cm² = 0.685 cm²
+    /// (R = 3 cm, d_max = 1 cm), d_cov = 0.828 cm.
+    #[test]
+    fn the_coverage_error_is_zero_for_the_own_cut_and_the_ring_integral_for_a_small_disk() {
+        let (cloud, tree) = plane();
+        let c = Contact::new(Point3::new(0.0, 0.0, 0.0), Vector3::z()).expect("contact");
+        let mut idx = Vec::new();
+        let full = ContactPart::from_cloud(&cloud, &tree, c, c, 0.03, None, 3).expect("part");
+        let d = coverage_error(&cloud, &tree, &full, full.frame(), 0.03, 0.01, &mut idx);
+        assert!(d.abs() < 1e-12, "{d}");
+        let small = ContactPart::from_cloud(&cloud, &tree, c, c, 0.01, None, 3).expect("part");
+        let d = coverage_error(&cloud, &tree, &small, small.frame(), 0.03, 0.01, &mut idx);
+        assert!((d - 0.00828).abs() < 0.0003, "{d}");
+        // Moved 2 cm off (and the region with it) the small disk still leaves the same ring.
+        let h = nalgebra::Isometry3::translation(0.02, 0.0, 0.0) * small.frame();
+        let moved = coverage_error(&cloud, &tree, &small, &h, 0.03, 0.01, &mut idx);
+        assert!((moved - d).abs() < 0.0002, "{moved} vs {d}");
+        // A second contact 4 cm away that the part did not see (no part point within d_max)
+        // adds no region: the same ring around the seen one.
+        let far = Contact::new(Point3::new(0.04, 0.0, 0.0), Vector3::z()).expect("contact");
+        let near: Vec<Point3<f64>> = cloud.points().iter().filter(|p| p.coords.norm() <= 0.01).copied().collect();
+        let one_seen = ContactPart::from_points(near, c, far, 3).expect("part");
+        let d1 = coverage_error(&cloud, &tree, &one_seen, one_seen.frame(), 0.03, 0.01, &mut idx);
+        assert!((d1 - d).abs() < 1e-12, "{d1} vs {d}");
+        // Placed 5 cm above the plane, no scene point lies within 3 cm of its contacts: d_max.
+        let up = nalgebra::Isometry3::translation(0.0, 0.0, 0.05) * small.frame();
+        assert_eq!(coverage_error(&cloud, &tree, &small, &up, 0.03, 0.01, &mut idx), 0.01);
+    }
 
     fn config() -> Config {
         let mut c = Config::default();

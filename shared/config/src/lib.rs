@@ -274,6 +274,14 @@ pub struct GraspConfig {
     /// quantile of the scene cloud's world z, processes/perception), so the lower level and
     /// the context-parameter GPs can tell a flat object from a tall one. false (default): s ∈ R¹².
     pub context_height: bool,
+    /// Not the paper (0: off, ≥ 0): the weight w of the **coverage error** in the ICP prior of
+    /// every matched candidate (processes/perception): d = d_ICP + w·d_cov, d_cov the RMS
+    /// distance (m, each truncated at `icp_max_distance`) from every scene point within
+    /// `part_radius` of the placed part's contact centres to the nearest point of the placed
+    /// part, the reverse of the ICP's part → scene error. A part of a small object laid on a
+    /// larger one (the small box's pinch part on the ball) fits the scene, but leaves most of
+    /// the scene around its contacts unexplained.
+    pub icp_coverage_weight: f64,
 }
 
 impl Default for GraspConfig {
@@ -312,6 +320,7 @@ impl Default for GraspConfig {
             pinch_demo_parts_at_plan: false,
             pinch_demo_objects: Vec::new(),
             context_height: false,
+            icp_coverage_weight: 0.0,
         }
     }
 }
@@ -1302,6 +1311,7 @@ impl Config {
         nonneg("grasp.fallback_error", g.fallback_error)?;
         nonneg("grasp.icp_prefilter_source_radius", g.icp_prefilter_source_radius)?;
         nonneg("grasp.pinch_demo_depth", g.pinch_demo_depth)?;
+        nonneg("grasp.icp_coverage_weight", g.icp_coverage_weight)?;
         if g.pinch_demo_depth > 0.02 {
             bad("grasp.pinch_demo_depth", format!("{} m would put the pads into the table", g.pinch_demo_depth))?;
         }
@@ -1504,6 +1514,8 @@ mod tests {
             ("[gating]\nicp_type_margin = nan\n", "gating.icp_type_margin"),
             ("[grasp]\nicp_part_prefilter = -1\n", "grasp.icp_part_prefilter"),
             ("[grasp]\nicp_part_prefilter = 2.5\n", "grasp.icp_part_prefilter"),
+            ("[grasp]\nicp_coverage_weight = -0.5\n", "grasp.icp_coverage_weight"),
+            ("[grasp]\nicp_coverage_weight = inf\n", "grasp.icp_coverage_weight"),
         ] {
             let e = Config::from_toml(text, "q.toml").unwrap_err().to_string();
             assert!(e.starts_with("q.toml:2:") && e.contains(&format!("`{field}`")), "{e}");
