@@ -208,6 +208,18 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
         assert_ne!(format!("{expected:?}"), format!("{default:?}"), "{name}: the lever changes something");
         same(&load(name), &expected, name);
     }
+    // Session 18's levers: the ICP prior's coverage term (grasp.icp_coverage_weight).
+    let levers18: [(&str, fn(&mut Config)); 1] = [(
+        "grasp_deep4_cov0_1_spread0_5.toml",
+        |c| (c.grasp.pinch_demo_depth, c.grasp.icp_coverage_weight, c.gating.action_spread) = (0.004, 0.1, 0.5),
+    )];
+    for (name, lever) in levers18 {
+        let mut expected = default.clone();
+        lever(&mut expected);
+        assert_ne!(format!("{expected:?}"), format!("{default:?}"), "{name}: the lever changes something");
+        same(&load(name), &expected, name);
+    }
+    assert_eq!((default.grasp.icp_coverage_weight, paper.grasp.icp_coverage_weight), (0.0, 0.0), "ICP's own error alone");
     assert_eq!((default.gating.action_spread, default.gating.exploit_after), (1.0, 0), "grasp.toml: the policy itself on every rollout");
     assert_eq!((paper.gating.action_spread, paper.gating.exploit_after), (1.0, 0), "the paper samples the policy");
     assert!(!default.grasp.pinch_demo_parts_at_plan && !paper.grasp.pinch_demo_parts_at_plan);
