@@ -210,8 +210,8 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     }
     // Session 18's levers: the ICP prior's coverage term (grasp.icp_coverage_weight).
     let levers18: [(&str, fn(&mut Config)); 1] = [(
-        "grasp_deep4_cov0_1_spread0_5.toml",
-        |c| (c.grasp.pinch_demo_depth, c.grasp.icp_coverage_weight, c.gating.action_spread) = (0.004, 0.1, 0.5),
+        "grasp_deep4_cov_spread0_5.toml",
+        |c| (c.grasp.pinch_demo_depth, c.grasp.icp_coverage_weight, c.gating.action_spread) = (0.004, 0.25, 0.5),
     )];
     for (name, lever) in levers18 {
         let mut expected = default.clone();

@@ -37,10 +37,11 @@
 //! measures how well the part lies on the scene, not how much of the scene the part explains,
 //! so the part of a small object (the small box's pinch, all of it within 3 cm of its contacts)
 //! fits a larger one's surface (the ball) as well as a part of that larger object. With w > 0
-//! each ICP candidate's error becomes d + w·d_cov, d_cov = [`coverage_error`] (m): the RMS
-//! distance from the scene points within `part_radius` of the placed contact centres (those
-//! the part saw) to the placed part, each truncated at `icp_max_distance`, so
-//! d_icp = −(d + w·d_cov)/d_scale.
+//! each ICP candidate's error becomes d + w·max(0, d_cov − ½·d_max), d_cov =
+//! [`coverage_error`] (m): the RMS distance from the scene points within `part_radius` of the
+//! placed contact centres (those the part saw) to the placed part, each truncated at d_max =
+//! `icp_max_distance`; so d_icp = −(d + w·[`coverage_excess`])/d_scale. Below ½·d_max the
+//! coverage error is what two views of the same shape leave unexplained and does not count.
 //! The choice of the best part within a (partial, type) is ICP's (d alone).
 //!
 //! **Fallback** (a grasp type without parts, i.e. during the demonstrations before the type's
@@ -403,7 +404,7 @@ impl GraspPerception {
                                     Some(part) => coverage_error(m.cloud(), m.tree(), part, &c.transform, self.settings.part_radius, self.settings.icp_max_distance, &mut idx),
                                     None => self.settings.icp_max_distance,
                                 };
-                                d += self.settings.coverage_weight * cov;
+                                d += self.settings.coverage_weight * coverage_excess(cov, self.settings.icp_max_distance);
                             }
                             let prior = icp_prior(d, self.settings.d_scale);
                             if prior.is_finite() && c.s.iter().all(|v| v.is_finite()) {
@@ -628,6 +629,15 @@ pub fn coverage_error(
     (sum / idx.len() as f64).sqrt()
 }
 
+/// The part of a coverage error d_cov beyond the floor ½·d_max (m): max(0, d_cov − d_max/2).
+/// The right type's parts leave 2–3.5 mm of the scene around their contacts unexplained by the
+/// views alone (what the camera saw of the source and of the scene differ; measured with
+/// `grasp_prior 8`: power on the ball 2.9 mm, power and wrap on the can 2.2 mm), a small
+/// object's part on a large one 6–7 mm (the pinch on the ball 6.7 mm): only the excess counts.
+pub fn coverage_excess(d_cov: f64, d_max: f64) -> f64 {
+    (d_cov - 0.5 * d_max).max(0.0)
+}
+
 /// The geometric fallback location of a cloud (module docs).
 pub fn fallback_location(cloud: Option<&PointCloud>) -> [f64; 12] {
     let (c, u, a) = match cloud.and_then(|c| c.centroid().map(|m| (c, m))) {
@@ -727,6 +737,7 @@ mod tests {
         let one_seen = ContactPart::from_points(near, c, far, 3).expect("part");
         let d1 = coverage_error(&cloud, &tree, &one_seen, one_seen.frame(), 0.03, 0.01, &mut idx);
         assert!((d1 - d).abs() < 1e-12, "{d1} vs {d}");
+        assert_eq!((coverage_excess(0.003, 0.01), coverage_excess(0.007, 0.01)), (0.0, 0.007 - 0.005));
         // Placed 5 cm above the plane, no scene point lies within 3 cm of its contacts: d_max.
         let up = nalgebra::Isometry3::translation(0.0, 0.0, 0.05) * small.frame();
         assert_eq!(coverage_error(&cloud, &tree, &small, &up, 0.03, 0.01, &mut idx), 0.01);
