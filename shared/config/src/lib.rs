@@ -275,12 +275,12 @@ pub struct GraspConfig {
     /// the context-parameter GPs can tell a flat object from a tall one. false (default): s ∈ R¹².
     pub context_height: bool,
     /// Not the paper (0: off, ≥ 0): the weight w of the **coverage error** in the ICP prior of
-    /// every matched candidate (processes/perception): d = d_ICP + w·d_cov, d_cov the RMS
-    /// distance (m, each truncated at `icp_max_distance`) from every scene point within
-    /// `part_radius` of the placed part's contact centres to the nearest point of the placed
-    /// part, the reverse of the ICP's part → scene error. A part of a small object laid on a
-    /// larger one (the small box's pinch part on the ball) fits the scene, but leaves most of
-    /// the scene around its contacts unexplained.
+    /// every matched candidate (processes/perception, "Coverage"): d = d_ICP + w·max(0, d_cov −
+    /// ½·`icp_max_distance`), d_cov the RMS distance (m, each truncated at `icp_max_distance`)
+    /// from every scene point within `part_radius` of the placed part's seen contact centres to
+    /// the nearest point of the placed part, the reverse of the ICP's part → scene error. A part
+    /// of a small object laid on a larger one (the small box's pinch part on the ball) fits the
+    /// scene, but leaves most of the scene around its contacts unexplained.
     pub icp_coverage_weight: f64,
 }
 
