@@ -68,12 +68,32 @@ pub fn release_state(
     option: BallOption,
     omega: &[f64; 6],
 ) -> ([f64; 2], [f64; 2]) {
+    // forward_kinematics and end_effector_velocity in one pass, each link angle's sine and
+    // cosine taken once (the same values and the same sums in the same order as the two
+    // functions': bit-identical, tested).
     let q = [omega[0], omega[1], omega[2]];
     let qd = [omega[3], omega[4], omega[5]];
-    (
-        forward_kinematics(params, option, &q),
-        end_effector_velocity(params, &q, &qd),
-    )
+    let th = link_angles(&q);
+    let l = params.link_lengths;
+    let sc = th.map(f64::sin_cos);
+    let mut p = params.base(option);
+    for i in 0..3 {
+        p[0] += l[i] * sc[i].1;
+        p[1] += l[i] * sc[i].0;
+    }
+    let mut j = [[0.0; 3]; 2];
+    let (mut sx, mut sz) = (0.0, 0.0);
+    for i in (0..3).rev() {
+        sx -= l[i] * sc[i].0;
+        sz += l[i] * sc[i].1;
+        j[0][i] = sx;
+        j[1][i] = sz;
+    }
+    let v = [
+        j[0][0] * qd[0] + j[0][1] * qd[1] + j[0][2] * qd[2],
+        j[1][0] * qd[0] + j[1][1] * qd[1] + j[1][2] * qd[2],
+    ];
+    (p, v)
 }
 
 /// How inverse kinematics resolves the arm's one degree of redundancy.
@@ -209,4 +229,35 @@ fn symmetric_ik(l1: f64, l2: f64, l3: f64, d: [f64; 2], r: f64) -> Result<[f64; 
     // Rotate the posture so that w points along d: frame angle = φ − ∠w.
     let frame = phi - wv[1].atan2(wv[0]);
     Ok([frame + beta, -beta, -beta])
+}
+
+#[cfg(test)]
+mod release_tests {
+    use super::*;
+
+    /// The one-pass release state equals forward_kinematics and end_effector_velocity bit for
+    /// bit, on both bases and over joint angles of several turns.
+    #[test]
+    fn release_state_is_the_two_functions_bit_for_bit() {
+        let params = BallParams::default();
+        let mut state = 0x9e3779b97f4a7c15u64;
+        let mut next = move || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 11) as f64 / (1u64 << 53) as f64 - 0.5
+        };
+        for option in [BallOption::Left, BallOption::Right] {
+            for _ in 0..20_000 {
+                let w: [f64; 6] = std::array::from_fn(|_| 20.0 * next());
+                let q = [w[0], w[1], w[2]];
+                let qd = [w[3], w[4], w[5]];
+                let (p, v) = release_state(&params, option, &w);
+                let (p0, v0) = (forward_kinematics(&params, option, &q), end_effector_velocity(&params, &q, &qd));
+                for (a, b) in p.iter().chain(&v).zip(p0.iter().chain(&v0)) {
+                    assert_eq!(a.to_bits(), b.to_bits(), "ω {w:?}");
+                }
+            }
+        }
+    }
 }

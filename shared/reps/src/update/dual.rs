@@ -103,7 +103,23 @@ pub(super) fn eval_weights(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &m
         // SAFETY: the CPU has the features the function is compiled for.
         return unsafe { eval_weights_avx512(eta, nu, r, phi_t, a, p) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: as above.
+        return unsafe { eval_weights_avx2(eta, nu, r, phi_t, a, p) };
+    }
     eval_weights_generic::<false>(eta, nu, r, phi_t, a, p)
+}
+
+/// The AVX2 build (CPUs without AVX-512, e.g. this project's AMD EPYC machine), with the same
+/// exponentials as the AVX-512 build: glibc picks its FMA `exp` on any CPU with FMA and AVX2,
+/// which [`super::exp::exp_block_fma`] reproduces. No multiply-add is fused that the generic
+/// build does not fuse (Rust never contracts `a * b + c`), so the values are the generic
+/// build's bit for bit.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn eval_weights_avx2(eta: f64, nu: &[f64], r: &[f64], phi_t: &[f64], a: &mut [f64], p: &mut [f64]) -> Eval {
+    eval_weights_generic::<true>(eta, nu, r, phi_t, a, p)
 }
 
 /// The AVX-512 build, with the exponentials of [`super::exp::exp_block_fma`] (libm's own
@@ -167,6 +183,18 @@ pub(super) fn feature_mean(p: &[f64], phi: &[f64], k: usize, m: &mut [f64]) {
         // SAFETY: the CPU has the feature the function is compiled for; 1 ≤ k ≤ 16.
         return unsafe { feature_mean_avx512(p, phi, k, m) };
     }
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has the feature the function is compiled for.
+        return unsafe { feature_mean_avx2(p, phi, k, m) };
+    }
+    feature_mean_generic(p, phi, k, m)
+}
+
+/// The scalar loop built for AVX2 (the same sums in the same order).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn feature_mean_avx2(p: &[f64], phi: &[f64], k: usize, m: &mut [f64]) {
     feature_mean_generic(p, phi, k, m)
 }
 
@@ -193,6 +221,7 @@ unsafe fn feature_mean_avx512(p: &[f64], phi: &[f64], k: usize, m: &mut [f64]) {
     m[..k].copy_from_slice(&out[..k]);
 }
 
+#[inline(always)]
 fn feature_mean_generic(p: &[f64], phi: &[f64], k: usize, m: &mut [f64]) {
     m.fill(0.0);
     for (i, &pi) in p.iter().enumerate() {

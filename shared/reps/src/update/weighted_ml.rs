@@ -88,29 +88,7 @@ pub(super) fn weighted_ml_core<F: FeatureMap + Clone>(
     s.gram2.clear();
     s.gram2.resize(if need_g2 { f * f } else { 0 }, 0.0);
     // G = Σ d ψψᵀ (lower), B = Σ d ψ ωᵀ, G₂ = Σ d² ψψᵀ.
-    for i in 0..n {
-        let di = d[i];
-        if di == 0.0 {
-            continue;
-        }
-        let row = &psi[i * f..(i + 1) * f];
-        let oi = &om[i * dw..(i + 1) * dw];
-        for j in 0..f {
-            let dj = di * row[j];
-            for (g, &x) in s.gram[j * f..j * f + j + 1].iter_mut().zip(&row[..=j]) {
-                *g += dj * x;
-            }
-            if need_g2 {
-                let dj2 = dj * di;
-                for (g, &x) in s.gram2[j * f..j * f + j + 1].iter_mut().zip(&row[..=j]) {
-                    *g += dj2 * x;
-                }
-            }
-            for (b, &o) in s.w[j * dw..(j + 1) * dw].iter_mut().zip(oi) {
-                *b += dj * o;
-            }
-        }
-    }
+    accumulate_moments(Moments { psi, om, d, n, f, dw, need_g2 }, &mut s.gram, &mut s.gram2, &mut s.w);
     symmetrize_from_lower(&mut s.gram, f);
     if need_g2 {
         symmetrize_from_lower(&mut s.gram2, f);
@@ -142,25 +120,7 @@ pub(super) fn weighted_ml_core<F: FeatureMap + Clone>(
     let n_cov = cfg.covariance_samples.map_or(n, |m| m.min(n));
     let cov_total: f64 = d[..n_cov].iter().sum();
     let (n_cov, cov_scale) = if n_cov < n && cov_total > 1e-300 { (n_cov, 1.0 / cov_total) } else { (n, 1.0) };
-    for i in 0..n_cov {
-        let di = d[i] * cov_scale;
-        if di == 0.0 {
-            continue;
-        }
-        let row = &psi[i * f..(i + 1) * f];
-        s.res.copy_from_slice(&om[i * dw..(i + 1) * dw]);
-        for (wr, &p) in s.w.chunks_exact(dw).zip(row) {
-            for (r, &w) in s.res.iter_mut().zip(wr) {
-                *r -= p * w;
-            }
-        }
-        for a in 0..dw {
-            let da = di * s.res[a];
-            for b in 0..=a {
-                cov[a * dw + b] += da * s.res[b];
-            }
-        }
-    }
+    accumulate_residual_cov(Moments { psi, om, d: &d[..n_cov], n: n_cov, f, dw, need_g2: false }, cov_scale, &s.w, &mut s.res, &mut cov);
     symmetrize_from_lower(&mut cov, dw);
 
     let c = correction_factor(cfg.covariance_correction, d, n_cov, cov_scale, f, s);
@@ -175,4 +135,104 @@ pub(super) fn weighted_ml_core<F: FeatureMap + Clone>(
 
     let policy = LinearGaussianPolicy::from_parts(features.clone(), s.w.clone(), cov)?;
     Ok((policy, c, floor_active, entropy_active))
+}
+
+/// The inputs of the accumulations of [`weighted_ml_core`]: design ψ (N × F), ω (N × D_ω),
+/// weights d, and whether G₂ is needed.
+#[derive(Clone, Copy)]
+struct Moments<'a> {
+    psi: &'a [f64],
+    om: &'a [f64],
+    d: &'a [f64],
+    n: usize,
+    f: usize,
+    dw: usize,
+    need_g2: bool,
+}
+
+/// G = Σ d ψψᵀ (lower), B = Σ d ψ ωᵀ (in `b`, F × D_ω), G₂ = Σ d² ψψᵀ (lower), samples with
+/// d_i = 0 skipped; dispatched to an AVX2 build of the same loops where the CPU has it (every
+/// entry the same sum in the same order: bit-identical).
+fn accumulate_moments(m: Moments<'_>, gram: &mut [f64], gram2: &mut [f64], b: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has the feature the function is compiled for.
+        return unsafe { accumulate_moments_avx2(m, gram, gram2, b) };
+    }
+    accumulate_moments_generic(m, gram, gram2, b)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn accumulate_moments_avx2(m: Moments<'_>, gram: &mut [f64], gram2: &mut [f64], b: &mut [f64]) {
+    accumulate_moments_generic(m, gram, gram2, b)
+}
+
+#[inline(always)]
+fn accumulate_moments_generic(m: Moments<'_>, gram: &mut [f64], gram2: &mut [f64], b: &mut [f64]) {
+    let Moments { psi, om, d, n, f, dw, need_g2 } = m;
+    for i in 0..n {
+        let di = d[i];
+        if di == 0.0 {
+            continue;
+        }
+        let row = &psi[i * f..(i + 1) * f];
+        let oi = &om[i * dw..(i + 1) * dw];
+        for j in 0..f {
+            let dj = di * row[j];
+            for (g, &x) in gram[j * f..j * f + j + 1].iter_mut().zip(&row[..=j]) {
+                *g += dj * x;
+            }
+            if need_g2 {
+                let dj2 = dj * di;
+                for (g, &x) in gram2[j * f..j * f + j + 1].iter_mut().zip(&row[..=j]) {
+                    *g += dj2 * x;
+                }
+            }
+            for (bv, &o) in b[j * dw..(j + 1) * dw].iter_mut().zip(oi) {
+                *bv += dj * o;
+            }
+        }
+    }
+}
+
+/// S = Σ_i (d_i · scale) r_i r_iᵀ (lower), r_i = ω_i − Wᵀψ_i, over the `m.n` samples given;
+/// AVX2 dispatch as [`accumulate_moments`] (bit-identical).
+fn accumulate_residual_cov(m: Moments<'_>, scale: f64, w: &[f64], res: &mut [f64], cov: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has the feature the function is compiled for.
+        return unsafe { accumulate_residual_cov_avx2(m, scale, w, res, cov) };
+    }
+    accumulate_residual_cov_generic(m, scale, w, res, cov)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn accumulate_residual_cov_avx2(m: Moments<'_>, scale: f64, w: &[f64], res: &mut [f64], cov: &mut [f64]) {
+    accumulate_residual_cov_generic(m, scale, w, res, cov)
+}
+
+#[inline(always)]
+fn accumulate_residual_cov_generic(m: Moments<'_>, scale: f64, w: &[f64], res: &mut [f64], cov: &mut [f64]) {
+    let Moments { psi, om, d, n, f, dw, .. } = m;
+    for i in 0..n {
+        let di = d[i] * scale;
+        if di == 0.0 {
+            continue;
+        }
+        let row = &psi[i * f..(i + 1) * f];
+        res.copy_from_slice(&om[i * dw..(i + 1) * dw]);
+        for (wr, &p) in w.chunks_exact(dw).zip(row) {
+            for (r, &wv) in res.iter_mut().zip(wr) {
+                *r -= p * wv;
+            }
+        }
+        for a in 0..dw {
+            let da = di * res[a];
+            for bb in 0..=a {
+                cov[a * dw + bb] += da * res[bb];
+            }
+        }
+    }
 }

@@ -48,14 +48,7 @@ pub(super) fn whiten_value_features(n: usize, k: usize, ws: &mut RepsWorkspace) 
         return Ok(0);
     }
     let mut c = vec![0.0; k * k];
-    for row in ws.phi_c.chunks_exact(k) {
-        for a in 0..k {
-            let ra = row[a];
-            for (cv, &rb) in c[a * k..a * k + a + 1].iter_mut().zip(&row[..=a]) {
-                *cv += ra * rb;
-            }
-        }
-    }
+    second_moment(&ws.phi_c, k, &mut c);
     let inv_n = 1.0 / n as f64;
     let mat = faer::Mat::<f64>::from_fn(k, k, |a, b| {
         let (i, j) = if a >= b { (a, b) } else { (b, a) };
@@ -80,13 +73,63 @@ pub(super) fn whiten_value_features(n: usize, k: usize, ws: &mut RepsWorkspace) 
         }
     }
     ws.phi.resize(n * kw, 0.0);
-    for (zrow, prow) in ws.phi.chunks_exact_mut(kw).zip(ws.phi_c.chunks_exact(k)) {
+    transform_rows(&ws.phi_c, k, &ws.transform, kw, &mut ws.phi);
+    Ok(kw)
+}
+
+/// C = Σ_i φ̃_i φ̃_iᵀ (lower) over the rows of `phi_c` (k wide); AVX2 build of the same loop
+/// where the CPU has it (the same sums in the same order: bit-identical).
+fn second_moment(phi_c: &[f64], k: usize, c: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has the feature the function is compiled for.
+        return unsafe { second_moment_avx2(phi_c, k, c) };
+    }
+    second_moment_generic(phi_c, k, c)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn second_moment_avx2(phi_c: &[f64], k: usize, c: &mut [f64]) {
+    second_moment_generic(phi_c, k, c)
+}
+
+#[inline(always)]
+fn second_moment_generic(phi_c: &[f64], k: usize, c: &mut [f64]) {
+    for row in phi_c.chunks_exact(k) {
+        for a in 0..k {
+            let ra = row[a];
+            for (cv, &rb) in c[a * k..a * k + a + 1].iter_mut().zip(&row[..=a]) {
+                *cv += ra * rb;
+            }
+        }
+    }
+}
+
+/// z_i = Tᵀ φ̃_i for every row (k wide in, kw wide out); AVX2 dispatch as [`second_moment`].
+fn transform_rows(phi_c: &[f64], k: usize, transform: &[f64], kw: usize, phi: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has the feature the function is compiled for.
+        return unsafe { transform_rows_avx2(phi_c, k, transform, kw, phi) };
+    }
+    transform_rows_generic(phi_c, k, transform, kw, phi)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn transform_rows_avx2(phi_c: &[f64], k: usize, transform: &[f64], kw: usize, phi: &mut [f64]) {
+    transform_rows_generic(phi_c, k, transform, kw, phi)
+}
+
+#[inline(always)]
+fn transform_rows_generic(phi_c: &[f64], k: usize, transform: &[f64], kw: usize, phi: &mut [f64]) {
+    for (zrow, prow) in phi.chunks_exact_mut(kw).zip(phi_c.chunks_exact(k)) {
         zrow.fill(0.0);
         for (a, &pa) in prow.iter().enumerate() {
-            for (z, &t) in zrow.iter_mut().zip(&ws.transform[a * kw..(a + 1) * kw]) {
+            for (z, &t) in zrow.iter_mut().zip(&transform[a * kw..(a + 1) * kw]) {
                 *z += pa * t;
             }
         }
     }
-    Ok(kw)
 }
