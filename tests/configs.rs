@@ -244,6 +244,12 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     assert_eq!((c.learner.model_dual, c.learner.model_reward), (ModelDual::Newton, ModelReward::Table));
     (c.learner.model_dual, c.learner.model_reward) = (ModelDual::Bracket, ModelReward::Exact);
     same(&c, &speed_exact, "ball_throw.toml against levers/speed_exact.toml");
+    // Session 18: levers/speed_by_context.toml is the default with the model iterations' dual
+    // summed per context.
+    let mut c = Config::load(&dir.join("levers/speed_by_context.toml")).unwrap();
+    assert_eq!(c.learner.model_dual, ModelDual::NewtonByContext);
+    c.learner.model_dual = ModelDual::Newton;
+    same(&c, &Config::load(&dir.join("ball_throw.toml")).unwrap(), "levers/speed_by_context.toml against ball_throw.toml");
     let mut c = Config::load(&dir.join("levers/speed_newton.toml")).unwrap();
     assert_eq!((c.learner.model_dual, c.learner.model_reward), (ModelDual::Newton, ModelReward::Exact));
     c.learner.model_dual = ModelDual::Bracket;

@@ -55,7 +55,7 @@ fn main() -> anyhow::Result<()> {
     let mut rewards = vec![0.0; 2];
     for _ in 0..rounds {
         for (j, (_, reps)) in searches.iter().enumerate() {
-            let search = ModelSearch { iterations: 20, samples: 1000, reps: reps.clone(), params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0, newton_dual: false, reward_table: false };
+            let search = ModelSearch { iterations: 20, samples: 1000, reps: reps.clone(), params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0, newton_dual: false, grouped_dual: false, reward_table: false };
             let mut r = rand_chacha::ChaCha8Rng::seed_from_u64(11);
             let mut ws = RepsWorkspace::new();
             let t0 = Instant::now();

@@ -28,7 +28,7 @@ use prefhrl_ball::BallParams;
 use prefhrl_policy::surrogate::{FittedModel, OutcomeScore, ball_outcome_with, ball_score_with, model_at};
 use prefhrl_policy::tabulated::TabulatedReward;
 use prefhrl_protocol::*;
-use prefhrl_reps::{FeatureMap, LinearGaussianPolicy, RepsConfig, RepsError, RepsWorkspace, Sample, reps_update_with_features};
+use prefhrl_reps::{FeatureMap, LinearGaussianPolicy, RepsConfig, RepsError, RepsWorkspace, Sample, reps_update_grouped, reps_update_with_features};
 use rand::{Rng, RngExt};
 
 /// The settings of the model iterations of one run.
@@ -67,6 +67,10 @@ pub struct ModelSearch {
     /// [`RepsConfig::initial_nu`]); false: the paper update's bracketing search from η₀ and
     /// ν = 0.
     pub newton_dual: bool,
+    /// `learner.model_dual = "newton_by_context"`: the REPS inner problem summed per context
+    /// ([`prefhrl_reps::reps_update_grouped`]: each real context one group of draws, each real
+    /// sample its own group).
+    pub grouped_dual: bool,
     /// `learner.model_reward = "table"`: R̄ interpolated on a grid
     /// ([`prefhrl_policy::tabulated::TabulatedReward`], one per option and update); false, or a
     /// reward function it cannot tabulate: the exact kernel sum at every draw.
@@ -153,8 +157,12 @@ impl ModelSearch {
                 features.eval_into(&sample.context, row);
             }
         }
+        // The samples' groups of equal ψ for the grouped dual: draw j at context i in group i,
+        // real sample j in its own group contexts.len() + j.
+        let mut groups: Vec<u32> = if self.grouped_dual { (0..real.len()).map(|j| (contexts.len() + j) as u32).collect() } else { Vec::new() };
         for _ in 0..self.iterations {
             let mut used = real.len();
+            groups.truncate(real.len());
             for _ in 0..self.samples {
                 let i = rng.random_range(0..contexts.len());
                 let s = contexts[i];
@@ -176,9 +184,16 @@ impl ModelSearch {
                     slot.reward = r;
                     design[used * f..(used + 1) * f].copy_from_slice(psi);
                     used += 1;
+                    if self.grouped_dual {
+                        groups.push(i as u32);
+                    }
                 }
             }
-            let report = reps_update_with_features(&current, &samples[..used], &design[..used * f], &reps, ws)?;
+            let report = if self.grouped_dual {
+                reps_update_grouped(&current, &samples[..used], &design[..used * f], &groups, &reps, ws)?
+            } else {
+                reps_update_with_features(&current, &samples[..used], &design[..used * f], &reps, ws)?
+            };
             if let Some(factor) = self.warm_eta_factor {
                 reps.initial_eta = Some(report.eta_normalized);
                 reps.initial_eta_factor = factor;
@@ -239,7 +254,7 @@ mod tests {
         let table = RewardTable::boxed_zeroed();
         fill_surrogate(&mut d.surrogate, &table, true, &[window.clone(), window], None);
         let reps = RepsConfig { epsilon: 1.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
-        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0, newton_dual: false, reward_table: false };
+        let search = ModelSearch { iterations: 5, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0, newton_dual: false, grouped_dual: false, reward_table: false };
         let mut ws = RepsWorkspace::new();
         let (improved, kl) = search.improve(&policy, 0, &[], &contexts, &d.surrogate, &mut rng, &mut ws).unwrap();
         assert!(kl <= 1.0 + 1e-3, "the last step's KL {kl} exceeds ε = 1");
@@ -286,7 +301,7 @@ mod tests {
         s.lengthscales[..2].copy_from_slice(&[1.5, 3.0]);
         (s.support, s.weights, s.linear_slopes) = (support, weights, slopes);
         let reps = RepsConfig { epsilon: 2.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), ..RepsConfig::default() };
-        let exact = ModelSearch { iterations: 1, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0, newton_dual: false, reward_table: false };
+        let exact = ModelSearch { iterations: 1, samples: 500, reps, params: p.clone(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0, newton_dual: false, grouped_dual: false, reward_table: false };
         let spread = policy.std_devs();
         // (the largest |Δ mean| at the contexts in initial stds, the largest |std ratio − 1|).
         let differ = |a: &ModelSearch, b: &ModelSearch| {
@@ -319,7 +334,7 @@ mod tests {
     fn without_a_surrogate_the_iterations_refuse() {
         let config = Config::default();
         let policy = prefhrl_policy::initial_policies(&config).unwrap().remove(0);
-        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0, newton_dual: false, reward_table: false };
+        let search = ModelSearch { iterations: 2, samples: 10, reps: RepsConfig::default(), params: config.ball_params(), warm_eta_factor: None, outcome_box: prefhrl_config::ModelOutcomes::Any, outcome_margin: 0.0, trend_penalty: 0.0, newton_dual: false, grouped_dual: false, reward_table: false };
         let d = Dataset::boxed_zeroed();
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
         let r = search.improve(&policy, 0, &[], &[3.0], &d.surrogate, &mut rng, &mut RepsWorkspace::new());

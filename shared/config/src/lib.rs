@@ -641,6 +641,7 @@ pub enum ModelOutcomes {
 pub enum ModelDual {
     Bracket,
     Newton,
+    NewtonByContext,
 }
 
 /// See [`LearnerConfig::model_reward`].
@@ -862,6 +863,10 @@ pub struct LearnerConfig {
     /// with the profile's exact slope, started at the previous model iteration's η and ν (both
     /// in normalised-reward units), each inner solve from the predicted ν. The same tolerances
     /// (`model_kl_tolerance`, `model_inner_tolerance`) and the same guarantee KL ≤ ε.
+    /// `newton_by_context`: `newton` with the inner problem over ν summed per context (the
+    /// model draws share the option's real contexts, so the N ≈ 1000 samples have only as many
+    /// distinct value features as contexts: `prefhrl_reps::reps_update_grouped`); the same
+    /// solution to the solver's tolerances, not bit-identical.
     pub model_dual: ModelDual,
     /// How the model iterations evaluate R̄ at their draws' predicted outcomes (not the paper):
     /// `exact` (default) the kernel sum over every support outcome at each draw; `table` the

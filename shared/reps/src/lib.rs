@@ -28,5 +28,5 @@ pub use features::{ContextFeatures, FeatureMap, LinearFeatures, MAX_CENTRES, MAX
 pub use policy::{LinearGaussianPolicy, MAX_OMEGA_DIM};
 pub use update::{
     CovarianceCorrection, EntropyBoundShape, RepsConfig, RepsReport, RepsWorkspace, Sample, TemperatureSearch, ValueFeatures, fit_weighted_ml,
-    kl_to_uniform, reps_dual, reps_update, reps_update_with, reps_update_with_features,
+    kl_to_uniform, reps_dual, reps_update, reps_update_grouped, reps_update_with, reps_update_with_features,
 };

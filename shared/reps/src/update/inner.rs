@@ -18,6 +18,52 @@ use super::workspace::RepsWorkspace;
 /// Hessian, Armijo line search), starting from `ws.nu`. Leaves u, a, p of the minimiser in the
 /// workspace.
 pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
+    if ws.n_groups > 0 && k > 0 {
+        return solve_inner_grouped(eta, k, tol, max_iter, ws);
+    }
+    solve_inner_samples(eta, k, tol, max_iter, ws)
+}
+
+/// The grouped inner problem ([`super::reps_update_grouped`]): the same Newton iterations on
+/// the M groups as pseudo-samples with rewards ρ_c(η) = η ln Σ_{i∈c} exp(r_i/η) and features
+/// z_c (their f differs from the samples' by the constant η ln(M/N), which no step or test
+/// depends on beyond round-off), then a, p, f and KL of the solution over the samples.
+fn solve_inner_grouped(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
+    group_rewards(eta, ws);
+    swap_group_data(ws);
+    let (_, iters) = solve_inner_samples(eta, k, tol, max_iter, ws);
+    swap_group_data(ws);
+    let ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi_t, &mut ws.a, &mut ws.p);
+    (ev, iters)
+}
+
+/// Exchanges the samples' r, z (rows and columns) with the groups' ρ, z_c.
+fn swap_group_data(ws: &mut RepsWorkspace) {
+    std::mem::swap(&mut ws.r, &mut ws.g_rho);
+    std::mem::swap(&mut ws.phi, &mut ws.g_phi);
+    std::mem::swap(&mut ws.phi_t, &mut ws.g_phi_t);
+}
+
+/// ρ_c = m_c + η ln Σ_{i∈c} exp((r_i − m_c)/η), m_c = max_{i∈c} r_i (into `ws.g_rho`).
+fn group_rewards(eta: f64, ws: &mut RepsWorkspace) {
+    let (groups, r) = (&ws.groups, &ws.r);
+    ws.g_max.fill(f64::NEG_INFINITY);
+    for (&g, &ri) in groups.iter().zip(r) {
+        let m = &mut ws.g_max[g as usize];
+        *m = m.max(ri);
+    }
+    ws.g_p.fill(0.0);
+    let inv_eta = 1.0 / eta;
+    for (&g, &ri) in groups.iter().zip(r) {
+        ws.g_p[g as usize] += ((ri - ws.g_max[g as usize]) * inv_eta).exp();
+    }
+    for ((rho, &m), &s) in ws.g_rho.iter_mut().zip(&ws.g_max).zip(&ws.g_p) {
+        *rho = m + eta * s.ln();
+    }
+}
+
+/// [`solve_inner`] over the samples (or, swapped in, the groups) in the workspace.
+fn solve_inner_samples(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
     let mut ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi_t, &mut ws.a, &mut ws.p);
     if k == 0 {
         return (ev, 0);
@@ -25,7 +71,8 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
     let mut iters = 0;
     let mut tiny_steps = 0;
     for _ in 0..max_iter {
-        feature_mean(&ws.p, &ws.phi, k, &mut ws.grad);
+        let n = ws.r.len();
+        feature_mean(&ws.p[..n], &ws.phi, k, &mut ws.grad);
         let gmax = ws.grad.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         if gmax <= tol {
             break;
@@ -34,7 +81,7 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
         // H = (1/η)(Σ p_i z_i z_iᵀ − m mᵀ), lower triangle. (Plain loops: a faer GEMM here
         // leaves AVX-512 state dirty and makes the following libm `exp` calls several times
         // slower on this machine.)
-        accumulate_hessian(&mut ws.hess[..k * k], &ws.phi, &ws.p, k);
+        accumulate_hessian(&mut ws.hess[..k * k], &ws.phi, &ws.p[..n], k);
         let h = &mut ws.hess;
         let inv_eta = 1.0 / eta;
         let mut tr = 0.0;

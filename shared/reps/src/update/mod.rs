@@ -65,6 +65,7 @@ pub(crate) fn xorshift_values(mut state: u64) -> impl FnMut() -> f64 {
 
 pub use config::{CovarianceCorrection, EntropyBoundShape, RepsConfig, TemperatureSearch, ValueFeatures};
 pub use dual::{kl_to_uniform, reps_dual};
+
 pub use report::RepsReport;
 pub use weighted_ml::fit_weighted_ml;
 pub use workspace::RepsWorkspace;
@@ -127,6 +128,59 @@ pub fn reps_update_with_features<F: FeatureMap + Clone>(
     reps_update_design(policy, samples, Some(psi), cfg, ws)
 }
 
+/// [`reps_update_with_features`] with the samples grouped by equal context features:
+/// `groups[i]` < M names sample i's group, and every sample of a group has the same row of ψ
+/// (bit for bit; an error otherwise; an index without a sample is allowed). The inner problem min_ν g(η, ν) then runs over the M
+/// groups instead of the N samples: at fixed η,
+///
+/// Σ_i exp((r_i − νᵀz_i)/η) = Σ_c exp((ρ_c − νᵀz_c)/η),  ρ_c = η ln Σ_{i∈c} exp(r_i/η),
+///
+/// so the gradient Σ_i p_i z_i = Σ_c P_c z_c and the Hessian Σ_c P_c z_c z_cᵀ − m mᵀ
+/// (P_c = Σ_{i∈c} p_i) are the samples' to round-off at O(M k²) per Newton step instead of
+/// O(N k²); ρ_c costs N exponentials per η, and the weights p_i, f and KL of the solution are
+/// evaluated over the samples as without groups. The profile's slope of the Newton
+/// temperature search is summed per group likewise. Not bit-identical to the ungrouped update
+/// (the sums are reassociated); the same solution to the solver's tolerances.
+pub fn reps_update_grouped<F: FeatureMap + Clone>(
+    policy: &LinearGaussianPolicy<F>,
+    samples: &[Sample],
+    psi: &[f64],
+    groups: &[u32],
+    cfg: &RepsConfig,
+    ws: &mut RepsWorkspace,
+) -> Result<RepsReport<F>> {
+    let f = policy.n_features();
+    crate::error::check_len("design ψ (N × F)", samples.len() * f, psi.len())?;
+    crate::error::check_len("groups", samples.len(), groups.len())?;
+    // Dense group indices in order of first appearance (a caller's group without a sample is
+    // dropped).
+    let n_ids = groups.iter().map(|&g| g as usize + 1).max().unwrap_or(0);
+    let mut dense = vec![u32::MAX; n_ids];
+    ws.group_first.clear();
+    ws.groups.clear();
+    for (i, &g) in groups.iter().enumerate() {
+        let d = &mut dense[g as usize];
+        if *d == u32::MAX {
+            *d = ws.group_first.len() as u32;
+            ws.group_first.push(i);
+        } else {
+            let first = ws.group_first[*d as usize];
+            let (a, b) = (&psi[first * f..(first + 1) * f], &psi[i * f..(i + 1) * f]);
+            if a.iter().zip(b).any(|(x, y)| x.to_bits() != y.to_bits()) {
+                ws.groups.clear();
+                ws.group_first.clear();
+                return Err(crate::error::RepsError::InvalidParameter { what: "groups", reason: format!("samples {first} and {i} of group {g} have different features ψ") });
+            }
+        }
+        ws.groups.push(*d);
+    }
+    ws.n_groups = ws.group_first.len();
+    let out = reps_update_design(policy, samples, Some(psi), cfg, ws);
+    ws.groups.clear();
+    ws.n_groups = 0;
+    out
+}
+
 fn reps_update_design<F: FeatureMap + Clone>(
     policy: &LinearGaussianPolicy<F>,
     samples: &[Sample],
@@ -167,6 +221,25 @@ fn reps_update_design<F: FeatureMap + Clone>(
     }
     for v in [&mut ws.a, &mut ws.p, &mut ws.p_trial, &mut ws.best_p] {
         v.resize(n, 0.0);
+    }
+    // Grouped (reps_update_grouped): each group's whitened features, from its first sample
+    // (every sample of a group has the same ψ, hence the same z).
+    if ws.n_groups > 0 {
+        let m = ws.n_groups;
+        ws.g_phi.clear();
+        ws.g_phi_t.clear();
+        ws.g_phi_t.resize(m * kw, 0.0);
+        for (c, &i) in ws.group_first.iter().enumerate() {
+            let row = &ws.phi[i * kw..(i + 1) * kw];
+            ws.g_phi.extend_from_slice(row);
+            for (j, x) in row.iter().enumerate() {
+                ws.g_phi_t[j * m + c] = *x;
+            }
+        }
+        for v in [&mut ws.g_rho, &mut ws.g_p, &mut ws.g_w, &mut ws.g_max] {
+            v.clear();
+            v.resize(m, 0.0);
+        }
     }
     for v in [&mut ws.nu, &mut ws.nu_trial, &mut ws.dir, &mut ws.grad, &mut ws.best_nu] {
         v.clear();
@@ -234,4 +307,87 @@ fn reps_update_design<F: FeatureMap + Clone>(
         outer_iterations: outer,
         inner_iterations: inner_total,
     })
+}
+
+#[cfg(test)]
+mod grouped_tests {
+    use super::*;
+    use crate::features::ContextFeatures;
+
+    /// Samples at a few repeated contexts (the model iterations' layout: draws at the real
+    /// contexts, plus real samples with their own contexts).
+    fn problem(seed: u64, n_contexts: usize, draws: usize) -> (LinearGaussianPolicy<ContextFeatures>, Vec<Sample>, Vec<f64>, Vec<u32>) {
+        let mut next = crate::update::xorshift_values(seed);
+        let centres: Vec<f64> = (0..9).map(|i| 2.0 + i as f64).collect();
+        let features = ContextFeatures::new(1, centres, vec![1.0]).unwrap();
+        let policy = LinearGaussianPolicy::context_independent(features.clone(), &[0.0, 0.0, 0.0], &[1.0, 0.5, 2.0]).unwrap();
+        let contexts: Vec<f64> = (0..n_contexts).map(|_| 6.0 + 8.0 * next()).collect();
+        let f = features.n_features();
+        let (mut samples, mut psi, mut groups) = (Vec::new(), Vec::new(), Vec::new());
+        let mut row = vec![0.0; f];
+        for j in 0..draws + 40 {
+            let (s, g) = if j < 40 { (6.0 + 8.0 * next(), n_contexts + j) } else {
+                let c = ((next() + 0.5) * n_contexts as f64) as usize % n_contexts;
+                (contexts[c], c)
+            };
+            let omega = vec![next(), 2.0 * next(), next()];
+            let reward = -(omega[0] - 0.1 * s).powi(2) - omega[1].powi(2) + 0.3 * s.sin() + 0.2 * omega[2];
+            features.eval_into(&[s], &mut row);
+            psi.extend_from_slice(&row);
+            samples.push(Sample { context: vec![s], omega, reward });
+            groups.push(g as u32);
+        }
+        (policy, samples, psi, groups)
+    }
+
+    /// The grouped update (the inner problem over the contexts) gives the ungrouped update's η,
+    /// KL and policy to the solver's tolerances, with both temperature searches and both the
+    /// cold and the warm start; and every weight's group sum is what the solution implies.
+    #[test]
+    fn the_grouped_dual_is_the_sample_dual() {
+        for (seed, m) in [(1u64, 5usize), (2, 40), (3, 300)] {
+            let (policy, samples, psi, groups) = problem(seed, m, 1000);
+            for search in [TemperatureSearch::Bracket, TemperatureSearch::Newton] {
+                let cfg = RepsConfig { epsilon: 2.0, ridge: 1e-2, min_variance: vec![1e-4], max_entropy_decrease: Some(0.2), temperature_search: search, ..RepsConfig::default() };
+                let mut ws = RepsWorkspace::new();
+                let a = reps_update_with_features(&policy, &samples, &psi, &cfg, &mut ws).unwrap();
+                let b = reps_update_grouped(&policy, &samples, &psi, &groups, &cfg, &mut ws).unwrap();
+                assert!((a.eta_normalized / b.eta_normalized - 1.0).abs() < 2e-3, "{search:?} M {m}: η {} against {}", a.eta_normalized, b.eta_normalized);
+                assert!(b.kl <= cfg.epsilon && b.kl >= cfg.epsilon * (1.0 - cfg.kl_tolerance), "{search:?} M {m}: KL {}", b.kl);
+                let spread = policy.std_devs();
+                for s in [3.0, 6.0, 9.0] {
+                    for ((x, y), sd) in a.policy.mean(&[s]).unwrap().iter().zip(b.policy.mean(&[s]).unwrap()).zip(&spread) {
+                        assert!((x - y).abs() < 2e-3 * sd, "{search:?} M {m}: mean at {s}: {x} against {y}");
+                    }
+                }
+                for (x, y) in a.policy.std_devs().iter().zip(b.policy.std_devs()) {
+                    assert!((x / y - 1.0).abs() < 2e-3, "{search:?} M {m}: std {x} against {y}");
+                }
+                // The context constraint holds for the grouped solution as for the samples'.
+                assert!(b.feature_residual < 1e-5, "{search:?} M {m}: residual {}", b.feature_residual);
+                // Warm started from the first solution: the same again.
+                let warm = RepsConfig { initial_eta: Some(a.eta_normalized), initial_nu: Some(a.nu_normalized.clone()), ..cfg.clone() };
+                let c = reps_update_grouped(&policy, &samples, &psi, &groups, &warm, &mut ws).unwrap();
+                assert!((a.eta_normalized / c.eta_normalized - 1.0).abs() < 2e-3, "warm {search:?} M {m}");
+            }
+        }
+    }
+
+    /// A group whose samples have different features is refused; group indices without a
+    /// sample change nothing; the workspace then still gives the ungrouped update.
+    #[test]
+    fn inconsistent_groups_are_refused() {
+        let (policy, samples, psi, mut groups) = problem(4, 5, 200);
+        let cfg = RepsConfig::default();
+        let mut ws = RepsWorkspace::new();
+        let good = reps_update_with_features(&policy, &samples, &psi, &cfg, &mut ws).unwrap();
+        let grouped = reps_update_grouped(&policy, &samples, &psi, &groups, &cfg, &mut ws).unwrap();
+        let gaps: Vec<u32> = groups.iter().map(|g| 3 * g + 7).collect();
+        let spaced = reps_update_grouped(&policy, &samples, &psi, &gaps, &cfg, &mut ws).unwrap();
+        assert_eq!(grouped.eta.to_bits(), spaced.eta.to_bits());
+        groups[0] = groups[100];
+        assert!(reps_update_grouped(&policy, &samples, &psi, &groups, &cfg, &mut ws).is_err());
+        let again = reps_update_with_features(&policy, &samples, &psi, &cfg, &mut ws).unwrap();
+        assert_eq!(good.eta.to_bits(), again.eta.to_bits());
+    }
 }

@@ -196,16 +196,34 @@ fn profile_slope(kw: usize, ws: &mut RepsWorkspace) -> Option<(f64, bool)> {
     }
     ws.slope_c.clear();
     ws.slope_c.resize(kw, 0.0);
-    for ((row, &pi), &xi) in ws.phi.chunks_exact(kw).zip(p).zip(x) {
-        let w = pi * (xi - mean);
-        for (c, z) in ws.slope_c.iter_mut().zip(row) {
-            *c += w * z;
-        }
-    }
     ws.slope_cov.resize(kw * kw, 0.0);
-    accumulate_hessian(&mut ws.slope_cov[..kw * kw], &ws.phi, &ws.p, kw);
     ws.grad.resize(kw, 0.0);
-    feature_mean(&ws.p, &ws.phi, kw, &mut ws.grad);
+    if ws.n_groups > 0 {
+        // Grouped (reps_update_grouped): the same sums over the groups, with
+        // P_c = Σ_{i∈c} p_i and W_c = Σ_{i∈c} p_i (x_i − mean).
+        ws.g_p.fill(0.0);
+        ws.g_w.fill(0.0);
+        for ((&g, &pi), &xi) in ws.groups.iter().zip(p).zip(x) {
+            ws.g_p[g as usize] += pi;
+            ws.g_w[g as usize] += pi * (xi - mean);
+        }
+        for (row, &w) in ws.g_phi.chunks_exact(kw).zip(&ws.g_w) {
+            for (c, z) in ws.slope_c.iter_mut().zip(row) {
+                *c += w * z;
+            }
+        }
+        accumulate_hessian(&mut ws.slope_cov[..kw * kw], &ws.g_phi, &ws.g_p, kw);
+        feature_mean(&ws.g_p, &ws.g_phi, kw, &mut ws.grad);
+    } else {
+        for ((row, &pi), &xi) in ws.phi.chunks_exact(kw).zip(p).zip(x) {
+            let w = pi * (xi - mean);
+            for (c, z) in ws.slope_c.iter_mut().zip(row) {
+                *c += w * z;
+            }
+        }
+        accumulate_hessian(&mut ws.slope_cov[..kw * kw], &ws.phi, &ws.p, kw);
+        feature_mean(&ws.p, &ws.phi, kw, &mut ws.grad);
+    }
     let mut tr = 0.0;
     for j in 0..kw {
         for l in 0..=j {

@@ -35,6 +35,19 @@ pub struct RepsWorkspace {
     pub(super) best_nu: Vec<f64>,
     pub(super) best_p: Vec<f64>,
     pub(super) ml: MlScratch,
+    /// The samples' groups of equal value features ([`super::reps_update_grouped`]): group of
+    /// sample i (empty: no grouping), the number of groups M, and per group its first sample.
+    pub(super) groups: Vec<u32>,
+    pub(super) n_groups: usize,
+    pub(super) group_first: Vec<usize>,
+    /// Per group: ρ_c(η) = η ln Σ_{i∈c} exp(r_i/η) (length M), the whitened features z_c
+    /// (M × kw) and column-major (kw × M), and per-group sums of p (length M).
+    pub(super) g_rho: Vec<f64>,
+    pub(super) g_phi: Vec<f64>,
+    pub(super) g_phi_t: Vec<f64>,
+    pub(super) g_p: Vec<f64>,
+    pub(super) g_w: Vec<f64>,
+    pub(super) g_max: Vec<f64>,
 }
 
 #[derive(Debug, Default, Clone)]
