@@ -54,12 +54,40 @@ fn group_rewards(eta: f64, ws: &mut RepsWorkspace) {
     }
     ws.g_p.fill(0.0);
     let inv_eta = 1.0 / eta;
-    for (&g, &ri) in groups.iter().zip(r) {
-        ws.g_p[g as usize] += ((ri - ws.g_max[g as usize]) * inv_eta).exp();
+    // x_i = (r_i − m_c)/η into `a`, exp(x_i) into `p` (both scratch here: the solve after
+    // this overwrites them), then the sums per group.
+    let n = r.len();
+    let (x, e) = (&mut ws.a[..n], &mut ws.p[..n]);
+    for ((xi, &g), &ri) in x.iter_mut().zip(groups).zip(r) {
+        *xi = (ri - ws.g_max[g as usize]) * inv_eta;
+    }
+    exp_slice(x, e);
+    for (&g, &ei) in groups.iter().zip(e.iter()) {
+        ws.g_p[g as usize] += ei;
     }
     for ((rho, &m), &s) in ws.g_rho.iter_mut().zip(&ws.g_max).zip(&ws.g_p) {
         *rho = m + eta * s.ln();
     }
+}
+
+/// `e[i] = exp(x[i])`: libm's values, by [`super::exp::exp_block_fma`] where the CPU has FMA
+/// and AVX2 (bit-identical to libm there), else libm.
+fn exp_slice(x: &[f64], e: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function is compiled for.
+        unsafe { exp_slice_fma(x, e) };
+        return;
+    }
+    for (ei, xi) in e.iter_mut().zip(x) {
+        *ei = xi.exp();
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn exp_slice_fma(x: &[f64], e: &mut [f64]) {
+    super::exp::exp_block_fma(x, e);
 }
 
 /// [`solve_inner`] over the samples (or, swapped in, the groups) in the workspace.

@@ -73,7 +73,20 @@ pub(super) fn whiten_value_features(n: usize, k: usize, ws: &mut RepsWorkspace) 
         }
     }
     ws.phi.resize(n * kw, 0.0);
-    transform_rows(&ws.phi_c, k, &ws.transform, kw, &mut ws.phi);
+    if ws.n_groups > 0 && kw > 0 {
+        // Grouped (super::reps_update_grouped): the rows of a group are equal, so each group's
+        // z is computed once (from its first sample) and copied (the same values).
+        ws.g_phi.clear();
+        ws.g_phi.resize(ws.n_groups * kw, 0.0);
+        for (c, &i) in ws.group_first.iter().enumerate() {
+            transform_rows(&ws.phi_c[i * k..(i + 1) * k], k, &ws.transform, kw, &mut ws.g_phi[c * kw..(c + 1) * kw]);
+        }
+        for (zrow, &g) in ws.phi.chunks_exact_mut(kw).zip(&ws.groups) {
+            zrow.copy_from_slice(&ws.g_phi[g as usize * kw..(g as usize + 1) * kw]);
+        }
+    } else {
+        transform_rows(&ws.phi_c, k, &ws.transform, kw, &mut ws.phi);
+    }
     Ok(kw)
 }
 
