@@ -18,6 +18,80 @@ use super::workspace::RepsWorkspace;
 /// Hessian, Armijo line search), starting from `ws.nu`. Leaves u, a, p of the minimiser in the
 /// workspace.
 pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
+    if ws.n_groups > 0 && k > 0 {
+        return solve_inner_grouped(eta, k, tol, max_iter, ws);
+    }
+    solve_inner_samples(eta, k, tol, max_iter, ws)
+}
+
+/// The grouped inner problem ([`super::reps_update_grouped`]): the same Newton iterations on
+/// the M groups as pseudo-samples with rewards ρ_c(η) = η ln Σ_{i∈c} exp(r_i/η) and features
+/// z_c (their f differs from the samples' by the constant η ln(M/N), which no step or test
+/// depends on beyond round-off), then a, p, f and KL of the solution over the samples.
+fn solve_inner_grouped(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
+    group_rewards(eta, ws);
+    swap_group_data(ws);
+    let (_, iters) = solve_inner_samples(eta, k, tol, max_iter, ws);
+    swap_group_data(ws);
+    let ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi_t, &mut ws.a, &mut ws.p);
+    (ev, iters)
+}
+
+/// Exchanges the samples' r, z (rows and columns) with the groups' ρ, z_c.
+fn swap_group_data(ws: &mut RepsWorkspace) {
+    std::mem::swap(&mut ws.r, &mut ws.g_rho);
+    std::mem::swap(&mut ws.phi, &mut ws.g_phi);
+    std::mem::swap(&mut ws.phi_t, &mut ws.g_phi_t);
+}
+
+/// ρ_c = m_c + η ln Σ_{i∈c} exp((r_i − m_c)/η), m_c = max_{i∈c} r_i (into `ws.g_rho`).
+fn group_rewards(eta: f64, ws: &mut RepsWorkspace) {
+    let (groups, r) = (&ws.groups, &ws.r);
+    ws.g_max.fill(f64::NEG_INFINITY);
+    for (&g, &ri) in groups.iter().zip(r) {
+        let m = &mut ws.g_max[g as usize];
+        *m = m.max(ri);
+    }
+    ws.g_p.fill(0.0);
+    let inv_eta = 1.0 / eta;
+    // x_i = (r_i − m_c)/η into `a`, exp(x_i) into `p` (both scratch here: the solve after
+    // this overwrites them), then the sums per group.
+    let n = r.len();
+    let (x, e) = (&mut ws.a[..n], &mut ws.p[..n]);
+    for ((xi, &g), &ri) in x.iter_mut().zip(groups).zip(r) {
+        *xi = (ri - ws.g_max[g as usize]) * inv_eta;
+    }
+    exp_slice(x, e);
+    for (&g, &ei) in groups.iter().zip(e.iter()) {
+        ws.g_p[g as usize] += ei;
+    }
+    for ((rho, &m), &s) in ws.g_rho.iter_mut().zip(&ws.g_max).zip(&ws.g_p) {
+        *rho = m + eta * s.ln();
+    }
+}
+
+/// `e[i] = exp(x[i])`: libm's values, by [`super::exp::exp_block_fma`] where the CPU has FMA
+/// and AVX2 (bit-identical to libm there), else libm.
+fn exp_slice(x: &[f64], e: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has the features the function is compiled for.
+        unsafe { exp_slice_fma(x, e) };
+        return;
+    }
+    for (ei, xi) in e.iter_mut().zip(x) {
+        *ei = xi.exp();
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn exp_slice_fma(x: &[f64], e: &mut [f64]) {
+    super::exp::exp_block_fma(x, e);
+}
+
+/// [`solve_inner`] over the samples (or, swapped in, the groups) in the workspace.
+fn solve_inner_samples(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mut RepsWorkspace) -> (Eval, usize) {
     let mut ev = eval_weights(eta, &ws.nu, &ws.r, &ws.phi_t, &mut ws.a, &mut ws.p);
     if k == 0 {
         return (ev, 0);
@@ -25,7 +99,8 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
     let mut iters = 0;
     let mut tiny_steps = 0;
     for _ in 0..max_iter {
-        feature_mean(&ws.p, &ws.phi, k, &mut ws.grad);
+        let n = ws.r.len();
+        feature_mean(&ws.p[..n], &ws.phi, k, &mut ws.grad);
         let gmax = ws.grad.iter().fold(0.0f64, |m, x| m.max(x.abs()));
         if gmax <= tol {
             break;
@@ -34,7 +109,7 @@ pub(super) fn solve_inner(eta: f64, k: usize, tol: f64, max_iter: usize, ws: &mu
         // H = (1/η)(Σ p_i z_i z_iᵀ − m mᵀ), lower triangle. (Plain loops: a faer GEMM here
         // leaves AVX-512 state dirty and makes the following libm `exp` calls several times
         // slower on this machine.)
-        accumulate_hessian(&mut ws.hess[..k * k], &ws.phi, &ws.p, k);
+        accumulate_hessian(&mut ws.hess[..k * k], &ws.phi, &ws.p[..n], k);
         let h = &mut ws.hess;
         let inv_eta = 1.0 / eta;
         let mut tr = 0.0;
