@@ -248,20 +248,26 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
 fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
     use prefhrl_config::{BetaConfig, Config, EntropyBound, ForwardModelKind, MeanCount, MeanShrinkage, ModelContexts, ModelDual, ModelOutcomes, ModelReward, QueryInformation, QueryPair, QuestionTrend, UcbDraws};
     let same = |a: &Config, b: &Config, what: &str| assert_eq!(format!("{a:?}"), format!("{b:?}"), "{what}");
-    // Stop 16: the default is levers/speed_exact.toml (the default before it) with the Newton
+    // Stop 16: the default (since session 18 levers/stop17_default.toml) is levers/speed_exact.toml (the default before it) with the Newton
     // temperature search and the tabulated R̄; every lever below was built on the default before
     // stop 16, so "ball_throw.toml" below means levers/speed_exact.toml.
     let speed_exact = Config::load(&dir.join("levers/speed_exact.toml")).unwrap();
-    let mut c = Config::load(&dir.join("ball_throw.toml")).unwrap();
+    let mut c = Config::load(&dir.join("levers/stop17_default.toml")).unwrap();
     assert_eq!((c.learner.model_dual, c.learner.model_reward), (ModelDual::Newton, ModelReward::Table));
     (c.learner.model_dual, c.learner.model_reward) = (ModelDual::Bracket, ModelReward::Exact);
-    same(&c, &speed_exact, "ball_throw.toml against levers/speed_exact.toml");
-    // Session 18: levers/speed_by_context.toml is the default with the model iterations' dual
-    // summed per context.
+    same(&c, &speed_exact, "levers/stop17_default.toml against levers/speed_exact.toml");
+    // Session 18: levers/speed_by_context.toml is stop 17's default with the model iterations'
+    // dual summed per context.
     let mut c = Config::load(&dir.join("levers/speed_by_context.toml")).unwrap();
     assert_eq!(c.learner.model_dual, ModelDual::NewtonByContext);
     c.learner.model_dual = ModelDual::Newton;
-    same(&c, &Config::load(&dir.join("ball_throw.toml")).unwrap(), "levers/speed_by_context.toml against ball_throw.toml");
+    same(&c, &Config::load(&dir.join("levers/stop17_default.toml")).unwrap(), "levers/speed_by_context.toml against levers/stop17_default.toml");
+    // Session 18's default: stop 17's with the by-context dual, the same as the lever above.
+    let mut c = Config::load(&dir.join("ball_throw.toml")).unwrap();
+    assert_eq!(c.learner.model_dual, ModelDual::NewtonByContext);
+    assert_eq!(format!("{c:?}"), format!("{:?}", Config::load(&dir.join("levers/speed_by_context.toml")).unwrap()), "ball_throw.toml against levers/speed_by_context.toml");
+    c.learner.model_dual = ModelDual::Newton;
+    same(&c, &Config::load(&dir.join("levers/stop17_default.toml")).unwrap(), "ball_throw.toml against levers/stop17_default.toml");
     let mut c = Config::load(&dir.join("levers/speed_newton.toml")).unwrap();
     assert_eq!((c.learner.model_dual, c.learner.model_reward), (ModelDual::Newton, ModelReward::Exact));
     c.learner.model_dual = ModelDual::Bracket;
@@ -504,7 +510,8 @@ fn levers_differ_from_their_base_only_where_they_say(dir: &std::path::Path) {
         same(&c, &stop14, &format!("{lever} against levers/stop14_default.toml"));
     }
     // Session 16's context levers (issue 11): the default with learner.model_contexts = "near".
-    let current = Config::load(&dir.join("ball_throw.toml")).unwrap();
+    // Sessions 16-18's levers were measured on stop 17's default.
+    let current = Config::load(&dir.join("levers/stop17_default.toml")).unwrap();
     for (lever, reach) in [("levers/near_contexts.toml", 0.5), ("levers/near_contexts_1.0.toml", 1.0)] {
         let mut c = load(lever);
         assert_eq!((c.learner.model_contexts, c.learner.model_context_reach), (ModelContexts::Near, reach), "{lever}");
