@@ -131,15 +131,24 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
     assert_eq!(paper.grasp.outcome, GraspOutcome::Tasks, "the outcome of docs/TASKS.md");
     assert_eq!(paper.grasp.icp_prefilter_source_radius, 0.0);
     assert_eq!(paper.orm.lambda, 0.0, "every pair of subsequent outcomes queried");
-    let default = load("grasp.toml");
+    // The default of stops 12-17, the base of every lever below (grasp.toml until session 18).
+    let default = load("grasp_stop17_default.toml");
     let mut c = default.clone();
     assert_eq!((c.grasp.learning_parts, c.grasp.icp_part_prefilter), (false, 0));
     (c.grasp.learning_parts, c.grasp.icp_part_prefilter) = (true, paper.grasp.icp_part_prefilter);
-    same(&c, &paper, "grasp.toml against grasp_paper.toml");
+    same(&c, &paper, "grasp_stop17_default.toml against grasp_paper.toml");
+    // Session 18's default: stop 17's with the deeper pinch demonstrations, half the spread on the
+    // robot and the coverage term, i.e. the lever grasp_deep4_cov_spread0_5.toml.
+    let new_default = load("grasp.toml");
+    same(&new_default, &load("grasp_deep4_cov_spread0_5.toml"), "grasp.toml against grasp_deep4_cov_spread0_5.toml");
+    let mut c = new_default.clone();
+    assert_eq!((c.grasp.pinch_demo_depth, c.grasp.icp_coverage_weight, c.gating.action_spread), (0.004, 0.25, 0.5));
+    (c.grasp.pinch_demo_depth, c.grasp.icp_coverage_weight, c.gating.action_spread) = (0.0, 0.0, 1.0);
+    same(&c, &default, "grasp.toml against grasp_stop17_default.toml");
     let mut c = load("grasp_person.toml");
     assert_eq!(c.orm.max_queries, 40);
-    c.orm = default.orm.clone();
-    same(&c, &default, "grasp_person.toml against grasp.toml");
+    c.orm = new_default.orm.clone();
+    same(&c, &new_default, "grasp_person.toml against grasp.toml");
     let mut c = load("grasp_std3.toml");
     assert_eq!(c.learner.min_std, 0.003);
     c.learner.min_std = default.learner.min_std;
@@ -220,7 +229,7 @@ fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path
         same(&load(name), &expected, name);
     }
     assert_eq!((default.grasp.icp_coverage_weight, paper.grasp.icp_coverage_weight), (0.0, 0.0), "ICP's own error alone");
-    assert_eq!((default.gating.action_spread, default.gating.exploit_after), (1.0, 0), "grasp.toml: the policy itself on every rollout");
+    assert_eq!((default.gating.action_spread, default.gating.exploit_after), (1.0, 0), "grasp_stop17_default.toml: the policy itself on every rollout");
     assert_eq!((paper.gating.action_spread, paper.gating.exploit_after), (1.0, 0), "the paper samples the policy");
     assert!(!default.grasp.pinch_demo_parts_at_plan && !paper.grasp.pinch_demo_parts_at_plan);
     assert!(!paper.grasp.context_height && paper.learner.grasp_features == GraspFeatures::Location, "the paper's s: the grasp location alone");
