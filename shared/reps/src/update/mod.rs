@@ -37,6 +37,30 @@
 //! Σ_ω ← entropy bound (H(π_new) ≥ H(π_old) − γ, optional), then the floors Σ_ω ⪰ α Σ_old
 //! (optional) and Σ_ω ⪰ diag(v). The file docs carry each formula.
 
+/// `avx2_dispatch!(fn name(args) => generic);` defines `name`, which calls `generic` through a
+/// build of it with AVX2 enabled where the CPU has it (runtime detection), else `generic` itself:
+/// the same code, so the same sums in the same order (bit-identical); the AVX2 build only lets
+/// the compiler use the wider registers. `generic` should be `#[inline(always)]`.
+macro_rules! avx2_dispatch {
+    ($(#[$meta:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),* $(,)?) => $generic:ident;) => {
+        $(#[$meta])*
+        $vis fn $name($($arg: $ty),*) {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2")]
+                unsafe fn avx2($($arg: $ty),*) {
+                    $generic($($arg),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has the feature the function is compiled for.
+                    return unsafe { avx2($($arg),*) };
+                }
+            }
+            $generic($($arg),*)
+        }
+    };
+}
+
 mod config;
 mod correction;
 mod dual;

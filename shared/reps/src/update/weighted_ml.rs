@@ -150,22 +150,11 @@ struct Moments<'a> {
     need_g2: bool,
 }
 
-/// G = Σ d ψψᵀ (lower), B = Σ d ψ ωᵀ (in `b`, F × D_ω), G₂ = Σ d² ψψᵀ (lower), samples with
-/// d_i = 0 skipped; dispatched to an AVX2 build of the same loops where the CPU has it (every
-/// entry the same sum in the same order: bit-identical).
-fn accumulate_moments(m: Moments<'_>, gram: &mut [f64], gram2: &mut [f64], b: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has the feature the function is compiled for.
-        return unsafe { accumulate_moments_avx2(m, gram, gram2, b) };
-    }
-    accumulate_moments_generic(m, gram, gram2, b)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn accumulate_moments_avx2(m: Moments<'_>, gram: &mut [f64], gram2: &mut [f64], b: &mut [f64]) {
-    accumulate_moments_generic(m, gram, gram2, b)
+avx2_dispatch! {
+    /// G = Σ d ψψᵀ (lower), B = Σ d ψ ωᵀ (in `b`, F × D_ω), G₂ = Σ d² ψψᵀ (lower), samples with
+    /// d_i = 0 skipped; dispatched to an AVX2 build of the same loops where the CPU has it (every
+    /// entry the same sum in the same order: bit-identical).
+    fn accumulate_moments(m: Moments<'_>, gram: &mut [f64], gram2: &mut [f64], b: &mut [f64]) => accumulate_moments_generic;
 }
 
 #[inline(always)]
@@ -196,21 +185,10 @@ fn accumulate_moments_generic(m: Moments<'_>, gram: &mut [f64], gram2: &mut [f64
     }
 }
 
-/// S = Σ_i (d_i · scale) r_i r_iᵀ (lower), r_i = ω_i − Wᵀψ_i, over the `m.n` samples given;
-/// AVX2 dispatch as [`accumulate_moments`] (bit-identical).
-fn accumulate_residual_cov(m: Moments<'_>, scale: f64, w: &[f64], res: &mut [f64], cov: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has the feature the function is compiled for.
-        return unsafe { accumulate_residual_cov_avx2(m, scale, w, res, cov) };
-    }
-    accumulate_residual_cov_generic(m, scale, w, res, cov)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn accumulate_residual_cov_avx2(m: Moments<'_>, scale: f64, w: &[f64], res: &mut [f64], cov: &mut [f64]) {
-    accumulate_residual_cov_generic(m, scale, w, res, cov)
+avx2_dispatch! {
+    /// S = Σ_i (d_i · scale) r_i r_iᵀ (lower), r_i = ω_i − Wᵀψ_i, over the `m.n` samples given;
+    /// AVX2 dispatch as [`accumulate_moments`] (bit-identical).
+    fn accumulate_residual_cov(m: Moments<'_>, scale: f64, w: &[f64], res: &mut [f64], cov: &mut [f64]) => accumulate_residual_cov_generic;
 }
 
 #[inline(always)]

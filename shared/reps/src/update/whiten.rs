@@ -90,21 +90,10 @@ pub(super) fn whiten_value_features(n: usize, k: usize, ws: &mut RepsWorkspace) 
     Ok(kw)
 }
 
-/// C = Σ_i φ̃_i φ̃_iᵀ (lower) over the rows of `phi_c` (k wide); AVX2 build of the same loop
-/// where the CPU has it (the same sums in the same order: bit-identical).
-fn second_moment(phi_c: &[f64], k: usize, c: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has the feature the function is compiled for.
-        return unsafe { second_moment_avx2(phi_c, k, c) };
-    }
-    second_moment_generic(phi_c, k, c)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn second_moment_avx2(phi_c: &[f64], k: usize, c: &mut [f64]) {
-    second_moment_generic(phi_c, k, c)
+avx2_dispatch! {
+    /// C = Σ_i φ̃_i φ̃_iᵀ (lower) over the rows of `phi_c` (k wide); AVX2 build of the same loop
+    /// where the CPU has it (the same sums in the same order: bit-identical).
+    fn second_moment(phi_c: &[f64], k: usize, c: &mut [f64]) => second_moment_generic;
 }
 
 #[inline(always)]
@@ -119,20 +108,9 @@ fn second_moment_generic(phi_c: &[f64], k: usize, c: &mut [f64]) {
     }
 }
 
-/// z_i = Tᵀ φ̃_i for every row (k wide in, kw wide out); AVX2 dispatch as [`second_moment`].
-fn transform_rows(phi_c: &[f64], k: usize, transform: &[f64], kw: usize, phi: &mut [f64]) {
-    #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has the feature the function is compiled for.
-        return unsafe { transform_rows_avx2(phi_c, k, transform, kw, phi) };
-    }
-    transform_rows_generic(phi_c, k, transform, kw, phi)
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
-unsafe fn transform_rows_avx2(phi_c: &[f64], k: usize, transform: &[f64], kw: usize, phi: &mut [f64]) {
-    transform_rows_generic(phi_c, k, transform, kw, phi)
+avx2_dispatch! {
+    /// z_i = Tᵀ φ̃_i for every row (k wide in, kw wide out); AVX2 dispatch as [`second_moment`].
+    fn transform_rows(phi_c: &[f64], k: usize, transform: &[f64], kw: usize, phi: &mut [f64]) => transform_rows_generic;
 }
 
 #[inline(always)]
