@@ -87,7 +87,8 @@ fn usage_errors_exit_2() {
 }
 
 /// Every configuration shipped in configs/ is valid (`supervisor validate` exits 0), and the
-/// grasp variants differ from configs/grasp.toml only in the settings their header names.
+/// grasp variants differ from their base (configs/grasp_stop17_default.toml, the default of stops
+/// 12–17) only in the settings their header names.
 #[test]
 fn shipped_configs_validate() {
     let dir = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../configs");
@@ -115,10 +116,11 @@ fn shipped_configs_validate() {
 }
 
 /// configs/grasp_paper.toml is the paper's method (Eq. 18's score alone, every successful
-/// grasp's contact part kept, the outcome of docs/TASKS.md); configs/grasp.toml (only the
-/// demonstrations' parts, the exact search) and the grasp
-/// levers differ from them only in the settings their headers name, and configs/grasp_person.toml
-/// from grasp.toml only in the query settings.
+/// grasp's contact part kept, the outcome of docs/TASKS.md); configs/grasp_stop17_default.toml
+/// (only the demonstrations' parts, the exact search; the default of stops 12–17) and the grasp
+/// levers differ from them only in the settings their headers name; configs/grasp.toml (since
+/// session 18) is the lever grasp_deep4_cov_spread0_5.toml, and configs/grasp_person.toml differs
+/// from it only in the query settings.
 fn grasp_configs_differ_from_the_paper_only_where_they_say(dir: &std::path::Path) {
     use prefhrl_config::{Config, GraspFeatures, GraspOutcome, Task};
     let load = |name: &str| Config::load(&dir.join(name)).unwrap();
