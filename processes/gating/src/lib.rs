@@ -338,14 +338,7 @@ impl GatingMachine {
                                 MeanCount::All => self.throw_windows.iter().map(|w| w.count_near(s[0], self.mean_bandwidth)).sum(),
                             };
                             tracing::debug!(option = k, context = s[0], raw_mean = mu, near = n, pessimistic = off, "option_model_mean");
-                            match self.mean_shrinkage {
-                                // Stop 11's form, kept to the bit.
-                                MeanShrinkage::Count => (n * mu + self.mean_prior_count * off) / (n + self.mean_prior_count),
-                                shrinkage => {
-                                    let w = shrinkage.weight(n, self.mean_prior_count);
-                                    (1.0 - w) * mu + w * off
-                                }
-                            }
+                            self.mean_shrinkage.shrink(mu, off, n, self.mean_prior_count)
                         } else {
                             mu
                         }
@@ -595,12 +588,7 @@ pub fn common_draws(policy: &LinearGaussianPolicy, s: &[f64], spread: f64, z: &[
     let d = policy.omega_dim();
     let mut mu = [0.0; MAX_OMEGA_DIM];
     policy.mean_into(s, &mut psi[..policy.n_features()], &mut mu[..d])?;
-    let l = policy.cholesky();
-    for (zj, oj) in z.chunks_exact(d).zip(out.chunks_exact_mut(d)) {
-        for i in 0..d {
-            oj[i] = mu[i] + spread * l[i * d..i * d + i + 1].iter().zip(&zj[..=i]).map(|(a, b)| a * b).sum::<f64>();
-        }
-    }
+    reach::draws_around(&mu[..d], policy.cholesky(), spread, z, out);
     Ok(())
 }
 

@@ -737,6 +737,18 @@ impl MeanShrinkage {
             MeanShrinkage::Exponential => (-n / n0).exp(),
         }
     }
+
+    /// µ = (1 − w) µ_model + w µ_min for n throws near s and prior count n₀ > 0; `count` in the
+    /// form (n µ_model + n₀ µ_min)/(n + n₀) of stop 11, to the bit.
+    pub fn shrink(self, mu_model: f64, mu_min: f64, n: f64, n0: f64) -> f64 {
+        match self {
+            MeanShrinkage::Count => (n * mu_model + n0 * mu_min) / (n + n0),
+            shrinkage => {
+                let w = shrinkage.weight(n, n0);
+                (1.0 - w) * mu_model + w * mu_min
+            }
+        }
+    }
 }
 
 /// See [`GatingConfig::option_mean`].

@@ -89,7 +89,6 @@ pub(crate) fn xorshift_values(mut state: u64) -> impl FnMut() -> f64 {
 
 pub use config::{CovarianceCorrection, EntropyBoundShape, RepsConfig, TemperatureSearch, ValueFeatures};
 pub use dual::{kl_to_uniform, reps_dual};
-
 pub use report::RepsReport;
 pub use weighted_ml::fit_weighted_ml;
 pub use workspace::RepsWorkspace;
